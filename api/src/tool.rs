@@ -1,0 +1,239 @@
+//! Tools (rigid bodies) on the wire: the JSON of `reference/bodies/*.json`
+//! (API.md, "Tools"), its validation and its conversion to
+//! [`trackerr_core::tool::Tool`].
+
+use crate::problem::FieldError;
+use crate::tracker::check_name;
+use serde::{Deserialize, Deserializer, Serialize};
+use std::collections::{BTreeMap, HashSet};
+use trackerr_core::Vec3;
+use trackerr_core::tool::{Marker, NORMAL_TOLERANCE, Tool, ToolError};
+use utoipa::ToSchema;
+
+/// Longest accepted marker id, in bytes.
+pub const MAX_MARKER_ID_LEN: usize = 128;
+
+/// A tool definition as posted to and served by `/api/v1/tools`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ToolSpec {
+    /// Unique name, `[A-Za-z0-9._-]{1,64}`.
+    #[schema(pattern = "^[A-Za-z0-9._-]{1,64}$", example = "standard-pointer")]
+    pub name: String,
+    /// Free text.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub description: Option<String>,
+    /// Length unit of every coordinate; only `"mm"` is accepted (the default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(example = "mm")]
+    pub units: Option<String>,
+    /// The active markers, at least 3 and not collinear; sessions follow this order.
+    pub markers: Vec<MarkerSpec>,
+    /// Markers that belong to the body but are never seen (kept for reference).
+    #[serde(default, deserialize_with = "null_as_default", skip_serializing_if = "Vec::is_empty")]
+    pub faulty_markers: Vec<MarkerSpec>,
+    /// Pointer tip in the tool frame, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_items = 3, max_items = 3)]
+    pub tip: Option<[f64; 3]>,
+    /// Named targets in the tool frame (lens, target, trocar…), mm.
+    #[serde(default, deserialize_with = "null_as_default", skip_serializing_if = "BTreeMap::is_empty")]
+    pub targets: BTreeMap<String, [f64; 3]>,
+}
+
+/// One marker (IRED) of a tool.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MarkerSpec {
+    /// Identifier, unique within the tool (active and faulty markers together).
+    #[schema(example = "P1")]
+    pub id: String,
+    /// Position in the tool frame, mm.
+    #[schema(min_items = 3, max_items = 3)]
+    pub position: [f64; 3],
+    /// Unit surface normal in the tool frame; renormalised when within 1e-3 of unit length.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_items = 3, max_items = 3)]
+    pub normal: Option<[f64; 3]>,
+}
+
+fn null_as_default<'de, D: Deserializer<'de>, T: Default + Deserialize<'de>>(d: D) -> Result<T, D::Error> {
+    Ok(Option::<T>::deserialize(d)?.unwrap_or_default())
+}
+
+fn finite(v: &[f64; 3]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+impl MarkerSpec {
+    /// The core marker (normal as given; [`Tool::new`] renormalises it).
+    pub fn to_core(&self) -> Marker {
+        Marker { id: self.id.clone(), position: Vec3::from(self.position), normal: self.normal.map(Vec3::from) }
+    }
+
+    fn check(&self, field: &str, errors: &mut Vec<FieldError>) {
+        if self.id.is_empty() || self.id.len() > MAX_MARKER_ID_LEN {
+            errors.push(FieldError::new(format!("{field}.id"), format!("must be 1 to {MAX_MARKER_ID_LEN} bytes")));
+        }
+        if !finite(&self.position) {
+            errors.push(FieldError::new(format!("{field}.position"), "must be finite numbers"));
+        }
+        if let Some(n) = &self.normal {
+            let length = n.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !finite(n) {
+                errors.push(FieldError::new(format!("{field}.normal"), "must be finite numbers"));
+            } else if (length - 1.0).abs() > NORMAL_TOLERANCE {
+                errors.push(FieldError::new(
+                    format!("{field}.normal"),
+                    format!("must be a unit vector (length 1 within {NORMAL_TOLERANCE}), has length {length}"),
+                ));
+            }
+        }
+    }
+}
+
+impl ToolSpec {
+    /// Every reason to refuse this tool (empty when it is acceptable): name,
+    /// units, marker count, unique ids, finite numbers, unit normals and
+    /// non-collinear markers. Fields are named as in the JSON, e.g. `markers[2].normal`.
+    pub fn validate(&self) -> Vec<FieldError> {
+        match self.to_core() {
+            Ok(_) => Vec::new(),
+            Err(errors) => errors,
+        }
+    }
+
+    /// Validates (see [`ToolSpec::validate`]) and converts to the core tool
+    /// made of the active markers, normals renormalised.
+    pub fn to_core(&self) -> Result<Tool, Vec<FieldError>> {
+        let mut errors: Vec<FieldError> = check_name("name", &self.name).into_iter().collect();
+        if let Some(units) = &self.units
+            && units != "mm"
+        {
+            errors.push(FieldError::new("units", format!("only \"mm\" is supported, got {units:?}")));
+        }
+        if self.markers.len() < 3 {
+            errors.push(FieldError::new(
+                "markers",
+                format!("a tool needs at least 3 markers, got {}", self.markers.len()),
+            ));
+        }
+        let mut ids = HashSet::new();
+        let all = self.markers.iter().enumerate().map(|(i, m)| (format!("markers[{i}]"), m));
+        let faulty = self.faulty_markers.iter().enumerate().map(|(i, m)| (format!("faulty_markers[{i}]"), m));
+        for (field, marker) in all.chain(faulty) {
+            marker.check(&field, &mut errors);
+            if !ids.insert(marker.id.as_str()) {
+                errors.push(FieldError::new(
+                    format!("{field}.id"),
+                    format!("marker id {:?} appears more than once", marker.id),
+                ));
+            }
+        }
+        if let Some(tip) = &self.tip
+            && !finite(tip)
+        {
+            errors.push(FieldError::new("tip", "must be finite numbers"));
+        }
+        for (name, target) in &self.targets {
+            if name.is_empty() {
+                errors.push(FieldError::new("targets", "target names must not be empty"));
+            }
+            if !finite(target) {
+                errors.push(FieldError::new(format!("targets.{name}"), "must be finite numbers"));
+            }
+        }
+        if !errors.is_empty() {
+            return Err(errors);
+        }
+        let markers = self.markers.iter().map(MarkerSpec::to_core).collect();
+        let targets = self.targets.iter().map(|(k, v)| (k.clone(), Vec3::from(*v))).collect();
+        Tool::new(self.name.clone(), markers, self.tip.map(Vec3::from), targets).map_err(|e| {
+            let field = match &e {
+                ToolError::DuplicateId(id) | ToolError::NonFinite(id) | ToolError::NotUnitNormal { id, .. } => self
+                    .markers
+                    .iter()
+                    .position(|m| &m.id == id)
+                    .map_or("markers".to_string(), |i| format!("markers[{i}]")),
+                _ => "markers".to_string(),
+            };
+            vec![FieldError::new(field, e.to_string())]
+        })
+    }
+
+    /// The faulty markers as core markers (never seen; for simulations that model them).
+    pub fn faulty_markers_core(&self) -> Vec<Marker> {
+        self.faulty_markers.iter().map(MarkerSpec::to_core).collect()
+    }
+
+    /// The wire form of a core tool, e.g. a refined reference body.
+    pub fn from_core(tool: &Tool, description: Option<String>) -> Self {
+        let arr = |v: &Vec3| [v.x, v.y, v.z];
+        Self {
+            name: tool.name.clone(),
+            description,
+            units: Some("mm".into()),
+            markers: tool
+                .markers
+                .iter()
+                .map(|m| MarkerSpec {
+                    id: m.id.clone(),
+                    position: arr(&m.position),
+                    normal: m.normal.as_ref().map(arr),
+                })
+                .collect(),
+            faulty_markers: Vec::new(),
+            tip: tool.tip.as_ref().map(arr),
+            targets: tool.targets.iter().map(|(k, v)| (k.clone(), arr(v))).collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(id: &str, p: [f64; 3], n: Option<[f64; 3]>) -> MarkerSpec {
+        MarkerSpec { id: id.into(), position: p, normal: n }
+    }
+
+    fn spec(markers: Vec<MarkerSpec>) -> ToolSpec {
+        ToolSpec {
+            name: "t".into(),
+            description: None,
+            units: None,
+            markers,
+            faulty_markers: vec![],
+            tip: None,
+            targets: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn fields_are_named() {
+        let ok = vec![m("a", [0.0, 0.0, 0.0], None), m("b", [1.0, 0.0, 0.0], None), m("c", [0.0, 1.0, 0.0], None)];
+        assert!(spec(ok.clone()).validate().is_empty());
+        let mut bad = ok.clone();
+        bad[2].normal = Some([0.0, 0.0, 2.0]);
+        assert_eq!(spec(bad).validate()[0].field, "markers[2].normal");
+        let mut dup = spec(ok.clone());
+        dup.faulty_markers.push(m("a", [5.0, 5.0, 5.0], None));
+        assert_eq!(dup.validate()[0].field, "faulty_markers[0].id");
+        let line = vec![m("a", [0.0, 0.0, 0.0], None), m("b", [1.0, 0.0, 0.0], None), m("c", [2.0, 0.0, 0.0], None)];
+        assert_eq!(spec(line).validate()[0].field, "markers");
+        let mut units = spec(ok);
+        units.units = Some("m".into());
+        units.name = "bad name".into();
+        let fields: Vec<_> = units.validate().into_iter().map(|e| e.field).collect();
+        assert_eq!(fields, ["name", "units"]);
+    }
+
+    #[test]
+    fn near_unit_normals_are_normalised() {
+        let ms = vec![
+            m("a", [0.0, 0.0, 0.0], Some([0.0, 0.0, 1.0005])),
+            m("b", [1.0, 0.0, 0.0], None),
+            m("c", [0.0, 1.0, 0.0], None),
+        ];
+        let tool = spec(ms).to_core().unwrap();
+        assert!((tool.markers[0].normal.unwrap().norm() - 1.0).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,115 @@
+//! Small geometric vocabulary shared by every module: vectors, rigid
+//! transforms and the elementary rotations of REFERENCE.md §5.
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+/// A point or direction in millimetres.
+pub type Vec3 = Vector3<f64>;
+/// A 3×3 matrix (rotations, covariances in mm²).
+pub type Mat3 = Matrix3<f64>;
+
+/// A rigid transform `x = R·p + T` mapping tool coordinates to tracker
+/// coordinates (REFERENCE.md §3.1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rigid {
+    /// `R`, a proper rotation.
+    pub rotation: Mat3,
+    /// `T`, in millimetres.
+    pub translation: Vec3,
+}
+
+impl Rigid {
+    /// The identity transform.
+    pub fn identity() -> Self {
+        Self { rotation: Mat3::identity(), translation: Vec3::zeros() }
+    }
+
+    /// `R·p + T`.
+    #[inline]
+    pub fn apply(&self, p: &Vec3) -> Vec3 {
+        self.rotation * p + self.translation
+    }
+
+    /// `R·n`, for directions such as marker normals.
+    #[inline]
+    pub fn rotate(&self, n: &Vec3) -> Vec3 {
+        self.rotation * n
+    }
+
+    /// The inverse transform, `p = Rᵀ(x − T)`.
+    pub fn inverse(&self) -> Self {
+        let rt = self.rotation.transpose();
+        Self { rotation: rt, translation: -(rt * self.translation) }
+    }
+
+    /// `self ∘ other`: first `other`, then `self`.
+    pub fn compose(&self, other: &Rigid) -> Self {
+        Self {
+            rotation: self.rotation * other.rotation,
+            translation: self.rotation * other.translation + self.translation,
+        }
+    }
+}
+
+/// Right-handed rotation by `deg` degrees about tracker X (REFERENCE.md §5, `Rx`).
+pub fn rot_x(deg: f64) -> Mat3 {
+    Rotation3::from_axis_angle(&Vector3::x_axis(), deg.to_radians()).into_inner()
+}
+
+/// Right-handed rotation by `deg` degrees about tracker Y (REFERENCE.md §5, `Ry`).
+pub fn rot_y(deg: f64) -> Mat3 {
+    Rotation3::from_axis_angle(&Vector3::y_axis(), deg.to_radians()).into_inner()
+}
+
+/// Right-handed rotation by `deg` degrees about tracker Z (REFERENCE.md §5, `Rz`).
+pub fn rot_z(deg: f64) -> Mat3 {
+    Rotation3::from_axis_angle(&Vector3::z_axis(), deg.to_radians()).into_inner()
+}
+
+/// The cross-product matrix `[v]×` of REFERENCE.md §6: `[v]× w = v × w`.
+#[inline]
+pub fn skew(v: &Vec3) -> Mat3 {
+    Mat3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Whether `m` is a proper rotation: orthonormal within `tol` (max abs entry of
+/// `MᵀM − I`) and determinant +1 within `tol`.
+pub fn is_rotation(m: &Mat3, tol: f64) -> bool {
+    let e = m.transpose() * m - Mat3::identity();
+    e.iter().all(|v| v.abs() <= tol) && (m.determinant() - 1.0).abs() <= tol
+}
+
+/// Centroid of a non-empty set of points.
+pub fn centroid(points: &[Vec3]) -> Vec3 {
+    let mut c = Vec3::zeros();
+    for p in points {
+        c += p;
+    }
+    c / points.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn elementary_rotations_are_right_handed() {
+        let y = rot_x(90.0) * Vec3::y();
+        assert!((y - Vec3::z()).norm() < 1e-12);
+        let z = rot_y(90.0) * Vec3::z();
+        assert!((z - Vec3::x()).norm() < 1e-12);
+        let x = rot_z(90.0) * Vec3::x();
+        assert!((x - Vec3::y()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn inverse_and_compose() {
+        let t = Rigid { rotation: rot_x(20.0) * rot_z(-35.0), translation: Vec3::new(1.0, -2.0, 3.0) };
+        let id = t.compose(&t.inverse());
+        assert!((id.rotation - Mat3::identity()).norm() < 1e-12);
+        assert!(id.translation.norm() < 1e-12);
+        assert!(is_rotation(&t.rotation, 1e-12));
+        let v = Vec3::new(0.3, 0.4, 0.5);
+        assert!((skew(&v) * Vec3::x() - v.cross(&Vec3::x())).norm() < 1e-15);
+    }
+}

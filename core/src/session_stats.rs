@@ -1,0 +1,251 @@
+//! Summary statistics of a marker session: the paper's Table 1 and Table 2
+//! (min, max, mean, sd of x, y, z, θ, φ and speed over the seen markers),
+//! with the angles and speed of REFERENCE.md §2.
+
+use crate::angles::{phi_deg, speed, theta_deg};
+use crate::frames::MarkerFrames;
+use crate::geometry::Vec3;
+use crate::registration::register_pairs;
+use crate::tool::Tool;
+
+/// Min, max, mean and sample standard deviation of one quantity (paper
+/// Tables 1–2).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stat {
+    /// Number of samples (≥ 1).
+    pub count: usize,
+    /// Smallest sample.
+    pub min: f64,
+    /// Largest sample.
+    pub max: f64,
+    /// Arithmetic mean.
+    pub mean: f64,
+    /// Sample standard deviation, with the `n − 1` (Bessel) denominator;
+    /// `None` for a single sample.
+    pub sd: Option<f64>,
+}
+
+/// The paper's Table 1/2 statistics of a marker session. Each field is `None`
+/// when the session has no sample of that quantity.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SessionStats {
+    /// Tracker x of every seen marker, mm.
+    pub x: Option<Stat>,
+    /// Tracker y of every seen marker, mm.
+    pub y: Option<Stat>,
+    /// Tracker z of every seen marker, mm.
+    pub z: Option<Stat>,
+    /// θ = atan2(n_x, n_z) of every seen marker with a normal, degrees
+    /// (REFERENCE.md §2), `n = R·n_tool` from the frame's registration.
+    pub theta: Option<Stat>,
+    /// φ = atan2(n_y, n_z), degrees (REFERENCE.md §2).
+    pub phi: Option<Stat>,
+    /// Marker speed `|x_j − x_(j−1)| / Δt`, mm/s (REFERENCE.md §2).
+    pub speed: Option<Stat>,
+}
+
+/// Why a session's statistics cannot be computed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SessionStatsError {
+    /// The frames do not have one column per tool marker.
+    #[error("the tool has {tool} markers but the frames have {frames}")]
+    MarkerCountMismatch {
+        /// Markers of the tool.
+        tool: usize,
+        /// Marker columns of the frames.
+        frames: usize,
+    },
+    /// A seen position or a time stamp is NaN or infinite.
+    #[error("non-finite value in frame {0}")]
+    NonFinite(usize),
+}
+
+/// Running min/max/mean/variance (Welford's update: stable at tracker
+/// coordinates of −2200 mm with sub-mm spreads).
+#[derive(Debug, Clone, Copy, Default)]
+struct Accumulator {
+    count: usize,
+    min: f64,
+    max: f64,
+    mean: f64,
+    m2: f64,
+}
+
+impl Accumulator {
+    fn push(&mut self, v: f64) {
+        if self.count == 0 {
+            self.min = v;
+            self.max = v;
+        } else {
+            self.min = self.min.min(v);
+            self.max = self.max.max(v);
+        }
+        self.count += 1;
+        let delta = v - self.mean;
+        self.mean += delta / self.count as f64;
+        self.m2 += delta * (v - self.mean);
+    }
+
+    fn finish(&self) -> Option<Stat> {
+        (self.count > 0).then(|| Stat {
+            count: self.count,
+            min: self.min,
+            max: self.max,
+            mean: self.mean,
+            sd: (self.count > 1).then(|| (self.m2.max(0.0) / (self.count - 1) as f64).sqrt()),
+        })
+    }
+}
+
+/// Min, max, mean and sample sd (`n − 1`) of a list of values; `None` when empty.
+pub fn stat(values: impl IntoIterator<Item = f64>) -> Option<Stat> {
+    let mut acc = Accumulator::default();
+    values.into_iter().for_each(|v| acc.push(v));
+    acc.finish()
+}
+
+/// The paper's Table 1/2 statistics of `frames` recorded with `tool`
+/// (REFERENCE.md §2; API.md session `stats`).
+///
+/// * x, y, z: every seen marker of every frame.
+/// * θ, φ: every seen marker that has a normal, `n = R·n_tool` with `R` from
+///   the registration of the frame's seen markers onto the tool geometry;
+///   frames with fewer than 3 seen markers, or a degenerate registration, are
+///   skipped. `None` when no marker has a normal.
+/// * speed: a marker seen in frames `j − 1` and `j` gives
+///   `|x_j − x_(j−1)| / (t_j − t_(j−1))`; undefined (no sample) for the first
+///   frame, after a gap in that marker, or when the time step is not positive.
+pub fn session_stats(tool: &Tool, frames: &MarkerFrames) -> Result<SessionStats, SessionStatsError> {
+    if tool.markers.len() != frames.n_markers {
+        return Err(SessionStatsError::MarkerCountMismatch { tool: tool.markers.len(), frames: frames.n_markers });
+    }
+    let positions = tool.positions();
+    let normals: Vec<Option<Vec3>> = tool.markers.iter().map(|m| m.normal).collect();
+    let with_normals = normals.iter().any(Option::is_some);
+    let [mut x, mut y, mut z, mut theta, mut phi, mut speeds] = [Accumulator::default(); 6];
+    for j in 0..frames.len() {
+        let (measured, seen) = frames.frame(j);
+        check_finite(frames, j)?;
+        for p in measured.iter().zip(seen).filter(|(_, s)| **s).map(|(p, _)| p) {
+            x.push(p.x);
+            y.push(p.y);
+            z.push(p.z);
+        }
+        if with_normals && frames.seen_count(j) >= 3 {
+            let pairs = positions.iter().zip(measured).zip(seen).filter(|(_, s)| **s).map(|(pair, _)| pair);
+            if let Ok(pose) = register_pairs(pairs) {
+                for n in normals.iter().zip(seen).filter(|(_, s)| **s).filter_map(|(n, _)| n.as_ref()) {
+                    let n = pose.rotate(n);
+                    theta.push(theta_deg(&n));
+                    phi.push(phi_deg(&n));
+                }
+            }
+        }
+        if j > 0 {
+            let (previous, seen_before) = frames.frame(j - 1);
+            let dt = frames.times[j] - frames.times[j - 1];
+            for i in (0..frames.n_markers).filter(|&i| seen[i] && seen_before[i]) {
+                if let Some(s) = speed(&previous[i], &measured[i], dt) {
+                    speeds.push(s);
+                }
+            }
+        }
+    }
+    Ok(SessionStats {
+        x: x.finish(),
+        y: y.finish(),
+        z: z.finish(),
+        theta: theta.finish(),
+        phi: phi.finish(),
+        speed: speeds.finish(),
+    })
+}
+
+fn check_finite(frames: &MarkerFrames, j: usize) -> Result<(), SessionStatsError> {
+    let (measured, seen) = frames.frame(j);
+    let finite = frames.times[j].is_finite()
+        && measured.iter().zip(seen).filter(|(_, s)| **s).all(|(p, _)| p.iter().all(|v| v.is_finite()));
+    if finite { Ok(()) } else { Err(SessionStatsError::NonFinite(j)) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Rigid, rot_x, rot_y};
+    use crate::tool::Marker;
+    use std::collections::BTreeMap;
+
+    fn tool(normals: bool) -> Tool {
+        let pts = [(-30.0, 40.0), (30.0, 40.0), (-20.0, 0.0), (10.0, -40.0)];
+        let markers = pts
+            .iter()
+            .enumerate()
+            .map(|(i, (x, y))| Marker {
+                id: format!("P{i}"),
+                position: Vec3::new(*x, *y, 0.0),
+                normal: normals.then(Vec3::z),
+            })
+            .collect();
+        Tool::new("t", markers, None, BTreeMap::new()).unwrap()
+    }
+
+    #[test]
+    fn stat_uses_sample_sd() {
+        let s = stat([1.0, 2.0, 3.0, 4.0]).unwrap();
+        assert_eq!((s.count, s.min, s.max, s.mean), (4, 1.0, 4.0, 2.5));
+        assert!((s.sd.unwrap() - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
+        assert_eq!(stat([7.0]).unwrap().sd, None);
+        assert_eq!(stat([]), None);
+        // Stable far from the origin.
+        let far = stat([-2200.0001, -2200.0002, -2200.0003]).unwrap();
+        assert!((far.sd.unwrap() - 1e-4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn angles_positions_and_speed() {
+        let t = tool(true);
+        let mut frames = MarkerFrames::new(4);
+        // Frame 0: φ = 30° (Rx(−30°) tilts +z towards +y); frame 1: θ = 20°; frame 2: two markers only.
+        let poses = [
+            Rigid { rotation: rot_x(-30.0), translation: Vec3::new(0.0, 0.0, -2200.0) },
+            Rigid { rotation: rot_y(20.0), translation: Vec3::new(3.0, 0.0, -2200.0) },
+            Rigid { rotation: rot_y(20.0), translation: Vec3::new(6.0, 0.0, -2200.0) },
+        ];
+        let seen = [[true; 4], [true, true, true, false], [true, false, true, false]];
+        for (j, (pose, mask)) in poses.iter().zip(seen).enumerate() {
+            let row: Vec<Option<Vec3>> =
+                t.markers.iter().zip(mask).map(|(m, s)| s.then(|| pose.apply(&m.position))).collect();
+            frames.push(j as f64 * 0.1, row);
+        }
+        let s = session_stats(&t, &frames).unwrap();
+        assert_eq!(s.x.unwrap().count, 4 + 3 + 2);
+        assert!((s.z.unwrap().mean - -2200.0).abs() < 30.0);
+        // θ, φ from frames 0 (4 markers) and 1 (3 markers); frame 2 has 2 seen.
+        let (theta, phi) = (s.theta.unwrap(), s.phi.unwrap());
+        assert_eq!(theta.count, 7);
+        assert!((phi.max - 30.0).abs() < 1e-9 && phi.min.abs() < 1e-9);
+        assert!((theta.max - 20.0).abs() < 1e-9 && theta.min.abs() < 1e-9);
+        // Speed: frame 1 (markers 0–2, seen in frame 0) and frame 2 (markers 0 and 2); none after a gap.
+        let speed = s.speed.unwrap();
+        assert_eq!(speed.count, 3 + 2);
+        // Frame 1→2: pure 3 mm translation in 0.1 s = 30 mm/s.
+        assert!((speed.min - 30.0).abs() < 1e-6, "{speed:?}");
+    }
+
+    #[test]
+    fn no_normals_no_angles_and_empty_sessions() {
+        let t = tool(false);
+        let mut frames = MarkerFrames::new(4);
+        frames.push(0.0, t.markers.iter().map(|m| Some(m.position)));
+        let s = session_stats(&t, &frames).unwrap();
+        assert!(s.theta.is_none() && s.phi.is_none() && s.speed.is_none());
+        // x = −30, 30, −20, 10: mean −2.5, Σ(x − x̄)² = 2275, sd = sqrt(2275 / 3).
+        assert!((s.x.unwrap().sd.unwrap() - (2275.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        let empty = session_stats(&t, &MarkerFrames::new(4)).unwrap();
+        assert_eq!(empty, SessionStats::default());
+        assert!(matches!(session_stats(&t, &MarkerFrames::new(3)), Err(SessionStatsError::MarkerCountMismatch { .. })));
+        let mut bad = frames.clone();
+        bad.positions[1].x = f64::NAN;
+        assert_eq!(session_stats(&t, &bad), Err(SessionStatsError::NonFinite(0)));
+    }
+}

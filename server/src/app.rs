@@ -1,0 +1,108 @@
+//! The application: built from a [`Config`] (listener bound first, so the
+//! port is known even for port 0), then run until a shutdown future resolves.
+
+use crate::config::Config;
+use crate::http::{self, AppState};
+use crate::store::{self, StoreError};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+
+/// How long open connections may take to finish after shutdown starts.
+pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
+
+/// Why the application could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartupError {
+    /// The listen address could not be bound.
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        /// The configured address.
+        addr: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The database could not be opened or migrated.
+    #[error("cannot open the database {path}: {source}")]
+    Store {
+        /// The configured path.
+        path: String,
+        /// The cause.
+        source: StoreError,
+    },
+}
+
+/// A built server, ready to run.
+pub struct Application {
+    listener: TcpListener,
+    local_addr: SocketAddr,
+    state: AppState,
+    shutdown_tx: watch::Sender<bool>,
+}
+
+impl Application {
+    /// Binds the listener, opens and migrates the database (inserting the
+    /// builtin tools), and builds the state.
+    pub async fn build(config: Config) -> Result<Self, StartupError> {
+        let listener = TcpListener::bind(&config.bind)
+            .await
+            .map_err(|source| StartupError::Bind { addr: config.bind.clone(), source })?;
+        let local_addr =
+            listener.local_addr().map_err(|source| StartupError::Bind { addr: config.bind.clone(), source })?;
+        let db = store::connect(&config.db_path)
+            .await
+            .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
+        let (shutdown_tx, shutdown) = watch::channel(false);
+        let state = AppState { db, config: Arc::new(config), shutdown };
+        Ok(Self { listener, local_addr, state, shutdown_tx })
+    }
+
+    /// The bound port.
+    pub fn port(&self) -> u16 {
+        self.local_addr.port()
+    }
+
+    /// The bound address (the real port when the configuration asked for 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// The shared state (database, configuration, shutdown signal), e.g. to
+    /// start background workers next to the server.
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Serves until `shutdown` resolves, then stops accepting connections,
+    /// flags [`AppState::shutdown`], lets open requests finish for at most
+    /// [`SHUTDOWN_GRACE`] and closes the database.
+    pub async fn run_until_stopped(self, shutdown: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+        let Self { listener, state, shutdown_tx, .. } = self;
+        let db = state.db.clone();
+        let router = http::router(state);
+        let (stopping_tx, mut stopping_rx) = watch::channel(false);
+        let graceful = async move {
+            shutdown.await;
+            tracing::info!("shutting down");
+            let _ = shutdown_tx.send(true);
+            let _ = stopping_tx.send(true);
+        };
+        let server = axum::serve(listener, router).with_graceful_shutdown(graceful).into_future();
+        let deadline = async move {
+            let _ = stopping_rx.wait_for(|stopping| *stopping).await;
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        };
+        let result = tokio::select! {
+            result = server => result,
+            () = deadline => {
+                tracing::warn!("connections still open after {SHUTDOWN_GRACE:?}; closing them");
+                Ok(())
+            }
+        };
+        db.close().await;
+        result
+    }
+}

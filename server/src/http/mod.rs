@@ -1,0 +1,113 @@
+//! The HTTP layer: one router module per resource, each exposing
+//! `router() -> OpenApiRouter<AppState>` with utoipa-annotated handlers.
+//! Handlers stay thin: extract → store → JSON.
+//!
+//! To add a route: write the handler with `#[utoipa::path(...)]` (path
+//! relative to `/api/v1`, a `tag`, every response including problem ones),
+//! register it in the module's `router()` with `.routes(routes!(handler))`
+//! (handlers sharing a path go in one `routes!`), merge the module's router in
+//! [`api_routes`], then regenerate `docs/openapi.json` with
+//! `UPDATE_OPENAPI=1 cargo test -p trackerr-server --test openapi`.
+
+pub mod docs;
+pub mod error;
+pub mod extract;
+pub mod health;
+pub mod tools;
+pub mod trackers;
+pub mod web;
+
+use crate::config::Config;
+use crate::store::Db;
+use axum::Router;
+use axum::body::to_bytes;
+use axum::extract::{DefaultBodyLimit, OriginalUri};
+use axum::http::header;
+use axum::middleware;
+use axum::response::{IntoResponse, Response};
+use error::{ApiError, problem, problem_response};
+use std::sync::Arc;
+use tokio::sync::watch;
+use tower_http::trace::TraceLayer;
+use trackerr_api::problem::PROBLEM_JSON;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+
+/// Base path of the API.
+pub const API_BASE: &str = "/api/v1";
+
+/// What every handler can reach.
+#[derive(Clone)]
+pub struct AppState {
+    /// The database.
+    pub db: Db,
+    /// The configuration the server started with.
+    pub config: Arc<Config>,
+    /// Becomes `true` when the server starts shutting down (for long-lived
+    /// responses such as event streams, and for job workers).
+    pub shutdown: watch::Receiver<bool>,
+}
+
+/// Every documented route: `/healthz` and the `/api/v1` resources (with a
+/// problem+json 404 for unknown `/api/v1` paths), plus the document-level spec.
+pub fn api_routes() -> OpenApiRouter<AppState> {
+    let v1 = OpenApiRouter::new()
+        .merge(trackers::router())
+        .merge(tools::router())
+        .merge(docs::router())
+        .fallback(api_not_found);
+    OpenApiRouter::with_openapi(docs::ApiDoc::openapi()).merge(health::router()).nest(API_BASE, v1)
+}
+
+/// The OpenAPI 3.1 document of every route (what `/api/v1/openapi.json` serves).
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    api_routes().into_openapi()
+}
+
+/// The complete application router: API, Swagger UI, web client, body
+/// limit, problem+json for every error answer, request tracing.
+pub fn router(state: AppState) -> Router {
+    let (api, _spec) = api_routes().split_for_parts();
+    api.merge(docs::swagger_ui())
+        .fallback(web::fallback)
+        .layer(DefaultBodyLimit::max(state.config.body_limit))
+        .layer(middleware::map_response(problem_for_bare_errors))
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+async fn api_not_found(OriginalUri(uri): OriginalUri) -> ApiError {
+    ApiError::NotFound(format!("no route {}", uri.path()))
+}
+
+/// Turns error answers that are not problem+json yet (axum's 405, path
+/// rejections, …) into problem+json, keeping a short plain-text reason as
+/// `detail` and the `Allow`, `Retry-After` and `WWW-Authenticate` headers.
+async fn problem_for_bare_errors(response: Response) -> Response {
+    let status = response.status();
+    if !(status.is_client_error() || status.is_server_error()) {
+        return response;
+    }
+    let content_type =
+        response.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_ascii_lowercase();
+    if content_type.starts_with(PROBLEM_JSON) {
+        return response;
+    }
+    let (parts, body) = response.into_parts();
+    let text = if content_type.starts_with("text/plain") {
+        to_bytes(body, 16 * 1024).await.ok().and_then(|b| String::from_utf8(b.to_vec()).ok())
+    } else {
+        None
+    };
+    let detail = text
+        .map(|t| t.trim().to_string())
+        .filter(|t| !t.is_empty())
+        .unwrap_or_else(|| status.canonical_reason().unwrap_or("error").to_ascii_lowercase());
+    let mut out = problem_response(&problem(status, detail, vec![]));
+    for name in [header::ALLOW, header::RETRY_AFTER, header::WWW_AUTHENTICATE] {
+        if let Some(v) = parts.headers.get(&name) {
+            out.headers_mut().insert(name, v.clone());
+        }
+    }
+    out.into_response()
+}

@@ -1,0 +1,98 @@
+//! `/api/v1/tools`: create, list and read tools (API.md, "Tools"). A tool's
+//! JSON is stored and served exactly as given; the builtin canonical bodies
+//! are read-only.
+
+use super::error::ApiError;
+use super::extract::RawJson;
+use super::{API_BASE, AppState};
+use crate::store;
+use axum::extract::{Path, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use trackerr_api::problem::Problem;
+use trackerr_api::tool::ToolSpec;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// The routes of this module, relative to `/api/v1`.
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(create_tool, list_tools)).routes(routes!(get_tool))
+}
+
+/// A JSON response whose body is already serialised text.
+#[derive(Debug, Clone)]
+pub struct JsonText(pub String);
+
+impl IntoResponse for JsonText {
+    fn into_response(self) -> Response {
+        let mut response = self.0.into_response();
+        response.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+        response
+    }
+}
+
+/// Registers a tool. Validation: name, units (`mm`), at least 3 non-collinear
+/// markers, unique ids across `markers` and `faulty_markers`, finite numbers,
+/// unit normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
+#[utoipa::path(
+    post,
+    path = "/tools",
+    tag = "tools",
+    operation_id = "create_tool",
+    request_body = ToolSpec,
+    responses(
+        (status = 201, description = "Created; the body is the tool JSON as stored", body = ToolSpec,
+            headers(("Location" = String, description = "URL of the new tool"))),
+        (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The name is taken or belongs to a builtin body", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid tool", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn create_tool(State(state): State<AppState>, body: RawJson<ToolSpec>) -> Result<impl IntoResponse, ApiError> {
+    let errors = body.value.validate();
+    if !errors.is_empty() {
+        return Err(ApiError::Validation(errors));
+    }
+    let tool = store::tools::create(&state.db, &body.value.name, &body.text).await?;
+    let location = format!("{API_BASE}/tools/{}", tool.name);
+    Ok((StatusCode::CREATED, [(header::LOCATION, location)], JsonText(tool.json)))
+}
+
+/// Lists every tool (builtin and user), by name, each as stored.
+#[utoipa::path(
+    get,
+    path = "/tools",
+    tag = "tools",
+    operation_id = "list_tools",
+    responses((status = 200, description = "Every tool", body = Vec<ToolSpec>))
+)]
+async fn list_tools(State(state): State<AppState>) -> Result<JsonText, ApiError> {
+    let tools = store::tools::list(&state.db).await?;
+    let mut body = String::from("[");
+    for (i, tool) in tools.iter().enumerate() {
+        if i > 0 {
+            body.push(',');
+        }
+        body.push_str(&tool.json);
+    }
+    body.push(']');
+    Ok(JsonText(body))
+}
+
+/// Reads one tool, exactly as stored.
+#[utoipa::path(
+    get,
+    path = "/tools/{name}",
+    tag = "tools",
+    operation_id = "get_tool",
+    params(("name" = String, Path, description = "Tool name")),
+    responses(
+        (status = 200, description = "The tool JSON", body = ToolSpec),
+        (status = 404, description = "Unknown tool", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn get_tool(State(state): State<AppState>, Path(name): Path<String>) -> Result<JsonText, ApiError> {
+    let tool = store::tools::get(&state.db, &name).await?.ok_or_else(|| ApiError::not_found("tool", &name))?;
+    Ok(JsonText(tool.json))
+}

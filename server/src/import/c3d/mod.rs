@@ -1,0 +1,169 @@
+//! `c3d`: C3D files. `POINT:UNITS` is honoured (`m` → ×1000, `cm` → ×10,
+//! `mm` as is), integer storage is multiplied by `POINT:SCALE`, a sample
+//! whose residual word is negative (or whose coordinates are NaN, as some
+//! writers store) is not seen, labels are trimmed and matched exactly to the
+//! tool's marker ids; unmatched labels are skipped and listed in
+//! `ignored_labels`. Times are frame index / `POINT:RATE`.
+//!
+//! # Why not c3dio
+//!
+//! The points are read by our own [`reader`], not by the `c3dio` crate
+//! (which stays a dev-time oracle: `tests/import_conformance.rs` checks
+//! every point of every sample file against it). c3dio 0.8 does read all
+//! three processor formats, SGI/MIPS included, but uploads are untrusted
+//! and c3dio panics or exhausts memory on damaged files: a parameter or data
+//! block number of 0 underflows (`index - 1`), a first frame after the last
+//! frame underflows, the header's frame and point counts size a grid before
+//! any check against the file size (a 512-byte upload can ask for ~100 GB),
+//! and the analog grid is allocated from `ANALOG:USED` before it is
+//! validated. It also refuses files whose header rate differs from
+//! `POINT:RATE` by any rounding. Our reader checks every offset and count
+//! against the upload, allocates in proportion to it, and decodes each
+//! processor's words itself ([`processor`]: Intel LE, DEC LE integers and
+//! VAX F-floats, SGI/MIPS big endian) — detected from the parameter
+//! section's processor byte.
+
+pub mod params;
+pub mod processor;
+pub mod reader;
+
+pub use reader::C3dPoints;
+
+use super::{ImportError, ParsedSession, check_usable};
+use trackerr_core::Vec3;
+use trackerr_core::frames::MarkerFrames;
+use trackerr_core::tool::Tool;
+
+/// Parses a C3D file against `tool`.
+pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
+    let c3d = C3dPoints::new(bytes)?;
+    let n = tool.markers.len();
+    // columns[i]: the C3D point of tool marker i.
+    let mut columns: Vec<Option<usize>> = vec![None; n];
+    let mut ignored_labels = Vec::new();
+    for (k, label) in c3d.labels.iter().enumerate() {
+        match tool.index_of(label) {
+            Some(i) if columns[i].is_some() => {
+                return Err(ImportError::unusable(
+                    "POINT:LABELS",
+                    format!("label {label:?} names points {} and {}", columns[i].unwrap_or(0) + 1, k + 1),
+                ));
+            }
+            Some(i) => columns[i] = Some(k),
+            None => ignored_labels.push(label.clone()),
+        }
+    }
+    let mut frames = MarkerFrames::new(n);
+    frames.times.reserve(c3d.frames);
+    frames.positions.reserve(c3d.frames * n);
+    frames.seen.reserve(c3d.frames * n);
+    for j in 0..c3d.frames {
+        let t = j as f64 / c3d.frame_rate_hz;
+        frames.push(t, columns.iter().map(|c| c.and_then(|k| c3d.point(j, k)).map(|p| Vec3::new(p[0], p[1], p[2]))));
+    }
+    check_usable(&frames)?;
+    Ok(ParsedSession::Markers {
+        frame_rate_hz: Some(c3d.frame_rate_hz),
+        frames,
+        marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
+        ignored_labels,
+    })
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::import::ImportErrorKind;
+    use crate::import::test_support::tool;
+
+    /// A minimal Intel C3D file: `labels`, float storage, `units`, 50 Hz,
+    /// frames of points (`None` = missing).
+    pub(crate) fn c3d(labels: &[&str], units: &str, frames: &[Vec<Option<[f32; 3]>>]) -> Vec<u8> {
+        let mut b = vec![0u8; 3 * 512];
+        b[0] = 2;
+        b[1] = 0x50;
+        let w = |b: &mut Vec<u8>, k: usize, v: u16| b[2 * k..2 * k + 2].copy_from_slice(&v.to_le_bytes());
+        w(&mut b, 1, labels.len() as u16);
+        w(&mut b, 3, 1);
+        w(&mut b, 4, frames.len() as u16);
+        b[12..16].copy_from_slice(&(-1.0f32).to_le_bytes());
+        w(&mut b, 8, 4);
+        b[20..24].copy_from_slice(&50.0f32.to_le_bytes());
+        // Parameter section at block 2: header, group POINT (id 1), UNITS, LABELS.
+        let mut p = vec![1u8, 80, 2, 0x54];
+        let record = |p: &mut Vec<u8>, id: i8, name: &str, body: &[u8]| {
+            p.push(name.len() as u8);
+            p.push(id as u8);
+            p.extend_from_slice(name.as_bytes());
+            p.extend_from_slice(&((body.len() + 2) as i16).to_le_bytes());
+            p.extend_from_slice(body);
+        };
+        record(&mut p, -1, "POINT", &[0]);
+        let mut u = vec![0xFFu8, 1, units.len() as u8];
+        u.extend_from_slice(units.as_bytes());
+        u.push(0);
+        record(&mut p, 1, "UNITS", &u);
+        let mut l = vec![0xFFu8, 2, 8, labels.len() as u8];
+        for label in labels {
+            l.extend_from_slice(format!("{label:<8}").as_bytes());
+        }
+        l.push(0);
+        record(&mut p, 1, "LABELS", &l);
+        b[512..512 + p.len()].copy_from_slice(&p);
+        for f in frames {
+            for pt in f {
+                let (xyz, r) = match pt {
+                    Some(xyz) => (*xyz, 0.0f32),
+                    None => ([0.0; 3], -1.0),
+                };
+                for v in [xyz[0], xyz[1], xyz[2], r] {
+                    b.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+        b
+    }
+
+    #[test]
+    fn happy_path_maps_labels_and_units() {
+        let b = c3d(
+            &["B", "X", "A"],
+            "m",
+            &[vec![Some([1.5, 2.0, 3.0]), Some([1.0; 3]), None], vec![None, None, Some([0.5, 0.25, -1.0])]],
+        );
+        let ParsedSession::Markers { frame_rate_hz, frames, marker_ids, ignored_labels } =
+            parse(&b, &tool(&["A", "B", "C"])).unwrap()
+        else {
+            panic!()
+        };
+        assert_eq!(frame_rate_hz, Some(50.0));
+        assert_eq!(marker_ids, ["A", "B", "C"]);
+        assert_eq!(ignored_labels, ["X"]);
+        assert_eq!(frames.times, [0.0, 0.02]);
+        assert_eq!(frames.frame(0).1, [false, true, false]);
+        assert_eq!(frames.frame(0).0[1], Vec3::new(1500.0, 2000.0, 3000.0));
+        assert_eq!(frames.frame(1).0[0], Vec3::new(500.0, 250.0, -1000.0));
+    }
+
+    #[test]
+    fn errors() {
+        let t = tool(&["A", "B", "C"]);
+        let ok = c3d(&["A"], "mm", &[vec![Some([1.0; 3])]]);
+        assert!(parse(&ok, &t).is_ok());
+        let e = parse(&c3d(&["A"], "in", &[vec![Some([1.0; 3])]]), &t).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "POINT:UNITS"));
+        let e = parse(&c3d(&["A", "A"], "mm", &[vec![Some([1.0; 3]), None]]), &t).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "POINT:LABELS"));
+        let e = parse(&c3d(&["A"], "mm", &[vec![None]]), &t).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "frames"));
+        let e = parse(&ok[..ok.len() - 1], &t).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Malformed, "data"));
+        let e = parse(&ok[..300], &t).unwrap_err();
+        assert_eq!(e.kind, ImportErrorKind::Malformed);
+        for (at, v) in [(0, 0u8), (0, 9), (1, 0), (16, 0), (16, 1), (512 + 3, 0x53)] {
+            let mut bad = ok.clone();
+            bad[at] = v;
+            assert_eq!(parse(&bad, &t).unwrap_err().kind, ImportErrorKind::Malformed, "byte {at} = {v}");
+        }
+    }
+}

@@ -1,0 +1,120 @@
+//! The C3D parameter section: a chain of group and parameter records, each
+//! `name length (i8, negative = locked), group id (i8, negative = group
+//! record), name, offset to the next record (i16, 0 = last)`, parameters then
+//! carrying `type (i8: −1 char, 1 byte, 2 int16, 4 float), dimension count,
+//! dimensions, data`. Records are kept as slices of the upload; the walk
+//! only moves forward and stays inside the section, so it always ends.
+
+use super::processor::Processor;
+use crate::import::ImportError;
+use std::collections::HashMap;
+
+/// One parameter record, borrowing its data.
+#[derive(Debug, Clone)]
+pub struct Param<'a> {
+    /// Element type: −1 char, 1 byte, 2 int16, 4 float.
+    pub kind: i8,
+    /// Dimensions (empty for a scalar).
+    pub dims: Vec<usize>,
+    /// Raw data, `product(dims) × |kind|` bytes.
+    pub data: &'a [u8],
+}
+
+/// The parameters by `GROUP:NAME` (upper case).
+#[derive(Debug)]
+pub struct Params<'a> {
+    map: HashMap<String, Param<'a>>,
+    processor: Processor,
+}
+
+impl<'a> Params<'a> {
+    /// Walks the section `section` (starting with its 4-byte header).
+    pub fn parse(section: &'a [u8], processor: Processor) -> Result<Self, ImportError> {
+        let bad = |what: &str| ImportError::malformed("parameters", format!("parameter section damaged: {what}"));
+        let mut groups: HashMap<u8, String> = HashMap::new();
+        let mut records: Vec<(u8, String, Param<'a>)> = Vec::new();
+        let mut pos = 4usize;
+        while pos + 2 <= section.len() {
+            let name_len = (section[pos] as i8).unsigned_abs() as usize;
+            if name_len == 0 {
+                break;
+            }
+            let id = section[pos + 1] as i8;
+            let name_end = pos + 2 + name_len;
+            let name = section.get(pos + 2..name_end).ok_or_else(|| bad("name past the end"))?;
+            let name = String::from_utf8_lossy(name).trim().to_ascii_uppercase();
+            let offset = processor.i16([
+                *section.get(name_end).ok_or_else(|| bad("offset past the end"))?,
+                *section.get(name_end + 1).ok_or_else(|| bad("offset past the end"))?,
+            ]);
+            let body = name_end + 2;
+            if id < 0 {
+                groups.insert(id.unsigned_abs(), name);
+            } else if id > 0 {
+                let param = param(section, body).ok_or_else(|| bad(&format!("parameter {name}")))?;
+                records.push((id as u8, name, param));
+            }
+            if offset <= 0 {
+                break;
+            }
+            pos = name_end + offset as usize;
+        }
+        let mut map = HashMap::with_capacity(records.len());
+        for (id, name, p) in records {
+            let group = groups.get(&id).cloned().unwrap_or_else(|| id.to_string());
+            map.entry(format!("{group}:{name}")).or_insert(p);
+        }
+        Ok(Self { map, processor })
+    }
+
+    /// The parameter `GROUP:NAME`.
+    pub fn get(&self, key: &str) -> Option<&Param<'a>> {
+        self.map.get(key)
+    }
+
+    /// The first element of a numeric parameter as `f64` (int16 read as
+    /// unsigned when `unsigned`), or `None` if absent, empty or not numeric.
+    pub fn number(&self, key: &str, unsigned: bool) -> Option<f64> {
+        let p = self.get(key)?;
+        let pr = self.processor;
+        match p.kind {
+            2 => {
+                let w = pr.u16_at(p.data, 0)?;
+                Some(if unsigned { w as f64 } else { w as i16 as f64 })
+            }
+            4 => pr.f32_at(p.data, 0).map(f64::from),
+            1 => p.data.first().map(|b| *b as f64),
+            _ => None,
+        }
+    }
+
+    /// A character parameter as strings: a 1-D one is one string, a 2-D
+    /// `[len, count]` one is `count` strings; each trimmed of blanks and NULs.
+    pub fn strings(&self, key: &str) -> Option<Vec<String>> {
+        let p = self.get(key)?;
+        if p.kind != -1 {
+            return None;
+        }
+        let clean =
+            |b: &[u8]| String::from_utf8_lossy(b).trim_matches(|c: char| c.is_whitespace() || c == '\0').to_string();
+        match p.dims.as_slice() {
+            [] | [_] => Some(vec![clean(p.data)]),
+            [len, ..] if *len > 0 => Some(p.data.chunks(*len).map(clean).collect()),
+            _ => Some(Vec::new()),
+        }
+    }
+}
+
+/// A parameter's type, dimensions and data starting at `at`.
+fn param(section: &[u8], at: usize) -> Option<Param<'_>> {
+    let kind = *section.get(at)? as i8;
+    if ![-1, 1, 2, 4].contains(&kind) {
+        return None;
+    }
+    let ndims = *section.get(at + 1)? as usize;
+    let dims: Vec<usize> = section.get(at + 2..at + 2 + ndims)?.iter().map(|d| *d as usize).collect();
+    let count: usize = dims.iter().product();
+    let start = at + 2 + ndims;
+    let data = section.get(start..start + count * kind.unsigned_abs() as usize)?;
+    Some(Param { kind, dims, data })
+}

@@ -1,0 +1,208 @@
+//! `json`: the two documents of API.md,
+//! `{"kind": "markers", "frame_rate_hz"?: R, "markers": [ids], "frames": [{"t", "positions": [[x, y, z] | null, ...]}]}`
+//! and `{"kind": "poses", "frame_rate_hz"?: R, "frames": [{"t", "matrix": [[4 rows of 4]]}]}`.
+//!
+//! Numbers are read by serde_json with `float_roundtrip` (correctly rounded),
+//! so every value is kept exactly. Syntax errors and values of the wrong
+//! JSON type → 400 naming `line L, column C`; wrong array lengths, unknown or
+//! repeated marker ids, non-rotations, a bad frame rate → 422 naming the path
+//! (`frames[3].positions[1]`). Marker documents need the tool: `markers` ids
+//! are mapped onto its marker order.
+
+use super::csv_poses::pose_from_row_major;
+use super::{ImportError, ParsedSession, check_usable, require_tool};
+use serde::Deserialize;
+use trackerr_core::Vec3;
+use trackerr_core::frames::{MarkerFrames, PoseFrames};
+use trackerr_core::tool::Tool;
+
+/// The document, both kinds in one shape (one pass, no buffering).
+#[derive(Deserialize)]
+struct Doc {
+    kind: String,
+    #[serde(default)]
+    frame_rate_hz: Option<f64>,
+    #[serde(default)]
+    markers: Option<Vec<String>>,
+    frames: Vec<Frame>,
+}
+
+/// One frame of either kind.
+#[derive(Deserialize)]
+struct Frame {
+    t: f64,
+    #[serde(default)]
+    positions: Option<Vec<Option<Vec<f64>>>>,
+    #[serde(default)]
+    matrix: Option<Vec<Vec<f64>>>,
+}
+
+/// Parses a `json` body; `tool` is needed for `"kind": "markers"`.
+pub fn parse(bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
+    if bytes.trim_ascii().is_empty() {
+        return Err(ImportError::malformed("body", "empty body: expected a JSON document"));
+    }
+    let doc: Doc = serde_json::from_slice(bytes)
+        .map_err(|e| ImportError::malformed(format!("line {}, column {}", e.line(), e.column()), e.to_string()))?;
+    if let Some(r) = doc.frame_rate_hz
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(ImportError::unusable("frame_rate_hz", format!("frame rate {r} must be a positive number")));
+    }
+    match doc.kind.as_str() {
+        "markers" => markers(doc, require_tool(tool)?),
+        "poses" => poses(doc),
+        other => Err(ImportError::unusable("kind", format!("kind {other:?} must be \"markers\" or \"poses\""))),
+    }
+}
+
+/// A markers document.
+fn markers(doc: Doc, tool: &Tool) -> Result<ParsedSession, ImportError> {
+    let ids = doc.markers.ok_or_else(|| ImportError::unusable("markers", "a markers document needs \"markers\""))?;
+    let mut columns = Vec::with_capacity(ids.len());
+    let mut used = vec![false; tool.markers.len()];
+    for (k, id) in ids.iter().enumerate() {
+        let index = tool.index_of(id).ok_or_else(|| {
+            ImportError::unusable(
+                format!("markers[{k}]"),
+                format!("marker id {id:?} is not a marker of tool {:?}", tool.name),
+            )
+        })?;
+        if std::mem::replace(&mut used[index], true) {
+            return Err(ImportError::unusable(format!("markers[{k}]"), format!("marker id {id:?} appears twice")));
+        }
+        columns.push(index);
+    }
+    let n = tool.markers.len();
+    let mut frames = MarkerFrames::new(n);
+    frames.times.reserve(doc.frames.len());
+    frames.positions.reserve(doc.frames.len() * n);
+    frames.seen.reserve(doc.frames.len() * n);
+    let mut buf: Vec<Option<Vec3>> = vec![None; n];
+    for (j, frame) in doc.frames.into_iter().enumerate() {
+        let positions = frame.positions.ok_or_else(|| {
+            ImportError::unusable(format!("frames[{j}].positions"), "a markers frame needs \"positions\"")
+        })?;
+        if positions.len() != columns.len() {
+            return Err(ImportError::unusable(
+                format!("frames[{j}].positions"),
+                format!("{} positions for {} markers", positions.len(), columns.len()),
+            ));
+        }
+        buf.fill(None);
+        for (i, p) in positions.into_iter().enumerate() {
+            if let Some(p) = p {
+                let [x, y, z] = p[..] else {
+                    return Err(ImportError::unusable(
+                        format!("frames[{j}].positions[{i}]"),
+                        format!("a position needs 3 coordinates, got {}", p.len()),
+                    ));
+                };
+                buf[columns[i]] = Some(Vec3::new(x, y, z));
+            }
+        }
+        frames.push(frame.t, buf.iter().copied());
+    }
+    check_usable(&frames)?;
+    Ok(ParsedSession::Markers {
+        frame_rate_hz: doc.frame_rate_hz,
+        frames,
+        marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
+        ignored_labels: Vec::new(),
+    })
+}
+
+/// A poses document.
+fn poses(doc: Doc) -> Result<ParsedSession, ImportError> {
+    let mut frames =
+        PoseFrames { times: Vec::with_capacity(doc.frames.len()), poses: Vec::with_capacity(doc.frames.len()) };
+    for (j, frame) in doc.frames.into_iter().enumerate() {
+        let field = format!("frames[{j}].matrix");
+        let rows = frame.matrix.ok_or_else(|| ImportError::unusable(&field, "a poses frame needs \"matrix\""))?;
+        if rows.len() != 4 || rows.iter().any(|r| r.len() != 4) {
+            return Err(ImportError::unusable(field, "the matrix must be 4 rows of 4 numbers"));
+        }
+        let mut m = [0.0; 16];
+        for (k, v) in rows.iter().flatten().enumerate() {
+            m[k] = *v;
+        }
+        let pose = pose_from_row_major(&m).map_err(|why| ImportError::unusable(field, why))?;
+        frames.times.push(frame.t);
+        frames.poses.push(pose);
+    }
+    if frames.poses.is_empty() {
+        return Err(ImportError::unusable("frames", "no usable frame: the document has no pose"));
+    }
+    Ok(ParsedSession::Poses { frame_rate_hz: doc.frame_rate_hz, frames })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::import::ImportErrorKind;
+    use crate::import::test_support::tool;
+
+    fn markers_doc(frames: &str) -> String {
+        format!(r#"{{"kind": "markers", "frame_rate_hz": 30, "markers": ["C", "A"], "frames": [{frames}]}}"#)
+    }
+
+    fn err(body: &str) -> (ImportErrorKind, String) {
+        let e = parse(body.as_bytes(), Some(&tool(&["A", "B", "C"]))).unwrap_err();
+        (e.kind, e.field)
+    }
+
+    #[test]
+    fn markers_happy_path() {
+        let body = markers_doc(
+            r#"{"t": 0.0, "positions": [[1, 2, 3], null]}, {"t": 0.1, "positions": [null, [0.1, 0.2, 0.30000000000000004]]}"#,
+        );
+        let ParsedSession::Markers { frame_rate_hz, frames, marker_ids, .. } =
+            parse(body.as_bytes(), Some(&tool(&["A", "B", "C"]))).unwrap()
+        else {
+            panic!()
+        };
+        assert_eq!(frame_rate_hz, Some(30.0));
+        assert_eq!(marker_ids, ["A", "B", "C"]);
+        assert_eq!(frames.times, [0.0, 0.1]);
+        assert_eq!(frames.frame(0).1, [false, false, true]);
+        assert_eq!(frames.frame(0).0[2], Vec3::new(1.0, 2.0, 3.0));
+        assert_eq!(frames.frame(1).0[0], Vec3::new(0.1, 0.2, 0.30000000000000004));
+    }
+
+    #[test]
+    fn poses_happy_path() {
+        let body = r#"{"kind": "poses", "frames": [{"t": 1.5, "matrix": [[1,0,0,-805.285123456789],[0,1,0,2],[0,0,1,3],[0,0,0,1]]}]}"#;
+        let ParsedSession::Poses { frame_rate_hz, frames } = parse(body.as_bytes(), None).unwrap() else { panic!() };
+        assert_eq!(frame_rate_hz, None);
+        assert_eq!(frames.times, [1.5]);
+        assert_eq!(frames.poses[0].translation, Vec3::new(-805.285123456789, 2.0, 3.0));
+    }
+
+    #[test]
+    fn errors_name_the_path() {
+        let u = ImportErrorKind::Unusable;
+        assert_eq!(err(&markers_doc(r#"{"t": 0, "positions": [[1, 2], null]}"#)), (u, "frames[0].positions[0]".into()));
+        assert_eq!(err(&markers_doc(r#"{"t": 0, "positions": [null]}"#)), (u, "frames[0].positions".into()));
+        assert_eq!(err(&markers_doc(r#"{"t": 0, "positions": [null, null]}"#)), (u, "frames".into()));
+        assert_eq!(err(r#"{"kind": "markers", "markers": ["Q"], "frames": []}"#), (u, "markers[0]".into()));
+        assert_eq!(err(r#"{"kind": "markers", "markers": ["A", "A"], "frames": []}"#), (u, "markers[1]".into()));
+        assert_eq!(err(r#"{"kind": "poses", "frame_rate_hz": -1, "frames": []}"#), (u, "frame_rate_hz".into()));
+        assert_eq!(err(r#"{"kind": "poses", "frames": []}"#), (u, "frames".into()));
+        assert_eq!(err(r#"{"kind": "other", "frames": []}"#), (u, "kind".into()));
+        assert_eq!(
+            err(r#"{"kind": "poses", "frames": [{"t": 0, "matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0]]}]}"#),
+            (u, "frames[0].matrix".into())
+        );
+        assert_eq!(
+            err(r#"{"kind": "poses", "frames": [{"t": 0, "matrix": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]}"#),
+            (u, "frames[0].matrix".into())
+        );
+        let (k, f) = err(&markers_doc(r#"{"t": 0, "positions": [[1, 2, "x"], null]}"#));
+        assert_eq!(k, ImportErrorKind::Malformed);
+        assert!(f.starts_with("line 1, column"), "{f}");
+        assert_eq!(err(&markers_doc(r#"{"t": NaN, "positions": [null, null]}"#)).0, ImportErrorKind::Malformed);
+        assert_eq!(err("").0, ImportErrorKind::Malformed);
+        let e = parse(markers_doc("").as_bytes(), None).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (u, "tool"));
+    }
+}

@@ -1,0 +1,292 @@
+//! Session importers, one module per upload format (API.md, "Sessions").
+//!
+//! [`parse`] turns an uploaded body into a [`ParsedSession`]: raw marker
+//! frames in the tool's marker order, or tool poses. Every importer parses
+//! straight from the byte slice, keeps every number exactly as uploaded
+//! (`str::parse::<f64>`, correctly rounded), and reports problems as an
+//! [`ImportError`] whose [`ImportErrorKind`] maps onto an HTTP status:
+//! [`Malformed`](ImportErrorKind::Malformed) → 400 (empty body, missing
+//! header, text that is not a number, truncated binary),
+//! [`Unusable`](ImportErrorKind::Unusable) → 422 (NaN/inf, ragged rows,
+//! duplicate frames, unknown marker ids, non-rotations, no usable frame) and
+//! [`UnsupportedFormat`](ImportErrorKind::UnsupportedFormat) → 415.
+//!
+//! Row numbers in CSV error fields are 1-based line numbers of the uploaded
+//! file (the header is row 1).
+
+use std::fmt;
+use std::str::FromStr;
+
+use trackerr_core::frames::{MarkerFrames, PoseFrames};
+use trackerr_core::tool::Tool;
+
+pub mod c3d;
+mod csv;
+pub mod csv_long;
+pub mod csv_poses;
+pub mod csv_wide;
+pub mod json;
+pub mod n3d;
+
+/// An upload format of API.md, "Sessions".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Format {
+    /// `json`: the `markers` or `poses` JSON document.
+    Json,
+    /// `csv-long`: one row per (frame, marker).
+    CsvLong,
+    /// `csv-wide`: one row per frame, three columns per marker.
+    CsvWide,
+    /// `csv-poses`: one row per frame, a row-major 4×4 tool-to-tracker matrix.
+    CsvPoses,
+    /// `c3d`: a C3D file.
+    C3d,
+    /// `n3d`: an NDI Optotrak `.n3d` file.
+    N3d,
+}
+
+impl Format {
+    /// Every format, in the order of API.md.
+    pub const ALL: [Format; 6] =
+        [Format::Json, Format::CsvLong, Format::CsvWide, Format::CsvPoses, Format::C3d, Format::N3d];
+
+    /// The `format=` name of this format.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Format::Json => "json",
+            Format::CsvLong => "csv-long",
+            Format::CsvWide => "csv-wide",
+            Format::CsvPoses => "csv-poses",
+            Format::C3d => "c3d",
+            Format::N3d => "n3d",
+        }
+    }
+
+    /// The format a Content-Type implies on its own: `application/json` →
+    /// [`Format::Json`]. `text/csv` is ambiguous (three CSV layouts) and
+    /// `application/octet-stream` could be C3D or N3D, so both give `None` and
+    /// the caller needs `format=`. Parameters such as `; charset=utf-8` are
+    /// ignored; media types compare case-insensitively.
+    pub fn from_content_type(content_type: &str) -> Option<Format> {
+        let media = content_type.split(';').next().unwrap_or("").trim();
+        if media.eq_ignore_ascii_case("application/json") { Some(Format::Json) } else { None }
+    }
+}
+
+impl fmt::Display for Format {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The error of parsing an unknown format name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownFormat(pub String);
+
+impl fmt::Display for UnknownFormat {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "unknown format {:?}: expected one of json, csv-long, csv-wide, csv-poses, c3d, n3d", self.0)
+    }
+}
+
+impl std::error::Error for UnknownFormat {}
+
+impl From<UnknownFormat> for ImportError {
+    fn from(e: UnknownFormat) -> Self {
+        ImportError::new(ImportErrorKind::UnsupportedFormat, "format", e.to_string())
+    }
+}
+
+impl FromStr for Format {
+    type Err = UnknownFormat;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Format::ALL
+            .into_iter()
+            .find(|f| f.as_str().eq_ignore_ascii_case(s.trim()))
+            .ok_or_else(|| UnknownFormat(s.into()))
+    }
+}
+
+/// A parsed upload.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParsedSession {
+    /// Raw marker positions, mm, columns in the tool's marker order.
+    Markers {
+        /// Frame rate stated by the file (json `frame_rate_hz`, C3D
+        /// `POINT:RATE`, N3D header), if any.
+        frame_rate_hz: Option<f64>,
+        /// The frames; `frames.n_markers` is the tool's marker count.
+        frames: MarkerFrames,
+        /// The tool's marker ids, in column order.
+        marker_ids: Vec<String>,
+        /// Labels of the file that match no tool marker and were skipped
+        /// (C3D and N3D only; CSV and JSON refuse unknown ids).
+        ignored_labels: Vec<String>,
+    },
+    /// Tool poses (tool-to-tracker).
+    Poses {
+        /// Frame rate stated by the file, if any.
+        frame_rate_hz: Option<f64>,
+        /// The poses.
+        frames: PoseFrames,
+    },
+}
+
+impl ParsedSession {
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        match self {
+            ParsedSession::Markers { frames, .. } => frames.len(),
+            ParsedSession::Poses { frames, .. } => frames.times.len(),
+        }
+    }
+
+    /// Whether there is no frame (never true for a successful parse).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The frame rate stated by the file, if any.
+    pub fn frame_rate_hz(&self) -> Option<f64> {
+        match self {
+            ParsedSession::Markers { frame_rate_hz, .. } | ParsedSession::Poses { frame_rate_hz, .. } => *frame_rate_hz,
+        }
+    }
+}
+
+/// Which HTTP status an import error maps onto.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ImportErrorKind {
+    /// 400: the body is not a well-formed file of the format.
+    Malformed,
+    /// 422: well formed, but the content cannot be used.
+    Unusable,
+    /// 415: the format is not supported.
+    UnsupportedFormat,
+}
+
+/// Why an upload was refused, naming where.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ImportError {
+    /// The HTTP-facing class of the error.
+    pub kind: ImportErrorKind,
+    /// Where: `"row 12"`, `"row 12, column x"`, `"frames[3].positions[1]"`,
+    /// `"POINT:UNITS"`, `"body"`, `"header"`…
+    pub field: String,
+    /// What is wrong, for a human.
+    pub message: String,
+}
+
+impl ImportError {
+    /// A new error.
+    pub fn new(kind: ImportErrorKind, field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self { kind, field: field.into(), message: message.into() }
+    }
+
+    /// A 400 error.
+    pub fn malformed(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::new(ImportErrorKind::Malformed, field, message)
+    }
+
+    /// A 422 error.
+    pub fn unusable(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::new(ImportErrorKind::Unusable, field, message)
+    }
+
+    /// The HTTP status code of this error.
+    pub fn status(&self) -> u16 {
+        match self.kind {
+            ImportErrorKind::Malformed => 400,
+            ImportErrorKind::Unusable => 422,
+            ImportErrorKind::UnsupportedFormat => 415,
+        }
+    }
+}
+
+impl fmt::Display for ImportError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.field.is_empty() { f.write_str(&self.message) } else { write!(f, "{}: {}", self.field, self.message) }
+    }
+}
+
+impl std::error::Error for ImportError {}
+
+/// Parses an upload of `format`. Marker formats need the `tool` (columns are
+/// mapped onto its marker order); pose formats ignore it.
+pub fn parse(format: Format, bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
+    match format {
+        Format::CsvPoses => csv_poses::parse(bytes),
+        Format::Json => json::parse(bytes, tool),
+        Format::CsvLong => csv_long::parse(bytes, require_tool(tool)?),
+        Format::CsvWide => csv_wide::parse(bytes, require_tool(tool)?),
+        Format::C3d => c3d::parse(bytes, require_tool(tool)?),
+        Format::N3d => n3d::parse(bytes, require_tool(tool)?),
+    }
+}
+
+/// The tool, or the 422 of a marker format uploaded without one.
+pub(crate) fn require_tool(tool: Option<&Tool>) -> Result<&Tool, ImportError> {
+    tool.ok_or_else(|| ImportError::unusable("tool", "tool required: marker sessions are mapped onto a tool's markers"))
+}
+
+/// The 422 of a marker session in which no marker was ever seen.
+pub(crate) fn check_usable(frames: &MarkerFrames) -> Result<(), ImportError> {
+    if frames.seen.iter().any(|s| *s) {
+        Ok(())
+    } else {
+        Err(ImportError::unusable("frames", "no usable frame: no frame has a seen marker of the tool"))
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod test_support {
+    //! A small tool for the unit tests.
+    use std::collections::BTreeMap;
+    use trackerr_core::Vec3;
+    use trackerr_core::tool::{Marker, Tool};
+
+    /// A tool with markers `ids` on a non-collinear layout.
+    pub fn tool(ids: &[&str]) -> Tool {
+        let markers = ids
+            .iter()
+            .enumerate()
+            .map(|(k, id)| Marker {
+                id: (*id).into(),
+                position: Vec3::new(k as f64 * 10.0, (k * k) as f64, 0.0),
+                normal: None,
+            })
+            .collect();
+        Tool::new("t", markers, None, BTreeMap::new()).unwrap()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn format_names_round_trip() {
+        for f in Format::ALL {
+            assert_eq!(f.to_string().parse::<Format>().unwrap(), f);
+        }
+        assert!("xml".parse::<Format>().is_err());
+        let e: ImportError = "xml".parse::<Format>().unwrap_err().into();
+        assert_eq!(e.status(), 415);
+    }
+
+    #[test]
+    fn content_types() {
+        assert_eq!(Format::from_content_type("application/json; charset=utf-8"), Some(Format::Json));
+        assert_eq!(Format::from_content_type("text/csv"), None);
+        assert_eq!(Format::from_content_type("application/octet-stream"), None);
+    }
+
+    #[test]
+    fn marker_formats_need_a_tool() {
+        for f in [Format::CsvLong, Format::CsvWide, Format::C3d, Format::N3d] {
+            let e = parse(f, b"x", None).unwrap_err();
+            assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "tool"));
+        }
+    }
+}

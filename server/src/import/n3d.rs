@@ -1,0 +1,198 @@
+//! `n3d`: NDI Optotrak's own binary (testdata/optotrak-probe/SOURCE.md).
+//!
+//! A 256-byte header, little endian `<B h h I f>` at offset 0: file id 32,
+//! marker count, 3 (coordinates per marker), frame count, frequency in Hz;
+//! then float32 x, y, z in millimetres per marker per frame. A value with
+//! |v| > 1e6 (NDI writes −3.697e28) or not finite marks the marker missing.
+//! The file size must be exactly header + data (shorter → 400 "truncated").
+//!
+//! N3D carries no labels. [`parse`] maps n3d marker k onto the tool's k-th
+//! marker and so needs the counts to match (422 otherwise); a caller that
+//! knows which n3d markers are the tool's selects them with
+//! [`parse_columns`]. Times are frame index / frequency.
+
+use super::{ImportError, ParsedSession, check_usable};
+use trackerr_core::Vec3;
+use trackerr_core::frames::MarkerFrames;
+use trackerr_core::tool::Tool;
+
+/// Size of the header.
+pub const HEADER_LEN: usize = 256;
+/// A coordinate beyond this magnitude marks a missing marker.
+pub const MISSING_THRESHOLD: f64 = 1e6;
+
+/// The header fields.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Header {
+    /// Number of markers per frame.
+    pub markers: usize,
+    /// Number of frames.
+    pub frames: usize,
+    /// Frequency in Hz.
+    pub frequency_hz: f64,
+}
+
+/// Reads and checks the header and the file size.
+pub fn header(bytes: &[u8]) -> Result<Header, ImportError> {
+    if bytes.len() < HEADER_LEN {
+        return Err(ImportError::malformed(
+            "header",
+            format!("truncated: {} bytes, the header alone is 256", bytes.len()),
+        ));
+    }
+    if bytes[0] != 32 {
+        return Err(ImportError::malformed("header", format!("file id {} is not 32: not an N3D file", bytes[0])));
+    }
+    let markers = i16::from_le_bytes([bytes[1], bytes[2]]);
+    let dims = i16::from_le_bytes([bytes[3], bytes[4]]);
+    let frames = u32::from_le_bytes([bytes[5], bytes[6], bytes[7], bytes[8]]);
+    let frequency = f32::from_le_bytes([bytes[9], bytes[10], bytes[11], bytes[12]]) as f64;
+    if dims != 3 {
+        return Err(ImportError::malformed("header", format!("{dims} coordinates per marker, expected 3")));
+    }
+    if markers <= 0 {
+        return Err(ImportError::malformed("header", format!("marker count {markers}")));
+    }
+    if !(frequency.is_finite() && frequency > 0.0) {
+        return Err(ImportError::unusable("header.frequency", format!("frequency {frequency} Hz must be positive")));
+    }
+    let need = (frames as usize)
+        .checked_mul(markers as usize * 12)
+        .and_then(|d| d.checked_add(HEADER_LEN))
+        .ok_or_else(|| ImportError::malformed("header", "frame count too large"))?;
+    if bytes.len() < need {
+        return Err(ImportError::malformed(
+            "data",
+            format!("truncated: {} bytes, {frames} frames of {markers} markers need {need}", bytes.len()),
+        ));
+    }
+    if bytes.len() > need {
+        return Err(ImportError::malformed("data", format!("{} bytes after the last frame", bytes.len() - need)));
+    }
+    Ok(Header { markers: markers as usize, frames: frames as usize, frequency_hz: frequency })
+}
+
+/// Parses an N3D file: n3d marker k ↔ the tool's k-th marker; the counts
+/// must match (422 naming `header` otherwise).
+pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
+    let h = header(bytes)?;
+    if h.markers != tool.markers.len() {
+        return Err(ImportError::unusable(
+            "header",
+            format!(
+                "the file has {} markers and tool {:?} has {}: N3D has no labels, so marker k is the tool's k-th marker and the counts must match",
+                h.markers,
+                tool.name,
+                tool.markers.len()
+            ),
+        ));
+    }
+    let columns: Vec<usize> = (0..h.markers).collect();
+    parse_columns(bytes, tool, &columns)
+}
+
+/// Parses an N3D file taking tool marker `i` from n3d marker `columns[i]`
+/// (0-based). `columns` must have one entry per tool marker, each below the
+/// file's marker count (422 otherwise). The unused n3d markers are listed in
+/// `ignored_labels` as `#k` (1-based, as NDI numbers them).
+pub fn parse_columns(bytes: &[u8], tool: &Tool, columns: &[usize]) -> Result<ParsedSession, ImportError> {
+    let h = header(bytes)?;
+    if columns.len() != tool.markers.len() || columns.iter().any(|c| *c >= h.markers) {
+        return Err(ImportError::unusable("columns", "one n3d marker index per tool marker, each within the file"));
+    }
+    let n = tool.markers.len();
+    let mut frames = MarkerFrames::new(n);
+    frames.times.reserve(h.frames);
+    frames.positions.reserve(h.frames * n);
+    frames.seen.reserve(h.frames * n);
+    let frame_bytes = h.markers * 12;
+    let data = &bytes[HEADER_LEN..];
+    for (j, frame) in data.chunks_exact(frame_bytes).enumerate() {
+        let marker = |k: usize| {
+            let v = |o: usize| {
+                let b = &frame[12 * k + o..12 * k + o + 4];
+                f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64
+            };
+            let p = Vec3::new(v(0), v(4), v(8));
+            p.iter().all(|c| c.is_finite() && c.abs() <= MISSING_THRESHOLD).then_some(p)
+        };
+        frames.push(j as f64 / h.frequency_hz, columns.iter().map(|&k| marker(k)));
+    }
+    check_usable(&frames)?;
+    let ignored_labels = (0..h.markers).filter(|k| !columns.contains(k)).map(|k| format!("#{}", k + 1)).collect();
+    Ok(ParsedSession::Markers {
+        frame_rate_hz: Some(h.frequency_hz),
+        frames,
+        marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
+        ignored_labels,
+    })
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::import::ImportErrorKind;
+    use crate::import::test_support::tool;
+
+    /// An N3D file of `frames`, each a list of markers (`None` = missing).
+    pub(crate) fn n3d(frequency: f32, frames: &[Vec<Option<[f32; 3]>>]) -> Vec<u8> {
+        let markers = frames.first().map_or(3, |f| f.len());
+        let mut b = vec![0u8; HEADER_LEN];
+        b[0] = 32;
+        b[1..3].copy_from_slice(&(markers as i16).to_le_bytes());
+        b[3..5].copy_from_slice(&3i16.to_le_bytes());
+        b[5..9].copy_from_slice(&(frames.len() as u32).to_le_bytes());
+        b[9..13].copy_from_slice(&frequency.to_le_bytes());
+        for f in frames {
+            for p in f {
+                for v in p.unwrap_or([-3.697314e28; 3]) {
+                    b.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+        b
+    }
+
+    #[test]
+    fn happy_path() {
+        let b = n3d(
+            100.0,
+            &[vec![Some([1.5, 2.0, 3.0]), None, Some([0.1, 0.2, 0.3])], vec![None, None, Some([4.0, 5.0, 6.0])]],
+        );
+        let t = tool(&["A", "B", "C"]);
+        let ParsedSession::Markers { frame_rate_hz, frames, ignored_labels, .. } = parse(&b, &t).unwrap() else {
+            panic!()
+        };
+        assert_eq!(frame_rate_hz, Some(100.0));
+        assert_eq!(frames.times, [0.0, 0.01]);
+        assert_eq!(frames.frame(0).1, [true, false, true]);
+        assert_eq!(frames.frame(0).0[2], Vec3::new(0.1f32 as f64, 0.2f32 as f64, 0.3f32 as f64));
+        assert!(ignored_labels.is_empty());
+        let ParsedSession::Markers { frames, ignored_labels, .. } = parse_columns(&b, &t, &[2, 0, 0]).unwrap() else {
+            panic!()
+        };
+        assert_eq!(frames.frame(1).1, [true, false, false]);
+        assert_eq!(ignored_labels, ["#2"]);
+    }
+
+    #[test]
+    fn errors() {
+        let t = tool(&["A", "B", "C"]);
+        let b = n3d(100.0, &[vec![Some([1.0, 2.0, 3.0]), None, None]]);
+        let e = parse(&b[..b.len() - 1], &t).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Malformed, "data"));
+        assert_eq!(parse(&b[..100], &t).unwrap_err().kind, ImportErrorKind::Malformed);
+        let mut bad = b.clone();
+        bad[0] = 7;
+        assert_eq!(parse(&bad, &t).unwrap_err().kind, ImportErrorKind::Malformed);
+        let e = parse(&b, &tool(&["A", "B", "C", "D"])).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "header"));
+        let none = n3d(100.0, &[vec![None, None, None]]);
+        assert_eq!(parse(&none, &t).unwrap_err().field, "frames");
+        let zero_rate = n3d(0.0, &[vec![Some([1.0, 2.0, 3.0]), None, None]]);
+        assert_eq!(parse(&zero_rate, &t).unwrap_err().field, "header.frequency");
+        let mut huge = b.clone();
+        huge[5..9].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert_eq!(parse(&huge, &t).unwrap_err().kind, ImportErrorKind::Malformed);
+    }
+}

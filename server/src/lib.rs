@@ -1,0 +1,9 @@
+//! trackerr-server: configuration, HTTP routes, storage, job queue and
+//! importers around the pure mathematics of trackerr-core.
+
+pub mod app;
+pub mod cli;
+pub mod config;
+pub mod http;
+pub mod import;
+pub mod store;

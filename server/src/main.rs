@@ -1,0 +1,150 @@
+//! `trackerr`: the server and the command-line tools (API.md, "Command line").
+
+use clap::{Args, Parser, Subcommand};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use trackerr_server::app::Application;
+use trackerr_server::config::{self, Config};
+
+/// Analysis server for optical tracking errors.
+#[derive(Debug, Parser)]
+#[command(name = "trackerr", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the HTTP server.
+    Serve(ServeArgs),
+    /// Pivot calibration of one session file.
+    Pivot(PivotArgs),
+}
+
+#[derive(Debug, Args)]
+struct ServeArgs {
+    /// SQLite database file (created, with its directory, and migrated).
+    #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
+    db: PathBuf,
+    /// Address to listen on; port 0 picks a free port.
+    #[arg(long, env = "TRACKERR_BIND", default_value = config::DEFAULT_BIND)]
+    bind: String,
+    /// Number of job workers [default: the number of cores].
+    #[arg(long, env = "TRACKERR_WORKERS", value_parser = clap::value_parser!(u64).range(1..=1024))]
+    workers: Option<u64>,
+    /// Directory of the built web client, served at `/`.
+    #[arg(long, env = "TRACKERR_WEB_DIR", default_value = config::DEFAULT_WEB_DIR)]
+    web_dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct PivotArgs {
+    /// The session file.
+    file: PathBuf,
+    /// Its format (json, csv-long, csv-wide, csv-poses, c3d, n3d); guessed from the extension when absent.
+    #[arg(long)]
+    format: Option<String>,
+    /// Tool JSON, needed for marker sessions.
+    #[arg(long)]
+    tool: Option<PathBuf>,
+    /// Print the `pivot_calibration` job result as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Serve(args) => serve(args),
+        Command::Pivot(args) => pivot(args),
+    }
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn,tower_http=warn"));
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).init();
+}
+
+fn serve(args: ServeArgs) -> ExitCode {
+    init_tracing();
+    let mut config = Config::new(args.db);
+    config.bind = args.bind;
+    config.web_dir = args.web_dir;
+    if let Some(workers) = args.workers {
+        config.workers = workers as usize;
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(runtime) => runtime,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    runtime.block_on(async move {
+        let app = match Application::build(config).await {
+            Ok(app) => app,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::FAILURE;
+            }
+        };
+        println!("listening on http://{}", app.local_addr());
+        let _ = std::io::stdout().flush();
+        match app.run_until_stopped(shutdown_signal()).await {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        }
+    })
+}
+
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::error!("cannot listen for Ctrl-C: {e}");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut signal) => {
+                signal.recv().await;
+            }
+            Err(e) => {
+                tracing::error!("cannot listen for SIGTERM: {e}");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = terminate => {},
+    }
+}
+
+fn pivot(args: PivotArgs) -> ExitCode {
+    let result = trackerr_server::cli::pivot::run(&args.file, args.format.as_deref(), args.tool.as_deref(), args.json);
+    match result {
+        Ok(out) => {
+            print!("{out}");
+            if !out.ends_with('\n') {
+                println!();
+            }
+            ExitCode::SUCCESS
+        }
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::from(2)
+        }
+    }
+}

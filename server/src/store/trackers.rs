@@ -1,0 +1,81 @@
+//! Queries of the `trackers` table.
+
+use super::{BEGIN_WRITE, Db, StoreError, is_unique_violation, now_rfc3339};
+use trackerr_api::tracker::{NewTracker, Tracker};
+
+/// One row of `trackers`.
+#[derive(Debug, Clone, sqlx::FromRow)]
+struct TrackerRow {
+    name: String,
+    vendor: Option<String>,
+    model: Option<String>,
+    serial: Option<String>,
+    notes: Option<String>,
+    created_at: String,
+    active_model_id: Option<i64>,
+}
+
+impl From<TrackerRow> for Tracker {
+    fn from(r: TrackerRow) -> Self {
+        Tracker {
+            name: r.name,
+            vendor: r.vendor,
+            model: r.model,
+            serial: r.serial,
+            notes: r.notes,
+            created_at: r.created_at,
+            active_model_id: r.active_model_id,
+        }
+    }
+}
+
+/// Inserts a tracker (already validated); [`StoreError::Conflict`] when the name is taken.
+pub async fn create(db: &Db, new: &NewTracker) -> Result<Tracker, StoreError> {
+    let mut tx = db.begin_with(BEGIN_WRITE).await?;
+    let row: TrackerRow = sqlx::query_as(
+        "INSERT INTO trackers (name, vendor, model, serial, notes, created_at, active_model_id) \
+         VALUES ($1, $2, $3, $4, $5, $6, NULL) \
+         RETURNING name, vendor, model, serial, notes, created_at, active_model_id",
+    )
+    .bind(&new.name)
+    .bind(&new.vendor)
+    .bind(&new.model)
+    .bind(&new.serial)
+    .bind(&new.notes)
+    .bind(now_rfc3339())
+    .fetch_one(&mut *tx)
+    .await
+    .map_err(|e| {
+        if is_unique_violation(&e) { StoreError::Conflict { what: "tracker", key: new.name.clone() } } else { e.into() }
+    })?;
+    tx.commit().await?;
+    Ok(row.into())
+}
+
+/// Every tracker, by name.
+pub async fn list(db: &Db) -> Result<Vec<Tracker>, StoreError> {
+    let rows: Vec<TrackerRow> = sqlx::query_as(
+        "SELECT name, vendor, model, serial, notes, created_at, active_model_id FROM trackers ORDER BY name",
+    )
+    .fetch_all(db)
+    .await?;
+    Ok(rows.into_iter().map(Tracker::from).collect())
+}
+
+/// The tracker named `name`, if any.
+pub async fn get(db: &Db, name: &str) -> Result<Option<Tracker>, StoreError> {
+    let row: Option<TrackerRow> = sqlx::query_as(
+        "SELECT name, vendor, model, serial, notes, created_at, active_model_id FROM trackers WHERE name = $1",
+    )
+    .bind(name)
+    .fetch_optional(db)
+    .await?;
+    Ok(row.map(Tracker::from))
+}
+
+/// Whether a tracker named `name` exists.
+pub async fn exists(db: &Db, name: &str) -> Result<bool, StoreError> {
+    let row: Option<(i64,)> =
+        sqlx::query_as("SELECT 1 FROM trackers WHERE name = $1").bind(name).fetch_optional(db).await?;
+    Ok(row.is_some())
+}
