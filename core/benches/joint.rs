@@ -26,11 +26,18 @@ fn bench(c: &mut Criterion) {
     let nominal: Vec<Vec3> = tool
         .positions()
         .iter()
-        .map(|p| p + Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * 1.15)
+        .map(|p| {
+            p + Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * 1.15
+        })
         .collect();
-    let poses =
-        pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), COMPOSITE_SWEEP_FRAMES, DEFAULT_FRAME_RATE_HZ, 2024)
-            .unwrap();
+    let poses = pivot_sweep(
+        &tool.tip.unwrap(),
+        &Vec3::from(DEFAULT_DIVOT),
+        COMPOSITE_SWEEP_FRAMES,
+        DEFAULT_FRAME_RATE_HZ,
+        2024,
+    )
+    .unwrap();
     let frames =
         synthesize_markers(&tool, &poses, &ErrorModel::paper_table3(), Some(DEFAULT_VISIBILITY_CONE_DEG), 7).unwrap();
     let options = JointOptions::default();
@@ -46,6 +53,10 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10).measurement_time(Duration::from_secs(20));
     g.bench_function("fit_joint", |b| {
         b.iter(|| fit_joint(black_box(&nominal), &normals, black_box(&frames), &options).unwrap())
+    });
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    g.bench_function("fit_joint_1_thread", |b| {
+        b.iter(|| one.install(|| fit_joint(black_box(&nominal), &normals, black_box(&frames), &options).unwrap()))
     });
     g.finish();
 }

@@ -10,6 +10,7 @@ use trackerr_core::synth::{
     COMPOSITE_SWEEP_FRAMES, DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, DEFAULT_VISIBILITY_CONE_DEG, pivot_sweep,
     synthesize_markers,
 };
+use trackerr_core::systematic_fit::fit_paper;
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -29,7 +30,8 @@ fn bench(c: &mut Criterion) {
     let frames =
         synthesize_markers(&tool, &poses, &ErrorModel::paper_table3(), Some(DEFAULT_VISIBILITY_CONE_DEG), 7).unwrap();
     let samples = leave_one_out(&reference, &normals, &frames, true).unwrap();
-    eprintln!("{} frames, {} samples (all-seen frames)", frames.len(), samples.len());
+    let all = leave_one_out(&reference, &normals, &frames, false).unwrap();
+    eprintln!("{} frames: {} samples from all frames, {} from all-seen frames", frames.len(), all.len(), samples.len());
     let mut g = c.benchmark_group("composite_5530");
     g.bench_function("leave_one_out_all_frames", |b| {
         b.iter(|| leave_one_out(black_box(&reference), &normals, black_box(&frames), false).unwrap())
@@ -41,6 +43,7 @@ fn bench(c: &mut Criterion) {
     g.bench_function("leave_one_out_all_frames_1_thread", |b| {
         b.iter(|| one.install(|| leave_one_out(black_box(&reference), &normals, black_box(&frames), false).unwrap()))
     });
+    g.bench_function("fit_paper_all_seen_samples", |b| b.iter(|| fit_paper(black_box(&samples)).unwrap()));
     g.finish();
 }
 

@@ -91,7 +91,7 @@ mod tests {
             theta: t,
             phi: (t * 1.3).sin(),
             position: Vec3::new(t, 0.0, -2200.0),
-            speed: (k % 2 == 0).then_some(t * t),
+            speed: k.is_multiple_of(2).then_some(t * t),
         }
     }
 

@@ -44,42 +44,66 @@
 //! S = H_bb − Σ_j H_bj H_jj⁻¹ H_jb,    g_S = g_b − Σ_j H_bj H_jj⁻¹ g_j
 //! ```
 //!
-//! leaving a dense system in `b = (p, c_f)` (3M + 3T unknowns). Its step is
-//! taken in the gauge-free subspace (below), Jacobi-scaled, damped by
-//! Marquardt's `μ` and solved by a symmetric eigen-decomposition, which also
-//! drops directions whose eigenvalue is below `rcond · λ_max` (reported in
-//! [`JointFit::dropped_directions`]). The poses follow by back-substitution,
-//! `δ_j = H_jj⁻¹ (g_j − H_jb δb)`. A step is accepted when the cost does not
-//! rise; otherwise `μ` grows tenfold. Per-frame work runs on rayon over fixed
-//! chunks of [`CHUNK_FRAMES`] frames, reduced in chunk order, so the result
-//! does not depend on the thread count.
+//! leaving a dense system in `b = (p, c_f)` (3M + 3T unknowns: 66 + 27 for
+//! the composite body). Per frame, with `H_jj = L Lᵀ`, `K_j = L⁻¹ H_jb` and
+//! `v_j = L⁻¹ g_j`, the pose contributes `−K_jᵀ K_j` and `−K_jᵀ v_j`; the
+//! `K_j` of a chunk of frames are stacked so that this is one matrix product
+//! per chunk. The reduced step is taken in the gauge-free subspace (below),
+//! Jacobi-scaled, damped by Marquardt's `μ` and solved by a symmetric
+//! eigen-decomposition, which also drops directions whose eigenvalue is below
+//! `rcond · λ_max` (reported in [`JointFit::dropped_directions`]; none for the
+//! canonical sessions). The poses follow by back-substitution,
+//! `δ_j = L⁻ᵀ (v_j − K_j δb)`, and are applied as `R_j ← exp([ω_j]×) R_j`. A
+//! step is accepted when the cost does not rise; otherwise `μ` grows tenfold.
+//! Per-frame work runs on rayon over fixed chunks of [`CHUNK_FRAMES`] frames,
+//! reduced in chunk order, so the result does not depend on the thread count.
+//! This is a full Gauss–Newton step in all unknowns at once (not an
+//! alternation), and converges in 3–5 steps per pass from a nominal 2 mm off.
 //!
 //! # Gauge and what cannot be observed
 //!
 //! * **Translation of the body** (exact null direction): `p_i → p_i + t`,
-//!   `o_j → o_j − R_j t` leaves every residual unchanged.
-//! * **Rotation of the body** (near-null): rotating the body and counter-rotating
-//!   every pose leaves the rigid part unchanged and only moves the angles
-//!   `θ, φ` by the rotation, which a polynomial can largely follow by a shift of
-//!   its argument. The tool frame is therefore fixed to the nominal one by six
-//!   linear constraints, kept exactly by every step:
-//!   `Σ_i p_i = Σ_i p_nom,i` (centroid) and `Σ_i p_i × (p_nom,i − c) = 0` (the
-//!   linearised condition that registering the body onto the nominal gives the
-//!   identity rotation, REFERENCE.md §3.2). Both are linear in `p`, so the
-//!   step is confined to the orthogonal complement of their 6 gradient
-//!   directions.
+//!   `o_j → o_j − R_j t` leaves every residual unchanged. Fixed by
+//!   `Σ_i p_i = Σ_i p_nom,i` (both gauges).
+//! * **Rotation of the body** is *not* a gauge freedom here: the normals are
+//!   given in the tool frame, so turning the body against them changes every
+//!   `θ, φ`. It is weakly observable (a polynomial can largely follow a shift
+//!   of its argument). [`Gauge::Centroid`] (default) estimates it; the fitted
+//!   body then sits in the frame the normals are given in, and
+//!   [`JointFit::nominal_to_body`] says how far that is from the nominal's
+//!   frame (≈ 0.2–0.4° for a nominal 2 mm off). The body's rigid rotation
+//!   part of each step is applied as an exact rotation (an additive one
+//!   stretches the body by `O(|ω|²)`, which is the size of the cost
+//!   differences along this flat direction and stalls the iteration).
+//!   [`Gauge::Nominal`] instead holds the orientation to the nominal's by
+//!   `Σ_i p_i × (p_nom,i − c) = 0` (the linearised condition that registering
+//!   the body onto the nominal gives the identity, REFERENCE.md §3.2); both
+//!   constraints are linear in `p`, so every step stays in the orthogonal
+//!   complement of their gradients. That keeps the tool frame but turns the
+//!   normals by the nominal's own registration error and biases `f`: on
+//!   noise-free composite sessions 2–6 % of X's shape, against 0.00 % with
+//!   the centroid gauge.
 //! * **The constant term** of `f` (REFERENCE.md §4) is a translation shared by
 //!   all markers and is absorbed by every `o_j`: it is not an unknown, is
 //!   reported as 0 and listed in [`JointFit::unobservable_terms`].
-//! * **Rigid-like terms** (near-degenerate, not exact): to first order
-//!   `θ_{j,i} ≈ θ_j + Δθ_i`, so a term linear in the angles splits into a
-//!   per-frame translation (absorbed by the pose) plus a per-marker offset
-//!   (absorbed by the body). Only the nonlinearity of the angle map (the
-//!   sweep's large tilts, the spread of the normals) separates them. Their loss
-//!   of information is measured by [`Information::retained`]; the solver keeps
-//!   them (no truncation happens for the canonical sessions) but the Marquardt
-//!   damping and the eigenvalue cut-off guard against a session that does not
-//!   excite them.
+//! * **Displacement along the normals** (exact in the physics, near-null in
+//!   the polynomial): `f(m) = d·m`, every marker's error a common distance `d`
+//!   along its own normal `m = R_j n_i`, equals `R_j (d n_i)`, so it is
+//!   absorbed exactly by the body `p_i → p_i + d n_i`. It is no polynomial in
+//!   (θ, φ), but its cubic approximation (X ∝ θ, Y ∝ φ, Z ∝ −(θ² + φ²)/2 plus
+//!   cubic corrections) is, and that is the weakest direction of the fit:
+//!   only ≈ 0.3 % of its information survives freeing the body
+//!   ([`Information::retained`], [`Information::weakest_direction`]). It is
+//!   kept (estimating it is unbiased when the truth is the polynomial) but it
+//!   makes the X and Y linear terms variance-limited: along that direction
+//!   the standard error is ≈ 1/√0.003 ≈ 19× that with a known body. The
+//!   nominal cannot pin it: the data determine `d` to ≈ 0.004 mm, a nominal
+//!   2 mm off knows the mean along-normal offset only to ≈ 0.15 mm. More
+//!   generally, to first order `θ_{j,i} ≈ θ_j + Δθ_i`, so terms linear in the angles split into a
+//!   per-frame translation (absorbed by the pose) and a per-marker offset
+//!   (absorbed by the body); only the nonlinearity of the angle map separates
+//!   them. The Marquardt damping and the eigenvalue cut-off guard against a
+//!   session that does not excite them at all.
 //!
 //! Angles enter the polynomial scaled by `angle_scale_deg` internally (terms
 //! of order one); reported coefficients are per degree, as everywhere else.
@@ -229,6 +253,9 @@ pub enum JointError {
     /// Nominal geometry, normals and frames disagree on the marker count.
     #[error("nominal has {nominal} markers, normals {normals}, frames {frames}")]
     LengthMismatch { nominal: usize, normals: usize, frames: usize },
+    /// The frames' position and seen arrays do not match `times × n_markers`.
+    #[error("frames: positions and seen mask must hold times × n_markers entries")]
+    MalformedFrames,
     /// An input coordinate or normal is not finite (or a normal is zero).
     #[error("non-finite or zero input: {0}")]
     NonFinite(String),
@@ -294,7 +321,8 @@ fn validate_options(o: &JointOptions) -> Result<(), JointError> {
     if !(o.angle_scale_deg.is_finite() && o.angle_scale_deg > 0.0) {
         return bad("angle_scale_deg", "must be finite and positive");
     }
-    if !(o.initial_damping.is_finite() && o.initial_damping >= 0.0) || !(o.rcond.is_finite() && o.rcond >= 0.0) {
+    let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+    if !non_negative(o.initial_damping) || !non_negative(o.rcond) {
         return bad("initial_damping/rcond", "must be finite and non-negative");
     }
     let mut seen = std::collections::HashSet::new();
@@ -495,11 +523,7 @@ fn register_frame(body: &[Vec3], frames: &MarkerFrames, j: usize) -> Option<Rigi
 /// nominal; a non-finite seen coordinate is an error.
 fn usable_frames(nominal: &[Vec3], frames: &MarkerFrames, min_markers: usize) -> Result<Vec<usize>, JointError> {
     if frames.positions.len() != frames.len() * frames.n_markers || frames.seen.len() != frames.positions.len() {
-        return Err(JointError::LengthMismatch {
-            nominal: nominal.len(),
-            normals: nominal.len(),
-            frames: frames.n_markers,
-        });
+        return Err(JointError::MalformedFrames);
     }
     let mut used = Vec::new();
     for j in 0..frames.len() {
@@ -577,7 +601,7 @@ fn body_gauge_complement(
     n_gauge: usize,
 ) -> Result<DMatrix<f64>, JointError> {
     if n_body < 9 {
-        return Err(JointError::TooFewFrames { used: n_body / 3, min_markers: 3 });
+        return Err(JointError::Singular(format!("only {} markers are seen: the body is undetermined", n_body / 3)));
     }
     let est: Vec<(usize, usize)> = slot.iter().enumerate().filter_map(|(i, s)| s.map(|s| (i, s))).collect();
     let c = centroid(&est.iter().map(|&(i, _)| nominal[i]).collect::<Vec<_>>());
@@ -657,10 +681,10 @@ fn eval_f(coef: &[f64], tv: &TermValues) -> (Vec3, Vec3, Vec3) {
     let (mut f, mut ft, mut fp) = (Vec3::zeros(), Vec3::zeros(), Vec3::zeros());
     for k in 0..3 {
         let c = &coef[k * nf..(k + 1) * nf];
-        for t in 0..nf {
-            f[k] += c[t] * tv.tau[t];
-            ft[k] += c[t] * tv.d_theta[t];
-            fp[k] += c[t] * tv.d_phi[t];
+        for (t, ct) in c.iter().enumerate() {
+            f[k] += ct * tv.tau[t];
+            ft[k] += ct * tv.d_theta[t];
+            fp[k] += ct * tv.d_phi[t];
         }
     }
     (f, ft, fp)
@@ -840,7 +864,8 @@ fn frame_normal_equations(
         }
         add_coefficient_terms(p, acc, &we, &at_w, &mut e_jb, n_body_cols, tv);
     }
-    let chol = hjj.cholesky().ok_or_else(|| JointError::Singular(format!("pose block of frame {}", p.frames_used[u])))?;
+    let chol =
+        hjj.cholesky().ok_or_else(|| JointError::Singular(format!("pose block of frame {}", p.frames_used[u])))?;
     let l = chol.l();
     forward_substitute(&l, e_jb.as_mut_slice());
     let mut v = gj;
@@ -1033,11 +1058,6 @@ fn minimise(
         let (db, d) = reduced.step(p, mu);
         dropped = dropped.max(d);
         let trial = apply_step(p, state, &lin, &db);
-        if std::env::var("JOINT_DEBUG").is_ok() {
-            let body = db.rows(0, p.n_body).iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let coef = db.rows(p.n_body, 3 * p.free.len()).iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            eprintln!("it {iterations} cost {:.9e} mu {mu:.1e} body {body:.3e} coef {coef:.3e}", lin.cost);
-        }
         if step_is_small(p, &db, limits.tolerance) {
             *state = trial;
             return Ok(PassOutcome { iterations, converged: true, dropped, last: lin });
@@ -1211,7 +1231,7 @@ fn information(p: &Problem, lin: &Linearisation, weighted: bool) -> Information 
         .then(|| marginal.as_ref().and_then(|m| m.clone().try_inverse()))
         .flatten()
         .filter(|cov| cov.diagonal().iter().all(|v| v.is_finite() && *v >= 0.0))
-        .map(|cov| p.axis_coefficients(&cov.diagonal().map(f64::sqrt).as_slice().to_vec(), true));
+        .map(|cov| p.axis_coefficients(cov.diagonal().map(f64::sqrt).as_slice(), true));
     let (retained, weakest_direction) = match (&marginal, scc.clone().cholesky()) {
         (Some(m), Some(l)) if nb_free > 0 => retained_fractions(p, m, &l),
         _ => (Vec::new(), None),
@@ -1236,7 +1256,7 @@ fn retained_fractions(
     let weakest = order.first().map(|&i| {
         let c = linv.transpose() * eig.eigenvectors.column(i);
         let max = c.iter().fold(0.0f64, |a, v| a.max(v.abs())).max(f64::MIN_POSITIVE);
-        p.axis_coefficients(&(c / max).as_slice().to_vec(), false)
+        p.axis_coefficients((c / max).as_slice(), false)
     });
     (retained, weakest)
 }
@@ -1369,6 +1389,22 @@ mod tests {
         assert!((sigma - Vec3::new(0.023, 0.026, 0.110)).abs().max() < 0.01);
         assert!(a.information.retained.iter().all(|v| (-1e-9..=1.0 + 1e-9).contains(v)));
         assert!(a.information.coefficient_std.is_some());
+    }
+
+    #[test]
+    fn result_does_not_depend_on_the_thread_count() {
+        let (body, normals) = small_body();
+        let fr = frames(&body, &normals, &truth_systematic(), Vec3::new(0.023, 0.026, 0.110), 700, 5);
+        let nominal = perturbed(&body, 2.0, 9);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| fit_joint(&nominal, &normals, &fr, &JointOptions::default()).unwrap())
+        };
+        let (one, three) = (run(1), run(3));
+        assert_eq!(one.systematic, three.systematic);
+        assert_eq!(one.body, three.body);
+        assert_eq!(one.poses, three.poses);
+        assert_eq!(one.iterations, three.iterations);
     }
 
     #[test]

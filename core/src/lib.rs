@@ -18,6 +18,7 @@ pub mod random_fle;
 pub mod reference_body;
 pub mod registration;
 pub mod session_stats;
+pub mod sim;
 pub mod synth;
 pub mod systematic_fit;
 pub mod tool;

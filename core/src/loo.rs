@@ -14,8 +14,11 @@ use crate::geometry::Vec3;
 use crate::registration::CrossCovariance;
 use rayon::prelude::*;
 
-/// Frames per parallel work item; results are concatenated in frame order.
-const CHUNK_FRAMES: usize = 64;
+/// Target size of one work item's output buffer. Kept below glibc's 128 KiB
+/// mmap threshold: larger buffers are fresh mappings each call, and their
+/// page faults cost as much as the registrations. Results are concatenated
+/// in frame order, so the chunking never changes the result.
+const CHUNK_BYTES: usize = 64 * 1024;
 
 /// One leave-one-out FLE sample (REFERENCE.md §3.5).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -77,10 +80,11 @@ pub fn leave_one_out(
         return Err(LooError::NonFinite);
     }
     let n_frames = frames.len();
-    let chunks: Vec<Vec<LooSample>> = (0..n_frames.div_ceil(CHUNK_FRAMES))
+    let chunk_frames = (CHUNK_BYTES / (n.max(1) * std::mem::size_of::<LooSample>())).max(1);
+    let chunks: Vec<Vec<LooSample>> = (0..n_frames.div_ceil(chunk_frames))
         .into_par_iter()
         .map(|c| {
-            let range = c * CHUNK_FRAMES..((c + 1) * CHUNK_FRAMES).min(n_frames);
+            let range = c * chunk_frames..((c + 1) * chunk_frames).min(n_frames);
             let mut out = Vec::with_capacity(range.len() * n);
             for j in range {
                 loo_frame(reference, normals, frames, j, all_seen_only, &mut out);

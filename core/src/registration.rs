@@ -84,9 +84,10 @@ impl CrossCovariance {
     /// `D = diag(1, 1, sign det(V Uᵀ))`, `T = x̄ − R p̄`.
     pub fn solve(&self) -> Result<Rigid, RegistrationError> {
         let (pm, xm, h) = self.centred()?;
-        // Fast exact path (polar factor by scaled Newton); the SVD path
+        // Fast exact path (polar factor by scaled Newton, on `H` augmented by
+        // its cofactor so that planar bodies take it too); the SVD path
         // handles reflections, near-degenerate sets and non-convergence.
-        let rotation = match polar_rotation(&h) {
+        let rotation = match polar_rotation_augmented(&h) {
             Some(r) => r,
             None => svd_rotation(&h)?,
         };
@@ -167,7 +168,8 @@ fn polar_rotation(h: &Mat3) -> Option<Mat3> {
         return None;
     }
     let mut x = h.transpose() / norm;
-    if !(x.determinant() > POLAR_MIN_DET_RATIO) {
+    let det0 = x.determinant();
+    if det0.is_nan() || det0 <= POLAR_MIN_DET_RATIO {
         return None;
     }
     let mut scaled = true;
@@ -190,6 +192,27 @@ fn polar_rotation(h: &Mat3) -> Option<Mat3> {
         }
     }
     None
+}
+
+/// [`polar_rotation`] of `H + cof(H) / |H|_F`, which has the same rotation.
+///
+/// With the signed SVD `H = U S Vᵀ` (`det U = det V = 1`, `S₃ < 0` when
+/// `det H < 0`), `cof(H) = U cof(S) Vᵀ`, `cof(S) = diag(S₂S₃, S₁S₃, S₁S₂)`, so
+/// the sum is `U S' Vᵀ` with `S'_k = S_k + S_i S_j / |H|`: the same singular
+/// vectors, and the guarded rotation `V Uᵀ` of [`svd_rotation`] is its polar
+/// factor whenever every `S'_k > 0`. A planar body (`S₃ = 0`, e.g. the
+/// standard pointer, whose markers share a plane) gets `S'₃ = S₁S₂/|H| > 0`,
+/// and well-spread bodies get a better-conditioned start (fewer Newton
+/// steps). When some `S'_k ≤ 0` (a clear reflection), the sum has `det ≤ 0`
+/// and [`polar_rotation`] refuses it, as it does thin (near-collinear) sets.
+fn polar_rotation_augmented(h: &Mat3) -> Option<Mat3> {
+    let norm = h.norm();
+    if !(norm > 0.0 && norm.is_finite()) {
+        return None;
+    }
+    let (c0, c1, c2) = (h.column(0), h.column(1), h.column(2));
+    let cof = Mat3::from_columns(&[c1.cross(&c2), c2.cross(&c0), c0.cross(&c1)]);
+    polar_rotation(&(h + cof / norm))
 }
 
 /// Smallest `det K / (tr K)³` of the Newton Hessian `K` at the optimum: it
@@ -340,15 +363,18 @@ mod tests {
         (m - m.transpose()).norm() / h.norm()
     }
 
-    /// The fast rotation equals the SVD one to `1e-12 + 2e-14·κ`, κ =
-    /// σ₁/(σ₂ ± σ₃) (so 1e-12 for well-conditioned bodies; the SVD's own
-    /// rounding grows with κ), and it is at least as optimal (objective) and as
-    /// accurate (optimality residual) as the SVD result. (Where the two differ
-    /// by more than 1e-12 it is nalgebra's SVD that has the larger residual.)
+    /// The fast rotation equals the SVD one to 1e-12 plus what the two
+    /// results' optimality residuals allow: to first order a rotation is
+    /// `κ·residual` from the exact optimum, κ = σ₁/(σ₂ ± σ₃). For
+    /// well-conditioned bodies that is 1e-12; for thin sets it is the SVD that
+    /// carries the larger residual (1e-13 against 1e-16 for the fast paths).
+    /// The fast result must also be at least as optimal (objective) and as
+    /// accurate (residual) as the SVD one.
     fn agrees_with_svd(h: &Mat3, fast: &Mat3, slow: &Mat3) -> bool {
-        let close = (fast - slow).abs().max() < 1e-12 + 2e-14 * rotation_condition(h);
+        let (rf, rs) = (optimality_residual(h, fast), optimality_residual(h, slow));
+        let close = (fast - slow).abs().max() <= 1e-12 + 4.0 * rotation_condition(h) * (rf + rs);
         let as_optimal = (fast * h).trace() >= (slow * h).trace() - 1e-14 * h.norm();
-        let as_accurate = optimality_residual(h, fast) <= 10.0 * optimality_residual(h, slow) + 1e-14;
+        let as_accurate = rf <= 10.0 * rs + 1e-14;
         close && as_optimal && as_accurate
     }
 
@@ -384,6 +410,41 @@ mod tests {
             } else {
                 // Only refused when det H is not clearly positive (or it did not converge).
                 prop_assert!(h.determinant() <= POLAR_MIN_DET_RATIO * h.norm().powi(3) * (1.0 + 1e-12));
+            }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn augmented_polar_equals_svd_path(
+            r in arb_rotation(),
+            pts in arb_points(),
+            planar in any::<bool>(),
+            noise in prop::collection::vec((-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64), 30),
+            scale in 0.0..2.0f64,
+        ) {
+            // Planar bodies (like the standard pointer) included: det H = 0 there.
+            let pts: Vec<Vec3> = if planar { pts.iter().map(|p| Vec3::new(p.x, p.y, 0.0)).collect() } else { pts };
+            let truth = Rigid { rotation: r, translation: Vec3::new(-235.0, -140.0, -2206.0) };
+            let measured: Vec<Vec3> = pts.iter().zip(&noise).map(|(p, e)| truth.apply(p) + scale * Vec3::new(e.0, e.1, e.2)).collect();
+            let h = centred_cross_covariance(&pts, &measured);
+            if let (Some(fast), Ok(slow)) = (polar_rotation_augmented(&h), svd_rotation(&h)) {
+                prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
+                prop_assert!(is_rotation(&fast, 1e-12));
+            }
+        }
+
+        #[test]
+        fn augmented_polar_equals_svd_path_on_any_matrix(m in prop::array::uniform9(-1.0..1.0f64), rank2 in any::<bool>()) {
+            let mut h = Mat3::from_row_slice(&m);
+            if rank2 {
+                // A rank-2 matrix (a planar body's cross-covariance).
+                let c = h.column(0) + 0.5 * h.column(1);
+                h.set_column(2, &c);
+            }
+            if let Some(fast) = polar_rotation_augmented(&h) {
+                let slow = svd_rotation(&h).unwrap();
+                prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
             }
         }
     }
@@ -444,18 +505,28 @@ mod tests {
 
     #[test]
     fn solve_near_handles_planar_and_reflected_sets() {
-        let pts: Vec<Vec3> = (0..6).map(|i| { let a = i as f64 * 1.1; Vec3::new(30.0 * a.cos(), 40.0 * a.sin(), 0.0) }).collect();
+        let pts: Vec<Vec3> = (0..6)
+            .map(|i| {
+                let a = i as f64 * 1.1;
+                Vec3::new(30.0 * a.cos(), 40.0 * a.sin(), 0.0)
+            })
+            .collect();
         let truth = Rigid { rotation: rot_x(30.0) * rot_y(-20.0), translation: Vec3::new(-235.0, -140.0, -2206.0) };
-        let measured: Vec<Vec3> = pts.iter().enumerate().map(|(i, p)| truth.apply(p) + Vec3::new(0.0, 0.0, 0.1 * (i as f64).cos())).collect();
+        let measured: Vec<Vec3> =
+            pts.iter().enumerate().map(|(i, p)| truth.apply(p) + Vec3::new(0.0, 0.0, 0.1 * (i as f64).cos())).collect();
         let mut acc = CrossCovariance::new(pts[0], measured[0]);
-        for (p, x) in pts.iter().zip(&measured) { acc.add(p, x); }
+        for (p, x) in pts.iter().zip(&measured) {
+            acc.add(p, x);
+        }
         let near = acc.solve_near(&truth.rotation).unwrap();
         let svd = svd_rotation(&centred_cross_covariance(&pts, &measured)).unwrap();
         assert!((near.rotation - svd).abs().max() < 1e-12);
         assert!((near.translation - acc.solve().unwrap().translation).abs().max() < 1e-9);
         let line: Vec<Vec3> = (0..5).map(|i| Vec3::new(i as f64, 2.0 * i as f64, -(i as f64))).collect();
         let mut acc = CrossCovariance::new(line[0], line[0]);
-        for p in &line { acc.add(p, p); }
+        for p in &line {
+            acc.add(p, p);
+        }
         assert_eq!(acc.solve_near(&Mat3::identity()), Err(RegistrationError::Degenerate));
     }
 
@@ -481,6 +552,13 @@ mod tests {
         let h = centred_cross_covariance(&pts, &measured);
         let fast = polar_rotation(&h).expect("fast path converges");
         assert!((fast - svd_rotation(&h).unwrap()).abs().max() < 1e-12);
+        // A planar body (the standard pointer's markers share a plane): det H = 0,
+        // so the plain polar path refuses it but the augmented one converges.
+        let flat: Vec<Vec3> = pts.iter().map(|p| Vec3::new(p.x, p.y, 0.0)).collect();
+        let measured_flat: Vec<Vec3> = flat.iter().map(|p| truth.apply(p) + Vec3::new(0.01, -0.02, 0.05) * p.x.sin()).collect();
+        let hf = centred_cross_covariance(&flat, &measured_flat);
+        let fast_flat = polar_rotation_augmented(&hf).expect("augmented fast path converges on a planar body");
+        assert!((fast_flat - svd_rotation(&hf).unwrap()).abs().max() < 1e-12);
         // A reflection (det H < 0) always takes the SVD path with its guard.
         let mirrored: Vec<Vec3> = pts.iter().map(|p| Vec3::new(-p.x, p.y, p.z)).collect();
         assert!(polar_rotation(&centred_cross_covariance(&pts, &mirrored)).is_none());

@@ -56,9 +56,12 @@ pub enum SynthError {
     /// visibility cone was requested (θ, φ need normals, REFERENCE.md §2).
     #[error("marker {0:?} has no normal, needed for θ, φ (systematic error) or visibility")]
     MissingNormal(String),
-    /// A pose or the model contains a non-finite value.
+    /// A pose, the tip or the divot contains a non-finite value.
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
+    /// The error model does not validate ([`ErrorModel::validate`]).
+    #[error("invalid error model: {0}")]
+    InvalidModel(String),
 }
 
 /// Random phases `u₀ … u₄` of the pivot sweep, uniform in [0, 2π) (REFERENCE.md §5).
@@ -197,12 +200,13 @@ impl<'m> FleSampler<'m> {
 
 /// Perturbs one frame (REFERENCE.md §5): `out[i] = perfect[i] + f(θ_i, φ_i) + ε_i`
 /// with θ, φ from `normals[i]` (tracker coordinates) and `ε_i ~ N(0, Σ)`.
-/// `normals` may be empty when the model has no systematic part. Reusable by
+/// `normals` may be empty only when the model has no systematic part. Reusable by
 /// Monte-Carlo code: perfect positions `R·p + T` and normals `R·n` in, measured out.
 ///
 /// # Panics
-/// If `out` and `perfect` differ in length, or `normals` is non-empty and
-/// differs in length (a programming error, not a data error).
+/// If `out` and `perfect` differ in length, or `normals` differs in length
+/// while non-empty or while the model has a systematic part (programming
+/// errors, not data errors).
 pub fn perturb_frame<R: Rng + ?Sized>(
     sampler: &FleSampler<'_>,
     perfect: &[Vec3],
@@ -211,7 +215,8 @@ pub fn perturb_frame<R: Rng + ?Sized>(
     out: &mut [Vec3],
 ) {
     assert_eq!(perfect.len(), out.len(), "perturb_frame: output length");
-    assert!(normals.is_empty() || normals.len() == perfect.len(), "perturb_frame: normals length");
+    let normals_ok = normals.len() == perfect.len() || (normals.is_empty() && !sampler.has_systematic());
+    assert!(normals_ok, "perturb_frame: normals length");
     for (i, (x, o)) in perfect.iter().zip(out.iter_mut()).enumerate() {
         *o = x + sampler.fle(normals.get(i), rng);
     }
@@ -284,18 +289,16 @@ fn check_inputs(tool: &Tool, poses: &PoseFrames, model: &ErrorModel, cone: Optio
     {
         return Err(SynthError::BadCone(c));
     }
-    if model.systematic.is_some() || cone.is_some() {
-        if let Some(m) = tool.markers.iter().find(|m| m.normal.is_none()) {
-            return Err(SynthError::MissingNormal(m.id.clone()));
-        }
+    if (model.systematic.is_some() || cone.is_some())
+        && let Some(m) = tool.markers.iter().find(|m| m.normal.is_none())
+    {
+        return Err(SynthError::MissingNormal(m.id.clone()));
     }
     let finite_pose = |p: &Rigid| p.rotation.iter().chain(p.translation.iter()).all(|v| v.is_finite());
     if !poses.poses.iter().all(finite_pose) {
         return Err(SynthError::NonFinite("poses"));
     }
-    if model.validate().is_err() {
-        return Err(SynthError::NonFinite("error model"));
-    }
+    model.validate().map_err(|e| SynthError::InvalidModel(e.to_string()))?;
     Ok(())
 }
 
@@ -452,5 +455,19 @@ mod tests {
         let independent = ErrorModel::independent(Vec3::new(0.02, 0.02, 0.1));
         assert!(synthesize_markers(&tool, &poses, &independent, None, 1).is_ok());
         assert!(static_poses(&Rigid::identity(), 3, f64::NAN).is_err());
+    }
+
+    #[test]
+    fn perturb_frame_matches_synthesize() {
+        // The lower-level call reproduces the synthesizer on one frame.
+        let tool = flat_tool();
+        let pose = Rigid { rotation: rot_x(20.0) * rot_y(-10.0), translation: Vec3::new(-235.0, -140.0, -2100.0) };
+        let model = ErrorModel::paper_table3();
+        let frames = synthesize_markers(&tool, &at_frame_rate(vec![pose], 30.0), &model, None, 77).unwrap();
+        let perfect: Vec<Vec3> = tool.markers.iter().map(|m| pose.apply(&m.position)).collect();
+        let normals: Vec<Vec3> = tool.markers.iter().map(|m| pose.rotate(&m.normal.unwrap())).collect();
+        let mut out = vec![Vec3::zeros(); perfect.len()];
+        perturb_frame(&FleSampler::new(&model), &perfect, &normals, &mut stream_rng(77, 0), &mut out);
+        assert_eq!(out.as_slice(), frames.frame(0).0);
     }
 }

@@ -116,16 +116,14 @@ pub fn fit_points(
     let mut qtb = b;
     qr.q_tr_mul(&mut qtb);
     let rt = r.rows(0, m).into_owned();
-    let coef = rt.solve_upper_triangular(&qtb.rows(0, m).into_owned()).ok_or(FitError::RankDeficient {
-        theta: terms[m - 1].theta,
-        phi: terms[m - 1].phi,
-    })?;
+    let coef = rt
+        .solve_upper_triangular(&qtb.rows(0, m).into_owned())
+        .ok_or(FitError::RankDeficient { theta: terms[m - 1].theta, phi: terms[m - 1].phi })?;
     // The residual of the least-squares solution is the part of Qᵀb below row m.
     let rss: Vec3 = Vec3::from_fn(|k, _| qtb.view((m, k), (n - m, 1)).norm_squared());
-    let r_inv = rt.solve_upper_triangular(&DMatrix::identity(m, m)).ok_or(FitError::RankDeficient {
-        theta: terms[m - 1].theta,
-        phi: terms[m - 1].phi,
-    })?;
+    let r_inv = rt
+        .solve_upper_triangular(&DMatrix::identity(m, m))
+        .ok_or(FitError::RankDeficient { theta: terms[m - 1].theta, phi: terms[m - 1].phi })?;
     // diag (AᵀA)⁻¹ = diag R⁻¹R⁻ᵀ: squared row norms of R⁻¹.
     let var_unit: Vec<f64> = (0..m).map(|t| r_inv.row(t).norm_squared()).collect();
     let dof = (n - m) as f64;
@@ -168,7 +166,7 @@ fn check_terms(terms: &[Term]) -> Result<(), FitError> {
 fn check_rank(r: &DMatrix<f64>, terms: &[Term]) -> Result<(), FitError> {
     let d: Vec<f64> = (0..terms.len()).map(|t| r[(t, t)].abs()).collect();
     let max = d.iter().copied().fold(0.0, f64::max);
-    match d.iter().position(|v| !(*v > RANK_TOLERANCE * max)) {
+    match d.iter().position(|v| v.is_nan() || *v <= RANK_TOLERANCE * max) {
         Some(t) => Err(FitError::RankDeficient { theta: terms[t].theta, phi: terms[t].phi }),
         None => Ok(()),
     }
@@ -243,7 +241,10 @@ mod tests {
     fn refuses_bad_problems() {
         let angles = grid();
         let errors = vec![Vec3::zeros(); angles.len()];
-        assert_eq!(fit_points(&angles[..10], &errors, &paper_terms(), None), Err(FitError::TooFewSamples { samples: 10, terms: 10 }));
+        assert_eq!(
+            fit_points(&angles[..10], &errors, &paper_terms(), None),
+            Err(FitError::TooFewSamples { samples: 10, terms: 10 })
+        );
         let same_theta: Vec<(f64, f64)> = angles.iter().map(|a| (5.0, a.1)).collect();
         assert!(matches!(fit_points(&same_theta, &errors, &paper_terms(), None), Err(FitError::RankDeficient { .. })));
         let dup = [Term { theta: 1, phi: 0 }, Term { theta: 1, phi: 0 }];

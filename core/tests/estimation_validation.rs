@@ -149,7 +149,10 @@ fn r2_leave_one_out_recovers_the_systematic_function() {
     for (what, t) in [("f", &refined_full), ("shape", &refined_shape)] {
         let p = t.percent();
         for (axis, v) in [("X", p.x), ("Z", p.z)] {
-            assert!((-40.0..=-5.0).contains(&v), "refined body, {what}, {axis}: {v:.1} % not an underestimate of 5–40 %");
+            assert!(
+                (-40.0..=-5.0).contains(&v),
+                "refined body, {what}, {axis}: {v:.1} % not an underestimate of 5–40 %"
+            );
         }
     }
     // "With the true geometry the systematic function is recovered closely":
@@ -251,14 +254,9 @@ fn synthesis_is_reproducible() {
 #[test]
 fn pointer_sweep_angle_statistics() {
     let tool = common::body("standard-pointer");
-    let poses = pivot_sweep(
-        &tool.tip.unwrap(),
-        &Vec3::from(DEFAULT_DIVOT),
-        POINTER_SWEEP_FRAMES,
-        DEFAULT_FRAME_RATE_HZ,
-        SEED,
-    )
-    .unwrap();
+    let poses =
+        pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), POINTER_SWEEP_FRAMES, DEFAULT_FRAME_RATE_HZ, SEED)
+            .unwrap();
     let normal = tool.markers[0].normal.unwrap();
     let (theta, phi): (Vec<f64>, Vec<f64>) = poses.poses.iter().map(|p| theta_phi_deg(&p.rotate(&normal))).unzip();
     let stats = |v: &[f64]| {

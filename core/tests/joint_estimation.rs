@@ -34,7 +34,7 @@ use trackerr_core::synth::{
 };
 use trackerr_core::systematic_fit::fit_paper;
 
-const SESSIONS: [u64; 1] = [3];
+const SESSIONS: [u64; 6] = [1, 2, 3, 4, 5, 6];
 
 /// Each marker moved by up to `max_mm` in a uniformly random direction.
 fn perturbed(body: &[Vec3], max_mm: f64, seed: u64) -> Vec<Vec3> {
@@ -42,7 +42,8 @@ fn perturbed(body: &[Vec3], max_mm: f64, seed: u64) -> Vec<Vec3> {
     body.iter()
         .map(|p| {
             let d = loop {
-                let v = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                let v =
+                    Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
                 if v.norm() <= 1.0 && v.norm() > 1e-3 {
                     break v.normalize();
                 }
@@ -72,7 +73,8 @@ fn session(seed: u64) -> Figures {
     let model = ErrorModel::paper_table3();
     let truth = model.systematic.clone().unwrap();
     let tip = tool.tip.unwrap();
-    let poses = pivot_sweep(&tip, &Vec3::from(DEFAULT_DIVOT), COMPOSITE_SWEEP_FRAMES, DEFAULT_FRAME_RATE_HZ, seed).unwrap();
+    let poses =
+        pivot_sweep(&tip, &Vec3::from(DEFAULT_DIVOT), COMPOSITE_SWEEP_FRAMES, DEFAULT_FRAME_RATE_HZ, seed).unwrap();
     let frames = synthesize_markers(&tool, &poses, &model, Some(DEFAULT_VISIBILITY_CONE_DEG), seed).unwrap();
     let nominal = perturbed(&truth_body, 2.0, 100 + seed);
 
@@ -94,13 +96,14 @@ fn session(seed: u64) -> Figures {
     assert!(fit.systematic.coefficients.x.iter().chain(&fit.systematic.coefficients.z).all(|c| c.is_finite()));
     let joint = percent(&fit.systematic, &truth);
 
-    // How far the nominal's frame is from the one the normals live in, and
-    // how far the fit turned it.
-    let nominal_vs_truth = register(&nominal, &truth_body).unwrap();
-    let truth_rotation = ((nominal_vs_truth.rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
-    let body_error = register(&fit.body, &truth_body)
-        .map(|t| fit.body.iter().zip(&truth_body).map(|(p, q)| (t.apply(p) - q).norm()).fold(0.0, f64::max))
-        .unwrap();
+    // Frame errors: the nominal's and the fitted body's orientation against
+    // the true frame (the one the normals are given in), and the body's
+    // shape error once registered onto the truth.
+    let angle = |r: &trackerr_core::Mat3| ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+    let nominal_frame_error = angle(&register(&nominal, &truth_body).unwrap().rotation);
+    let to_truth = register(&fit.body, &truth_body).unwrap();
+    let fit_frame_error = angle(&to_truth.rotation);
+    let body_error = fit.body.iter().zip(&truth_body).map(|(p, q)| (to_truth.apply(p) - q).norm()).fold(0.0, f64::max);
     println!(
         "session {seed}: percent error of f's shape (X, Y, Z)\n  paper, true geometry:  {:6.1} {:6.1} {:6.1}\n  paper, refined body:   {:6.1} {:6.1} {:6.1}\n  joint, from nominal:   {:6.1} {:6.1} {:6.1}",
         paper_true.x,
@@ -114,15 +117,15 @@ fn session(seed: u64) -> Figures {
         joint.z
     );
     println!(
-        "  joint: {:.2?}, {} iterations, {} samples, residual rms {:.4?} mm, body shape error {:.4} mm (nominal {:.2} mm), frame turned {:.3}° (nominal off by {:.3}°), weakest retained fraction {:.4}",
+        "  joint: {:.2?}, {} iterations, {} samples, residual rms {:.4?} mm, body shape error {:.4} mm (nominal {:.2} mm), frame error {:.3}° (nominal's {:.3}°), weakest retained fraction {:.4}",
         elapsed,
         fit.iterations,
         fit.samples,
         fit.residual_rms.as_slice(),
         body_error,
         nominal.iter().zip(&truth_body).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max),
-        fit.frame_rotation_deg,
-        truth_rotation,
+        fit_frame_error,
+        nominal_frame_error,
         fit.information.retained.first().copied().unwrap_or(1.0),
     );
     Figures { paper_true, paper_refined, joint }

@@ -1,0 +1,221 @@
+//! R5, the pointer-calibration Monte-Carlo of the paper's §8.1 / Fig. 13,
+//! exactly as REFERENCE.md §5 "Calibration Monte-Carlo" fixes it.
+//!
+//! Each repeat draws `n_poses` poses without replacement from a pivot sweep
+//! (5838 frames for the standard pointer, [`crate::synth::pivot_sweep`]; its
+//! poses keep the tip exactly on the divot, the paper's "perfect" calibration
+//! sets), perturbs every marker with the model — the systematic part
+//! `f(θ, φ)` from the marker's true normal `R·n` (REFERENCE.md §2) plus the
+//! random part `L z`, `L Lᵀ = Σ` the model's full covariance — registers each
+//! frame to the tool geometry (REFERENCE.md §3.1), calibrates with the fast
+//! path [`crate::pivot::pivot_tip`] (§3.3) and records the RMS pointer tip
+//! spread and `E_cal = |p − p_true|` (§3.4).
+//!
+//! Visibility: every marker is seen (no visibility cone). The paper draws its
+//! poses from frames that the tracker recorded with the pointer tracked, and
+//! on the flat pointer all markers share one normal, so a cone would either
+//! keep a whole frame or drop it; the sweep of REFERENCE.md §5 is the pool.
+//!
+//! All models of one call share the random numbers (pose draws and standard
+//! normals) of each chunk — common random numbers — so their differences are
+//! not blurred by sampling noise; each model's statistics are still those of
+//! an independent Monte-Carlo run.
+
+use super::parallel::{Progress, run_chunks};
+use super::{SimError, Summary, pearson, validate_models};
+use crate::angles::theta_phi_deg;
+use crate::geometry::{Mat3, Rigid, Vec3, centroid};
+use crate::model::ErrorModel;
+use crate::pivot::{MIN_POSES, pivot_tip};
+use crate::registration::CrossCovariance;
+use crate::tool::Tool;
+use rand::Rng;
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Repeats per random stream (fixed: part of the reproducibility contract).
+pub const REPEATS_PER_CHUNK: usize = 8;
+/// At most this many per-repeat `(PTS RMS, E_cal)` pairs are kept per model
+/// for the Fig. 13 scatter (the first repeats, in repeat order).
+pub const SCATTER_CAP: usize = 2000;
+
+/// Per-model result of [`simulate_calibration`] (API.md `simulate_calibration`
+/// result `models[]`; paper Fig. 13).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CalibrationStats {
+    /// The model's label.
+    pub label: String,
+    /// RMS pointer tip spread of each calibration (paper eq. 9), mm.
+    pub pts_rms_mm: Summary,
+    /// Calibration error `|p − p_true|` (paper eq. 8), mm.
+    pub e_cal_mm: Summary,
+    /// Pearson correlation of PTS RMS and `E_cal` over the repeats
+    /// (REFERENCE.md §7 R5: PTS does not predict `E_cal`).
+    pub corr_pts_ecal: f64,
+    /// `[pts_rms_mm, e_cal_mm]` of the first ≤ [`SCATTER_CAP`] repeats (Fig. 13 scatter).
+    pub samples: Vec<[f64; 2]>,
+}
+
+/// The calibration Monte-Carlo of REFERENCE.md §5 (claim R5, paper §8.1,
+/// Fig. 13): `repeats` calibrations of `n_poses` poses drawn without
+/// replacement from `poses` (tool-to-tracker transforms with the tip on a
+/// fixed divot, e.g. [`crate::synth::pivot_sweep`] of
+/// [`crate::synth::POINTER_SWEEP_FRAMES`] frames), for every model.
+///
+/// Bit-for-bit reproducible from the inputs and `seed`, for any thread
+/// count: repeats run in chunks of [`REPEATS_PER_CHUNK`], chunk `c` on its own
+/// ChaCha8 stream ([`super::parallel`]). `progress` (fraction done; `false`
+/// cancels) is called after every chunk.
+///
+/// Errors: no models or an invalid one; a tool without a tip, or without
+/// normals when a model has a systematic part; `n_poses` outside
+/// `3..=poses.len()`; `repeats == 0`; non-finite poses; cancellation; a
+/// degenerate simulated calibration (REFERENCE.md §3.3).
+pub fn simulate_calibration(
+    tool: &Tool,
+    poses: &[Rigid],
+    models: &[(String, ErrorModel)],
+    n_poses: usize,
+    repeats: usize,
+    seed: u64,
+    progress: Option<Progress<'_>>,
+) -> Result<Vec<CalibrationStats>, SimError> {
+    validate_models(models)?;
+    let tip = tool.tip.ok_or_else(|| SimError::Tool { tool: tool.name.clone(), reason: "has no tip".into() })?;
+    if models.iter().any(|(_, m)| m.systematic.is_some()) && !tool.has_normals() {
+        return Err(SimError::Tool {
+            tool: tool.name.clone(),
+            reason: "a marker has no normal, needed for θ, φ of the systematic error".into(),
+        });
+    }
+    if n_poses < MIN_POSES || n_poses > poses.len() {
+        return Err(SimError::InvalidParameter {
+            name: "n_poses",
+            reason: format!("must be in {MIN_POSES}..={} (the poses available), got {n_poses}", poses.len()),
+        });
+    }
+    if repeats == 0 {
+        return Err(SimError::InvalidParameter { name: "repeats", reason: "must be at least 1".into() });
+    }
+    if !poses.iter().all(|p| p.rotation.iter().chain(p.translation.iter()).all(|v| v.is_finite())) {
+        return Err(SimError::InvalidParameter { name: "poses", reason: "contain a non-finite value".into() });
+    }
+    let bodies: Vec<Vec3> = tool.positions();
+    let prepared: Vec<Prepared> = models.iter().map(|(_, m)| Prepared::new(tool, poses, m)).collect();
+    let setup = Setup { bodies: &bodies, origin: centroid(&bodies), poses, tip, n_poses };
+
+    let chunks = run_chunks(repeats, REPEATS_PER_CHUNK, seed, progress, |chunk| {
+        let mut scratch = Scratch::new(poses.len(), n_poses);
+        prepared
+            .iter()
+            .map(|model| {
+                let mut rng = chunk.rng();
+                chunk.items.clone().map(|_| setup.repeat(model, &mut scratch, &mut rng)).collect::<Result<Vec<_>, _>>()
+            })
+            .collect::<Result<Vec<Vec<[f64; 2]>>, SimError>>()
+    })?;
+
+    let mut per_model: Vec<Vec<[f64; 2]>> = vec![Vec::with_capacity(repeats); models.len()];
+    for chunk in chunks {
+        for (all, part) in per_model.iter_mut().zip(chunk?) {
+            all.extend(part);
+        }
+    }
+    Ok(models
+        .iter()
+        .zip(per_model)
+        .map(|((label, _), pairs)| {
+            let pts: Vec<f64> = pairs.iter().map(|p| p[0]).collect();
+            let e_cal: Vec<f64> = pairs.iter().map(|p| p[1]).collect();
+            CalibrationStats {
+                label: label.clone(),
+                pts_rms_mm: Summary::of(&pts),
+                e_cal_mm: Summary::of(&e_cal),
+                corr_pts_ecal: pearson(&pts, &e_cal),
+                samples: pairs.into_iter().take(SCATTER_CAP).collect(),
+            }
+        })
+        .collect())
+}
+
+/// A model prepared for the sweep: the noise-free measured positions
+/// `R_j p_i + T_j + f(θ_ij, φ_ij)` of every frame and marker (the systematic
+/// part depends only on the true pose, so it is computed once), and `L`.
+struct Prepared {
+    base: Vec<Vec3>,
+    factor: Mat3,
+}
+
+impl Prepared {
+    fn new(tool: &Tool, poses: &[Rigid], model: &ErrorModel) -> Self {
+        let m = tool.markers.len();
+        let mut base = vec![Vec3::zeros(); poses.len() * m];
+        base.par_chunks_mut(m).zip(poses.par_iter()).for_each(|(out, pose)| {
+            for (o, marker) in out.iter_mut().zip(&tool.markers) {
+                *o = pose.apply(&marker.position);
+                if let (Some(s), Some(n)) = (&model.systematic, &marker.normal) {
+                    let (theta, phi) = theta_phi_deg(&pose.rotate(n));
+                    *o += s.eval(theta, phi);
+                }
+            }
+        });
+        let factor = model.random.as_ref().map_or_else(Mat3::zeros, |r| r.factor());
+        Self { base, factor }
+    }
+}
+
+/// Inputs shared by every repeat.
+struct Setup<'a> {
+    bodies: &'a [Vec3],
+    origin: Vec3,
+    poses: &'a [Rigid],
+    tip: Vec3,
+    n_poses: usize,
+}
+
+/// Per-chunk buffers, reused across repeats (no allocation per frame).
+struct Scratch {
+    perm: Vec<usize>,
+    swaps: Vec<usize>,
+    registered: Vec<Rigid>,
+}
+
+impl Scratch {
+    fn new(n_frames: usize, n_poses: usize) -> Self {
+        Self { perm: (0..n_frames).collect(), swaps: Vec::with_capacity(n_poses), registered: Vec::with_capacity(n_poses) }
+    }
+}
+
+impl Setup<'_> {
+    /// One simulated calibration: `[PTS RMS, E_cal]`.
+    fn repeat<R: Rng>(&self, model: &Prepared, s: &mut Scratch, rng: &mut R) -> Result<[f64; 2], SimError> {
+        let m = self.bodies.len();
+        let n = s.perm.len();
+        s.registered.clear();
+        // Partial Fisher–Yates: positions 0..n_poses of `perm` become a
+        // uniform draw without replacement; the swaps are undone afterwards
+        // so that `perm` is the identity again for the next repeat.
+        s.swaps.clear();
+        for k in 0..self.n_poses {
+            let j = rng.random_range(k..n);
+            s.perm.swap(k, j);
+            let frame = s.perm[k];
+            let truth = &self.poses[frame];
+            let x_origin = truth.apply(&self.origin);
+            let mut acc = CrossCovariance::new(self.origin, x_origin);
+            for (i, p) in self.bodies.iter().enumerate() {
+                let z = Vec3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal));
+                let x = model.base[frame * m + i] + model.factor * z;
+                acc.add(p, &x);
+            }
+            s.registered.push(acc.solve_near(&truth.rotation)?);
+            s.swaps.push(j);
+        }
+        for (k, &j) in s.swaps.iter().enumerate().rev() {
+            s.perm.swap(k, j);
+        }
+        let cal = pivot_tip(&s.registered)?;
+        Ok([cal.pts_rms_mm, (cal.tip - self.tip).norm()])
+    }
+}

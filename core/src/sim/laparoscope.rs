@@ -1,0 +1,294 @@
+//! R6 and R7, the laparoscope-collar simulation of the paper's §8.2
+//! (Figs 14–17), exactly as REFERENCE.md §5 "Laparoscope" fixes it.
+//!
+//! For every pose (e.g. [`crate::synth::laparoscope_poses`], 6000 of them),
+//! collar and model, the 12 IREDs are perturbed once (systematic part from
+//! each IRED's true normal `R·n`, random part with the full covariance);
+//! then, for every obscuration level `k`, a run of `k` IREDs adjacent in
+//! azimuth order around the ring, starting at a uniformly drawn IRED (drawn
+//! anew for every pose and level), is hidden, the visible IREDs are
+//! registered to the collar geometry (REFERENCE.md §3.1) and the collar's
+//! `target` (200 mm beyond the lens) is mapped with the estimate. The
+//! projected error is the target error's component perpendicular to the true
+//! scope axis `R·ẑ`; its RMS over poses is reported (Fig. 16). The distance
+//! sweep (R7, Fig. 17) maps points on the axis at the given distances from the
+//! collar centroid, with [`DISTANCE_SWEEP_OBSCURED`] IREDs hidden.
+//!
+//! Collars and models share each chunk's random numbers (common random
+//! numbers), so flat and bumpy see the same noise and the same obscured runs;
+//! the noise of a pose is shared across obscuration levels, which
+//! REFERENCE.md §5 allows (the RMS does not depend on it).
+
+use super::parallel::{Progress, run_chunks};
+use super::{SimError, validate_models};
+use crate::geometry::{Rigid, Vec3, centroid};
+use crate::model::ErrorModel;
+use crate::registration::CrossCovariance;
+use crate::synth::{FleSampler, perturb_frame};
+use crate::tool::Tool;
+use rand::Rng;
+use serde::Serialize;
+
+/// Poses per random stream (fixed: part of the reproducibility contract).
+pub const POSES_PER_CHUNK: usize = 200;
+/// IREDs hidden in the distance sweep: 5 of 12 seen (paper §8.2, Fig. 17).
+pub const DISTANCE_SWEEP_OBSCURED: usize = 7;
+/// Name of the collar target whose projected error is reported (REFERENCE.md §5:
+/// 200 mm beyond the lens, collar frame (0, 0, 380)).
+pub const TARGET_NAME: &str = "target";
+
+/// One row of Fig. 16 (API.md `simulate_laparoscope` result `rows[]`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LaparoscopeRow {
+    /// Collar (tool) name.
+    pub collar: String,
+    /// Model label.
+    pub model: String,
+    /// IREDs obscured.
+    pub obscured: usize,
+    /// RMS over poses of the target error perpendicular to the scope axis, mm.
+    pub rms_projected_error_mm: f64,
+}
+
+/// One point of Fig. 17 (API.md `simulate_laparoscope` result `distance_sweep[]`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DistanceRow {
+    /// Collar (tool) name.
+    pub collar: String,
+    /// Model label.
+    pub model: String,
+    /// Distance of the target from the collar centroid along the scope axis, mm.
+    pub distance_mm: f64,
+    /// RMS projected error with [`DISTANCE_SWEEP_OBSCURED`] IREDs hidden, mm.
+    pub rms_projected_error_mm: f64,
+}
+
+/// Result of [`simulate_laparoscope`] (API.md `simulate_laparoscope`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LaparoscopeResult {
+    /// For each collar, model and obscuration level, in that nesting order.
+    pub rows: Vec<LaparoscopeRow>,
+    /// For each collar, model and distance, when distances were requested.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distance_sweep: Option<Vec<DistanceRow>>,
+}
+
+/// The laparoscope simulation of REFERENCE.md §5 (claims R6 and R7; paper
+/// §8.2, Figs 16 and 17).
+///
+/// `collars` need marker normals and a target named [`TARGET_NAME`]; the
+/// scope axis is the collar frame's +z. `poses` are collar-to-tracker
+/// transforms. Every level in `obscured` must leave at least 3 IREDs of every
+/// collar. With `distances_mm`, the distance sweep runs too (7 obscured).
+///
+/// Bit-for-bit reproducible from the inputs and `seed`, for any thread count:
+/// poses run in chunks of [`POSES_PER_CHUNK`], chunk `c` on its own ChaCha8
+/// stream ([`super::parallel`]), sums reduced in chunk order. `progress` is
+/// called after every chunk; returning `false` cancels.
+pub fn simulate_laparoscope(
+    collars: &[Tool],
+    models: &[(String, ErrorModel)],
+    poses: &[Rigid],
+    obscured: &[usize],
+    distances_mm: Option<&[f64]>,
+    seed: u64,
+    progress: Option<Progress<'_>>,
+) -> Result<LaparoscopeResult, SimError> {
+    validate_models(models)?;
+    if collars.is_empty() {
+        return Err(SimError::InvalidParameter { name: "collars", reason: "at least one collar is needed".into() });
+    }
+    if poses.is_empty() {
+        return Err(SimError::InvalidParameter { name: "poses", reason: "at least one pose is needed".into() });
+    }
+    if !poses.iter().all(|p| p.rotation.iter().chain(p.translation.iter()).all(|v| v.is_finite())) {
+        return Err(SimError::InvalidParameter { name: "poses", reason: "contain a non-finite value".into() });
+    }
+    if obscured.is_empty() && distances_mm.is_none() {
+        return Err(SimError::InvalidParameter { name: "obscured", reason: "no level and no distance sweep".into() });
+    }
+    if let Some(d) = distances_mm
+        && (d.is_empty() || !d.iter().all(|v| v.is_finite()))
+    {
+        return Err(SimError::InvalidParameter { name: "distances_mm", reason: "must be non-empty and finite".into() });
+    }
+    let rings: Vec<Ring> = collars.iter().map(|c| Ring::new(c, obscured, distances_mm.is_some())).collect::<Result<_, _>>()?;
+    let samplers: Vec<FleSampler<'_>> = models.iter().map(|(_, m)| FleSampler::new(m)).collect();
+    let distances = distances_mm.unwrap_or(&[]);
+    let (n_levels, n_dist) = (obscured.len(), distances.len());
+    let cells = collars.len() * models.len();
+
+    let chunks = run_chunks(poses.len(), POSES_PER_CHUNK, seed, progress, |chunk| {
+        let mut level_sums = vec![0.0; cells * n_levels];
+        let mut dist_sums = vec![0.0; cells * n_dist];
+        for (c, ring) in rings.iter().enumerate() {
+            let mut buffers = Buffers::new(ring.bodies.len());
+            for (k, sampler) in samplers.iter().enumerate() {
+                let cell = c * models.len() + k;
+                let mut rng = chunk.rng();
+                for pose in &poses[chunk.items.clone()] {
+                    ring.pose(
+                        pose,
+                        sampler,
+                        obscured,
+                        distances,
+                        &mut buffers,
+                        &mut rng,
+                        &mut level_sums[cell * n_levels..(cell + 1) * n_levels],
+                        &mut dist_sums[cell * n_dist..(cell + 1) * n_dist],
+                    )?;
+                }
+            }
+        }
+        Ok::<_, SimError>((level_sums, dist_sums))
+    })?;
+
+    let (mut level_sums, mut dist_sums) = (vec![0.0; cells * n_levels], vec![0.0; cells * n_dist]);
+    for chunk in chunks {
+        let (l, d) = chunk?;
+        level_sums.iter_mut().zip(&l).for_each(|(a, b)| *a += b);
+        dist_sums.iter_mut().zip(&d).for_each(|(a, b)| *a += b);
+    }
+    let n = poses.len() as f64;
+    let mut rows = Vec::with_capacity(cells * n_levels);
+    let mut sweep = Vec::with_capacity(cells * n_dist);
+    for (c, collar) in collars.iter().enumerate() {
+        for (k, (label, _)) in models.iter().enumerate() {
+            let cell = c * models.len() + k;
+            for (l, &level) in obscured.iter().enumerate() {
+                rows.push(LaparoscopeRow {
+                    collar: collar.name.clone(),
+                    model: label.clone(),
+                    obscured: level,
+                    rms_projected_error_mm: (level_sums[cell * n_levels + l] / n).sqrt(),
+                });
+            }
+            for (l, &d) in distances.iter().enumerate() {
+                sweep.push(DistanceRow {
+                    collar: collar.name.clone(),
+                    model: label.clone(),
+                    distance_mm: d,
+                    rms_projected_error_mm: (dist_sums[cell * n_dist + l] / n).sqrt(),
+                });
+            }
+        }
+    }
+    Ok(LaparoscopeResult { rows, distance_sweep: distances_mm.map(|_| sweep) })
+}
+
+/// A collar prepared for the simulation.
+struct Ring {
+    bodies: Vec<Vec3>,
+    normals: Vec<Vec3>,
+    /// Marker indices in azimuth order around the collar centroid (about +z).
+    azimuth_order: Vec<usize>,
+    centroid: Vec3,
+    target: Vec3,
+}
+
+/// Per-chunk buffers, reused across poses (no allocation per pose).
+struct Buffers {
+    perfect: Vec<Vec3>,
+    normals: Vec<Vec3>,
+    measured: Vec<Vec3>,
+}
+
+impl Buffers {
+    fn new(n: usize) -> Self {
+        Self { perfect: vec![Vec3::zeros(); n], normals: vec![Vec3::zeros(); n], measured: vec![Vec3::zeros(); n] }
+    }
+}
+
+impl Ring {
+    fn new(collar: &Tool, obscured: &[usize], sweep: bool) -> Result<Self, SimError> {
+        let fail = |reason: String| SimError::Tool { tool: collar.name.clone(), reason };
+        let normals: Vec<Vec3> = collar
+            .markers
+            .iter()
+            .map(|m| m.normal.ok_or_else(|| fail(format!("marker {:?} has no normal", m.id))))
+            .collect::<Result<_, _>>()?;
+        let target = *collar.targets.get(TARGET_NAME).ok_or_else(|| fail(format!("has no target {TARGET_NAME:?}")))?;
+        let bodies = collar.positions();
+        let n = bodies.len();
+        let most = obscured.iter().copied().chain(sweep.then_some(DISTANCE_SWEEP_OBSCURED)).max().unwrap_or(0);
+        if most + 3 > n {
+            return Err(SimError::InvalidParameter {
+                name: "obscured",
+                reason: format!("collar {:?} has {n} IREDs: obscuring {most} leaves fewer than 3", collar.name),
+            });
+        }
+        let c = centroid(&bodies);
+        let azimuth = |i: usize| (bodies[i].y - c.y).atan2(bodies[i].x - c.x);
+        let mut azimuth_order: Vec<usize> = (0..n).collect();
+        azimuth_order.sort_by(|&a, &b| azimuth(a).total_cmp(&azimuth(b)));
+        Ok(Self { bodies, normals, azimuth_order, centroid: c, target })
+    }
+
+    /// Hides the run of `k` IREDs in azimuth order starting at a uniformly
+    /// drawn IRED, registers the rest, and returns the estimated pose. `all`
+    /// holds every IRED's correspondence; the hidden ones are removed from a
+    /// copy (O(k), [`CrossCovariance::remove`]). The registration is the exact
+    /// least-squares one ([`CrossCovariance::solve_near`], warm-started from the
+    /// true rotation and certified, else the full solve).
+    fn register_obscured<R: Rng>(
+        &self,
+        truth: &Rigid,
+        all: &CrossCovariance,
+        k: usize,
+        b: &Buffers,
+        rng: &mut R,
+    ) -> Result<Rigid, SimError> {
+        let n = self.bodies.len();
+        let start = rng.random_range(0..n);
+        let mut acc = *all;
+        for t in 0..k {
+            let i = self.azimuth_order[(start + t) % n];
+            acc.remove(&self.bodies[i], &b.measured[i]);
+        }
+        Ok(acc.solve_near(&truth.rotation)?)
+    }
+
+    /// Squared projected error of the tool-frame point `t`: the component of
+    /// `est(t) − truth(t)` perpendicular to the true axis `axis`.
+    #[inline]
+    fn projected_sq(truth: &Rigid, est: &Rigid, axis: &Vec3, t: &Vec3) -> f64 {
+        let e = est.apply(t) - truth.apply(t);
+        (e - axis * axis.dot(&e)).norm_squared()
+    }
+
+    /// One pose: perturb, then every obscuration level and the distance sweep.
+    #[allow(clippy::too_many_arguments)]
+    fn pose<R: Rng>(
+        &self,
+        truth: &Rigid,
+        sampler: &FleSampler<'_>,
+        obscured: &[usize],
+        distances: &[f64],
+        b: &mut Buffers,
+        rng: &mut R,
+        level_sums: &mut [f64],
+        dist_sums: &mut [f64],
+    ) -> Result<(), SimError> {
+        for i in 0..self.bodies.len() {
+            b.perfect[i] = truth.apply(&self.bodies[i]);
+            b.normals[i] = truth.rotate(&self.normals[i]);
+        }
+        perturb_frame(sampler, &b.perfect, &b.normals, rng, &mut b.measured);
+        let axis = truth.rotate(&Vec3::z());
+        let mut all = CrossCovariance::new(self.centroid, truth.apply(&self.centroid));
+        for (p, x) in self.bodies.iter().zip(&b.measured) {
+            all.add(p, x);
+        }
+        for (sum, &k) in level_sums.iter_mut().zip(obscured) {
+            let est = self.register_obscured(truth, &all, k, b, rng)?;
+            *sum += Self::projected_sq(truth, &est, &axis, &self.target);
+        }
+        if !distances.is_empty() {
+            let est = self.register_obscured(truth, &all, DISTANCE_SWEEP_OBSCURED, b, rng)?;
+            for (sum, d) in dist_sums.iter_mut().zip(distances) {
+                *sum += Self::projected_sq(truth, &est, &axis, &(self.centroid + Vec3::z() * *d));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,124 @@
+//! Monte-Carlo simulations of the paper's §8 (REFERENCE.md §5 "Calibration
+//! Monte-Carlo" and "Laparoscope", §7 claims R5–R7), on a deterministic
+//! parallel driver ([`parallel`]): every result is bit-for-bit reproducible
+//! from (parameters, seed) whatever the number of threads.
+
+pub mod calibration;
+pub mod laparoscope;
+pub mod parallel;
+
+pub use parallel::{Cancelled, Progress};
+
+use crate::model::ModelError;
+use crate::pivot::PivotError;
+use crate::registration::RegistrationError;
+
+/// Why a simulation did not produce a result (never a NaN result).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// The progress callback asked to stop ([`parallel`], for the job runner).
+    #[error(transparent)]
+    Cancelled(#[from] Cancelled),
+    /// A parameter is out of range or inconsistent.
+    #[error("invalid parameter {name}: {reason}")]
+    InvalidParameter {
+        /// Parameter name as in API.md.
+        name: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An error model cannot be used.
+    #[error("model {label:?}: {source}")]
+    Model {
+        /// The model's label.
+        label: String,
+        /// The validation error.
+        source: ModelError,
+    },
+    /// A tool lacks something the simulation needs (normals, a tip, a target).
+    #[error("tool {tool:?}: {reason}")]
+    Tool {
+        /// Tool name.
+        tool: String,
+        /// What is missing.
+        reason: String,
+    },
+    /// A simulated frame could not be registered (REFERENCE.md §3.1).
+    #[error("registration of a simulated frame failed: {0}")]
+    Registration(#[from] RegistrationError),
+    /// A simulated calibration was refused (REFERENCE.md §3.3).
+    #[error("simulated pivot calibration failed: {0}")]
+    Pivot(#[from] PivotError),
+}
+
+/// Validates every model of a simulation, naming the one at fault.
+pub(crate) fn validate_models(models: &[(String, crate::model::ErrorModel)]) -> Result<(), SimError> {
+    if models.is_empty() {
+        return Err(SimError::InvalidParameter { name: "models", reason: "at least one model is needed".into() });
+    }
+    for (label, m) in models {
+        m.validate().map_err(|source| SimError::Model { label: label.clone(), source })?;
+    }
+    Ok(())
+}
+
+/// Summary statistics of a sample (API.md `{mean, median, sd}`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Summary {
+    /// Arithmetic mean.
+    pub mean: f64,
+    /// Median (mean of the two middle values for an even count).
+    pub median: f64,
+    /// Sample standard deviation (divisor n − 1; 0 for a single value).
+    pub sd: f64,
+}
+
+impl Summary {
+    /// Statistics of a non-empty, finite sample (the caller guarantees both).
+    pub fn of(values: &[f64]) -> Self {
+        let n = values.len();
+        debug_assert!(n > 0);
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let ss: f64 = values.iter().map(|v| (v - mean) * (v - mean)).sum();
+        let sd = if n > 1 { (ss / (n - 1) as f64).sqrt() } else { 0.0 };
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let median = if n % 2 == 1 { sorted[n / 2] } else { 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]) };
+        Self { mean, median, sd }
+    }
+}
+
+/// Pearson correlation of paired samples; 0 when either variance is zero
+/// (no linear relation can be measured), so never NaN.
+pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len());
+    if n < 2 {
+        return 0.0;
+    }
+    let mx = x[..n].iter().sum::<f64>() / n as f64;
+    let my = y[..n].iter().sum::<f64>() / n as f64;
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x[..n].iter().zip(&y[..n]) {
+        let (dx, dy) = (a - mx, b - my);
+        sxy += dx * dy;
+        sxx += dx * dx;
+        syy += dy * dy;
+    }
+    if sxx > 0.0 && syy > 0.0 { (sxy / (sxx * syy).sqrt()).clamp(-1.0, 1.0) } else { 0.0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summary_and_pearson() {
+        let s = Summary::of(&[1.0, 4.0, 2.0, 3.0]);
+        assert_eq!(s.mean, 2.5);
+        assert_eq!(s.median, 2.5);
+        assert!((s.sd - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
+        assert_eq!(Summary::of(&[7.0]).sd, 0.0);
+        assert!((pearson(&[1.0, 2.0, 3.0], &[2.0, 4.0, 6.5]) - 0.9986).abs() < 1e-3);
+        assert_eq!(pearson(&[1.0, 1.0], &[2.0, 3.0]), 0.0);
+    }
+}

@@ -1,0 +1,165 @@
+//! Claims R5, R6 and R7 of REFERENCE.md §7 (paper §8, Figs 13, 16, 17),
+//! evaluated on full-size runs of the simulations of REFERENCE.md §5
+//! (1000 calibrations × 100 poses; 6000 laparoscope poses), with their
+//! "holds when" criteria asserted unchanged, plus reproducibility: the same
+//! (parameters, seed) give identical serialized bytes, whatever the thread count.
+//!
+//! Run: `cargo test -p trackerr-core --release --test sim_claims -- --nocapture`.
+
+mod common;
+
+use trackerr_core::Vec3;
+use trackerr_core::geometry::Rigid;
+use trackerr_core::model::ErrorModel;
+use trackerr_core::sim::calibration::{CalibrationStats, simulate_calibration};
+use trackerr_core::sim::laparoscope::{LaparoscopeResult, simulate_laparoscope};
+use trackerr_core::synth::{
+    DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, LAPAROSCOPE_POSES, POINTER_SWEEP_FRAMES, laparoscope_poses, pivot_sweep,
+};
+use trackerr_core::tool::Tool;
+
+/// Independent model 2 of the paper's Table 5 (REFERENCE.md §5), mm.
+const MODEL2_SIGMA: [f64; 3] = [0.029, 0.024, 0.172];
+/// Independent model 3 of the paper's Table 5 (REFERENCE.md §5), mm.
+const MODEL3_SIGMA: [f64; 3] = [0.024, 0.023, 0.081];
+const SEED: u64 = 20_260_613;
+
+fn r5_models() -> Vec<(String, ErrorModel)> {
+    vec![
+        ("two-component".into(), ErrorModel::paper_table3()),
+        ("model-2".into(), ErrorModel::independent(Vec3::from(MODEL2_SIGMA))),
+        ("model-3".into(), ErrorModel::independent(Vec3::from(MODEL3_SIGMA))),
+    ]
+}
+
+fn r6_models() -> Vec<(String, ErrorModel)> {
+    vec![
+        ("two-component".into(), ErrorModel::paper_table3()),
+        ("model-2".into(), ErrorModel::independent(Vec3::from(MODEL2_SIGMA))),
+    ]
+}
+
+fn pointer_sweep(pointer: &Tool, seed: u64) -> Vec<Rigid> {
+    pivot_sweep(&pointer.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), POINTER_SWEEP_FRAMES, DEFAULT_FRAME_RATE_HZ, seed)
+        .unwrap()
+        .poses
+}
+
+fn run_r5(repeats: usize, seed: u64) -> Vec<CalibrationStats> {
+    let pointer = common::body("standard-pointer");
+    let sweep = pointer_sweep(&pointer, seed);
+    simulate_calibration(&pointer, &sweep, &r5_models(), 100, repeats, seed, None).unwrap()
+}
+
+fn run_r6(poses: usize, seed: u64) -> LaparoscopeResult {
+    let collars = [common::body("collar-flat"), common::body("collar-bumpy")];
+    let poses = laparoscope_poses(poses, seed);
+    let distances: Vec<f64> = (0..=30).map(f64::from).collect();
+    simulate_laparoscope(&collars, &r6_models(), &poses, &[0, 1, 2, 3, 4, 5, 6], Some(&distances), seed, None).unwrap()
+}
+
+#[test]
+fn r5_independent_models_underestimate_calibration_error() {
+    let t0 = std::time::Instant::now();
+    let stats = run_r5(1000, SEED);
+    let elapsed = t0.elapsed();
+    eprintln!("R5: 1000 calibrations × 100 poses × 3 models in {elapsed:.2?}");
+    eprintln!("{:<14} {:>22} {:>22} {:>10}", "model", "PTS RMS mean/med/sd", "E_cal mean/med/sd", "corr");
+    for s in &stats {
+        eprintln!(
+            "{:<14} {:>6.4} {:>6.4} {:>6.4}   {:>6.4} {:>6.4} {:>6.4}   {:>+8.3}",
+            s.label,
+            s.pts_rms_mm.mean,
+            s.pts_rms_mm.median,
+            s.pts_rms_mm.sd,
+            s.e_cal_mm.mean,
+            s.e_cal_mm.median,
+            s.e_cal_mm.sd,
+            s.corr_pts_ecal
+        );
+    }
+    let (two, m3) = (&stats[0], &stats[2]);
+    let ratio = two.e_cal_mm.mean / m3.e_cal_mm.mean;
+    eprintln!(
+        "R5 paper (Fig. 13): mean E_cal two-component ~0.1 mm vs ~0.05 mm for model 3 (×2); measured {:.4} vs {:.4} mm (×{ratio:.2})",
+        two.e_cal_mm.mean, m3.e_cal_mm.mean
+    );
+    let worst_corr = stats.iter().map(|s| s.corr_pts_ecal.abs()).fold(0.0, f64::max);
+    eprintln!("R5 paper: no correlation of PTS and E_cal within a model; measured max |corr| = {worst_corr:.3}");
+    // REFERENCE.md §7 R5 "holds when".
+    assert!(ratio >= 2.0, "R5: two-component mean E_cal is only {ratio:.2}× model 3's");
+    for s in &stats {
+        assert!(s.corr_pts_ecal.abs() < 0.3, "R5: |corr(PTS, E_cal)| = {:.3} for {}", s.corr_pts_ecal, s.label);
+        assert!(s.samples.len() == 1000);
+    }
+}
+
+#[test]
+fn r6_r7_flat_collar_beats_bumpy_under_the_two_component_model() {
+    let t0 = std::time::Instant::now();
+    let res = run_r6(LAPAROSCOPE_POSES, SEED);
+    eprintln!("R6/R7: {LAPAROSCOPE_POSES} poses × 2 collars × 2 models × 7 levels + 31 distances in {:.2?}", t0.elapsed());
+    let rms = |collar: &str, model: &str, k: usize| {
+        res.rows.iter().find(|r| r.collar == collar && r.model == model && r.obscured == k).unwrap().rms_projected_error_mm
+    };
+    eprintln!("{:>8} {:>12} {:>12} {:>12} {:>12}", "obscured", "flat 2-comp", "bumpy 2-comp", "flat indep", "bumpy indep");
+    for k in 0..=6 {
+        eprintln!(
+            "{k:>8} {:>12.3} {:>12.3} {:>12.3} {:>12.3}",
+            rms("collar-flat", "two-component", k),
+            rms("collar-bumpy", "two-component", k),
+            rms("collar-flat", "model-2", k),
+            rms("collar-bumpy", "model-2", k)
+        );
+    }
+    let gap6 = rms("collar-bumpy", "two-component", 6) - rms("collar-flat", "two-component", 6);
+    eprintln!("R6 paper (Fig. 16): bumpy − flat ~2 mm at 6 obscured (two-component); measured {gap6:.3} mm");
+    let mut failures = Vec::new();
+    for k in 0..=6 {
+        let (f, b) = (rms("collar-flat", "model-2", k), rms("collar-bumpy", "model-2", k));
+        if (f - b).abs() > 0.1 * f {
+            failures.push(format!("independent at {k}: |flat − bumpy| = {:.3} > 10 % of {f:.3}", (f - b).abs()));
+        }
+        if k >= 1 && rms("collar-flat", "two-component", k) >= rms("collar-bumpy", "two-component", k) {
+            failures.push(format!("two-component at {k}: flat not below bumpy"));
+        }
+    }
+    if gap6 < 1.0 {
+        failures.push(format!("two-component gap at 6 = {gap6:.3} mm < 1 mm"));
+    }
+    if rms("collar-flat", "two-component", 0) >= rms("collar-flat", "model-2", 0) {
+        failures.push("flat two-component not below flat independent at 0".into());
+    }
+    // R7: 5 IREDs seen.
+    let sweep = res.distance_sweep.as_ref().unwrap();
+    let at = |collar: &str, d: f64| {
+        sweep.iter().find(|r| r.collar == collar && r.model == "two-component" && r.distance_mm == d).unwrap().rms_projected_error_mm
+    };
+    eprintln!("R7 (Fig. 17, two-component, 5 IREDs seen): distance, flat, bumpy");
+    for d in (0..=30).step_by(2).map(f64::from) {
+        eprintln!("{d:>6.0} {:>10.3} {:>10.3}", at("collar-flat", d), at("collar-bumpy", d));
+    }
+    let crossing = (0..=30).map(f64::from).find(|&d| at("collar-flat", d) < at("collar-bumpy", d));
+    eprintln!("R7 paper: flat below bumpy beyond <10 mm; measured: flat below bumpy from {crossing:?} mm");
+    for d in (10..=30).map(f64::from) {
+        if at("collar-flat", d) >= at("collar-bumpy", d) {
+            failures.push(format!("R7 at {d} mm: flat not below bumpy"));
+        }
+    }
+    assert!(failures.is_empty(), "R6/R7 do not hold: {failures:#?}");
+}
+
+#[test]
+fn simulations_are_reproducible_for_any_thread_count() {
+    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    let r5 = |threads| pool(threads).install(|| serde_json::to_string(&run_r5(200, 7)).unwrap());
+    let r6 = |threads| pool(threads).install(|| serde_json::to_string(&run_r6(1000, 7)).unwrap());
+    let (a, b, c) = (r5(1), r5(4), r5(4));
+    assert_eq!(a, b, "R5 differs between 1 and 4 threads");
+    assert_eq!(b, c, "R5 differs between two runs");
+    assert_ne!(a, pool(2).install(|| serde_json::to_string(&run_r5(200, 8)).unwrap()));
+    let (a, b, c) = (r6(1), r6(4), r6(2));
+    assert_eq!(a, b, "R6 differs between 1 and 4 threads");
+    assert_eq!(b, c, "R6 differs between 4 and 2 threads");
+    assert!(a.contains("\"rms_projected_error_mm\"") && a.contains("\"distance_sweep\""));
+}
