@@ -1,7 +1,10 @@
 //! trackerr-api: the wire types of API.md, shared by the server, the tests and
 //! any Rust client.
 
+pub mod job;
+pub mod model;
 pub mod pivot;
 pub mod problem;
+pub mod session;
 pub mod tool;
 pub mod tracker;

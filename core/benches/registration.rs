@@ -14,7 +14,8 @@ use trackerr_core::{Mat3, Vec3};
 mod common;
 
 fn bench(c: &mut Criterion) {
-    let truth = Rigid { rotation: rot_x(23.0) * rot_y(-11.0) * rot_z(5.0), translation: Vec3::new(-235.0, -140.0, -2100.0) };
+    let truth =
+        Rigid { rotation: rot_x(23.0) * rot_y(-11.0) * rot_z(5.0), translation: Vec3::new(-235.0, -140.0, -2100.0) };
     let mut g = c.benchmark_group("registration");
     for body in ["standard-pointer", "composite"] {
         let tool = common::body(body);
@@ -28,7 +29,9 @@ fn bench(c: &mut Criterion) {
             })
             .collect();
         let n = p.len();
-        g.bench_function(format!("register_{n}_markers"), |b| b.iter(|| register(black_box(&p), black_box(&x)).unwrap()));
+        g.bench_function(format!("register_{n}_markers"), |b| {
+            b.iter(|| register(black_box(&p), black_box(&x)).unwrap())
+        });
         let acc = |p: &[Vec3], x: &[Vec3]| {
             let mut acc = CrossCovariance::new(p[0], x[0]);
             for (a, b) in p.iter().zip(x) {

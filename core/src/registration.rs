@@ -555,7 +555,8 @@ mod tests {
         // A planar body (the standard pointer's markers share a plane): det H = 0,
         // so the plain polar path refuses it but the augmented one converges.
         let flat: Vec<Vec3> = pts.iter().map(|p| Vec3::new(p.x, p.y, 0.0)).collect();
-        let measured_flat: Vec<Vec3> = flat.iter().map(|p| truth.apply(p) + Vec3::new(0.01, -0.02, 0.05) * p.x.sin()).collect();
+        let measured_flat: Vec<Vec3> =
+            flat.iter().map(|p| truth.apply(p) + Vec3::new(0.01, -0.02, 0.05) * p.x.sin()).collect();
         let hf = centred_cross_covariance(&flat, &measured_flat);
         let fast_flat = polar_rotation_augmented(&hf).expect("augmented fast path converges on a planar body");
         assert!((fast_flat - svd_rotation(&hf).unwrap()).abs().max() < 1e-12);

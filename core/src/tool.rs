@@ -55,7 +55,12 @@ impl Tool {
     /// Validates and builds a tool: ≥ 3 markers, unique ids, finite values,
     /// non-collinear positions, normals of unit length within
     /// [`NORMAL_TOLERANCE`] (renormalised exactly).
-    pub fn new(name: impl Into<String>, mut markers: Vec<Marker>, tip: Option<Vec3>, targets: BTreeMap<String, Vec3>) -> Result<Self, ToolError> {
+    pub fn new(
+        name: impl Into<String>,
+        mut markers: Vec<Marker>,
+        tip: Option<Vec3>,
+        targets: BTreeMap<String, Vec3>,
+    ) -> Result<Self, ToolError> {
         if markers.len() < 3 {
             return Err(ToolError::TooFewMarkers(markers.len()));
         }
@@ -122,7 +127,8 @@ mod tests {
 
     #[test]
     fn validation() {
-        let ok = vec![m("a", 0.0, 0.0, None), m("b", 1.0, 0.0, None), m("c", 0.0, 1.0, Some(Vec3::new(0.0, 0.0, 1.0005)))];
+        let ok =
+            vec![m("a", 0.0, 0.0, None), m("b", 1.0, 0.0, None), m("c", 0.0, 1.0, Some(Vec3::new(0.0, 0.0, 1.0005)))];
         let t = Tool::new("t", ok.clone(), None, BTreeMap::new()).unwrap();
         assert!((t.markers[2].normal.unwrap().norm() - 1.0).abs() < 1e-15);
         assert_eq!(Tool::new("t", ok[..2].to_vec(), None, BTreeMap::new()), Err(ToolError::TooFewMarkers(2)));
@@ -130,7 +136,8 @@ mod tests {
         assert_eq!(Tool::new("t", dup, None, BTreeMap::new()), Err(ToolError::DuplicateId("a".into())));
         let line = vec![m("a", 0.0, 0.0, None), m("b", 1.0, 0.0, None), m("c", 2.0, 0.0, None)];
         assert_eq!(Tool::new("t", line, None, BTreeMap::new()), Err(ToolError::Collinear));
-        let bad_n = vec![m("a", 0.0, 0.0, Some(Vec3::new(0.0, 0.0, 1.1))), m("b", 1.0, 0.0, None), m("c", 0.0, 1.0, None)];
+        let bad_n =
+            vec![m("a", 0.0, 0.0, Some(Vec3::new(0.0, 0.0, 1.1))), m("b", 1.0, 0.0, None), m("c", 0.0, 1.0, None)];
         assert!(matches!(Tool::new("t", bad_n, None, BTreeMap::new()), Err(ToolError::NotUnitNormal { .. })));
     }
 }

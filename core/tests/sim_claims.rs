@@ -98,11 +98,21 @@ fn r5_independent_models_underestimate_calibration_error() {
 fn r6_r7_flat_collar_beats_bumpy_under_the_two_component_model() {
     let t0 = std::time::Instant::now();
     let res = run_r6(LAPAROSCOPE_POSES, SEED);
-    eprintln!("R6/R7: {LAPAROSCOPE_POSES} poses × 2 collars × 2 models × 7 levels + 31 distances in {:.2?}", t0.elapsed());
+    eprintln!(
+        "R6/R7: {LAPAROSCOPE_POSES} poses × 2 collars × 2 models × 7 levels + 31 distances in {:.2?}",
+        t0.elapsed()
+    );
     let rms = |collar: &str, model: &str, k: usize| {
-        res.rows.iter().find(|r| r.collar == collar && r.model == model && r.obscured == k).unwrap().rms_projected_error_mm
+        res.rows
+            .iter()
+            .find(|r| r.collar == collar && r.model == model && r.obscured == k)
+            .unwrap()
+            .rms_projected_error_mm
     };
-    eprintln!("{:>8} {:>12} {:>12} {:>12} {:>12}", "obscured", "flat 2-comp", "bumpy 2-comp", "flat indep", "bumpy indep");
+    eprintln!(
+        "{:>8} {:>12} {:>12} {:>12} {:>12}",
+        "obscured", "flat 2-comp", "bumpy 2-comp", "flat indep", "bumpy indep"
+    );
     for k in 0..=6 {
         eprintln!(
             "{k:>8} {:>12.3} {:>12.3} {:>12.3} {:>12.3}",
@@ -133,7 +143,11 @@ fn r6_r7_flat_collar_beats_bumpy_under_the_two_component_model() {
     // R7: 5 IREDs seen.
     let sweep = res.distance_sweep.as_ref().unwrap();
     let at = |collar: &str, d: f64| {
-        sweep.iter().find(|r| r.collar == collar && r.model == "two-component" && r.distance_mm == d).unwrap().rms_projected_error_mm
+        sweep
+            .iter()
+            .find(|r| r.collar == collar && r.model == "two-component" && r.distance_mm == d)
+            .unwrap()
+            .rms_projected_error_mm
     };
     eprintln!("R7 (Fig. 17, two-component, 5 IREDs seen): distance, flat, bumpy");
     for d in (0..=30).step_by(2).map(f64::from) {

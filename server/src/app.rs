@@ -82,6 +82,7 @@ impl Application {
     pub async fn run_until_stopped(self, shutdown: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
         let Self { listener, state, shutdown_tx, .. } = self;
         let db = state.db.clone();
+        let workers = crate::jobs::start(&state);
         let router = http::router(state);
         let (stopping_tx, mut stopping_rx) = watch::channel(false);
         let graceful = async move {
@@ -102,6 +103,7 @@ impl Application {
                 Ok(())
             }
         };
+        workers.join(crate::jobs::SHUTDOWN_WAIT).await;
         db.close().await;
         result
     }

@@ -21,6 +21,21 @@ enum Command {
     Serve(ServeArgs),
     /// Pivot calibration of one session file.
     Pivot(PivotArgs),
+    /// Run the paper's experiments R1–R7 and print the claim table (REFERENCE.md §7).
+    Reproduce(ReproduceArgs),
+}
+
+#[derive(Debug, Args)]
+struct ReproduceArgs {
+    /// Smaller repeat and pose counts (under 30 s); the criteria are unchanged.
+    #[arg(long)]
+    quick: bool,
+    /// Print the `reproduce_paper` job result as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Seed of every simulation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Debug, Args)]
@@ -59,6 +74,7 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Serve(args) => serve(args),
         Command::Pivot(args) => pivot(args),
+        Command::Reproduce(args) => reproduce(args),
     }
 }
 
@@ -135,6 +151,23 @@ async fn shutdown_signal() {
 fn pivot(args: PivotArgs) -> ExitCode {
     let result = trackerr_server::cli::pivot::run(&args.file, args.format.as_deref(), args.tool.as_deref(), args.json);
     match result {
+        Ok(out) => {
+            print!("{out}");
+            if !out.ends_with('\n') {
+                println!();
+            }
+            ExitCode::SUCCESS
+        }
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// Exit code non-zero only when the run fails, not when a claim does not hold.
+fn reproduce(args: ReproduceArgs) -> ExitCode {
+    match trackerr_server::cli::reproduce::run(args.quick, args.json, args.seed) {
         Ok(out) => {
             print!("{out}");
             if !out.ends_with('\n') {

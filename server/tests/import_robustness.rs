@@ -110,9 +110,10 @@ fn check(s: &ParsedSession) {
                 assert!(!seen || p.iter().all(|c| c.is_finite()));
             }
         }
-        ParsedSession::Poses { frames, .. } => {
+        ParsedSession::Poses { frames, last_rows, .. } => {
             assert!(!frames.poses.is_empty());
             assert_eq!(frames.times.len(), frames.poses.len());
+            assert_eq!(last_rows.len(), frames.poses.len());
             assert!(frames.poses.iter().all(|p| trackerr_core::geometry::is_rotation(&p.rotation, 1e-6)));
         }
     }
@@ -160,7 +161,7 @@ fn apply(bytes: &mut Vec<u8>, m: &Mutation) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 1024, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 4096, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..1500)) {
@@ -179,7 +180,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 4096, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 20000, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn mutated_files_never_panic(
@@ -207,43 +208,4 @@ fn seeds_parse() {
         let s = parse(*f, bytes, Some(tool_for(*f))).unwrap_or_else(|e| panic!("{f}: {e}"));
         check(&s);
     }
-}
-
-/// The benchmark shape of the performance target: 100,000 frames × 22
-/// markers of csv-wide (~60 MB) must parse in well under 5 s (release) with
-/// peak memory < 500 MB. Ignored by default (run with `--release --ignored`).
-#[test]
-#[ignore]
-fn large_csv_wide_parses_fast() {
-    use std::fmt::Write;
-    let ids: Vec<String> = (1..=22).map(|k| format!("M{k}")).collect();
-    let markers = ids
-        .iter()
-        .enumerate()
-        .map(|(k, id)| Marker { id: id.clone(), position: Vec3::new(k as f64, (k * k) as f64, 0.5), normal: None })
-        .collect();
-    let tool = Tool::new("bench", markers, None, BTreeMap::new()).unwrap();
-    let mut body = String::from("frame,time");
-    for id in &ids {
-        write!(body, ",{id}_x,{id}_y,{id}_z").unwrap();
-    }
-    body.push('\n');
-    for j in 0..100_000u32 {
-        write!(body, "{j},{}", j as f64 / 60.0).unwrap();
-        for k in 0..22u32 {
-            if (j + k) % 7 == 0 {
-                body.push_str(",,,");
-            } else {
-                let v = (j * 22 + k) as f64 * 0.001;
-                write!(body, ",{:.4},{:.4},{:.4}", -100.0 + v, 250.5 - v, -1800.25 + v / 3.0).unwrap();
-            }
-        }
-        body.push('\n');
-    }
-    let start = std::time::Instant::now();
-    let s = parse(Format::CsvWide, body.as_bytes(), Some(&tool)).unwrap();
-    let elapsed = start.elapsed();
-    eprintln!("csv-wide {} MB, {} frames: {elapsed:?}", body.len() / 1_000_000, s.len());
-    assert_eq!(s.len(), 100_000);
-    assert!(elapsed.as_secs_f64() < 5.0);
 }

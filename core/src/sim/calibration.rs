@@ -183,7 +183,11 @@ struct Scratch {
 
 impl Scratch {
     fn new(n_frames: usize, n_poses: usize) -> Self {
-        Self { perm: (0..n_frames).collect(), swaps: Vec::with_capacity(n_poses), registered: Vec::with_capacity(n_poses) }
+        Self {
+            perm: (0..n_frames).collect(),
+            swaps: Vec::with_capacity(n_poses),
+            registered: Vec::with_capacity(n_poses),
+        }
     }
 }
 
@@ -217,5 +221,61 @@ impl Setup<'_> {
         }
         let cal = pivot_tip(&s.registered)?;
         Ok([cal.pts_rms_mm, (cal.tip - self.tip).norm()])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{DEFAULT_DIVOT, pivot_sweep};
+    use crate::tool::Marker;
+    use std::collections::BTreeMap;
+
+    fn pointer() -> Tool {
+        let markers = [(-30.0, 40.0), (30.0, 40.0), (-20.0, 0.0), (20.0, 0.0), (-10.0, -40.0), (10.0, -40.0)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| Marker { id: format!("P{i}"), position: Vec3::new(x, y, 0.0), normal: Some(Vec3::z()) })
+            .collect();
+        Tool::new("pointer", markers, Some(Vec3::new(0.0, -130.0, 0.0)), BTreeMap::new()).unwrap()
+    }
+
+    #[test]
+    fn noise_free_calibration_is_exact_and_noise_gives_error() {
+        let tool = pointer();
+        let sweep = pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), 600, 30.0, 1).unwrap().poses;
+        let models = vec![
+            ("none".to_string(), ErrorModel::independent(Vec3::zeros())),
+            ("noisy".to_string(), ErrorModel::independent(Vec3::new(0.03, 0.03, 0.1))),
+        ];
+        let r = simulate_calibration(&tool, &sweep, &models, 50, 20, 3, None).unwrap();
+        assert!(r[0].e_cal_mm.mean < 1e-9 && r[0].pts_rms_mm.mean < 1e-9, "{:?}", r[0]);
+        assert!(r[0].corr_pts_ecal.abs() <= 1.0);
+        assert!(r[1].e_cal_mm.mean > 1e-3 && r[1].pts_rms_mm.mean > 0.05);
+        assert_eq!(r[1].samples.len(), 20);
+        assert!(r.iter().all(|s| s.corr_pts_ecal.is_finite()));
+    }
+
+    #[test]
+    fn refuses_bad_parameters_and_cancels() {
+        let tool = pointer();
+        let sweep = pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), 100, 30.0, 1).unwrap().poses;
+        let m = vec![("m".to_string(), ErrorModel::paper_table3())];
+        let run = |n, r| simulate_calibration(&tool, &sweep, &m, n, r, 1, None);
+        assert!(matches!(run(2, 10), Err(SimError::InvalidParameter { name: "n_poses", .. })));
+        assert!(matches!(run(101, 10), Err(SimError::InvalidParameter { name: "n_poses", .. })));
+        assert!(matches!(run(10, 0), Err(SimError::InvalidParameter { name: "repeats", .. })));
+        assert!(matches!(
+            simulate_calibration(&tool, &sweep, &[], 10, 1, 1, None),
+            Err(SimError::InvalidParameter { .. })
+        ));
+        let mut no_tip = tool.clone();
+        no_tip.tip = None;
+        assert!(matches!(simulate_calibration(&no_tip, &sweep, &m, 10, 1, 1, None), Err(SimError::Tool { .. })));
+        let stop = |_: f64| false;
+        assert_eq!(
+            simulate_calibration(&tool, &sweep, &m, 10, 100, 1, Some(&stop)),
+            Err(SimError::Cancelled(super::super::Cancelled))
+        );
     }
 }

@@ -112,7 +112,8 @@ pub fn simulate_laparoscope(
     {
         return Err(SimError::InvalidParameter { name: "distances_mm", reason: "must be non-empty and finite".into() });
     }
-    let rings: Vec<Ring> = collars.iter().map(|c| Ring::new(c, obscured, distances_mm.is_some())).collect::<Result<_, _>>()?;
+    let rings: Vec<Ring> =
+        collars.iter().map(|c| Ring::new(c, obscured, distances_mm.is_some())).collect::<Result<_, _>>()?;
     let samplers: Vec<FleSampler<'_>> = models.iter().map(|(_, m)| FleSampler::new(m)).collect();
     let distances = distances_mm.unwrap_or(&[]);
     let (n_levels, n_dist) = (obscured.len(), distances.len());
@@ -290,5 +291,74 @@ impl Ring {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::laparoscope_poses;
+    use crate::tool::Marker;
+    use std::collections::BTreeMap;
+
+    fn collar(tilt: f64) -> Tool {
+        let markers = (0..12)
+            .map(|i| {
+                let a = (i as f64 * 30.0).to_radians();
+                let t = if i % 3 == 1 { 0.0 } else { tilt.to_radians() };
+                let radial = Vec3::new(a.cos(), a.sin(), 0.0);
+                Marker {
+                    id: format!("L{i}"),
+                    position: radial * 40.0,
+                    normal: Some((radial * t.sin() - Vec3::z() * t.cos()).normalize()),
+                }
+            })
+            .collect();
+        let targets = BTreeMap::from([(TARGET_NAME.to_string(), Vec3::new(0.0, 0.0, 380.0))]);
+        Tool::new(format!("collar-{tilt}"), markers, None, targets).unwrap()
+    }
+
+    #[test]
+    fn azimuth_runs_and_noise_free_zero_error() {
+        let c = collar(30.0);
+        let ring = Ring::new(&c, &[0, 6], true).unwrap();
+        assert_eq!(ring.azimuth_order.len(), 12);
+        // Ascending azimuth from −180°: markers 7..11, then 0..6.
+        assert_eq!(ring.azimuth_order[0], 7);
+        let poses = laparoscope_poses(50, 1);
+        let none = vec![("none".to_string(), ErrorModel::independent(Vec3::zeros()))];
+        let r = simulate_laparoscope(std::slice::from_ref(&c), &none, &poses, &[0, 6], Some(&[0.0, 10.0]), 1, None)
+            .unwrap();
+        assert!(r.rows.iter().all(|row| row.rms_projected_error_mm < 1e-9), "{r:?}");
+        assert_eq!(r.distance_sweep.as_ref().unwrap().len(), 2);
+        let noisy = vec![("m2".to_string(), ErrorModel::independent(Vec3::new(0.029, 0.024, 0.172)))];
+        let r = simulate_laparoscope(&[c], &noisy, &poses, &[0, 6], None, 1, None).unwrap();
+        assert!(r.rows[1].rms_projected_error_mm > r.rows[0].rms_projected_error_mm);
+        assert!(r.distance_sweep.is_none());
+    }
+
+    #[test]
+    fn refuses_bad_parameters_and_cancels() {
+        let c = collar(0.0);
+        let poses = laparoscope_poses(10, 1);
+        let m = vec![("m".to_string(), ErrorModel::paper_table3())];
+        let run = |levels: &[usize]| simulate_laparoscope(std::slice::from_ref(&c), &m, &poses, levels, None, 1, None);
+        assert!(matches!(run(&[10]), Err(SimError::InvalidParameter { name: "obscured", .. })));
+        assert!(run(&[9]).is_ok());
+        assert!(matches!(
+            simulate_laparoscope(&[], &m, &poses, &[0], None, 1, None),
+            Err(SimError::InvalidParameter { .. })
+        ));
+        let mut no_target = c.clone();
+        no_target.targets.clear();
+        assert!(matches!(
+            simulate_laparoscope(&[no_target], &m, &poses, &[0], None, 1, None),
+            Err(SimError::Tool { .. })
+        ));
+        let stop = |_: f64| false;
+        assert!(matches!(
+            simulate_laparoscope(&[c], &m, &poses, &[0], None, 1, Some(&stop)),
+            Err(SimError::Cancelled(_))
+        ));
     }
 }

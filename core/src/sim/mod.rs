@@ -6,6 +6,9 @@
 pub mod calibration;
 pub mod laparoscope;
 pub mod parallel;
+pub mod reproduce;
+pub mod validation;
+pub mod visibility;
 
 pub use parallel::{Cancelled, Progress};
 
@@ -49,6 +52,10 @@ pub enum SimError {
     /// A simulated calibration was refused (REFERENCE.md §3.3).
     #[error("simulated pivot calibration failed: {0}")]
     Pivot(#[from] PivotError),
+    /// An estimation step (synthesis, random FLE, leave-one-out, fit,
+    /// reference body, joint fit, correction) failed ([`validation`], REFERENCE.md §3).
+    #[error(transparent)]
+    Estimation(#[from] validation::EstimationError),
 }
 
 /// Validates every model of a simulation, naming the one at fault.

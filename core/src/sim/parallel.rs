@@ -134,7 +134,10 @@ mod tests {
         let a = pool(1).install(|| sum_normals(1000, 42));
         let b = pool(4).install(|| sum_normals(1000, 42));
         assert_eq!(a.len(), 1000);
-        assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(
+            a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
         assert_ne!(a, sum_normals(1000, 43));
         // The same chunk stream twice is the same sequence (common random numbers).
         let c = Chunk { index: 3, items: 0..1, seed: 9 };

@@ -28,6 +28,10 @@ pub const OPENAPI_PATH: &str = "/api/v1/openapi.json";
         (name = "service", description = "Health and machine-readable description"),
         (name = "trackers", description = "Tracking systems, owners of error models"),
         (name = "tools", description = "Rigid bodies: markers, normals, tip and targets"),
+        (name = "sessions", description = "Recordings of a tool on a tracker: upload, statistics, frames"),
+        (name = "models", description = "Versioned error models of a tracker and its active model"),
+        (name = "realtime", description = "Synchronous prediction and correction for navigation systems"),
+        (name = "jobs", description = "The job queue: analyses and simulations run in the background"),
     )
 )]
 pub struct ApiDoc;

@@ -13,6 +13,11 @@ pub mod docs;
 pub mod error;
 pub mod extract;
 pub mod health;
+pub mod jobs;
+pub mod metrics;
+pub mod models;
+pub mod realtime;
+pub mod sessions;
 pub mod tools;
 pub mod trackers;
 pub mod web;
@@ -54,9 +59,16 @@ pub fn api_routes() -> OpenApiRouter<AppState> {
     let v1 = OpenApiRouter::new()
         .merge(trackers::router())
         .merge(tools::router())
+        .merge(sessions::router())
+        .merge(models::router())
+        .merge(realtime::router())
+        .merge(jobs::router())
         .merge(docs::router())
         .fallback(api_not_found);
-    OpenApiRouter::with_openapi(docs::ApiDoc::openapi()).merge(health::router()).nest(API_BASE, v1)
+    OpenApiRouter::with_openapi(docs::ApiDoc::openapi())
+        .merge(health::router())
+        .merge(metrics::router())
+        .nest(API_BASE, v1)
 }
 
 /// The OpenAPI 3.1 document of every route (what `/api/v1/openapi.json` serves).
@@ -70,6 +82,7 @@ pub fn router(state: AppState) -> Router {
     let (api, _spec) = api_routes().split_for_parts();
     api.merge(docs::swagger_ui())
         .fallback(web::fallback)
+        .layer(middleware::from_fn(metrics::track))
         .layer(DefaultBodyLimit::max(state.config.body_limit))
         .layer(middleware::map_response(problem_for_bare_errors))
         .layer(TraceLayer::new_for_http())

@@ -27,6 +27,7 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedSession, ImportError> {
     csv::expect_header(&names, &HEADER, true)?;
     let capacity = csv::line_estimate(bytes);
     let mut frames = PoseFrames { times: Vec::with_capacity(capacity), poses: Vec::with_capacity(capacity) };
+    let mut last_rows = Vec::with_capacity(capacity);
     let mut numbers = FrameNumbers::default();
     for (row, line) in lines {
         let n = csv::cell_count(line);
@@ -44,11 +45,12 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedSession, ImportError> {
         numbers.insert(frame, row)?;
         frames.times.push(t);
         frames.poses.push(pose);
+        last_rows.push([m[12], m[13], m[14], m[15]]);
     }
     if frames.poses.is_empty() {
         return Err(ImportError::unusable("frames", "no usable frame: the file has no pose row"));
     }
-    Ok(ParsedSession::Poses { frame_rate_hz: None, frames })
+    Ok(ParsedSession::Poses { frame_rate_hz: None, frames, last_rows })
 }
 
 /// A rigid transform from a row-major homogeneous 4×4 matrix, checked: a
@@ -94,7 +96,7 @@ mod tests {
             "0,0.0,1,0,0,0.1,0,0,-1,-805.285123456789,0,1,0,3,0,0,0,1",
             "1,0.033,1,0,0,1,0,1,0,2,0,0,1,3,0,0,0,1",
         ]);
-        let ParsedSession::Poses { frame_rate_hz, frames } = parse(b.as_bytes()).unwrap() else { panic!() };
+        let ParsedSession::Poses { frame_rate_hz, frames, .. } = parse(b.as_bytes()).unwrap() else { panic!() };
         assert_eq!(frame_rate_hz, None);
         assert_eq!(frames.times, [0.0, 0.033]);
         assert_eq!(frames.poses[0].translation, Vec3::new(0.1, -805.285123456789, 3.0));

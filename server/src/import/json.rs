@@ -116,6 +116,7 @@ fn markers(doc: Doc, tool: &Tool) -> Result<ParsedSession, ImportError> {
 fn poses(doc: Doc) -> Result<ParsedSession, ImportError> {
     let mut frames =
         PoseFrames { times: Vec::with_capacity(doc.frames.len()), poses: Vec::with_capacity(doc.frames.len()) };
+    let mut last_rows = Vec::with_capacity(doc.frames.len());
     for (j, frame) in doc.frames.into_iter().enumerate() {
         let field = format!("frames[{j}].matrix");
         let rows = frame.matrix.ok_or_else(|| ImportError::unusable(&field, "a poses frame needs \"matrix\""))?;
@@ -129,11 +130,12 @@ fn poses(doc: Doc) -> Result<ParsedSession, ImportError> {
         let pose = pose_from_row_major(&m).map_err(|why| ImportError::unusable(field, why))?;
         frames.times.push(frame.t);
         frames.poses.push(pose);
+        last_rows.push([m[12], m[13], m[14], m[15]]);
     }
     if frames.poses.is_empty() {
         return Err(ImportError::unusable("frames", "no usable frame: the document has no pose"));
     }
-    Ok(ParsedSession::Poses { frame_rate_hz: doc.frame_rate_hz, frames })
+    Ok(ParsedSession::Poses { frame_rate_hz: doc.frame_rate_hz, frames, last_rows })
 }
 
 #[cfg(test)]
@@ -172,7 +174,9 @@ mod tests {
     #[test]
     fn poses_happy_path() {
         let body = r#"{"kind": "poses", "frames": [{"t": 1.5, "matrix": [[1,0,0,-805.285123456789],[0,1,0,2],[0,0,1,3],[0,0,0,1]]}]}"#;
-        let ParsedSession::Poses { frame_rate_hz, frames } = parse(body.as_bytes(), None).unwrap() else { panic!() };
+        let ParsedSession::Poses { frame_rate_hz, frames, .. } = parse(body.as_bytes(), None).unwrap() else {
+            panic!()
+        };
         assert_eq!(frame_rate_hz, None);
         assert_eq!(frames.times, [1.5]);
         assert_eq!(frames.poses[0].translation, Vec3::new(-805.285123456789, 2.0, 3.0));

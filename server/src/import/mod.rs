@@ -130,6 +130,9 @@ pub enum ParsedSession {
         frame_rate_hz: Option<f64>,
         /// The poses.
         frames: PoseFrames,
+        /// The last row of each uploaded 4×4 matrix as given (`0 0 0 1`
+        /// within the tolerance), so that a stored session keeps all 16 values.
+        last_rows: Vec<[f64; 4]>,
     },
 }
 

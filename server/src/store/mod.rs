@@ -2,6 +2,10 @@
 //! resource. Queries use runtime `query_as` with explicit column lists and
 //! `$n` placeholders; writing transactions start with `BEGIN IMMEDIATE`.
 
+pub mod frame_blob;
+pub mod jobs;
+pub mod models;
+pub mod sessions;
 pub mod tools;
 pub mod trackers;
 

@@ -11,11 +11,13 @@
 //! (which stays a dev-time oracle: `tests/import_conformance.rs` checks
 //! every point of every sample file against it). c3dio 0.8 does read all
 //! three processor formats, SGI/MIPS included, but uploads are untrusted
-//! and c3dio panics or exhausts memory on damaged files: a parameter or data
-//! block number of 0 underflows (`index - 1`), a first frame after the last
-//! frame underflows, the header's frame and point counts size a grid before
-//! any check against the file size (a 512-byte upload can ask for ~100 GB),
-//! and the analog grid is allocated from `ANALOG:USED` before it is
+//! and c3dio panics or aborts on damaged files (each checked against 0.8.0):
+//! a parameter block number of 0 panics (`index - 1` underflow), a first
+//! frame after the last frame panics (`u16` underflow), and the header's
+//! frame and point counts size a grid before any check against the file
+//! size: a crafted 1 KiB upload makes it allocate 33.8 GB, and the failed
+//! allocation aborts the whole process (no `catch_unwind` can stop that).
+//! The analog grid is likewise allocated from `ANALOG:USED` before it is
 //! validated. It also refuses files whose header rate differs from
 //! `POINT:RATE` by any rounding. Our reader checks every offset and count
 //! against the upload, allocates in proportion to it, and decodes each
@@ -164,6 +166,25 @@ pub(crate) mod tests {
             let mut bad = ok.clone();
             bad[at] = v;
             assert_eq!(parse(&bad, &t).unwrap_err().kind, ImportErrorKind::Malformed, "byte {at} = {v}");
+        }
+        // The inputs that make c3dio 0.8 panic or abort (see the module docs).
+        let mut zero_param_block = vec![0u8; 1024];
+        zero_param_block[1] = 0x50;
+        let mut huge_grid = zero_param_block.clone();
+        huge_grid[0] = 1;
+        huge_grid[3] = 0x54;
+        huge_grid[6] = 1;
+        huge_grid[8..10].copy_from_slice(&[0xFF, 0xFF]);
+        huge_grid[16] = 2;
+        let mut first_after_last = vec![0u8; 1536];
+        first_after_last[..2].copy_from_slice(&[2, 0x50]);
+        first_after_last[512 + 3] = 0x54;
+        first_after_last[2] = 1;
+        first_after_last[6] = 5;
+        first_after_last[8] = 1;
+        first_after_last[16] = 3;
+        for b in [zero_param_block, huge_grid, first_after_last] {
+            assert!(parse(&b, &t).is_err());
         }
     }
 }

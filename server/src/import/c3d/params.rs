@@ -111,10 +111,15 @@ fn param(section: &[u8], at: usize) -> Option<Param<'_>> {
     if ![-1, 1, 2, 4].contains(&kind) {
         return None;
     }
+    // The C3D specification allows at most 7 dimensions.
     let ndims = *section.get(at + 1)? as usize;
+    if ndims > 7 {
+        return None;
+    }
     let dims: Vec<usize> = section.get(at + 2..at + 2 + ndims)?.iter().map(|d| *d as usize).collect();
-    let count: usize = dims.iter().product();
+    let count = dims.iter().try_fold(1usize, |n, d| n.checked_mul(*d))?;
     let start = at + 2 + ndims;
-    let data = section.get(start..start + count * kind.unsigned_abs() as usize)?;
+    let len = count.checked_mul(kind.unsigned_abs() as usize)?;
+    let data = section.get(start..start.checked_add(len)?)?;
     Some(Param { kind, dims, data })
 }

@@ -1,0 +1,530 @@
+//! Error models on the wire (API.md, "Error models"), model references of job
+//! parameters and of `/predict`, and the bodies of the real-time services
+//! (API.md, "Real-time services"; REFERENCE.md §3.8 and §6).
+//!
+//! The model JSON itself is [`trackerr_core::model::ErrorModel`] with its
+//! serde shape (`reference/table3-model.json`); the `*Doc` types below only
+//! describe that shape in the OpenAPI document.
+
+use crate::problem::FieldError;
+use crate::tool::ToolSpec;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use trackerr_core::geometry::{Mat3, Rigid, Vec3};
+use trackerr_core::model::ErrorModel;
+use utoipa::openapi::{RefOr, schema::Schema};
+use utoipa::{PartialSchema, ToSchema};
+
+/// Longest accepted model label, in bytes.
+pub const MAX_LABEL_LEN: usize = 128;
+/// Longest accepted model `name`, in bytes.
+pub const MAX_MODEL_NAME_LEN: usize = 128;
+/// Longest accepted model `description`, in bytes.
+pub const MAX_MODEL_DESCRIPTION_LEN: usize = 10_000;
+
+/// One stored, versioned error model of a tracker (`GET /models/{id}`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ModelRecord {
+    /// Database id, unique over all trackers.
+    pub id: i64,
+    /// 1, 2, … per tracker, in order of creation.
+    pub version: i64,
+    /// The tracker that owns the model.
+    pub tracker: String,
+    /// Creation time, RFC 3339 UTC.
+    pub created_at: String,
+    /// How the model was made, e.g. `{"kind": "import"}` or `{"kind": "job", "job_id": 4}`.
+    #[schema(value_type = Object)]
+    pub source: serde_json::Value,
+    /// The model JSON (format of `reference/table3-model.json`).
+    #[schema(value_type = ErrorModelDoc)]
+    pub model: ErrorModel,
+}
+
+/// Every reason to refuse a model for import (empty when acceptable):
+/// [`ErrorModel::validate`] plus length limits of `name` and `description`.
+/// Fields are named as in the model JSON, e.g. `systematic.coefficients.x[3]`.
+pub fn validate_model(model: &ErrorModel) -> Vec<FieldError> {
+    let mut errors = Vec::new();
+    if model.name.as_ref().is_some_and(|n| n.len() > MAX_MODEL_NAME_LEN) {
+        errors.push(FieldError::new("name", format!("must be at most {MAX_MODEL_NAME_LEN} bytes")));
+    }
+    if model.description.as_ref().is_some_and(|d| d.len() > MAX_MODEL_DESCRIPTION_LEN) {
+        errors.push(FieldError::new("description", format!("must be at most {MAX_MODEL_DESCRIPTION_LEN} bytes")));
+    }
+    if let Err(e) = model.validate() {
+        errors.push(FieldError::new(e.field, e.message));
+    }
+    errors
+}
+
+/// Body of `PUT /trackers/{tracker}/active-model`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ActivateModel {
+    /// A model of this tracker.
+    pub model_id: i64,
+}
+
+/// Answer of `PUT /trackers/{tracker}/active-model`: the tracker (with its
+/// new `active_model_id`) and the model now active.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ActiveModelChanged {
+    /// The tracker, as `GET /trackers/{name}`.
+    #[serde(flatten)]
+    pub tracker: crate::tracker::Tracker,
+    /// The model now active, as `GET /models/{id}`.
+    pub active_model: ModelRecord,
+}
+
+// ---------------------------------------------------------------------------
+// Model references
+
+/// A reference to an error model in job parameters and `/predict` (API.md,
+/// "Jobs"): `{"model_id": N}`, `{"builtin": "paper-table3"}` or
+/// `{"inline": MODEL}`, each optionally with `"label"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawModelRef", into = "RawModelRef")]
+pub struct ModelRef {
+    /// Where the model comes from.
+    pub source: ModelSource,
+    /// The name results use for this model; see [`ModelRef::label_or_default`].
+    pub label: Option<String>,
+}
+
+/// The three kinds of [`ModelRef`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum ModelSource {
+    /// A stored model, by id.
+    ModelId(i64),
+    /// A model compiled into the server, e.g. `paper-table3`.
+    Builtin(String),
+    /// A model given in the request (validated when resolved).
+    Inline(Box<ErrorModel>),
+}
+
+impl ModelRef {
+    /// `{"model_id": id}`.
+    pub fn model_id(id: i64) -> Self {
+        Self { source: ModelSource::ModelId(id), label: None }
+    }
+
+    /// `{"builtin": name}`.
+    pub fn builtin(name: impl Into<String>) -> Self {
+        Self { source: ModelSource::Builtin(name.into()), label: None }
+    }
+
+    /// `{"inline": model}`.
+    pub fn inline(model: ErrorModel) -> Self {
+        Self { source: ModelSource::Inline(Box::new(model)), label: None }
+    }
+
+    /// The same reference with a `label`.
+    pub fn with_label(mut self, label: impl Into<String>) -> Self {
+        self.label = Some(label.into());
+        self
+    }
+
+    /// The label results use (API.md, "Jobs"): the given `label`, else the
+    /// builtin's name, `model-<id>`, or `inline-<position>`.
+    pub fn label_or_default(&self, position: usize) -> String {
+        if let Some(label) = &self.label {
+            return label.clone();
+        }
+        match &self.source {
+            ModelSource::ModelId(id) => format!("model-{id}"),
+            ModelSource::Builtin(name) => name.clone(),
+            ModelSource::Inline(_) => format!("inline-{position}"),
+        }
+    }
+
+    /// The refusal of a given label that is empty or longer than [`MAX_LABEL_LEN`].
+    pub fn check_label(&self) -> Option<FieldError> {
+        let label = self.label.as_ref()?;
+        (label.trim().is_empty() || label.len() > MAX_LABEL_LEN)
+            .then(|| FieldError::new("label", format!("must be 1 to {MAX_LABEL_LEN} bytes, not blank")))
+    }
+}
+
+/// The object form of a [`ModelRef`]: exactly one of the three keys.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawModelRef {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    model_id: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    builtin: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    inline: Option<Box<ErrorModel>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    label: Option<String>,
+}
+
+impl TryFrom<RawModelRef> for ModelRef {
+    type Error = String;
+
+    fn try_from(r: RawModelRef) -> Result<Self, String> {
+        let source = match (r.model_id, r.builtin, r.inline) {
+            (Some(id), None, None) => ModelSource::ModelId(id),
+            (None, Some(name), None) => ModelSource::Builtin(name),
+            (None, None, Some(model)) => ModelSource::Inline(model),
+            _ => return Err("a model reference needs exactly one of `model_id`, `builtin` or `inline`".into()),
+        };
+        Ok(Self { source, label: r.label })
+    }
+}
+
+impl From<ModelRef> for RawModelRef {
+    fn from(r: ModelRef) -> Self {
+        let mut raw = RawModelRef { model_id: None, builtin: None, inline: None, label: r.label };
+        match r.source {
+            ModelSource::ModelId(id) => raw.model_id = Some(id),
+            ModelSource::Builtin(name) => raw.builtin = Some(name),
+            ModelSource::Inline(model) => raw.inline = Some(model),
+        }
+        raw
+    }
+}
+
+/// A reference to an error model: `{"model_id": N}`, `{"builtin": "paper-table3"}` or
+/// `{"inline": MODEL}`, each optionally with `"label"` (schema of [`ModelRef`]).
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[serde(untagged)]
+#[schema(as = ModelRef)]
+enum ModelRefDoc {
+    /// A stored model.
+    ModelId {
+        /// Model id.
+        model_id: i64,
+        /// Name used in results (default `model-<id>`).
+        label: Option<String>,
+    },
+    /// A builtin model.
+    Builtin {
+        /// `paper-table3`.
+        #[schema(example = "paper-table3")]
+        builtin: String,
+        /// Name used in results (default: the builtin's name).
+        label: Option<String>,
+    },
+    /// A model in the request.
+    Inline {
+        /// The model JSON.
+        inline: Box<ErrorModelDoc>,
+        /// Name used in results (default `inline-<n>`, n its position).
+        label: Option<String>,
+    },
+}
+
+impl PartialSchema for ModelRef {
+    fn schema() -> RefOr<Schema> {
+        ModelRefDoc::schema()
+    }
+}
+
+impl ToSchema for ModelRef {
+    fn name() -> Cow<'static, str> {
+        ModelRefDoc::name()
+    }
+
+    fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+        ModelRefDoc::schemas(schemas);
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Schema-only mirror of the model JSON (trackerr_core::model::ErrorModel).
+
+/// An error model (format of `reference/table3-model.json`): a systematic
+/// part `f(θ, φ)` and/or a random part; either may be `null`.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = ErrorModel)]
+pub struct ErrorModelDoc {
+    /// Optional name, e.g. `paper-table3`.
+    name: Option<String>,
+    /// Optional description.
+    description: Option<String>,
+    /// Units; default `{"length": "mm", "angle": "deg"}`, the only ones accepted.
+    units: Option<UnitsDoc>,
+    /// The systematic function (paper eq. 17), or `null`.
+    systematic: Option<SystematicDoc>,
+    /// The random part (paper §6.1.1), or `null`.
+    random: Option<RandomDoc>,
+}
+
+/// Units of a model.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = ModelUnits)]
+struct UnitsDoc {
+    /// `mm`.
+    length: String,
+    /// `deg`.
+    angle: String,
+}
+
+/// `f(θ, φ) = Σ_t c_{k,t} θ^a φ^b` per tracker axis k, angles in degrees.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = SystematicPart)]
+struct SystematicDoc {
+    /// `polynomial`.
+    kind: String,
+    /// The terms, named by exponents, in coefficient order.
+    terms: Vec<TermDoc>,
+    /// One coefficient per term, per axis (mm / deg^(a+b)).
+    coefficients: AxisCoefficientsDoc,
+    /// Angles (degrees) over which the function was fitted.
+    domain: DomainDoc,
+}
+
+/// One polynomial term `θ^theta φ^phi`.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = PolynomialTerm)]
+struct TermDoc {
+    /// Exponent of θ (0..6).
+    theta: u32,
+    /// Exponent of φ (0..6).
+    phi: u32,
+}
+
+/// Coefficients per tracker axis.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = AxisCoefficients)]
+struct AxisCoefficientsDoc {
+    /// X.
+    x: Vec<f64>,
+    /// Y.
+    y: Vec<f64>,
+    /// Z.
+    z: Vec<f64>,
+}
+
+/// `[min, max]` of θ and φ, degrees.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = AngleDomain)]
+struct DomainDoc {
+    /// θ range.
+    theta: [f64; 2],
+    /// φ range.
+    phi: [f64; 2],
+}
+
+/// Zero-mean normal FLE, full covariance in tracker coordinates.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = RandomPart)]
+struct RandomDoc {
+    /// `normal`.
+    kind: String,
+    /// 3×3 covariance, row major, mm².
+    covariance: [[f64; 3]; 3],
+}
+
+// ---------------------------------------------------------------------------
+// Real-time services
+
+/// A rigid transform `x = R·p + T` (tool to tracker coordinates).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Pose {
+    /// `R`, a proper rotation, row major.
+    pub rotation: [[f64; 3]; 3],
+    /// `T`, mm.
+    pub translation: [f64; 3],
+}
+
+impl Pose {
+    /// The core transform.
+    pub fn to_core(&self) -> Rigid {
+        Rigid { rotation: Mat3::from_fn(|r, c| self.rotation[r][c]), translation: Vec3::from(self.translation) }
+    }
+
+    /// The wire form of a core transform.
+    pub fn from_core(r: &Rigid) -> Self {
+        Self { rotation: mat3(&r.rotation), translation: vec3(&r.translation) }
+    }
+}
+
+/// A tool given by name (a stored tool) or as tool JSON (API.md, "Tools").
+#[derive(Debug, Clone, PartialEq)]
+pub enum ToolRef {
+    /// A stored tool.
+    Name(String),
+    /// A tool defined in the request (validated like `POST /tools`).
+    Spec(Box<ToolSpec>),
+}
+
+impl<'de> Deserialize<'de> for ToolRef {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        match serde_json::Value::deserialize(d)? {
+            serde_json::Value::String(name) => Ok(Self::Name(name)),
+            v @ serde_json::Value::Object(_) => {
+                ToolSpec::deserialize(v).map(|s| Self::Spec(Box::new(s))).map_err(D::Error::custom)
+            }
+            _ => Err(D::Error::custom("`tool` must be a tool name or a tool object")),
+        }
+    }
+}
+
+impl Serialize for ToolRef {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Name(name) => name.serialize(s),
+            Self::Spec(spec) => spec.serialize(s),
+        }
+    }
+}
+
+/// A tool: the name of a stored tool, or tool JSON (schema of [`ToolRef`]).
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[serde(untagged)]
+#[schema(as = ToolRef)]
+enum ToolRefDoc {
+    /// The name of a stored tool.
+    Name(String),
+    /// Tool JSON.
+    Spec(ToolSpec),
+}
+
+impl PartialSchema for ToolRef {
+    fn schema() -> RefOr<Schema> {
+        ToolRefDoc::schema()
+    }
+}
+
+impl ToSchema for ToolRef {
+    fn name() -> Cow<'static, str> {
+        ToolRefDoc::name()
+    }
+
+    fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+        ToolRefDoc::schemas(schemas);
+    }
+}
+
+/// Body of `POST /predict`: first-order TRE of targets of a tool at a pose
+/// under a model (REFERENCE.md §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PredictRequest {
+    /// Tool name or tool JSON.
+    pub tool: ToolRef,
+    /// The error model.
+    pub model: ModelRef,
+    /// The tool's pose in tracker coordinates.
+    pub pose: Pose,
+    /// Ids of the markers registered (default: every active marker); at least 3.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub visible: Option<Vec<String>>,
+    /// Targets in the tool frame, mm (default: the tool's tip, as `tip`, and its targets).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub targets: Option<BTreeMap<String, [f64; 3]>>,
+}
+
+/// The predicted error at one target, tracker coordinates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TargetError {
+    /// `TRE_sys = Σ_i C_i f(θ_i, φ_i)`, mm: the systematic bias.
+    pub bias_mm: [f64; 3],
+    /// `Σ_TRE = Σ_i C_i Σ C_iᵀ`, mm², row major: the random part.
+    pub covariance_mm2: [[f64; 3]; 3],
+    /// `sqrt(|bias|² + tr Σ_TRE)`, mm: expected RMS TRE.
+    pub rms_mm: f64,
+}
+
+impl From<&trackerr_core::prediction::TargetPrediction> for TargetError {
+    fn from(p: &trackerr_core::prediction::TargetPrediction) -> Self {
+        Self { bias_mm: vec3(&p.bias), covariance_mm2: mat3(&p.covariance), rms_mm: p.rms }
+    }
+}
+
+/// Answer of `POST /predict`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PredictResponse {
+    /// The model's label (see model references).
+    pub model: String,
+    /// Ids of the markers registered.
+    pub visible: Vec<String>,
+    /// The prediction per target name.
+    pub targets: BTreeMap<String, TargetError>,
+}
+
+/// Body of `POST /trackers/{tracker}/correct`: one measured frame (REFERENCE.md §3.8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CorrectRequest {
+    /// A stored tool.
+    pub tool: String,
+    /// Measured position per seen marker id, tracker coordinates, mm; at least 3.
+    pub markers: BTreeMap<String, [f64; 3]>,
+    /// A model of this tracker to use instead of the active one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_id: Option<i64>,
+}
+
+/// Answer of `POST /trackers/{tracker}/correct`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CorrectResponse {
+    /// `x_m − f(θ, φ)` per given marker (the measurement itself when the model has no systematic part).
+    pub corrected: BTreeMap<String, [f64; 3]>,
+    /// Registration of the tool onto the corrected markers.
+    pub pose: Pose,
+    /// RMS FRE of the corrected markers, mm.
+    pub fre_mm: f64,
+    /// The model used.
+    pub model_id: i64,
+    /// Correction passes made (0 without a systematic part).
+    pub iterations: usize,
+    /// Whether the pose settled within the tolerance (always true without a systematic part).
+    pub converged: bool,
+}
+
+fn vec3(v: &Vec3) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+fn mat3(m: &Mat3) -> [[f64; 3]; 3] {
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn model_refs_round_trip() {
+        for v in [
+            json!({"model_id": 3}),
+            json!({"builtin": "paper-table3", "label": "truth"}),
+            json!({"inline": serde_json::to_value(ErrorModel::paper_table3()).unwrap()}),
+        ] {
+            let r: ModelRef = serde_json::from_value(v.clone()).unwrap();
+            assert_eq!(serde_json::to_value(&r).unwrap(), v);
+        }
+        let r: ModelRef = serde_json::from_value(json!({"model_id": 3})).unwrap();
+        assert_eq!(r.label_or_default(0), "model-3");
+        assert_eq!(ModelRef::builtin("paper-table3").label_or_default(2), "paper-table3");
+        assert_eq!(ModelRef::inline(ErrorModel::paper_table3()).label_or_default(2), "inline-2");
+        assert_eq!(ModelRef::model_id(1).with_label("x").label_or_default(0), "x");
+        for bad in [json!({}), json!({"model_id": 1, "builtin": "paper-table3"}), json!({"modelid": 1})] {
+            assert!(serde_json::from_value::<ModelRef>(bad).is_err());
+        }
+        assert!(ModelRef::model_id(1).with_label(" ").check_label().is_some());
+    }
+
+    #[test]
+    fn tool_refs() {
+        assert_eq!(serde_json::from_value::<ToolRef>(json!("composite")).unwrap(), ToolRef::Name("composite".into()));
+        assert!(serde_json::from_value::<ToolRef>(json!(3)).is_err());
+        assert!(serde_json::from_value::<ToolRef>(json!({"name": "x"})).is_err());
+    }
+}

@@ -1,0 +1,236 @@
+//! `/api/v1/jobs` (API.md, "Jobs"): submit (params checked before queuing),
+//! read, list, follow (server-sent events), cancel, and fetch the result.
+
+use super::error::ApiError;
+use super::extract::ApiJson;
+use super::tools::JsonText;
+use super::{API_BASE, AppState};
+use crate::jobs::{self, kinds};
+use crate::store::{self, jobs::CancelOutcome};
+use axum::Json;
+use axum::extract::{Path, Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use std::convert::Infallible;
+use std::time::Duration;
+use tokio_stream::wrappers::ReceiverStream;
+use trackerr_api::job::{JOB_KINDS, Job, JobList, JobProgress, JobStatus, NewJob};
+use trackerr_api::problem::Problem;
+use utoipa::IntoParams;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// How often an event stream looks at the job.
+const EVENT_POLL: Duration = Duration::from_millis(200);
+/// Default and largest page of `GET /jobs`.
+const LIST_DEFAULT: i64 = 100;
+const LIST_MAX: i64 = 1000;
+
+/// The routes of this module, relative to `/api/v1`.
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(create_job, list_jobs))
+        .routes(routes!(get_job))
+        .routes(routes!(job_events))
+        .routes(routes!(cancel_job))
+        .routes(routes!(job_result))
+}
+
+async fn load(state: &AppState, id: i64) -> Result<Job, ApiError> {
+    let row = store::jobs::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("job", &id.to_string()))?;
+    Ok(row.to_api()?)
+}
+
+/// Submits a job. The params are checked first (400 wrong types or unknown
+/// fields, 404 unknown session/tool/tracker/model, 422 unusable or beyond the
+/// bounds); the stored params have every default filled in (e.g. `seed`: 0).
+#[utoipa::path(
+    post,
+    path = "/jobs",
+    tag = "jobs",
+    operation_id = "create_job",
+    request_body = NewJob,
+    responses(
+        (status = 202, description = "Queued; the body is the job", body = Job,
+            headers(("Location" = String, description = "URL of the job"))),
+        (status = 400, description = "The body or the params do not parse", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "A named session, tool, tracker or model does not exist", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "A name to create is taken (`save_as`)", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown kind, or params that cannot run", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn create_job(State(state): State<AppState>, ApiJson(body): ApiJson<NewJob>) -> Result<Response, ApiError> {
+    let checked = kinds::validate(&body.kind, body.params, &state.db).await?;
+    let seed = checked.seed.map(|s| s as i64);
+    let row = store::jobs::insert(&state.db, &body.kind, &checked.params, seed).await?;
+    jobs::notify_queued();
+    let job = row.to_api()?;
+    let location = format!("{API_BASE}/jobs/{}", job.id);
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(job)).into_response())
+}
+
+/// Filters of `GET /jobs`.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+struct ListQuery {
+    /// Only jobs with this status (`queued`, `running`, `succeeded`, `failed`, `cancelled`).
+    status: Option<String>,
+    /// Only jobs of this kind.
+    kind: Option<String>,
+    /// At most this many (default 100, at most 1000), newest first.
+    limit: Option<i64>,
+}
+
+/// Lists jobs, newest first.
+#[utoipa::path(
+    get,
+    path = "/jobs",
+    tag = "jobs",
+    operation_id = "list_jobs",
+    params(ListQuery),
+    responses(
+        (status = 200, description = "Matching jobs", body = JobList),
+        (status = 400, description = "Unknown status or kind, or a bad limit", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn list_jobs(State(state): State<AppState>, Query(q): Query<ListQuery>) -> Result<Json<JobList>, ApiError> {
+    let status = q
+        .status
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<JobStatus>())
+        .transpose()
+        .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+    let kind = q.kind.filter(|k| !k.is_empty());
+    if let Some(k) = &kind
+        && !JOB_KINDS.contains(&k.as_str())
+    {
+        return Err(ApiError::BadRequest(format!("unknown job kind {k:?}; known: {}", JOB_KINDS.join(", "))));
+    }
+    let limit = q.limit.unwrap_or(LIST_DEFAULT);
+    if !(1..=LIST_MAX).contains(&limit) {
+        return Err(ApiError::BadRequest(format!("limit must be between 1 and {LIST_MAX}")));
+    }
+    let rows = store::jobs::list(&state.db, status, kind.as_deref(), limit).await?;
+    let jobs = rows.iter().map(|r| r.to_api()).collect::<Result<Vec<_>, _>>()?;
+    Ok(Json(JobList { jobs }))
+}
+
+/// Reads one job.
+#[utoipa::path(
+    get,
+    path = "/jobs/{id}",
+    tag = "jobs",
+    operation_id = "get_job",
+    params(("id" = i64, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The job", body = Job),
+        (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn get_job(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Json<Job>, ApiError> {
+    Ok(Json(load(&state, id).await?))
+}
+
+/// Follows a job as server-sent events: `progress` events
+/// (`{"progress", "stage"}`) whenever either changes, then one `status` event
+/// whose data is the whole job in its final state, then the stream closes.
+/// For a finished job: one `progress` and the `status` event at once.
+#[utoipa::path(
+    get,
+    path = "/jobs/{id}/events",
+    tag = "jobs",
+    operation_id = "job_events",
+    params(("id" = i64, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "`text/event-stream`: `progress` events, then a final `status` event", content_type = "text/event-stream", body = String),
+        (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn job_events(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Response, ApiError> {
+    let first = load(&state, id).await?;
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Event, Infallible>>(16);
+    let db = state.db.clone();
+    let mut shutdown = state.shutdown.clone();
+    tokio::spawn(async move {
+        let mut job = first;
+        let mut last: Option<(f64, Option<String>)> = None;
+        loop {
+            let now = (job.progress, job.stage.clone());
+            if last.as_ref() != Some(&now) {
+                let data = JobProgress { progress: job.progress, stage: job.stage.clone() };
+                let event = Event::default().event("progress").json_data(&data).unwrap_or_default();
+                if tx.send(Ok(event)).await.is_err() {
+                    return;
+                }
+                last = Some(now);
+            }
+            if job.status.is_final() {
+                let event = Event::default().event("status").json_data(&job).unwrap_or_default();
+                let _ = tx.send(Ok(event)).await;
+                return;
+            }
+            tokio::select! {
+                () = tokio::time::sleep(EVENT_POLL) => {}
+                () = tx.closed() => return,
+                _ = shutdown.wait_for(|s| *s) => return,
+            }
+            match store::jobs::get(&db, id).await.map(|r| r.map(|r| r.to_api())) {
+                Ok(Some(Ok(next))) => job = next,
+                Ok(_) => return,
+                Err(e) => {
+                    tracing::warn!(job = id, error = %e, "event stream cannot read the job");
+                    return;
+                }
+            }
+        }
+    });
+    Ok(Sse::new(ReceiverStream::new(rx)).keep_alive(KeepAlive::default()).into_response())
+}
+
+/// Cancels a job: a queued job is cancelled at once; a running one is asked
+/// to stop (it becomes `cancelled` within about a second); a finished job is
+/// left as it is. Answers the job as it is now.
+#[utoipa::path(
+    post,
+    path = "/jobs/{id}/cancel",
+    tag = "jobs",
+    operation_id = "cancel_job",
+    params(("id" = i64, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The job after the request", body = Job),
+        (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn cancel_job(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Json<Job>, ApiError> {
+    match store::jobs::cancel(&state.db, id).await? {
+        CancelOutcome::NotFound => Err(ApiError::not_found("job", &id.to_string())),
+        CancelOutcome::Job(row) => Ok(Json(row.to_api()?)),
+    }
+}
+
+/// The result of a succeeded job (its JSON exactly as stored); 409 for a job
+/// that has not succeeded.
+#[utoipa::path(
+    get,
+    path = "/jobs/{id}/result",
+    tag = "jobs",
+    operation_id = "job_result",
+    params(("id" = i64, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The result; its shape depends on the kind (API.md, \"Jobs\")", body = Object),
+        (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn job_result(State(state): State<AppState>, Path(id): Path<i64>) -> Result<JsonText, ApiError> {
+    let row = store::jobs::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("job", &id.to_string()))?;
+    let status = row.status()?;
+    match (status, row.result) {
+        (JobStatus::Succeeded, Some(result)) => Ok(JsonText(result)),
+        (JobStatus::Failed, _) => Err(ApiError::Conflict(format!("job {id} failed; it has no result"))),
+        (status, _) => Err(ApiError::Conflict(format!("job {id} is {status}; its result is not available"))),
+    }
+}

@@ -1,0 +1,155 @@
+//! `GET /metrics`: Prometheus text exposition (format 0.0.4).
+//!
+//! * `trackerr_jobs{kind,status}`: gauge, jobs in the database per kind and status;
+//! * `trackerr_job_duration_seconds{kind}`: histogram of finished runs
+//!   (succeeded or failed) of this process;
+//! * `trackerr_http_requests_total{method,route,status}`: counter;
+//! * `trackerr_http_request_duration_seconds{method,route}`: histogram (time
+//!   to the response head), `route` being the matched route template
+//!   (`/api/v1/jobs/{id}`), `other` for unmatched paths (web client, 404s).
+//!
+//! The counters live in this process (they start at zero when it starts).
+
+use super::AppState;
+use super::error::ApiError;
+use crate::store;
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{HeaderValue, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::sync::{LazyLock, Mutex};
+use std::time::Instant;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// Upper bounds of the HTTP duration buckets, seconds.
+const HTTP_BUCKETS: [f64; 10] = [0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0];
+/// Upper bounds of the job duration buckets, seconds.
+const JOB_BUCKETS: [f64; 12] = [0.01, 0.05, 0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0, 1800.0];
+
+#[derive(Debug, Clone, Default)]
+struct Histogram {
+    counts: Vec<u64>,
+    sum: f64,
+    count: u64,
+}
+
+impl Histogram {
+    fn observe(&mut self, bounds: &[f64], v: f64) {
+        if self.counts.is_empty() {
+            self.counts = vec![0; bounds.len()];
+        }
+        for (c, b) in self.counts.iter_mut().zip(bounds) {
+            if v <= *b {
+                *c += 1;
+            }
+        }
+        self.sum += v;
+        self.count += 1;
+    }
+
+    fn render(&self, out: &mut String, name: &str, labels: &str, bounds: &[f64]) {
+        let sep = if labels.is_empty() { "" } else { "," };
+        for (b, c) in bounds.iter().zip(&self.counts) {
+            let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"{b}\"}} {c}");
+        }
+        let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}", self.count);
+        let _ = writeln!(out, "{name}_sum{{{labels}}} {}", self.sum);
+        let _ = writeln!(out, "{name}_count{{{labels}}} {}", self.count);
+    }
+}
+
+#[derive(Default)]
+struct Registry {
+    requests: BTreeMap<(String, String, u16), u64>,
+    request_seconds: BTreeMap<(String, String), Histogram>,
+    job_seconds: BTreeMap<String, Histogram>,
+}
+
+static REGISTRY: LazyLock<Mutex<Registry>> = LazyLock::new(|| Mutex::new(Registry::default()));
+
+fn registry() -> std::sync::MutexGuard<'static, Registry> {
+    REGISTRY.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Records a finished job run of `kind` that took `seconds`.
+pub fn observe_job(kind: &str, seconds: f64) {
+    registry().job_seconds.entry(kind.to_string()).or_default().observe(&JOB_BUCKETS, seconds);
+}
+
+/// Middleware counting every request by method, matched route and status.
+pub async fn track(request: Request, next: Next) -> Response {
+    let method = request.method().as_str().to_string();
+    let route =
+        request.extensions().get::<MatchedPath>().map_or_else(|| "other".to_string(), |m| m.as_str().to_string());
+    let start = Instant::now();
+    let response = next.run(request).await;
+    let seconds = start.elapsed().as_secs_f64();
+    let status = response.status().as_u16();
+    let mut r = registry();
+    *r.requests.entry((method.clone(), route.clone(), status)).or_default() += 1;
+    r.request_seconds.entry((method, route)).or_default().observe(&HTTP_BUCKETS, seconds);
+    response
+}
+
+/// The routes of this module (outside `/api/v1`).
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(metrics))
+}
+
+fn escape(v: &str) -> String {
+    v.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
+}
+
+/// Prometheus metrics of jobs and HTTP requests.
+#[utoipa::path(
+    get,
+    path = "/metrics",
+    tag = "service",
+    operation_id = "metrics",
+    responses((status = 200, description = "Prometheus text format 0.0.4", content_type = "text/plain", body = String))
+)]
+async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
+    let counts = store::jobs::counts(&state.db).await?;
+    let mut out = String::new();
+    out.push_str("# HELP trackerr_jobs Jobs in the database by kind and status.\n# TYPE trackerr_jobs gauge\n");
+    for (kind, status, n) in &counts {
+        let _ = writeln!(out, "trackerr_jobs{{kind=\"{}\",status=\"{}\"}} {n}", escape(kind), escape(status));
+    }
+    let r = registry();
+    out.push_str(
+        "# HELP trackerr_job_duration_seconds Duration of finished job runs.\n\
+         # TYPE trackerr_job_duration_seconds histogram\n",
+    );
+    for (kind, h) in &r.job_seconds {
+        h.render(&mut out, "trackerr_job_duration_seconds", &format!("kind=\"{}\"", escape(kind)), &JOB_BUCKETS);
+    }
+    out.push_str(
+        "# HELP trackerr_http_requests_total HTTP requests by method, route and status.\n\
+         # TYPE trackerr_http_requests_total counter\n",
+    );
+    for ((method, route, status), n) in &r.requests {
+        let _ = writeln!(
+            out,
+            "trackerr_http_requests_total{{method=\"{}\",route=\"{}\",status=\"{status}\"}} {n}",
+            escape(method),
+            escape(route)
+        );
+    }
+    out.push_str(
+        "# HELP trackerr_http_request_duration_seconds Time to the response head.\n\
+         # TYPE trackerr_http_request_duration_seconds histogram\n",
+    );
+    for ((method, route), h) in &r.request_seconds {
+        let labels = format!("method=\"{}\",route=\"{}\"", escape(method), escape(route));
+        h.render(&mut out, "trackerr_http_request_duration_seconds", &labels, &HTTP_BUCKETS);
+    }
+    drop(r);
+    let mut response = out.into_response();
+    response
+        .headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"));
+    Ok(response)
+}

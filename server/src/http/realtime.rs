@@ -1,0 +1,408 @@
+//! Real-time services (API.md, "Real-time services"): first-order prediction
+//! of the error at a tool's targets (REFERENCE.md §6) and correction of one
+//! measured frame with a tracker's model (REFERENCE.md §3.8).
+//!
+//! Both answer synchronously and are on the hot path of navigation systems,
+//! so parsed tools (by name) and stored models (by id) are cached in memory:
+//! both are immutable once created. The active model id of a tracker is
+//! cached too, and dropped whenever [`store::models::activation_generation`]
+//! changes (every activation in this process), so an activation takes effect
+//! at once; an entry is also re-read after [`ACTIVE_MAX_AGE`], which bounds
+//! the staleness when another process changes the database.
+
+use super::AppState;
+use super::error::ApiError;
+use super::extract::ApiJson;
+use crate::store;
+use crate::store::models::ResolveError;
+use axum::extract::{Path, State};
+use axum::{Extension, Json};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+use trackerr_api::model::{
+    CorrectRequest, CorrectResponse, ModelRef, ModelSource, Pose, PredictRequest, PredictResponse, TargetError, ToolRef,
+};
+use trackerr_api::problem::{FieldError, Problem};
+use trackerr_core::correction::{CorrectionError, CorrectionOptions, correct};
+use trackerr_core::first_order::FirstOrderError;
+use trackerr_core::geometry::{Vec3, is_rotation};
+use trackerr_core::model::ErrorModel;
+use trackerr_core::prediction::{PredictionError, predict_target};
+use trackerr_core::registration::{RegistrationError, fre_rms, register_pairs};
+use trackerr_core::tool::Tool;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// Tolerance of the `pose.rotation` check (orthonormality and determinant).
+pub const ROTATION_TOLERANCE: f64 = 1e-6;
+/// Most entries per cache before it is emptied (tools and models are few).
+const CACHE_CAPACITY: usize = 4096;
+/// Longest time a cached active model id is used without reading the database.
+pub const ACTIVE_MAX_AGE: Duration = Duration::from_secs(1);
+
+/// The routes of this module, relative to `/api/v1`, with their own cache.
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(predict))
+        .routes(routes!(correct_frame))
+        .layer(Extension(Arc::new(Cache::default())))
+}
+
+/// A stored tool, parsed and validated once.
+struct CachedTool {
+    tool: Tool,
+    index: HashMap<String, usize>,
+    faulty: HashSet<String>,
+}
+
+impl CachedTool {
+    fn new(tool: Tool, faulty: HashSet<String>) -> Self {
+        let index = tool.markers.iter().enumerate().map(|(i, m)| (m.id.clone(), i)).collect();
+        Self { tool, index, faulty }
+    }
+
+    /// The refusal of a marker id that is not an active marker of the tool.
+    fn unknown(&self, id: &str) -> String {
+        if self.faulty.contains(id) {
+            format!("marker {id:?} is a faulty marker of tool {:?} (never seen)", self.tool.name)
+        } else {
+            format!("tool {:?} has no marker {id:?}", self.tool.name)
+        }
+    }
+}
+
+/// A stored model, parsed once.
+struct CachedModel {
+    tracker: String,
+    model: Arc<ErrorModel>,
+}
+
+/// Parsed tools by name and models by id (both immutable once stored).
+#[derive(Default)]
+struct Cache {
+    tools: RwLock<HashMap<String, Arc<CachedTool>>>,
+    models: RwLock<HashMap<i64, Arc<CachedModel>>>,
+    /// Active model id per tracker, with the activation generation read
+    /// before the database and the time it was read.
+    active: RwLock<HashMap<String, (i64, u64, Instant)>>,
+}
+
+fn insert_bounded<K: std::hash::Hash + Eq, V>(map: &RwLock<HashMap<K, V>>, key: K, value: V) {
+    let mut map = map.write().unwrap_or_else(|e| e.into_inner());
+    if map.len() >= CACHE_CAPACITY {
+        map.clear();
+    }
+    map.insert(key, value);
+}
+
+impl Cache {
+    /// The stored tool `name`; 404 when unknown.
+    async fn tool(&self, state: &AppState, name: &str) -> Result<Arc<CachedTool>, ApiError> {
+        if let Some(t) = self.tools.read().unwrap_or_else(|e| e.into_inner()).get(name) {
+            return Ok(t.clone());
+        }
+        let spec = store::tools::get_spec(&state.db, name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
+        let tool = spec.to_core().map_err(|e| ApiError::internal(format!("stored tool {name:?} is invalid: {e:?}")))?;
+        let faulty = spec.faulty_markers.iter().map(|m| m.id.clone()).collect();
+        let cached = Arc::new(CachedTool::new(tool, faulty));
+        insert_bounded(&self.tools, name.to_string(), cached.clone());
+        Ok(cached)
+    }
+
+    /// The stored model `id`; 404 when unknown.
+    async fn model(&self, state: &AppState, id: i64) -> Result<Arc<CachedModel>, ApiError> {
+        if let Some(m) = self.models.read().unwrap_or_else(|e| e.into_inner()).get(&id) {
+            return Ok(m.clone());
+        }
+        let record =
+            store::models::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
+        let cached = Arc::new(CachedModel { tracker: record.tracker, model: Arc::new(record.model) });
+        insert_bounded(&self.models, id, cached.clone());
+        Ok(cached)
+    }
+
+    /// The id of `tracker`'s active model: 404 for an unknown tracker or
+    /// when none is active.
+    async fn active_id(&self, state: &AppState, tracker: &str) -> Result<i64, ApiError> {
+        let generation = store::models::activation_generation();
+        if let Some(&(id, g, at)) = self.active.read().unwrap_or_else(|e| e.into_inner()).get(tracker)
+            && g == generation
+            && at.elapsed() < ACTIVE_MAX_AGE
+        {
+            return Ok(id);
+        }
+        let read_at = Instant::now();
+        let id = store::models::active_id(&state.db, tracker)
+            .await?
+            .ok_or_else(|| ApiError::NotFound(format!("tracker {tracker:?} has no active model")))?;
+        insert_bounded(&self.active, tracker.to_string(), (id, generation, read_at));
+        Ok(id)
+    }
+
+    /// A model reference resolved like [`store::models::resolve`] (label,
+    /// validation, fields prefixed `model.`), stored models from the cache.
+    async fn resolve(&self, state: &AppState, reference: &ModelRef) -> Result<(String, Arc<ErrorModel>), ApiError> {
+        if let ModelSource::ModelId(id) = reference.source {
+            if let Some(e) = reference.check_label() {
+                return Err(ApiError::field(format!("model.{}", e.field), e.message));
+            }
+            let cached = self.model(state, id).await?;
+            return Ok((reference.label_or_default(0), cached.model.clone()));
+        }
+        let (label, model) = store::models::resolve(&state.db, None, reference, 0)
+            .await
+            .map_err(|e| ApiError::from(e.prefixed("model")))?;
+        Ok((label, Arc::new(model)))
+    }
+}
+
+fn finite(v: &[f64]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// First-order prediction of the error at the tool's targets for a pose
+/// and a model (REFERENCE.md §6): bias from the systematic part (θ, φ of each
+/// registered marker from `R·n`), covariance from the random part. Targets
+/// default to the tool's tip (`tip`) and its named targets.
+#[utoipa::path(
+    post,
+    path = "/predict",
+    tag = "realtime",
+    operation_id = "predict",
+    request_body = PredictRequest,
+    responses(
+        (status = 200, description = "The prediction per target", body = PredictResponse),
+        (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown tool, model or builtin model", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unusable input: not a rotation, unknown or too few visible markers, \
+            a tool without normals for a model with a systematic part, an invalid inline tool or model", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn predict(
+    State(state): State<AppState>,
+    Extension(cache): Extension<Arc<Cache>>,
+    ApiJson(req): ApiJson<PredictRequest>,
+) -> Result<Json<PredictResponse>, ApiError> {
+    let tool = match &req.tool {
+        ToolRef::Name(name) => cache.tool(&state, name).await?,
+        ToolRef::Spec(spec) => {
+            let tool = spec.to_core().map_err(|errors| {
+                ApiError::Validation(
+                    errors.into_iter().map(|e| FieldError::new(format!("tool.{}", e.field), e.message)).collect(),
+                )
+            })?;
+            Arc::new(CachedTool::new(tool, spec.faulty_markers.iter().map(|m| m.id.clone()).collect()))
+        }
+    };
+    let (label, model) = cache.resolve(&state, &req.model).await?;
+
+    let mut errors = Vec::new();
+    if !(finite(req.pose.rotation.as_flattened()) && is_rotation(&req.pose.to_core().rotation, ROTATION_TOLERANCE)) {
+        errors.push(FieldError::new(
+            "pose.rotation",
+            format!("must be a proper rotation (orthonormal, determinant +1, within {ROTATION_TOLERANCE})"),
+        ));
+    }
+    if !finite(&req.pose.translation) {
+        errors.push(FieldError::new("pose.translation", "must be finite numbers"));
+    }
+    let n = tool.tool.markers.len();
+    let visible: Vec<bool> = match &req.visible {
+        None => vec![true; n],
+        Some(ids) => {
+            let mut mask = vec![false; n];
+            for (i, id) in ids.iter().enumerate() {
+                match tool.index.get(id) {
+                    None => errors.push(FieldError::new(format!("visible[{i}]"), tool.unknown(id))),
+                    Some(&k) if mask[k] => {
+                        errors.push(FieldError::new(format!("visible[{i}]"), format!("marker {id:?} is listed twice")))
+                    }
+                    Some(&k) => mask[k] = true,
+                }
+            }
+            mask
+        }
+    };
+    let seen = visible.iter().filter(|v| **v).count();
+    if seen < 3 && errors.iter().all(|e| !e.field.starts_with("visible")) {
+        errors.push(FieldError::new("visible", format!("at least 3 visible markers are needed, got {seen}")));
+    }
+    if model.systematic.is_some()
+        && let Some(m) = tool.tool.markers.iter().zip(&visible).find(|(m, v)| **v && m.normal.is_none()).map(|(m, _)| m)
+    {
+        errors.push(FieldError::new(
+            "tool",
+            format!("marker {:?} has no normal: the model's systematic part needs θ, φ of every visible marker", m.id),
+        ));
+    }
+    let targets: BTreeMap<String, Vec3> = match &req.targets {
+        Some(t) => {
+            for (name, v) in t {
+                if !finite(v) {
+                    errors.push(FieldError::new(format!("targets.{name}"), "must be finite numbers"));
+                }
+            }
+            t.iter().map(|(k, v)| (k.clone(), Vec3::from(*v))).collect()
+        }
+        None => {
+            let mut t: BTreeMap<String, Vec3> = tool.tool.targets.clone();
+            if let Some(tip) = tool.tool.tip {
+                t.entry("tip".to_string()).or_insert(tip);
+            }
+            t
+        }
+    };
+    if targets.is_empty() {
+        let message = match req.targets {
+            Some(_) => "give at least one target",
+            None => "the tool has no tip or targets: give `targets`",
+        };
+        errors.push(FieldError::new("targets", message));
+    }
+    if !errors.is_empty() {
+        return Err(ApiError::Validation(errors));
+    }
+
+    let pose = req.pose.to_core();
+    let mut out = BTreeMap::new();
+    for (name, target) in &targets {
+        let p = predict_target(&tool.tool, &pose, &visible, &model, target).map_err(prediction_error)?;
+        out.insert(name.clone(), TargetError::from(&p));
+    }
+    let visible_ids = tool.tool.markers.iter().zip(&visible).filter(|(_, v)| **v).map(|(m, _)| m.id.clone()).collect();
+    Ok(Json(PredictResponse { model: label, visible: visible_ids, targets: out }))
+}
+
+fn prediction_error(e: PredictionError) -> ApiError {
+    match e {
+        PredictionError::MissingNormal(id) => {
+            ApiError::field("tool", format!("marker {id:?} has no normal, needed for θ, φ of the systematic error"))
+        }
+        PredictionError::Geometry(FirstOrderError::Degenerate) => {
+            ApiError::field("visible", "the visible markers are coincident or collinear")
+        }
+        PredictionError::Geometry(FirstOrderError::TooFewMarkers(n)) => {
+            ApiError::field("visible", format!("at least 3 visible markers are needed, got {n}"))
+        }
+        PredictionError::Geometry(FirstOrderError::NonFinite) => ApiError::field("pose", "not finite"),
+        other => ApiError::Unprocessable(other.to_string()),
+    }
+}
+
+/// Corrects one measured frame for the systematic error of the tracker's
+/// active model (or `model_id`, a model of this tracker), REFERENCE.md §3.8:
+/// register, compute each marker's θ, φ from the registration, subtract
+/// `f(θ, φ)`, register again until the pose settles. A model without a
+/// systematic part only registers (`corrected` = measured).
+#[utoipa::path(
+    post,
+    path = "/trackers/{tracker}/correct",
+    tag = "realtime",
+    operation_id = "correct_frame",
+    params(("tracker" = String, Path, description = "Tracker name")),
+    request_body = CorrectRequest,
+    responses(
+        (status = 200, description = "The corrected markers and pose", body = CorrectResponse),
+        (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown tracker, tool or model, or no active model", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, \
+            a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`)", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+async fn correct_frame(
+    State(state): State<AppState>,
+    Extension(cache): Extension<Arc<Cache>>,
+    Path(tracker): Path<String>,
+    ApiJson(req): ApiJson<CorrectRequest>,
+) -> Result<Json<CorrectResponse>, ApiError> {
+    let model_id = match req.model_id {
+        Some(id) => id,
+        None => cache.active_id(&state, &tracker).await?,
+    };
+    let cached = cache.model(&state, model_id).await?;
+    if cached.tracker != tracker {
+        // A model of this tracker proves that it exists; otherwise tell 404 from 422.
+        if !store::trackers::exists(&state.db, &tracker).await? {
+            return Err(ApiError::not_found("tracker", &tracker));
+        }
+        return Err(ResolveError::Invalid {
+            field: "model_id".into(),
+            message: format!("model {model_id} belongs to tracker {:?}, not {tracker:?}", cached.tracker),
+        }
+        .into());
+    }
+    let model = &cached.model;
+    let tool = cache.tool(&state, &req.tool).await?;
+    let n = tool.tool.markers.len();
+
+    let mut errors = Vec::new();
+    let mut measured = vec![Vec3::zeros(); n];
+    let mut seen = vec![false; n];
+    let mut given = Vec::with_capacity(req.markers.len());
+    for (id, x) in &req.markers {
+        match tool.index.get(id) {
+            None => errors.push(FieldError::new(format!("markers.{id}"), tool.unknown(id))),
+            Some(_) if !finite(x) => errors.push(FieldError::new(format!("markers.{id}"), "must be finite numbers")),
+            Some(&k) => {
+                measured[k] = Vec3::from(*x);
+                seen[k] = true;
+                given.push((id, k));
+            }
+        }
+    }
+    if errors.is_empty() && given.len() < 3 {
+        errors.push(FieldError::new("markers", format!("at least 3 markers are needed, got {}", given.len())));
+    }
+    if model.systematic.is_some()
+        && let Some(m) = tool.tool.markers.iter().find(|m| m.normal.is_none())
+    {
+        errors.push(FieldError::new(
+            "tool",
+            format!("marker {:?} of tool {:?} has no normal: the correction needs θ, φ", m.id, tool.tool.name),
+        ));
+    }
+    if !errors.is_empty() {
+        return Err(ApiError::Validation(errors));
+    }
+
+    let (corrected, pose, fre_mm, iterations, converged) = match &model.systematic {
+        Some(f) => {
+            let c =
+                correct(&tool.tool, &measured, &seen, f, &CorrectionOptions::default()).map_err(correction_error)?;
+            (c.corrected, c.pose, c.fre_rms, c.iterations, c.converged)
+        }
+        None => {
+            let positions = tool.tool.positions();
+            let pairs = || positions.iter().zip(&measured).zip(&seen).filter(|(_, s)| **s).map(|(pair, _)| pair);
+            let pose = register_pairs(pairs()).map_err(registration_error)?;
+            let (p, x): (Vec<Vec3>, Vec<Vec3>) = pairs().map(|(p, x)| (*p, *x)).unzip();
+            let fre = fre_rms(&p, &x, &pose);
+            (measured, pose, fre, 0, true)
+        }
+    };
+    let corrected =
+        given.into_iter().map(|(id, k)| (id.clone(), [corrected[k].x, corrected[k].y, corrected[k].z])).collect();
+    Ok(Json(CorrectResponse { corrected, pose: Pose::from_core(&pose), fre_mm, model_id, iterations, converged }))
+}
+
+fn registration_error(e: RegistrationError) -> ApiError {
+    match e {
+        RegistrationError::TooFewMarkers(n) => {
+            ApiError::field("markers", format!("at least 3 markers are needed, got {n}"))
+        }
+        RegistrationError::Degenerate => ApiError::field("markers", "the markers are coincident or collinear"),
+        RegistrationError::NonFinite => ApiError::field("markers", "not finite"),
+        other => ApiError::Unprocessable(other.to_string()),
+    }
+}
+
+fn correction_error(e: CorrectionError) -> ApiError {
+    match e {
+        CorrectionError::Registration(r) => registration_error(r),
+        CorrectionError::MissingNormal(id) => ApiError::field("tool", format!("marker {id:?} has no normal")),
+        other => ApiError::Unprocessable(other.to_string()),
+    }
+}

@@ -1,0 +1,184 @@
+//! What every kind needs: params parsing, bounds, and loading sessions, tools
+//! and models both at validation (answers [`ApiError`]) and when running
+//! (answers [`Failure`]).
+
+use super::Validated;
+use crate::http::error::ApiError;
+use crate::jobs::Failure;
+use crate::store::models::ResolveError;
+use crate::store::sessions::{LoadedSession, SessionData, SessionRow};
+use crate::store::{self, Db, StoreError};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use serde_json::Value;
+use trackerr_api::model::ModelRef;
+use trackerr_api::session::SessionKind;
+use trackerr_api::tool::ToolSpec;
+use trackerr_core::frames::MarkerFrames;
+use trackerr_core::model::ErrorModel;
+use trackerr_core::tool::Tool;
+
+/// Largest `repeats` (API.md, "Jobs").
+pub const MAX_REPEATS: u64 = 1_000_000;
+/// Largest `poses`.
+pub const MAX_POSES: u64 = 1_000_000;
+/// Largest `frames`.
+pub const MAX_FRAMES: u64 = 10_000_000;
+/// Largest `n_poses`.
+pub const MAX_N_POSES: u64 = 100_000;
+
+/// Parses `params` as `T`: 400 naming the offending field for wrong types,
+/// unknown fields and missing required ones.
+pub fn parse<T: DeserializeOwned>(params: Value) -> Result<T, ApiError> {
+    serde_json::from_value(params).map_err(|e| ApiError::BadRequest(format!("invalid params: {e}")))
+}
+
+/// Parses stored params when running (they were validated: a failure is a bug).
+pub fn parse_stored<T: DeserializeOwned>(params: Value) -> Result<T, Failure> {
+    serde_json::from_value(params).map_err(|e| Failure::failed("invalid stored params", e.to_string()))
+}
+
+/// The normalised params of `p` (defaults filled in).
+pub fn validated<T: Serialize>(p: &T, seed: Option<u64>) -> Result<Validated, ApiError> {
+    Ok(Validated { params: serde_json::to_value(p).map_err(ApiError::internal)?, seed })
+}
+
+/// 422 on `field` unless `lo <= value <= hi`.
+pub fn bound(field: &str, value: u64, lo: u64, hi: u64) -> Result<(), ApiError> {
+    if value < lo || value > hi {
+        return Err(ApiError::field(field, format!("must be between {lo} and {hi}, got {value}")));
+    }
+    Ok(())
+}
+
+/// 422 on `field` unless `value` is finite and in `(lo, hi]`.
+pub fn positive_finite(field: &str, value: f64, hi: f64) -> Result<(), ApiError> {
+    if !(value.is_finite() && value > 0.0 && value <= hi) {
+        return Err(ApiError::field(field, format!("must be a finite number in (0, {hi}], got {value}")));
+    }
+    Ok(())
+}
+
+/// 404 unless the tracker exists.
+pub async fn require_tracker(db: &Db, name: &str) -> Result<(), ApiError> {
+    if store::trackers::exists(db, name).await? { Ok(()) } else { Err(ApiError::not_found("tracker", name)) }
+}
+
+/// The stored tool `name` (404 when unknown), parsed and converted.
+pub async fn require_tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), ApiError> {
+    let spec = store::tools::get_spec(db, name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
+    let tool = spec.to_core().map_err(|errors| {
+        ApiError::Unprocessable(format!(
+            "stored tool {name:?} is unusable: {}",
+            errors.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
+        ))
+    })?;
+    Ok((spec, tool))
+}
+
+/// The session `id`'s metadata (404 when unknown).
+pub async fn require_session(db: &Db, id: i64) -> Result<SessionRow, ApiError> {
+    store::sessions::get(db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))
+}
+
+/// 422 on `field` unless the session holds raw markers.
+pub fn require_markers(field: &str, session: &SessionRow) -> Result<(), ApiError> {
+    if session.kind != SessionKind::Markers {
+        return Err(ApiError::field(
+            field,
+            format!("session {} holds tool poses; this job needs raw marker positions", session.id),
+        ));
+    }
+    Ok(())
+}
+
+/// 422 on `field` unless every marker of `session` is a marker of `tool`
+/// (when the job uses another tool than the session's).
+pub fn check_marker_ids(field: &str, session: &SessionRow, tool: &Tool) -> Result<(), ApiError> {
+    if let Some(id) = session.marker_ids.iter().find(|id| tool.index_of(id).is_none()) {
+        return Err(ApiError::field(
+            field,
+            format!("session {} has marker {id:?}, which tool {:?} does not have", session.id, tool.name),
+        ));
+    }
+    Ok(())
+}
+
+/// Resolves a model reference at validation: 404 unknown, 422 unusable
+/// (field `<field>.<inner field>`).
+pub async fn resolve_model(
+    db: &Db,
+    tracker: Option<&str>,
+    reference: &ModelRef,
+    position: usize,
+    field: &str,
+) -> Result<(String, ErrorModel), ApiError> {
+    store::models::resolve(db, tracker, reference, position).await.map_err(|e| match e.prefixed(field) {
+        ResolveError::NotFound { what, key } => ApiError::not_found(what, &key),
+        ResolveError::Invalid { field, message } => ApiError::field(field, message),
+        ResolveError::Store(s) => s.into(),
+    })
+}
+
+/// Resolves a model reference when running.
+pub async fn run_resolve_model(
+    db: &Db,
+    tracker: Option<&str>,
+    reference: &ModelRef,
+    position: usize,
+) -> Result<(String, ErrorModel), Failure> {
+    store::models::resolve(db, tracker, reference, position).await.map_err(|e| match e {
+        ResolveError::Store(s) => s.into(),
+        other => Failure::failed("model not usable", other.to_string()),
+    })
+}
+
+/// Loads a session when running.
+pub async fn load_session(db: &Db, id: i64) -> Result<LoadedSession, Failure> {
+    Ok(store::sessions::load(db, id).await?)
+}
+
+/// Loads and converts a stored tool when running.
+pub async fn load_tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), Failure> {
+    let spec = store::tools::get_spec(db, name)
+        .await?
+        .ok_or_else(|| Failure::from(StoreError::NotFound { what: "tool", key: name.to_string() }))?;
+    let tool = spec.to_core().map_err(|errors| {
+        Failure::failed("tool not usable", errors.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
+    })?;
+    Ok((spec, tool))
+}
+
+/// The marker frames of `data` with their columns in `tool`'s marker order:
+/// a session column whose id the tool lacks is refused, a tool marker the
+/// session lacks is never seen. (Plain data plumbing: the session's own tool
+/// gives the columns unchanged.)
+pub fn frames_for_tool(data: SessionData, tool: &Tool) -> Result<MarkerFrames, Failure> {
+    let SessionData::Markers { marker_ids, frames } = data else {
+        return Err(Failure::failed("not a marker session", "this job needs raw marker positions, not poses"));
+    };
+    let ids: Vec<&str> = tool.markers.iter().map(|m| m.id.as_str()).collect();
+    if marker_ids.iter().map(String::as_str).eq(ids.iter().copied()) {
+        return Ok(frames);
+    }
+    let mut column = Vec::with_capacity(marker_ids.len());
+    for id in &marker_ids {
+        let k = tool
+            .index_of(id)
+            .ok_or_else(|| Failure::failed("marker ids", format!("tool {:?} has no marker {id:?}", tool.name)))?;
+        column.push(k);
+    }
+    let n = tool.markers.len();
+    let mut out = MarkerFrames::new(n);
+    for j in 0..frames.len() {
+        let (positions, seen) = frames.frame(j);
+        let mut row = vec![None; n];
+        for (i, &k) in column.iter().enumerate() {
+            if seen[i] {
+                row[k] = Some(positions[i]);
+            }
+        }
+        out.push(frames.times[j], row);
+    }
+    Ok(out)
+}

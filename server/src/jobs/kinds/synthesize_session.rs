@@ -1,0 +1,221 @@
+//! `synthesize_session` (REFERENCE.md §5): params `tracker`, `tool`, `truth`
+//! (model reference), `motion` {`kind`: `pivot` | `laparoscope` | `static`,
+//! `frames` (default 5838, or 5530 for `composite`; at most 10,000,000),
+//! `frame_rate_hz` (30), `divot` (pivot only, default (−235, −140, −2206)),
+//! `pose` (static only, `{"rotation", "translation"}`, default identity at the
+//! divot)}, `visibility_cone_deg` (70; `null`: every marker seen), `seed` (0).
+//! Stores a marker session (format `synthetic`) of the tracker; result
+//! [`SynthesizeSessionResult`].
+
+use super::Validated;
+use super::common::{self, MAX_FRAMES, parse, parse_stored, validated};
+use crate::http::error::ApiError;
+use crate::jobs::{Failure, JobContext};
+use crate::store::sessions::{self, SessionData};
+use crate::store::{self, Db};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use trackerr_api::job::SynthesizeSessionResult;
+use trackerr_api::model::{ModelRef, Pose};
+use trackerr_core::geometry::{Rigid, Vec3, is_rotation};
+use trackerr_core::synth::{
+    COMPOSITE_SWEEP_FRAMES, DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, DEFAULT_VISIBILITY_CONE_DEG, POINTER_SWEEP_FRAMES,
+    at_frame_rate, laparoscope_poses, pivot_sweep, static_poses, synthesize_markers,
+};
+
+/// Most (frame, marker) samples one synthesized session may hold (memory:
+/// about 25 bytes each while it is built).
+pub const MAX_MARKER_SAMPLES: u64 = 40_000_000;
+
+/// Params of `synthesize_session`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// Tracker that gets the session.
+    pub tracker: String,
+    /// Tool (stored).
+    pub tool: String,
+    /// The error model the markers are perturbed with.
+    pub truth: ModelRef,
+    /// The motion.
+    pub motion: Motion,
+    /// Visibility cone half-angle, degrees; `null` for none.
+    #[serde(default = "default_cone")]
+    pub visibility_cone_deg: Option<f64>,
+    /// Seed of motion and noise.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// Simulated motion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Motion {
+    /// `pivot`, `laparoscope` or `static`.
+    pub kind: MotionKind,
+    /// Number of frames.
+    #[serde(default)]
+    pub frames: Option<u64>,
+    /// Frame rate, Hz.
+    #[serde(default = "default_rate")]
+    pub frame_rate_hz: f64,
+    /// Divot of the pivot sweep, tracker coordinates, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub divot: Option<[f64; 3]>,
+    /// The pose of a static session.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<Pose>,
+}
+
+/// Kinds of simulated motion (REFERENCE.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MotionKind {
+    /// The pivot sweep.
+    Pivot,
+    /// Random laparoscope poses about the trocar.
+    Laparoscope,
+    /// One fixed pose.
+    Static,
+}
+
+fn default_cone() -> Option<f64> {
+    Some(DEFAULT_VISIBILITY_CONE_DEG)
+}
+
+fn default_rate() -> f64 {
+    DEFAULT_FRAME_RATE_HZ
+}
+
+/// Checks the params and fills in the defaults.
+pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
+    let mut p: Params = parse(params)?;
+    common::require_tracker(db, &p.tracker).await?;
+    let (_, tool) = common::require_tool(db, &p.tool).await?;
+    let (_, truth) = common::resolve_model(db, Some(&p.tracker), &p.truth, 0, "truth").await?;
+    let m = &mut p.motion;
+    let frames = m.frames.unwrap_or(if p.tool == "composite" {
+        COMPOSITE_SWEEP_FRAMES as u64
+    } else {
+        POINTER_SWEEP_FRAMES as u64
+    });
+    common::bound("motion.frames", frames, 1, MAX_FRAMES)?;
+    let samples = frames.saturating_mul(tool.markers.len() as u64);
+    if samples > MAX_MARKER_SAMPLES {
+        return Err(ApiError::field(
+            "motion.frames",
+            format!(
+                "{frames} frames of {} markers are {samples} marker samples; at most {MAX_MARKER_SAMPLES} per session",
+                tool.markers.len()
+            ),
+        ));
+    }
+    m.frames = Some(frames);
+    common::positive_finite("motion.frame_rate_hz", m.frame_rate_hz, 1e6)?;
+    match m.kind {
+        MotionKind::Pivot => {
+            if tool.tip.is_none() {
+                return Err(ApiError::field("tool", format!("tool {:?} has no tip to pivot about", p.tool)));
+            }
+            let divot = m.divot.get_or_insert(DEFAULT_DIVOT);
+            if !divot.iter().all(|v| v.is_finite()) {
+                return Err(ApiError::field("motion.divot", "must be finite numbers"));
+            }
+        }
+        MotionKind::Laparoscope | MotionKind::Static if m.divot.is_some() => {
+            return Err(ApiError::field("motion.divot", "only a pivot motion has a divot"));
+        }
+        MotionKind::Laparoscope | MotionKind::Static => {}
+    }
+    match (m.kind, &m.pose) {
+        (MotionKind::Static, Some(pose)) => {
+            let rigid = pose.to_core();
+            let finite = rigid.rotation.iter().chain(rigid.translation.iter()).all(|v| v.is_finite());
+            if !finite || !is_rotation(&rigid.rotation, 1e-6) {
+                return Err(ApiError::field("motion.pose", "rotation must be a proper rotation, all numbers finite"));
+            }
+        }
+        (MotionKind::Static, None) => {
+            m.pose = Some(Pose::from_core(&Rigid {
+                rotation: Rigid::identity().rotation,
+                translation: DEFAULT_DIVOT.into(),
+            }))
+        }
+        (_, Some(_)) => return Err(ApiError::field("motion.pose", "only a static motion has a pose")),
+        (_, None) => {}
+    }
+    if let Some(cone) = p.visibility_cone_deg {
+        common::positive_finite("visibility_cone_deg", cone, 180.0)?;
+    }
+    if (truth.systematic.is_some() || p.visibility_cone_deg.is_some()) && !tool.has_normals() {
+        return Err(ApiError::field(
+            "tool",
+            format!("tool {:?} has markers without normals, needed for θ, φ and visibility", p.tool),
+        ));
+    }
+    let seed = p.seed;
+    validated(&p, Some(seed))
+}
+
+/// Synthesizes and stores the session.
+pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
+    let p: Params = parse_stored(params)?;
+    ctx.progress.stage("loading", 0.0);
+    let (_, tool) = common::load_tool(&ctx.db, &p.tool).await?;
+    let (_, truth) = common::run_resolve_model(&ctx.db, Some(&p.tracker), &p.truth, 0).await?;
+    let motion = p.motion.clone();
+    let (cone, seed) = (p.visibility_cone_deg, p.seed);
+    let (tracker, tool_name) = (p.tracker.clone(), p.tool.clone());
+    let prepared = ctx
+        .compute(move |progress| {
+            progress.stage("motion", 0.05);
+            let frames = motion.frames.unwrap_or(POINTER_SWEEP_FRAMES as u64) as usize;
+            let rate = motion.frame_rate_hz;
+            let failed = |e: trackerr_core::synth::SynthError| Failure::failed("cannot synthesize", e.to_string());
+            let poses = match motion.kind {
+                MotionKind::Pivot => {
+                    let tip = tool.tip.ok_or_else(|| Failure::failed("cannot synthesize", "the tool has no tip"))?;
+                    let divot = Vec3::from(motion.divot.unwrap_or(DEFAULT_DIVOT));
+                    pivot_sweep(&tip, &divot, frames, rate, seed).map_err(failed)?
+                }
+                MotionKind::Laparoscope => at_frame_rate(laparoscope_poses(frames, seed), rate),
+                MotionKind::Static => {
+                    let pose = motion.pose.map_or_else(Rigid::identity, |p| p.to_core());
+                    static_poses(&pose, frames, rate).map_err(failed)?
+                }
+            };
+            progress.check()?;
+            progress.stage("markers", 0.2);
+            let markers = synthesize_markers(&tool, &poses, &truth, cone, seed).map_err(failed)?;
+            drop(poses);
+            progress.check()?;
+            progress.stage("statistics", 0.6);
+            let marker_ids = tool.markers.iter().map(|m| m.id.clone()).collect();
+            let data = SessionData::Markers { marker_ids, frames: markers };
+            let new = sessions::prepare_frames(&tracker, &tool_name, "synthetic", Some(rate), &data, &tool)?;
+            Ok(new)
+        })
+        .await?;
+    ctx.progress.stage("storing", 0.9);
+    let frames = prepared.frame_count;
+    let seen_fraction = prepared.seen_fraction.unwrap_or(1.0);
+    let session = match reuse(ctx).await? {
+        Some(id) => id,
+        None => {
+            let id = sessions::insert(&ctx.db, prepared).await?;
+            store::jobs::record_output(&ctx.db, ctx.job_id, "session", &id.to_string()).await?;
+            id
+        }
+    };
+    let result = SynthesizeSessionResult { session, frames, seen_fraction };
+    serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
+}
+
+/// The session an interrupted run of this job stored, if it still exists.
+async fn reuse(ctx: &JobContext) -> Result<Option<i64>, Failure> {
+    let Some(id) = store::jobs::output(&ctx.db, ctx.job_id, "session").await?.and_then(|s| s.parse::<i64>().ok())
+    else {
+        return Ok(None);
+    };
+    Ok(sessions::get(&ctx.db, id).await?.map(|s| s.id))
+}

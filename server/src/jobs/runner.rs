@@ -1,0 +1,161 @@
+//! The worker loop: claim the oldest queued job, run its kind (the computation
+//! on rayon, see [`super::JobContext::compute`]) while a heartbeat keeps the
+//! lease and flushes progress, then store the result, the error or the
+//! cancellation — each write conditioned on still holding the lease.
+//!
+//! Cancellation: the heartbeat reads `cancel_requested` and flags the
+//! [`Progress`]; the runner then stops waiting for the run at once (the
+//! computation's remaining work, if any, is discarded) and marks the job
+//! cancelled. Shutdown: no new claims; a running job gets [`FINISH_GRACE`] to
+//! finish, then its progress is flagged interrupted (kinds return at their
+//! next checkpoint) and after [`CHECKPOINT_GRACE`] more it is returned to the
+//! queue (status `queued`, progress 0) regardless.
+
+use super::progress::{Progress, Stop};
+use super::{Failure, JobContext, QUEUED, kinds};
+use crate::http::metrics;
+use crate::store::{self, Db, jobs::Beat};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+use trackerr_api::job::JobError;
+
+/// How often an idle worker looks for queued jobs (besides being woken).
+pub const IDLE_POLL: Duration = Duration::from_millis(500);
+/// Progress is written at most this often...
+pub const HEARTBEAT_MIN: Duration = Duration::from_millis(250);
+/// ...and the lease extended (and `cancel_requested` read) at least this often.
+pub const HEARTBEAT_MAX: Duration = Duration::from_secs(1);
+/// At shutdown, how long a running job may take to finish on its own.
+pub const FINISH_GRACE: Duration = Duration::from_secs(2);
+/// After [`FINISH_GRACE`], how long to wait for a checkpoint before re-queuing.
+pub const CHECKPOINT_GRACE: Duration = Duration::from_secs(1);
+
+/// One worker, until shutdown.
+pub async fn worker(db: Db, owner: String, mut shutdown: watch::Receiver<bool>) {
+    loop {
+        if *shutdown.borrow() {
+            return;
+        }
+        match store::jobs::claim(&db, &owner).await {
+            Ok(Some(job)) => run_one(&db, &owner, job, &shutdown).await,
+            Ok(None) => {
+                tokio::select! {
+                    () = QUEUED.notified() => {}
+                    () = tokio::time::sleep(IDLE_POLL) => {}
+                    _ = shutdown.wait_for(|s| *s) => return,
+                }
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot claim a job");
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+        }
+    }
+}
+
+enum Outcome {
+    Done(Result<serde_json::Value, Failure>),
+    CancelledNow,
+    Lost,
+    Abandoned,
+}
+
+async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &watch::Receiver<bool>) {
+    let started = Instant::now();
+    let progress = Progress::new();
+    let lost = Arc::new(AtomicBool::new(false));
+    tracing::info!(job = job.id, kind = %job.kind, attempt = job.attempts, "job started");
+    let heartbeat = tokio::spawn(heartbeat(db.clone(), job.id, owner.to_string(), progress.clone(), lost.clone()));
+    let ctx = JobContext { db: db.clone(), job_id: job.id, progress: progress.clone() };
+    let params: serde_json::Value = serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null);
+    let run = kinds::run(&job.kind, &ctx, params);
+    tokio::pin!(run);
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    let mut stopping_since: Option<Instant> = None;
+    let outcome = loop {
+        tokio::select! {
+            r = &mut run => break Outcome::Done(r),
+            _ = tick.tick() => {}
+        }
+        if lost.load(Ordering::Relaxed) {
+            break Outcome::Lost;
+        }
+        if progress.cancel_seen() {
+            break Outcome::CancelledNow;
+        }
+        if *shutdown.borrow() {
+            let since = *stopping_since.get_or_insert_with(Instant::now);
+            if since.elapsed() >= FINISH_GRACE {
+                progress.interrupt();
+            }
+            if since.elapsed() >= FINISH_GRACE + CHECKPOINT_GRACE {
+                break Outcome::Abandoned;
+            }
+        }
+    };
+    heartbeat.abort();
+    let id = job.id;
+    let written = match outcome {
+        Outcome::Done(Ok(result)) => match serde_json::to_string(&result) {
+            Ok(text) => {
+                metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+                store::jobs::succeed(db, id, owner, &text).await.map(|ok| (ok, "succeeded"))
+            }
+            Err(e) => {
+                let error = JobError { title: "internal error".into(), detail: format!("result does not encode: {e}") };
+                store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
+            }
+        },
+        Outcome::Done(Err(Failure::Failed(error))) => {
+            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
+        }
+        Outcome::Done(Err(Failure::Stopped(Stop::Cancelled))) | Outcome::CancelledNow => {
+            store::jobs::mark_cancelled(db, id, owner).await.map(|ok| (ok, "cancelled"))
+        }
+        Outcome::Done(Err(Failure::Stopped(Stop::Interrupted))) | Outcome::Abandoned => {
+            store::jobs::release(db, id, owner).await.map(|ok| (ok, "re-queued"))
+        }
+        Outcome::Lost => Ok((false, "lease lost")),
+    };
+    match written {
+        Ok((true, what)) => tracing::info!(job = id, kind = %job.kind, elapsed = ?started.elapsed(), "job {what}"),
+        Ok((false, what)) => {
+            tracing::warn!(job = id, "job {what}: the lease was no longer held; the outcome was dropped")
+        }
+        Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),
+    }
+}
+
+/// Keeps the lease of job `id` while it runs: writes progress when it
+/// changed (at most every [`HEARTBEAT_MIN`]) and at least every
+/// [`HEARTBEAT_MAX`], reads `cancel_requested`. Aborted by the runner.
+async fn heartbeat(db: Db, id: i64, owner: String, progress: Progress, lost: Arc<AtomicBool>) {
+    let mut last_version = u64::MAX;
+    let mut last_write = Instant::now();
+    loop {
+        tokio::time::sleep(HEARTBEAT_MIN).await;
+        let version = progress.version();
+        if version == last_version && last_write.elapsed() < HEARTBEAT_MAX - HEARTBEAT_MIN {
+            continue;
+        }
+        let stage = progress.current_stage();
+        match store::jobs::heartbeat(&db, id, &owner, progress.fraction(), stage.as_deref()).await {
+            Ok(Beat::Held { cancel_requested }) => {
+                last_version = version;
+                last_write = Instant::now();
+                if cancel_requested {
+                    progress.cancel();
+                }
+            }
+            Ok(Beat::Lost) => {
+                lost.store(true, Ordering::Relaxed);
+                progress.interrupt();
+                return;
+            }
+            Err(e) => tracing::warn!(job = id, error = %e, "heartbeat failed"),
+        }
+    }
+}

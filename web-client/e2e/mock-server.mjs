@@ -1,0 +1,493 @@
+#!/usr/bin/env node
+// A tiny stand-in for the trackerr server: serves dist/ at `/` and canned,
+// API.md-shaped answers under /api/v1, in memory. For developing and
+// end-to-end testing the web client while the real routes are being built.
+//
+//   node e2e/mock-server.mjs [--port 0] [--token SECRET]
+//
+// Prints `listening on http://ADDR` once ready (as the real server does).
+// With --token, every API call needs `Authorization: Bearer SECRET`.
+// Pivot calibrations of pose sessions are really solved (least squares);
+// the other job kinds answer plausible, fixed results.
+import http from 'node:http';
+import fs from 'node:fs';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const dist = path.resolve(here, '..', 'dist');
+const reference = path.resolve(here, '..', '..', 'reference');
+const args = process.argv.slice(2);
+const opt = (name, def) => {
+  const i = args.indexOf(`--${name}`);
+  return i >= 0 ? args[i + 1] : def;
+};
+const port = Number(opt('port', process.env.PORT ?? 0));
+const token = opt('token', process.env.MOCK_TOKEN ?? '');
+
+// ---------- state ----------
+const now = () => new Date().toISOString();
+const trackers = new Map();
+const tools = new Map();
+const sessions = new Map();
+const models = new Map();
+const jobs = new Map();
+let nextSession = 1;
+let nextModel = 1;
+let nextJob = 1;
+
+for (const f of fs.readdirSync(path.join(reference, 'bodies'))) {
+  const t = JSON.parse(fs.readFileSync(path.join(reference, 'bodies', f), 'utf8'));
+  tools.set(t.name, t);
+}
+const table3 = JSON.parse(fs.readFileSync(path.join(reference, 'table3-model.json'), 'utf8'));
+
+// ---------- helpers ----------
+const problem = (res, status, title, detail, errors) => {
+  const body = { type: `urn:trackerr:problem:${title.toLowerCase().replace(/\W+/g, '-')}`, title, status, detail };
+  if (errors?.length) body.errors = errors;
+  res.writeHead(status, { 'Content-Type': 'application/problem+json' });
+  res.end(JSON.stringify(body));
+};
+const json = (res, status, body, headers = {}) => {
+  res.writeHead(status, { 'Content-Type': 'application/json', ...headers });
+  res.end(JSON.stringify(body));
+};
+const readBody = (req) =>
+  new Promise((resolve, reject) => {
+    const chunks = [];
+    req.on('data', (c) => chunks.push(c));
+    req.on('end', () => resolve(Buffer.concat(chunks)));
+    req.on('error', reject);
+  });
+const parseJson = (buf) => {
+  try {
+    return JSON.parse(buf.toString('utf8'));
+  } catch {
+    return undefined;
+  }
+};
+const NAME = /^[A-Za-z0-9._-]{1,64}$/;
+const stat = (xs) => {
+  const v = xs.filter(Number.isFinite);
+  if (!v.length) return null;
+  const mean = v.reduce((a, b) => a + b, 0) / v.length;
+  const sd = Math.sqrt(v.reduce((a, b) => a + (b - mean) ** 2, 0) / Math.max(1, v.length - 1));
+  return { min: Math.min(...v), max: Math.max(...v), mean, sd: v.length > 1 ? sd : null, count: v.length };
+};
+// A small deterministic generator for canned noise.
+let seed = 12345;
+const rand = () => ((seed = (seed * 1103515245 + 12345) % 2147483648) / 2147483648);
+const gauss = () => Math.sqrt(-2 * Math.log(rand() + 1e-12)) * Math.cos(2 * Math.PI * rand());
+
+// ---------- sessions ----------
+function parseCsvPoses(text) {
+  const lines = text.split(/\r?\n/).filter((l) => l.trim());
+  const header = lines[0].split(',').map((s) => s.trim());
+  const need = ['frame', 'time', ...Array.from({ length: 16 }, (_, i) => `m${Math.floor(i / 4)}${i % 4}`)];
+  const missing = need.filter((c) => !header.includes(c));
+  if (missing.length) throw { status: 400, errors: [{ field: 'header', message: `missing columns: ${missing.join(', ')}` }] };
+  const frames = [];
+  lines.slice(1).forEach((l, i) => {
+    const cells = l.split(',');
+    if (cells.length !== header.length) throw { status: 422, errors: [{ field: `row ${i + 2}`, message: `${cells.length} cells, the header has ${header.length}` }] };
+    const v = Object.fromEntries(header.map((h, k) => [h, Number(cells[k])]));
+    for (const c of need) if (!Number.isFinite(v[c])) throw { status: 422, errors: [{ field: `row ${i + 2}, column ${c}`, message: 'not a finite number' }] };
+    frames.push({ t: v.time, matrix: [0, 1, 2, 3].map((r) => [0, 1, 2, 3].map((c) => v[`m${r}${c}`])) });
+  });
+  if (!frames.length) throw { status: 422, errors: [{ field: 'frames', message: 'no frames' }] };
+  return { kind: 'poses', frames };
+}
+
+function sessionStats(frames) {
+  const T = frames.frames.map((f) => f.matrix.slice(0, 3).map((r) => r[3]));
+  const speed = T.slice(1).map((t, i) => {
+    const dt = frames.frames[i + 1].t - frames.frames[i].t || 1 / 30;
+    return Math.hypot(t[0] - T[i][0], t[1] - T[i][1], t[2] - T[i][2]) / dt;
+  });
+  const normals = frames.frames.map((f) => [f.matrix[0][2], f.matrix[1][2], f.matrix[2][2]]);
+  return {
+    x: stat(T.map((t) => t[0])),
+    y: stat(T.map((t) => t[1])),
+    z: stat(T.map((t) => t[2])),
+    theta: stat(normals.map((n) => (Math.atan2(n[0], n[2]) * 180) / Math.PI)),
+    phi: stat(normals.map((n) => (Math.atan2(n[1], n[2]) * 180) / Math.PI)),
+    speed: stat(speed),
+  };
+}
+
+// ---------- pivot calibration (least squares by normal equations; fine for a mock) ----------
+function solve(A, b) {
+  const n = b.length;
+  const M = A.map((r, i) => [...r, b[i]]);
+  for (let c = 0; c < n; c++) {
+    let p = c;
+    for (let r = c + 1; r < n; r++) if (Math.abs(M[r][c]) > Math.abs(M[p][c])) p = r;
+    [M[c], M[p]] = [M[p], M[c]];
+    if (Math.abs(M[c][c]) < 1e-12) throw new Error('the pivot system is singular: too little rotation');
+    for (let r = 0; r < n; r++) {
+      if (r === c) continue;
+      const f = M[r][c] / M[c][c];
+      for (let k = c; k <= n; k++) M[r][k] -= f * M[c][k];
+    }
+  }
+  return M.map((r, i) => r[n] / r[i]);
+}
+function pivot(frames) {
+  const AtA = Array.from({ length: 6 }, () => Array(6).fill(0));
+  const Atb = Array(6).fill(0);
+  for (const f of frames.frames) {
+    for (let r = 0; r < 3; r++) {
+      const row = [f.matrix[r][0], f.matrix[r][1], f.matrix[r][2], r === 0 ? -1 : 0, r === 1 ? -1 : 0, r === 2 ? -1 : 0];
+      const rhs = -f.matrix[r][3];
+      for (let i = 0; i < 6; i++) {
+        Atb[i] += row[i] * rhs;
+        for (let j = 0; j < 6; j++) AtA[i][j] += row[i] * row[j];
+      }
+    }
+  }
+  const x = solve(AtA, Atb);
+  const tip = x.slice(0, 3);
+  const divot = x.slice(3);
+  const pts = frames.frames.map((f) =>
+    Math.hypot(...[0, 1, 2].map((r) => f.matrix[r][0] * tip[0] + f.matrix[r][1] * tip[1] + f.matrix[r][2] * tip[2] + f.matrix[r][3] - divot[r])),
+  );
+  const rms = Math.sqrt(pts.reduce((a, b) => a + b * b, 0) / pts.length);
+  const s2 = (rms * rms * pts.length) / Math.max(1, 3 * pts.length - 6);
+  return {
+    tip,
+    divot,
+    pts_rms_mm: rms,
+    pts_mean_mm: pts.reduce((a, b) => a + b, 0) / pts.length,
+    pts_max_mm: Math.max(...pts),
+    component_rms_mm: rms / Math.sqrt(3),
+    condition_number: 42.0,
+    tip_covariance_mm2: [0, 1, 2].map((i) => [0, 1, 2].map((j) => (i === j ? s2 * 0.05 : 0))),
+    frames_used: pts.length,
+    warnings: [],
+  };
+}
+
+// ---------- canned results ----------
+function evalF(sys, theta, phi) {
+  return ['x', 'y', 'z'].map((a) => sys.terms.reduce((s, t, i) => s + sys.coefficients[a][i] * theta ** t.theta * phi ** t.phi, 0));
+}
+function fitResult(job) {
+  const model = structuredClone(table3);
+  model.name = `fit-${job.id}`;
+  for (const a of ['x', 'y', 'z']) model.systematic.coefficients[a] = model.systematic.coefficients[a].map((c) => c * (0.85 + 0.1 * rand()));
+  model.random.covariance = [
+    [0.021 ** 2, 0, 0],
+    [0, 0.03 ** 2, 0],
+    [0, 0, 0.12 ** 2],
+  ];
+  const samples = Array.from({ length: 2000 }, () => {
+    const theta = -4 + 22 * gauss();
+    const phi = -18 + 23 * gauss();
+    const f = evalF(table3.systematic, theta, phi);
+    return { theta, phi, error: [f[0] + 0.023 * gauss(), f[1] + 0.026 * gauss(), f[2] + 0.11 * gauss()] };
+  });
+  const stored = storeModel(String(job.params.tracker), model, { job: job.id, kind: 'fit_error_model' });
+  if (job.params.activate !== false && trackers.has(String(job.params.tracker))) trackers.get(String(job.params.tracker)).active_model_id = stored.id;
+  const c = (x, y, z) => ({ x, y, z });
+  return {
+    model_id: stored.id,
+    version: stored.version,
+    activated: job.params.activate !== false,
+    model,
+    diagnostics: {
+      method: job.params.method ?? 'paper',
+      reference: job.params.reference ?? 'stored',
+      samples: 92620,
+      loo_samples: samples,
+      frames_used: 4210,
+      random: { frames_used: 5838, sigma_mm: c(0.021, 0.03, 0.12), worst_condition: 3.2 },
+      notes: ['The constant term is not observable from rigid-body data; its value comes from the correlation with the other terms.'],
+      residual_rms_mm: c(0.024, 0.027, 0.112),
+      correlations: { theta: c(-0.62, 0.05, 0.1), phi: c(0.04, -0.58, 0.21), x: c(0.02, 0.01, 0.0), y: c(0.0, 0.03, 0.01), z: c(0.01, 0.0, 0.04), speed: c(0.0, 0.01, 0.02) },
+    },
+  };
+}
+function storeModel(tracker, model, source) {
+  const versions = [...models.values()].filter((m) => m.tracker === tracker);
+  const m = { id: nextModel++, version: versions.length + 1, tracker, created_at: now(), source, model };
+  models.set(m.id, m);
+  return m;
+}
+const counts = Array.from({ length: 20 }, (_, i) => 22 - i);
+const CANNED = {
+  reference_body: () => ({ tool: tools.get('standard-pointer'), iterations: 4, max_change_mm: 0.0004, frames_used: 5838, nominal_fre_rms_mm: 0.061, fre_rms_mm: 0.052 }),
+  synthesize_session: (job) => {
+    const id = nextSession++;
+    sessions.set(id, { meta: { id, tracker: job.params.tracker, tool: job.params.tool, kind: 'markers', frames: 5530, markers: 22, frame_rate_hz: 30, seen_fraction: 0.72, sha256: 'f'.repeat(64), created_at: now(), stats: null }, frames: { kind: 'markers', markers: [], frames: [] } });
+    return { session: id };
+  },
+  simulate_calibration: () => ({
+    models: [
+      { label: 'two-component (paper Table 3)', pts_rms_mm: { mean: 0.241, median: 0.239, sd: 0.021 }, e_cal_mm: { mean: 0.104, median: 0.097, sd: 0.046 }, corr_pts_ecal: 0.04 },
+      { label: 'model 2 (independent)', pts_rms_mm: { mean: 0.252, median: 0.25, sd: 0.02 }, e_cal_mm: { mean: 0.061, median: 0.057, sd: 0.027 }, corr_pts_ecal: 0.07 },
+      { label: 'model 3 (independent)', pts_rms_mm: { mean: 0.139, median: 0.138, sd: 0.012 }, e_cal_mm: { mean: 0.047, median: 0.044, sd: 0.021 }, corr_pts_ecal: -0.02 },
+    ],
+  }),
+  simulate_visibility: () => ({
+    visible_counts: counts,
+    measured_e_cal_mm: counts.map((n) => 0.02 + 2.4 / n ** 1.6 + 0.01 * rand()),
+    corrected_e_cal_mm: counts.map((n) => 0.02 + 1.2 / n ** 1.6),
+    models: [
+      { label: 'two-component (paper Table 3)', e_cal_mm: counts.map((n) => 0.02 + 2.3 / n ** 1.6) },
+      { label: 'homogeneous anisotropic', e_cal_mm: counts.map((n) => 0.01 + 0.6 / n ** 1.5) },
+      { label: 'isotropic', e_cal_mm: counts.map((n) => 0.01 + 0.5 / n ** 1.5) },
+    ],
+  }),
+  simulate_laparoscope: (job) => {
+    const rows = [];
+    for (const collar of job.params.collars ?? ['collar-flat', 'collar-bumpy'])
+      for (const model of ['two-component (paper Table 3)', 'independent'])
+        for (const k of job.params.obscured ?? [0, 1, 2, 3, 4, 5, 6]) {
+          const two = model.startsWith('two');
+          const bumpy = collar.includes('bumpy');
+          rows.push({ collar, model, obscured: k, rms_projected_error_mm: two ? 0.5 + (bumpy ? 0.45 : 0.2) * k ** 1.3 * 0.5 : 0.35 + 0.06 * k ** 1.4 });
+        }
+    const distances = job.params.distances_mm ?? [0, 10, 20, 50, 100, 150, 200, 300];
+    const distance_sweep = [];
+    for (const collar of ['collar-flat', 'collar-bumpy'])
+      for (const d of distances) distance_sweep.push({ collar, model: 'two-component (paper Table 3)', obscured: 7, distance_mm: d, rms_projected_error_mm: collar.includes('bumpy') ? 0.9 + 0.011 * d : 1.0 + 0.006 * d });
+    return { rows, distance_sweep };
+  },
+  validate_estimation: () => ({
+    random: { sigma_true: { x: 0.023, y: 0.026, z: 0.11 }, sigma_estimated: { x: 0.0228, y: 0.0262, z: 0.109 } },
+    systematic: { mean_abs_true: { x: 0.0407, y: 0.0431, z: 0.1337 }, mean_abs_estimated: { x: 0.0399, y: 0.0425, z: 0.131 }, mean_abs_difference: { x: 0.003, y: 0.002, z: 0.006 }, percent: { x: -2.0, y: -1.4, z: -2.0 } },
+  }),
+  reproduce_paper: () => ({
+    claims: [
+      { id: 'R1', claim: 'random FLE from the flat pointer FRE recovers the true σ', paper: [0.021, 0.03, 0.12], measured: [0.0229, 0.0261, 0.1093], holds: true },
+      { id: 'R2', claim: 'leave-one-out fitting recovers the systematic function; a refined body underestimates it', paper: '-18.7 %, -23.2 %, -32.6 %', measured: '-2.1 %, -1.5 %, -2.4 % / -19.8 %, -8.0 %, -21.7 %', holds: true },
+      { id: 'R3', claim: 'E_cal with markers masked follows the two-component model', paper: 'Fig. 11', measured: 'RMS diff 0.012 vs ≥ 0.061 mm', holds: true },
+      { id: 'R4', claim: 'correction lowers E_cal at low visibility', paper: 'Fig. 12', measured: '-46 %', holds: true },
+      { id: 'R5', claim: 'independent models underestimate E_cal; PTS does not predict E_cal', paper: '0.1 vs 0.05 mm', measured: '0.104 vs 0.047 mm, |r| ≤ 0.07', holds: true },
+      { id: 'R6', claim: 'flat collar beats bumpy under the two-component model', paper: '~2 mm at 6 obscured', measured: '1.6 mm at 6 obscured', holds: true },
+      { id: 'R7', claim: 'beyond ~10 mm the flat collar wins', paper: 'Fig. 17', measured: 'flat < bumpy from 10 mm', holds: false },
+    ],
+  }),
+};
+
+// ---------- jobs ----------
+function publicJob(j) {
+  const { result: _r, timer: _t, listeners: _l, ...rest } = j;
+  return rest;
+}
+function notify(j) {
+  for (const l of j.listeners) l(j);
+}
+function finish(j, status, error = null) {
+  clearInterval(j.timer);
+  Object.assign(j, { status, finished_at: now(), error });
+  if (status === 'succeeded') j.progress = 1;
+  notify(j);
+}
+function startJob(kind, params) {
+  const j = { id: nextJob++, kind, status: 'queued', progress: 0, stage: 'queued', params, created_at: now(), started_at: null, finished_at: null, error: null, listeners: new Set() };
+  jobs.set(j.id, j);
+  const duration = Number(params.repeats >= 100000 ? 60000 : kind === 'reproduce_paper' ? 3000 : 1500);
+  const t0 = Date.now() + 300;
+  j.timer = setInterval(() => {
+    if (Date.now() < t0) return;
+    if (j.status === 'queued') Object.assign(j, { status: 'running', started_at: now(), stage: 'starting' });
+    j.progress = Math.min(0.99, (Date.now() - t0) / duration);
+    j.stage = j.progress < 0.5 ? 'computing' : 'summarising';
+    if (Date.now() - t0 >= duration) {
+      try {
+        if (kind === 'pivot_calibration') {
+          const s = sessions.get(Number(params.session));
+          j.result = pivot(s.frames);
+        } else if (kind === 'fit_error_model') j.result = fitResult(j);
+        else j.result = CANNED[kind](j);
+        finish(j, 'succeeded');
+      } catch (e) {
+        finish(j, 'failed', { title: 'cannot run', detail: String(e.message ?? e) });
+      }
+      return;
+    }
+    notify(j);
+  }, 100);
+  return j;
+}
+const KINDS = ['pivot_calibration', 'reference_body', 'fit_error_model', 'synthesize_session', 'simulate_calibration', 'simulate_visibility', 'simulate_laparoscope', 'validate_estimation', 'reproduce_paper'];
+function checkParams(kind, p) {
+  const errors = [];
+  if (['pivot_calibration', 'reference_body', 'simulate_visibility'].includes(kind)) {
+    if (!Number.isInteger(p.session)) errors.push({ field: 'params.session', message: 'a session id is required' });
+    else if (!sessions.has(p.session)) return { status: 404, detail: `no session ${p.session}` };
+    else if (kind === 'pivot_calibration' && sessions.get(p.session).frames.kind !== 'poses') errors.push({ field: 'params.session', message: 'the mock calibrates pose sessions only' });
+  }
+  if (kind === 'fit_error_model' && !trackers.has(String(p.tracker))) errors.push({ field: 'params.tracker', message: `no tracker ${p.tracker}` });
+  for (const k of ['repeats', 'poses']) if (typeof p[k] === 'number' && p[k] > 1_000_000) errors.push({ field: `params.${k}`, message: 'at most 1,000,000' });
+  return errors.length ? { status: 422, detail: 'job params cannot run', errors } : null;
+}
+
+// ---------- routing ----------
+async function api(req, res, url) {
+  const p = url.pathname.replace(/^\/api\/v1/, '');
+  const m = (re) => p.match(re);
+  const method = req.method;
+  if (token && req.headers.authorization !== `Bearer ${token}`)
+    return problem(res, 401, 'Unauthorized', req.headers.authorization ? 'unknown token' : 'this server needs a token: Authorization: Bearer <token>');
+  let r;
+  if (p === '/trackers' && method === 'GET') return json(res, 200, [...trackers.values()]);
+  if (p === '/trackers' && method === 'POST') {
+    const b = parseJson(await readBody(req));
+    if (!b || typeof b !== 'object') return problem(res, 400, 'Bad Request', 'the body is not JSON');
+    if (typeof b.name !== 'string' || !NAME.test(b.name)) return problem(res, 422, 'Unprocessable Entity', 'invalid field name', [{ field: 'name', message: "must be 1 to 64 characters of A-Z, a-z, 0-9, '.', '_' or '-'" }]);
+    if (trackers.has(b.name)) return problem(res, 409, 'Conflict', `a tracker named ${b.name} exists`, [{ field: 'name', message: 'taken' }]);
+    const t = { name: b.name, vendor: b.vendor ?? null, model: b.model ?? null, serial: b.serial ?? null, notes: b.notes ?? null, created_at: now(), active_model_id: null };
+    trackers.set(t.name, t);
+    return json(res, 201, t, { Location: `/api/v1/trackers/${t.name}` });
+  }
+  if ((r = m(/^\/trackers\/([^/]+)$/)) && method === 'GET') {
+    const t = trackers.get(decodeURIComponent(r[1]));
+    return t ? json(res, 200, t) : problem(res, 404, 'Not Found', `no tracker ${r[1]}`);
+  }
+  if ((r = m(/^\/trackers\/([^/]+)\/sessions$/))) {
+    const name = decodeURIComponent(r[1]);
+    if (!trackers.has(name)) return problem(res, 404, 'Not Found', `no tracker ${name}`);
+    if (method === 'GET') return json(res, 200, [...sessions.values()].filter((s) => s.meta.tracker === name).map((s) => s.meta));
+    const tool = url.searchParams.get('tool');
+    const format = url.searchParams.get('format') ?? (req.headers['content-type']?.includes('json') ? 'json' : null);
+    if (!tool || !tools.has(tool)) return problem(res, tool ? 404 : 422, tool ? 'Not Found' : 'Unprocessable Entity', tool ? `no tool ${tool}` : 'tool is required', [{ field: 'tool', message: tool ? 'unknown tool' : 'required' }]);
+    if (!['json', 'csv-long', 'csv-wide', 'csv-poses', 'c3d', 'n3d'].includes(format)) return problem(res, 415, 'Unsupported Media Type', `format ${format}`, [{ field: 'format', message: 'unsupported' }]);
+    const body = await readBody(req);
+    let frames;
+    try {
+      if (format === 'csv-poses') frames = parseCsvPoses(body.toString('utf8'));
+      else if (format === 'json') {
+        frames = parseJson(body);
+        if (!frames?.frames) throw { status: 400, errors: [{ field: 'body', message: 'not a session JSON' }] };
+      } else throw { status: 415, errors: [{ field: 'format', message: `the mock server reads json and csv-poses only, not ${format}` }] };
+    } catch (e) {
+      if (!e.status) throw e;
+      return problem(res, e.status, e.status === 400 ? 'Bad Request' : e.status === 415 ? 'Unsupported Media Type' : 'Unprocessable Entity', 'the session cannot be read', e.errors);
+    }
+    const id = nextSession++;
+    const rate = Number(url.searchParams.get('frame_rate_hz')) || 30;
+    const meta = { id, tracker: name, tool, kind: frames.kind, format, marker_ids: frames.markers ?? [], ignored_labels: [], frames: frames.frames.length, markers: frames.kind === 'poses' ? 0 : frames.markers.length, frame_rate_hz: rate, seen_fraction: 1, sha256: '0'.repeat(64), created_at: now(), stats: frames.kind === 'poses' ? sessionStats(frames) : null };
+    sessions.set(id, { meta, frames });
+    return json(res, 201, meta, { Location: `/api/v1/sessions/${id}` });
+  }
+  if ((r = m(/^\/sessions\/(\d+)(\/frames)?$/)) && method === 'GET') {
+    const s = sessions.get(Number(r[1]));
+    if (!s) return problem(res, 404, 'Not Found', `no session ${r[1]}`);
+    return json(res, 200, r[2] ? s.frames : s.meta);
+  }
+  if ((r = m(/^\/trackers\/([^/]+)\/models$/))) {
+    const name = decodeURIComponent(r[1]);
+    if (!trackers.has(name)) return problem(res, 404, 'Not Found', `no tracker ${name}`);
+    if (method === 'GET') return json(res, 200, [...models.values()].filter((x) => x.tracker === name));
+    const b = parseJson(await readBody(req));
+    if (!b || (!b.systematic && !b.random)) return problem(res, 422, 'Unprocessable Entity', 'a model needs a systematic or a random part', [{ field: 'systematic', message: 'missing' }]);
+    return json(res, 201, storeModel(name, b, { import: true }));
+  }
+  if ((r = m(/^\/trackers\/([^/]+)\/model$/)) && method === 'GET') {
+    const t = trackers.get(decodeURIComponent(r[1]));
+    if (!t) return problem(res, 404, 'Not Found', `no tracker ${r[1]}`);
+    const a = models.get(t.active_model_id);
+    return a ? json(res, 200, a, { ETag: `"model-${a.id}"` }) : problem(res, 404, 'Not Found', 'no active model');
+  }
+  if ((r = m(/^\/trackers\/([^/]+)\/active-model$/)) && method === 'PUT') {
+    const t = trackers.get(decodeURIComponent(r[1]));
+    const b = parseJson(await readBody(req));
+    if (!t) return problem(res, 404, 'Not Found', `no tracker ${r[1]}`);
+    const mm = models.get(b?.model_id);
+    if (!mm || mm.tracker !== t.name) return problem(res, 404, 'Not Found', `no model ${b?.model_id} of ${t.name}`);
+    t.active_model_id = mm.id;
+    return json(res, 200, t);
+  }
+  if ((r = m(/^\/models\/(\d+)$/)) && method === 'GET') {
+    const mm = models.get(Number(r[1]));
+    return mm ? json(res, 200, mm) : problem(res, 404, 'Not Found', `no model ${r[1]}`);
+  }
+  if (p === '/tools' && method === 'GET') return json(res, 200, [...tools.values()].sort((a, b) => a.name.localeCompare(b.name)));
+  if (p === '/tools' && method === 'POST') {
+    const b = parseJson(await readBody(req));
+    if (!b) return problem(res, 400, 'Bad Request', 'the body is not JSON');
+    const errors = [];
+    if (typeof b.name !== 'string' || !NAME.test(b.name)) errors.push({ field: 'name', message: 'invalid name' });
+    if (!Array.isArray(b.markers) || b.markers.length < 3) errors.push({ field: 'markers', message: 'at least 3 markers' });
+    if (errors.length) return problem(res, 422, 'Unprocessable Entity', 'invalid tool', errors);
+    if (tools.has(b.name)) return problem(res, 409, 'Conflict', `a tool named ${b.name} exists`);
+    tools.set(b.name, b);
+    return json(res, 201, b);
+  }
+  if ((r = m(/^\/tools\/([^/]+)$/)) && method === 'GET') {
+    const t = tools.get(decodeURIComponent(r[1]));
+    return t ? json(res, 200, t) : problem(res, 404, 'Not Found', `no tool ${r[1]}`);
+  }
+  if (p === '/jobs' && method === 'POST') {
+    const b = parseJson(await readBody(req));
+    if (!b || typeof b !== 'object') return problem(res, 400, 'Bad Request', 'the body is not JSON');
+    if (!KINDS.includes(b.kind)) return problem(res, 422, 'Unprocessable Entity', `unknown job kind ${b.kind}`, [{ field: 'kind', message: 'unknown' }]);
+    const bad = checkParams(b.kind, b.params ?? {});
+    if (bad) return problem(res, bad.status, bad.status === 404 ? 'Not Found' : 'Unprocessable Entity', bad.detail, bad.errors);
+    const j = startJob(b.kind, b.params ?? {});
+    return json(res, 202, publicJob(j), { Location: `/api/v1/jobs/${j.id}` });
+  }
+  if (p === '/jobs' && method === 'GET') {
+    const st = url.searchParams.get('status');
+    const kind = url.searchParams.get('kind');
+    const list = [...jobs.values()].filter((j) => (!st || j.status === st) && (!kind || j.kind === kind)).reverse();
+    return json(res, 200, { jobs: list.map(publicJob) });
+  }
+  if ((r = m(/^\/jobs\/(\d+)(\/[a-z]+)?$/))) {
+    const j = jobs.get(Number(r[1]));
+    if (!j) return problem(res, 404, 'Not Found', `no job ${r[1]}`);
+    const sub = r[2] ?? '';
+    if (sub === '' && method === 'GET') return json(res, 200, publicJob(j));
+    if (sub === '/result' && method === 'GET') return j.status === 'succeeded' ? json(res, 200, j.result) : problem(res, 409, 'Conflict', `job ${j.id} is ${j.status}`);
+    if (sub === '/cancel' && method === 'POST') {
+      if (!['succeeded', 'failed', 'cancelled'].includes(j.status)) finish(j, 'cancelled');
+      return json(res, 200, publicJob(j));
+    }
+    if (sub === '/events' && method === 'GET') {
+      res.writeHead(200, { 'Content-Type': 'text/event-stream', 'Cache-Control': 'no-store' });
+      const send = (jj) => {
+        if (['succeeded', 'failed', 'cancelled'].includes(jj.status)) {
+          res.end(`event: status\ndata: ${JSON.stringify(publicJob(jj))}\n\n`);
+          j.listeners.delete(send);
+        } else res.write(`event: progress\ndata: ${JSON.stringify({ progress: jj.progress, stage: jj.stage, status: jj.status })}\n\n`);
+      };
+      res.write(': mock events\n\n');
+      j.listeners.add(send);
+      send(j);
+      req.on('close', () => j.listeners.delete(send));
+      return;
+    }
+  }
+  return problem(res, 404, 'Not Found', `no route ${url.pathname}`);
+}
+
+const TYPES = { '.html': 'text/html; charset=utf-8', '.js': 'text/javascript', '.css': 'text/css', '.svg': 'image/svg+xml', '.json': 'application/json', '.png': 'image/png' };
+function serveStatic(req, res, url) {
+  let file = path.join(dist, path.normalize(decodeURIComponent(url.pathname)).replace(/^(\.\.[/\\])+/, ''));
+  if (!file.startsWith(dist) || !fs.existsSync(file) || fs.statSync(file).isDirectory()) file = path.join(dist, 'index.html');
+  if (!fs.existsSync(file)) {
+    res.writeHead(503, { 'Content-Type': 'text/plain' });
+    return res.end('web-client/dist is not built: run `npm run build`');
+  }
+  res.writeHead(200, { 'Content-Type': TYPES[path.extname(file)] ?? 'application/octet-stream' });
+  fs.createReadStream(file).pipe(res);
+}
+
+const server = http.createServer(async (req, res) => {
+  const url = new URL(req.url, 'http://localhost');
+  try {
+    if (url.pathname === '/healthz') return json(res, 200, { status: 'ok' });
+    if (url.pathname === '/api' || url.pathname.startsWith('/api/')) return await api(req, res, url);
+    return serveStatic(req, res, url);
+  } catch (e) {
+    problem(res, 500, 'Internal Server Error', String(e?.message ?? e));
+  }
+});
+server.listen(port, '127.0.0.1', () => {
+  const a = server.address();
+  console.log(`listening on http://127.0.0.1:${a.port}`);
+});
+for (const sig of ['SIGINT', 'SIGTERM']) process.on(sig, () => server.close(() => process.exit(0)) && setTimeout(() => process.exit(0), 500).unref());

@@ -1,0 +1,460 @@
+#!/usr/bin/env node
+// End-to-end check of the web client in a real browser (playwright-core +
+// Debian's chromium), against the real server or the mock.
+//
+//   TRACKERR_URL=http://127.0.0.1:18080 npm run e2e   # a running trackerr serve (built client in web-client/dist)
+//   npm run e2e                                        # starts e2e/mock-server.mjs (with a token, to test the 401 flow)
+//
+// Env: TRACKERR_URL, TRACKERR_TOKEN (sent when the app asks for one), E2E_EXTRAS=0 (only the pivot flow),
+// CHROMIUM (default /usr/bin/chromium), E2E_HEADED=1, E2E_TIMEOUT_MS (job wait, default 120000).
+// Screenshots go to ../docs/screenshots/*.png against a real server, to $TMPDIR/trackerr-e2e-mock-screenshots/
+// against the mock (E2E_SCREENSHOTS=DIR to choose); failures to $TMPDIR/trackerr-e2e-failures/.
+// Exit code 0 only when every required check passed.
+import { chromium } from 'playwright-core';
+import { spawn } from 'node:child_process';
+import fs from 'node:fs';
+import os from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+// Screenshots of a real server document the app (../docs/screenshots); the mock's are of canned data, kept out of docs/.
+const shots = process.env.E2E_SCREENSHOTS
+  ? path.resolve(process.env.E2E_SCREENSHOTS)
+  : process.env.TRACKERR_URL
+    ? path.resolve(here, '..', '..', 'docs', 'screenshots')
+    : path.join(os.tmpdir(), 'trackerr-e2e-mock-screenshots');
+const failures = path.join(os.tmpdir(), 'trackerr-e2e-failures');
+fs.mkdirSync(shots, { recursive: true });
+fs.mkdirSync(failures, { recursive: true });
+const JOB_TIMEOUT = Number(process.env.E2E_TIMEOUT_MS ?? 120_000);
+
+// ---------- reporting ----------
+const results = [];
+let page;
+async function step(name, fn, { optional = false } = {}) {
+  const t0 = Date.now();
+  try {
+    const note = await fn();
+    results.push({ name, ok: true, note });
+    console.log(`  ✓ ${name}${note ? ` — ${note}` : ''} (${Date.now() - t0} ms)`);
+    return true;
+  } catch (e) {
+    results.push({ name, ok: optional, note: e.message, optional });
+    console.log(`  ${optional ? '⚠' : '✗'} ${name}: ${e.message.split('\n')[0]}`);
+    const file = path.join(failures, `${slug(name)}.png`);
+    if (page && (await page.screenshot({ path: file, fullPage: true }).then(() => true, () => false))) console.log(`    screenshot of the failure: ${file}`);
+    return false;
+  }
+}
+const slug = (s) => s.toLowerCase().replace(/[^a-z0-9]+/g, '-').replace(/^-|-$/g, '').slice(0, 50);
+const check = (cond, msg) => {
+  if (!cond) throw new Error(msg);
+};
+const shot = (name) => page.screenshot({ path: path.join(shots, `${name}.png`), fullPage: true });
+
+// ---------- the session file: 30 poses pivoting about a fixed tip ----------
+function csvPoses() {
+  const tip = [0, -130, 0]; // standard-pointer's tip, tool frame
+  const q = [-235, -140, -2206]; // divot, tracker frame
+  const rad = Math.PI / 180;
+  const mul = (A, B) => A.map((r) => [0, 1, 2].map((j) => r[0] * B[0][j] + r[1] * B[1][j] + r[2] * B[2][j]));
+  const Rx = (a) => [[1, 0, 0], [0, Math.cos(a), -Math.sin(a)], [0, Math.sin(a), Math.cos(a)]];
+  const Ry = (a) => [[Math.cos(a), 0, Math.sin(a)], [0, 1, 0], [-Math.sin(a), 0, Math.cos(a)]];
+  let s = 7;
+  const noise = () => ((s = (s * 16807) % 2147483647) / 2147483647 - 0.5) * 0.4; // ±0.2 mm
+  const head = ['frame', 'time', ...Array.from({ length: 16 }, (_, i) => `m${Math.floor(i / 4)}${i % 4}`)];
+  const rows = [head.join(',')];
+  for (let k = 0; k < 30; k++) {
+    const a = 25 * Math.sin((2 * Math.PI * k) / 30) * rad; // about X
+    const b = 25 * Math.cos((2 * Math.PI * k) / 30) * rad; // about Y
+    const R = mul(Rx(a), Ry(b));
+    const T = [0, 1, 2].map((i) => q[i] - (R[i][0] * tip[0] + R[i][1] * tip[1] + R[i][2] * tip[2]) + noise());
+    const m = [...R[0], T[0], ...R[1], T[1], ...R[2], T[2], 0, 0, 0, 1];
+    rows.push([k, (k / 30).toFixed(6), ...m.map((v) => v.toFixed(6))].join(','));
+  }
+  return rows.join('\n') + '\n';
+}
+
+// ---------- the server ----------
+let mock = null;
+let base = process.env.TRACKERR_URL?.replace(/\/$/, '');
+const mode = base ? 'real' : 'mock';
+let token = process.env.TRACKERR_TOKEN ?? '';
+async function startMock() {
+  if (!fs.existsSync(path.resolve(here, '..', 'dist', 'index.html'))) throw new Error('dist/ is not built: run `npm run build` first');
+  token ||= 'e2e-mock-token';
+  mock = spawn(process.execPath, [path.join(here, 'mock-server.mjs'), '--port', '0', '--token', token], { stdio: ['ignore', 'pipe', 'inherit'] });
+  return new Promise((resolve, reject) => {
+    const timer = setTimeout(() => reject(new Error('the mock server did not start')), 10_000);
+    mock.stdout.on('data', (d) => {
+      const m = String(d).match(/listening on (http:\/\/\S+)/);
+      if (m) {
+        clearTimeout(timer);
+        resolve(m[1]);
+      }
+    });
+    mock.on('exit', (c) => reject(new Error(`the mock server exited (${c})`)));
+  });
+}
+
+/** Direct API calls (to learn what the server has, and to seed extra results in mock mode). */
+async function apiCall(method, p, body) {
+  const res = await fetch(`${base}/api/v1${p}`, {
+    method,
+    headers: { 'Content-Type': 'application/json', ...(token ? { Authorization: `Bearer ${token}` } : {}) },
+    body: body === undefined ? undefined : JSON.stringify(body),
+  });
+  const text = await res.text();
+  let json = null;
+  try {
+    json = JSON.parse(text);
+  } catch {
+    /* not JSON */
+  }
+  return { status: res.status, json };
+}
+
+/** Enters the token if the app's 401 dialog is open. */
+async function answerTokenDialog() {
+  const input = page.getByTestId('token-input');
+  if (await input.isVisible().catch(() => false)) {
+    check(token, 'the server asks for a token: set TRACKERR_TOKEN');
+    await input.fill(token);
+    await page.getByTestId('token-save').click();
+    return true;
+  }
+  return false;
+}
+
+/** Waits for a plot container to be drawn by Plotly; returns its traces' summary. */
+async function plotted(testid, timeout = 30_000) {
+  const el = page.getByTestId(testid).first();
+  await el.waitFor({ state: 'visible', timeout });
+  await page.waitForFunction((id) => document.querySelector(`[data-testid="${id}"]`)?.getAttribute('data-plotted') === 'true', testid, { timeout });
+  const traces = await el.evaluate((gd) =>
+    gd.data.map((t) => {
+      const v = (t.type === 'heatmap' ? t.z.flat() : t.x ?? []).filter((x) => x !== null);
+      return { type: t.type, name: t.name, n: v.length, finite: v.filter((x) => typeof x === 'number' && Number.isFinite(x)).length };
+    }),
+  );
+  check(traces.some((t) => t.finite > 0), `${testid} has no finite data: ${JSON.stringify(traces)}`);
+  return traces;
+}
+
+async function waitJobRow(id, timeout = JOB_TIMEOUT, onRunning = null) {
+  const row = page.getByTestId(`job-${id}`);
+  await row.waitFor({ timeout: 10_000 });
+  const seen = new Set();
+  const t0 = Date.now();
+  for (;;) {
+    const status = await row.getAttribute('data-status');
+    if (status === 'running' && !seen.has('running') && onRunning) await onRunning();
+    seen.add(status);
+    if (['succeeded', 'failed', 'cancelled'].includes(status)) return { status, seen: [...seen], row };
+    check(Date.now() - t0 < timeout, `job ${id} still ${status} after ${timeout} ms`);
+    await page.waitForTimeout(100);
+  }
+}
+
+// ---------- the run ----------
+const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'trackerr-e2e-'));
+let context;
+let exitCode = 1;
+try {
+  if (!base) base = await startMock();
+  console.log(`trackerr web client e2e — ${mode} server at ${base}`);
+  context = await chromium.launchPersistentContext(userDataDir, {
+    executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium',
+    headless: !process.env.E2E_HEADED,
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
+    viewport: { width: 1400, height: 900 },
+    acceptDownloads: true,
+  });
+  page = context.pages()[0] ?? (await context.newPage());
+  const pageErrors = [];
+  page.on('pageerror', (e) => pageErrors.push(e.message));
+  page.setDefaultTimeout(15_000);
+
+  const tracker = `e2e-${Date.now().toString(36)}`;
+  let sessionId = null;
+  let jobId = null;
+
+  const opened = await step('open / and see the app shell (Trackers page)', async () => {
+    const res = await page.goto(`${base}/`);
+    check(res?.ok(), `GET / answered ${res?.status()}`);
+    await page.getByTestId('nav-trackers').waitFor();
+    await page.getByTestId('page-trackers').waitFor();
+    const asked = await page.getByTestId('token-input').waitFor({ timeout: 2000 }).then(() => true, () => false);
+    if (asked) {
+      await answerTokenDialog();
+      await page.getByTestId('tracker-list').waitFor();
+      return 'answered the 401 token dialog';
+    }
+    await page.getByTestId('tracker-list').waitFor();
+  });
+  if (!opened) throw new Error('the app does not open');
+
+  await step('a bad tracker name shows the 422 field error at the name field', async () => {
+    await page.getByTestId('tracker-name').fill('bad name!');
+    // The input has a pattern: bypass the browser's own validation to see the server's answer.
+    await page.evaluate(() => document.querySelector('[data-testid="tracker-form"]').setAttribute('novalidate', ''));
+    await page.getByTestId('tracker-create').click();
+    const slot = page.locator('[data-testid="tracker-form"] [data-field-error="name"]');
+    await page.waitForFunction(() => document.querySelector('[data-testid="tracker-form"] [data-field-error="name"]')?.textContent.trim());
+    return `"${(await slot.textContent()).trim().slice(0, 60)}"`;
+  });
+
+  await step(`create tracker ${tracker}`, async () => {
+    await page.getByTestId('tracker-name').fill(tracker);
+    await page.getByTestId('tracker-create').click();
+    await page.waitForURL((u) => u.hash === `#/trackers/${tracker}`);
+    await page.getByTestId('tracker-detail').waitFor();
+    await page.getByTestId(`tracker-${tracker}`).waitFor();
+    const noModel = await page.getByTestId('no-active-model').isVisible();
+    check(noModel, 'a new tracker should show the "no active model" empty state');
+    await shot('trackers');
+    return 'listed, detail shows the empty model state';
+  });
+
+  await step('Tools: the canonical composite tool is plotted in 3-D', async () => {
+    await page.getByTestId('nav-tools').click();
+    await page.getByTestId('tool-composite').click();
+    await page.waitForURL((u) => u.hash === '#/tools/composite');
+    const traces = await plotted('plot-tool');
+    const markers = traces.find((t) => t.name === 'markers');
+    const normals = traces.find((t) => t.name === 'normals');
+    check(markers?.type === 'scatter3d' && markers.n === 22, `expected 22 active markers in a scatter3d, got ${JSON.stringify(traces)}`);
+    check(normals?.n === 44, `expected 22 normals as line segments (44 end points), got ${normals?.n}`);
+    await shot('tools');
+    return `${markers.n} markers, ${normals.n / 2} normals, ${traces.length} traces`;
+  });
+
+  await step('Tools: upload a tool (a refused one first), see it listed and plotted', async () => {
+    const name = `${tracker}-probe`;
+    const markers = [[0, 0, 0], [50, 0, 0], [0, 40, 0], [25, 20, 10]].map((position, i) => ({ id: `M${i + 1}`, position, normal: [0, 0, 1] }));
+    await page.getByTestId('tool-upload-open').click();
+    await page.getByTestId('tool-json').fill(JSON.stringify({ name, markers: markers.slice(0, 2) }));
+    await page.getByTestId('tool-upload').click();
+    await page.waitForFunction(() => {
+      const f = document.querySelector('[data-testid="tool-form"]');
+      return f.querySelector('[data-field-error="tool"]').textContent.trim() || f.querySelector('[data-form-error]').textContent.trim();
+    });
+    const refused = (await page.locator('[data-testid="tool-form"] .field-error, [data-testid="tool-form"] .form-error').allTextContents()).join(' ').trim();
+    await page.getByTestId('tool-json').fill(JSON.stringify({ name, description: 'e2e probe', markers, tip: [0, -100, 0] }));
+    await page.getByTestId('tool-upload').click();
+    await page.waitForURL((u) => u.hash === `#/tools/${name}`);
+    const traces = await plotted('plot-tool');
+    check(traces.find((t) => t.name === 'markers')?.n === 4, `expected 4 markers plotted: ${JSON.stringify(traces)}`);
+    check((await page.getByTestId(`tool-${name}`).locator('xpath=../..').textContent()).includes('uploaded'), 'the new tool should be listed as uploaded');
+    return `2-marker tool refused ("${refused.slice(0, 60)}"), ${name} stored and plotted`;
+  });
+
+  const uploaded = await step('Sessions: upload a 30-pose csv-poses session', async () => {
+    await page.goto(`${base}/#/sessions?tracker=${tracker}`);
+    await answerTokenDialog();
+    await page.getByTestId('session-form').waitFor();
+    // A broken file first: the error must appear at the file field.
+    await page.getByTestId('session-file').setInputFiles({ name: 'broken.csv', mimeType: 'text/csv', buffer: Buffer.from(csvPoses().replace(/\n1,[^\n]*/, '\n1,0.033,1,2')) });
+    await page.getByTestId('session-tool').selectOption('standard-pointer');
+    await page.waitForFunction(() => document.querySelector('[data-testid="session-format"]').value === 'csv-poses');
+    await page.getByTestId('session-upload').click();
+    await page.waitForFunction(() => {
+      const f = document.querySelector('[data-testid="session-form"]');
+      return f.querySelector('[data-field-error="file"]').textContent.trim() || f.querySelector('[data-form-error]').textContent.trim();
+    });
+    const fileErr = (await page.locator('[data-testid="session-form"] [data-field-error="file"]').textContent()).trim();
+    const general = (await page.locator('[data-testid="session-form"] [data-form-error]').textContent()).trim();
+    check(!/not found|no route/i.test(general), `the sessions endpoint is missing on this server: ${general}`);
+    check(fileErr, `a broken CSV should be reported at the file field; got "${general}"`);
+    await shot('sessions-upload-error');
+    // Now the good file, dropped onto the drop zone.
+    const dataTransfer = await page.evaluateHandle((text) => {
+      const dt = new DataTransfer();
+      dt.items.add(new File([text], 'pivot-30.csv', { type: 'text/csv' }));
+      return dt;
+    }, csvPoses());
+    await page.getByTestId('dropzone').dispatchEvent('drop', { dataTransfer });
+    await page.getByTestId('dropzone').getByText('pivot-30.csv').waitFor();
+    await page.getByTestId('session-upload').click();
+    await page.waitForURL((u) => /^#\/sessions\/\d+$/.test(u.hash), { timeout: 30_000 });
+    sessionId = Number(new URL(page.url()).hash.split('/')[2]);
+    await page.getByTestId('session-title').waitFor();
+    const stats = await page.getByTestId('session-stats').isVisible().catch(() => false);
+    await shot('sessions');
+    return `session #${sessionId} (dropped); broken file refused at the file field ("${fileErr.slice(0, 50)}"); stats table ${stats ? 'shown' : 'absent'}`;
+  });
+
+  const started =
+    uploaded &&
+    (await step('Jobs: start pivot_calibration from the Jobs page', async () => {
+      await page.getByTestId('start-pivot').click();
+      await page.getByTestId('job-form').waitFor();
+      check((await page.getByTestId('job-kind').inputValue()) === 'pivot_calibration', 'the kind should be prefilled');
+      const prefilled = await page.getByTestId('job-params').inputValue();
+      const params = JSON.parse(prefilled);
+      check(params.session === sessionId, `params should name session ${sessionId}: ${prefilled}`);
+      // Parameters that cannot run are refused before queuing, and said so in the form.
+      await page.getByTestId('job-params').fill('{"session": "not-a-session"}');
+      await page.getByTestId('job-start').click();
+      await page.waitForFunction(() => {
+        const f = document.querySelector('[data-testid="job-form"]');
+        return f.querySelector('[data-field-error="params"]').textContent.trim() || f.querySelector('[data-form-error]').textContent.trim();
+      });
+      const refused = (await page.locator('[data-testid="job-form"] .field-error, [data-testid="job-form"] .form-error').allTextContents()).join(' ').trim();
+      await page.getByTestId('job-params').fill(prefilled);
+      const [resp] = await Promise.all([page.waitForResponse((r) => r.url().endsWith('/api/v1/jobs') && r.request().method() === 'POST'), page.getByTestId('job-start').click()]);
+      check(resp.status() === 202, `POST /jobs answered ${resp.status()}: ${(await resp.text()).slice(0, 200)}`);
+      jobId = (await resp.json()).id;
+      await page.getByTestId(`job-${jobId}`).waitFor();
+      return `job #${jobId}; bad params refused: "${refused.slice(0, 60)}"`;
+    }));
+
+  const succeeded =
+    started &&
+    (await step('Jobs: live progress until the job succeeds', async () => {
+      let shotTaken = false;
+      const { status, seen } = await waitJobRow(jobId, JOB_TIMEOUT, async () => {
+        await page.waitForTimeout(300);
+        await shot('jobs');
+        shotTaken = true;
+      });
+      if (!shotTaken) await shot('jobs');
+      check(status === 'succeeded', `job ${jobId} ended ${status}: ${await page.getByTestId(`job-${jobId}`).textContent()}`);
+      return `statuses seen in the row: ${seen.join(' → ')}`;
+    }));
+
+  if (succeeded)
+    await step('Results: the PTS histogram of the pivot calibration', async () => {
+      await page.getByTestId(`result-${jobId}`).click();
+      await page.waitForURL((u) => u.hash === `#/results/${jobId}`);
+      const traces = await plotted('plot-pts');
+      check(traces[0].type === 'histogram' && traces[0].n === 30, `expected a histogram of 30 frames, got ${JSON.stringify(traces)}`);
+      const rms = await page.getByTestId('plot-pts').evaluate((gd) => Math.sqrt(gd.data[0].x.reduce((a, v) => a + v * v, 0) / gd.data[0].x.length));
+      const server = (await apiCall('GET', `/jobs/${jobId}/result`)).json.pts_rms_mm;
+      check(Math.abs(rms / server - 1) < 1e-3, `RMS of the drawn PTS ${rms} differs from the result's pts_rms_mm ${server}`);
+      await plotted('plot-tip').catch(() => null);
+      await shot('results-pivot');
+      return `histogram of ${traces[0].n} frames, RMS ${rms.toFixed(4)} mm = pts_rms_mm`;
+    });
+
+  // The other result views, with jobs started through the API (skip with E2E_EXTRAS=0).
+  // Optional against a real server (kinds may not be implemented yet): reported, not fatal.
+  if (process.env.E2E_EXTRAS !== '0') {
+    const paper = { builtin: 'paper-table3', label: 'two-component' };
+    const independent = { inline: { systematic: null, random: { kind: 'normal', covariance: [[0.024 ** 2, 0, 0], [0, 0.023 ** 2, 0], [0, 0, 0.081 ** 2]] } }, label: 'independent (model 3)' };
+    const runJob = async (kind, params) => {
+      const r = await apiCall('POST', '/jobs', { kind, params });
+      check(r.status === 202, `POST /jobs ${kind} answered ${r.status}: ${r.json?.detail ?? JSON.stringify(r.json)}`);
+      return r.json.id;
+    };
+    const waitResult = async (id) => {
+      await page.goto(`${base}/#/results/${id}`);
+      await page.waitForFunction(() => ['succeeded', 'failed', 'cancelled'].includes(document.querySelector('[data-testid="result-status"]')?.textContent), null, { timeout: JOB_TIMEOUT });
+      const status = await page.getByTestId('result-status').textContent();
+      check(status === 'succeeded', `job ${id} ${status}: ${(await page.locator('.error').allTextContents()).join(' ')}`);
+    };
+    const synth = async (tool) => {
+      const id = await runJob('synthesize_session', { tracker, tool, truth: { builtin: 'paper-table3' }, motion: { kind: 'pivot', frames: 900 }, seed: 1 });
+      await waitResult(id);
+      return (await apiCall('GET', `/jobs/${id}/result`)).json.session;
+    };
+    const opt = { optional: mode === 'real' };
+    let pointer = null;
+    let composite = null;
+    await step(
+      'synthesize_session: a pointer and a composite session (900 frames each)',
+      async () => {
+        pointer = await synth('standard-pointer');
+        composite = await synth('composite');
+        return `sessions #${pointer} and #${composite}`;
+      },
+      opt,
+    );
+    // The mock's sessions from synthesize_session hold no frames: this one needs the real server.
+    if (mode === 'real') await step(
+      'Results: PTS histogram of a marker session (each frame registered in the browser)',
+      async () => {
+        check(pointer, 'needs the synthesized pointer session');
+        const id = await runJob('pivot_calibration', { session: pointer });
+        await waitResult(id);
+        const result = (await apiCall('GET', `/jobs/${id}/result`)).json;
+        const [hist] = await plotted('plot-pts');
+        check(hist.n === result.frames_used, `histogram of ${hist.n} frames, the calibration used ${result.frames_used}`);
+        const rms = await page.getByTestId('plot-pts').evaluate((gd) => Math.sqrt(gd.data[0].x.reduce((a, v) => a + v * v, 0) / gd.data[0].x.length));
+        check(Math.abs(rms / result.pts_rms_mm - 1) < 1e-3, `RMS of the drawn PTS ${rms} differs from the server's ${result.pts_rms_mm}`);
+        await shot('results-pivot-markers');
+        return `${hist.n} frames, RMS ${rms.toFixed(4)} mm = server's ${result.pts_rms_mm.toFixed(4)}`;
+      },
+      opt,
+    );
+    const extras = [
+      ['fit_error_model', () => ({ tracker, random_session: pointer, systematic_session: composite, activate: true }), ['plot-loo', 'plot-heatmap', 'plot-ellipses']],
+      ['simulate_visibility', () => ({ session: composite, models: [paper, independent], correction_model: { builtin: 'paper-table3' }, seed: 1 }), ['plot-visibility']],
+      ['simulate_calibration', () => ({ tool: 'standard-pointer', models: [paper, independent], poses: { synthetic: { kind: 'pivot', frames: 2000 } }, n_poses: 100, repeats: 100, seed: 1 }), ['plot-calibration']],
+      ['simulate_laparoscope', () => ({ collars: ['collar-flat', 'collar-bumpy'], models: [paper, independent], poses: 1000, obscured: [0, 1, 2, 3, 4, 5, 6], distances_mm: [0, 10, 20, 50, 100, 200], seed: 1 }), ['plot-laparoscope']],
+      ['validate_estimation', () => ({ truth: { builtin: 'paper-table3' }, random_tool: 'standard-pointer', systematic_tool: 'composite', seed: 1 }), []],
+      ['reproduce_paper', () => ({ quick: true, seed: 1 }), []],
+    ];
+    for (const [kind, params, plots] of extras) {
+      await step(
+        `Results: ${kind} drawn`,
+        async () => {
+          check(!kind.startsWith('fit') && !kind.endsWith('visibility') || composite, 'needs the synthesized sessions');
+          await waitResult(await runJob(kind, params()));
+          const drawn = [];
+          for (const p of plots) drawn.push(`${p}: ${(await plotted(p)).length} traces`);
+          if (kind === 'reproduce_paper') await page.getByTestId('claims').waitFor();
+          await shot(`results-${kind.replace(/_/g, '-')}`);
+          return drawn.join(', ') || 'table';
+        },
+        opt,
+      );
+    }
+    await step(
+      'Trackers: the activated model with coefficients by named term',
+      async () => {
+        await page.goto(`${base}/#/trackers/${tracker}`);
+        await page.getByTestId('coefficients').first().waitFor();
+        const terms = await page.locator('[data-testid="coefficients"] tbody tr td:first-child').allTextContents();
+        check(terms.includes('φ²θ'), `named terms expected, got ${terms.join(' ')}`);
+        await plotted('plot-heatmap');
+        await shot('trackers-model');
+        const [download] = await Promise.all([page.waitForEvent('download'), page.getByTestId('download-model').first().click()]);
+        const model = JSON.parse(fs.readFileSync(await download.path(), 'utf8'));
+        check(model.systematic?.terms?.length === 10, 'the downloaded model JSON should have 10 named terms');
+        return `${terms.join(' ')}; downloaded ${download.suggestedFilename()}`;
+      },
+      opt,
+    );
+    await step(
+      'Jobs: cancel a running job',
+      async () => {
+        const id = await runJob('simulate_calibration', { tool: 'standard-pointer', models: [paper], n_poses: 100, repeats: 200000, seed: 3 });
+        await page.goto(`${base}/#/jobs`);
+        await page.getByTestId(`cancel-${id}`).click();
+        const { status } = await waitJobRow(id, 30_000);
+        check(status === 'cancelled', `expected cancelled, got ${status}`);
+        return `job #${id} cancelled`;
+      },
+      opt,
+    );
+  }
+
+  await step('no uncaught errors in the page', async () => {
+    check(!pageErrors.length, pageErrors.join('\n'));
+  });
+
+  const failed = results.filter((r) => !r.ok);
+  const warned = results.filter((r) => r.optional && r.ok);
+  console.log(`\n${mode} server: ${results.length - failed.length - warned.length} passed, ${warned.length} optional failed, ${failed.length} failed. Screenshots in ${shots}/`);
+  exitCode = failed.length ? 1 : 0;
+} catch (e) {
+  console.error(`e2e aborted: ${e.message}`);
+  exitCode = 1;
+} finally {
+  await context?.close().catch(() => {});
+  if (mock) mock.kill('SIGTERM');
+  fs.rmSync(userDataDir, { recursive: true, force: true });
+}
+process.exit(exitCode);

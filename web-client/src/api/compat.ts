@@ -1,0 +1,15 @@
+// Compile-time checks (no runtime code): what the server sends, as its
+// OpenAPI document describes it (schema.d.ts), fits what the pages read
+// (the hand-written types of types.ts). `npm run gen-types` then
+// `npm run build` fails here when the two drift apart.
+import type { components } from './schema';
+import type { ErrorModel, Job, Session, StoredModel } from './types';
+
+type Schemas = components['schemas'];
+type Assert<T extends true> = T;
+type Fits<A, B> = [A] extends [B] ? true : false;
+
+export type SessionFits = Assert<Fits<Schemas['Session'], Session>>;
+export type JobFits = Assert<Fits<Schemas['Job'], Job>>;
+export type ModelFits = Assert<Fits<Schemas['ModelRecord'], StoredModel>>;
+export type ErrorModelFits = Assert<Fits<Schemas['ErrorModel'], ErrorModel>>;

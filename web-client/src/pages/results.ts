@@ -1,0 +1,320 @@
+// Results: succeeded jobs by kind, and one job's result drawn as the paper does.
+import type {
+  CalibrationResult,
+  FitResult,
+  Job,
+  LaparoscopeResult,
+  Mat3,
+  PivotResult,
+  ReproduceResult,
+  Session,
+  SessionFrames,
+  Tool,
+  VisibilityResult,
+} from '../api/types';
+import { looSamples } from '../api/types';
+import { api, downloadJson } from '../api/client';
+import type { Route } from '../router';
+import { href } from '../router';
+import {
+  calibrationFigure,
+  distanceSweepFigure,
+  laparoscopeFigure,
+  looFigure,
+  parseDistanceSweep,
+  ptsHistogramFigure,
+  randomEllipseFigure,
+  toolFigure,
+  visibilityFigure,
+} from '../lib/plots';
+import { poseTipSpread } from '../lib/model';
+import { markerTipSpread } from '../lib/registration';
+import { isFinal } from '../lib/sse';
+import { add, empty, errorBox, fmt, h, plot, progressBar, table, when } from '../ui/dom';
+import { modelView } from './models';
+import { watchJob } from './watch';
+
+export async function renderResults(root: HTMLElement, route: Route): Promise<(() => void) | void> {
+  if (!route.args[0]) return resultList(root);
+  const id = Number(route.args[0]);
+  const job = await api.get<Job>(`/jobs/${id}`);
+  const head = h('div', {});
+  const body = h('div', { 'data-testid': 'result' });
+  add(root, h('p', {}, h('a', { href: '#/results' }, '← results')), h('h2', {}, `Job #${job.id}: ${job.kind}`), head, body);
+  const showHead = (j: Job) =>
+    head.replaceChildren(
+      h('p', {}, h('span', { class: `status ${j.status}`, 'data-testid': 'result-status' }, j.status), ' ', j.stage ?? '', ' ', j.finished_at ? ['finished ', when(j.finished_at)] : ''),
+      isFinal(j.status) ? '' : progressBar(j.progress ?? 0),
+      j.error ? errorBox(`${j.error.title}: ${j.error.detail}`) : '',
+      h('details', {}, h('summary', {}, 'Parameters'), h('pre', {}, JSON.stringify(j.params, null, 2))),
+    );
+  showHead(job);
+  let drawn = false;
+  const draw = async (j: Job) => {
+    if (j.status !== 'succeeded' || drawn) return;
+    drawn = true; // the final status may be reported more than once
+    try {
+      const result = await api.get<unknown>(`/jobs/${j.id}/result`);
+      body.replaceChildren(
+        h('div', { class: 'row' }, h('button', { type: 'button', onclick: () => downloadJson(`job-${j.id}-${j.kind}.json`, result) }, 'Download result JSON')),
+      );
+      await renderResult(body, j, result);
+    } catch (e) {
+      body.replaceChildren(errorBox(e));
+    }
+  };
+  if (isFinal(job.status)) {
+    await draw(job);
+    return;
+  }
+  add(body, empty('Waiting for the job to finish…'));
+  return watchJob(job, (j) => {
+    showHead(j);
+    if (isFinal(j.status)) void draw(j);
+  });
+}
+
+async function resultList(root: HTMLElement): Promise<void> {
+  add(root, h('h2', {}, 'Results'));
+  const done = (await api.list<Job>('/jobs?status=succeeded', true)).filter((j) => j.status === 'succeeded');
+  if (!done.length) {
+    add(root, empty('No finished jobs yet: start one on the Jobs page.', 'results-empty'));
+    return;
+  }
+  const byKind = new Map<string, Job[]>();
+  for (const j of done) (byKind.get(j.kind) ?? byKind.set(j.kind, []).get(j.kind)!).push(j);
+  for (const [kind, js] of byKind) {
+    add(
+      root,
+      h('h3', {}, kind),
+      table(['job', 'finished', 'parameters'], js.sort((a, b) => b.id - a.id).map((j) => [h('a', { href: href('results', [j.id]) }, `#${j.id}`), when(j.finished_at), h('code', {}, JSON.stringify(j.params).slice(0, 120))])),
+    );
+  }
+}
+
+/** Draws one result; each kind as the paper's figures. */
+export async function renderResult(box: HTMLElement, job: Job, result: unknown): Promise<void> {
+  switch (job.kind) {
+    case 'pivot_calibration':
+      return pivotView(box, job, result as PivotResult);
+    case 'fit_error_model':
+      return fitView(box, job, result as FitResult);
+    case 'simulate_visibility':
+      return visibilityView(box, result as VisibilityResult);
+    case 'simulate_calibration':
+      return calibrationView(box, result as CalibrationResult);
+    case 'simulate_laparoscope':
+      return laparoscopeView(box, result as LaparoscopeResult);
+    case 'reproduce_paper':
+      return claimsView(box, result as ReproduceResult);
+    case 'reference_body':
+      return referenceBodyView(box, result as Record<string, unknown>);
+    case 'validate_estimation':
+      return validationView(box, result as Parameters<typeof validationView>[1]);
+    case 'synthesize_session': {
+      const id = (result as { session?: number }).session;
+      add(box, h('p', {}, 'Stored session: ', id != null ? h('a', { href: href('sessions', [id]) }, `#${id}`) : '—'));
+      return;
+    }
+    default:
+      add(box, keyValues(result as Record<string, unknown>));
+  }
+}
+
+function keyValues(o: Record<string, unknown>, keys?: string[]): HTMLElement {
+  const ks = keys ?? Object.keys(o ?? {});
+  return table(['', 'value'], ks.filter((k) => o[k] !== undefined).map((k) => [k, typeof o[k] === 'object' && !Array.isArray(o[k]) ? h('code', {}, JSON.stringify(o[k])) : fmt(o[k])]), { class: 'kv' });
+}
+
+async function pivotView(box: HTMLElement, job: Job, r: PivotResult): Promise<void> {
+  add(
+    box,
+    h('h3', {}, 'Pivot calibration'),
+    keyValues(r as unknown as Record<string, unknown>, ['tip', 'divot', 'pts_rms_mm', 'pts_mean_mm', 'pts_max_mm', 'component_rms_mm', 'condition_number', 'frames_used']),
+    r.tip_covariance_mm2 ? h('div', {}, h('h4', {}, 'Tip covariance (mm²)'), matrix(r.tip_covariance_mm2)) : null,
+    r.warnings?.length ? h('ul', { class: 'warnings' }, r.warnings.map((w) => h('li', {}, w))) : null,
+  );
+  // Per-frame PTS: from the result when the server sends it, else recomputed from the session's frames.
+  const sid = Number(job.params.session);
+  const session = Number.isFinite(sid) ? await api.getOrNull<Session>(`/sessions/${sid}`).catch(() => null) : null;
+  const toolName = (job.params.tool as string | undefined) ?? session?.tool;
+  const tool = toolName ? await api.getOrNull<Tool>(`/tools/${encodeURIComponent(toolName)}`).catch(() => null) : null;
+  let pts = r.pts_mm;
+  let source = 'from the result';
+  if (!pts?.length && session) {
+    const frames = await api.getOrNull<SessionFrames>(`/sessions/${sid}/frames`).catch(() => null);
+    if (frames?.kind === 'poses') pts = poseTipSpread(frames, r.tip, r.divot);
+    else if (frames?.kind === 'markers' && tool) pts = markerTipSpread(frames, tool, r.tip, r.divot);
+    source = frames?.kind === 'markers' ? 'recomputed here: each frame registered to the tool' : 'recomputed here from the session poses';
+  }
+  add(box, h('h4', {}, 'Pointer tip spread'));
+  if (pts?.length) add(box, plot(ptsHistogramFigure(pts, r.pts_rms_mm), 'plot-pts'), h('p', { class: 'hint' }, `Per-frame |PTS| ${source}.`));
+  else add(box, empty('Per-frame PTS are not available (no session frames): see the summary above.'));
+  if (tool) add(box, h('h4', {}, 'Calibrated tip in the tool frame'), plot(toolFigure({ ...tool, name: `${tool.name} with the calibrated tip`, tip: r.tip }), 'plot-tip', 460));
+}
+
+function matrix(m: Mat3 | number[][]): HTMLElement {
+  return table(['', 'X', 'Y', 'Z'], m.map((row, i) => ['XYZ'[i], ...row.map((v) => fmt(v))]), { class: 'matrix' });
+}
+
+const PAPER_RANDOM: Mat3 = [
+  [0.023 ** 2, 0, 0],
+  [0, 0.026 ** 2, 0],
+  [0, 0, 0.11 ** 2],
+];
+
+function fitView(box: HTMLElement, job: Job, r: FitResult): void {
+  const d = r.diagnostics ?? {};
+  const samples = looSamples(r);
+  const xyz = (v?: { x: number; y: number; z: number }) => (v ? [v.x, v.y, v.z] : undefined);
+  add(
+    box,
+    h('h3', {}, 'Fitted error model', r.model_id != null ? ` (model #${r.model_id}${r.version != null ? `, version ${r.version}` : ''})` : ''),
+    r.model_id != null && job.params.tracker
+      ? h('p', {}, r.activated ? 'Activated. ' : r.activated === false ? 'Not activated. ' : '', h('a', { href: href('trackers', [String(job.params.tracker)]) }, `Tracker ${job.params.tracker}: versions and activation`))
+      : null,
+    keyValues({
+      method: d.method,
+      reference: d.reference,
+      frames_used: d.frames_used,
+      samples: typeof d.samples === 'number' ? d.samples : samples?.length,
+      residual_rms_mm: xyz(d.residual_rms_mm),
+      random_sigma_mm: xyz(d.random?.sigma_mm),
+      random_frames_used: d.random?.frames_used,
+      random_worst_condition: d.random?.worst_condition,
+    }),
+    d.notes?.length ? h('ul', { class: 'notes' }, d.notes.map((n) => h('li', {}, n))) : null,
+  );
+  const sys = r.model?.systematic;
+  if (samples?.length || sys) {
+    add(box, plot(looFigure(samples, sys), 'plot-loo', 560));
+    if (!samples?.length) add(box, h('p', { class: 'hint' }, 'The result has no leave-one-out samples: only the fitted curves are drawn.'));
+  }
+  add(box, modelView(r.model, { fileName: `model-${r.model_id ?? job.id}.json`, withPlot: true, testid: 'fit-model' }));
+  if (r.model?.random?.covariance) {
+    add(box, plot(randomEllipseFigure([{ label: 'estimated', covariance: r.model.random.covariance }, { label: 'paper Fig. 6 (0.023, 0.026, 0.110)', covariance: PAPER_RANDOM }]), 'plot-ellipses', 360));
+  }
+  if (d.correlations) {
+    const order = ['theta', 'phi', 'x', 'y', 'z', 'speed'];
+    const rank = (k: string) => (order.includes(k) ? order.indexOf(k) : order.length);
+    const rows = Object.entries(d.correlations)
+      .sort(([a], [b]) => rank(a) - rank(b))
+      .map(([k, v]) => [k === 'theta' ? 'θ' : k === 'phi' ? 'φ' : k, fmt(v?.x, 3), fmt(v?.y, 3), fmt(v?.z, 3)]);
+    add(box, h('h4', {}, 'Correlation of the leave-one-out error with each variable'), table(['variable', 'X', 'Y', 'Z'], rows));
+  }
+}
+
+function visibilityView(box: HTMLElement, r: VisibilityResult): void {
+  add(box, plot(visibilityFigure(r), 'plot-visibility'));
+  if (r.models?.some((m) => m.rms_difference_to_measured_mm != null)) {
+    add(
+      box,
+      h('h4', {}, 'How well each model follows the measured curve (R3)'),
+      table(['model', 'RMS difference to measured (mm)'], r.models.map((m) => [m.label, fmt(m.rms_difference_to_measured_mm)])),
+    );
+  }
+  if (r.masking_order?.length) {
+    add(
+      box,
+      h('details', {}, h('summary', {}, `Masking order (most oblique first)${r.frames_used != null ? `, ${r.frames_used} frames` : ''}`),
+        table(['#', 'marker', 'mean angle to the camera (°)'], r.masking_order.map((id, i) => [String(i + 1), id, fmt(r.mean_angle_deg?.[i])]))),
+    );
+  }
+  const heads = ['markers seen', 'measured', ...(r.corrected_e_cal_mm?.length ? ['corrected'] : []), ...(r.models ?? []).map((m) => m.label)];
+  add(
+    box,
+    table(
+      heads,
+      (r.visible_counts ?? []).map((n, i) => [String(n), fmt(r.measured_e_cal_mm?.[i]), ...(r.corrected_e_cal_mm?.length ? [fmt(r.corrected_e_cal_mm[i])] : []), ...(r.models ?? []).map((m) => fmt(m.e_cal_mm?.[i]))]),
+    ),
+  );
+}
+
+function calibrationView(box: HTMLElement, r: CalibrationResult): void {
+  add(
+    box,
+    plot(calibrationFigure(r), 'plot-calibration'),
+    table(
+      ['model', 'PTS RMS mean', 'median', 'sd', 'E_cal mean', 'median', 'sd', 'corr(PTS, E_cal)'],
+      (r.models ?? []).map((m) => [m.label, fmt(m.pts_rms_mm?.mean), fmt(m.pts_rms_mm?.median), fmt(m.pts_rms_mm?.sd), fmt(m.e_cal_mm?.mean), fmt(m.e_cal_mm?.median), fmt(m.e_cal_mm?.sd), fmt(m.corr_pts_ecal, 3)]),
+    ),
+  );
+}
+
+function laparoscopeView(box: HTMLElement, r: LaparoscopeResult): void {
+  add(box, plot(laparoscopeFigure(r.rows ?? []), 'plot-laparoscope'));
+  const sweep = parseDistanceSweep(r.distance_sweep);
+  if (sweep.length) add(box, plot(distanceSweepFigure(sweep), 'plot-distance'));
+  add(box, table(['collar', 'model', 'obscured', 'RMS projected error (mm)'], (r.rows ?? []).map((x) => [x.collar, x.model, String(x.obscured), fmt(x.rms_projected_error_mm)])));
+}
+
+function claimsView(box: HTMLElement, r: ReproduceResult): void {
+  const claims = r.claims ?? [];
+  const held = claims.filter((c) => c.holds).length;
+  add(
+    box,
+    h('h3', {}, `Claims: ${held} of ${claims.length} hold`),
+    r.quick != null ? h('p', { class: 'hint' }, r.quick ? `Quick run (seed ${r.seed ?? '—'}). ${r.sizes?.quick_changes ?? ''}` : `Full run (seed ${r.seed ?? '—'}).`) : null,
+    table(
+      ['', 'claim', 'paper', 'measured', 'holds'],
+      claims.map((c) => [c.id, c.claim, fmt(c.paper), fmt(c.measured), h('span', { class: c.holds ? 'ok' : 'bad' }, c.holds ? '✓ holds' : '✗ does not hold')]),
+      { 'data-testid': 'claims' },
+    ),
+    claims.some((c) => c.figures != null)
+      ? h('details', {}, h('summary', {}, 'The numbers, machine-readable'), h('pre', {}, JSON.stringify(Object.fromEntries(claims.map((c) => [c.id, c.figures])), null, 2)))
+      : null,
+  );
+}
+
+type Xyz = { x: number; y: number; z: number };
+type Table4 = {
+  mean_abs_true?: Xyz;
+  mean_abs_estimated?: Xyz;
+  mean_abs_difference?: Xyz;
+  percent?: Xyz;
+  difference_percent?: Xyz;
+  method?: string;
+  reference?: string;
+  samples?: number;
+  frames_used?: number;
+  shape?: Table4;
+};
+const xyzRow = (label: string, v: Xyz | undefined, unit = '') => [label, ...(['x', 'y', 'z'] as const).map((a) => (v ? fmt(v[a]) + unit : '—'))];
+
+/** Paper Table 4 statistics of one estimate: mean |f| over θ, φ ∈ ±range, true against estimated. */
+function table4(t: Table4): HTMLElement {
+  return table(['', 'X', 'Y', 'Z'], [
+    xyzRow('mean |f| true (mm)', t.mean_abs_true),
+    xyzRow('mean |f| estimated (mm)', t.mean_abs_estimated),
+    xyzRow('mean |f_est − f_true| (mm)', t.mean_abs_difference),
+    xyzRow('size of the estimate vs truth', t.percent, ' %'),
+    ...(t.difference_percent ? [xyzRow('difference / mean |f| true (Table 4)', t.difference_percent, ' %')] : []),
+  ]);
+}
+
+function validationView(box: HTMLElement, r: { random?: { sigma_true?: Xyz; sigma_estimated?: Xyz; percent?: Xyz; frames_used?: number }; systematic?: Table4; variants?: Table4[]; half_range_deg?: number }): void {
+  const rnd = r.random ?? {};
+  const range = r.half_range_deg ?? 60;
+  const label = (t: Table4) => [t.method && `method ${t.method}`, t.reference && `${t.reference} reference body`, t.samples != null && `${t.samples} samples`].filter(Boolean).join(', ');
+  add(
+    box,
+    h('h3', {}, 'Random component (σ, mm)'),
+    table(['', 'X', 'Y', 'Z'], [xyzRow('true', rnd.sigma_true), xyzRow('estimated', rnd.sigma_estimated), ...(rnd.percent ? [xyzRow('difference', rnd.percent, ' %')] : [])]),
+  );
+  const variants = r.variants?.length ? r.variants : r.systematic ? [r.systematic] : [];
+  for (const v of variants) {
+    add(
+      box,
+      h('h3', {}, `Systematic component over θ, φ ∈ ±${range}° (paper Table 4)`, label(v) ? ` — ${label(v)}` : ''),
+      table4(v),
+      v.shape ? h('details', {}, h('summary', {}, 'Shape only (the unobservable constant term dropped from both)'), table4(v.shape)) : null,
+    );
+  }
+}
+
+function referenceBodyView(box: HTMLElement, r: Record<string, unknown>): void {
+  add(box, keyValues(r, ['iterations', 'max_change_mm', 'frames_used', 'nominal_fre_rms_mm', 'fre_rms_mm']));
+  const tool = r.tool as Tool | undefined;
+  if (tool?.markers) add(box, plot(toolFigure(tool), 'plot-tool', 480), h('button', { type: 'button', onclick: () => downloadJson(`${tool.name}-refined.json`, tool) }, 'Download refined tool JSON'));
+}
+

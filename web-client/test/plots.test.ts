@@ -1,0 +1,165 @@
+import { describe, expect, it } from 'vitest';
+import table3 from '../../reference/table3-model.json';
+import composite from '../../reference/bodies/composite.json';
+import type { Mat3, Systematic, Tool } from '../src/api/types';
+import {
+  calibrationFigure,
+  coefficientRows,
+  distanceSweepFigure,
+  laparoscopeFigure,
+  looFigure,
+  parseDistanceSweep,
+  ptsHistogramFigure,
+  randomEllipseFigure,
+  systematicHeatmapFigure,
+  toolFigure,
+  visibilityFigure,
+} from '../src/lib/plots';
+
+const sys = table3.systematic as Systematic;
+
+describe('toolFigure', () => {
+  const fig = toolFigure(composite as unknown as Tool, 10);
+  it('plots the active markers, their normals, the faulty ones and the tip', () => {
+    const [markers, normals, faulty, tip] = fig.data as Record<string, any>[];
+    expect(markers.type).toBe('scatter3d');
+    expect(markers.x).toHaveLength(22);
+    expect(normals.mode).toBe('lines');
+    expect(normals.x).toHaveLength(22 * 3); // start, end, gap per marker
+    expect(faulty.x).toHaveLength(4);
+    expect(tip.text).toContain('tip');
+  });
+  it('draws each normal as a unit vector scaled to the given length', () => {
+    const n = fig.data[1] as { x: number[]; y: number[]; z: number[] };
+    const len = Math.hypot(n.x[1] - n.x[0], n.y[1] - n.y[0], n.z[1] - n.z[0]);
+    expect(len).toBeCloseTo(10, 9);
+    expect(n.x[2]).toBeNull();
+  });
+  it('handles a tool without normals, faulty markers or tip', () => {
+    const f = toolFigure({ name: 't', markers: [{ id: 'A', position: [0, 0, 0] }, { id: 'B', position: [1, 0, 0] }, { id: 'C', position: [0, 1, 0] }] });
+    expect(f.data).toHaveLength(1);
+  });
+});
+
+describe('ptsHistogramFigure', () => {
+  it('is a histogram of the values with the RMS marked', () => {
+    const f = ptsHistogramFigure([0.1, 0.2, 0.3], 0.21);
+    expect(f.data[0]).toMatchObject({ type: 'histogram', x: [0.1, 0.2, 0.3] });
+    expect((f.layout.shapes as any[])[0].x0).toBe(0.21);
+  });
+});
+
+describe('looFigure (Fig. 7)', () => {
+  const samples = Array.from({ length: 50 }, (_, i) => ({ theta: i - 25, phi: 25 - i, error: [i * 1e-3, 0, -i * 1e-3] as [number, number, number] }));
+  it('draws samples and the fitted curve in six panels', () => {
+    const f = looFigure(samples, sys);
+    expect(f.data).toHaveLength(18); // samples, bin means, curve × 6 panels
+    const axes = new Set(f.data.map((t) => t.xaxis));
+    expect(axes.size).toBe(6);
+    const zCurveVsTheta = f.data.find((t) => t.xaxis === 'x3' && t.mode === 'lines') as { x: number[]; y: number[] };
+    expect(zCurveVsTheta.x[30]).toBe(0);
+    expect(zCurveVsTheta.y[30]).toBeCloseTo(-0.095, 9);
+  });
+  it('degrades to curves only, or samples only', () => {
+    expect(looFigure(undefined, sys).data.every((t) => t.mode === 'lines')).toBe(true);
+    expect(looFigure(samples, null).data).toHaveLength(12);
+    expect(looFigure(samples, sys, 10).data[0].x).toHaveLength(10);
+  });
+});
+
+describe('systematicHeatmapFigure (Fig. 8)', () => {
+  it('evaluates f over the domain per axis', () => {
+    const f = systematicHeatmapFigure(sys, 5);
+    expect(f.data).toHaveLength(3);
+    const z = f.data[2].z as number[][];
+    expect(z).toHaveLength(5);
+    expect(z[2][2]).toBeCloseTo(-0.095, 9); // θ = φ = 0 in the middle
+    expect(f.data[0].x).toEqual([-60, -30, 0, 30, 60]);
+  });
+});
+
+describe('randomEllipseFigure (Fig. 6)', () => {
+  it('draws three planes per covariance', () => {
+    const f = randomEllipseFigure([
+      { label: 'a', covariance: table3.random.covariance as Mat3 },
+      { label: 'b', covariance: table3.random.covariance as Mat3 },
+    ]);
+    expect(f.data).toHaveLength(6);
+    expect(f.data.filter((t) => t.showlegend)).toHaveLength(2);
+  });
+});
+
+describe('visibilityFigure (Figs 11–12)', () => {
+  it('has measured, corrected and per-model curves', () => {
+    const f = visibilityFigure({
+      visible_counts: [22, 10, 3],
+      measured_e_cal_mm: [0.1, 0.2, 0.9],
+      corrected_e_cal_mm: [0.1, 0.15, 0.4],
+      models: [{ label: 'two-component', e_cal_mm: [0.1, 0.2, 0.8] }],
+    });
+    expect(f.data.map((t) => t.name)).toEqual(['measured', 'measured, corrected', 'two-component']);
+  });
+  it('omits a missing corrected curve', () => {
+    expect(visibilityFigure({ visible_counts: [3], measured_e_cal_mm: [1] }).data).toHaveLength(1);
+  });
+});
+
+describe('calibrationFigure (Fig. 13)', () => {
+  it('draws means with sd error bars when there are no per-repeat values', () => {
+    const f = calibrationFigure({ models: [{ label: 'm', pts_rms_mm: { mean: 0.2, median: 0.2, sd: 0.01 }, e_cal_mm: { mean: 0.1, median: 0.09, sd: 0.03 }, corr_pts_ecal: 0.05 }] });
+    expect(f.data[0]).toMatchObject({ x: [0.2], y: [0.1], name: 'm (r = 0.05)' });
+    expect((f.data[0].error_y as { array: number[] }).array).toEqual([0.03]);
+  });
+  it('draws per-repeat points when present', () => {
+    const f = calibrationFigure({ models: [{ label: 'm', pts_rms_mm: { mean: 0 }, e_cal_mm: { mean: 0 }, samples: [{ pts_rms_mm: 1, e_cal_mm: 2 }] }] });
+    expect(f.data[0]).toMatchObject({ type: 'scattergl', x: [1], y: [2] });
+    const pairs = calibrationFigure({ models: [{ label: 'm', pts_rms_mm: { mean: 0 }, e_cal_mm: { mean: 0 }, samples: [[0.16, 0.15], [0.18, 0.17]] }] });
+    expect(pairs.data[0]).toMatchObject({ x: [0.16, 0.18], y: [0.15, 0.17] });
+  });
+});
+
+describe('laparoscope figures (Figs 16–17)', () => {
+  it('groups rows by collar and model, sorted by obscured', () => {
+    const f = laparoscopeFigure([
+      { collar: 'collar-flat', model: 'two', obscured: 1, rms_projected_error_mm: 0.6 },
+      { collar: 'collar-flat', model: 'two', obscured: 0, rms_projected_error_mm: 0.5 },
+      { collar: 'collar-bumpy', model: 'two', obscured: 0, rms_projected_error_mm: 0.7 },
+    ]);
+    expect(f.data).toHaveLength(2);
+    expect(f.data[0]).toMatchObject({ x: [0, 1], y: [0.5, 0.6] });
+    expect((f.data[1].line as { dash: string }).dash).toBe('dash');
+  });
+  it('reads the distance sweep in its row, series and shared-distance shapes', () => {
+    const rows = parseDistanceSweep([
+      { collar: 'flat', model: 'm', distance_mm: 20, rms_projected_error_mm: 2 },
+      { collar: 'flat', model: 'm', distance_mm: 10, rms_projected_error_mm: 1 },
+    ]);
+    expect(rows).toEqual([{ name: 'flat — m', x: [10, 20], y: [1, 2] }]);
+    const series = parseDistanceSweep([{ collar: 'bumpy', model: 'm', distances_mm: [0, 10], rms_projected_error_mm: [3, 4] }]);
+    expect(series[0]).toEqual({ name: 'bumpy — m', x: [0, 10], y: [3, 4] });
+    const shared = parseDistanceSweep({ distances_mm: [0, 5], rows: [{ collar: 'flat', model: 'm', obscured: 7, rms_projected_error_mm: [1, 2] }] });
+    expect(shared[0]).toEqual({ name: 'flat — m — 7 obscured', x: [0, 5], y: [1, 2] });
+    expect(parseDistanceSweep(undefined)).toEqual([]);
+    expect(parseDistanceSweep('nonsense')).toEqual([]);
+    expect(distanceSweepFigure(series).data).toHaveLength(1);
+  });
+});
+
+describe('coefficientRows', () => {
+  it('names each coefficient by its term', () => {
+    const rows = coefficientRows(sys);
+    expect(rows[3]).toEqual({ term: '1', x: -0.00046, y: -0.0029, z: -0.095 });
+    expect(rows[7].term).toBe('φ²θ');
+  });
+});
+
+describe('looSamples', () => {
+  it("reads the server's loo_samples, or a samples array, and ignores a samples count", async () => {
+    const { looSamples } = await import('../src/api/types');
+    const s = [{ theta: 1, phi: 2, error: [0, 0, 0] as [number, number, number] }];
+    expect(looSamples({ diagnostics: { samples: 92620, loo_samples: s } })).toBe(s);
+    expect(looSamples({ diagnostics: { samples: s } })).toBe(s);
+    expect(looSamples({ diagnostics: { samples: 10 } })).toBeUndefined();
+    expect(looSamples({})).toBeUndefined();
+  });
+});
