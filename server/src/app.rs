@@ -33,6 +33,17 @@ pub enum StartupError {
         /// The cause.
         source: StoreError,
     },
+    /// A non-loopback address without any API token.
+    #[error(
+        "refusing to listen on {addr} without an API token: create one with \
+         `trackerr token create --scope admin --name NAME --db {db}`"
+    )]
+    NoToken {
+        /// The bound address.
+        addr: SocketAddr,
+        /// The database path.
+        db: String,
+    },
 }
 
 /// A built server, ready to run.
@@ -44,9 +55,11 @@ pub struct Application {
 }
 
 impl Application {
-    /// Binds the listener, opens and migrates the database (inserting the
-    /// builtin tools), and builds the state.
-    pub async fn build(config: Config) -> Result<Self, StartupError> {
+    /// Binds the listener, opens (after `PRAGMA integrity_check`) and migrates
+    /// the database (inserting the builtin tools), and builds the state. On a
+    /// non-loopback address it refuses to start without an unrevoked API token,
+    /// and requires a token on `/api/v1` from then on (docs/reliability.md).
+    pub async fn build(mut config: Config) -> Result<Self, StartupError> {
         let listener = TcpListener::bind(&config.bind)
             .await
             .map_err(|source| StartupError::Bind { addr: config.bind.clone(), source })?;
@@ -55,6 +68,16 @@ impl Application {
         let db = store::connect(&config.db_path)
             .await
             .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
+        if !local_addr.ip().is_loopback() {
+            let any = store::tokens::any_active(&db)
+                .await
+                .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
+            if !any {
+                db.close().await;
+                return Err(StartupError::NoToken { addr: local_addr, db: config.db_path.display().to_string() });
+            }
+            config.require_token = true;
+        }
         let (shutdown_tx, shutdown) = watch::channel(false);
         let state = AppState { db, config: Arc::new(config), shutdown };
         Ok(Self { listener, local_addr, state, shutdown_tx })

@@ -29,6 +29,13 @@ pub struct Config {
     pub body_limit: usize,
     /// Largest session upload accepted, in bytes.
     pub upload_limit: usize,
+    /// Time a handler may take to answer (not for job event streams and session uploads).
+    pub request_timeout: std::time::Duration,
+    /// Requests handled at once; beyond, 503 at once.
+    pub max_in_flight: usize,
+    /// Require a token on `/api/v1` even while none exists (then every call is
+    /// 401). [`crate::app::Application::build`] sets it on a non-loopback address.
+    pub require_token: bool,
 }
 
 impl Config {
@@ -41,6 +48,9 @@ impl Config {
             web_dir: PathBuf::from(DEFAULT_WEB_DIR),
             body_limit: DEFAULT_BODY_LIMIT,
             upload_limit: DEFAULT_UPLOAD_LIMIT,
+            request_timeout: crate::http::limits::DEFAULT_REQUEST_TIMEOUT,
+            max_in_flight: crate::http::limits::DEFAULT_MAX_IN_FLIGHT,
+            require_token: false,
         }
     }
 

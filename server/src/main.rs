@@ -23,6 +23,39 @@ enum Command {
     Pivot(PivotArgs),
     /// Run the paper's experiments R1–R7 and print the claim table (REFERENCE.md §7).
     Reproduce(ReproduceArgs),
+    /// Create, list or revoke API tokens.
+    #[command(subcommand)]
+    Token(TokenCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum TokenCommand {
+    /// Create a token and print it once (only its hash is stored).
+    Create {
+        /// admin, lab or reader.
+        #[arg(long)]
+        scope: String,
+        /// Name of the token.
+        #[arg(long)]
+        name: String,
+        /// SQLite database file.
+        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
+        db: PathBuf,
+    },
+    /// List tokens (never the tokens themselves).
+    List {
+        /// SQLite database file.
+        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
+        db: PathBuf,
+    },
+    /// Revoke a token by name.
+    Revoke {
+        /// Name of the token.
+        name: String,
+        /// SQLite database file.
+        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
+        db: PathBuf,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -75,6 +108,7 @@ fn main() -> ExitCode {
         Command::Serve(args) => serve(args),
         Command::Pivot(args) => pivot(args),
         Command::Reproduce(args) => reproduce(args),
+        Command::Token(command) => token(command),
     }
 }
 
@@ -173,6 +207,25 @@ fn reproduce(args: ReproduceArgs) -> ExitCode {
             if !out.ends_with('\n') {
                 println!();
             }
+            ExitCode::SUCCESS
+        }
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn token(command: TokenCommand) -> ExitCode {
+    use trackerr_server::cli::token::{Action, run};
+    let (db, action) = match command {
+        TokenCommand::Create { scope, name, db } => (db, Action::Create { scope, name }),
+        TokenCommand::List { db } => (db, Action::List),
+        TokenCommand::Revoke { name, db } => (db, Action::Revoke { name }),
+    };
+    match run(&db, action) {
+        Ok(out) => {
+            print!("{out}");
             ExitCode::SUCCESS
         }
         Err(message) => {

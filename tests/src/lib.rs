@@ -34,6 +34,29 @@ impl TestApp {
         self.client.post(self.url(path)).json(body).send().await.expect("POST request")
     }
 
+    /// A request to `path` with `Authorization: Bearer token`.
+    pub fn authed(&self, method: reqwest::Method, path: &str, token: &str) -> reqwest::RequestBuilder {
+        self.client.request(method, self.url(path)).bearer_auth(token)
+    }
+
+    /// Creates an API token in this server's database through
+    /// `trackerr_server::store::tokens` and returns it. Running servers see it
+    /// within `trackerr_server::http::auth::CACHE_TTL`.
+    pub async fn create_token(&self, scope: &str, name: &str) -> String {
+        let scope = trackerr_server::store::tokens::Scope::parse(scope).expect("a known scope");
+        let db = trackerr_server::store::connect(&self.db_path()).await.expect("the database opens");
+        let token = trackerr_server::store::tokens::create(&db, name, scope).await.expect("the token is created");
+        db.close().await;
+        token
+    }
+
+    /// Revokes the token named `name` in this server's database.
+    pub async fn revoke_token(&self, name: &str) {
+        let db = trackerr_server::store::connect(&self.db_path()).await.expect("the database opens");
+        trackerr_server::store::tokens::revoke(&db, name).await.expect("the token is revoked");
+        db.close().await;
+    }
+
     /// The database file of this server.
     pub fn db_path(&self) -> PathBuf {
         self.dir.path().join("trackerr.db")

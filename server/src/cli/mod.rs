@@ -2,3 +2,4 @@
 
 pub mod pivot;
 pub mod reproduce;
+pub mod token;

@@ -24,6 +24,8 @@ pub const OPENAPI_PATH: &str = "/api/v1/openapi.json";
         description = "Analysis server for optical tracking errors: trackers, tools, sessions, error models and jobs \
                        (Thompson et al., Improved modelling of tool tracking errors by modelling dependent marker errors)."
     ),
+    modifiers(&BearerAuth),
+    security((), ("bearer" = [])),
     tags(
         (name = "service", description = "Health and machine-readable description"),
         (name = "trackers", description = "Tracking systems, owners of error models"),
@@ -35,6 +37,32 @@ pub const OPENAPI_PATH: &str = "/api/v1/openapi.json";
     )
 )]
 pub struct ApiDoc;
+
+/// The `bearer` security scheme (docs/reliability.md): required on `/api/v1`
+/// routes once a token exists, hence the empty alternative in `security`.
+struct BearerAuth;
+
+impl utoipa::Modify for BearerAuth {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .bearer_format("trk_<64 hex digits>")
+                    .description(Some(
+                        "`trackerr token create --scope admin|lab|reader --name NAME`; needed on every /api/v1 route \
+                         (except /api/v1/openapi.json) once any unrevoked token exists. reader: GET plus POST /predict \
+                         and POST /trackers/{tracker}/correct; lab: every other write except DELETE; admin: everything. \
+                         401 without or with an unknown/revoked token, 403 for a scope that may not.",
+                    ))
+                    .build(),
+            ),
+        );
+    }
+}
 
 /// The spec as served, rendered once.
 static SPEC_JSON: LazyLock<String> =

@@ -9,11 +9,13 @@
 //! [`api_routes`], then regenerate `docs/openapi.json` with
 //! `UPDATE_OPENAPI=1 cargo test -p trackerr-server --test openapi`.
 
+pub mod auth;
 pub mod docs;
 pub mod error;
 pub mod extract;
 pub mod health;
 pub mod jobs;
+pub mod limits;
 pub mod metrics;
 pub mod models;
 pub mod realtime;
@@ -77,13 +79,19 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 }
 
 /// The complete application router: API, Swagger UI, web client, body
-/// limit, problem+json for every error answer, request tracing.
+/// limit, bearer-token auth, request timeout, load shedding, problem+json for
+/// every error answer, request tracing.
 pub fn router(state: AppState) -> Router {
     let (api, _spec) = api_routes().split_for_parts();
+    let auth = auth::Auth::new(state.db.clone(), state.config.require_token);
+    let permits = Arc::new(tokio::sync::Semaphore::new(state.config.max_in_flight.max(1)));
     api.merge(docs::swagger_ui())
         .fallback(web::fallback)
+        .layer(middleware::from_fn_with_state(auth, auth::require))
         .layer(middleware::from_fn(metrics::track))
         .layer(DefaultBodyLimit::max(state.config.body_limit))
+        .layer(middleware::from_fn_with_state(state.config.request_timeout, limits::timeout))
+        .layer(middleware::from_fn_with_state(permits, limits::shed_load))
         .layer(middleware::map_response(problem_for_bare_errors))
         .layer(TraceLayer::new_for_http())
         .with_state(state)

@@ -6,6 +6,7 @@ pub mod frame_blob;
 pub mod jobs;
 pub mod models;
 pub mod sessions;
+pub mod tokens;
 pub mod tools;
 pub mod trackers;
 
@@ -92,9 +93,25 @@ pub async fn connect(path: &Path) -> Result<Db, StoreError> {
         .foreign_keys(true)
         .busy_timeout(BUSY_TIMEOUT);
     let pool = SqlitePoolOptions::new().max_connections(8).connect_with(options).await?;
+    if let Err(e) = integrity_check(&pool).await {
+        pool.close().await;
+        return Err(e);
+    }
     MIGRATOR.run(&pool).await?;
     tools::insert_builtins(&pool).await?;
     Ok(pool)
+}
+
+/// `PRAGMA integrity_check`: [`StoreError::Corrupt`] listing the first
+/// problems SQLite reports (a corrupt page, index or constraint) unless it answers `ok`.
+pub async fn integrity_check(db: &Db) -> Result<(), StoreError> {
+    let rows: Vec<(String,)> = sqlx::query_as("PRAGMA integrity_check(20)").fetch_all(db).await?;
+    let problems: Vec<String> = rows.into_iter().map(|(r,)| r).filter(|r| r != "ok").collect();
+    if problems.is_empty() {
+        Ok(())
+    } else {
+        Err(StoreError::Corrupt(format!("PRAGMA integrity_check failed (restore a backup): {}", problems.join("; "))))
+    }
 }
 
 /// Whether the database answers (for `/healthz`).
@@ -135,6 +152,24 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[tokio::test]
+    async fn integrity_check_refuses_a_database_breaking_its_constraints() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.db");
+        let db = connect(&path).await.unwrap();
+        integrity_check(&db).await.unwrap();
+        let mut conn = db.acquire().await.unwrap();
+        sqlx::query("PRAGMA ignore_check_constraints = ON").execute(&mut *conn).await.unwrap();
+        sqlx::query("INSERT INTO tokens (name, scope, hash, created_at) VALUES ('x', 'root', 'h', 't')")
+            .execute(&mut *conn)
+            .await
+            .unwrap();
+        drop(conn);
+        db.close().await;
+        let err = connect(&path).await.expect_err("a CHECK violation is refused");
+        assert!(matches!(&err, StoreError::Corrupt(m) if m.contains("integrity_check")), "{err}");
+    }
 
     #[test]
     fn timestamps() {

@@ -1,0 +1,84 @@
+//! `trackerr token create|list|revoke` (API.md, "Command line"; docs/reliability.md).
+
+use crate::store::{self, StoreError, tokens};
+use std::path::Path;
+
+/// What `token` was asked to do.
+#[derive(Debug, Clone)]
+pub enum Action {
+    /// Create a token and print it once.
+    Create {
+        /// `admin`, `lab` or `reader`.
+        scope: String,
+        /// Its name.
+        name: String,
+    },
+    /// Print every token (never the secret).
+    List,
+    /// Revoke the token named so.
+    Revoke {
+        /// Its name.
+        name: String,
+    },
+}
+
+/// Runs `action` on the database at `db_path` (created and migrated if missing)
+/// and returns what to print, or the error message.
+pub fn run(db_path: &Path, action: Action) -> Result<String, String> {
+    if let Action::Create { scope, name } = &action {
+        if tokens::Scope::parse(scope).is_none() {
+            return Err(format!("unknown scope {scope:?}: expected admin, lab or reader"));
+        }
+        if !tokens::valid_name(name) {
+            return Err(format!("invalid token name {name:?}: expected [A-Za-z0-9._-]{{1,64}}"));
+        }
+    }
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    runtime.block_on(async move {
+        let db = store::connect(db_path)
+            .await
+            .map_err(|e| format!("cannot open the database {}: {e}", db_path.display()))?;
+        let out = execute(&db, action).await;
+        db.close().await;
+        out
+    })
+}
+
+async fn execute(db: &store::Db, action: Action) -> Result<String, String> {
+    match action {
+        Action::Create { scope, name } => {
+            let scope = tokens::Scope::parse(&scope).expect("checked above");
+            match tokens::create(db, &name, scope).await {
+                Ok(token) => Ok(format!("{token}\n")),
+                Err(StoreError::Conflict { .. }) => {
+                    Err(format!("a token named {name:?} already exists; revoke it first or choose another name"))
+                }
+                Err(e) => Err(e.to_string()),
+            }
+        }
+        Action::List => {
+            let all = tokens::list(db).await.map_err(|e| e.to_string())?;
+            let mut out =
+                format!("{:<24} {:<7} {:<25} {:<25} {}\n", "NAME", "SCOPE", "CREATED", "LAST USED", "REVOKED");
+            for t in all {
+                out.push_str(&format!(
+                    "{:<24} {:<7} {:<25} {:<25} {}\n",
+                    t.name,
+                    t.scope,
+                    t.created_at,
+                    t.last_used_at.as_deref().unwrap_or("-"),
+                    t.revoked_at.as_deref().unwrap_or("-")
+                ));
+            }
+            Ok(out)
+        }
+        Action::Revoke { name } => match tokens::revoke(db, &name).await {
+            Ok(()) => Ok(format!("revoked {name} (takes effect on running servers within 1 s)\n")),
+            Err(StoreError::NotFound { .. }) => Err(format!("no active token named {name:?}")),
+            Err(e) => Err(e.to_string()),
+        },
+    }
+}

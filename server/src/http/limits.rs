@@ -1,0 +1,110 @@
+//! Request limits (docs/reliability.md): a global bound on in-flight
+//! requests that sheds load with 503 instead of queueing, and a per-request
+//! timeout (not for job event streams nor session uploads).
+
+use super::API_BASE;
+use super::error::ApiError;
+use axum::extract::{Request, State};
+use axum::http::{HeaderValue, Method, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::Semaphore;
+
+/// Default bound on requests being handled at once.
+pub const DEFAULT_MAX_IN_FLIGHT: usize = 256;
+/// Default time a handler may take to produce its response head.
+pub const DEFAULT_REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Answers 503 (`Retry-After: 1`) when `permits` are all taken; the permit is
+/// held until the handler returns its response head.
+pub async fn shed_load(State(permits): State<Arc<Semaphore>>, request: Request, next: Next) -> Response {
+    let Ok(_permit) = permits.clone().try_acquire_owned() else {
+        let mut response =
+            ApiError::Unavailable("the server is at its limit of concurrent requests; retry shortly".into())
+                .into_response();
+        response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+        return response;
+    };
+    next.run(request).await
+}
+
+/// Whether `request` is exempt from the timeout: `GET /api/v1/jobs/{id}/events`
+/// (a long-lived stream) and `POST /api/v1/trackers/{t}/sessions` (uploads of up to 512 MiB).
+pub fn timeout_exempt(method: &Method, path: &str) -> bool {
+    let Some(api) = path.strip_prefix(API_BASE) else { return false };
+    let segments: Vec<&str> = api.trim_matches('/').split('/').collect();
+    matches!(
+        (method, segments.as_slice()),
+        (&Method::GET, ["jobs", _, "events"]) | (&Method::POST, ["trackers", _, "sessions"])
+    )
+}
+
+/// Answers 503 when the handler takes longer than the configured timeout.
+pub async fn timeout(State(limit): State<Duration>, request: Request, next: Next) -> Response {
+    if timeout_exempt(request.method(), request.uri().path()) {
+        return next.run(request).await;
+    }
+    match tokio::time::timeout(limit, next.run(request)).await {
+        Ok(response) => response,
+        Err(_) => {
+            ApiError::Unavailable(format!("the request took longer than {} s", limit.as_secs_f64())).into_response()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::Router;
+    use axum::body::Body;
+    use axum::middleware;
+    use axum::routing::get;
+    use tower::ServiceExt;
+
+    async fn slow() -> &'static str {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        "done"
+    }
+
+    fn get_request(path: &str) -> Request {
+        Request::builder().uri(path).body(Body::empty()).unwrap()
+    }
+
+    #[tokio::test]
+    async fn sheds_load_when_no_permit_is_left() {
+        let permits = Arc::new(Semaphore::new(1));
+        let app = Router::new()
+            .route("/api/v1/x", get(|| async { "ok" }))
+            .layer(middleware::from_fn_with_state(permits.clone(), shed_load));
+        assert_eq!(app.clone().oneshot(get_request("/api/v1/x")).await.unwrap().status(), 200);
+        let held = permits.clone().try_acquire_owned().unwrap();
+        let refused = app.clone().oneshot(get_request("/api/v1/x")).await.unwrap();
+        assert_eq!(refused.status(), 503);
+        assert_eq!(refused.headers()[header::RETRY_AFTER], "1");
+        assert!(refused.headers()[header::CONTENT_TYPE].to_str().unwrap().starts_with("application/problem+json"));
+        drop(held);
+        assert_eq!(app.oneshot(get_request("/api/v1/x")).await.unwrap().status(), 200);
+    }
+
+    #[tokio::test]
+    async fn times_out_slow_handlers_but_not_event_streams() {
+        let app = Router::new()
+            .route("/api/v1/slow", get(slow))
+            .route("/api/v1/jobs/{id}/events", get(slow))
+            .layer(middleware::from_fn_with_state(Duration::from_millis(20), timeout));
+        let r = app.clone().oneshot(get_request("/api/v1/slow")).await.unwrap();
+        assert_eq!(r.status(), 503);
+        assert!(r.headers()[header::CONTENT_TYPE].to_str().unwrap().starts_with("application/problem+json"));
+        assert_eq!(app.oneshot(get_request("/api/v1/jobs/1/events")).await.unwrap().status(), 200);
+    }
+
+    #[test]
+    fn exemptions() {
+        assert!(timeout_exempt(&Method::GET, "/api/v1/jobs/4/events"));
+        assert!(timeout_exempt(&Method::POST, "/api/v1/trackers/t/sessions"));
+        assert!(!timeout_exempt(&Method::GET, "/api/v1/trackers/t/sessions"));
+        assert!(!timeout_exempt(&Method::POST, "/api/v1/predict"));
+    }
+}
