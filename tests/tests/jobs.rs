@@ -1,6 +1,8 @@
 //! `/api/v1/jobs`: validation before queuing, the pivot job against
 //! `trackerr pivot`, server-sent events, cancellation, list filters, the lab
-//! flow of synthesize → fit_error_model (model versions 1 then 2), and `/metrics`.
+//! flow of synthesize → fit_error_model (model versions 1 then 2) → a navigation
+//! client polling the model (304), correcting a frame and predicting the tip
+//! error, and `/metrics`.
 
 use serde_json::{Value, json};
 use std::path::PathBuf;
@@ -409,6 +411,45 @@ async fn lab_flow_fits_and_stores_model_versions() {
     assert_eq!(tracker["active_model_id"], second["model_id"]);
     let active: Value = app.get(&format!("/api/v1/trackers/{TRACKER}/model")).await.json().await.unwrap();
     assert_eq!(active["version"], 2);
+
+    // A navigation system polls the active model: 304 while it is unchanged ...
+    let r = app.get(&format!("/api/v1/trackers/{TRACKER}/model")).await;
+    let etag = r.headers()["etag"].to_str().unwrap().to_string();
+    let r = app.client.get(app.url(&format!("/api/v1/trackers/{TRACKER}/model"))).header("if-none-match", &etag);
+    assert_eq!(r.send().await.unwrap().status(), 304);
+    // ... corrects a measured frame of the composite session with it ...
+    let frames: Value = app.get(&format!("/api/v1/sessions/{composite}/frames")).await.json().await.unwrap();
+    let ids = frames["markers"].as_array().unwrap();
+    let frame = frames["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["positions"].as_array().unwrap().iter().all(|p| !p.is_null()))
+        .unwrap();
+    let markers: serde_json::Map<String, Value> = ids
+        .iter()
+        .zip(frame["positions"].as_array().unwrap())
+        .map(|(id, p)| (id.as_str().unwrap().to_string(), p.clone()))
+        .collect();
+    let r = app
+        .post_json(&format!("/api/v1/trackers/{TRACKER}/correct"), &json!({"tool": "composite", "markers": markers}))
+        .await;
+    assert_eq!(r.status(), 200);
+    let corrected: Value = r.json().await.unwrap();
+    assert_eq!(corrected["model_id"], second["model_id"]);
+    assert_eq!(corrected["corrected"].as_object().unwrap().len(), 22);
+    let moved =
+        (0..3).map(|k| corrected["corrected"]["C11"][k].as_f64().unwrap() - markers["C11"][k].as_f64().unwrap());
+    let moved = moved.map(|d| d * d).sum::<f64>().sqrt();
+    assert!(moved > 1e-4 && moved < 1.0, "the correction moves a marker by f(θ, φ): {moved} mm");
+    assert!(corrected["fre_mm"].as_f64().unwrap() < 0.5, "{corrected}");
+    // ... and asks for the predicted error at the tip in that pose.
+    let predict = json!({"tool": "composite", "model": {"model_id": second["model_id"]}, "pose": corrected["pose"]});
+    let r = app.post_json("/api/v1/predict", &predict).await;
+    assert_eq!(r.status(), 200);
+    let tip: Value = r.json().await.unwrap();
+    let rms = tip["targets"]["tip"]["rms_mm"].as_f64().unwrap();
+    assert!(rms > 0.01 && rms < 2.0, "predicted tip error {rms} mm");
 }
 
 /// Same params and seed → the same result bytes; another seed → another session.
