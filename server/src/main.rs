@@ -183,7 +183,12 @@ async fn shutdown_signal() {
 }
 
 fn pivot(args: PivotArgs) -> ExitCode {
-    let result = trackerr_server::cli::pivot::run(&args.file, args.format.as_deref(), args.tool.as_deref(), args.json);
+    report(trackerr_server::cli::pivot::run(&args.file, args.format.as_deref(), args.tool.as_deref(), args.json))
+}
+
+/// Prints a subcommand's output (ending in a newline) and exits 0, or prints
+/// its error to stderr and exits 2.
+fn report(result: Result<String, String>) -> ExitCode {
     match result {
         Ok(out) => {
             print!("{out}");
@@ -201,19 +206,7 @@ fn pivot(args: PivotArgs) -> ExitCode {
 
 /// Exit code non-zero only when the run fails, not when a claim does not hold.
 fn reproduce(args: ReproduceArgs) -> ExitCode {
-    match trackerr_server::cli::reproduce::run(args.quick, args.json, args.seed) {
-        Ok(out) => {
-            print!("{out}");
-            if !out.ends_with('\n') {
-                println!();
-            }
-            ExitCode::SUCCESS
-        }
-        Err(message) => {
-            eprintln!("error: {message}");
-            ExitCode::from(2)
-        }
-    }
+    report(trackerr_server::cli::reproduce::run(args.quick, args.json, args.seed))
 }
 
 fn token(command: TokenCommand) -> ExitCode {
@@ -223,14 +216,5 @@ fn token(command: TokenCommand) -> ExitCode {
         TokenCommand::List { db } => (db, Action::List),
         TokenCommand::Revoke { name, db } => (db, Action::Revoke { name }),
     };
-    match run(&db, action) {
-        Ok(out) => {
-            print!("{out}");
-            ExitCode::SUCCESS
-        }
-        Err(message) => {
-            eprintln!("error: {message}");
-            ExitCode::from(2)
-        }
-    }
+    report(run(&db, action))
 }
