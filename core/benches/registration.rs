@@ -2,13 +2,13 @@
 //! simulation: the standard pointer (6 IREDs, target ≤ 0.3 µs) and the
 //! composite body (22 active IREDs, target ≤ 0.6 µs), each on noisy
 //! measurements, through the public API `register` and through
-//! `CrossCovariance::solve` / `solve_near` (warm start from a nearby rotation).
+//! `CrossCovariance::solve`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
+use trackerr_core::Vec3;
 use trackerr_core::geometry::{Rigid, rot_x, rot_y, rot_z};
 use trackerr_core::registration::{CrossCovariance, register};
-use trackerr_core::{Mat3, Vec3};
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -41,10 +41,6 @@ fn bench(c: &mut Criterion) {
         };
         g.bench_function(format!("cross_covariance_solve_{n}_markers"), |b| {
             b.iter(|| acc(black_box(&p), black_box(&x)).solve().unwrap())
-        });
-        let guess: Mat3 = truth.rotation;
-        g.bench_function(format!("cross_covariance_solve_near_{n}_markers"), |b| {
-            b.iter(|| acc(black_box(&p), black_box(&x)).solve_near(black_box(&guess)).unwrap())
         });
     }
     g.finish();

@@ -6,7 +6,7 @@
 //! position and speed of marker i. The cross-covariance of the frame is
 //! accumulated once and marker i removed from it in O(1)
 //! ([`CrossCovariance::remove`]), so a frame of n markers costs n 3×3 solves,
-//! each warm-started from the full-frame rotation ([`CrossCovariance::solve_near`]).
+//! each by [`CrossCovariance::solve`].
 
 use crate::angles::{speed, theta_phi_deg};
 use crate::frames::MarkerFrames;
@@ -127,17 +127,11 @@ fn loo_frame(
         }
         full.add(&reference[i], &xs[i]);
     }
-    // The full-frame rotation is a warm start for every leave-one-out solve.
-    let warm = full.solve().ok().map(|t| t.rotation);
     let previous = (j > 0).then(|| (frames.frame(j - 1), frames.times[j] - frames.times[j - 1]));
     for i in (0..xs.len()).filter(|&i| seen[i]) {
         let mut others = full;
         others.remove(&reference[i], &xs[i]);
-        let solved = match &warm {
-            Some(r) => others.solve_near(r),
-            None => others.solve(),
-        };
-        let Ok(transform) = solved else { continue };
+        let Ok(transform) = others.solve() else { continue };
         let (theta, phi) = theta_phi_deg(&transform.rotate(&normals[i]));
         let speed = previous.and_then(|((xp, sp), dt)| if sp[i] { speed(&xp[i], &xs[i], dt) } else { None });
         out.push(LooSample {

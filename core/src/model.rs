@@ -21,7 +21,7 @@ impl Term {
     /// `θ^a φ^b` at the given angles (degrees).
     #[inline]
     pub fn eval(&self, theta: f64, phi: f64) -> f64 {
-        theta.powi(self.theta as i32) * phi.powi(self.phi as i32)
+        power(theta, self.theta) * power(phi, self.phi)
     }
 
     /// Whether this is the constant term, which rigid-body data cannot observe
@@ -29,6 +29,13 @@ impl Term {
     pub fn is_constant(&self) -> bool {
         self.theta == 0 && self.phi == 0
     }
+}
+
+/// `x^n` by repeated multiplication: the degrees are small (≤ 3 in the
+/// paper), where this is inlined and cheaper than `powi`'s library call.
+#[inline]
+fn power(x: f64, n: u32) -> f64 {
+    (0..n).fold(1.0, |r, _| r * x)
 }
 
 /// The ten terms of eq. 17 in the row order of the paper's Table 3

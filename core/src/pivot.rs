@@ -433,17 +433,15 @@ fn solve_upper3(b: &Mat3, c: &Vec3) -> Vec3 {
 /// 3×3 triangle, the first three entries of `Qᵀc` and the residual norm.
 fn householder_reduced(poses: &[Rigid], r_mean: &Mat3, t_mean: &Vec3) -> (Mat3, Vec3, f64) {
     let m = 3 * poses.len();
-    // Column-major [B | c].
-    let mut a = vec![0.0; 4 * m];
-    for (i, pose) in poses.iter().enumerate() {
-        let (dr, dt) = (pose.rotation - r_mean, pose.translation - t_mean);
-        for r in 0..3 {
-            let row = 3 * i + r;
-            for col in 0..3 {
-                a[col * m + row] = dr[(r, col)];
-            }
-            a[3 * m + row] = -dt[r];
+    // Column-major [B | c], written in order (no zero-fill).
+    let mut a = Vec::with_capacity(4 * m);
+    for col in 0..3 {
+        for pose in poses {
+            a.extend((0..3).map(|r| pose.rotation[(r, col)] - r_mean[(r, col)]));
         }
+    }
+    for pose in poses {
+        a.extend((0..3).map(|r| t_mean[r] - pose.translation[r]));
     }
     let mut diag = [0.0; 3];
     for k in 0..3 {

@@ -2,7 +2,7 @@
 //! Umeyama 1991) with the reflection guard, REFERENCE.md §3.1, and the FRE
 //! of REFERENCE.md §1.
 
-use crate::geometry::{Mat3, Rigid, Vec3, skew};
+use crate::geometry::{Mat3, Rigid, Vec3};
 use nalgebra::SVD;
 
 /// Why a registration could not be computed. Never a NaN transform.
@@ -41,12 +41,23 @@ pub struct CrossCovariance {
     sum_p: Vec3,
     sum_x: Vec3,
     sum_px: Mat3,
+    /// `Σ |p_i − o_p|² + |x_i − o_x|²`, for the starting value `E₀` of the
+    /// eigenvalue iteration in [`quaternion_rotation`].
+    sum_sq: f64,
 }
 
 impl CrossCovariance {
     /// Empty sums with the given origins.
     pub fn new(origin_p: Vec3, origin_x: Vec3) -> Self {
-        Self { origin_p, origin_x, n: 0, sum_p: Vec3::zeros(), sum_x: Vec3::zeros(), sum_px: Mat3::zeros() }
+        Self {
+            origin_p,
+            origin_x,
+            n: 0,
+            sum_p: Vec3::zeros(),
+            sum_x: Vec3::zeros(),
+            sum_px: Mat3::zeros(),
+            sum_sq: 0.0,
+        }
     }
 
     /// Add the correspondence `p ↦ x`.
@@ -57,6 +68,7 @@ impl CrossCovariance {
         self.sum_p += a;
         self.sum_x += b;
         self.sum_px += a * b.transpose();
+        self.sum_sq += a.norm_squared() + b.norm_squared();
     }
 
     /// Remove a correspondence previously added.
@@ -67,6 +79,7 @@ impl CrossCovariance {
         self.sum_p -= a;
         self.sum_x -= b;
         self.sum_px -= a * b.transpose();
+        self.sum_sq -= a.norm_squared() + b.norm_squared();
     }
 
     /// Number of correspondences.
@@ -82,29 +95,17 @@ impl CrossCovariance {
     /// The least-squares rigid transform (REFERENCE.md §3.1): with
     /// `H = Σ (p_i − p̄)(x_i − x̄)ᵀ = U S Vᵀ`, `R = V D Uᵀ`,
     /// `D = diag(1, 1, sign det(V Uᵀ))`, `T = x̄ − R p̄`.
+    ///
+    /// The rotation is computed by Horn's quaternion method
+    /// ([`quaternion_rotation`]), which gives the same rotation without an
+    /// SVD; near-degenerate sets (collinear, coincident, or whose optimum is
+    /// nearly not unique) go to the SVD, which refuses the degenerate ones.
     pub fn solve(&self) -> Result<Rigid, RegistrationError> {
         let (pm, xm, h) = self.centred()?;
-        // Fast exact path (polar factor by scaled Newton, on `H` augmented by
-        // its cofactor so that planar bodies take it too); the SVD path
-        // handles reflections, near-degenerate sets and non-convergence.
-        let rotation = match polar_rotation_augmented(&h) {
-            Some(r) => r,
-            None => svd_rotation(&h)?,
-        };
-        Ok(self.with_rotation(rotation, &pm, &xm))
-    }
-
-    /// The same transform as [`CrossCovariance::solve`] (to rounding, ~1e-15),
-    /// faster when `guess` is a rotation close to the answer — e.g. the
-    /// full-frame rotation when one marker is left out (REFERENCE.md §3.5).
-    /// Newton's method on `max tr(R H)` over rotations from `guess`; when it
-    /// does not converge to a certified maximum this falls back to `solve`.
-    pub fn solve_near(&self, guess: &Mat3) -> Result<Rigid, RegistrationError> {
-        let (pm, xm, h) = self.centred()?;
-        match newton_rotation(&h, guess) {
-            Some(rotation) => Ok(self.with_rotation(rotation, &pm, &xm)),
-            None => self.solve(),
-        }
+        // E₀ = (Σ|p_i − p̄|² + Σ|x_i − x̄|²) / 2 ≥ λ_max, equal to it less half
+        // the residual sum of squares: the iteration starts almost at the root.
+        let e0 = 0.5 * (self.sum_sq - self.n as f64 * (pm.norm_squared() + xm.norm_squared()));
+        Ok(self.with_rotation(rotation_from(&h, e0)?, &pm, &xm))
     }
 
     /// Centroids (relative to the origins) and the centred cross-covariance `H`.
@@ -116,7 +117,7 @@ impl CrossCovariance {
         let pm = self.sum_p / nf;
         let xm = self.sum_x / nf;
         let h = self.sum_px - nf * pm * xm.transpose();
-        if !h.iter().all(|v| v.is_finite()) {
+        if !(h.iter().all(|v| v.is_finite()) && self.sum_sq.is_finite()) {
             return Err(RegistrationError::NonFinite);
         }
         Ok((pm, xm, h))
@@ -126,6 +127,28 @@ impl CrossCovariance {
     fn with_rotation(&self, rotation: Mat3, pm: &Vec3, xm: &Vec3) -> Rigid {
         let translation = (xm + self.origin_x) - rotation * (pm + self.origin_p);
         Rigid { rotation, translation }
+    }
+}
+
+/// The registration rotation of REFERENCE.md §3.1 from a centred
+/// cross-covariance `H = Σ (p_i − p̄)(x_i − x̄)ᵀ` that the caller built itself
+/// (the R5 Monte-Carlo assembles it from precomputed parts): the rotation
+/// maximising `tr(R H)`, i.e. `V D Uᵀ` of [`CrossCovariance::solve`].
+/// `guess` is any rotation; near the answer (e.g. the true pose in a
+/// simulation) it saves eigenvalue iterations, and the answer does not depend
+/// on it beyond rounding.
+pub fn rotation_near(h: &Mat3, guess: &Mat3) -> Result<Mat3, RegistrationError> {
+    if !h.iter().all(|v| v.is_finite()) {
+        return Err(RegistrationError::NonFinite);
+    }
+    rotation_from(h, (guess * h).trace())
+}
+
+/// [`quaternion_rotation`] from the starting value `start`, else the SVD.
+fn rotation_from(h: &Mat3, start: f64) -> Result<Mat3, RegistrationError> {
+    match quaternion_rotation(h, start) {
+        Some(r) => Ok(r),
+        None => svd_rotation(h),
     }
 }
 
@@ -149,112 +172,147 @@ fn svd_rotation(h: &Mat3) -> Result<Mat3, RegistrationError> {
     Ok(v * d * u.transpose())
 }
 
-/// Smallest `det(H) / |H|_F³` for the fast path: it bounds `σ_min / σ_max`
-/// from below, so sets near planar, collinear or reflected go to the SVD.
-const POLAR_MIN_DET_RATIO: f64 = 1e-6;
-/// Newton iterations before giving up on the fast path.
-const POLAR_MAX_ITERATIONS: usize = 30;
+/// Smallest relative gap `(λ₁ − λ₂) / λ₁` between the two largest eigenvalues
+/// of Horn's matrix `N` for the quaternion path; below it (sets near
+/// collinear, or reflected with `σ₂ ≈ σ₃`) the optimum is ill-determined and
+/// the SVD decides. The eigenvector error of the quaternion path is about
+/// `ε / gap`, so this keeps it below 1e-12.
+const QUATERNION_MIN_GAP: f64 = 1e-3;
+/// Newton iterations on the characteristic polynomial before giving up.
+const QUATERNION_MAX_ITERATIONS: usize = 60;
+/// Relative Newton step at which `λ₁` is taken as converged: the iteration is
+/// quadratic, so the error left is below `3 (step/λ)² / gap` ≈ 1e-17.
+const QUATERNION_STEP_TOLERANCE: f64 = 1e-10;
 
-/// The same rotation as [`svd_rotation`] when `det H > 0`: with `H = U S Vᵀ`,
-/// `Hᵀ = (V Uᵀ)(U S Uᵀ)`, so `R = V Uᵀ` is the orthogonal polar factor of `Hᵀ`.
-/// Computed by Higham's scaled Newton iteration
-/// `X ← (γX + γ⁻¹X⁻ᵀ)/2`, `γ = (|X⁻¹|_F / |X|_F)^½` (Higham 1986), with
-/// `X⁻ᵀ = cof(X) / det X`. `None` (use the SVD) when `det H` is not clearly
-/// positive, when it does not converge, or when the result is not orthonormal
-/// to 1e-13.
-fn polar_rotation(h: &Mat3) -> Option<Mat3> {
-    let norm = h.norm();
-    if !(norm > 0.0 && norm.is_finite()) {
-        return None;
-    }
-    let mut x = h.transpose() / norm;
-    let det0 = x.determinant();
-    if det0.is_nan() || det0 <= POLAR_MIN_DET_RATIO {
-        return None;
-    }
-    let mut scaled = true;
-    for _ in 0..POLAR_MAX_ITERATIONS {
-        let (c0, c1, c2) = (x.column(0), x.column(1), x.column(2));
-        let cof = Mat3::from_columns(&[c1.cross(&c2), c2.cross(&c0), c0.cross(&c1)]);
-        let det = c0.dot(&cof.column(0));
-        if !(det > 0.0 && det.is_finite()) {
-            return None;
-        }
-        let inv_t = cof / det;
-        let g = if scaled { (inv_t.norm() / x.norm()).sqrt() } else { 1.0 };
-        let next = (x * g + inv_t / g) * 0.5;
-        let delta = (next - x).norm();
-        x = next;
-        scaled = delta > 1e-2;
-        if delta < 1e-9 {
-            let e = x.transpose() * x - Mat3::identity();
-            return e.iter().all(|v| v.abs() < 1e-13).then_some(x);
-        }
-    }
-    None
-}
-
-/// [`polar_rotation`] of `H + cof(H) / |H|_F`, which has the same rotation.
+/// The rotation of [`svd_rotation`] by Horn's quaternion method (Horn 1987),
+/// with the largest eigenvalue found by Newton's method on the characteristic
+/// polynomial (Theobald 2005, "QCP"), for `H = Σ (p_i − p̄)(x_i − x̄)ᵀ`.
 ///
-/// With the signed SVD `H = U S Vᵀ` (`det U = det V = 1`, `S₃ < 0` when
-/// `det H < 0`), `cof(H) = U cof(S) Vᵀ`, `cof(S) = diag(S₂S₃, S₁S₃, S₁S₂)`, so
-/// the sum is `U S' Vᵀ` with `S'_k = S_k + S_i S_j / |H|`: the same singular
-/// vectors, and the guarded rotation `V Uᵀ` of [`svd_rotation`] is its polar
-/// factor whenever every `S'_k > 0`. A planar body (`S₃ = 0`, e.g. the
-/// standard pointer, whose markers share a plane) gets `S'₃ = S₁S₂/|H| > 0`,
-/// and well-spread bodies get a better-conditioned start (fewer Newton
-/// steps). When some `S'_k ≤ 0` (a clear reflection), the sum has `det ≤ 0`
-/// and [`polar_rotation`] refuses it, as it does thin (near-collinear) sets.
-fn polar_rotation_augmented(h: &Mat3) -> Option<Mat3> {
-    let norm = h.norm();
-    if !(norm > 0.0 && norm.is_finite()) {
+/// `tr(R H) = qᵀ N q` for the unit quaternion `q` of `R`, with `N` the
+/// symmetric, traceless 4 × 4 matrix built from `H`; the maximum over all
+/// rotations (which is the reflection-guarded SVD solution, `σ₁ + σ₂ ± σ₃`)
+/// is the largest eigenvalue `λ₁` of `N`, reached at its eigenvector. `N`'s
+/// characteristic polynomial is `P(λ) = λ⁴ − 2|H|²_F λ² − 8 det H λ + det N`.
+///
+/// Newton starts from `start` when `start > |H|_F/√3` (so `P'' > 0` beyond
+/// it) and `P'(start) > 0`: then `P` is convex and increasing on
+/// `[start, ∞)`, so either `P(start) ≤ 0` and the one root there is `λ₁`, or
+/// `start` is above every root; either way the iteration converges to `λ₁`
+/// (monotonically after the first step). Good starts are `E₀` of
+/// [`CrossCovariance::solve`] (an upper bound) and `tr(R₀ H)` for a rotation
+/// `R₀` near the answer (a lower bound); otherwise it starts from the upper
+/// bound `√3 |H|_F`. The eigenvector is the row of `adj(N − λ₁ I) ∝ q qᵀ`
+/// with the largest diagonal entry. `None` (use the SVD) when the gap below
+/// `λ₁` is under [`QUATERNION_MIN_GAP`], or on non-convergence or non-finite
+/// input.
+fn quaternion_rotation(h: &Mat3, start: f64) -> Option<Mat3> {
+    let s = |r: usize, c: usize| h[(r, c)];
+    let (sxx, sxy, sxz, syx, syy, syz, szx, szy, szz) =
+        (s(0, 0), s(0, 1), s(0, 2), s(1, 0), s(1, 1), s(1, 2), s(2, 0), s(2, 1), s(2, 2));
+    let mut n = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ];
+    let norm2 = h.norm_squared();
+    let (c2, c1, c0) = (-2.0 * norm2, -8.0 * h.determinant(), det4(&n));
+    let slope = |l: f64| (4.0 * l * l + 2.0 * c2) * l + c1;
+    let upper = (3.0 * norm2).sqrt();
+    let usable = start > (norm2 / 3.0).sqrt() && start < upper && slope(start) > 0.0;
+    let mut lambda = if usable { start } else { upper };
+    if !(lambda > 0.0 && lambda.is_finite() && c0.is_finite()) {
         return None;
     }
-    let (c0, c1, c2) = (h.column(0), h.column(1), h.column(2));
-    let cof = Mat3::from_columns(&[c1.cross(&c2), c2.cross(&c0), c0.cross(&c1)]);
-    polar_rotation(&(h + cof / norm))
-}
-
-/// Smallest `det K / (tr K)³` of the Newton Hessian `K` at the optimum: it
-/// bounds `(σ₂ ± σ₃) / Σσ` from below, so near-degenerate sets go to `solve`.
-const NEWTON_MIN_DET_RATIO: f64 = 1e-6;
-/// Newton iterations before giving up on the warm start.
-const NEWTON_MAX_ITERATIONS: usize = 8;
-
-/// The rotation of [`svd_rotation`] by Newton's method from `guess`: maximise
-/// `F(R) = tr(R H)` over rotations (the guarded SVD solution is its global
-/// maximum). With `M = R H`, `R ← Cay(ω/2) R`, `ω = K⁻¹ g`, `g` the skew part
-/// `(M₂₃ − M₃₂, M₃₁ − M₁₃, M₁₂ − M₂₁)` and `K = tr(M) I − sym(M)` the Hessian;
-/// the Cayley map keeps `R` orthogonal and the convergence quadratic. In
-/// quaternions `F` is a Rayleigh quotient, so a maximum with `K` positive
-/// definite (checked by Sylvester's criterion, with margin) is the global one.
-/// `None` when the guess is not near, `K` is not clearly positive definite, or
-/// the result is not orthonormal to 1e-13.
-fn newton_rotation(h: &Mat3, guess: &Mat3) -> Option<Mat3> {
-    let mut r = *guess;
-    for _ in 0..NEWTON_MAX_ITERATIONS {
-        let m = r * h;
-        let g = Vec3::new(m[(1, 2)] - m[(2, 1)], m[(2, 0)] - m[(0, 2)], m[(0, 1)] - m[(1, 0)]);
-        let k = Mat3::identity() * m.trace() - (m + m.transpose()) * 0.5;
-        let (c0, c1, c2) = (k.column(0), k.column(1), k.column(2));
-        let cof = Mat3::from_columns(&[c1.cross(&c2), c2.cross(&c0), c0.cross(&c1)]);
-        let det = c0.dot(&cof.column(0));
-        let tr = k.trace();
-        let minor2 = k[(0, 0)] * k[(1, 1)] - k[(0, 1)] * k[(1, 0)];
-        if !(k[(0, 0)] > 0.0 && minor2 > 0.0 && det > NEWTON_MIN_DET_RATIO * tr * tr * tr && det.is_finite()) {
+    let mut converged = false;
+    for _ in 0..QUATERNION_MAX_ITERATIONS {
+        let l2 = lambda * lambda;
+        let p = (l2 + c2) * l2 + c1 * lambda + c0;
+        let dp = slope(lambda);
+        if dp.is_nan() || dp <= 0.0 {
             return None;
         }
-        // K is symmetric, so K⁻¹ = cof(K) / det K.
-        let w = cof * g / det;
-        let c = w * 0.5;
-        let cx = skew(&c);
-        r = (Mat3::identity() + (cx + cx * cx) * (2.0 / (1.0 + c.norm_squared()))) * r;
-        if w.norm() < 1e-9 {
-            let e = r.transpose() * r - Mat3::identity();
-            return e.iter().all(|v| v.abs() < 1e-13).then_some(r);
+        let step = p / dp;
+        lambda -= step;
+        if step.abs() <= QUATERNION_STEP_TOLERANCE * lambda {
+            converged = true;
+            break;
         }
     }
-    None
+    if !converged {
+        return None;
+    }
+    for (k, row) in n.iter_mut().enumerate() {
+        row[k] -= lambda;
+    }
+    // adj(N − λ₁I) = Π_{i>1}(λ_i − λ₁) q qᵀ: the row with the largest
+    // diagonal entry (in magnitude, at least a quarter of |Π|, and
+    // |Π| ≤ gap · (2λ₁)²) is the best-conditioned multiple of q.
+    let adj = cofactors4(&n);
+    let j = (0..4).max_by(|&a, &b| adj[a][a].abs().total_cmp(&adj[b][b].abs())).unwrap_or(0);
+    let d = adj[j][j].abs();
+    if d.is_nan() || d < 4.0 * QUATERNION_MIN_GAP * lambda * lambda * lambda {
+        return None;
+    }
+    let q = adj[j];
+    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let [w, x, y, z] = q.map(|v| v / norm);
+    Some(Mat3::new(
+        w * w + x * x - y * y - z * z,
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        w * w - x * x + y * y - z * z,
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        w * w - x * x - y * y + z * z,
+    ))
+}
+
+/// The cofactor matrix `C_ij = (−1)^{i+j} M_ij` of a 4 × 4 matrix (the
+/// transpose of its adjugate), from the 2 × 2 minors of its first two and its
+/// last two rows.
+fn cofactors4(a: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
+    let (a0, a1, a2, a3) = (&a[0], &a[1], &a[2], &a[3]);
+    // s: minors of rows 2, 3; t: minors of rows 0, 1 (columns k < l).
+    let s = |k: usize, l: usize| a2[k] * a3[l] - a2[l] * a3[k];
+    let t = |k: usize, l: usize| a0[k] * a1[l] - a0[l] * a1[k];
+    let (s01, s02, s03, s12, s13, s23) = (s(0, 1), s(0, 2), s(0, 3), s(1, 2), s(1, 3), s(2, 3));
+    let (t01, t02, t03, t12, t13, t23) = (t(0, 1), t(0, 2), t(0, 3), t(1, 2), t(1, 3), t(2, 3));
+    // The 3 × 3 minors of rows (r, 2, 3), resp. (0, 1, r), leaving out column k.
+    let lower = |r: &[f64; 4]| {
+        [
+            r[1] * s23 - r[2] * s13 + r[3] * s12,
+            r[0] * s23 - r[2] * s03 + r[3] * s02,
+            r[0] * s13 - r[1] * s03 + r[3] * s01,
+            r[0] * s12 - r[1] * s02 + r[2] * s01,
+        ]
+    };
+    let upper = |r: &[f64; 4]| {
+        [
+            r[1] * t23 - r[2] * t13 + r[3] * t12,
+            r[0] * t23 - r[2] * t03 + r[3] * t02,
+            r[0] * t13 - r[1] * t03 + r[3] * t01,
+            r[0] * t12 - r[1] * t02 + r[2] * t01,
+        ]
+    };
+    let (m0, m1, m2, m3) = (lower(a1), lower(a0), upper(a3), upper(a2));
+    [
+        [m0[0], -m0[1], m0[2], -m0[3]],
+        [-m1[0], m1[1], -m1[2], m1[3]],
+        [m2[0], -m2[1], m2[2], -m2[3]],
+        [-m3[0], m3[1], -m3[2], m3[3]],
+    ]
+}
+
+/// Determinant of a 4 × 4 matrix by the Laplace expansion in 2 × 2 minors of
+/// its first two and last two rows.
+fn det4(a: &[[f64; 4]; 4]) -> f64 {
+    let lo = |c0: usize, c1: usize| a[0][c0] * a[1][c1] - a[0][c1] * a[1][c0];
+    let hi = |c0: usize, c1: usize| a[2][c0] * a[3][c1] - a[2][c1] * a[3][c0];
+    lo(0, 1) * hi(2, 3) - lo(0, 2) * hi(1, 3) + lo(0, 3) * hi(1, 2) + lo(1, 2) * hi(0, 3) - lo(1, 3) * hi(0, 2)
+        + lo(2, 3) * hi(0, 1)
 }
 
 fn sorted_top_two(s: &nalgebra::Vector3<f64>) -> (f64, f64) {
@@ -367,7 +425,7 @@ mod tests {
     /// results' optimality residuals allow: to first order a rotation is
     /// `κ·residual` from the exact optimum, κ = σ₁/(σ₂ ± σ₃). For
     /// well-conditioned bodies that is 1e-12; for thin sets it is the SVD that
-    /// carries the larger residual (1e-13 against 1e-16 for the fast paths).
+    /// carries the larger residual (1e-13 against 1e-16 for the quaternion path).
     /// The fast result must also be at least as optimal (objective) and as
     /// accurate (residual) as the SVD one.
     fn agrees_with_svd(h: &Mat3, fast: &Mat3, slow: &Mat3) -> bool {
@@ -383,157 +441,109 @@ mod tests {
         p.iter().zip(x).map(|(a, b)| (a - pc) * (b - xc).transpose()).sum()
     }
 
-    proptest! {
-        #[test]
-        fn polar_fast_path_equals_svd_path(
-            r in arb_rotation(),
-            pts in arb_points(),
-            noise in prop::collection::vec((-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64), 30),
-            scale in 0.0..2.0f64,
-        ) {
-            let truth = Rigid { rotation: r, translation: Vec3::new(-235.0, -140.0, -2206.0) };
-            let measured: Vec<Vec3> = pts.iter().zip(&noise).map(|(p, e)| truth.apply(p) + scale * Vec3::new(e.0, e.1, e.2)).collect();
-            let h = centred_cross_covariance(&pts, &measured);
-            if let Some(fast) = polar_rotation(&h) {
-                let slow = svd_rotation(&h).unwrap();
-                prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
-                prop_assert!(is_rotation(&fast, 1e-12));
-            }
-        }
-
-        #[test]
-        fn polar_fast_path_equals_svd_path_on_any_matrix(m in prop::array::uniform9(-1.0..1.0f64)) {
-            let h = Mat3::from_row_slice(&m);
-            if let Some(fast) = polar_rotation(&h) {
-                let slow = svd_rotation(&h).unwrap();
-                prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
-            } else {
-                // Only refused when det H is not clearly positive (or it did not converge).
-                prop_assert!(h.determinant() <= POLAR_MIN_DET_RATIO * h.norm().powi(3) * (1.0 + 1e-12));
-            }
-        }
+    /// `det(N − λI)` of Horn's matrix, by the Laplace expansion: checks the
+    /// closed-form coefficients of the characteristic polynomial.
+    fn horn_char_poly_direct(h: &Mat3, lambda: f64) -> f64 {
+        let s = |r: usize, c: usize| h[(r, c)];
+        let (sxx, sxy, sxz, syx, syy, syz, szx, szy, szz) =
+            (s(0, 0), s(0, 1), s(0, 2), s(1, 0), s(1, 1), s(1, 2), s(2, 0), s(2, 1), s(2, 2));
+        let n = nalgebra::Matrix4::new(
+            sxx + syy + szz,
+            syz - szy,
+            szx - sxz,
+            sxy - syx,
+            syz - szy,
+            sxx - syy - szz,
+            sxy + syx,
+            szx + sxz,
+            szx - sxz,
+            sxy + syx,
+            -sxx + syy - szz,
+            syz + szy,
+            sxy - syx,
+            szx + sxz,
+            syz + szy,
+            -sxx - syy + szz,
+        );
+        (n - nalgebra::Matrix4::identity() * lambda).determinant()
     }
 
     proptest! {
         #[test]
-        fn augmented_polar_equals_svd_path(
+        fn quaternion_path_equals_svd_path(
             r in arb_rotation(),
             pts in arb_points(),
-            planar in any::<bool>(),
             noise in prop::collection::vec((-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64), 30),
             scale in 0.0..2.0f64,
+            flat in any::<bool>(),
         ) {
-            // Planar bodies (like the standard pointer) included: det H = 0 there.
-            let pts: Vec<Vec3> = if planar { pts.iter().map(|p| Vec3::new(p.x, p.y, 0.0)).collect() } else { pts };
+            // Flat sets (the standard pointer's markers share a plane) have
+            // det H ≈ 0 of either sign: the guard's case.
+            let pts: Vec<Vec3> = if flat { pts.iter().map(|p| Vec3::new(p.x, p.y, 0.0)).collect() } else { pts };
             let truth = Rigid { rotation: r, translation: Vec3::new(-235.0, -140.0, -2206.0) };
             let measured: Vec<Vec3> = pts.iter().zip(&noise).map(|(p, e)| truth.apply(p) + scale * Vec3::new(e.0, e.1, e.2)).collect();
             let h = centred_cross_covariance(&pts, &measured);
-            if let (Some(fast), Ok(slow)) = (polar_rotation_augmented(&h), svd_rotation(&h)) {
+            let (pc, xc) = (crate::geometry::centroid(&pts), crate::geometry::centroid(&measured));
+            let e0 = 0.5 * pts.iter().zip(&measured).map(|(p, x)| (p - pc).norm_squared() + (x - xc).norm_squared()).sum::<f64>();
+            let Ok(slow) = svd_rotation(&h) else { return Ok(()) };
+            let fast = quaternion_rotation(&h, e0);
+            // Spread sets always take the quaternion path; only flat thin ones may not.
+            prop_assert!(fast.is_some() || flat);
+            if let Some(fast) = fast {
                 prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
-                prop_assert!(is_rotation(&fast, 1e-12));
+                prop_assert!(is_rotation(&fast, 1e-13));
             }
         }
 
         #[test]
-        fn augmented_polar_equals_svd_path_on_any_matrix(m in prop::array::uniform9(-1.0..1.0f64), rank2 in any::<bool>()) {
+        fn quaternion_path_equals_svd_path_on_any_matrix(m in prop::array::uniform9(-1.0..1.0f64), rank2 in any::<bool>(), start in -1.0..4.0f64) {
             let mut h = Mat3::from_row_slice(&m);
             if rank2 {
-                // A rank-2 matrix (a planar body's cross-covariance).
-                let c = h.column(0) + 0.5 * h.column(1);
-                h.set_column(2, &c);
+                h.set_column(2, &(h.column(0) * 0.3 - h.column(1) * 0.7));
             }
-            if let Some(fast) = polar_rotation_augmented(&h) {
-                let slow = svd_rotation(&h).unwrap();
+            // Any starting value, above or below λ₁: the same answer.
+            if let (Some(fast), Ok(slow)) = (quaternion_rotation(&h, start), svd_rotation(&h)) {
                 prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
+                prop_assert!(is_rotation(&fast, 1e-13));
             }
         }
-    }
 
-    proptest! {
         #[test]
-        fn warm_newton_equals_svd_path(
+        fn rotation_near_is_the_rotation_from_any_guess(
             r in arb_rotation(),
+            guess in arb_rotation(),
             pts in arb_points(),
             noise in prop::collection::vec((-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64), 30),
-            scale in 0.0..0.5f64,
-            off in (-0.05..0.05f64, -0.05..0.05f64, -0.05..0.05f64),
         ) {
+            // A guess anywhere (a lower bound tr(R₀H) of any size, or negative):
+            // the same answer as the SVD; from the truth, likewise.
             let truth = Rigid { rotation: r, translation: Vec3::new(-235.0, -140.0, -2206.0) };
-            let measured: Vec<Vec3> = pts.iter().zip(&noise).map(|(p, e)| truth.apply(p) + scale * Vec3::new(e.0, e.1, e.2)).collect();
+            let measured: Vec<Vec3> = pts.iter().zip(&noise).map(|(p, e)| truth.apply(p) + 0.3 * Vec3::new(e.0, e.1, e.2)).collect();
             let h = centred_cross_covariance(&pts, &measured);
-            // A guess a few degrees off (leave-one-out starts much closer).
-            let guess = rot_x(off.0.to_degrees()) * rot_y(off.1.to_degrees()) * rot_z(off.2.to_degrees()) * r;
-            let slow = svd_rotation(&h);
-            match newton_rotation(&h, &guess) {
-                Some(fast) => {
-                    let slow = slow.unwrap();
-                    // 1e-12 for well-spread sets; thin (near-collinear) sets
-                    // are allowed the rotation's own condition number
-                    // σ₁/(σ₂ + σ₃) times 1e-13 — and the fast result must be
-                    // at least as optimal as the SVD one.
-                    prop_assert!(
-                        agrees_with_svd(&h, &fast, &slow),
-                        "cond {:e} diff {:e} residual fast {:e} svd {:e} objective fast − svd {:e} |H| {:e}",
-                        rotation_condition(&h),
-                        (fast - slow).abs().max(),
-                        optimality_residual(&h, &fast),
-                        optimality_residual(&h, &slow),
-                        (fast * h).trace() - (slow * h).trace(),
-                        h.norm()
-                    );
-                    prop_assert!(is_rotation(&fast, 1e-12));
-                }
-                None => {
-                    // solve_near falls back to solve: same answer either way.
-                    let mut acc = CrossCovariance::new(pts[0], measured[0]);
-                    for (p, x) in pts.iter().zip(&measured) { acc.add(p, x); }
-                    prop_assert_eq!(acc.solve_near(&guess), acc.solve());
-                }
+            let slow = svd_rotation(&h).unwrap();
+            for g in [guess, r] {
+                let fast = rotation_near(&h, &g).unwrap();
+                prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
             }
         }
 
         #[test]
-        fn warm_newton_on_any_matrix_is_the_global_maximum(m in prop::array::uniform9(-1.0..1.0f64), a in -180.0..180.0f64, b in -90.0..90.0f64) {
-            // Even from a far guess, a certified result is the SVD one (or None).
+        fn horn_characteristic_polynomial(m in prop::array::uniform9(-1.0..1.0f64), lambda in -3.0..3.0f64) {
             let h = Mat3::from_row_slice(&m);
-            if let Some(fast) = newton_rotation(&h, &(rot_z(a) * rot_y(b))) {
-                let slow = svd_rotation(&h).unwrap();
-                prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
-            }
+            let l2 = lambda * lambda;
+            let closed = (l2 - 2.0 * h.norm_squared()) * l2 - 8.0 * h.determinant() * lambda;
+            let direct = horn_char_poly_direct(&h, lambda);
+            // det N is the constant term: compare the λ-dependent part.
+            let constant = horn_char_poly_direct(&h, 0.0);
+            prop_assert!((closed + constant - direct).abs() < 1e-12 * (1.0 + l2 * l2 + direct.abs()));
         }
     }
 
     #[test]
-    fn solve_near_handles_planar_and_reflected_sets() {
-        let pts: Vec<Vec3> = (0..6)
-            .map(|i| {
-                let a = i as f64 * 1.1;
-                Vec3::new(30.0 * a.cos(), 40.0 * a.sin(), 0.0)
-            })
-            .collect();
-        let truth = Rigid { rotation: rot_x(30.0) * rot_y(-20.0), translation: Vec3::new(-235.0, -140.0, -2206.0) };
-        let measured: Vec<Vec3> =
-            pts.iter().enumerate().map(|(i, p)| truth.apply(p) + Vec3::new(0.0, 0.0, 0.1 * (i as f64).cos())).collect();
-        let mut acc = CrossCovariance::new(pts[0], measured[0]);
-        for (p, x) in pts.iter().zip(&measured) {
-            acc.add(p, x);
-        }
-        let near = acc.solve_near(&truth.rotation).unwrap();
-        let svd = svd_rotation(&centred_cross_covariance(&pts, &measured)).unwrap();
-        assert!((near.rotation - svd).abs().max() < 1e-12);
-        assert!((near.translation - acc.solve().unwrap().translation).abs().max() < 1e-9);
-        let line: Vec<Vec3> = (0..5).map(|i| Vec3::new(i as f64, 2.0 * i as f64, -(i as f64))).collect();
-        let mut acc = CrossCovariance::new(line[0], line[0]);
-        for p in &line {
-            acc.add(p, p);
-        }
-        assert_eq!(acc.solve_near(&Mat3::identity()), Err(RegistrationError::Degenerate));
-    }
-
-    #[test]
-    fn polar_fast_path_is_taken_for_spread_bodies() {
-        // A well-spread, non-planar body: the fast path must converge (else the
-        // leave-one-out loop silently runs at SVD speed).
+    fn quaternion_path_is_taken_for_the_canonical_kinds_of_body() {
+        // A well-spread body, a planar one (the standard pointer's markers
+        // share a plane, so det H = 0 up to noise) and a reflection (det H < 0):
+        // all are solved without the SVD, to its answer.
         let pts: Vec<Vec3> = (0..8)
             .map(|i| {
                 let a = i as f64;
@@ -544,25 +554,27 @@ mod tests {
             rotation: rot_x(40.0) * rot_y(-25.0) * rot_z(170.0),
             translation: Vec3::new(-235.0, -140.0, -2206.0),
         };
-        let measured: Vec<Vec3> = pts
-            .iter()
-            .enumerate()
-            .map(|(i, p)| truth.apply(p) + Vec3::new(0.02, -0.03, 0.1) * (i as f64).sin())
-            .collect();
-        let h = centred_cross_covariance(&pts, &measured);
-        let fast = polar_rotation(&h).expect("fast path converges");
-        assert!((fast - svd_rotation(&h).unwrap()).abs().max() < 1e-12);
-        // A planar body (the standard pointer's markers share a plane): det H = 0,
-        // so the plain polar path refuses it but the augmented one converges.
         let flat: Vec<Vec3> = pts.iter().map(|p| Vec3::new(p.x, p.y, 0.0)).collect();
-        let measured_flat: Vec<Vec3> =
-            flat.iter().map(|p| truth.apply(p) + Vec3::new(0.01, -0.02, 0.05) * p.x.sin()).collect();
-        let hf = centred_cross_covariance(&flat, &measured_flat);
-        let fast_flat = polar_rotation_augmented(&hf).expect("augmented fast path converges on a planar body");
-        assert!((fast_flat - svd_rotation(&hf).unwrap()).abs().max() < 1e-12);
-        // A reflection (det H < 0) always takes the SVD path with its guard.
         let mirrored: Vec<Vec3> = pts.iter().map(|p| Vec3::new(-p.x, p.y, p.z)).collect();
-        assert!(polar_rotation(&centred_cross_covariance(&pts, &mirrored)).is_none());
+        for (body, measured) in [
+            (
+                &pts,
+                pts.iter()
+                    .enumerate()
+                    .map(|(i, p)| truth.apply(p) + Vec3::new(0.02, -0.03, 0.1) * (i as f64).sin())
+                    .collect::<Vec<_>>(),
+            ),
+            (&flat, flat.iter().map(|p| truth.apply(p) + Vec3::new(0.01, -0.02, 0.05) * p.x.sin()).collect()),
+            (&pts, mirrored.clone()),
+        ] {
+            let h = centred_cross_covariance(body, &measured);
+            let fast = quaternion_rotation(&h, f64::INFINITY).expect("the quaternion path converges");
+            assert!((fast - svd_rotation(&h).unwrap()).abs().max() < 1e-12);
+        }
+        // The collinear set is left to the SVD, which refuses it.
+        let line: Vec<Vec3> = (0..5).map(|i| Vec3::new(i as f64, 2.0 * i as f64, -(i as f64))).collect();
+        let h = centred_cross_covariance(&line, &line);
+        assert!(quaternion_rotation(&h, f64::INFINITY).is_none());
     }
 
     #[test]

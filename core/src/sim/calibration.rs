@@ -21,16 +21,16 @@
 //! not blurred by sampling noise; each model's statistics are still those of
 //! an independent Monte-Carlo run.
 
+use super::normal::fill_standard_normal;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, Summary, pearson, validate_models};
 use crate::angles::theta_phi_deg;
 use crate::geometry::{Mat3, Rigid, Vec3, centroid};
 use crate::model::ErrorModel;
 use crate::pivot::{MIN_POSES, pivot_tip};
-use crate::registration::CrossCovariance;
+use crate::registration::rotation_near;
 use crate::tool::Tool;
 use rand::Rng;
-use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -102,11 +102,13 @@ pub fn simulate_calibration(
         return Err(SimError::InvalidParameter { name: "poses", reason: "contain a non-finite value".into() });
     }
     let bodies: Vec<Vec3> = tool.positions();
-    let prepared: Vec<Prepared> = models.iter().map(|(_, m)| Prepared::new(tool, poses, m)).collect();
-    let setup = Setup { bodies: &bodies, origin: centroid(&bodies), poses, tip, n_poses };
+    let origin = centroid(&bodies);
+    let centred: Vec<Vec3> = bodies.iter().map(|p| p - origin).collect();
+    let prepared: Vec<Prepared> = models.iter().map(|(_, m)| Prepared::new(tool, &centred, poses, m)).collect();
+    let setup = Setup { centred: &centred, origin, poses, tip, n_frames: poses.len(), n_poses };
 
     let chunks = run_chunks(repeats, REPEATS_PER_CHUNK, seed, progress, |chunk| {
-        let mut scratch = Scratch::new(poses.len(), n_poses);
+        let mut scratch = Scratch::new(poses.len(), n_poses, bodies.len());
         prepared
             .iter()
             .map(|model| {
@@ -139,38 +141,54 @@ pub fn simulate_calibration(
         .collect())
 }
 
-/// A model prepared for the sweep: the noise-free measured positions
-/// `R_j p_i + T_j + f(θ_ij, φ_ij)` of every frame and marker (the systematic
-/// part depends only on the true pose, so it is computed once), and `L`.
+/// A model prepared for the sweep. The systematic part depends only on the
+/// true pose, so the noise-free measured positions
+/// `b_i = R_j p_i + T_j + f(θ_ij, φ_ij)` of every frame are reduced once to
+/// what the registration needs: their centroid `b̄_j` and the cross-covariance
+/// `H_j = Σ p̃_i (b_i − b̄_j)ᵀ = Σ p̃_i b_iᵀ` with the centred tool points
+/// `p̃_i = p_i − p̄`.
+/// With the random part `L z_i` added, since `Σ p̃_i = 0`,
+/// `H = H_j + (Σ p̃_i z_iᵀ) Lᵀ` and `x̄ = b̄_j + L z̄`: REFERENCE.md §3.1's
+/// sums without forming the measured points.
 struct Prepared {
-    base: Vec<Vec3>,
+    h_base: Vec<Mat3>,
+    mean_base: Vec<Vec3>,
     factor: Mat3,
 }
 
 impl Prepared {
-    fn new(tool: &Tool, poses: &[Rigid], model: &ErrorModel) -> Self {
-        let m = tool.markers.len();
-        let mut base = vec![Vec3::zeros(); poses.len() * m];
-        base.par_chunks_mut(m).zip(poses.par_iter()).for_each(|(out, pose)| {
-            for (o, marker) in out.iter_mut().zip(&tool.markers) {
-                *o = pose.apply(&marker.position);
-                if let (Some(s), Some(n)) = (&model.systematic, &marker.normal) {
-                    let (theta, phi) = theta_phi_deg(&pose.rotate(n));
-                    *o += s.eval(theta, phi);
+    fn new(tool: &Tool, centred: &[Vec3], poses: &[Rigid], model: &ErrorModel) -> Self {
+        let (h_base, mean_base) = poses
+            .par_iter()
+            .map(|pose| {
+                // Relative to T_j (so the sums stay small); Σ p̃_i = 0, so
+                // H_j needs no centring of b.
+                let (mut h, mut sum) = (Mat3::zeros(), Vec3::zeros());
+                for (marker, p) in tool.markers.iter().zip(centred) {
+                    let mut b = pose.rotate(&marker.position);
+                    if let (Some(s), Some(n)) = (&model.systematic, &marker.normal) {
+                        let (theta, phi) = theta_phi_deg(&pose.rotate(n));
+                        b += s.eval(theta, phi);
+                    }
+                    h += p * b.transpose();
+                    sum += b;
                 }
-            }
-        });
+                (h, pose.translation + sum / centred.len() as f64)
+            })
+            .unzip();
         let factor = model.random.as_ref().map_or_else(Mat3::zeros, |r| r.factor());
-        Self { base, factor }
+        Self { h_base, mean_base, factor }
     }
 }
 
 /// Inputs shared by every repeat.
 struct Setup<'a> {
-    bodies: &'a [Vec3],
+    /// Tool points relative to their centroid `p̄`.
+    centred: &'a [Vec3],
     origin: Vec3,
     poses: &'a [Rigid],
     tip: Vec3,
+    n_frames: usize,
     n_poses: usize,
 }
 
@@ -179,14 +197,17 @@ struct Scratch {
     perm: Vec<usize>,
     swaps: Vec<usize>,
     registered: Vec<Rigid>,
+    /// The standard normals of one frame, three per marker.
+    z: Vec<f64>,
 }
 
 impl Scratch {
-    fn new(n_frames: usize, n_poses: usize) -> Self {
+    fn new(n_frames: usize, n_poses: usize, n_markers: usize) -> Self {
         Self {
             perm: (0..n_frames).collect(),
             swaps: Vec::with_capacity(n_poses),
             registered: Vec::with_capacity(n_poses),
+            z: vec![0.0; 3 * n_markers],
         }
     }
 }
@@ -194,26 +215,27 @@ impl Scratch {
 impl Setup<'_> {
     /// One simulated calibration: `[PTS RMS, E_cal]`.
     fn repeat<R: Rng>(&self, model: &Prepared, s: &mut Scratch, rng: &mut R) -> Result<[f64; 2], SimError> {
-        let m = self.bodies.len();
-        let n = s.perm.len();
+        let m = self.centred.len() as f64;
         s.registered.clear();
         // Partial Fisher–Yates: positions 0..n_poses of `perm` become a
         // uniform draw without replacement; the swaps are undone afterwards
         // so that `perm` is the identity again for the next repeat.
         s.swaps.clear();
         for k in 0..self.n_poses {
-            let j = rng.random_range(k..n);
+            let j = rng.random_range(k..self.n_frames);
             s.perm.swap(k, j);
             let frame = s.perm[k];
-            let truth = &self.poses[frame];
-            let x_origin = truth.apply(&self.origin);
-            let mut acc = CrossCovariance::new(self.origin, x_origin);
-            for (i, p) in self.bodies.iter().enumerate() {
-                let z = Vec3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal));
-                let x = model.base[frame * m + i] + model.factor * z;
-                acc.add(p, &x);
+            let (mut pz, mut z_sum) = (Mat3::zeros(), Vec3::zeros());
+            fill_standard_normal(rng, &mut s.z);
+            for (p, z) in self.centred.iter().zip(s.z.chunks_exact(3)) {
+                let z = Vec3::new(z[0], z[1], z[2]);
+                pz += p * z.transpose();
+                z_sum += z;
             }
-            s.registered.push(acc.solve_near(&truth.rotation)?);
+            let h = model.h_base[frame] + pz * model.factor.transpose();
+            let mean = model.mean_base[frame] + model.factor * (z_sum / m);
+            let rotation = rotation_near(&h, &self.poses[frame].rotation)?;
+            s.registered.push(Rigid { rotation, translation: mean - rotation * self.origin });
             s.swaps.push(j);
         }
         for (k, &j) in s.swaps.iter().enumerate().rev() {

@@ -229,11 +229,9 @@ impl Ring {
     /// drawn IRED, registers the rest, and returns the estimated pose. `all`
     /// holds every IRED's correspondence; the hidden ones are removed from a
     /// copy (O(k), [`CrossCovariance::remove`]). The registration is the exact
-    /// least-squares one ([`CrossCovariance::solve_near`], warm-started from the
-    /// true rotation and certified, else the full solve).
+    /// least-squares one ([`CrossCovariance::solve`]).
     fn register_obscured<R: Rng>(
         &self,
-        truth: &Rigid,
         all: &CrossCovariance,
         k: usize,
         b: &Buffers,
@@ -246,7 +244,7 @@ impl Ring {
             let i = self.azimuth_order[(start + t) % n];
             acc.remove(&self.bodies[i], &b.measured[i]);
         }
-        Ok(acc.solve_near(&truth.rotation)?)
+        Ok(acc.solve()?)
     }
 
     /// Squared projected error of the tool-frame point `t`: the component of
@@ -281,11 +279,11 @@ impl Ring {
             all.add(p, x);
         }
         for (sum, &k) in level_sums.iter_mut().zip(obscured) {
-            let est = self.register_obscured(truth, &all, k, b, rng)?;
+            let est = self.register_obscured(&all, k, b, rng)?;
             *sum += Self::projected_sq(truth, &est, &axis, &self.target);
         }
         if !distances.is_empty() {
-            let est = self.register_obscured(truth, &all, DISTANCE_SWEEP_OBSCURED, b, rng)?;
+            let est = self.register_obscured(&all, DISTANCE_SWEEP_OBSCURED, b, rng)?;
             for (sum, d) in dist_sums.iter_mut().zip(distances) {
                 *sum += Self::projected_sq(truth, &est, &axis, &(self.centroid + Vec3::z() * *d));
             }

@@ -5,6 +5,7 @@
 
 pub mod calibration;
 pub mod laparoscope;
+pub mod normal;
 pub mod parallel;
 pub mod reproduce;
 pub mod validation;

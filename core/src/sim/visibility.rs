@@ -237,7 +237,7 @@ pub fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
 
 /// Pivot-calibrated tips per visible count: for every frame the markers
 /// are hidden one by one in `order` (nested masks), each mask registered
-/// (REFERENCE.md §3.1, warm-started from the previous mask's rotation), and
+/// (REFERENCE.md §3.1), and
 /// per count the poses are calibrated by [`pivot_tip`] (§3.3). Returns the
 /// tips (index 0: all visible) and the divot of the all-visible calibration.
 fn tips_per_count(positions: &[Vec3], measured: &[Vec<Vec3>], order: &[usize]) -> Result<(Vec<Vec3>, Vec3), SimError> {
@@ -255,7 +255,7 @@ fn tips_per_count(positions: &[Vec3], measured: &[Vec<Vec3>], order: &[usize]) -
             poses.push(pose);
             for &i in &order[..levels - 1] {
                 acc.remove(&positions[i], &x[i]);
-                pose = acc.solve_near(&pose.rotation)?;
+                pose = acc.solve()?;
                 poses.push(pose);
             }
             Ok(poses)
