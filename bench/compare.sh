@@ -28,5 +28,6 @@ print(f"Rust single-core CPU time: R6 6000 x 2 x 2 x 7 {rust['r6_6000x2x2x7_cpu_
       f"register 6 markers {rust['register_6_markers_cpu_s'] * 1e9:.0f} ns, 22 markers {rust['register_22_markers_cpu_s'] * 1e9:.0f} ns")
 print(f"Rust: {rust['threads']} rayon threads, median of {rust['runs']} runs; Python: one run, numpy {py['numpy']}")
 print(f"check: leave-one-out samples Rust {rust['loo_samples']}, Python {py['loo_samples']}; "
-      f"R5 Python mean PTS {py['r5_pts_rms_mean_mm']:.4f} mm, mean E_cal {py['r5_e_cal_mean_mm']:.4f} mm")
+      f"R5 mean PTS / E_cal Rust {rust['r5_pts_rms_mean_mm']:.4f} / {rust['r5_e_cal_mean_mm']:.4f} mm, "
+      f"Python {py['r5_pts_rms_mean_mm']:.4f} / {py['r5_e_cal_mean_mm']:.4f} mm")
 PY

@@ -134,6 +134,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     )?;
 
     let models = vec![("paper-table3".to_string(), model.clone())];
+    let r5_stats = simulate_calibration(&pointer, &sweep.poses, &models, 100, 1000, NOISE_SEED, None)?;
     let r5 = median_time(runs, || {
         simulate_calibration(&pointer, &sweep.poses, &models, 100, 1000, NOISE_SEED, None).unwrap();
     });
@@ -183,6 +184,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "threads": rayon::current_num_threads(),
         "runs": runs,
         "r5_1000x100_s": r5,
+        "r5_pts_rms_mean_mm": r5_stats[0].pts_rms_mm.mean,
+        "r5_e_cal_mean_mm": r5_stats[0].e_cal_mm.mean,
         "loo_composite_s": loo,
         "loo_samples": samples,
         "composite_frames": frames.len(),
