@@ -1,6 +1,7 @@
 //! trackerr-api: the wire types of API.md, shared by the server, the tests and
 //! any Rust client.
 
+pub mod doc;
 pub mod job;
 pub mod model;
 pub mod pivot;

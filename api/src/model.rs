@@ -6,6 +6,7 @@
 //! serde shape (`reference/table3-model.json`); the `*Doc` types below only
 //! describe that shape in the OpenAPI document.
 
+use crate::doc::{LengthUnitDoc, Matrix3, Point3, Range2};
 use crate::problem::FieldError;
 use crate::tool::ToolSpec;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
@@ -64,6 +65,7 @@ pub fn validate_model(model: &ErrorModel) -> Vec<FieldError> {
 #[serde(deny_unknown_fields)]
 pub struct ActivateModel {
     /// A model of this tracker.
+    #[schema(minimum = 1)]
     pub model_id: i64,
 }
 
@@ -191,14 +193,16 @@ impl From<ModelRef> for RawModelRef {
 /// `{"inline": MODEL}`, each optionally with `"label"` (schema of [`ModelRef`]).
 #[allow(dead_code)]
 #[derive(ToSchema)]
-#[serde(untagged)]
+#[serde(untagged, deny_unknown_fields)]
 #[schema(as = ModelRef)]
 enum ModelRefDoc {
     /// A stored model.
     ModelId {
         /// Model id.
+        #[schema(minimum = 1)]
         model_id: i64,
-        /// Name used in results (default `model-<id>`).
+        /// Name used in results (default `model-<id>`); 1 to 128 bytes, not blank.
+        #[schema(min_length = 1, max_length = 128, pattern = r"\S")]
         label: Option<String>,
     },
     /// A builtin model.
@@ -206,21 +210,34 @@ enum ModelRefDoc {
         /// `paper-table3`.
         #[schema(example = "paper-table3")]
         builtin: String,
-        /// Name used in results (default: the builtin's name).
+        /// Name used in results (default: the builtin's name); 1 to 128 bytes, not blank.
+        #[schema(min_length = 1, max_length = 128, pattern = r"\S")]
         label: Option<String>,
     },
     /// A model in the request.
     Inline {
         /// The model JSON.
         inline: Box<ErrorModelDoc>,
-        /// Name used in results (default `inline-<n>`, n its position).
+        /// Name used in results (default `inline-<n>`, n its position); 1 to 128 bytes, not blank.
+        #[schema(min_length = 1, max_length = 128, pattern = r"\S")]
         label: Option<String>,
     },
 }
 
 impl PartialSchema for ModelRef {
+    /// [`ModelRefDoc`]'s, each alternative closed (`additionalProperties:
+    /// false`, as the reference refuses unknown keys).
     fn schema() -> RefOr<Schema> {
-        ModelRefDoc::schema()
+        use utoipa::openapi::schema::AdditionalProperties;
+        let mut schema = ModelRefDoc::schema();
+        if let RefOr::T(Schema::OneOf(one_of)) = &mut schema {
+            for item in &mut one_of.items {
+                if let RefOr::T(Schema::Object(object)) = item {
+                    object.additional_properties = Some(Box::new(AdditionalProperties::FreeForm(false)));
+                }
+            }
+        }
+        schema
     }
 }
 
@@ -243,12 +260,15 @@ impl ToSchema for ModelRef {
 #[derive(ToSchema)]
 #[schema(as = ErrorModel)]
 pub struct ErrorModelDoc {
-    /// Optional name, e.g. `paper-table3`.
+    /// Optional name, e.g. `paper-table3`; at most 128 bytes.
+    #[schema(max_length = 128)]
     name: Option<String>,
-    /// Optional description.
+    /// Optional description; at most 10,000 bytes.
+    #[schema(max_length = 10000)]
     description: Option<String>,
     /// Units; default `{"length": "mm", "angle": "deg"}`, the only ones accepted.
-    units: Option<UnitsDoc>,
+    #[serde(default)]
+    units: UnitsDoc,
     /// The systematic function (paper eq. 17), or `null`.
     systematic: Option<SystematicDoc>,
     /// The random part (paper §6.1.1), or `null`.
@@ -261,9 +281,39 @@ pub struct ErrorModelDoc {
 #[schema(as = ModelUnits)]
 struct UnitsDoc {
     /// `mm`.
-    length: String,
+    length: LengthUnitDoc,
     /// `deg`.
-    angle: String,
+    angle: AngleUnitDoc,
+}
+
+/// The unit of angles accepted: only `"deg"`.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = AngleUnit)]
+enum AngleUnitDoc {
+    /// Degrees.
+    #[serde(rename = "deg")]
+    Deg,
+}
+
+/// Kind of a systematic part: only `"polynomial"`.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = SystematicKind)]
+enum SystematicKindDoc {
+    /// A polynomial in θ, φ.
+    #[serde(rename = "polynomial")]
+    Polynomial,
+}
+
+/// Kind of a random part: only `"normal"`.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(as = RandomKind)]
+enum RandomKindDoc {
+    /// Zero-mean normal.
+    #[serde(rename = "normal")]
+    Normal,
 }
 
 /// `f(θ, φ) = Σ_t c_{k,t} θ^a φ^b` per tracker axis k, angles in degrees.
@@ -272,8 +322,9 @@ struct UnitsDoc {
 #[schema(as = SystematicPart)]
 struct SystematicDoc {
     /// `polynomial`.
-    kind: String,
-    /// The terms, named by exponents, in coefficient order.
+    kind: SystematicKindDoc,
+    /// The terms, named by exponents, in coefficient order; each term once.
+    #[schema(min_items = 1)]
     terms: Vec<TermDoc>,
     /// One coefficient per term, per axis (mm / deg^(a+b)).
     coefficients: AxisCoefficientsDoc,
@@ -287,21 +338,26 @@ struct SystematicDoc {
 #[schema(as = PolynomialTerm)]
 struct TermDoc {
     /// Exponent of θ (0..6).
+    #[schema(minimum = 0, maximum = 6)]
     theta: u32,
     /// Exponent of φ (0..6).
+    #[schema(minimum = 0, maximum = 6)]
     phi: u32,
 }
 
-/// Coefficients per tracker axis.
+/// Coefficients per tracker axis, one per term.
 #[allow(dead_code)]
 #[derive(ToSchema)]
 #[schema(as = AxisCoefficients)]
 struct AxisCoefficientsDoc {
     /// X.
+    #[schema(min_items = 1)]
     x: Vec<f64>,
     /// Y.
+    #[schema(min_items = 1)]
     y: Vec<f64>,
     /// Z.
+    #[schema(min_items = 1)]
     z: Vec<f64>,
 }
 
@@ -310,9 +366,11 @@ struct AxisCoefficientsDoc {
 #[derive(ToSchema)]
 #[schema(as = AngleDomain)]
 struct DomainDoc {
-    /// θ range.
+    /// θ range, min < max.
+    #[schema(value_type = Range2)]
     theta: [f64; 2],
-    /// φ range.
+    /// φ range, min < max.
+    #[schema(value_type = Range2)]
     phi: [f64; 2],
 }
 
@@ -322,8 +380,9 @@ struct DomainDoc {
 #[schema(as = RandomPart)]
 struct RandomDoc {
     /// `normal`.
-    kind: String,
-    /// 3×3 covariance, row major, mm².
+    kind: RandomKindDoc,
+    /// 3×3 covariance, row major, mm²: symmetric, positive semi-definite.
+    #[schema(value_type = Matrix3)]
     covariance: [[f64; 3]; 3],
 }
 
@@ -334,8 +393,10 @@ struct RandomDoc {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Pose {
     /// `R`, a proper rotation, row major.
+    #[schema(value_type = Matrix3)]
     pub rotation: [[f64; 3]; 3],
     /// `T`, mm.
+    #[schema(value_type = Point3)]
     pub translation: [f64; 3],
 }
 
@@ -421,20 +482,45 @@ pub struct PredictRequest {
     pub model: ModelRef,
     /// The tool's pose in tracker coordinates.
     pub pose: Pose,
-    /// Ids of the markers registered (default: every active marker); at least 3.
+    /// Ids of the markers registered (default: every active marker); at least 3, each once.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(schema_with = visible_ids)]
     pub visible: Option<Vec<String>>,
-    /// Targets in the tool frame, mm (default: the tool's tip, as `tip`, and its targets).
+    /// Targets in the tool frame, mm (default: the tool's tip, as `tip`, and its targets); at least one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(schema_with = predict_targets)]
     pub targets: Option<BTreeMap<String, [f64; 3]>>,
+}
+
+fn visible_ids() -> RefOr<Schema> {
+    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, SchemaType, Type};
+    ArrayBuilder::new()
+        .schema_type(SchemaType::from_iter([Type::Array, Type::Null]))
+        .items(ObjectBuilder::new().schema_type(Type::String))
+        .min_items(Some(3))
+        .unique_items(true)
+        .description(Some("Ids of the markers registered (default: every active marker); at least 3, each once."))
+        .into()
+}
+
+fn predict_targets() -> RefOr<Schema> {
+    let description =
+        "Targets in the tool frame, mm (default: the tool's tip, as `tip`, and its targets); at least one.";
+    crate::doc::named_points(description, true, 1)
+}
+
+fn measured_markers() -> RefOr<Schema> {
+    crate::doc::named_points("Measured position per seen marker id, tracker coordinates, mm; at least 3.", false, 3)
 }
 
 /// The predicted error at one target, tracker coordinates.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct TargetError {
     /// `TRE_sys = Σ_i C_i f(θ_i, φ_i)`, mm: the systematic bias.
+    #[schema(value_type = Point3)]
     pub bias_mm: [f64; 3],
     /// `Σ_TRE = Σ_i C_i Σ C_iᵀ`, mm², row major: the random part.
+    #[schema(value_type = Matrix3)]
     pub covariance_mm2: [[f64; 3]; 3],
     /// `sqrt(|bias|² + tr Σ_TRE)`, mm: expected RMS TRE.
     pub rms_mm: f64,
@@ -464,9 +550,11 @@ pub struct CorrectRequest {
     /// A stored tool.
     pub tool: String,
     /// Measured position per seen marker id, tracker coordinates, mm; at least 3.
+    #[schema(schema_with = measured_markers)]
     pub markers: BTreeMap<String, [f64; 3]>,
     /// A model of this tracker to use instead of the active one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1)]
     pub model_id: Option<i64>,
 }
 
@@ -474,6 +562,7 @@ pub struct CorrectRequest {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct CorrectResponse {
     /// `x_m − f(θ, φ)` per given marker (the measurement itself when the model has no systematic part).
+    #[schema(value_type = BTreeMap<String, Point3>)]
     pub corrected: BTreeMap<String, [f64; 3]>,
     /// Registration of the tool onto the corrected markers.
     pub pose: Pose,

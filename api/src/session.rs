@@ -2,6 +2,7 @@
 //! Table 1/2 statistics, and the `json` upload/download documents of marker
 //! and pose sessions.
 
+use crate::doc::{Matrix4, Point3};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -149,7 +150,7 @@ pub enum FramesDocument {
 pub struct MarkerFramesDocument {
     /// Frame rate, Hz, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(example = 30.0)]
+    #[schema(example = 30.0, exclusive_minimum = 0)]
     pub frame_rate_hz: Option<f64>,
     /// Marker ids of the position columns (ids of the tool).
     #[schema(example = json!(["P1", "P2", "P3"]))]
@@ -164,6 +165,7 @@ pub struct MarkerFrame {
     /// Time stamp, s.
     pub t: f64,
     /// One entry per marker column: `[x, y, z]` in mm, or `null` when the marker was not seen.
+    #[schema(value_type = Vec<Option<Point3>>)]
     pub positions: Vec<Option<[f64; 3]>>,
 }
 
@@ -172,6 +174,7 @@ pub struct MarkerFrame {
 pub struct PoseFramesDocument {
     /// Frame rate, Hz, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0)]
     pub frame_rate_hz: Option<f64>,
     /// The frames.
     pub frames: Vec<PoseFrame>,
@@ -182,6 +185,8 @@ pub struct PoseFramesDocument {
 pub struct PoseFrame {
     /// Time stamp, s.
     pub t: f64,
-    /// Tool-to-tracker homogeneous transform, 4 rows of 4, translation in mm.
+    /// Tool-to-tracker homogeneous transform, 4 rows of 4, translation in mm;
+    /// the upper left 3×3 a proper rotation.
+    #[schema(value_type = Matrix4)]
     pub matrix: [[f64; 4]; 4],
 }

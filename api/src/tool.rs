@@ -2,6 +2,7 @@
 //! (API.md, "Tools"), its validation and its conversion to
 //! [`trackerr_core::tool::Tool`].
 
+use crate::doc::{LengthUnitDoc, Point3};
 use crate::problem::FieldError;
 use crate::tracker::check_name;
 use serde::{Deserialize, Deserializer, Serialize};
@@ -24,35 +25,43 @@ pub struct ToolSpec {
     pub description: Option<String>,
     /// Length unit of every coordinate; only `"mm"` is accepted (the default).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(example = "mm")]
+    #[schema(value_type = Option<LengthUnitDoc>, example = "mm")]
     pub units: Option<String>,
-    /// The active markers, at least 3 and not collinear; sessions follow this order.
+    /// The active markers, at least 3 and not collinear, ids unique across
+    /// `markers` and `faulty_markers`; sessions follow this order.
+    #[schema(min_items = 3)]
     pub markers: Vec<MarkerSpec>,
     /// Markers that belong to the body but are never seen (kept for reference).
     #[serde(default, deserialize_with = "null_as_default", skip_serializing_if = "Vec::is_empty")]
+    #[schema(value_type = Option<Vec<MarkerSpec>>)]
     pub faulty_markers: Vec<MarkerSpec>,
     /// Pointer tip in the tool frame, mm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(min_items = 3, max_items = 3)]
+    #[schema(value_type = Option<Point3>)]
     pub tip: Option<[f64; 3]>,
-    /// Named targets in the tool frame (lens, target, trocar…), mm.
+    /// Named targets in the tool frame (lens, target, trocar…), mm; names not empty.
     #[serde(default, deserialize_with = "null_as_default", skip_serializing_if = "BTreeMap::is_empty")]
+    #[schema(schema_with = tool_targets)]
     pub targets: BTreeMap<String, [f64; 3]>,
 }
 
 /// One marker (IRED) of a tool.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct MarkerSpec {
-    /// Identifier, unique within the tool (active and faulty markers together).
-    #[schema(example = "P1")]
+    /// Identifier, unique within the tool (active and faulty markers together), 1 to 128 bytes.
+    #[schema(example = "P1", min_length = 1, max_length = 128)]
     pub id: String,
     /// Position in the tool frame, mm.
-    #[schema(min_items = 3, max_items = 3)]
+    #[schema(value_type = Point3)]
     pub position: [f64; 3],
     /// Unit surface normal in the tool frame; renormalised when within 1e-3 of unit length.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(min_items = 3, max_items = 3)]
+    #[schema(value_type = Option<Point3>)]
     pub normal: Option<[f64; 3]>,
+}
+
+fn tool_targets() -> utoipa::openapi::RefOr<utoipa::openapi::Schema> {
+    crate::doc::named_points("Named targets in the tool frame (lens, target, trocar…), mm; names not empty.", true, 0)
 }
 
 fn null_as_default<'de, D: Deserializer<'de>, T: Default + Deserialize<'de>>(d: D) -> Result<T, D::Error> {

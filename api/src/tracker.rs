@@ -28,17 +28,21 @@ pub struct NewTracker {
     /// Unique name, `[A-Za-z0-9._-]{1,64}`.
     #[schema(pattern = "^[A-Za-z0-9._-]{1,64}$", example = "certus-1")]
     pub name: String,
-    /// Manufacturer, e.g. `NDI`.
+    /// Manufacturer, e.g. `NDI`; at most 10,000 bytes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_length = 10000)]
     pub vendor: Option<String>,
-    /// Product, e.g. `Optotrak Certus`.
+    /// Product, e.g. `Optotrak Certus`; at most 10,000 bytes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_length = 10000)]
     pub model: Option<String>,
-    /// Serial number.
+    /// Serial number; at most 10,000 bytes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_length = 10000)]
     pub serial: Option<String>,
-    /// Free text.
+    /// Free text; at most 10,000 bytes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_length = 10000)]
     pub notes: Option<String>,
 }
 

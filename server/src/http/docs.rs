@@ -64,6 +64,113 @@ impl utoipa::Modify for BearerAuth {
     }
 }
 
+/// Adds to every operation the problem answers that middleware and
+/// extractors give, whatever the handler: 400 for a path or query parameter or
+/// a body that does not parse, 413 over the body limit, 415 for a body that is
+/// not JSON, 401 and 403 (`/api/v1` routes once a token exists; 403 only where
+/// the route needs more than the `reader` scope), and 503 (load shedding,
+/// request timeout). Documented answers of the handler are kept.
+pub fn complete(openapi: &mut utoipa::openapi::OpenApi) {
+    use super::API_BASE;
+    use super::auth::required_scope;
+    use crate::store::tokens::Scope;
+    use axum::http::Method;
+    use utoipa::openapi::RefOr;
+    use utoipa::openapi::path::ParameterIn;
+
+    for (path, item) in openapi.paths.paths.iter_mut() {
+        let operations = [
+            (Method::GET, item.get.as_mut()),
+            (Method::PUT, item.put.as_mut()),
+            (Method::POST, item.post.as_mut()),
+            (Method::DELETE, item.delete.as_mut()),
+            (Method::PATCH, item.patch.as_mut()),
+        ];
+        for (method, operation) in operations {
+            let Some(operation) = operation else { continue };
+            let parameters = operation.parameters.as_deref().unwrap_or_default();
+            let located =
+                |place: ParameterIn| parameters.iter().any(|p| matches!(p, RefOr::T(p) if p.parameter_in == place));
+            let (in_path, in_query) = (located(ParameterIn::Path), located(ParameterIn::Query));
+            let has_body = operation.request_body.is_some();
+            let responses = &mut operation.responses.responses;
+            if in_path || in_query || has_body {
+                let what = [(in_path, "a path parameter"), (in_query, "a query parameter"), (has_body, "the body")]
+                    .iter()
+                    .filter(|(on, _)| *on)
+                    .map(|(_, w)| *w)
+                    .collect::<Vec<_>>()
+                    .join(" or ");
+                let what = what[..1].to_uppercase() + &what[1..];
+                let description = format!("{what} does not parse or has the wrong type; `errors` names the field");
+                if let Some(r) = add(responses, "400", &description)
+                    && in_path
+                    && !r.description.contains("path")
+                {
+                    r.description.push_str("; or a path parameter does not parse (`errors` names it)");
+                }
+            }
+            if has_body {
+                add(responses, "413", "The body is over the limit (1 MiB by default)");
+                add(responses, "415", "The body is not JSON (`Content-Type: application/json`)");
+            }
+            if let Some(api_path) = path.strip_prefix(API_BASE).filter(|p| *p != "/openapi.json") {
+                let unauthorized = "A token exists and the request has none, or an unknown or revoked one";
+                if let Some(r) = add(responses, "401", unauthorized) {
+                    r.headers.insert("WWW-Authenticate".to_string(), string_header("`Bearer realm=\"trackerr\"`"));
+                }
+                let needed = required_scope(&method, api_path);
+                if needed != Scope::Reader {
+                    add(
+                        responses,
+                        "403",
+                        &format!("The token's scope does not include `{needed}`, which this route needs"),
+                    );
+                }
+            }
+            let unavailable =
+                "The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out";
+            if let Some(r) = add(responses, "503", unavailable)
+                && r.description == unavailable
+            {
+                r.headers.insert("Retry-After".to_string(), string_header("Seconds to wait (load shedding only)"));
+            }
+        }
+    }
+}
+
+/// The documented answer `status` of `responses`, added as a problem answer
+/// with `description` when missing; `None` for a reference.
+fn add<'a>(
+    responses: &'a mut std::collections::BTreeMap<String, utoipa::openapi::RefOr<utoipa::openapi::Response>>,
+    status: &str,
+    description: &str,
+) -> Option<&'a mut utoipa::openapi::Response> {
+    match responses.entry(status.to_string()).or_insert_with(|| problem_response(description)) {
+        utoipa::openapi::RefOr::T(response) => Some(response),
+        utoipa::openapi::RefOr::Ref(_) => None,
+    }
+}
+
+fn string_header(description: &str) -> utoipa::openapi::RefOr<utoipa::openapi::Header> {
+    use utoipa::openapi::{HeaderBuilder, ObjectBuilder, Type};
+    HeaderBuilder::new()
+        .schema(Some(ObjectBuilder::new().schema_type(Type::String)))
+        .description(Some(description))
+        .build()
+        .into()
+}
+
+fn problem_response(description: &str) -> utoipa::openapi::RefOr<utoipa::openapi::Response> {
+    use trackerr_api::problem::PROBLEM_JSON;
+    use utoipa::openapi::{ContentBuilder, Ref, ResponseBuilder};
+    ResponseBuilder::new()
+        .description(description)
+        .content(PROBLEM_JSON, ContentBuilder::new().schema(Some(Ref::from_schema_name("Problem"))).build())
+        .build()
+        .into()
+}
+
 /// The spec as served, rendered once.
 static SPEC_JSON: LazyLock<String> =
     LazyLock::new(|| super::openapi().to_pretty_json().expect("the OpenAPI document serialises"));

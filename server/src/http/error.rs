@@ -2,7 +2,7 @@
 //! `application/problem+json`. Internal errors are logged, never sent.
 
 use crate::store::StoreError;
-use axum::extract::rejection::{BytesRejection, JsonRejection};
+use axum::extract::rejection::BytesRejection;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use trackerr_api::problem::{FieldError, PROBLEM_JSON, Problem};
@@ -13,6 +13,9 @@ pub enum ApiError {
     /// 400: a body that does not parse, or fields of the wrong type.
     #[error("{0}")]
     BadRequest(String),
+    /// 400 naming the fields (body, path or query) that do not parse or have the wrong type.
+    #[error("malformed request")]
+    Malformed(Vec<FieldError>),
     /// 401: missing or unknown token.
     #[error("{0}")]
     Unauthorized(String),
@@ -52,6 +55,11 @@ impl ApiError {
         Self::NotFound(format!("{what} {key:?} not found"))
     }
 
+    /// 400 naming one field that does not parse or has the wrong type.
+    pub fn malformed(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Malformed(vec![FieldError::new(field, message)])
+    }
+
     /// 422 naming one field.
     pub fn field(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self::Validation(vec![FieldError::new(field, message)])
@@ -65,7 +73,7 @@ impl ApiError {
     /// The status code of this error.
     pub fn status(&self) -> StatusCode {
         match self {
-            Self::BadRequest(_) => StatusCode::BAD_REQUEST,
+            Self::BadRequest(_) | Self::Malformed(_) => StatusCode::BAD_REQUEST,
             Self::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
@@ -82,7 +90,7 @@ impl ApiError {
     pub fn to_problem(&self) -> Problem {
         let status = self.status();
         let (detail, errors) = match self {
-            Self::Validation(errors) => {
+            Self::Validation(errors) | Self::Malformed(errors) => {
                 let detail = match errors.as_slice() {
                     [one] => format!("invalid field {}: {}", one.field, one.message),
                     many => format!("{} invalid fields", many.len()),
@@ -148,19 +156,6 @@ impl From<StoreError> for ApiError {
 impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> Self {
         Self::Internal(Box::new(e))
-    }
-}
-
-impl From<JsonRejection> for ApiError {
-    fn from(r: JsonRejection) -> Self {
-        match r {
-            JsonRejection::MissingJsonContentType(_) => {
-                Self::UnsupportedMediaType("expected a request with `Content-Type: application/json`".into())
-            }
-            JsonRejection::BytesRejection(b) => b.into(),
-            // axum answers wrong types with 422; API.md wants 400 for anything that does not parse.
-            other => Self::BadRequest(other.body_text()),
-        }
     }
 }
 

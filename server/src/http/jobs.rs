@@ -2,23 +2,26 @@
 //! read, list, follow (server-sent events), cancel, and fetch the result.
 
 use super::error::ApiError;
-use super::extract::ApiJson;
+use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::tools::JsonText;
 use super::{API_BASE, AppState};
 use crate::jobs::{self, kinds};
 use crate::store::{self, jobs::CancelOutcome};
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
+use std::borrow::Cow;
 use std::convert::Infallible;
 use std::time::Duration;
 use tokio_stream::wrappers::ReceiverStream;
 use trackerr_api::job::{JOB_KINDS, Job, JobList, JobProgress, JobStatus, NewJob};
 use trackerr_api::problem::Problem;
-use utoipa::IntoParams;
+use utoipa::openapi::schema::{ObjectBuilder, OneOfBuilder, Type};
+use utoipa::openapi::{Ref, RefOr, Schema};
+use utoipa::{IntoParams, PartialSchema, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -51,7 +54,7 @@ async fn load(state: &AppState, id: i64) -> Result<Job, ApiError> {
     path = "/jobs",
     tag = "jobs",
     operation_id = "create_job",
-    request_body = NewJob,
+    request_body = NewJobDoc,
     responses(
         (status = 202, description = "Queued; the body is the job", body = Job,
             headers(("Location" = String, description = "URL of the job"))),
@@ -76,12 +79,29 @@ async fn create_job(State(state): State<AppState>, ApiJson(body): ApiJson<NewJob
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 struct ListQuery {
-    /// Only jobs with this status (`queued`, `running`, `succeeded`, `failed`, `cancelled`).
+    /// Only jobs with this status (`queued`, `running`, `succeeded`, `failed`, `cancelled`; empty: any).
+    #[param(schema_with = status_filter)]
     status: Option<String>,
-    /// Only jobs of this kind.
+    /// Only jobs of this kind (empty: any).
+    #[param(schema_with = kind_filter)]
     kind: Option<String>,
     /// At most this many (default 100, at most 1000), newest first.
+    #[param(minimum = 1, maximum = 1000)]
     limit: Option<i64>,
+}
+
+/// A string schema of `values` or the empty string.
+fn enum_or_empty<'a>(values: impl IntoIterator<Item = &'a str>) -> ObjectBuilder {
+    let values: Vec<&str> = values.into_iter().chain([""]).collect();
+    ObjectBuilder::new().schema_type(Type::String).enum_values(Some(values))
+}
+
+fn status_filter() -> ObjectBuilder {
+    enum_or_empty(JobStatus::ALL.map(JobStatus::as_str))
+}
+
+fn kind_filter() -> ObjectBuilder {
+    enum_or_empty(JOB_KINDS)
 }
 
 /// Lists jobs, newest first.
@@ -96,22 +116,22 @@ struct ListQuery {
         (status = 400, description = "Unknown status or kind, or a bad limit", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn list_jobs(State(state): State<AppState>, Query(q): Query<ListQuery>) -> Result<Json<JobList>, ApiError> {
+async fn list_jobs(State(state): State<AppState>, ApiQuery(q): ApiQuery<ListQuery>) -> Result<Json<JobList>, ApiError> {
     let status = q
         .status
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<JobStatus>())
         .transpose()
-        .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+        .map_err(|e| ApiError::malformed("status", e.to_string()))?;
     let kind = q.kind.filter(|k| !k.is_empty());
     if let Some(k) = &kind
         && !JOB_KINDS.contains(&k.as_str())
     {
-        return Err(ApiError::BadRequest(format!("unknown job kind {k:?}; known: {}", JOB_KINDS.join(", "))));
+        return Err(ApiError::malformed("kind", format!("unknown job kind {k:?}; known: {}", JOB_KINDS.join(", "))));
     }
     let limit = q.limit.unwrap_or(LIST_DEFAULT);
     if !(1..=LIST_MAX).contains(&limit) {
-        return Err(ApiError::BadRequest(format!("limit must be between 1 and {LIST_MAX}")));
+        return Err(ApiError::malformed("limit", format!("must be between 1 and {LIST_MAX}, got {limit}")));
     }
     let rows = store::jobs::list(&state.db, status, kind.as_deref(), limit).await?;
     let jobs = rows.iter().map(|r| r.to_api()).collect::<Result<Vec<_>, _>>()?;
@@ -124,13 +144,13 @@ async fn list_jobs(State(state): State<AppState>, Query(q): Query<ListQuery>) ->
     path = "/jobs/{id}",
     tag = "jobs",
     operation_id = "get_job",
-    params(("id" = i64, Path, description = "Job id")),
+    params(("id" = i64, Path, description = "Job id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
         (status = 200, description = "The job", body = Job),
         (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn get_job(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Json<Job>, ApiError> {
+async fn get_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Json<Job>, ApiError> {
     Ok(Json(load(&state, id).await?))
 }
 
@@ -143,13 +163,13 @@ async fn get_job(State(state): State<AppState>, Path(id): Path<i64>) -> Result<J
     path = "/jobs/{id}/events",
     tag = "jobs",
     operation_id = "job_events",
-    params(("id" = i64, Path, description = "Job id")),
+    params(("id" = i64, Path, description = "Job id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
-        (status = 200, description = "`text/event-stream`: `progress` events, then a final `status` event", content_type = "text/event-stream", body = String),
+        (status = 200, description = "`text/event-stream`: `progress` events, then a final `status` event", content_type = "text/event-stream", body = JobEventDoc),
         (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn job_events(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Response, ApiError> {
+async fn job_events(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Response, ApiError> {
     let first = load(&state, id).await?;
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Event, Infallible>>(16);
     let db = state.db.clone();
@@ -198,13 +218,13 @@ async fn job_events(State(state): State<AppState>, Path(id): Path<i64>) -> Resul
     path = "/jobs/{id}/cancel",
     tag = "jobs",
     operation_id = "cancel_job",
-    params(("id" = i64, Path, description = "Job id")),
+    params(("id" = i64, Path, description = "Job id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
         (status = 200, description = "The job after the request", body = Job),
         (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn cancel_job(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Json<Job>, ApiError> {
+async fn cancel_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Json<Job>, ApiError> {
     match store::jobs::cancel(&state.db, id).await? {
         CancelOutcome::NotFound => Err(ApiError::not_found("job", &id.to_string())),
         CancelOutcome::Job(row) => Ok(Json(row.to_api()?)),
@@ -218,19 +238,131 @@ async fn cancel_job(State(state): State<AppState>, Path(id): Path<i64>) -> Resul
     path = "/jobs/{id}/result",
     tag = "jobs",
     operation_id = "job_result",
-    params(("id" = i64, Path, description = "Job id")),
+    params(("id" = i64, Path, description = "Job id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
         (status = 200, description = "The result; its shape depends on the kind (API.md, \"Jobs\")", body = Object),
         (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The job has not succeeded", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn job_result(State(state): State<AppState>, Path(id): Path<i64>) -> Result<JsonText, ApiError> {
+async fn job_result(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<JsonText, ApiError> {
     let row = store::jobs::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("job", &id.to_string()))?;
     let status = row.status()?;
     match (status, row.result) {
         (JobStatus::Succeeded, Some(result)) => Ok(JsonText(result)),
         (JobStatus::Failed, _) => Err(ApiError::Conflict(format!("job {id} failed; it has no result"))),
         (status, _) => Err(ApiError::Conflict(format!("job {id} is {status}; its result is not available"))),
+    }
+}
+
+/// The schema of a `POST /jobs` body ([`NewJob`]): one alternative per kind,
+/// each with the schema of its `params` (the structs the kinds parse).
+struct NewJobDoc;
+
+/// `(kind, params schema name, params schema, whether params has a required field)`.
+fn job_kinds() -> Vec<(&'static str, Cow<'static, str>, RefOr<Schema>, bool)> {
+    use crate::jobs::kinds::{fit_error_model, pivot_calibration, reference_body, simulations, synthesize_session};
+    fn entry<T: ToSchema>(
+        kind: &'static str,
+        required: bool,
+    ) -> (&'static str, Cow<'static, str>, RefOr<Schema>, bool) {
+        (kind, T::name(), T::schema(), required)
+    }
+    vec![
+        entry::<pivot_calibration::Params>("pivot_calibration", true),
+        entry::<reference_body::Params>("reference_body", true),
+        entry::<fit_error_model::Params>("fit_error_model", true),
+        entry::<synthesize_session::Params>("synthesize_session", true),
+        entry::<simulations::CalibrationParams>("simulate_calibration", true),
+        entry::<simulations::VisibilityParams>("simulate_visibility", true),
+        entry::<simulations::LaparoscopeParams>("simulate_laparoscope", true),
+        entry::<simulations::EstimationParams>("validate_estimation", true),
+        entry::<simulations::ReproduceParams>("reproduce_paper", false),
+    ]
+}
+
+impl PartialSchema for NewJobDoc {
+    fn schema() -> RefOr<Schema> {
+        let mut one_of = OneOfBuilder::new().description(Some(
+            "Body of `POST /api/v1/jobs`: `kind` and its `params` (API.md, \"Jobs\"); `params` defaults to `{}`.",
+        ));
+        for (kind, name, _, required) in job_kinds() {
+            let mut branch = ObjectBuilder::new()
+                .title(Some(kind))
+                .property("kind", ObjectBuilder::new().schema_type(Type::String).enum_values(Some([kind])))
+                .required("kind")
+                .property("params", Ref::from_schema_name(name))
+                .additional_properties(Some(utoipa::openapi::schema::AdditionalProperties::<Schema>::FreeForm(false)));
+            if required {
+                branch = branch.required("params");
+            }
+            one_of = one_of.item(branch);
+        }
+        one_of.into()
+    }
+}
+
+impl ToSchema for NewJobDoc {
+    fn name() -> Cow<'static, str> {
+        Cow::Borrowed("NewJob")
+    }
+
+    fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+        use crate::jobs::kinds::{fit_error_model, pivot_calibration, reference_body, simulations, synthesize_session};
+        for (_, name, schema, _) in job_kinds() {
+            schemas.push((name.into_owned(), schema));
+        }
+        <pivot_calibration::Params as ToSchema>::schemas(schemas);
+        <reference_body::Params as ToSchema>::schemas(schemas);
+        <fit_error_model::Params as ToSchema>::schemas(schemas);
+        <synthesize_session::Params as ToSchema>::schemas(schemas);
+        <simulations::CalibrationParams as ToSchema>::schemas(schemas);
+        schemas.push((simulations::SyntheticPoses::name().into_owned(), simulations::SyntheticPoses::schema()));
+        <simulations::SyntheticPoses as ToSchema>::schemas(schemas);
+        <simulations::VisibilityParams as ToSchema>::schemas(schemas);
+        <simulations::LaparoscopeParams as ToSchema>::schemas(schemas);
+        <simulations::EstimationParams as ToSchema>::schemas(schemas);
+        <simulations::ReproduceParams as ToSchema>::schemas(schemas);
+        schemas.push((JobProgress::name().into_owned(), JobProgress::schema()));
+        schemas.push((Job::name().into_owned(), Job::schema()));
+    }
+}
+
+/// One server-sent event of `GET /jobs/{id}/events`: `progress` with a
+/// [`JobProgress`], or the final `status` with the whole [`Job`], each as JSON
+/// in `data`.
+struct JobEventDoc;
+
+impl PartialSchema for JobEventDoc {
+    fn schema() -> RefOr<Schema> {
+        let event = |name: &str, data: &str, description: &str| {
+            ObjectBuilder::new()
+                .description(Some(description))
+                .property("event", ObjectBuilder::new().schema_type(Type::String).enum_values(Some([name])))
+                .required("event")
+                .property(
+                    "data",
+                    ObjectBuilder::new()
+                        .schema_type(Type::String)
+                        .content_media_type("application/json")
+                        .content_schema(Some(Ref::from_schema_name(data))),
+                )
+                .required("data")
+        };
+        OneOfBuilder::new()
+            .description(Some("A server-sent event: `event` and its JSON `data`."))
+            .item(event("progress", "JobProgress", "Progress changed: `{\"progress\", \"stage\"}`."))
+            .item(event("status", "Job", "The job in its final state; the stream ends after it."))
+            .into()
+    }
+}
+
+impl ToSchema for JobEventDoc {
+    fn name() -> Cow<'static, str> {
+        Cow::Borrowed("JobEvent")
+    }
+
+    fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+        schemas.push((JobProgress::name().into_owned(), JobProgress::schema()));
     }
 }

@@ -75,7 +75,9 @@ pub fn api_routes() -> OpenApiRouter<AppState> {
 
 /// The OpenAPI 3.1 document of every route (what `/api/v1/openapi.json` serves).
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    api_routes().into_openapi()
+    let mut openapi = api_routes().into_openapi();
+    docs::complete(&mut openapi);
+    openapi
 }
 
 /// The complete application router: API, Swagger UI, web client, body

@@ -3,12 +3,12 @@
 //! `ETag` and `If-None-Match` → 304). Also the builtin models.
 
 use super::error::ApiError;
-use super::extract::ApiJson;
+use super::extract::{ApiJson, ApiPath};
 use super::{API_BASE, AppState};
 use crate::store;
 use crate::store::models::ResolveError;
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use sha2::{Digest, Sha256};
@@ -45,7 +45,7 @@ impl From<ResolveError> for ApiError {
     path = "/trackers/{tracker}/models",
     tag = "models",
     operation_id = "import_model",
-    params(("tracker" = String, Path, description = "Tracker name")),
+    params(("tracker" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$")),
     request_body = ErrorModelDoc,
     responses(
         (status = 201, description = "Stored; `source` is `{\"kind\": \"import\"}`", body = ModelRecord,
@@ -58,7 +58,7 @@ impl From<ResolveError> for ApiError {
 )]
 async fn import_model(
     State(state): State<AppState>,
-    Path(tracker): Path<String>,
+    ApiPath(tracker): ApiPath<String>,
     ApiJson(model): ApiJson<ErrorModel>,
 ) -> Result<impl IntoResponse, ApiError> {
     if !store::trackers::exists(&state.db, &tracker).await? {
@@ -80,7 +80,7 @@ async fn import_model(
     path = "/trackers/{tracker}/models",
     tag = "models",
     operation_id = "list_models",
-    params(("tracker" = String, Path, description = "Tracker name")),
+    params(("tracker" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$")),
     responses(
         (status = 200, description = "Every model of the tracker", body = Vec<ModelRecord>),
         (status = 404, description = "Unknown tracker", body = Problem, content_type = "application/problem+json"),
@@ -88,7 +88,7 @@ async fn import_model(
 )]
 async fn list_models(
     State(state): State<AppState>,
-    Path(tracker): Path<String>,
+    ApiPath(tracker): ApiPath<String>,
 ) -> Result<Json<Vec<ModelRecord>>, ApiError> {
     Ok(Json(store::models::list_for_tracker(&state.db, &tracker).await?))
 }
@@ -100,7 +100,7 @@ async fn list_models(
     tag = "models",
     operation_id = "get_model",
     params(
-        ("id" = i64, Path, description = "Model id"),
+        ("id" = i64, Path, description = "Model id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64),
         ("If-None-Match" = Option<String>, Header, description = "An ETag of an earlier answer"),
     ),
     responses(
@@ -112,7 +112,7 @@ async fn list_models(
 )]
 async fn get_model(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
     let record =
@@ -127,7 +127,7 @@ async fn get_model(
     path = "/trackers/{tracker}/active-model",
     tag = "models",
     operation_id = "activate_model",
-    params(("tracker" = String, Path, description = "Tracker name")),
+    params(("tracker" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$")),
     request_body = ActivateModel,
     responses(
         (status = 200, description = "The tracker with its new `active_model_id`, and the model", body = ActiveModelChanged),
@@ -139,7 +139,7 @@ async fn get_model(
 )]
 async fn activate_model(
     State(state): State<AppState>,
-    Path(tracker): Path<String>,
+    ApiPath(tracker): ApiPath<String>,
     ApiJson(body): ApiJson<ActivateModel>,
 ) -> Result<Json<ActiveModelChanged>, ApiError> {
     let active_model = store::models::activate(&state.db, &tracker, body.model_id).await?;
@@ -157,7 +157,7 @@ async fn activate_model(
     tag = "models",
     operation_id = "get_active_model",
     params(
-        ("tracker" = String, Path, description = "Tracker name"),
+        ("tracker" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$"),
         ("If-None-Match" = Option<String>, Header, description = "An ETag of an earlier answer"),
     ),
     responses(
@@ -172,7 +172,7 @@ async fn activate_model(
 )]
 async fn get_active_model(
     State(state): State<AppState>,
-    Path(tracker): Path<String>,
+    ApiPath(tracker): ApiPath<String>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
     let record = store::models::active(&state.db, &tracker)
@@ -194,7 +194,7 @@ async fn get_active_model(
         (status = 404, description = "Unknown builtin model", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn get_builtin_model(Path(name): Path<String>) -> Result<Json<&'static ErrorModel>, ApiError> {
+async fn get_builtin_model(ApiPath(name): ApiPath<String>) -> Result<Json<&'static ErrorModel>, ApiError> {
     store::models::builtin(&name).map(Json).ok_or_else(|| ApiError::not_found("builtin model", &name))
 }
 

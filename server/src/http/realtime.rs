@@ -12,10 +12,10 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::ApiJson;
+use super::extract::{ApiJson, ApiPath};
 use crate::store;
 use crate::store::models::ResolveError;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::{Extension, Json};
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::sync::{Arc, RwLock};
@@ -170,7 +170,10 @@ fn finite(v: &[f64]) -> bool {
     path = "/predict",
     tag = "realtime",
     operation_id = "predict",
-    request_body = PredictRequest,
+    request_body(content = PredictRequest, example = json!({
+        "tool": "standard-pointer", "model": {"builtin": "paper-table3"},
+        "pose": {"rotation": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "translation": [-235.0, -100.0, -2206.0]}
+    })),
     responses(
         (status = 200, description = "The prediction per target", body = PredictResponse),
         (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
@@ -240,6 +243,9 @@ async fn predict(
     let targets: BTreeMap<String, Vec3> = match &req.targets {
         Some(t) => {
             for (name, v) in t {
+                if name.is_empty() {
+                    errors.push(FieldError::new("targets", "target names must not be empty"));
+                }
                 if !finite(v) {
                     errors.push(FieldError::new(format!("targets.{name}"), "must be finite numbers"));
                 }
@@ -269,7 +275,15 @@ async fn predict(
     let mut out = BTreeMap::new();
     for (name, target) in &targets {
         let p = predict_target(&tool.tool, &pose, &visible, &model, target).map_err(prediction_error)?;
-        out.insert(name.clone(), TargetError::from(&p));
+        let error = TargetError::from(&p);
+        let numbers = error.bias_mm.iter().chain(error.covariance_mm2.as_flattened()).chain([&error.rms_mm]);
+        if !numbers.copied().all(f64::is_finite) {
+            return Err(ApiError::field(
+                format!("targets.{name}"),
+                "the predicted error overflows (not a finite number): the tool, target, pose or model values are too large",
+            ));
+        }
+        out.insert(name.clone(), error);
     }
     let visible_ids = tool.tool.markers.iter().zip(&visible).filter(|(_, v)| **v).map(|(m, _)| m.id.clone()).collect();
     Ok(Json(PredictResponse { model: label, visible: visible_ids, targets: out }))
@@ -286,7 +300,10 @@ fn prediction_error(e: PredictionError) -> ApiError {
         PredictionError::Geometry(FirstOrderError::TooFewMarkers(n)) => {
             ApiError::field("visible", format!("at least 3 visible markers are needed, got {n}"))
         }
-        PredictionError::Geometry(FirstOrderError::NonFinite) => ApiError::field("pose", "not finite"),
+        PredictionError::Geometry(FirstOrderError::NonFinite) => ApiError::field(
+            "pose",
+            "the prediction is not finite: the pose, the tool's coordinates or the model's values are too large",
+        ),
         other => ApiError::Unprocessable(other.to_string()),
     }
 }
@@ -301,8 +318,14 @@ fn prediction_error(e: PredictionError) -> ApiError {
     path = "/trackers/{tracker}/correct",
     tag = "realtime",
     operation_id = "correct_frame",
-    params(("tracker" = String, Path, description = "Tracker name")),
-    request_body = CorrectRequest,
+    params(("tracker" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$", example = "certus-1")),
+    request_body(content = CorrectRequest, example = json!({
+        "tool": "standard-pointer",
+        "markers": {
+            "P1": [-265.02, -60.01, -2206.09], "P2": [-205.01, -59.98, -2206.11], "P3": [-255.0, -100.02, -2206.1],
+            "P4": [-215.03, -100.0, -2206.08], "P5": [-245.0, -140.01, -2206.1], "P6": [-225.02, -139.99, -2206.12]
+        }
+    })),
     responses(
         (status = 200, description = "The corrected markers and pose", body = CorrectResponse),
         (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
@@ -315,7 +338,7 @@ fn prediction_error(e: PredictionError) -> ApiError {
 async fn correct_frame(
     State(state): State<AppState>,
     Extension(cache): Extension<Arc<Cache>>,
-    Path(tracker): Path<String>,
+    ApiPath(tracker): ApiPath<String>,
     ApiJson(req): ApiJson<CorrectRequest>,
 ) -> Result<Json<CorrectResponse>, ApiError> {
     let model_id = match req.model_id {
@@ -383,6 +406,14 @@ async fn correct_frame(
             (measured, pose, fre, 0, true)
         }
     };
+    let finite = given.iter().all(|(_, k)| corrected[*k].iter().all(|v| v.is_finite()))
+        && pose.rotation.iter().chain(pose.translation.iter()).chain([&fre_mm]).all(|v| v.is_finite());
+    if !finite {
+        return Err(ApiError::field(
+            "markers",
+            "the correction overflows (not a finite number): the marker positions or the model's values are too large",
+        ));
+    }
     let corrected =
         given.into_iter().map(|(id, k)| (id.clone(), [corrected[k].x, corrected[k].y, corrected[k].z])).collect();
     Ok(Json(CorrectResponse { corrected, pose: Pose::from_core(&pose), fre_mm, model_id, iterations, converged }))

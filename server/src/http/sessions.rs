@@ -11,6 +11,7 @@
 //! upload leaves nothing behind.
 
 use super::error::{ApiError, problem, problem_response};
+use super::extract::{ApiPath, ApiQuery};
 use super::{API_BASE, AppState};
 use crate::import::{self, Format, ImportError, ParsedSession};
 use crate::store::frame_blob::{self, BlobFrames};
@@ -18,8 +19,7 @@ use crate::store::sessions::{self, NewSession, SessionData, SessionRow};
 use crate::store::{self as db_store, StoreError};
 use axum::Json;
 use axum::body::Body;
-use axum::extract::rejection::QueryRejection;
-use axum::extract::{DefaultBodyLimit, Path, Query, State};
+use axum::extract::{DefaultBodyLimit, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use futures::StreamExt;
@@ -45,30 +45,50 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct UploadParams {
-    /// Name of the tool that was tracked (required).
+    /// Name of the tool that was tracked.
+    #[param(required = true, pattern = "^[A-Za-z0-9._-]{1,64}$", example = "standard-pointer")]
     pub tool: Option<String>,
     /// `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
     /// (`application/json` → `json`; `text/csv` and `application/octet-stream` need it).
+    #[param(value_type = Option<UploadFormat>, inline)]
     pub format: Option<String>,
     /// Frame rate in Hz, overriding the one the file states.
-    #[param(value_type = Option<f64>)]
+    #[param(value_type = Option<f64>, exclusive_minimum = 0)]
     pub frame_rate_hz: Option<String>,
     /// `n3d` only (the format has no labels): the file's marker numbers (1-based, comma separated) of the
     /// tool's markers, in tool order, e.g. `1,2,3,4,5,6`; default: file marker k is tool marker k.
-    #[param(example = "1,2,3,4,5,6")]
+    #[param(pattern = "^[1-9][0-9]*(,[1-9][0-9]*)*$")]
     pub columns: Option<String>,
 }
 
-/// The 0-based n3d columns of a `columns=` value (400 when it does not parse).
+/// The formats of `format=`.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+#[serde(rename_all = "kebab-case")]
+enum UploadFormat {
+    Json,
+    CsvLong,
+    CsvWide,
+    CsvPoses,
+    C3d,
+    N3d,
+}
+
+/// The 0-based n3d columns of a `columns=` value: 400 unless it is marker
+/// numbers (1, 2, ...) separated by commas; a number too large for any file
+/// is kept (refused later as outside the file, 422).
 fn parse_columns(text: &str) -> Result<Vec<usize>, UploadError> {
     text.split(',')
-        .map(|c| match c.trim().parse::<usize>() {
-            Ok(k) if k >= 1 => Ok(k - 1),
-            _ => Err(UploadError::field(
-                StatusCode::BAD_REQUEST,
-                "columns",
-                format!("{c:?} is not a marker number (1, 2, ...); expected e.g. columns=1,2,3"),
-            )),
+        .map(|c| {
+            let digits = c.bytes().all(|b| b.is_ascii_digit());
+            if !digits || c.is_empty() || c.starts_with('0') {
+                return Err(UploadError::field(
+                    StatusCode::BAD_REQUEST,
+                    "columns",
+                    format!("{c:?} is not a marker number (1, 2, ...); expected e.g. columns=1,2,3"),
+                ));
+            }
+            Ok(c.parse::<usize>().map_or(usize::MAX, |k| k - 1))
         })
         .collect()
 }
@@ -238,9 +258,17 @@ fn prepare_upload(
     path = "/trackers/{tracker}/sessions",
     tag = "sessions",
     operation_id = "upload_session",
-    params(("tracker" = String, Path, description = "Tracker name"), UploadParams),
+    params(("tracker" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$", example = "certus-1"), UploadParams),
     request_body(content(
-        (FramesDocument = "application/json"),
+        (FramesDocument = "application/json", example = json!({
+            "kind": "markers", "frame_rate_hz": 30.0, "markers": ["P1", "P2", "P3", "P4", "P5", "P6"],
+            "frames": [
+                {"t": 0.0, "positions": [[-265.0, -60.0, -2206.1], [-205.0, -60.0, -2206.1], [-255.0, -100.0, -2206.1],
+                    [-215.0, -100.0, -2206.1], [-245.0, -140.0, -2206.1], [-225.0, -140.0, -2206.1]]},
+                {"t": 0.033, "positions": [[-265.1, -60.0, -2206.0], null, [-255.1, -100.0, -2206.0],
+                    [-215.1, -100.0, -2206.0], [-245.1, -140.0, -2206.0], [-225.1, -140.0, -2206.0]]}
+            ]
+        })),
         (String = "text/csv"),
         (Vec<u8> = "application/octet-stream"),
     ), description = "The session file"),
@@ -256,12 +284,11 @@ fn prepare_upload(
 )]
 async fn upload_session(
     State(state): State<AppState>,
-    Path(tracker): Path<String>,
-    query: Result<Query<UploadParams>, QueryRejection>,
+    ApiPath(tracker): ApiPath<String>,
+    ApiQuery(params): ApiQuery<UploadParams>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, UploadError> {
-    let Query(params) = query.map_err(|e| UploadError::field(StatusCode::BAD_REQUEST, "query", e.body_text()))?;
     let Some(tool_name) = params.tool.clone() else {
         return Err(UploadError::field(StatusCode::BAD_REQUEST, "tool", "the query needs tool=NAME"));
     };
@@ -313,7 +340,7 @@ async fn upload_session(
     path = "/trackers/{tracker}/sessions",
     tag = "sessions",
     operation_id = "list_sessions",
-    params(("tracker" = String, Path, description = "Tracker name")),
+    params(("tracker" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$")),
     responses(
         (status = 200, description = "The tracker's sessions", body = Vec<Session>),
         (status = 404, description = "Unknown tracker", body = Problem, content_type = "application/problem+json"),
@@ -321,7 +348,7 @@ async fn upload_session(
 )]
 async fn list_sessions(
     State(state): State<AppState>,
-    Path(tracker): Path<String>,
+    ApiPath(tracker): ApiPath<String>,
 ) -> Result<Json<Vec<Session>>, ApiError> {
     if !db_store::trackers::exists(&state.db, &tracker).await? {
         return Err(ApiError::not_found("tracker", &tracker));
@@ -336,13 +363,13 @@ async fn list_sessions(
     path = "/sessions/{id}",
     tag = "sessions",
     operation_id = "get_session",
-    params(("id" = i64, Path, description = "Session id")),
+    params(("id" = i64, Path, description = "Session id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
         (status = 200, description = "The session", body = Session),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn get_session(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Json<Session>, ApiError> {
+async fn get_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Json<Session>, ApiError> {
     let row = sessions::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
     Ok(Json(row.to_api()))
 }
@@ -353,13 +380,13 @@ async fn get_session(State(state): State<AppState>, Path(id): Path<i64>) -> Resu
     path = "/sessions/{id}",
     tag = "sessions",
     operation_id = "delete_session",
-    params(("id" = i64, Path, description = "Session id")),
+    params(("id" = i64, Path, description = "Session id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
         (status = 204, description = "Deleted"),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn delete_session(State(state): State<AppState>, Path(id): Path<i64>) -> Result<StatusCode, ApiError> {
+async fn delete_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<StatusCode, ApiError> {
     if sessions::delete(&state.db, id).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {
@@ -375,13 +402,13 @@ async fn delete_session(State(state): State<AppState>, Path(id): Path<i64>) -> R
     path = "/sessions/{id}/frames",
     tag = "sessions",
     operation_id = "get_session_frames",
-    params(("id" = i64, Path, description = "Session id")),
+    params(("id" = i64, Path, description = "Session id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
         (status = 200, description = "The session in the `json` format", body = FramesDocument),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn get_frames(State(state): State<AppState>, Path(id): Path<i64>) -> Result<Response, ApiError> {
+async fn get_frames(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Response, ApiError> {
     let (row, blob) =
         sessions::get_with_blob(&state.db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
     let body = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, ApiError> {

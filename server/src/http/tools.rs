@@ -3,10 +3,10 @@
 //! are read-only.
 
 use super::error::ApiError;
-use super::extract::RawJson;
+use super::extract::{ApiPath, RawJson};
 use super::{API_BASE, AppState};
 use crate::store;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use trackerr_api::problem::Problem;
@@ -39,7 +39,14 @@ impl IntoResponse for JsonText {
     path = "/tools",
     tag = "tools",
     operation_id = "create_tool",
-    request_body = ToolSpec,
+    request_body(content = ToolSpec, example = json!({
+        "name": "example-probe", "units": "mm", "tip": [0.0, -100.0, 0.0],
+        "markers": [
+            {"id": "A", "position": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0]},
+            {"id": "B", "position": [50.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0]},
+            {"id": "C", "position": [0.0, 40.0, 0.0], "normal": [0.0, 0.0, 1.0]}
+        ]
+    })),
     responses(
         (status = 201, description = "Created; the body is the tool JSON as stored", body = ToolSpec,
             headers(("Location" = String, description = "URL of the new tool"))),
@@ -86,13 +93,13 @@ async fn list_tools(State(state): State<AppState>) -> Result<JsonText, ApiError>
     path = "/tools/{name}",
     tag = "tools",
     operation_id = "get_tool",
-    params(("name" = String, Path, description = "Tool name")),
+    params(("name" = String, Path, description = "Tool name", pattern = "^[A-Za-z0-9._-]{1,64}$")),
     responses(
         (status = 200, description = "The tool JSON", body = ToolSpec),
         (status = 404, description = "Unknown tool", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn get_tool(State(state): State<AppState>, Path(name): Path<String>) -> Result<JsonText, ApiError> {
+async fn get_tool(State(state): State<AppState>, ApiPath(name): ApiPath<String>) -> Result<JsonText, ApiError> {
     let tool = store::tools::get(&state.db, &name).await?.ok_or_else(|| ApiError::not_found("tool", &name))?;
     Ok(JsonText(tool.json))
 }

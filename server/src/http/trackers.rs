@@ -1,11 +1,11 @@
 //! `/api/v1/trackers`: create, list and read trackers (API.md, "Trackers").
 
 use super::error::ApiError;
-use super::extract::ApiJson;
+use super::extract::{ApiJson, ApiPath};
 use super::{API_BASE, AppState};
 use crate::store;
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::IntoResponse;
 use trackerr_api::problem::Problem;
@@ -65,13 +65,13 @@ async fn list_trackers(State(state): State<AppState>) -> Result<Json<Vec<Tracker
     path = "/trackers/{name}",
     tag = "trackers",
     operation_id = "get_tracker",
-    params(("name" = String, Path, description = "Tracker name")),
+    params(("name" = String, Path, description = "Tracker name", pattern = "^[A-Za-z0-9._-]{1,64}$")),
     responses(
         (status = 200, description = "The tracker", body = Tracker),
         (status = 404, description = "Unknown tracker", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn get_tracker(State(state): State<AppState>, Path(name): Path<String>) -> Result<Json<Tracker>, ApiError> {
+async fn get_tracker(State(state): State<AppState>, ApiPath(name): ApiPath<String>) -> Result<Json<Tracker>, ApiError> {
     let tracker = store::trackers::get(&state.db, &name).await?.ok_or_else(|| ApiError::not_found("tracker", &name))?;
     Ok(Json(tracker))
 }

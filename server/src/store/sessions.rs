@@ -156,16 +156,43 @@ impl SessionData {
     }
 }
 
+/// Why the statistics of a session cannot be computed or kept.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StatsError {
+    /// The frames do not fit the tool, or hold non-finite values.
+    #[error(transparent)]
+    Frames(#[from] SessionStatsError),
+    /// A statistic overflows (JSON has no infinity, and it could not be read back).
+    #[error("the {0} statistics are not finite numbers: coordinates too large, or time stamps too close together")]
+    NotFinite(&'static str),
+}
+
 /// The paper's Table 1/2 statistics of `data` recorded with `tool`
 /// (`core::session_stats`). Pose sessions are summarised over the tool's
 /// markers placed by each pose (all seen), so that x, y, z, θ, φ and speed
-/// mean the same for both kinds.
-pub fn compute_stats(tool: &Tool, data: &SessionData) -> Result<SessionStats, SessionStatsError> {
-    let stats = match data {
+/// mean the same for both kinds. Every statistic is a finite number.
+pub fn compute_stats(tool: &Tool, data: &SessionData) -> Result<SessionStats, StatsError> {
+    let stats: SessionStats = match data {
         SessionData::Markers { frames, .. } => session_stats(tool, frames)?,
         SessionData::Poses(poses) => session_stats(tool, &markers_of_poses(tool, poses))?,
-    };
-    Ok(stats.into())
+    }
+    .into();
+    let all = [
+        ("x", &stats.x),
+        ("y", &stats.y),
+        ("z", &stats.z),
+        ("theta", &stats.theta),
+        ("phi", &stats.phi),
+        ("speed", &stats.speed),
+    ];
+    for (name, stat) in all {
+        if let Some(s) = stat
+            && ![s.min, s.max, s.mean, s.sd.unwrap_or(0.0)].iter().all(|v| v.is_finite())
+        {
+            return Err(StatsError::NotFinite(name));
+        }
+    }
+    Ok(stats)
 }
 
 /// The tool's markers placed by each pose, all seen.

@@ -461,12 +461,17 @@ export interface components {
         };
         /** @description `[min, max]` of θ and φ, degrees. */
         AngleDomain: {
-            /** @description φ range. */
-            phi: number[];
-            /** @description θ range. */
-            theta: number[];
+            /** @description φ range, min < max. */
+            phi: components["schemas"]["Range2"];
+            /** @description θ range, min < max. */
+            theta: components["schemas"]["Range2"];
         };
-        /** @description Coefficients per tracker axis. */
+        /**
+         * @description The unit of angles accepted: only `"deg"`.
+         * @enum {string}
+         */
+        AngleUnit: "deg";
+        /** @description Coefficients per tracker axis, one per term. */
         AxisCoefficients: {
             /** @description X. */
             x: number[];
@@ -479,7 +484,7 @@ export interface components {
         CorrectRequest: {
             /** @description Measured position per seen marker id, tracker coordinates, mm; at least 3. */
             markers: {
-                [key: string]: number[];
+                [key: string]: components["schemas"]["Point3"];
             };
             /**
              * Format: int64
@@ -495,7 +500,7 @@ export interface components {
             converged: boolean;
             /** @description `x_m − f(θ, φ)` per given marker (the measurement itself when the model has no systematic part). */
             corrected: {
-                [key: string]: number[];
+                [key: string]: components["schemas"]["Point3"];
             };
             /**
              * Format: double
@@ -517,20 +522,47 @@ export interface components {
          *     part `f(θ, φ)` and/or a random part; either may be `null`.
          */
         ErrorModel: {
-            /** @description Optional description. */
+            /** @description Optional description; at most 10,000 bytes. */
             description?: string | null;
-            /** @description Optional name, e.g. `paper-table3`. */
+            /** @description Optional name, e.g. `paper-table3`; at most 128 bytes. */
             name?: string | null;
             random?: components["schemas"]["RandomPart"] | null;
             systematic?: components["schemas"]["SystematicPart"] | null;
-            units?: components["schemas"]["ModelUnits"] | null;
+            /** @description Units; default `{"length": "mm", "angle": "deg"}`, the only ones accepted. */
+            units?: components["schemas"]["ModelUnits"];
         };
+        /**
+         * @description Estimation method.
+         * @enum {string}
+         */
+        EstimationMethod: "paper" | "joint";
         /** @description Why one field of a request was refused. */
         FieldError: {
             /** @description Path of the field in the request, e.g. `name` or `markers[2].normal`. */
             field: string;
             /** @description What is wrong with it. */
             message: string;
+        };
+        /** @description Params of `fit_error_model`. */
+        FitErrorModelParams: {
+            /** @description Make the new model the tracker's active one. */
+            activate?: boolean;
+            /** @description `paper` (the default) or `joint`. */
+            method?: components["schemas"]["EstimationMethod"];
+            /**
+             * Format: int64
+             * @description Marker session of this tracker, of a body whose markers share one normal.
+             */
+            random_session: number;
+            /** @description `stored` (the default) or `refined`. */
+            reference?: components["schemas"]["ReferenceGeometry"];
+            /**
+             * Format: int64
+             * @description Marker session of this tracker, of a body with varied normals.
+             */
+            systematic_session: number;
+            /** @description The tracker that gets the model. */
+            tracker: string;
         };
         /**
          * @description The `json` session document (upload with `format=json`, answer of
@@ -586,20 +618,45 @@ export interface components {
             /** @description Short summary, e.g. `cannot calibrate`. */
             title: string;
         };
+        /** @description A server-sent event: `event` and its JSON `data`. */
+        JobEvent: {
+            data: string;
+            /** @enum {string} */
+            event: "progress";
+        } | {
+            data: string;
+            /** @enum {string} */
+            event: "status";
+        };
         /** @description `GET /api/v1/jobs` answer. */
         JobList: {
             /** @description Matching jobs, newest first. */
             jobs: components["schemas"]["Job"][];
+        };
+        /** @description The data of a `progress` server-sent event of `GET /api/v1/jobs/{id}/events`. */
+        JobProgress: {
+            /**
+             * Format: double
+             * @description Fraction done, 0 to 1.
+             */
+            progress: number;
+            /** @description Current stage. */
+            stage?: string | null;
         };
         /**
          * @description Where a job is in its life.
          * @enum {string}
          */
         JobStatus: "queued" | "running" | "succeeded" | "failed" | "cancelled";
+        /**
+         * @description The units of length accepted: only `"mm"`.
+         * @enum {string}
+         */
+        LengthUnit: "mm";
         /** @description One frame of marker positions. */
         MarkerFrame: {
             /** @description One entry per marker column: `[x, y, z]` in mm, or `null` when the marker was not seen. */
-            positions: (number[] | null)[];
+            positions: (components["schemas"]["Point3"] | null)[];
             /**
              * Format: double
              * @description Time stamp, s.
@@ -629,15 +686,18 @@ export interface components {
         /** @description One marker (IRED) of a tool. */
         MarkerSpec: {
             /**
-             * @description Identifier, unique within the tool (active and faulty markers together).
+             * @description Identifier, unique within the tool (active and faulty markers together), 1 to 128 bytes.
              * @example P1
              */
             id: string;
-            /** @description Unit surface normal in the tool frame; renormalised when within 1e-3 of unit length. */
-            normal?: number[] | null;
+            normal?: components["schemas"]["Point3"] | null;
             /** @description Position in the tool frame, mm. */
-            position: number[];
+            position: components["schemas"]["Point3"];
         };
+        /** @description 3 rows of 3 numbers, row major */
+        Matrix3: number[][];
+        /** @description 4 rows of 4 numbers, row major */
+        Matrix4: number[][];
         /** @description One stored, versioned error model of a tracker (`GET /models/{id}`). */
         ModelRecord: {
             /** @description Creation time, RFC 3339 UTC. */
@@ -659,9 +719,12 @@ export interface components {
              */
             version: number;
         };
-        /** @description OpenAPI description of [`ModelRef`] (schema only). */
+        /**
+         * @description A reference to an error model: `{"model_id": N}`, `{"builtin": "paper-table3"}` or
+         *     `{"inline": MODEL}`, each optionally with `"label"` (schema of [`ModelRef`]).
+         */
         ModelRef: {
-            /** @description Name used in results (default `model-<id>`). */
+            /** @description Name used in results (default `model-<id>`); 1 to 128 bytes, not blank. */
             label?: string | null;
             /**
              * Format: int64
@@ -674,47 +737,109 @@ export interface components {
              * @example paper-table3
              */
             builtin: string;
-            /** @description Name used in results (default: the builtin's name). */
+            /** @description Name used in results (default: the builtin's name); 1 to 128 bytes, not blank. */
             label?: string | null;
         } | {
             /** @description The model JSON. */
             inline: components["schemas"]["ErrorModel"];
-            /** @description Name used in results (default `inline-<n>`, n its position). */
+            /** @description Name used in results (default `inline-<n>`, n its position); 1 to 128 bytes, not blank. */
             label?: string | null;
         };
         /** @description Units of a model. */
         ModelUnits: {
             /** @description `deg`. */
-            angle: string;
+            angle: components["schemas"]["AngleUnit"];
             /** @description `mm`. */
-            length: string;
+            length: components["schemas"]["LengthUnit"];
         };
-        /** @description Body of `POST /api/v1/jobs`. */
-        NewJob: {
+        /** @description Simulated motion. */
+        Motion: {
+            divot?: components["schemas"]["Point3"] | null;
             /**
-             * @description One of the kinds of API.md, e.g. `pivot_calibration`.
-             * @example pivot_calibration
+             * Format: double
+             * @description Frame rate, Hz (default 30).
              */
-            kind: string;
-            /** @description The kind's parameters (API.md, "Jobs"); checked before the job is queued. */
-            params?: Record<string, never>;
+            frame_rate_hz?: number;
+            /**
+             * Format: int64
+             * @description Number of frames (default 5838, 5530 for `composite`); frames × markers at most 40,000,000.
+             */
+            frames?: number | null;
+            /** @description `pivot`, `laparoscope` or `static`. */
+            kind: components["schemas"]["MotionKind"];
+            pose?: components["schemas"]["Pose"] | null;
+        };
+        /**
+         * @description Kinds of simulated motion (REFERENCE.md §5).
+         * @enum {string}
+         */
+        MotionKind: "pivot" | "laparoscope" | "static";
+        /** @description Body of `POST /api/v1/jobs`: `kind` and its `params` (API.md, "Jobs"); `params` defaults to `{}`. */
+        NewJob: {
+            /** @enum {string} */
+            kind: "pivot_calibration";
+            params: components["schemas"]["PivotCalibrationParams"];
+        } | {
+            /** @enum {string} */
+            kind: "reference_body";
+            params: components["schemas"]["ReferenceBodyParams"];
+        } | {
+            /** @enum {string} */
+            kind: "fit_error_model";
+            params: components["schemas"]["FitErrorModelParams"];
+        } | {
+            /** @enum {string} */
+            kind: "synthesize_session";
+            params: components["schemas"]["SynthesizeSessionParams"];
+        } | {
+            /** @enum {string} */
+            kind: "simulate_calibration";
+            params: components["schemas"]["SimulateCalibrationParams"];
+        } | {
+            /** @enum {string} */
+            kind: "simulate_visibility";
+            params: components["schemas"]["SimulateVisibilityParams"];
+        } | {
+            /** @enum {string} */
+            kind: "simulate_laparoscope";
+            params: components["schemas"]["SimulateLaparoscopeParams"];
+        } | {
+            /** @enum {string} */
+            kind: "validate_estimation";
+            params: components["schemas"]["ValidateEstimationParams"];
+        } | {
+            /** @enum {string} */
+            kind: "reproduce_paper";
+            params?: components["schemas"]["ReproducePaperParams"];
         };
         /** @description Body of `POST /api/v1/trackers`. */
         NewTracker: {
-            /** @description Product, e.g. `Optotrak Certus`. */
+            /** @description Product, e.g. `Optotrak Certus`; at most 10,000 bytes. */
             model?: string | null;
             /**
              * @description Unique name, `[A-Za-z0-9._-]{1,64}`.
              * @example certus-1
              */
             name: string;
-            /** @description Free text. */
+            /** @description Free text; at most 10,000 bytes. */
             notes?: string | null;
-            /** @description Serial number. */
+            /** @description Serial number; at most 10,000 bytes. */
             serial?: string | null;
-            /** @description Manufacturer, e.g. `NDI`. */
+            /** @description Manufacturer, e.g. `NDI`; at most 10,000 bytes. */
             vendor?: string | null;
         };
+        /** @description Params of `pivot_calibration`. */
+        PivotCalibrationParams: {
+            /**
+             * Format: int64
+             * @description Session id (a pose session of at least 3 poses, or a marker session).
+             */
+            session: number;
+            /** @description Tool whose geometry registers a marker session (default: the session's). */
+            tool?: string | null;
+        };
+        /** @description `[x, y, z]`: exactly 3 numbers */
+        Point3: number[];
         /** @description One polynomial term `θ^theta φ^phi`. */
         PolynomialTerm: {
             /**
@@ -731,14 +856,17 @@ export interface components {
         /** @description A rigid transform `x = R·p + T` (tool to tracker coordinates). */
         Pose: {
             /** @description `R`, a proper rotation, row major. */
-            rotation: number[][];
+            rotation: components["schemas"]["Matrix3"];
             /** @description `T`, mm. */
-            translation: number[];
+            translation: components["schemas"]["Point3"];
         };
         /** @description One tool pose. */
         PoseFrame: {
-            /** @description Tool-to-tracker homogeneous transform, 4 rows of 4, translation in mm. */
-            matrix: number[][];
+            /**
+             * @description Tool-to-tracker homogeneous transform, 4 rows of 4, translation in mm;
+             *     the upper left 3×3 a proper rotation.
+             */
+            matrix: components["schemas"]["Matrix4"];
             /**
              * Format: double
              * @description Time stamp, s.
@@ -764,13 +892,13 @@ export interface components {
             model: components["schemas"]["ModelRef"];
             /** @description The tool's pose in tracker coordinates. */
             pose: components["schemas"]["Pose"];
-            /** @description Targets in the tool frame, mm (default: the tool's tip, as `tip`, and its targets). */
+            /** @description Targets in the tool frame, mm (default: the tool's tip, as `tip`, and its targets); at least one. */
             targets?: {
-                [key: string]: number[];
+                [key: string]: components["schemas"]["Point3"];
             } | null;
             /** @description Tool name or tool JSON. */
             tool: components["schemas"]["ToolRef"];
-            /** @description Ids of the markers registered (default: every active marker); at least 3. */
+            /** @description Ids of the markers registered (default: every active marker); at least 3, each once. */
             visible?: string[] | null;
         };
         /** @description Answer of `POST /predict`. */
@@ -800,12 +928,53 @@ export interface components {
             /** @description A URI naming the kind of problem, e.g. `urn:trackerr:problem:validation`. */
             type: string;
         };
+        /**
+         * @description Kind of a random part: only `"normal"`.
+         * @enum {string}
+         */
+        RandomKind: "normal";
         /** @description Zero-mean normal FLE, full covariance in tracker coordinates. */
         RandomPart: {
-            /** @description 3×3 covariance, row major, mm². */
-            covariance: number[][];
+            /** @description 3×3 covariance, row major, mm²: symmetric, positive semi-definite. */
+            covariance: components["schemas"]["Matrix3"];
             /** @description `normal`. */
-            kind: string;
+            kind: components["schemas"]["RandomKind"];
+        };
+        /** @description `[min, max]`: exactly 2 numbers */
+        Range2: number[];
+        /** @description Params of `reference_body`. */
+        ReferenceBodyParams: {
+            /** @description Stop after this many passes (default 20). */
+            max_iterations?: number;
+            /** @description Store the refined tool under this new name (409 when it is taken). */
+            save_as?: string | null;
+            /**
+             * Format: int64
+             * @description Marker session id.
+             */
+            session: number;
+            /**
+             * Format: double
+             * @description Stop when the largest per-marker change is below this, mm (default 1e-4).
+             */
+            tolerance_mm?: number;
+            /** @description Nominal tool (default: the session's). */
+            tool?: string | null;
+        };
+        /**
+         * @description Reference geometry of a fit: the stored tool, or refined from the session.
+         * @enum {string}
+         */
+        ReferenceGeometry: "stored" | "refined";
+        /** @description Params of `reproduce_paper`. */
+        ReproducePaperParams: {
+            /** @description Smaller sizes, for a quick check (default false). */
+            quick?: boolean;
+            /**
+             * Format: uint64
+             * @description Seed (default 0).
+             */
+            seed?: number;
         };
         /**
          * @description A stored session, as answered by `POST /trackers/{tracker}/sessions`,
@@ -886,6 +1055,79 @@ export interface components {
             y?: components["schemas"]["Stat"] | null;
             z?: components["schemas"]["Stat"] | null;
         };
+        /** @description Params of `simulate_calibration`. */
+        SimulateCalibrationParams: {
+            /** @description Models compared, 1 to 32, labels distinct. */
+            models: components["schemas"]["ModelRef"][];
+            /**
+             * Format: int64
+             * @description Poses per calibration (default 100), at most the poses available.
+             */
+            n_poses?: number;
+            /** @description The pool of poses (default: the 5838-frame pivot sweep). */
+            poses?: {
+                /** Format: int64 */
+                session: number;
+            } | {
+                synthetic: components["schemas"]["SyntheticPoses"];
+            };
+            /**
+             * Format: int64
+             * @description Calibrations per model (default 1000); repeats × models at most 4,000,000.
+             */
+            repeats?: number;
+            /**
+             * Format: uint64
+             * @description Seed (default 0).
+             */
+            seed?: number;
+            /** @description The pointer (stored tool with a tip). */
+            tool: string;
+        };
+        /** @description Params of `simulate_laparoscope`. */
+        SimulateLaparoscopeParams: {
+            /** @description Collar tools (1 to 16), every marker with a normal. */
+            collars: string[];
+            /** @description Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers. */
+            distances_mm?: number[] | null;
+            /** @description Models compared, 1 to 32, labels distinct. */
+            models: components["schemas"]["ModelRef"][];
+            /** @description Numbers of IREDs obscured (default 0 to 6), each leaving at least 3 of every collar. */
+            obscured?: number[];
+            /**
+             * Format: int64
+             * @description Number of random poses (default 6000).
+             */
+            poses?: number;
+            /**
+             * Format: uint64
+             * @description Seed (default 0).
+             */
+            seed?: number;
+        };
+        /** @description Params of `simulate_visibility`. */
+        SimulateVisibilityParams: {
+            correction_model?: components["schemas"]["ModelRef"] | null;
+            /** @description Models whose simulated E_cal curves are compared, 1 to 32, labels distinct. */
+            models: components["schemas"]["ModelRef"][];
+            /**
+             * Format: int64
+             * @description Simulated repeats averaged per curve (default 1).
+             */
+            repeats?: number;
+            /**
+             * Format: uint64
+             * @description Seed (default 0).
+             */
+            seed?: number;
+            /**
+             * Format: int64
+             * @description A marker session (e.g. a synthesized composite session).
+             */
+            session: number;
+            /** @description Tool (default: the session's), with a tip and a normal on every marker. */
+            tool?: string | null;
+        };
         /** @description Min, max, mean and sample standard deviation of one quantity. */
         Stat: {
             /** @description Number of samples. */
@@ -911,6 +1153,54 @@ export interface components {
              */
             sd?: number | null;
         };
+        /** @description Params of `synthesize_session`. */
+        SynthesizeSessionParams: {
+            /** @description The motion. */
+            motion: components["schemas"]["Motion"];
+            /**
+             * Format: uint64
+             * @description Seed of motion and noise (default 0).
+             */
+            seed?: number;
+            /** @description Tool (stored). */
+            tool: string;
+            /** @description Tracker that gets the session. */
+            tracker: string;
+            /** @description The error model the markers are perturbed with. */
+            truth: components["schemas"]["ModelRef"];
+            /**
+             * Format: double
+             * @description Visibility cone half-angle, degrees (default 70); `null` for none.
+             */
+            visibility_cone_deg?: number | null;
+        };
+        /**
+         * @description The kinds of synthetic pose pools: only `pivot`.
+         * @enum {string}
+         */
+        SyntheticKind: "pivot";
+        /** @description A synthetic pose pool. */
+        SyntheticPoses: {
+            /** @description Divot, mm (default (−235, −140, −2206)). */
+            divot?: components["schemas"]["Point3"];
+            /**
+             * Format: double
+             * @description Frame rate, Hz (default 30).
+             */
+            frame_rate_hz?: number;
+            /**
+             * Format: int64
+             * @description Frames of the sweep (default 5838).
+             */
+            frames?: number;
+            /** @description Only `pivot` (the default). */
+            kind?: components["schemas"]["SyntheticKind"];
+        };
+        /**
+         * @description Kind of a systematic part: only `"polynomial"`.
+         * @enum {string}
+         */
+        SystematicKind: "polynomial";
         /** @description `f(θ, φ) = Σ_t c_{k,t} θ^a φ^b` per tracker axis k, angles in degrees. */
         SystematicPart: {
             /** @description One coefficient per term, per axis (mm / deg^(a+b)). */
@@ -918,48 +1208,46 @@ export interface components {
             /** @description Angles (degrees) over which the function was fitted. */
             domain: components["schemas"]["AngleDomain"];
             /** @description `polynomial`. */
-            kind: string;
-            /** @description The terms, named by exponents, in coefficient order. */
+            kind: components["schemas"]["SystematicKind"];
+            /** @description The terms, named by exponents, in coefficient order; each term once. */
             terms: components["schemas"]["PolynomialTerm"][];
         };
         /** @description The predicted error at one target, tracker coordinates. */
         TargetError: {
             /** @description `TRE_sys = Σ_i C_i f(θ_i, φ_i)`, mm: the systematic bias. */
-            bias_mm: number[];
+            bias_mm: components["schemas"]["Point3"];
             /** @description `Σ_TRE = Σ_i C_i Σ C_iᵀ`, mm², row major: the random part. */
-            covariance_mm2: number[][];
+            covariance_mm2: components["schemas"]["Matrix3"];
             /**
              * Format: double
              * @description `sqrt(|bias|² + tr Σ_TRE)`, mm: expected RMS TRE.
              */
             rms_mm: number;
         };
-        /** @description OpenAPI description of [`ToolRef`] (schema only). */
+        /** @description A tool: the name of a stored tool, or tool JSON (schema of [`ToolRef`]). */
         ToolRef: string | components["schemas"]["ToolSpec"];
         /** @description A tool definition as posted to and served by `/api/v1/tools`. */
         ToolSpec: {
             /** @description Free text. */
             description?: string | null;
             /** @description Markers that belong to the body but are never seen (kept for reference). */
-            faulty_markers?: components["schemas"]["MarkerSpec"][];
-            /** @description The active markers, at least 3 and not collinear; sessions follow this order. */
+            faulty_markers?: components["schemas"]["MarkerSpec"][] | null;
+            /**
+             * @description The active markers, at least 3 and not collinear, ids unique across
+             *     `markers` and `faulty_markers`; sessions follow this order.
+             */
             markers: components["schemas"]["MarkerSpec"][];
             /**
              * @description Unique name, `[A-Za-z0-9._-]{1,64}`.
              * @example standard-pointer
              */
             name: string;
-            /** @description Named targets in the tool frame (lens, target, trocar…), mm. */
+            /** @description Named targets in the tool frame (lens, target, trocar…), mm; names not empty. */
             targets?: {
-                [key: string]: number[];
-            };
-            /** @description Pointer tip in the tool frame, mm. */
-            tip?: number[] | null;
-            /**
-             * @description Length unit of every coordinate; only `"mm"` is accepted (the default).
-             * @example mm
-             */
-            units?: string | null;
+                [key: string]: components["schemas"]["Point3"];
+            } | null;
+            tip?: components["schemas"]["Point3"] | null;
+            units?: components["schemas"]["LengthUnit"] | null;
         };
         /** @description A stored tracker, as `GET /api/v1/trackers/{name}` returns it. */
         Tracker: {
@@ -984,6 +1272,22 @@ export interface components {
             /** @description Manufacturer. */
             vendor?: string | null;
         };
+        /** @description Params of `validate_estimation`. */
+        ValidateEstimationParams: {
+            /** @description `paper` (the default) or `joint`. */
+            method?: components["schemas"]["EstimationMethod"];
+            /** @description Body with one shared normal (random part), with a tip and normals. */
+            random_tool: string;
+            /**
+             * Format: uint64
+             * @description Seed (default 0).
+             */
+            seed?: number;
+            /** @description Body with varied normals (systematic part), with a tip and normals. */
+            systematic_tool: string;
+            /** @description The true model, with a systematic and a random part. */
+            truth: components["schemas"]["ModelRef"];
+        };
     };
     responses: never;
     parameters: never;
@@ -996,10 +1300,8 @@ export interface operations {
     list_jobs: {
         parameters: {
             query?: {
-                /** @description Only jobs with this status (`queued`, `running`, `succeeded`, `failed`, `cancelled`). */
-                status?: string;
-                /** @description Only jobs of this kind. */
-                kind?: string;
+                status?: "queued" | "running" | "succeeded" | "failed" | "cancelled" | "";
+                kind?: "pivot_calibration" | "reference_body" | "fit_error_model" | "synthesize_session" | "simulate_calibration" | "simulate_visibility" | "simulate_laparoscope" | "validate_estimation" | "reproduce_paper" | "";
                 /** @description At most this many (default 100, at most 1000), newest first. */
                 limit?: number;
             };
@@ -1021,6 +1323,28 @@ export interface operations {
             /** @description Unknown status or kind, or a bad limit */
             400: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1062,6 +1386,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `lab`, which this route needs */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description A named session, tool, tracker or model does not exist */
             404: {
                 headers: {
@@ -1073,6 +1417,15 @@ export interface operations {
             };
             /** @description A name to create is taken (`save_as`) */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body is over the limit (1 MiB by default) */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1092,6 +1445,17 @@ export interface operations {
             /** @description Unknown kind, or params that cannot run */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1121,9 +1485,40 @@ export interface operations {
                     "application/json": components["schemas"]["Job"];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown job */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1153,9 +1548,49 @@ export interface operations {
                     "application/json": components["schemas"]["Job"];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `lab`, which this route needs */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown job */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1182,12 +1617,43 @@ export interface operations {
                     [name: string]: unknown;
                 };
                 content: {
-                    "text/event-stream": string;
+                    "text/event-stream": components["schemas"]["JobEvent"];
+                };
+            };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description Unknown job */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1217,6 +1683,26 @@ export interface operations {
                     "application/json": Record<string, never>;
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown job */
             404: {
                 headers: {
@@ -1229,6 +1715,17 @@ export interface operations {
             /** @description The job has not succeeded */
             409: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1258,9 +1755,40 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorModel"];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown builtin model */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1302,9 +1830,40 @@ export interface operations {
                 };
                 content?: never;
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown model */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1331,6 +1890,17 @@ export interface operations {
                     "application/json": Record<string, never>;
                 };
             };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
         };
     };
     predict: {
@@ -1342,6 +1912,38 @@ export interface operations {
         };
         requestBody: {
             content: {
+                /**
+                 * @example {
+                 *       "model": {
+                 *         "builtin": "paper-table3"
+                 *       },
+                 *       "pose": {
+                 *         "rotation": [
+                 *           [
+                 *             1,
+                 *             0,
+                 *             0
+                 *           ],
+                 *           [
+                 *             0,
+                 *             1,
+                 *             0
+                 *           ],
+                 *           [
+                 *             0,
+                 *             0,
+                 *             1
+                 *           ]
+                 *         ],
+                 *         "translation": [
+                 *           -235,
+                 *           -100,
+                 *           -2206
+                 *         ]
+                 *       },
+                 *       "tool": "standard-pointer"
+                 *     }
+                 */
                 "application/json": components["schemas"]["PredictRequest"];
             };
         };
@@ -1364,8 +1966,28 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tool, model or builtin model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body is over the limit (1 MiB by default) */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1385,6 +2007,17 @@ export interface operations {
             /** @description Unusable input: not a rotation, unknown or too few visible markers, a tool without normals for a model with a systematic part, an invalid inline tool or model */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1414,9 +2047,40 @@ export interface operations {
                     "application/json": components["schemas"]["Session"];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown session */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1444,9 +2108,49 @@ export interface operations {
                 };
                 content?: never;
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `admin`, which this route needs */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown session */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1476,9 +2180,40 @@ export interface operations {
                     "application/json": components["schemas"]["FramesDocument"];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown session */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1505,6 +2240,28 @@ export interface operations {
                     "application/json": components["schemas"]["ToolSpec"][];
                 };
             };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
         };
     };
     create_tool: {
@@ -1516,6 +2273,58 @@ export interface operations {
         };
         requestBody: {
             content: {
+                /**
+                 * @example {
+                 *       "markers": [
+                 *         {
+                 *           "id": "A",
+                 *           "normal": [
+                 *             0,
+                 *             0,
+                 *             1
+                 *           ],
+                 *           "position": [
+                 *             0,
+                 *             0,
+                 *             0
+                 *           ]
+                 *         },
+                 *         {
+                 *           "id": "B",
+                 *           "normal": [
+                 *             0,
+                 *             0,
+                 *             1
+                 *           ],
+                 *           "position": [
+                 *             50,
+                 *             0,
+                 *             0
+                 *           ]
+                 *         },
+                 *         {
+                 *           "id": "C",
+                 *           "normal": [
+                 *             0,
+                 *             0,
+                 *             1
+                 *           ],
+                 *           "position": [
+                 *             0,
+                 *             40,
+                 *             0
+                 *           ]
+                 *         }
+                 *       ],
+                 *       "name": "example-probe",
+                 *       "tip": [
+                 *         0,
+                 *         -100,
+                 *         0
+                 *       ],
+                 *       "units": "mm"
+                 *     }
+                 */
                 "application/json": components["schemas"]["ToolSpec"];
             };
         };
@@ -1540,8 +2349,37 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `lab`, which this route needs */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The name is taken or belongs to a builtin body */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body is over the limit (1 MiB by default) */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1561,6 +2399,17 @@ export interface operations {
             /** @description Invalid tool */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1590,9 +2439,40 @@ export interface operations {
                     "application/json": components["schemas"]["ToolSpec"];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tool */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1617,6 +2497,28 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["Tracker"][];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
         };
@@ -1654,8 +2556,37 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `lab`, which this route needs */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The name is taken */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body is over the limit (1 MiB by default) */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1675,6 +2606,17 @@ export interface operations {
             /** @description Invalid name or field */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1704,9 +2646,40 @@ export interface operations {
                     "application/json": components["schemas"]["Tracker"];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1740,8 +2713,28 @@ export interface operations {
                     "application/json": components["schemas"]["ActiveModelChanged"];
                 };
             };
-            /** @description The body does not parse */
+            /** @description The body does not parse; or a path parameter does not parse (`errors` names it) */
             400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `lab`, which this route needs */
+            403: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1751,6 +2744,15 @@ export interface operations {
             };
             /** @description Unknown tracker or model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body is over the limit (1 MiB by default) */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1776,6 +2778,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
         };
     };
     correct_frame: {
@@ -1783,13 +2796,53 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
-                /** @description Tracker name */
+                /**
+                 * @description Tracker name
+                 * @example certus-1
+                 */
                 tracker: string;
             };
             cookie?: never;
         };
         requestBody: {
             content: {
+                /**
+                 * @example {
+                 *       "markers": {
+                 *         "P1": [
+                 *           -265.02,
+                 *           -60.01,
+                 *           -2206.09
+                 *         ],
+                 *         "P2": [
+                 *           -205.01,
+                 *           -59.98,
+                 *           -2206.11
+                 *         ],
+                 *         "P3": [
+                 *           -255,
+                 *           -100.02,
+                 *           -2206.1
+                 *         ],
+                 *         "P4": [
+                 *           -215.03,
+                 *           -100,
+                 *           -2206.08
+                 *         ],
+                 *         "P5": [
+                 *           -245,
+                 *           -140.01,
+                 *           -2206.1
+                 *         ],
+                 *         "P6": [
+                 *           -225.02,
+                 *           -139.99,
+                 *           -2206.12
+                 *         ]
+                 *       },
+                 *       "tool": "standard-pointer"
+                 *     }
+                 */
                 "application/json": components["schemas"]["CorrectRequest"];
             };
         };
@@ -1803,7 +2856,7 @@ export interface operations {
                     "application/json": components["schemas"]["CorrectResponse"];
                 };
             };
-            /** @description The body does not parse */
+            /** @description The body does not parse; or a path parameter does not parse (`errors` names it) */
             400: {
                 headers: {
                     [name: string]: unknown;
@@ -1812,8 +2865,28 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker, tool or model, or no active model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body is over the limit (1 MiB by default) */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1833,6 +2906,17 @@ export interface operations {
             /** @description Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1876,9 +2960,40 @@ export interface operations {
                 };
                 content?: never;
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker, or no model is active */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1908,9 +3023,40 @@ export interface operations {
                     "application/json": components["schemas"]["ModelRecord"][];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1946,8 +3092,28 @@ export interface operations {
                     "application/json": components["schemas"]["ModelRecord"];
                 };
             };
-            /** @description The body does not parse */
+            /** @description The body does not parse; or a path parameter does not parse (`errors` names it) */
             400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `lab`, which this route needs */
+            403: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1957,6 +3123,15 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body is over the limit (1 MiB by default) */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1976,6 +3151,17 @@ export interface operations {
             /** @description Invalid model; `errors` names the field */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -2005,9 +3191,40 @@ export interface operations {
                     "application/json": components["schemas"]["Session"][];
                 };
             };
+            /** @description A path parameter does not parse or has the wrong type; `errors` names the field */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker */
             404: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -2018,20 +3235,31 @@ export interface operations {
     };
     upload_session: {
         parameters: {
-            query?: {
-                /** @description Name of the tool that was tracked (required). */
-                tool?: string;
+            query: {
+                /**
+                 * @description Name of the tool that was tracked.
+                 * @example standard-pointer
+                 */
+                tool: string;
                 /**
                  * @description `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
                  *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it).
                  */
-                format?: string;
+                format?: "json" | "csv-long" | "csv-wide" | "csv-poses" | "c3d" | "n3d";
                 /** @description Frame rate in Hz, overriding the one the file states. */
                 frame_rate_hz?: number;
+                /**
+                 * @description `n3d` only (the format has no labels): the file's marker numbers (1-based, comma separated) of the
+                 *     tool's markers, in tool order, e.g. `1,2,3,4,5,6`; default: file marker k is tool marker k.
+                 */
+                columns?: string;
             };
             header?: never;
             path: {
-                /** @description Tracker name */
+                /**
+                 * @description Tracker name
+                 * @example certus-1
+                 */
                 tracker: string;
             };
             cookie?: never;
@@ -2039,6 +3267,88 @@ export interface operations {
         /** @description The session file */
         requestBody: {
             content: {
+                /**
+                 * @example {
+                 *       "frame_rate_hz": 30,
+                 *       "frames": [
+                 *         {
+                 *           "positions": [
+                 *             [
+                 *               -265,
+                 *               -60,
+                 *               -2206.1
+                 *             ],
+                 *             [
+                 *               -205,
+                 *               -60,
+                 *               -2206.1
+                 *             ],
+                 *             [
+                 *               -255,
+                 *               -100,
+                 *               -2206.1
+                 *             ],
+                 *             [
+                 *               -215,
+                 *               -100,
+                 *               -2206.1
+                 *             ],
+                 *             [
+                 *               -245,
+                 *               -140,
+                 *               -2206.1
+                 *             ],
+                 *             [
+                 *               -225,
+                 *               -140,
+                 *               -2206.1
+                 *             ]
+                 *           ],
+                 *           "t": 0
+                 *         },
+                 *         {
+                 *           "positions": [
+                 *             [
+                 *               -265.1,
+                 *               -60,
+                 *               -2206
+                 *             ],
+                 *             null,
+                 *             [
+                 *               -255.1,
+                 *               -100,
+                 *               -2206
+                 *             ],
+                 *             [
+                 *               -215.1,
+                 *               -100,
+                 *               -2206
+                 *             ],
+                 *             [
+                 *               -245.1,
+                 *               -140,
+                 *               -2206
+                 *             ],
+                 *             [
+                 *               -225.1,
+                 *               -140,
+                 *               -2206
+                 *             ]
+                 *           ],
+                 *           "t": 0.033
+                 *         }
+                 *       ],
+                 *       "kind": "markers",
+                 *       "markers": [
+                 *         "P1",
+                 *         "P2",
+                 *         "P3",
+                 *         "P4",
+                 *         "P5",
+                 *         "P6"
+                 *       ]
+                 *     }
+                 */
                 "application/json": components["schemas"]["FramesDocument"];
                 "application/octet-stream": number[];
                 "text/csv": string;
@@ -2056,8 +3366,28 @@ export interface operations {
                     "application/json": components["schemas"]["Session"];
                 };
             };
-            /** @description The body or the query does not parse; `errors` names the field (e.g. `row 12, column x`) */
+            /** @description The body or the query does not parse; `errors` names the field (e.g. `row 12, column x`); or a path parameter does not parse (`errors` names it) */
             400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A token exists and the request has none, or an unknown or revoked one */
+            401: {
+                headers: {
+                    /** @description `Bearer realm="trackerr"` */
+                    "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token's scope does not include `lab`, which this route needs */
+            403: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2095,6 +3425,17 @@ export interface operations {
             /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -2148,6 +3489,17 @@ export interface operations {
                 };
                 content: {
                     "text/plain": string;
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
+                headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
         };

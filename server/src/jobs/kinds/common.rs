@@ -27,10 +27,10 @@ pub const MAX_FRAMES: u64 = 10_000_000;
 /// Largest `n_poses`.
 pub const MAX_N_POSES: u64 = 100_000;
 
-/// Parses `params` as `T`: 400 naming the offending field for wrong types,
-/// unknown fields and missing required ones.
+/// Parses `params` as `T`: 400 naming the offending field (`params.<path>`)
+/// for wrong types, unknown fields and missing required ones.
 pub fn parse<T: DeserializeOwned>(params: Value) -> Result<T, ApiError> {
-    serde_json::from_value(params).map_err(|e| ApiError::BadRequest(format!("invalid params: {e}")))
+    crate::http::extract::from_json_value(params, "params")
 }
 
 /// Parses stored params when running (they were validated: a failure is a bug).

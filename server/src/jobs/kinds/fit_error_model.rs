@@ -41,24 +41,51 @@ pub const MAX_PLOT_SAMPLES: usize = 2000;
 const SAME_NORMAL: f64 = 1e-6;
 
 /// Params of `fit_error_model`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = FitErrorModelParams)]
 pub struct Params {
     /// The tracker that gets the model.
     pub tracker: String,
-    /// Session of a body whose markers share one normal.
+    /// Marker session of this tracker, of a body whose markers share one normal.
+    #[schema(minimum = 1)]
     pub random_session: i64,
-    /// Session of a body with varied normals.
+    /// Marker session of this tracker, of a body with varied normals.
+    #[schema(minimum = 1)]
     pub systematic_session: i64,
-    /// `stored` or `refined`.
+    /// `stored` (the default) or `refined`.
     #[serde(default = "default_reference")]
+    #[schema(value_type = ReferenceGeometry)]
     pub reference: String,
-    /// `paper` or `joint`.
+    /// `paper` (the default) or `joint`.
     #[serde(default = "default_method")]
+    #[schema(value_type = EstimationMethod)]
     pub method: String,
     /// Make the new model the tracker's active one.
     #[serde(default)]
     pub activate: bool,
+}
+
+/// Reference geometry of a fit: the stored tool, or refined from the session.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceGeometry {
+    /// The session tool's geometry as stored.
+    Stored,
+    /// Refined from the systematic session first.
+    Refined,
+}
+
+/// Estimation method.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimationMethod {
+    /// Leave-one-out and linear least squares.
+    Paper,
+    /// Body, poses and function estimated together.
+    Joint,
 }
 
 fn default_reference() -> String {

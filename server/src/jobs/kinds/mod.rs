@@ -37,7 +37,7 @@ pub struct Validated {
 /// Checks `params` of `kind` before the job is queued.
 pub async fn validate(kind: &str, params: Value, db: &Db) -> Result<Validated, ApiError> {
     if !params.is_object() {
-        return Err(ApiError::BadRequest("`params` must be a JSON object".into()));
+        return Err(ApiError::malformed("params", "must be a JSON object"));
     }
     match kind {
         "pivot_calibration" => pivot_calibration::validate(params, db).await,

@@ -17,10 +17,12 @@ use trackerr_api::session::SessionKind;
 use trackerr_core::pivot::{MIN_POSES, pivot_calibration, register_frames};
 
 /// Params of `pivot_calibration`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = PivotCalibrationParams)]
 pub struct Params {
-    /// Session id.
+    /// Session id (a pose session of at least 3 poses, or a marker session).
+    #[schema(minimum = 1)]
     pub session: i64,
     /// Tool whose geometry registers a marker session (default: the session's).
     #[serde(default)]

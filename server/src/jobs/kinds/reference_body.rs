@@ -21,22 +21,27 @@ use trackerr_core::reference_body::{
 pub const MAX_ITERATIONS: usize = 1000;
 
 /// Params of `reference_body`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = ReferenceBodyParams)]
 pub struct Params {
     /// Marker session id.
+    #[schema(minimum = 1)]
     pub session: i64,
     /// Nominal tool (default: the session's).
     #[serde(default)]
     pub tool: Option<String>,
-    /// Stop when the largest per-marker change is below this, mm.
+    /// Stop when the largest per-marker change is below this, mm (default 1e-4).
     #[serde(default = "default_tolerance")]
+    #[schema(exclusive_minimum = 0, maximum = 1000)]
     pub tolerance_mm: f64,
-    /// Stop after this many passes.
+    /// Stop after this many passes (default 20).
     #[serde(default = "default_iterations")]
+    #[schema(minimum = 1, maximum = 1000)]
     pub max_iterations: usize,
-    /// Store the refined tool under this new name.
+    /// Store the refined tool under this new name (409 when it is taken).
     #[serde(default)]
+    #[schema(pattern = "^[A-Za-z0-9._-]{1,64}$")]
     pub save_as: Option<String>,
 }
 

@@ -90,25 +90,62 @@ fn sim_failure(e: SimError, progress: &Progress) -> Failure {
 // simulate_calibration
 
 /// Params of `simulate_calibration`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = SimulateCalibrationParams)]
 pub struct CalibrationParams {
     /// The pointer (stored tool with a tip).
     pub tool: String,
-    /// Models compared.
+    /// Models compared, 1 to 32, labels distinct.
+    #[schema(min_items = 1, max_items = 32)]
     pub models: Vec<ModelRef>,
-    /// The pool of poses.
+    /// The pool of poses (default: the 5838-frame pivot sweep).
     #[serde(default = "default_pose_source")]
+    #[schema(schema_with = pose_source_schema)]
     pub poses: PoseSource,
-    /// Poses per calibration.
+    /// Poses per calibration (default 100), at most the poses available.
     #[serde(default = "default_n_poses")]
+    #[schema(minimum = 3, maximum = 100_000)]
     pub n_poses: u64,
-    /// Calibrations per model.
+    /// Calibrations per model (default 1000); repeats × models at most 4,000,000.
     #[serde(default = "default_repeats")]
+    #[schema(minimum = 1, maximum = 1_000_000)]
     pub repeats: u64,
-    /// Seed.
+    /// Seed (default 0).
     #[serde(default = "default_seed")]
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
+}
+
+/// The schema of [`PoseSource`]: exactly one of `{"session": id}` and
+/// `{"synthetic": {...}}`, nothing else (it is an externally tagged enum).
+fn pose_source_schema() -> utoipa::openapi::RefOr<utoipa::openapi::Schema> {
+    use utoipa::openapi::schema::{AdditionalProperties, ObjectBuilder, OneOfBuilder, Type};
+    use utoipa::openapi::{Ref, Schema};
+    let closed = || Some(AdditionalProperties::<Schema>::FreeForm(false));
+    OneOfBuilder::new()
+        .description(Some("The pool of poses (default: the 5838-frame pivot sweep)."))
+        .item(
+            ObjectBuilder::new()
+                .description(Some("A stored session (poses, or markers registered with the tool)."))
+                .property(
+                    "session",
+                    ObjectBuilder::new()
+                        .schema_type(Type::Integer)
+                        .format(Some(utoipa::openapi::SchemaFormat::KnownFormat(utoipa::openapi::KnownFormat::Int64)))
+                        .minimum(Some(1)),
+                )
+                .required("session")
+                .additional_properties(closed()),
+        )
+        .item(
+            ObjectBuilder::new()
+                .description(Some("A synthetic pivot sweep."))
+                .property("synthetic", Ref::from_schema_name("SyntheticPoses"))
+                .required("synthetic")
+                .additional_properties(closed()),
+        )
+        .into()
 }
 
 /// Where the poses of a calibration Monte-Carlo come from.
@@ -122,21 +159,34 @@ pub enum PoseSource {
 }
 
 /// A synthetic pose pool.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SyntheticPoses {
-    /// Only `pivot`.
+    /// Only `pivot` (the default).
     #[serde(default = "default_pivot")]
+    #[schema(value_type = SyntheticKind)]
     pub kind: String,
-    /// Frames of the sweep.
+    /// Frames of the sweep (default 5838).
     #[serde(default = "default_sweep_frames")]
+    #[schema(minimum = 3, maximum = 1_000_000)]
     pub frames: u64,
-    /// Frame rate, Hz.
+    /// Frame rate, Hz (default 30).
     #[serde(default = "default_rate")]
+    #[schema(exclusive_minimum = 0, maximum = 1_000_000)]
     pub frame_rate_hz: f64,
-    /// Divot, mm.
+    /// Divot, mm (default (−235, −140, −2206)).
     #[serde(default = "default_divot")]
+    #[schema(value_type = trackerr_api::doc::Point3)]
     pub divot: [f64; 3],
+}
+
+/// The kinds of synthetic pose pools: only `pivot`.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SyntheticKind {
+    /// A pivot sweep.
+    Pivot,
 }
 
 fn default_pose_source() -> PoseSource {
@@ -266,24 +316,30 @@ async fn run_calibration(ctx: &JobContext, params: Value) -> Result<Value, Failu
 // simulate_laparoscope
 
 /// Params of `simulate_laparoscope`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = SimulateLaparoscopeParams)]
 pub struct LaparoscopeParams {
-    /// Collar tools.
+    /// Collar tools (1 to 16), every marker with a normal.
+    #[schema(min_items = 1, max_items = 16)]
     pub collars: Vec<String>,
-    /// Models compared.
+    /// Models compared, 1 to 32, labels distinct.
+    #[schema(min_items = 1, max_items = 32)]
     pub models: Vec<ModelRef>,
-    /// Number of random poses.
+    /// Number of random poses (default 6000).
     #[serde(default = "default_lap_poses")]
+    #[schema(minimum = 1, maximum = 1_000_000)]
     pub poses: u64,
-    /// Numbers of IREDs obscured.
+    /// Numbers of IREDs obscured (default 0 to 6), each leaving at least 3 of every collar.
     #[serde(default = "default_obscured")]
     pub obscured: Vec<usize>,
-    /// Target distances along the scope for the distance sweep, mm.
+    /// Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers.
     #[serde(default)]
+    #[schema(min_items = 1, max_items = 1000)]
     pub distances_mm: Option<Vec<f64>>,
-    /// Seed.
+    /// Seed (default 0).
     #[serde(default = "default_seed")]
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
 }
 
@@ -365,24 +421,29 @@ async fn run_laparoscope(ctx: &JobContext, params: Value) -> Result<Value, Failu
 // Kinds whose core simulation is not in this build yet
 
 /// Params of `simulate_visibility`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = SimulateVisibilityParams)]
 pub struct VisibilityParams {
     /// A marker session (e.g. a synthesized composite session).
+    #[schema(minimum = 1)]
     pub session: i64,
-    /// Tool (default: the session's).
+    /// Tool (default: the session's), with a tip and a normal on every marker.
     #[serde(default)]
     pub tool: Option<String>,
-    /// Models whose simulated E_cal curves are compared.
+    /// Models whose simulated E_cal curves are compared, 1 to 32, labels distinct.
+    #[schema(min_items = 1, max_items = 32)]
     pub models: Vec<ModelRef>,
-    /// Model used to correct the measured markers.
+    /// Model used to correct the measured markers (with a systematic part).
     #[serde(default)]
     pub correction_model: Option<ModelRef>,
-    /// Simulated repeats averaged per curve.
+    /// Simulated repeats averaged per curve (default 1).
     #[serde(default = "default_visibility_repeats")]
+    #[schema(minimum = 1, maximum = 1000)]
     pub repeats: u64,
-    /// Seed.
+    /// Seed (default 0).
     #[serde(default = "default_seed")]
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
 }
 
@@ -447,20 +508,23 @@ async fn run_visibility(ctx: &JobContext, params: Value) -> Result<Value, Failur
 }
 
 /// Params of `validate_estimation`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = ValidateEstimationParams)]
 pub struct EstimationParams {
-    /// The true model.
+    /// The true model, with a systematic and a random part.
     pub truth: ModelRef,
-    /// Body with one shared normal (random part).
+    /// Body with one shared normal (random part), with a tip and normals.
     pub random_tool: String,
-    /// Body with varied normals (systematic part).
+    /// Body with varied normals (systematic part), with a tip and normals.
     pub systematic_tool: String,
-    /// `paper` or `joint`.
+    /// `paper` (the default) or `joint`.
     #[serde(default = "default_method")]
+    #[schema(value_type = super::fit_error_model::EstimationMethod)]
     pub method: String,
-    /// Seed.
+    /// Seed (default 0).
     #[serde(default = "default_seed")]
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
 }
 
@@ -510,14 +574,16 @@ async fn run_estimation(ctx: &JobContext, params: Value) -> Result<Value, Failur
 }
 
 /// Params of `reproduce_paper`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = ReproducePaperParams)]
 pub struct ReproduceParams {
-    /// Smaller sizes, for a quick check.
+    /// Smaller sizes, for a quick check (default false).
     #[serde(default)]
     pub quick: bool,
-    /// Seed.
+    /// Seed (default 0).
     #[serde(default = "default_seed")]
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
 }
 

@@ -28,8 +28,9 @@ use trackerr_core::synth::{
 pub const MAX_MARKER_SAMPLES: u64 = 40_000_000;
 
 /// Params of `synthesize_session`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = SynthesizeSessionParams)]
 pub struct Params {
     /// Tracker that gets the session.
     pub tracker: String,
@@ -39,36 +40,41 @@ pub struct Params {
     pub truth: ModelRef,
     /// The motion.
     pub motion: Motion,
-    /// Visibility cone half-angle, degrees; `null` for none.
+    /// Visibility cone half-angle, degrees (default 70); `null` for none.
     #[serde(default = "default_cone")]
+    #[schema(exclusive_minimum = 0, maximum = 180)]
     pub visibility_cone_deg: Option<f64>,
-    /// Seed of motion and noise.
+    /// Seed of motion and noise (default 0).
     #[serde(default)]
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
 }
 
 /// Simulated motion.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Motion {
     /// `pivot`, `laparoscope` or `static`.
     pub kind: MotionKind,
-    /// Number of frames.
+    /// Number of frames (default 5838, 5530 for `composite`); frames × markers at most 40,000,000.
     #[serde(default)]
+    #[schema(minimum = 1, maximum = 10_000_000)]
     pub frames: Option<u64>,
-    /// Frame rate, Hz.
+    /// Frame rate, Hz (default 30).
     #[serde(default = "default_rate")]
+    #[schema(exclusive_minimum = 0, maximum = 1_000_000)]
     pub frame_rate_hz: f64,
-    /// Divot of the pivot sweep, tracker coordinates, mm.
+    /// Divot of the pivot sweep, tracker coordinates, mm (pivot only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<trackerr_api::doc::Point3>)]
     pub divot: Option<[f64; 3]>,
-    /// The pose of a static session.
+    /// The pose of a static session (static only; default identity at the divot).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose: Option<Pose>,
 }
 
 /// Kinds of simulated motion (REFERENCE.md §5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum MotionKind {
     /// The pivot sweep.
