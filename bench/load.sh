@@ -17,26 +17,9 @@ if ! command -v wrk >/dev/null; then
     apt-get install -y -qq wrk >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq wrk >/dev/null; }
 fi
 
-cargo build --release -q -p trackerr-server
-BIN="${CARGO_TARGET_DIR:-target}/release/trackerr"
+source bench/server.sh
 
-TMP="$(mktemp -d)"
-PID=""
-cleanup() {
-    if [[ -n "$PID" ]]; then kill "$PID" 2>/dev/null || true; wait "$PID" 2>/dev/null || true; fi
-    rm -rf "$TMP"
-}
-trap cleanup EXIT
-
-RUST_LOG=warn "$BIN" serve --db "$TMP/trackerr.db" --bind 127.0.0.1:0 > "$TMP/server.log" 2>&1 &
-PID=$!
-ADDR=""
-for _ in $(seq 1 100); do
-    ADDR=$(sed -n 's/^listening on \(http:[^ ]*\)$/\1/p' "$TMP/server.log" | head -n1)
-    [[ -n "$ADDR" ]] && break
-    sleep 0.1
-done
-[[ -n "$ADDR" ]] || { cat "$TMP/server.log" >&2; echo "server did not start" >&2; exit 1; }
+start_server
 API="$ADDR/api/v1"
 JSON='content-type: application/json'
 

@@ -8,30 +8,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 FRAMES="${1:-100000}"
 
-cargo build --release -q -p trackerr-server
-BIN="${CARGO_TARGET_DIR:-target}/release/trackerr"
-
-TMP="$(mktemp -d)"
-PID=""
-cleanup() {
-    if [[ -n "$PID" ]]; then kill "$PID" 2>/dev/null || true; wait "$PID" 2>/dev/null || true; fi
-    rm -rf "$TMP"
-}
-trap cleanup EXIT
+source bench/server.sh
 
 echo "generating $FRAMES frames ..." >&2
 python3 bench/gen_wide.py "$FRAMES" > "$TMP/upload.csv"
 SIZE=$(stat -c %s "$TMP/upload.csv")
 
-"$BIN" serve --db "$TMP/trackerr.db" --bind 127.0.0.1:0 > "$TMP/server.log" 2>&1 &
-PID=$!
-ADDR=""
-for _ in $(seq 1 100); do
-    ADDR=$(sed -n 's/^listening on \(http:[^ ]*\)$/\1/p' "$TMP/server.log" | head -n1)
-    [[ -n "$ADDR" ]] && break
-    sleep 0.1
-done
-[[ -n "$ADDR" ]] || { cat "$TMP/server.log" >&2; echo "server did not start" >&2; exit 1; }
+start_server
 BASE_RSS=$(awk '/VmRSS/ {print $2}' "/proc/$PID/status")
 
 curl -sf -o /dev/null -X POST "$ADDR/api/v1/trackers" -H 'content-type: application/json' -d '{"name": "bench"}'
