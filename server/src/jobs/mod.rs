@@ -135,7 +135,7 @@ impl Workers {
 pub fn start(state: &AppState) -> Workers {
     let instance = queue::Instance::new();
     let mut handles = Vec::new();
-    handles.push(tokio::spawn(queue::reaper(state.db.clone(), instance.clone(), state.shutdown.clone())));
+    handles.push(tokio::spawn(queue::reaper(state.db.clone(), state.shutdown.clone())));
     for k in 0..state.config.workers.max(1) {
         handles.push(tokio::spawn(runner::worker(state.db.clone(), instance.owner(k), state.shutdown.clone())));
     }

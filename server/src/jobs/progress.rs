@@ -55,11 +55,13 @@ impl Progress {
         self.inner.version.fetch_add(1, Ordering::Release);
     }
 
-    /// `lo + (hi − lo)·done/total`: progress through chunk `done` of `total`
-    /// of a stage spanning `lo..hi`.
-    pub fn chunk(&self, lo: f64, hi: f64, done: usize, total: usize) {
-        let f = if total == 0 { 1.0 } else { done as f64 / total as f64 };
-        self.set(lo + (hi - lo) * f);
+    /// The progress callback of a core simulation (fraction `f` of its work
+    /// done; `false` cancels) for a stage spanning `lo..1`: sets `lo + (1 − lo)·f`.
+    pub fn hook(&self, lo: f64) -> impl Fn(f64) -> bool + '_ {
+        move |f| {
+            self.set(lo + (1.0 - lo) * f);
+            !self.is_cancelled()
+        }
     }
 
     /// The fraction done.
@@ -120,7 +122,7 @@ mod tests {
         p.stage("loading", 0.1);
         assert_eq!(p.current_stage().as_deref(), Some("loading"));
         assert!(p.version() > v0);
-        p.chunk(0.2, 0.6, 1, 4);
+        assert!(p.hook(0.2)(0.125), "not cancelled: the hook goes on");
         assert!((p.fraction() - 0.3).abs() < 1e-12);
         p.set(7.0);
         assert_eq!(p.fraction(), 1.0);

@@ -83,7 +83,7 @@ pub async fn reap_once(db: &Db, check_dead: bool) -> Result<Vec<i64>, store::Sto
 
 /// The reaper task: a pass at start-up (with the dead-process check), then
 /// every [`REAP_EVERY`], until shutdown.
-pub async fn reaper(db: Db, _instance: Instance, mut shutdown: watch::Receiver<bool>) {
+pub async fn reaper(db: Db, mut shutdown: watch::Receiver<bool>) {
     let mut first = true;
     loop {
         match reap_once(&db, first).await {

@@ -19,7 +19,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
-use trackerr_api::job::JobError;
 
 /// How often an idle worker looks for queued jobs (besides being woken).
 pub const IDLE_POLL: Duration = Duration::from_millis(500);
@@ -98,16 +97,11 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
     heartbeat.abort();
     let id = job.id;
     let written = match outcome {
-        Outcome::Done(Ok(result)) => match serde_json::to_string(&result) {
-            Ok(text) => {
-                metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
-                store::jobs::succeed(db, id, owner, &text).await.map(|ok| (ok, "succeeded"))
-            }
-            Err(e) => {
-                let error = JobError { title: "internal error".into(), detail: format!("result does not encode: {e}") };
-                store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
-            }
-        },
+        Outcome::Done(Ok(result)) => {
+            // A `serde_json::Value` always encodes (no NaN can be in one).
+            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            store::jobs::succeed(db, id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
+        }
         Outcome::Done(Err(Failure::Failed(error))) => {
             metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
             store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))

@@ -110,8 +110,6 @@ pub struct Claimed {
     pub params: String,
     /// This run's number (1 for the first).
     pub attempts: i64,
-    /// Submission time (for the duration metric).
-    pub started_at: Option<String>,
 }
 
 /// What a heartbeat learnt.
@@ -180,7 +178,7 @@ pub async fn claim(db: &Db, owner: &str) -> Result<Option<Claimed>, StoreError> 
         "UPDATE jobs SET status = 'running', lease_owner = $1, lease_expires_at = $2, attempts = attempts + 1, \
          started_at = $3, progress = 0, stage = NULL \
          WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT 1) AND status = 'queued' \
-         RETURNING id, kind, params, attempts, started_at",
+         RETURNING id, kind, params, attempts",
     )
     .bind(owner)
     .bind(lease_end(now))

@@ -6,7 +6,6 @@ use super::{BEGIN_WRITE, Db, StoreError, now_rfc3339};
 use std::sync::LazyLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 use trackerr_api::model::{ModelRecord, ModelRef, ModelSource, validate_model};
-use trackerr_api::problem::FieldError;
 use trackerr_core::model::ErrorModel;
 
 /// The models compiled into the server, by name: read-only, usable in every
@@ -17,11 +16,6 @@ pub static BUILTINS: LazyLock<Vec<(&'static str, ErrorModel)>> =
 /// The builtin model named `name`, if any.
 pub fn builtin(name: &str) -> Option<&'static ErrorModel> {
     BUILTINS.iter().find(|(n, _)| *n == name).map(|(_, m)| m)
-}
-
-/// The names of the builtin models.
-pub fn builtin_names() -> Vec<&'static str> {
-    BUILTINS.iter().map(|(n, _)| *n).collect()
 }
 
 /// Counts committed changes of any tracker's active model made through this
@@ -263,14 +257,6 @@ impl ResolveError {
                 Self::Invalid { field: format!("{prefix}.{field}"), message }
             }
             other => other,
-        }
-    }
-
-    /// The field error of [`ResolveError::Invalid`].
-    pub fn field_error(&self) -> Option<FieldError> {
-        match self {
-            Self::Invalid { field, message } => Some(FieldError::new(field.clone(), message.clone())),
-            _ => None,
         }
     }
 }

@@ -4,7 +4,7 @@
 //!
 //! Uploads prepare a [`NewSession`] (parse, statistics, blob: CPU work, done
 //! off the async workers) and store it with [`insert`] in one transaction;
-//! jobs that synthesise frames store them with [`insert_frames`]; jobs read
+//! jobs that synthesise frames prepare them with [`prepare_frames`]; jobs read
 //! sessions back with [`load`].
 
 use super::frame_blob::{self, BlobFrames};
@@ -269,21 +269,6 @@ pub fn prepare_frames(
     })
 }
 
-/// Stores frames made by a job (e.g. `synthesize_session`): computes the
-/// statistics and the SHA-256 of the blob, then [`insert`]s. Returns the new id.
-pub async fn insert_frames(
-    db: &SqlitePool,
-    tracker: &str,
-    tool: &str,
-    format: &str,
-    frame_rate_hz: Option<f64>,
-    data: &SessionData,
-    tool_core: &Tool,
-) -> Result<i64, StoreError> {
-    let new = prepare_frames(tracker, tool, format, frame_rate_hz, data, tool_core)?;
-    insert(db, new).await
-}
-
 fn to_json(v: &impl serde::Serialize) -> Result<String, StoreError> {
     serde_json::to_string(v).map_err(|e| StoreError::Corrupt(format!("cannot serialise: {e}")))
 }
@@ -492,7 +477,7 @@ mod tests {
             frames.push(j as f64 / 30.0, t.markers.iter().zip(seen).map(|(m, s)| s.then(|| pose.apply(&m.position))));
         }
         let data = SessionData::Markers { marker_ids: vec!["A".into(), "B".into(), "C".into()], frames };
-        let id = insert_frames(&db, "trk", "tri", "synthetic", Some(30.0), &data, &t).await.unwrap();
+        let id = insert(&db, prepare_frames("trk", "tri", "synthetic", Some(30.0), &data, &t).unwrap()).await.unwrap();
         let loaded = load(&db, id).await.unwrap();
         assert_eq!(loaded.data, data);
         let meta = &loaded.meta;
@@ -522,13 +507,14 @@ mod tests {
             ],
         };
         let data = SessionData::Poses(poses);
-        let id = insert_frames(&db, "trk", "tri", "synthetic", None, &data, &t).await.unwrap();
+        let id = insert(&db, prepare_frames("trk", "tri", "synthetic", None, &data, &t).unwrap()).await.unwrap();
         let loaded = load(&db, id).await.unwrap();
         assert_eq!(loaded.data, data);
         assert_eq!((loaded.meta.marker_count, loaded.meta.seen_fraction), (0, None));
         assert_eq!(loaded.meta.stats.x.unwrap().count, 6);
         for (tracker, tool, what) in [("nope", "tri", "tracker"), ("trk", "nope", "tool")] {
-            let e = insert_frames(&db, tracker, tool, "synthetic", None, &data, &t).await.unwrap_err();
+            let e =
+                insert(&db, prepare_frames(tracker, tool, "synthetic", None, &data, &t).unwrap()).await.unwrap_err();
             assert!(matches!(e, StoreError::NotFound { what: w, .. } if w == what), "{e}");
         }
         assert_eq!(list_for_tracker(&db, "trk").await.unwrap().len(), 1);
@@ -541,7 +527,7 @@ mod tests {
         let mut frames = MarkerFrames::new(3);
         frames.push(0.0, t.markers.iter().map(|m| Some(m.position)));
         let data = SessionData::Markers { marker_ids: vec!["A".into(), "B".into(), "C".into()], frames };
-        let id = insert_frames(&db, "trk", "tri", "synthetic", None, &data, &t).await.unwrap();
+        let id = insert(&db, prepare_frames("trk", "tri", "synthetic", None, &data, &t).unwrap()).await.unwrap();
         sqlx::query("UPDATE sessions SET data = $1 WHERE id = $2")
             .bind(vec![1u8, 2, 3])
             .bind(id)

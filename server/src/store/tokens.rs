@@ -99,10 +99,8 @@ pub fn generate() -> Result<String, StoreError> {
     Ok(format!("{TOKEN_PREFIX}{}", hex::encode(bytes)))
 }
 
-/// Whether `name` is acceptable: `[A-Za-z0-9._-]{1,64}`.
-pub fn valid_name(name: &str) -> bool {
-    (1..=64).contains(&name.len()) && name.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
-}
+/// Whether `name` is acceptable: the tracker and tool name rule, `[A-Za-z0-9._-]{1,64}`.
+pub use trackerr_api::tracker::is_valid_name as valid_name;
 
 /// Creates a token named `name` with `scope` and returns it (the only time it is known).
 /// A name already held by a token that is not revoked is a conflict.

@@ -113,11 +113,7 @@ pub async fn resolve_model(
     position: usize,
     field: &str,
 ) -> Result<(String, ErrorModel), ApiError> {
-    store::models::resolve(db, tracker, reference, position).await.map_err(|e| match e.prefixed(field) {
-        ResolveError::NotFound { what, key } => ApiError::not_found(what, &key),
-        ResolveError::Invalid { field, message } => ApiError::field(field, message),
-        ResolveError::Store(s) => s.into(),
-    })
+    store::models::resolve(db, tracker, reference, position).await.map_err(|e| ApiError::from(e.prefixed(field)))
 }
 
 /// Resolves a model reference when running.

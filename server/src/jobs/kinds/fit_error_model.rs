@@ -116,8 +116,7 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
             ));
         }
         let (_, tool) = common::require_tool(db, &session.tool).await?;
-        let normals: Vec<Option<Vec3>> = tool.markers.iter().map(|m| m.normal).collect();
-        if normals.iter().any(Option::is_none) {
+        if !tool.has_normals() {
             return Err(ApiError::field(field, format!("tool {:?} has markers without normals", tool.name)));
         }
         if field == "random_session" && !shares_one_normal(&tool) {

@@ -60,11 +60,11 @@ pub async fn run(kind: &str, ctx: &JobContext, params: Value) -> Result<Value, F
         "reference_body" => reference_body::run(ctx, params).await,
         "fit_error_model" => fit_error_model::run(ctx, params).await,
         "synthesize_session" => synthesize_session::run(ctx, params).await,
-        "simulate_calibration"
-        | "simulate_visibility"
-        | "simulate_laparoscope"
-        | "validate_estimation"
-        | "reproduce_paper" => simulations::run(kind, ctx, params).await,
+        "simulate_calibration" => simulations::run_calibration(ctx, params).await,
+        "simulate_laparoscope" => simulations::run_laparoscope(ctx, params).await,
+        "simulate_visibility" => simulations::run_visibility(ctx, params).await,
+        "validate_estimation" => simulations::run_estimation(ctx, params).await,
+        "reproduce_paper" => simulations::run_reproduce(ctx, params).await,
         other => Err(Failure::failed("unknown job kind", format!("this server does not run {other:?} jobs"))),
     }
 }

@@ -264,7 +264,7 @@ pub async fn validate_calibration(params: Value, db: &Db) -> Result<Validated, A
     validated(&p, Some(p.seed))
 }
 
-async fn run_calibration(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
+pub(super) async fn run_calibration(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: CalibrationParams = parse_stored(params)?;
     ctx.progress.stage("loading", 0.0);
     let (_, tool) = common::load_tool(&ctx.db, &p.tool).await?;
@@ -293,10 +293,7 @@ async fn run_calibration(ctx: &JobContext, params: Value) -> Result<Value, Failu
             };
             progress.check()?;
             progress.stage("calibrations", 0.05);
-            let hook = |f: f64| {
-                progress.set(0.05 + 0.95 * f);
-                !progress.is_cancelled()
-            };
+            let hook = progress.hook(0.05);
             calibration::simulate_calibration(
                 &tool,
                 &poses,
@@ -384,7 +381,7 @@ pub async fn validate_laparoscope(params: Value, db: &Db) -> Result<Validated, A
     validated(&p, Some(p.seed))
 }
 
-async fn run_laparoscope(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
+pub(super) async fn run_laparoscope(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: LaparoscopeParams = parse_stored(params)?;
     ctx.progress.stage("loading", 0.0);
     let mut collars = Vec::with_capacity(p.collars.len());
@@ -398,10 +395,7 @@ async fn run_laparoscope(ctx: &JobContext, params: Value) -> Result<Value, Failu
             let poses = laparoscope_poses(p.poses as usize, p.seed);
             progress.check()?;
             progress.stage("simulation", 0.05);
-            let hook = |f: f64| {
-                progress.set(0.05 + 0.95 * f);
-                !progress.is_cancelled()
-            };
+            let hook = progress.hook(0.05);
             laparoscope::simulate_laparoscope(
                 &collars,
                 &models,
@@ -416,9 +410,6 @@ async fn run_laparoscope(ctx: &JobContext, params: Value) -> Result<Value, Failu
         .await?;
     serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
 }
-
-// ---------------------------------------------------------------------------
-// Kinds whose core simulation is not in this build yet
 
 /// Params of `simulate_visibility`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -477,7 +468,7 @@ pub async fn validate_visibility(params: Value, db: &Db) -> Result<Validated, Ap
     validated(&p, Some(p.seed))
 }
 
-async fn run_visibility(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
+pub(super) async fn run_visibility(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: VisibilityParams = parse_stored(params)?;
     ctx.progress.stage("loading", 0.0);
     let session = common::load_session(&ctx.db, p.session).await?;
@@ -495,10 +486,7 @@ async fn run_visibility(ctx: &JobContext, params: Value) -> Result<Value, Failur
             let curves: Vec<visibility::VisibilityModel> =
                 models.iter().map(|(label, m)| visibility::VisibilityModel::from_model(label.clone(), m)).collect();
             let options = visibility::VisibilityOptions { repeats: p.repeats as usize };
-            let hook = |f: f64| {
-                progress.set(0.05 + 0.95 * f);
-                !progress.is_cancelled()
-            };
+            let hook = progress.hook(0.05);
             let systematic = correction.as_ref().and_then(|m| m.systematic.as_ref());
             visibility::simulate_visibility(&tool, &frames, &curves, systematic, &options, p.seed, Some(&hook))
                 .map_err(|e| sim_failure(e, progress))
@@ -551,7 +539,7 @@ pub async fn validate_estimation(params: Value, db: &Db) -> Result<Validated, Ap
     validated(&p, Some(p.seed))
 }
 
-async fn run_estimation(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
+pub(super) async fn run_estimation(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: EstimationParams = parse_stored(params)?;
     ctx.progress.stage("loading", 0.0);
     let (_, truth) = common::run_resolve_model(&ctx.db, None, &p.truth, 0).await?;
@@ -562,10 +550,7 @@ async fn run_estimation(ctx: &JobContext, params: Value) -> Result<Value, Failur
             progress.stage("estimation", 0.02);
             let method = if p.method == "joint" { validation::Method::Joint } else { validation::Method::Paper };
             let options = validation::ValidationOptions { method, ..Default::default() };
-            let hook = |f: f64| {
-                progress.set(0.02 + 0.98 * f);
-                !progress.is_cancelled()
-            };
+            let hook = progress.hook(0.02);
             validation::validate_estimation(&truth, &random_tool, &systematic_tool, &options, p.seed, Some(&hook))
                 .map_err(|e| sim_failure(e, progress))
         })
@@ -593,29 +578,14 @@ pub async fn validate_reproduce(params: Value, _db: &Db) -> Result<Validated, Ap
     validated(&p, Some(p.seed))
 }
 
-async fn run_reproduce(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
+pub(super) async fn run_reproduce(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: ReproduceParams = parse_stored(params)?;
     let result = ctx
         .compute(move |progress| {
             progress.stage("experiments", 0.0);
-            let hook = |f: f64| {
-                progress.set(f);
-                !progress.is_cancelled()
-            };
+            let hook = progress.hook(0.0);
             reproduce::reproduce(p.quick, p.seed, Some(&hook)).map_err(|e| sim_failure(e, progress))
         })
         .await?;
     serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
-}
-
-/// Runs a simulation kind.
-pub async fn run(kind: &str, ctx: &JobContext, params: Value) -> Result<Value, Failure> {
-    match kind {
-        "simulate_calibration" => run_calibration(ctx, params).await,
-        "simulate_laparoscope" => run_laparoscope(ctx, params).await,
-        "simulate_visibility" => run_visibility(ctx, params).await,
-        "validate_estimation" => run_estimation(ctx, params).await,
-        "reproduce_paper" => run_reproduce(ctx, params).await,
-        other => Err(Failure::failed("not available", format!("job kind {other} is not available in this build"))),
-    }
 }

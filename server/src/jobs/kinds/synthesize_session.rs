@@ -137,7 +137,7 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
         (MotionKind::Static, Some(pose)) => {
             let rigid = pose.to_core();
             let finite = rigid.rotation.iter().chain(rigid.translation.iter()).all(|v| v.is_finite());
-            if !finite || !is_rotation(&rigid.rotation, 1e-6) {
+            if !finite || !is_rotation(&rigid.rotation, crate::import::csv_poses::ROTATION_TOLERANCE) {
                 return Err(ApiError::field("motion.pose", "rotation must be a proper rotation, all numbers finite"));
             }
         }
@@ -166,6 +166,15 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
 /// Synthesizes and stores the session.
 pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: Params = parse_stored(params)?;
+    // A re-run after a crash finds the session its first run stored.
+    if let Some(row) = reuse(ctx).await? {
+        let result = SynthesizeSessionResult {
+            session: row.id,
+            frames: row.frame_count,
+            seen_fraction: row.seen_fraction.unwrap_or(1.0),
+        };
+        return serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()));
+    }
     ctx.progress.stage("loading", 0.0);
     let (_, tool) = common::load_tool(&ctx.db, &p.tool).await?;
     let (_, truth) = common::run_resolve_model(&ctx.db, Some(&p.tracker), &p.truth, 0).await?;
@@ -205,23 +214,17 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     ctx.progress.stage("storing", 0.9);
     let frames = prepared.frame_count;
     let seen_fraction = prepared.seen_fraction.unwrap_or(1.0);
-    let session = match reuse(ctx).await? {
-        Some(id) => id,
-        None => {
-            let id = sessions::insert(&ctx.db, prepared).await?;
-            store::jobs::record_output(&ctx.db, ctx.job_id, "session", &id.to_string()).await?;
-            id
-        }
-    };
+    let session = sessions::insert(&ctx.db, prepared).await?;
+    store::jobs::record_output(&ctx.db, ctx.job_id, "session", &session.to_string()).await?;
     let result = SynthesizeSessionResult { session, frames, seen_fraction };
     serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
 }
 
 /// The session an interrupted run of this job stored, if it still exists.
-async fn reuse(ctx: &JobContext) -> Result<Option<i64>, Failure> {
+async fn reuse(ctx: &JobContext) -> Result<Option<sessions::SessionRow>, Failure> {
     let Some(id) = store::jobs::output(&ctx.db, ctx.job_id, "session").await?.and_then(|s| s.parse::<i64>().ok())
     else {
         return Ok(None);
     };
-    Ok(sessions::get(&ctx.db, id).await?.map(|s| s.id))
+    Ok(sessions::get(&ctx.db, id).await?)
 }
