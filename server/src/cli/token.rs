@@ -76,7 +76,10 @@ async fn execute(db: &store::Db, action: Action) -> Result<String, String> {
             Ok(out)
         }
         Action::Revoke { name } => match tokens::revoke(db, &name).await {
-            Ok(()) => Ok(format!("revoked {name} (takes effect on running servers within 1 s)\n")),
+            Ok(()) => Ok(format!(
+                "revoked {name} (takes effect on running servers within {} s)\n",
+                crate::http::auth::CACHE_TTL.as_secs()
+            )),
             Err(StoreError::NotFound { .. }) => Err(format!("no active token named {name:?}")),
             Err(e) => Err(e.to_string()),
         },

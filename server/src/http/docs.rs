@@ -51,7 +51,7 @@ impl utoipa::Modify for BearerAuth {
             SecurityScheme::Http(
                 HttpBuilder::new()
                     .scheme(HttpAuthScheme::Bearer)
-                    .bearer_format("trk_<64 hex digits>")
+                    .bearer_format(format!("{}<64 hex digits>", crate::store::tokens::TOKEN_PREFIX))
                     .description(Some(
                         "`trackerr token create --scope admin|lab|reader --name NAME`; needed on every /api/v1 route \
                          (except /api/v1/openapi.json) once any unrevoked token exists. reader: GET plus POST /predict \
@@ -111,7 +111,11 @@ pub fn complete(openapi: &mut utoipa::openapi::OpenApi) {
                 }
             }
             if has_body {
-                add(responses, "413", "The body is over the limit (1 MiB by default)");
+                add(
+                    responses,
+                    "413",
+                    &format!("The body is over the limit ({} MiB by default)", crate::config::DEFAULT_BODY_LIMIT >> 20),
+                );
                 add(responses, "415", "The body is not JSON (`Content-Type: application/json`)");
             }
             if let Some(api_path) = path.strip_prefix(API_BASE).filter(|p| *p != "/openapi.json") {

@@ -90,10 +90,11 @@ pub fn router(state: AppState) -> Router {
     api.merge(docs::swagger_ui())
         .fallback(web::fallback)
         .layer(middleware::from_fn_with_state(auth, auth::require))
-        .layer(middleware::from_fn(metrics::track))
         .layer(DefaultBodyLimit::max(state.config.body_limit))
         .layer(middleware::from_fn_with_state(state.config.request_timeout, limits::timeout))
         .layer(middleware::from_fn_with_state(permits, limits::shed_load))
+        // Outside the limits, so that shed (503) and timed-out requests are counted too.
+        .layer(middleware::from_fn(metrics::track))
         .layer(middleware::map_response(problem_for_bare_errors))
         .layer(TraceLayer::new_for_http())
         .with_state(state)

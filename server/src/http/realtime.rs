@@ -201,8 +201,9 @@ async fn predict(
     };
     let (label, model) = cache.resolve(&state, &req.model).await?;
 
+    let pose = req.pose.to_core();
     let mut errors = Vec::new();
-    if !(finite(req.pose.rotation.as_flattened()) && is_rotation(&req.pose.to_core().rotation, ROTATION_TOLERANCE)) {
+    if !(finite(req.pose.rotation.as_flattened()) && is_rotation(&pose.rotation, ROTATION_TOLERANCE)) {
         errors.push(FieldError::new(
             "pose.rotation",
             format!("must be a proper rotation (orthonormal, determinant +1, within {ROTATION_TOLERANCE})"),
@@ -271,7 +272,6 @@ async fn predict(
         return Err(ApiError::Validation(errors));
     }
 
-    let pose = req.pose.to_core();
     let mut out = BTreeMap::new();
     for (name, target) in &targets {
         let p = predict_target(&tool.tool, &pose, &visible, &model, target).map_err(prediction_error)?;
