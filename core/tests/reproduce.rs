@@ -43,8 +43,13 @@ fn quick_reproduction_computes_every_claim_deterministically() {
     let ids: Vec<&str> = a.claims.iter().map(|c| c.id.as_str()).collect();
     assert_eq!(ids, ["R1", "R2", "R3", "R4", "R5", "R6", "R7"]);
     for c in &a.claims {
-        assert!(c.measured.chars().any(|ch| ch.is_ascii_digit()), "{}: no number in {:?}", c.id, c.measured);
-        assert!(c.figures.is_object() && !c.figures.as_object().unwrap().is_empty(), "{}: no figures", c.id);
+        // Computed numbers, not only text: every claim's figures hold finite numbers.
+        assert!(
+            c.figures.is_object() && has_finite_number(&c.figures),
+            "{}: no computed figure in {}",
+            c.id,
+            c.figures
+        );
         assert!(!c.claim.is_empty() && !c.paper.is_empty());
     }
     let json = serde_json::to_string(&a).unwrap();
@@ -62,4 +67,14 @@ fn quick_reproduction_computes_every_claim_deterministically() {
     let failing: Vec<String> =
         a.claims.iter().filter(|c| !c.holds).map(|c| format!("{}: {}", c.id, c.measured)).collect();
     assert!(failing.is_empty(), "claims that do not hold at quick size: {failing:#?}");
+}
+
+/// Whether `v` holds a finite number anywhere inside it.
+fn has_finite_number(v: &serde_json::Value) -> bool {
+    match v {
+        serde_json::Value::Number(n) => n.as_f64().is_some_and(f64::is_finite),
+        serde_json::Value::Array(a) => a.iter().any(has_finite_number),
+        serde_json::Value::Object(o) => o.values().any(has_finite_number),
+        _ => false,
+    }
 }

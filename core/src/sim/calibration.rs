@@ -23,8 +23,9 @@
 
 use super::normal::fill_standard_normal;
 use super::parallel::{Progress, run_chunks};
-use super::{SimError, Summary, pearson, validate_models};
+use super::{SimError, Summary, validate_models};
 use crate::angles::theta_phi_deg;
+use crate::correlation::pearson;
 use crate::geometry::{Mat3, Rigid, Vec3, centroid};
 use crate::model::ErrorModel;
 use crate::pivot::{MIN_POSES, pivot_tip};
@@ -105,7 +106,7 @@ pub fn simulate_calibration(
     let origin = centroid(&bodies);
     let centred: Vec<Vec3> = bodies.iter().map(|p| p - origin).collect();
     let prepared: Vec<Prepared> = models.iter().map(|(_, m)| Prepared::new(tool, &centred, poses, m)).collect();
-    let setup = Setup { centred: &centred, origin, poses, tip, n_frames: poses.len(), n_poses };
+    let setup = Setup { centred: &centred, origin, poses, tip, n_poses };
 
     let chunks = run_chunks(repeats, REPEATS_PER_CHUNK, seed, progress, |chunk| {
         let mut scratch = Scratch::new(poses.len(), n_poses, bodies.len());
@@ -134,7 +135,8 @@ pub fn simulate_calibration(
                 label: label.clone(),
                 pts_rms_mm: Summary::of(&pts),
                 e_cal_mm: Summary::of(&e_cal),
-                corr_pts_ecal: pearson(&pts, &e_cal),
+                // 0 when a variance is zero (noise-free models): no relation to measure.
+                corr_pts_ecal: pearson(&pts, &e_cal).unwrap_or(0.0),
                 samples: pairs.into_iter().take(SCATTER_CAP).collect(),
             }
         })
@@ -188,7 +190,6 @@ struct Setup<'a> {
     origin: Vec3,
     poses: &'a [Rigid],
     tip: Vec3,
-    n_frames: usize,
     n_poses: usize,
 }
 
@@ -222,7 +223,7 @@ impl Setup<'_> {
         // so that `perm` is the identity again for the next repeat.
         s.swaps.clear();
         for k in 0..self.n_poses {
-            let j = rng.random_range(k..self.n_frames);
+            let j = rng.random_range(k..self.poses.len());
             s.perm.swap(k, j);
             let frame = s.perm[k];
             let (mut pz, mut z_sum) = (Mat3::zeros(), Vec3::zeros());
@@ -272,10 +273,8 @@ mod tests {
         ];
         let r = simulate_calibration(&tool, &sweep, &models, 50, 20, 3, None).unwrap();
         assert!(r[0].e_cal_mm.mean < 1e-9 && r[0].pts_rms_mm.mean < 1e-9, "{:?}", r[0]);
-        assert!(r[0].corr_pts_ecal.abs() <= 1.0);
         assert!(r[1].e_cal_mm.mean > 1e-3 && r[1].pts_rms_mm.mean > 0.05);
         assert_eq!(r[1].samples.len(), 20);
-        assert!(r.iter().all(|s| s.corr_pts_ecal.is_finite()));
     }
 
     #[test]

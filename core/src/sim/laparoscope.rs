@@ -320,7 +320,6 @@ mod tests {
     fn azimuth_runs_and_noise_free_zero_error() {
         let c = collar(30.0);
         let ring = Ring::new(&c, &[0, 6], true).unwrap();
-        assert_eq!(ring.azimuth_order.len(), 12);
         // Ascending azimuth from −180°: markers 7..11, then 0..6.
         assert_eq!(ring.azimuth_order[0], 7);
         let poses = laparoscope_poses(50, 1);

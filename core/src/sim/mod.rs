@@ -96,37 +96,16 @@ impl Summary {
     }
 }
 
-/// Pearson correlation of paired samples; 0 when either variance is zero
-/// (no linear relation can be measured), so never NaN.
-pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len().min(y.len());
-    if n < 2 {
-        return 0.0;
-    }
-    let mx = x[..n].iter().sum::<f64>() / n as f64;
-    let my = y[..n].iter().sum::<f64>() / n as f64;
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for (a, b) in x[..n].iter().zip(&y[..n]) {
-        let (dx, dy) = (a - mx, b - my);
-        sxy += dx * dy;
-        sxx += dx * dx;
-        syy += dy * dy;
-    }
-    if sxx > 0.0 && syy > 0.0 { (sxy / (sxx * syy).sqrt()).clamp(-1.0, 1.0) } else { 0.0 }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn summary_and_pearson() {
+    fn summary() {
         let s = Summary::of(&[1.0, 4.0, 2.0, 3.0]);
         assert_eq!(s.mean, 2.5);
         assert_eq!(s.median, 2.5);
         assert!((s.sd - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
         assert_eq!(Summary::of(&[7.0]).sd, 0.0);
-        assert!((pearson(&[1.0, 2.0, 3.0], &[2.0, 4.0, 6.5]) - 0.9986).abs() < 1e-3);
-        assert_eq!(pearson(&[1.0, 1.0], &[2.0, 3.0]), 0.0);
     }
 }

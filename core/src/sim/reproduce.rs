@@ -114,9 +114,25 @@ pub struct Sizes {
 impl Sizes {
     /// The sizes of a full or a quick run.
     pub fn new(quick: bool) -> Self {
-        let changes = "quick: R3 averages 2 simulated repeats per model instead of 10; R5 runs 150 calibrations per \
-                       model instead of 1000; R6/R7 use 1500 laparoscope poses instead of 6000. Session lengths \
-                       (5838 pointer, 5530 composite frames) and every criterion are unchanged.";
+        let (q, f) = (Self::counts(true), Self::counts(false));
+        let quick_changes = format!(
+            "quick: R3 averages {} simulated repeats per model instead of {}; R5 runs {} calibrations per model \
+             instead of {}; R6/R7 use {} laparoscope poses instead of {}. Session lengths ({} pointer, {} composite \
+             frames) and every criterion are unchanged.",
+            q.visibility_repeats,
+            f.visibility_repeats,
+            q.calibration_repeats,
+            f.calibration_repeats,
+            q.laparoscope_poses,
+            f.laparoscope_poses,
+            f.pointer_frames,
+            f.composite_frames,
+        );
+        Self { quick_changes, ..Self::counts(quick) }
+    }
+
+    /// The sizes without the description.
+    fn counts(quick: bool) -> Self {
         Self {
             pointer_frames: POINTER_SWEEP_FRAMES,
             composite_frames: COMPOSITE_SWEEP_FRAMES,
@@ -124,7 +140,7 @@ impl Sizes {
             calibration_repeats: if quick { 150 } else { 1000 },
             calibration_poses: 100,
             laparoscope_poses: if quick { 1500 } else { LAPAROSCOPE_POSES },
-            quick_changes: changes.into(),
+            quick_changes: String::new(),
         }
     }
 }
@@ -392,11 +408,12 @@ fn r3_r4(v: &VisibilityResult) -> Result<Vec<Claim>, SimError> {
                 model (homogeneous anisotropic shown, the best of them)"
             .into(),
         measured: format!(
-            "measured E_cal at 3 seen {:.3} mm ({} frames with all 22 seen); RMS difference to the measured curve: \
+            "measured E_cal at 3 seen {:.3} mm ({} frames with all {} seen); RMS difference to the measured curve: \
              {}; best independent / two-component (truth) = {ratio:.2}× (fitted model: {fitted_ratio:.2}×); holds \
              when ≥ 2× for the two-component model (truth) against every independent model",
             at(&v.measured_e_cal_mm, 3),
             v.frames_used,
+            v.visible_counts.first().copied().unwrap_or(0),
             listing.join("; ")
         ),
         holds: holds3,

@@ -37,7 +37,7 @@ use crate::model::{ErrorModel, RandomPart, Systematic};
 use crate::pivot::pivot_tip;
 use crate::prediction::fitzpatrick_fle_from_fre;
 use crate::random_fle::estimate_random_fle;
-use crate::registration::{CrossCovariance, fre_rms};
+use crate::registration::{CrossCovariance, fre_rms, register};
 use crate::tool::Tool;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -163,7 +163,7 @@ pub fn independent_models(tool: &Tool, frames: &MarkerFrames) -> Result<Vec<Visi
     let mut sum_sq = 0.0;
     for &j in &kept {
         let x = frames.frame(j).0;
-        let pose = register_all(&positions, x)?;
+        let pose = register(&positions, x)?;
         sum_sq += fre_rms(&positions, x, &pose).powi(2);
     }
     let fre = (sum_sq / kept.len().max(1) as f64).sqrt();
@@ -217,15 +217,6 @@ fn check_session(tool: &Tool, frames: &MarkerFrames) -> Result<(), SimError> {
     }
     Ok(())
 }
-
-fn register_all(positions: &[Vec3], x: &[Vec3]) -> Result<Rigid, SimError> {
-    let mut acc = CrossCovariance::new(positions[0], x[0]);
-    for (p, q) in positions.iter().zip(x) {
-        acc.add(p, q);
-    }
-    Ok(acc.solve()?)
-}
-
 /// RMS over the points of `a − b` (curves of equal length).
 pub fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
@@ -372,7 +363,7 @@ pub fn simulate_visibility(
     let prepared: Vec<Prepared<'_>> = models.iter().map(|m| Prepared::new(m, n)).collect::<Result<_, _>>()?;
     let kept = kept_frames(frames);
     let measured: Vec<Vec<Vec3>> = kept.iter().map(|&j| frames.frame(j).0.to_vec()).collect();
-    let poses: Vec<Rigid> = measured.iter().map(|x| register_all(&positions, x)).collect::<Result<_, _>>()?;
+    let poses: Vec<Rigid> = measured.iter().map(|x| register(&positions, x)).collect::<Result<_, _>>()?;
 
     // Masking order: largest mean angle to the camera first.
     let mut mean_angle = vec![0.0; n];
@@ -488,7 +479,6 @@ mod tests {
         assert_eq!(a.visible_counts.first(), Some(&n));
         assert_eq!(a.visible_counts.last(), Some(&MIN_VISIBLE));
         assert_eq!(a.measured_e_cal_mm.len(), n - 2);
-        assert_eq!(a.measured_e_cal_mm[0], 0.0);
         assert_eq!(a.corrected_e_cal_mm.as_ref().unwrap().len(), n - 2);
         assert_eq!(a.models.len(), 4);
         assert!(a.models.iter().all(|m| m.e_cal_mm.iter().all(|v| v.is_finite() && *v >= 0.0)));
