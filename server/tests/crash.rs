@@ -89,8 +89,7 @@ impl Server {
     }
 
     fn kill9(mut self) {
-        let status = Command::new("kill").args(["-9", &self.child.id().to_string()]).status().expect("run kill");
-        assert!(status.success());
+        self.child.kill().expect("SIGKILL the server"); // Child::kill is SIGKILL on Unix
         self.child.wait().expect("reap the killed server");
     }
 }
@@ -631,9 +630,8 @@ fn kill_9_during_uploads_loses_no_acknowledged_session() {
             other => panic!("session {id} is stored, but its upload was {other:?}: {session}"),
         }
         upload.check_frames(&restarted, id);
-        assert!(stored_ids.insert(id));
+        assert!(stored_ids.insert(id), "session {id} listed twice");
     }
-    assert_eq!(stored_ids.len(), listed.len());
     for (upload, outcome) in &outcomes {
         if let Outcome::Acknowledged(ack) = outcome {
             let id = ack["id"].as_i64().unwrap();

@@ -112,7 +112,7 @@ fn serve_on_a_public_address_needs_a_token() {
     assert_eq!(http_get(&addr, "/api/v1/trackers"), 401, "a token is required");
     // Revoking the last token does not open a public server.
     assert!(trackerr(&["token", "revoke", "ops"], &db).status.success());
-    std::thread::sleep(Duration::from_millis(1300));
+    std::thread::sleep(trackerr_server::http::auth::CACHE_TTL + Duration::from_millis(300));
     assert_eq!(http_get(&addr, "/api/v1/trackers"), 401, "still closed");
     assert_eq!(http_get(&addr, "/healthz"), 200);
     let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
