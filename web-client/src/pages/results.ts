@@ -177,7 +177,7 @@ function fitView(box: HTMLElement, job: Job, r: FitResult): void {
       method: d.method,
       reference: d.reference,
       frames_used: d.frames_used,
-      samples: typeof d.samples === 'number' ? d.samples : samples?.length,
+      samples: typeof d.samples === 'number' ? d.samples : undefined,
       residual_rms_mm: xyz(d.residual_rms_mm),
       random_sigma_mm: xyz(d.random?.sigma_mm),
       random_frames_used: d.random?.frames_used,
