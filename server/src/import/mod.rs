@@ -8,11 +8,29 @@
 //! [`Malformed`](ImportErrorKind::Malformed) → 400 (empty body, missing
 //! header, text that is not a number, truncated binary),
 //! [`Unusable`](ImportErrorKind::Unusable) → 422 (NaN/inf, ragged rows,
-//! duplicate frames, unknown marker ids, non-rotations, no usable frame) and
+//! frames out of order, unknown marker ids, non-rotations, no usable frame),
+//! [`TooLarge`](ImportErrorKind::TooLarge) → 413 (more samples than
+//! [`Limits::max_samples`]) and
 //! [`UnsupportedFormat`](ImportErrorKind::UnsupportedFormat) → 415.
 //!
 //! Row numbers in CSV error fields are 1-based line numbers of the uploaded
 //! file (the header is row 1).
+//!
+//! # Memory
+//!
+//! Every importer allocates in proportion to what it has verified: the frame
+//! grid (`frames × tool markers` samples, a pose frame counting as
+//! [`POSE_SAMPLES`]) is reserved only after [`Limits::check_samples`] and
+//! grows frame by frame; frame counts declared in C3D and N3D headers are
+//! used only once the body is known to hold that many frames.
+//!
+//! # Frame order
+//!
+//! One rule for every format, enforced by [`order::FrameOrder`]: frame times
+//! strictly increase, and so do frame numbers where the format has them
+//! (`csv-long`, `csv-wide`, `csv-poses`); otherwise 422 naming the row or
+//! the JSON path (`frames[3].t`). C3D and N3D times are frame index / rate,
+//! increasing by construction.
 
 use std::fmt;
 use std::str::FromStr;
@@ -27,6 +45,51 @@ pub mod csv_poses;
 pub mod csv_wide;
 pub mod json;
 pub mod n3d;
+pub mod order;
+
+/// The samples a pose frame counts for in [`Limits::max_samples`]: its 16
+/// numbers are about as many as 6 marker positions of 3.
+pub const POSE_SAMPLES: usize = 6;
+
+/// What an import may allocate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest `frames × tool markers` grid of one upload (a pose frame counts
+    /// as [`POSE_SAMPLES`]); beyond, 413 naming `frames`.
+    pub max_samples: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_samples: crate::config::DEFAULT_MAX_UPLOAD_SAMPLES }
+    }
+}
+
+impl Limits {
+    /// Ok when `frames` frames of `per_frame` samples each fit in
+    /// [`Limits::max_samples`]; otherwise the 413 naming `frames`.
+    pub fn check_samples(&self, frames: usize, per_frame: usize) -> Result<(), ImportError> {
+        let samples = frames.checked_mul(per_frame.max(1));
+        if samples.is_some_and(|s| s <= self.max_samples) {
+            return Ok(());
+        }
+        Err(ImportError::new(
+            ImportErrorKind::TooLarge,
+            "frames",
+            format!(
+                "{frames} frames of {per_frame} samples (frames × tool markers) exceed the limit of {} samples \
+                 (--max-upload-samples); split the session",
+                self.max_samples
+            ),
+        ))
+    }
+
+    /// How many frames of `per_frame` samples to reserve for a body that
+    /// could hold `estimate` of them: never beyond what the limit allows.
+    pub fn reserve_frames(&self, estimate: usize, per_frame: usize) -> usize {
+        estimate.min(self.max_samples / per_frame.max(1) + 1)
+    }
+}
 
 /// An upload format of API.md, "Sessions".
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -165,6 +228,8 @@ pub enum ImportErrorKind {
     Malformed,
     /// 422: well formed, but the content cannot be used.
     Unusable,
+    /// 413: more samples than [`Limits::max_samples`].
+    TooLarge,
     /// 415: the format is not supported.
     UnsupportedFormat,
 }
@@ -202,6 +267,7 @@ impl ImportError {
         match self.kind {
             ImportErrorKind::Malformed => 400,
             ImportErrorKind::Unusable => 422,
+            ImportErrorKind::TooLarge => 413,
             ImportErrorKind::UnsupportedFormat => 415,
         }
     }
@@ -215,16 +281,27 @@ impl fmt::Display for ImportError {
 
 impl std::error::Error for ImportError {}
 
-/// Parses an upload of `format`. Marker formats need the `tool` (columns are
-/// mapped onto its marker order); pose formats ignore it.
+/// Parses an upload of `format` within the default [`Limits`]. Marker
+/// formats need the `tool` (columns are mapped onto its marker order); pose
+/// formats ignore it.
 pub fn parse(format: Format, bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
+    parse_with(format, bytes, tool, &Limits::default())
+}
+
+/// [`parse`] within `limits`.
+pub fn parse_with(
+    format: Format,
+    bytes: &[u8],
+    tool: Option<&Tool>,
+    limits: &Limits,
+) -> Result<ParsedSession, ImportError> {
     match format {
-        Format::CsvPoses => csv_poses::parse(bytes),
-        Format::Json => json::parse(bytes, tool),
-        Format::CsvLong => csv_long::parse(bytes, require_tool(tool)?),
-        Format::CsvWide => csv_wide::parse(bytes, require_tool(tool)?),
-        Format::C3d => c3d::parse(bytes, require_tool(tool)?),
-        Format::N3d => n3d::parse(bytes, require_tool(tool)?),
+        Format::CsvPoses => csv_poses::parse_with(bytes, limits),
+        Format::Json => json::parse_with(bytes, tool, limits),
+        Format::CsvLong => csv_long::parse_with(bytes, require_tool(tool)?, limits),
+        Format::CsvWide => csv_wide::parse_with(bytes, require_tool(tool)?, limits),
+        Format::C3d => c3d::parse_with(bytes, require_tool(tool)?, limits),
+        Format::N3d => n3d::parse_with(bytes, require_tool(tool)?, limits),
     }
 }
 
