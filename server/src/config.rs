@@ -14,6 +14,14 @@ pub const DEFAULT_BODY_LIMIT: usize = 1 << 20;
 /// Default body limit of session uploads: 512 MiB.
 pub const DEFAULT_UPLOAD_LIMIT: usize = 512 << 20;
 
+/// Default cap on the `frames × tool markers` samples of one session upload
+/// (a pose frame counts as [`crate::import::POSE_SAMPLES`]): 16 million, a
+/// 22-marker tool at 60 Hz for three hours; about 400 MB of parsed frames.
+pub const DEFAULT_MAX_UPLOAD_SAMPLES: usize = 16_000_000;
+/// Default cap on the markers of one tool (`markers` and `faulty_markers`
+/// together): 256.
+pub const DEFAULT_MAX_TOOL_MARKERS: usize = 256;
+
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]
 pub struct Config {
@@ -36,6 +44,10 @@ pub struct Config {
     /// Require a token on `/api/v1` even while none exists (then every call is
     /// 401). [`crate::app::Application::build`] sets it on a non-loopback address.
     pub require_token: bool,
+    /// Largest `frames × tool markers` grid of one session upload; beyond, 413 naming `frames`.
+    pub max_upload_samples: usize,
+    /// Most markers (active and faulty) a tool may have; beyond, 422 naming `markers`.
+    pub max_tool_markers: usize,
 }
 
 impl Config {
@@ -51,7 +63,14 @@ impl Config {
             request_timeout: crate::http::limits::DEFAULT_REQUEST_TIMEOUT,
             max_in_flight: crate::http::limits::DEFAULT_MAX_IN_FLIGHT,
             require_token: false,
+            max_upload_samples: DEFAULT_MAX_UPLOAD_SAMPLES,
+            max_tool_markers: DEFAULT_MAX_TOOL_MARKERS,
         }
+    }
+
+    /// What a session upload may allocate under this configuration.
+    pub fn import_limits(&self) -> crate::import::Limits {
+        crate::import::Limits { max_samples: self.max_upload_samples }
     }
 
     /// A configuration for tests: the database at `db_path`, listening on

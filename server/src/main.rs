@@ -85,6 +85,29 @@ struct ServeArgs {
     /// Directory of the built web client, served at `/`.
     #[arg(long, env = "TRACKERR_WEB_DIR", default_value = config::DEFAULT_WEB_DIR)]
     web_dir: PathBuf,
+    #[command(flatten)]
+    memory: MemoryArgs,
+}
+
+/// Memory limits of uploads and tools (docs/reliability.md, "Memory").
+#[derive(Debug, Args)]
+struct MemoryArgs {
+    /// Largest `frames × tool markers` samples of one session upload (413 beyond).
+    #[arg(long, env = "TRACKERR_MAX_UPLOAD_SAMPLES", default_value_t = config::DEFAULT_MAX_UPLOAD_SAMPLES,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    max_upload_samples: usize,
+    /// Most markers (active and faulty) of one tool (422 beyond).
+    #[arg(long, env = "TRACKERR_MAX_TOOL_MARKERS", default_value_t = config::DEFAULT_MAX_TOOL_MARKERS,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(3..))]
+    max_tool_markers: usize,
+}
+
+impl MemoryArgs {
+    /// Sets the memory limits of `config`.
+    fn apply(&self, config: &mut Config) {
+        config.max_upload_samples = self.max_upload_samples;
+        config.max_tool_markers = self.max_tool_markers;
+    }
 }
 
 #[derive(Debug, Args)]
@@ -127,6 +150,7 @@ fn serve(args: ServeArgs) -> ExitCode {
     if let Some(workers) = args.workers {
         config.workers = workers as usize;
     }
+    args.memory.apply(&mut config);
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {

@@ -3,18 +3,26 @@
 //! list a tracker's sessions, delete.
 //!
 //! An upload is checked in this order: query (400), tracker and tool (404,
-//! before the body is read), format (415), frame rate and n3d `columns`
-//! (422), body size
+//! before the body is read), format and its Content-Type (415), frame rate
+//! and n3d `columns` (422), body size
 //! (413, [`Config::upload_limit`](crate::config::Config::upload_limit) on
 //! this route only), then parsed, hashed and summarised on a blocking thread
-//! (400/422 naming the field) and stored in one transaction: a refused
-//! upload leaves nothing behind.
+//! (400/422 naming the field; 413 naming `frames` beyond
+//! [`Config::max_upload_samples`](crate::config::Config::max_upload_samples))
+//! and stored in one transaction: a refused upload leaves nothing behind.
+//!
+//! Memory (docs/reliability.md, "Memory"): the body buffer grows as bytes
+//! arrive, from at most [`INITIAL_BODY_RESERVE`] (a declared
+//! `Content-Length` is never trusted for sizing), and the frames of
+//! `GET /sessions/{id}/frames` are streamed in chunks of about
+//! [`FRAMES_CHUNK_BYTES`] encoded straight from the stored blob, so neither
+//! grows with a client's claims or the JSON size.
 
 use super::error::{ApiError, problem, problem_response};
 use super::extract::{ApiPath, ApiQuery};
 use super::{API_BASE, AppState};
 use crate::import::{self, Format, ImportError, ParsedSession};
-use crate::store::frame_blob::{self, BlobFrames};
+use crate::store::frame_blob;
 use crate::store::sessions::{self, NewSession, SessionData, SessionRow};
 use crate::store::{self as db_store, StoreError};
 use axum::Json;
@@ -23,15 +31,21 @@ use axum::extract::{DefaultBodyLimit, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use futures::StreamExt;
-use serde::ser::{SerializeMap, SerializeSeq};
-use serde::{Deserialize, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 use trackerr_api::problem::{FieldError, Problem};
 use trackerr_api::session::{FramesDocument, Session};
-use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 use utoipa::IntoParams;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
+/// The most bytes reserved for an upload body before any arrive; the buffer
+/// grows from there as the body is received.
+pub const INITIAL_BODY_RESERVE: usize = 64 << 10;
+/// About how many bytes of JSON one chunk of a streamed frames answer holds.
+pub const FRAMES_CHUNK_BYTES: usize = 64 << 10;
+/// Chunks of a frames answer encoded ahead of the client.
+const FRAMES_CHUNKS_AHEAD: usize = 4;
 
 /// The routes of this module, relative to `/api/v1`. The upload route reads
 /// its body itself against `Config::upload_limit`, so the default limit is
@@ -49,7 +63,8 @@ pub struct UploadParams {
     #[param(required = true, pattern = "^[A-Za-z0-9._-]{1,64}$", example = "standard-pointer")]
     pub tool: Option<String>,
     /// `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
-    /// (`application/json` → `json`; `text/csv` and `application/octet-stream` need it).
+    /// (`application/json` → `json`; `text/csv` and `application/octet-stream` need it). The
+    /// Content-Type must be the format's: `application/json`, `text/csv` or `application/octet-stream`.
     #[param(value_type = Option<UploadFormat>, inline)]
     pub format: Option<String>,
     /// Frame rate in Hz, overriding the one the file states.
@@ -147,13 +162,40 @@ impl IntoResponse for UploadError {
     }
 }
 
+/// The Content-Type a body of `format` must be sent with (the request body
+/// types of the OpenAPI document).
+pub fn content_type_of(format: Format) -> &'static str {
+    match format {
+        Format::Json => "application/json",
+        Format::CsvLong | Format::CsvWide | Format::CsvPoses => "text/csv",
+        Format::C3d | Format::N3d => "application/octet-stream",
+    }
+}
+
 /// The upload format from `format=` or the Content-Type (415 otherwise).
+/// The Content-Type must be the one of the format ([`content_type_of`];
+/// for `json` also `application/*+json`; parameters such as `charset` are
+/// ignored): a `text/plain` or form body is refused with 415 naming
+/// `Content-Type` whatever `format=` says, so that no cross-site "simple
+/// request" can store a session.
 fn resolve_format(format: Option<&str>, headers: &HeaderMap) -> Result<Format, UploadError> {
     let unsupported = |m: String| UploadError::field(StatusCode::UNSUPPORTED_MEDIA_TYPE, "format", m);
-    if let Some(f) = format {
-        return f.parse::<Format>().map_err(|e| unsupported(e.to_string()));
-    }
     let content_type = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
+    if let Some(f) = format {
+        let format = f.parse::<Format>().map_err(|e| unsupported(e.to_string()))?;
+        let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+        let wanted = content_type_of(format);
+        let ok = media == wanted || (format == Format::Json && super::extract::is_json_content_type(headers));
+        if !ok {
+            let got = if media.is_empty() { "no Content-Type".to_string() } else { format!("Content-Type {media:?}") };
+            return Err(UploadError::field(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "Content-Type",
+                format!("format={format} must be sent as Content-Type: {wanted}, got {got}"),
+            ));
+        }
+        return Ok(format);
+    }
     if let Some(f) = Format::from_content_type(content_type) {
         return Ok(f);
     }
@@ -173,7 +215,8 @@ async fn read_body(body: Body, headers: &HeaderMap, limit: usize) -> Result<Vec<
     if declared.is_some_and(|n: usize| n > limit) {
         return Err(too_large());
     }
-    let mut buf = Vec::with_capacity(declared.unwrap_or(0));
+    // Never sized from the declared length: a client may declare 512 MiB and send nothing.
+    let mut buf = Vec::with_capacity(declared.unwrap_or(0).min(INITIAL_BODY_RESERVE));
     let mut stream = body.into_data_stream();
     while let Some(chunk) = stream.next().await {
         let chunk = chunk.map_err(|e| UploadError::field(StatusCode::BAD_REQUEST, "body", e.to_string()))?;
@@ -195,10 +238,11 @@ fn prepare_upload(
     columns: Option<Vec<usize>>,
     bytes: Vec<u8>,
     tool: &Tool,
+    limits: &import::Limits,
 ) -> Result<NewSession, UploadError> {
     let parsed = match &columns {
-        Some(columns) => import::n3d::parse_columns(&bytes, tool, columns)?,
-        None => import::parse(format, &bytes, Some(tool))?,
+        Some(columns) => import::n3d::parse_columns_with(&bytes, tool, columns, limits)?,
+        None => import::parse_with(format, &bytes, Some(tool), limits)?,
     };
     let sha256 = sessions::sha256_hex(&bytes);
     drop(bytes);
@@ -277,9 +321,9 @@ fn prepare_upload(
             headers(("Location" = String, description = "URL of the new session"))),
         (status = 400, description = "The body or the query does not parse; `errors` names the field (e.g. `row 12, column x`)", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown tracker or tool", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the upload limit (512 MiB by default)", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Unknown format or unsupported Content-Type", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the upload limit (512 MiB by default; `body`), or more `frames × tool markers` samples than `--max-upload-samples` (16 million by default; `frames`)", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Unknown format (`format`), or a Content-Type that is not the format's (`Content-Type`: `application/json` for json, `text/csv` for the CSV layouts, `application/octet-stream` for c3d and n3d)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unusable: NaN/inf, ragged rows, unknown marker ids, frames whose numbers or times do not strictly increase, non-rotations, no usable frame, repeated n3d `columns`", body = Problem, content_type = "application/problem+json"),
     )
 )]
 async fn upload_session(
@@ -323,8 +367,9 @@ async fn upload_session(
         return Err(UploadError::field(StatusCode::UNPROCESSABLE_ENTITY, "columns", "columns= applies to n3d only"));
     }
     let bytes = read_body(body, &headers, state.config.upload_limit).await?;
+    let limits = state.config.import_limits();
     let new = tokio::task::spawn_blocking(move || {
-        prepare_upload(tracker, tool_name, format, frame_rate_hz, columns, bytes, &tool)
+        prepare_upload(tracker, tool_name, format, frame_rate_hz, columns, bytes, &tool, &limits)
     })
     .await
     .map_err(ApiError::internal)??;
@@ -396,7 +441,8 @@ async fn delete_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>
 
 /// The frames of a session as the `json` upload document, every number
 /// exactly as stored (markers not seen are `null`; poses are the 4×4 matrices
-/// as uploaded).
+/// as uploaded). The document is streamed in chunks encoded from the stored
+/// frames as the client reads, so memory does not grow with its size.
 #[utoipa::path(
     get,
     path = "/sessions/{id}/frames",
@@ -404,95 +450,126 @@ async fn delete_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>
     operation_id = "get_session_frames",
     params(("id" = i64, Path, description = "Session id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
-        (status = 200, description = "The session in the `json` format", body = FramesDocument),
+        (status = 200, description = "The session in the `json` format (streamed)", body = FramesDocument),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
     )
 )]
 async fn get_frames(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Response, ApiError> {
     let (row, blob) =
         sessions::get_with_blob(&state.db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
-    let body = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, ApiError> {
-        let frames = frame_blob::decode(&blob)?;
-        drop(blob);
-        let doc = FramesOut { row: &row, frames: &frames };
-        serde_json::to_vec(&doc).map_err(ApiError::internal)
-    })
-    .await
-    .map_err(ApiError::internal)??;
-    let mut response = body.into_response();
+    // Checked before the answer starts, so that a damaged blob is a 500 problem, not a cut stream.
+    frame_blob::check(&blob)?;
+    let (tx, rx) = tokio::sync::mpsc::channel::<Vec<u8>>(FRAMES_CHUNKS_AHEAD);
+    tokio::task::spawn_blocking(move || {
+        let Ok(frames) = frame_blob::check(&blob) else { return };
+        let mut encoder = FramesJson::new(&row, frames);
+        while let Some(chunk) = encoder.next_chunk() {
+            // The client went away: stop encoding.
+            if tx.blocking_send(chunk).is_err() {
+                return;
+            }
+        }
+    });
+    let stream = tokio_stream::wrappers::ReceiverStream::new(rx).map(Ok::<_, std::convert::Infallible>);
+    let mut response = Body::from_stream(stream).into_response();
     response.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
     Ok(response)
 }
 
-/// The `json` document of stored frames, serialised without building it.
-struct FramesOut<'a> {
+/// Encodes the `json` document of stored frames chunk by chunk, byte for
+/// byte what serialising the whole document with serde_json gives.
+struct FramesJson<'a> {
     row: &'a SessionRow,
-    frames: &'a BlobFrames,
+    frames: frame_blob::Checked<'a>,
+    /// The next frame to encode; `None` before the head is written.
+    next: Option<usize>,
+    /// Seen positions consumed so far (marker frames).
+    seen_so_far: usize,
+    positions: Vec<Option<[f64; 3]>>,
+    done: bool,
 }
 
-impl Serialize for FramesOut<'_> {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        let mut map = s.serialize_map(None)?;
-        match self.frames {
-            BlobFrames::Markers(frames) => {
-                map.serialize_entry("kind", "markers")?;
-                if let Some(r) = self.row.frame_rate_hz {
-                    map.serialize_entry("frame_rate_hz", &r)?;
-                }
-                map.serialize_entry("markers", &self.row.marker_ids)?;
-                map.serialize_entry("frames", &MarkerFramesOut(frames))?;
-            }
-            BlobFrames::Poses { times, matrices } => {
-                map.serialize_entry("kind", "poses")?;
-                if let Some(r) = self.row.frame_rate_hz {
-                    map.serialize_entry("frame_rate_hz", &r)?;
-                }
-                map.serialize_entry("frames", &PoseFramesOut { times, matrices })?;
-            }
-        }
-        map.end()
+impl<'a> FramesJson<'a> {
+    fn new(row: &'a SessionRow, frames: frame_blob::Checked<'a>) -> Self {
+        Self { row, frames, next: None, seen_so_far: 0, positions: Vec::new(), done: false }
     }
-}
 
-struct MarkerFramesOut<'a>(&'a MarkerFrames);
-
-impl Serialize for MarkerFramesOut<'_> {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        let frames = self.0;
-        let mut seq = s.serialize_seq(Some(frames.len()))?;
-        for j in 0..frames.len() {
-            let (positions, seen) = frames.frame(j);
-            let positions: Vec<Option<[f64; 3]>> =
-                positions.iter().zip(seen).map(|(p, s)| s.then_some([p.x, p.y, p.z])).collect();
-            seq.serialize_element(&Frame { t: frames.times[j], positions })?;
+    /// The document head up to the opening `[` of `frames`.
+    fn head(&self, out: &mut Vec<u8>) -> serde_json::Result<()> {
+        out.extend_from_slice(if self.frames.poses { br#"{"kind":"poses""# } else { br#"{"kind":"markers""# });
+        if let Some(r) = self.row.frame_rate_hz {
+            out.extend_from_slice(br#","frame_rate_hz":"#);
+            serde_json::to_writer(&mut *out, &r)?;
         }
-        seq.end()
+        if !self.frames.poses {
+            out.extend_from_slice(br#","markers":"#);
+            serde_json::to_writer(&mut *out, &self.row.marker_ids)?;
+        }
+        out.extend_from_slice(br#","frames":["#);
+        Ok(())
+    }
+
+    /// Frame `j`, preceded by a comma unless it is the first.
+    fn frame(&mut self, j: usize, out: &mut Vec<u8>) -> serde_json::Result<()> {
+        if j > 0 {
+            out.push(b',');
+        }
+        let f = &self.frames;
+        let t = f.time(j);
+        if f.poses {
+            let m = f.matrix(j);
+            return serde_json::to_writer(&mut *out, &Pose { t, matrix: [&m[0..4], &m[4..8], &m[8..12], &m[12..16]] });
+        }
+        self.positions.clear();
+        for i in 0..f.markers {
+            let p = f.seen(j * f.markers + i).then(|| {
+                self.seen_so_far += 1;
+                f.position(self.seen_so_far - 1)
+            });
+            self.positions.push(p);
+        }
+        serde_json::to_writer(&mut *out, &Frame { t, positions: &self.positions })
+    }
+
+    /// The next chunk of about [`FRAMES_CHUNK_BYTES`], `None` after the last.
+    fn next_chunk(&mut self) -> Option<Vec<u8>> {
+        if self.done {
+            return None;
+        }
+        let mut out = Vec::with_capacity(FRAMES_CHUNK_BYTES + 4096);
+        let mut j = match self.next {
+            Some(j) => j,
+            None => {
+                // Writing to a Vec fails only on a non-finite number, which no stored frame holds.
+                self.head(&mut out).ok()?;
+                0
+            }
+        };
+        while j < self.frames.frames && out.len() < FRAMES_CHUNK_BYTES {
+            if let Err(e) = self.frame(j, &mut out) {
+                tracing::error!("session frames: cannot encode frame {j}: {e}");
+                self.done = true;
+                return None;
+            }
+            j += 1;
+        }
+        self.next = Some(j);
+        if j == self.frames.frames {
+            out.extend_from_slice(b"]}");
+            self.done = true;
+        }
+        Some(out)
     }
 }
 
 #[derive(Serialize)]
-struct Frame {
+struct Frame<'a> {
     t: f64,
-    positions: Vec<Option<[f64; 3]>>,
-}
-
-struct PoseFramesOut<'a> {
-    times: &'a [f64],
-    matrices: &'a [[f64; 16]],
+    positions: &'a [Option<[f64; 3]>],
 }
 
 #[derive(Serialize)]
 struct Pose<'a> {
     t: f64,
     matrix: [&'a [f64]; 4],
-}
-
-impl Serialize for PoseFramesOut<'_> {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        let mut seq = s.serialize_seq(Some(self.times.len()))?;
-        for (t, m) in self.times.iter().zip(self.matrices) {
-            seq.serialize_element(&Pose { t: *t, matrix: [&m[0..4], &m[4..8], &m[8..12], &m[12..16]] })?;
-        }
-        seq.end()
-    }
 }

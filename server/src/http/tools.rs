@@ -32,8 +32,9 @@ impl IntoResponse for JsonText {
 }
 
 /// Registers a tool. Validation: name, units (`mm`), at least 3 non-collinear
-/// markers, unique ids across `markers` and `faulty_markers`, finite numbers,
-/// unit normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
+/// markers and at most `--max-tool-markers` (256 by default, `markers` and
+/// `faulty_markers` together), unique ids across both, finite numbers, unit
+/// normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
 #[utoipa::path(
     post,
     path = "/tools",
@@ -53,10 +54,11 @@ impl IntoResponse for JsonText {
         (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The name is taken or belongs to a builtin body", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid tool", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid tool, or more markers than `--max-tool-markers` (256 by default); `errors` names the field", body = Problem, content_type = "application/problem+json"),
     )
 )]
 async fn create_tool(State(state): State<AppState>, body: RawJson<ToolSpec>) -> Result<impl IntoResponse, ApiError> {
+    check_marker_count(&body.value, state.config.max_tool_markers)?;
     let errors = body.value.validate();
     if !errors.is_empty() {
         return Err(ApiError::Validation(errors));
@@ -64,6 +66,23 @@ async fn create_tool(State(state): State<AppState>, body: RawJson<ToolSpec>) -> 
     let tool = store::tools::create(&state.db, &body.value.name, &body.text).await?;
     let location = format!("{API_BASE}/tools/{}", tool.name);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], JsonText(tool.json)))
+}
+
+/// The 422 naming `markers` of a tool with more than `max` markers (active
+/// and faulty together), checked before anything else looks at them.
+pub fn check_marker_count(spec: &ToolSpec, max: usize) -> Result<(), ApiError> {
+    let count = spec.markers.len() + spec.faulty_markers.len();
+    if count <= max {
+        return Ok(());
+    }
+    Err(ApiError::Validation(vec![trackerr_api::problem::FieldError::new(
+        "markers",
+        format!(
+            "{count} markers ({} active, {} faulty): a tool may have at most {max} (--max-tool-markers)",
+            spec.markers.len(),
+            spec.faulty_markers.len()
+        ),
+    )]))
 }
 
 /// Lists every tool (builtin and user), by name, each as stored.

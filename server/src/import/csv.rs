@@ -1,10 +1,13 @@
-//! Allocation-free CSV scanning shared by the CSV importers: lines and
-//! comma-separated cells straight from the byte slice, exact float parsing.
-//! Quoting is not supported (no field of these formats needs it); cells are
-//! trimmed of ASCII white space.
+//! CSV scanning shared by the CSV importers: lines and comma-separated cells
+//! straight from the byte slice, exact float parsing.
+//!
+//! Cells follow RFC 4180 quoting within a line: `"P,1"` is one cell `P,1`,
+//! `""` inside quotes is one `"`. A quoted cell may not span lines (400
+//! naming the row). Cells, quoted or not, are trimmed of ASCII white space.
+//! A leading UTF-8 byte-order mark is skipped.
 
 use super::ImportError;
-use std::collections::HashMap;
+use std::borrow::Cow;
 
 /// Non-blank lines of a body with their 1-based line numbers; `\r\n` and `\n`
 /// endings, a leading UTF-8 byte-order mark is skipped.
@@ -49,27 +52,79 @@ pub(crate) fn trim(b: &[u8]) -> &[u8] {
     b.trim_ascii()
 }
 
-/// The cells of a line, trimmed.
-pub(crate) fn cells(line: &[u8]) -> impl Iterator<Item = &[u8]> {
-    line.split(|b| *b == b',').map(trim)
+/// Splits `line` (row `row`) into its cells, trimmed, quotes removed, into
+/// `out` (cleared first; reused across rows so that scanning allocates only
+/// for cells holding `""`). A quote left open or text after a closing quote
+/// → 400 naming the row.
+pub(crate) fn split<'a>(line: &'a [u8], row: usize, out: &mut Vec<Cow<'a, [u8]>>) -> Result<(), ImportError> {
+    out.clear();
+    let mut rest = line;
+    loop {
+        let start = rest.iter().position(|b| !b.is_ascii_whitespace()).unwrap_or(rest.len());
+        if rest.get(start) == Some(&b'"') {
+            let (cell, after) = quoted(&rest[start + 1..], row)?;
+            out.push(cell);
+            match trim(after).split_first() {
+                None => return Ok(()),
+                Some((b',', tail)) => rest = tail,
+                Some(_) => {
+                    return Err(ImportError::malformed(
+                        format!("row {row}"),
+                        "text after a closing quote: a quoted cell ends at its closing quote (RFC 4180)",
+                    ));
+                }
+            }
+        } else {
+            match rest.iter().position(|b| *b == b',') {
+                Some(k) => {
+                    out.push(Cow::Borrowed(trim(&rest[..k])));
+                    rest = &rest[k + 1..];
+                }
+                None => {
+                    out.push(Cow::Borrowed(trim(rest)));
+                    return Ok(());
+                }
+            }
+        }
+    }
 }
 
-/// Number of cells of a line.
-pub(crate) fn cell_count(line: &[u8]) -> usize {
-    line.iter().filter(|b| **b == b',').count() + 1
+/// The content of a quoted cell whose opening quote precedes `s`, and what
+/// follows its closing quote.
+fn quoted(s: &[u8], row: usize) -> Result<(Cow<'_, [u8]>, &[u8]), ImportError> {
+    let unterminated = || {
+        ImportError::malformed(format!("row {row}"), "unterminated quoted cell (a quoted cell may not span lines)")
+    };
+    let mut owned: Option<Vec<u8>> = None;
+    let (mut from, mut k) = (0, 0);
+    loop {
+        let q = s[k..].iter().position(|b| *b == b'"').map(|q| k + q).ok_or_else(unterminated)?;
+        if s.get(q + 1) == Some(&b'"') {
+            owned.get_or_insert_with(Vec::new).extend_from_slice(&s[from..=q]);
+            from = q + 2;
+            k = q + 2;
+            continue;
+        }
+        let cell = match owned {
+            None => Cow::Borrowed(trim(&s[..q])),
+            Some(mut v) => {
+                v.extend_from_slice(&s[from..q]);
+                Cow::Owned(trim(&v).to_vec())
+            }
+        };
+        return Ok((cell, &s[q + 1..]));
+    }
 }
 
 /// Reads the header: the first non-blank line, as trimmed names (surrounding
 /// double quotes removed). Empty body → 400.
 pub(crate) fn header<'a>(bytes: &'a [u8]) -> Result<(Lines<'a>, Vec<String>), ImportError> {
     let mut lines = Lines::new(bytes);
-    let (_, line) = lines.next().ok_or_else(|| ImportError::malformed("body", "empty body: expected a CSV header"))?;
-    let names = cells(line)
-        .map(|c| {
-            let c = c.strip_prefix(b"\"").and_then(|c| c.strip_suffix(b"\"")).unwrap_or(c);
-            String::from_utf8_lossy(trim(c)).into_owned()
-        })
-        .collect();
+    let (row, line) =
+        lines.next().ok_or_else(|| ImportError::malformed("body", "empty body: expected a CSV header"))?;
+    let mut cells = Vec::new();
+    split(line, row, &mut cells)?;
+    let names = cells.iter().map(|c| String::from_utf8_lossy(c).into_owned()).collect();
     Ok((lines, names))
 }
 
@@ -125,25 +180,6 @@ pub(crate) fn frame_number(cell: &[u8], row: usize) -> Result<i64, ImportError> 
     })
 }
 
-/// Detects duplicate frame numbers (in any order).
-#[derive(Default)]
-pub(crate) struct FrameNumbers {
-    seen: HashMap<i64, usize>,
-}
-
-impl FrameNumbers {
-    /// Records frame `frame` of row `row`; a frame number already used → 422.
-    pub(crate) fn insert(&mut self, frame: i64, row: usize) -> Result<(), ImportError> {
-        if let Some(first) = self.seen.insert(frame, row) {
-            return Err(ImportError::unusable(
-                format!("row {row}, column frame"),
-                format!("duplicate frame number {frame} (first in row {first})"),
-            ));
-        }
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -156,7 +192,9 @@ mod tests {
         assert_eq!(names, ["a", "b", "c"]);
         let (row, line) = lines.next().unwrap();
         assert_eq!(row, 4);
-        assert_eq!(cells(line).collect::<Vec<_>>(), [b"1", b"2", b"3"]);
+        let mut cells = Vec::new();
+        split(line, row, &mut cells).unwrap();
+        assert_eq!(cells, [&b"1"[..], b"2", b"3"]);
         assert!(lines.next().is_none());
         assert_eq!(header(b"  \n").unwrap_err().kind, ImportErrorKind::Malformed);
     }
@@ -173,12 +211,16 @@ mod tests {
     }
 
     #[test]
-    fn duplicate_frames() {
-        let mut f = FrameNumbers::default();
-        f.insert(1, 2).unwrap();
-        f.insert(3, 3).unwrap();
-        f.insert(2, 4).unwrap();
-        let e = f.insert(3, 5).unwrap_err();
-        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "row 5, column frame"));
+    fn rfc_4180_quoting() {
+        let mut cells = Vec::new();
+        split(br#"1, "P,1" ,"say ""hi""",,"",x"#, 2, &mut cells).unwrap();
+        assert_eq!(cells, [&b"1"[..], b"P,1", br#"say "hi""#, b"", b"", b"x"]);
+        assert!(matches!(cells[1], Cow::Borrowed(_)));
+        split(b"\"a\"\r", 2, &mut cells).unwrap();
+        assert_eq!(cells, [&b"a"[..]]);
+        for bad in [&br#"1,"P,1"#[..], br#""a"b,1"#] {
+            let e = split(bad, 7, &mut cells).unwrap_err();
+            assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Malformed, "row 7"));
+        }
     }
 }

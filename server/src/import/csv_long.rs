@@ -1,14 +1,16 @@
 //! `csv-long`: header `frame,time,marker,x,y,z`, one row per seen marker.
 //!
-//! Rows of one frame are contiguous and frame numbers never decrease (a
-//! frame number that reappears after another frame, or decreases → 422). A
-//! missing row, or a row with all three coordinates empty, is a marker not
-//! seen. Within a frame the time must be the same on every row and a marker
-//! may appear once (422 otherwise). A marker id that is not a tool marker →
-//! 422 naming row and column.
+//! Rows of one frame are contiguous; frames follow the one frame-order rule
+//! of [`super`] (frame numbers and times strictly increase from frame to
+//! frame: a frame number that reappears after another frame, or decreases →
+//! 422). A missing row, or a row with all three coordinates empty, is a
+//! marker not seen. Within a frame the time must be the same on every row
+//! and a marker may appear once (422 otherwise). A marker id that is not a
+//! tool marker → 422 naming row and column.
 
 use super::csv;
-use super::{ImportError, ParsedSession, check_usable};
+use super::order::{At, FrameOrder};
+use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
 use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
@@ -23,29 +25,35 @@ struct Current {
     row: usize,
 }
 
-/// Parses a `csv-long` body against `tool`.
+/// Parses a `csv-long` body against `tool` within the default [`Limits`].
 pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
+    parse_with(bytes, tool, &Limits::default())
+}
+
+/// [`parse`] within `limits`: the frame grid grows frame by frame, each
+/// frame checked against [`Limits::check_samples`] first.
+pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
     let (lines, names) = csv::header(bytes)?;
     csv::expect_header(&names, &HEADER, true)?;
     let n = tool.markers.len();
     let mut frames = MarkerFrames::new(n);
-    let rows = csv::line_estimate(bytes) / n.max(1) + 1;
+    let rows = limits.reserve_frames(csv::line_estimate(bytes) / n.max(1) + 1, n);
     frames.times.reserve(rows);
     frames.positions.reserve(rows * n);
     frames.seen.reserve(rows * n);
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut current: Option<Current> = None;
+    let mut order = FrameOrder::new();
+    let mut cells = Vec::with_capacity(HEADER.len());
     for (row, line) in lines {
-        let got = csv::cell_count(line);
-        if got != HEADER.len() {
-            return Err(csv::ragged(row, got, HEADER.len()));
+        csv::split(line, row, &mut cells)?;
+        if cells.len() != HEADER.len() {
+            return Err(csv::ragged(row, cells.len(), HEADER.len()));
         }
-        let mut cells = csv::cells(line);
-        let frame = csv::frame_number(cells.next().unwrap_or_default(), row)?;
-        let t = csv::finite(cells.next().unwrap_or_default(), row, "time")?;
-        let id = cells.next().unwrap_or_default();
-        let id = id.strip_prefix(b"\"").and_then(|c| c.strip_suffix(b"\"")).unwrap_or(id);
-        let c = [cells.next().unwrap_or_default(), cells.next().unwrap_or_default(), cells.next().unwrap_or_default()];
+        let frame = csv::frame_number(&cells[0], row)?;
+        let t = csv::finite(&cells[1], row, "time")?;
+        let id: &[u8] = &cells[2];
+        let c: [&[u8]; 3] = [&cells[3], &cells[4], &cells[5]];
         match &current {
             Some(cur) if cur.frame == frame => {
                 if t.to_bits() != cur.t.to_bits() {
@@ -55,17 +63,10 @@ pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
                     ));
                 }
             }
-            Some(cur) if frame < cur.frame => {
-                return Err(ImportError::unusable(
-                    format!("row {row}, column frame"),
-                    format!(
-                        "frame {frame} after frame {}: rows must be grouped by non-decreasing frame number (duplicate or out-of-order frame)",
-                        cur.frame
-                    ),
-                ));
-            }
             _ => {
+                order.next(Some(frame), t, At::Row(row))?;
                 if let Some(cur) = current.take() {
+                    limits.check_samples(frames.len() + 1, n)?;
                     frames.push(cur.t, buf.iter().copied());
                     buf.fill(None);
                 }
@@ -102,6 +103,7 @@ pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
         buf[index] = position;
     }
     if let Some(cur) = current {
+        limits.check_samples(frames.len() + 1, n)?;
         frames.push(cur.t, buf.iter().copied());
     }
     check_usable(&frames)?;
@@ -150,8 +152,10 @@ mod tests {
         let u = ImportErrorKind::Unusable;
         assert_eq!(err("0,0,Q,1,2,3\n"), (u, "row 2, column marker".into()));
         assert_eq!(err("0,0,A,1,2,3\n0,0,A,1,2,3\n"), (u, "row 3, column marker".into()));
-        assert_eq!(err("0,0,A,1,2,3\n1,0,A,1,2,3\n0,0,B,1,2,3\n"), (u, "row 4, column frame".into()));
+        assert_eq!(err("0,0,A,1,2,3\n1,0.1,A,1,2,3\n0,0.2,B,1,2,3\n"), (u, "row 4, column frame".into()));
         assert_eq!(err("0,0,A,1,2,3\n0,0.1,B,1,2,3\n"), (u, "row 3, column time".into()));
+        assert_eq!(err("0,0.1,A,1,2,3\n1,0.1,B,1,2,3\n"), (u, "row 3, column time".into()));
+        assert_eq!(err("0,0.1,A,1,2,3\n1,0.0,B,1,2,3\n"), (u, "row 3, column time".into()));
         assert_eq!(err("0,0,A,1,,3\n"), (u, "row 2, column y".into()));
         assert_eq!(err("0,0,A,1,2\n"), (u, "row 2".into()));
         assert_eq!(err("0,0,A,1,2,NaN\n"), (u, "row 2, column z".into()));

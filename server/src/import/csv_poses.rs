@@ -3,10 +3,12 @@
 //!
 //! Each matrix must be a proper rotation (max |RᵀR − I| ≤ 1e-6 and
 //! det R = 1 within 1e-6) with last row `0 0 0 1` within 1e-9, else 422
-//! naming the row.
+//! naming the row. Frames follow the one frame-order rule of [`super`]
+//! (frame numbers and times strictly increase).
 
-use super::csv::{self, FrameNumbers};
-use super::{ImportError, ParsedSession};
+use super::csv;
+use super::order::{At, FrameOrder};
+use super::{ImportError, Limits, POSE_SAMPLES, ParsedSession};
 use trackerr_core::frames::PoseFrames;
 use trackerr_core::geometry::{Mat3, Rigid, Vec3, is_rotation};
 
@@ -21,28 +23,34 @@ const HEADER: [&str; 18] = [
     "m32", "m33",
 ];
 
-/// Parses a `csv-poses` body.
+/// Parses a `csv-poses` body within the default [`Limits`].
 pub fn parse(bytes: &[u8]) -> Result<ParsedSession, ImportError> {
+    parse_with(bytes, &Limits::default())
+}
+
+/// [`parse`] within `limits` (a pose counts as [`POSE_SAMPLES`]).
+pub fn parse_with(bytes: &[u8], limits: &Limits) -> Result<ParsedSession, ImportError> {
     let (lines, names) = csv::header(bytes)?;
     csv::expect_header(&names, &HEADER, true)?;
-    let capacity = csv::line_estimate(bytes);
+    let capacity = limits.reserve_frames(csv::line_estimate(bytes), POSE_SAMPLES);
     let mut frames = PoseFrames { times: Vec::with_capacity(capacity), poses: Vec::with_capacity(capacity) };
     let mut last_rows = Vec::with_capacity(capacity);
-    let mut numbers = FrameNumbers::default();
+    let mut order = FrameOrder::new();
+    let mut cells = Vec::with_capacity(HEADER.len());
     for (row, line) in lines {
-        let n = csv::cell_count(line);
-        if n != HEADER.len() {
-            return Err(csv::ragged(row, n, HEADER.len()));
+        csv::split(line, row, &mut cells)?;
+        if cells.len() != HEADER.len() {
+            return Err(csv::ragged(row, cells.len(), HEADER.len()));
         }
-        let mut cells = csv::cells(line);
-        let frame = csv::frame_number(cells.next().unwrap_or_default(), row)?;
-        let t = csv::finite(cells.next().unwrap_or_default(), row, "time")?;
+        let frame = csv::frame_number(&cells[0], row)?;
+        let t = csv::finite(&cells[1], row, "time")?;
         let mut m = [0.0; 16];
-        for (k, (v, cell)) in m.iter_mut().zip(cells).enumerate() {
+        for (k, (v, cell)) in m.iter_mut().zip(&cells[2..]).enumerate() {
             *v = csv::finite(cell, row, HEADER[k + 2])?;
         }
         let pose = pose_from_row_major(&m).map_err(|why| ImportError::unusable(format!("row {row}"), why))?;
-        numbers.insert(frame, row)?;
+        order.next(Some(frame), t, At::Row(row))?;
+        limits.check_samples(frames.times.len() + 1, POSE_SAMPLES)?;
         frames.times.push(t);
         frames.poses.push(pose);
         last_rows.push([m[12], m[13], m[14], m[15]]);

@@ -2,11 +2,13 @@
 //! frame. A marker whose three cells are all empty was not seen; one or two
 //! empty cells → 422 naming row and column. Every `<id>` must be a marker of
 //! the tool (422 naming the column otherwise); tool markers without columns
-//! are never seen. Parsed in one pass over the byte slice, no per-cell
-//! allocation.
+//! are never seen. Frames follow the one frame-order rule of [`super`]
+//! (frame numbers and times strictly increase). Parsed in one pass over the
+//! byte slice, no per-cell allocation (unless a quoted cell holds `""`).
 
-use super::csv::{self, FrameNumbers};
-use super::{ImportError, ParsedSession, check_usable};
+use super::csv;
+use super::order::{At, FrameOrder};
+use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
 use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
@@ -19,32 +21,39 @@ struct Triple {
     names: [String; 3],
 }
 
-/// Parses a `csv-wide` body against `tool`.
+/// Parses a `csv-wide` body against `tool` within the default [`Limits`].
 pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
+    parse_with(bytes, tool, &Limits::default())
+}
+
+/// [`parse`] within `limits`: each frame is checked against
+/// [`Limits::check_samples`] before the grid grows by it.
+pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
     let (lines, names) = csv::header(bytes)?;
     csv::expect_header(&names, &["frame", "time"], false)?;
     let triples = columns(&names[2..], tool)?;
     let width = names.len();
     let n = tool.markers.len();
     let mut frames = MarkerFrames::new(n);
-    let capacity = csv::line_estimate(bytes);
+    // A row has at least a comma per column, so the body bounds the frames.
+    let capacity = limits.reserve_frames(bytes.len() / width.max(1) + 1, n).min(csv::line_estimate(bytes));
     frames.times.reserve(capacity);
     frames.positions.reserve(capacity * n);
     frames.seen.reserve(capacity * n);
-    let mut numbers = FrameNumbers::default();
+    let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
+    let mut cells = Vec::with_capacity(width);
     for (row, line) in lines {
-        let got = csv::cell_count(line);
-        if got != width {
-            return Err(csv::ragged(row, got, width));
+        csv::split(line, row, &mut cells)?;
+        if cells.len() != width {
+            return Err(csv::ragged(row, cells.len(), width));
         }
-        let mut cells = csv::cells(line);
-        let frame = csv::frame_number(cells.next().unwrap_or_default(), row)?;
-        let t = csv::finite(cells.next().unwrap_or_default(), row, "time")?;
+        let frame = csv::frame_number(&cells[0], row)?;
+        let t = csv::finite(&cells[1], row, "time")?;
         buf.fill(None);
-        for triple in &triples {
-            let c =
-                [cells.next().unwrap_or_default(), cells.next().unwrap_or_default(), cells.next().unwrap_or_default()];
+        for (k, triple) in triples.iter().enumerate() {
+            let at = 2 + 3 * k;
+            let c: [&[u8]; 3] = [&cells[at], &cells[at + 1], &cells[at + 2]];
             let empty = c.iter().filter(|c| c.is_empty()).count();
             match empty {
                 3 => {}
@@ -64,7 +73,8 @@ pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
                 }
             }
         }
-        numbers.insert(frame, row)?;
+        order.next(Some(frame), t, At::Row(row))?;
+        limits.check_samples(frames.len() + 1, n)?;
         frames.push(t, buf.iter().copied());
     }
     check_usable(&frames)?;
@@ -152,6 +162,11 @@ mod tests {
         assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "row 2, column A_z"));
         let e = err(&format!("{HEAD}0,0,1,2,3,1,2,3\n0,1,1,2,3,1,2,3\n"));
         assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "row 3, column frame"));
+        // Reversed frames (numbers and times) are refused like duplicates.
+        let e = err(&format!("{HEAD}1,1,1,2,3,1,2,3\n0,0,1,2,3,1,2,3\n"));
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "row 3, column frame"));
+        let e = err(&format!("{HEAD}0,1,1,2,3,1,2,3\n1,0.5,1,2,3,1,2,3\n"));
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "row 3, column time"));
         let e = err(&format!("{HEAD}0,0,,,,,,\n"));
         assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "frames"));
         let e = err("frame,time,Q_x,Q_y,Q_z\n0,0,1,2,3\n");

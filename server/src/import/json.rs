@@ -3,14 +3,17 @@
 //! and `{"kind": "poses", "frame_rate_hz"?: R, "frames": [{"t", "matrix": [[4 rows of 4]]}]}`.
 //!
 //! Numbers are read by serde_json with `float_roundtrip` (correctly rounded),
-//! so every value is kept exactly. Syntax errors and values of the wrong
-//! JSON type → 400 naming `line L, column C`; wrong array lengths, unknown or
-//! repeated marker ids, non-rotations, a bad frame rate → 422 naming the path
-//! (`frames[3].positions[1]`). Marker documents need the tool: `markers` ids
-//! are mapped onto its marker order.
+//! so every value is kept exactly. A leading UTF-8 byte-order mark is
+//! skipped. Syntax errors, values of the wrong JSON type and unknown keys
+//! (`"frame_rate": 100`) → 400 naming the path (`frames[1].t`; the message
+//! adds line and column); wrong array lengths, unknown or repeated marker
+//! ids, non-rotations, a bad frame rate, frame times that do not strictly
+//! increase → 422 naming the path (`frames[3].positions[1]`). Marker
+//! documents need the tool: `markers` ids are mapped onto its marker order.
 
 use super::csv_poses::pose_from_row_major;
-use super::{ImportError, ParsedSession, check_usable, require_tool};
+use super::order::{At, FrameOrder};
+use super::{ImportError, Limits, POSE_SAMPLES, ParsedSession, check_usable, require_tool};
 use serde::Deserialize;
 use trackerr_core::Vec3;
 use trackerr_core::frames::{MarkerFrames, PoseFrames};
@@ -18,6 +21,7 @@ use trackerr_core::tool::Tool;
 
 /// The document, both kinds in one shape (one pass, no buffering).
 #[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Doc {
     kind: String,
     #[serde(default)]
@@ -29,6 +33,7 @@ struct Doc {
 
 /// One frame of either kind.
 #[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Frame {
     t: f64,
     #[serde(default)]
@@ -37,21 +42,41 @@ struct Frame {
     matrix: Option<Vec<Vec<f64>>>,
 }
 
-/// Parses a `json` body; `tool` is needed for `"kind": "markers"`.
+/// Parses a `json` body within the default [`Limits`]; `tool` is needed for
+/// `"kind": "markers"`.
 pub fn parse(bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
+    parse_with(bytes, tool, &Limits::default())
+}
+
+/// [`parse`] within `limits`: the frame count times the tool's marker count
+/// (or [`POSE_SAMPLES`] per pose) is checked before the grid is reserved.
+pub fn parse_with(bytes: &[u8], tool: Option<&Tool>, limits: &Limits) -> Result<ParsedSession, ImportError> {
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
     if bytes.trim_ascii().is_empty() {
         return Err(ImportError::malformed("body", "empty body: expected a JSON document"));
     }
-    let doc: Doc = serde_json::from_slice(bytes)
-        .map_err(|e| ImportError::malformed(format!("line {}, column {}", e.line(), e.column()), e.to_string()))?;
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let doc: Doc = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let field = if path == "." || path.is_empty() { "body".to_string() } else { path };
+        ImportError::malformed(field, e.into_inner().to_string())
+    })?;
+    de.end().map_err(|e| ImportError::malformed("body", e.to_string()))?;
     if let Some(r) = doc.frame_rate_hz
         && !(r.is_finite() && r > 0.0)
     {
         return Err(ImportError::unusable("frame_rate_hz", format!("frame rate {r} must be a positive number")));
     }
     match doc.kind.as_str() {
-        "markers" => markers(doc, require_tool(tool)?),
-        "poses" => poses(doc),
+        "markers" => {
+            let tool = require_tool(tool)?;
+            limits.check_samples(doc.frames.len(), tool.markers.len())?;
+            markers(doc, tool)
+        }
+        "poses" => {
+            limits.check_samples(doc.frames.len(), POSE_SAMPLES)?;
+            poses(doc)
+        }
         other => Err(ImportError::unusable("kind", format!("kind {other:?} must be \"markers\" or \"poses\""))),
     }
 }
@@ -79,7 +104,9 @@ fn markers(doc: Doc, tool: &Tool) -> Result<ParsedSession, ImportError> {
     frames.positions.reserve(doc.frames.len() * n);
     frames.seen.reserve(doc.frames.len() * n);
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
+    let mut order = FrameOrder::new();
     for (j, frame) in doc.frames.into_iter().enumerate() {
+        order.next(None, frame.t, At::Json(j))?;
         let positions = frame.positions.ok_or_else(|| {
             ImportError::unusable(format!("frames[{j}].positions"), "a markers frame needs \"positions\"")
         })?;
@@ -117,7 +144,9 @@ fn poses(doc: Doc) -> Result<ParsedSession, ImportError> {
     let mut frames =
         PoseFrames { times: Vec::with_capacity(doc.frames.len()), poses: Vec::with_capacity(doc.frames.len()) };
     let mut last_rows = Vec::with_capacity(doc.frames.len());
+    let mut order = FrameOrder::new();
     for (j, frame) in doc.frames.into_iter().enumerate() {
+        order.next(None, frame.t, At::Json(j))?;
         let field = format!("frames[{j}].matrix");
         let rows = frame.matrix.ok_or_else(|| ImportError::unusable(&field, "a poses frame needs \"matrix\""))?;
         if rows.len() != 4 || rows.iter().any(|r| r.len() != 4) {
@@ -202,8 +231,20 @@ mod tests {
             (u, "frames[0].matrix".into())
         );
         let (k, f) = err(&markers_doc(r#"{"t": 0, "positions": [[1, 2, "x"], null]}"#));
-        assert_eq!(k, ImportErrorKind::Malformed);
-        assert!(f.starts_with("line 1, column"), "{f}");
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frames[0].positions[0][2]"));
+        let (k, f) = err(&markers_doc(r#"{"t": 0, "positions": [null, null]}, {"t": "x", "positions": [null, null]}"#));
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frames[1].t"));
+        let (k, f) = err(r#"{"kind": "poses", "frame_rate": 100, "frames": []}"#);
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frame_rate"));
+        let (k, f) = err(&markers_doc(r#"{"t": 0, "positions": [null, null], "seen": 1}"#));
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frames[0].seen"));
+        let ok = markers_doc(r#"{"t": 0, "positions": [[1, 2, 3], null]}"#);
+        assert!(parse(format!("\u{feff}{ok}").as_bytes(), Some(&tool(&["A", "B", "C"]))).is_ok());
+        assert_eq!(err(&format!("{ok} x")).0, ImportErrorKind::Malformed);
+        let frame = r#"{"t": 0.5, "positions": [[1, 2, 3], null]}"#;
+        assert_eq!(err(&markers_doc(&format!("{frame}, {frame}"))), (u, "frames[1].t".into()));
+        let later = r#"{"t": 0.4, "positions": [[1, 2, 3], null]}"#;
+        assert_eq!(err(&markers_doc(&format!("{frame}, {later}"))), (u, "frames[1].t".into()));
         assert_eq!(err(&markers_doc(r#"{"t": NaN, "positions": [null, null]}"#)).0, ImportErrorKind::Malformed);
         assert_eq!(err("").0, ImportErrorKind::Malformed);
         let e = parse(markers_doc("").as_bytes(), None).unwrap_err();

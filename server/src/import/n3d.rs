@@ -7,11 +7,12 @@
 //! The file size must be exactly header + data (shorter → 400 "truncated").
 //!
 //! N3D carries no labels. [`parse`] maps n3d marker k onto the tool's k-th
-//! marker and so needs the counts to match (422 otherwise); a caller that
-//! knows which n3d markers are the tool's selects them with
-//! [`parse_columns`]. Times are frame index / frequency.
+//! marker and so needs the counts to match (422 otherwise, saying how to
+//! select markers with `columns=`); a caller that knows which n3d markers
+//! are the tool's selects them with [`parse_columns`] (each n3d marker at
+//! most once). Times are frame index / frequency.
 
-use super::{ImportError, ParsedSession, check_usable};
+use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
 use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
@@ -72,35 +73,80 @@ pub fn header(bytes: &[u8]) -> Result<Header, ImportError> {
     Ok(Header { markers: markers as usize, frames: frames as usize, frequency_hz: frequency })
 }
 
-/// Parses an N3D file: n3d marker k ↔ the tool's k-th marker; the counts
-/// must match (422 naming `header` otherwise).
+/// Parses an N3D file within the default [`Limits`]: n3d marker k ↔ the
+/// tool's k-th marker; the counts must match (422 naming `header`
+/// otherwise).
 pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
+    parse_with(bytes, tool, &Limits::default())
+}
+
+/// [`parse`] within `limits`.
+pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
     let h = header(bytes)?;
     if h.markers != tool.markers.len() {
+        let n = tool.markers.len();
+        let example: Vec<String> = (1..=n.min(h.markers).max(1)).map(|k| k.to_string()).collect();
         return Err(ImportError::unusable(
             "header",
             format!(
-                "the file has {} markers and tool {:?} has {}: N3D has no labels, so marker k is the tool's k-th marker and the counts must match",
+                "the file has {} markers and tool {:?} has {n}: N3D has no labels, so marker k is the tool's k-th \
+                 marker and the counts must match; to take the tool's markers from other file markers, give their \
+                 1-based file numbers in tool order with columns= (e.g. columns={}{})",
                 h.markers,
                 tool.name,
-                tool.markers.len()
+                example.join(","),
+                if n > h.markers { ", one per tool marker" } else { "" },
             ),
         ));
     }
     let columns: Vec<usize> = (0..h.markers).collect();
-    parse_columns(bytes, tool, &columns)
+    parse_columns_with(bytes, tool, &columns, limits)
 }
 
 /// Parses an N3D file taking tool marker `i` from n3d marker `columns[i]`
 /// (0-based). `columns` must have one entry per tool marker, each below the
 /// file's marker count (422 otherwise). The unused n3d markers are listed in
-/// `ignored_labels` as `#k` (1-based, as NDI numbers them).
+/// `ignored_labels` as `#k` (1-based, as NDI numbers them). An n3d marker
+/// given twice → 422 naming `columns`.
 pub fn parse_columns(bytes: &[u8], tool: &Tool, columns: &[usize]) -> Result<ParsedSession, ImportError> {
+    parse_columns_with(bytes, tool, columns, &Limits::default())
+}
+
+/// [`parse_columns`] within `limits`.
+pub fn parse_columns_with(
+    bytes: &[u8],
+    tool: &Tool,
+    columns: &[usize],
+    limits: &Limits,
+) -> Result<ParsedSession, ImportError> {
     let h = header(bytes)?;
     if columns.len() != tool.markers.len() || columns.iter().any(|c| *c >= h.markers) {
-        return Err(ImportError::unusable("columns", "one n3d marker index per tool marker, each within the file"));
+        return Err(ImportError::unusable(
+            "columns",
+            format!(
+                "one n3d marker number per tool marker ({} for tool {:?}), each from 1 to the file's {} markers",
+                tool.markers.len(),
+                tool.name,
+                h.markers
+            ),
+        ));
+    }
+    for (i, c) in columns.iter().enumerate() {
+        if let Some(first) = columns[..i].iter().position(|d| d == c) {
+            return Err(ImportError::unusable(
+                "columns",
+                format!(
+                    "file marker {} is given twice (for tool markers {} and {}): each n3d marker may be one tool \
+                     marker only",
+                    c + 1,
+                    first + 1,
+                    i + 1
+                ),
+            ));
+        }
     }
     let n = tool.markers.len();
+    limits.check_samples(h.frames, n)?;
     let mut frames = MarkerFrames::new(n);
     frames.times.reserve(h.frames);
     frames.positions.reserve(h.frames * n);
@@ -168,10 +214,18 @@ pub(crate) mod tests {
         assert_eq!(frames.frame(0).1, [true, false, true]);
         assert_eq!(frames.frame(0).0[2], Vec3::new(0.1f32 as f64, 0.2f32 as f64, 0.3f32 as f64));
         assert!(ignored_labels.is_empty());
-        let ParsedSession::Markers { frames, ignored_labels, .. } = parse_columns(&b, &t, &[2, 0, 0]).unwrap() else {
+        let ParsedSession::Markers { frames, ignored_labels, .. } = parse_columns(&b, &t, &[2, 0, 1]).unwrap() else {
             panic!()
         };
         assert_eq!(frames.frame(1).1, [true, false, false]);
+        assert!(ignored_labels.is_empty());
+        let e = parse_columns(&b, &t, &[2, 0, 0]).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "columns"));
+        assert!(e.message.contains("twice"), "{}", e.message);
+        let four = n3d(100.0, &[vec![Some([1.0, 2.0, 3.0]), None, None, Some([4.0, 5.0, 6.0])]]);
+        let ParsedSession::Markers { ignored_labels, .. } = parse_columns(&four, &t, &[3, 0, 2]).unwrap() else {
+            panic!()
+        };
         assert_eq!(ignored_labels, ["#2"]);
     }
 
@@ -187,6 +241,7 @@ pub(crate) mod tests {
         assert_eq!(parse(&bad, &t).unwrap_err().kind, ImportErrorKind::Malformed);
         let e = parse(&b, &tool(&["A", "B", "C", "D"])).unwrap_err();
         assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "header"));
+        assert!(e.message.contains("columns="), "{}", e.message);
         let none = n3d(100.0, &[vec![None, None, None]]);
         assert_eq!(parse(&none, &t).unwrap_err().field, "frames");
         let zero_rate = n3d(0.0, &[vec![Some([1.0, 2.0, 3.0]), None, None]]);

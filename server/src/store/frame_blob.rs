@@ -182,8 +182,59 @@ pub fn peek(blob: &[u8]) -> Result<(u8, usize, usize), StoreError> {
     Ok((blob[5], frames, markers))
 }
 
-/// Decodes a blob written by [`encode_markers`] or [`encode_poses`].
-pub fn decode(blob: &[u8]) -> Result<BlobFrames, StoreError> {
+/// A blob whose header and size [`check`] accepted, read frame by frame
+/// without decoding it whole (what a streamed answer needs).
+#[derive(Debug, Clone, Copy)]
+pub struct Checked<'a> {
+    blob: &'a [u8],
+    /// Number of frames.
+    pub frames: usize,
+    /// Markers per frame (0 for poses).
+    pub markers: usize,
+    /// Whether the blob holds poses (otherwise marker frames).
+    pub poses: bool,
+}
+
+impl<'a> Checked<'a> {
+    /// Time of frame `j` (`j < frames`).
+    pub fn time(&self, j: usize) -> f64 {
+        f64s(&self.blob[HEADER_LEN + 8 * j..HEADER_LEN + 8 * j + 8]).next().unwrap_or_default()
+    }
+
+    fn mask(&self) -> &'a [u8] {
+        let start = HEADER_LEN + 8 * self.frames;
+        &self.blob[start..start + (self.frames * self.markers).div_ceil(8)]
+    }
+
+    /// Whether sample `k = frame · markers + marker` was seen (markers only).
+    pub fn seen(&self, k: usize) -> bool {
+        self.mask()[k / 8] >> (k % 8) & 1 == 1
+    }
+
+    /// Seen position number `s` (0-based, in sample order; markers only).
+    pub fn position(&self, s: usize) -> [f64; 3] {
+        let start = HEADER_LEN + 8 * self.frames + self.mask().len() + 24 * s;
+        let mut out = [0.0; 3];
+        for (v, x) in out.iter_mut().zip(f64s(&self.blob[start..start + 24])) {
+            *v = x;
+        }
+        out
+    }
+
+    /// The row-major matrix of pose frame `j` (poses only).
+    pub fn matrix(&self, j: usize) -> [f64; 16] {
+        let start = HEADER_LEN + 8 * self.frames + 128 * j;
+        let mut m = [0.0; 16];
+        for (v, x) in m.iter_mut().zip(f64s(&self.blob[start..start + 128])) {
+            *v = x;
+        }
+        m
+    }
+}
+
+/// Checks a blob's header, size and seen mask as [`decode`] does, without
+/// allocating.
+pub fn check(blob: &[u8]) -> Result<Checked<'_>, StoreError> {
     let (kind, n_frames, n_markers) = peek(blob)?;
     let seen_count = usize::try_from(u64_at(blob, 24)).map_err(|_| corrupt("seen count overflows"))?;
     let times_end = size(&[(n_frames, 8)]).ok_or_else(|| corrupt("frame count overflows"))?;
@@ -204,20 +255,7 @@ pub fn decode(blob: &[u8]) -> Result<BlobFrames, StoreError> {
             if samples % 8 != 0 && mask.last().is_some_and(|b| b >> (samples % 8) != 0) {
                 return Err(corrupt("padding bits of the mask are set"));
             }
-            let times: Vec<f64> = f64s(&blob[HEADER_LEN..times_end]).collect();
-            let seen: Vec<bool> = (0..samples).map(|k| mask[k / 8] >> (k % 8) & 1 == 1).collect();
-            let mut coords = f64s(&blob[times_end + mask_len..]);
-            let mut positions = Vec::with_capacity(samples);
-            for s in &seen {
-                positions.push(if *s {
-                    // The size check guarantees 3 · seen_count coordinates.
-                    let mut next = || coords.next().unwrap_or_default();
-                    Vec3::new(next(), next(), next())
-                } else {
-                    Vec3::zeros()
-                });
-            }
-            Ok(BlobFrames::Markers(MarkerFrames { n_markers, times, positions, seen }))
+            Ok(Checked { blob, frames: n_frames, markers: n_markers, poses: false })
         }
         KIND_POSES => {
             if n_markers != 0 || seen_count != 0 {
@@ -227,21 +265,35 @@ pub fn decode(blob: &[u8]) -> Result<BlobFrames, StoreError> {
             if blob.len() != expected {
                 return Err(corrupt(format!("{} bytes, the header announces {expected}", blob.len())));
             }
-            let times: Vec<f64> = f64s(&blob[HEADER_LEN..times_end]).collect();
-            let matrices = blob[times_end..]
-                .chunks_exact(128)
-                .map(|c| {
-                    let mut m = [0.0; 16];
-                    for (v, x) in m.iter_mut().zip(f64s(c)) {
-                        *v = x;
-                    }
-                    m
-                })
-                .collect();
-            Ok(BlobFrames::Poses { times, matrices })
+            Ok(Checked { blob, frames: n_frames, markers: 0, poses: true })
         }
         other => Err(corrupt(format!("unknown kind {other}"))),
     }
+}
+
+/// Decodes a blob written by [`encode_markers`] or [`encode_poses`].
+pub fn decode(blob: &[u8]) -> Result<BlobFrames, StoreError> {
+    let c = check(blob)?;
+    let times: Vec<f64> = (0..c.frames).map(|j| c.time(j)).collect();
+    if c.poses {
+        return Ok(BlobFrames::Poses { times, matrices: (0..c.frames).map(|j| c.matrix(j)).collect() });
+    }
+    let seen: Vec<bool> = (0..c.frames * c.markers).map(|k| c.seen(k)).collect();
+    let mut next = 0;
+    let positions = seen
+        .iter()
+        .map(|s| {
+            if *s {
+                // check() guarantees one stored position per seen sample.
+                let p = c.position(next);
+                next += 1;
+                Vec3::new(p[0], p[1], p[2])
+            } else {
+                Vec3::zeros()
+            }
+        })
+        .collect();
+    Ok(BlobFrames::Markers(MarkerFrames { n_markers: c.markers, times, positions, seen }))
 }
 
 #[cfg(test)]

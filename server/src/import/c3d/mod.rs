@@ -3,7 +3,10 @@
 //! whose residual word is negative (or whose coordinates are NaN, as some
 //! writers store) is not seen, labels are trimmed and matched exactly to the
 //! tool's marker ids; unmatched labels are skipped and listed in
-//! `ignored_labels`. Times are frame index / `POINT:RATE`.
+//! `ignored_labels` (when no label matches, 422 naming `POINT:LABELS` lists
+//! the labels found and the ids wanted). Times are frame index /
+//! `POINT:RATE`. A damaged parameter section → 400 "parameter section
+//! damaged at byte N" (N counted from the start of the file).
 //!
 //! # Why not c3dio
 //!
@@ -31,13 +34,32 @@ pub mod reader;
 
 pub use reader::C3dPoints;
 
-use super::{ImportError, ParsedSession, check_usable};
+use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
 use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
-/// Parses a C3D file against `tool`.
+/// How many labels or ids an error message lists before "and N more".
+const LISTED: usize = 24;
+
+/// `items` quoted and comma separated, at most [`LISTED`] of them.
+fn listing<'a>(items: impl ExactSizeIterator<Item = &'a str>) -> String {
+    let total = items.len();
+    let mut out: Vec<String> = items.take(LISTED).map(|s| format!("{s:?}")).collect();
+    if total > LISTED {
+        out.push(format!("and {} more", total - LISTED));
+    }
+    if out.is_empty() { "none".to_string() } else { out.join(", ") }
+}
+
+/// Parses a C3D file against `tool` within the default [`Limits`].
 pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
+    parse_with(bytes, tool, &Limits::default())
+}
+
+/// [`parse`] within `limits`: the frame count (checked against the data
+/// section first) times the tool's marker count must fit.
+pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
     let c3d = C3dPoints::new(bytes)?;
     let n = tool.markers.len();
     // columns[i]: the C3D point of tool marker i.
@@ -55,6 +77,18 @@ pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
             None => ignored_labels.push(label.clone()),
         }
     }
+    if columns.iter().all(Option::is_none) {
+        return Err(ImportError::unusable(
+            "POINT:LABELS",
+            format!(
+                "no point label matches a marker id of tool {:?}: labels found: {}; marker ids wanted: {}",
+                tool.name,
+                listing(c3d.labels.iter().map(String::as_str)),
+                listing(tool.markers.iter().map(|m| m.id.as_str())),
+            ),
+        ));
+    }
+    limits.check_samples(c3d.frames, n)?;
     let mut frames = MarkerFrames::new(n);
     frames.times.reserve(c3d.frames);
     frames.positions.reserve(c3d.frames * n);
@@ -158,6 +192,18 @@ pub(crate) mod tests {
         assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "POINT:LABELS"));
         let e = parse(&c3d(&["A"], "mm", &[vec![None]]), &t).unwrap_err();
         assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "frames"));
+        let e = parse(&c3d(&["X1", "Y2"], "mm", &[vec![Some([1.0; 3]), None]]), &t).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "POINT:LABELS"));
+        assert!(e.message.contains(r#"labels found: "X1", "Y2"; marker ids wanted: "A", "B", "C""#), "{}", e.message);
+        // A damaged record name (a control byte) is named by its file offset.
+        let mut damaged = ok.clone();
+        damaged[512 + 4 + 2] = 0x01;
+        let e = parse(&damaged, &t).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Malformed, "parameters"));
+        assert!(e.message.contains("parameter section damaged at byte 518"), "{}", e.message);
+        let tight = Limits { max_samples: 2 };
+        let e = parse_with(&ok, &t, &tight).unwrap_err();
+        assert_eq!((e.kind, e.field.as_str(), e.status()), (ImportErrorKind::TooLarge, "frames", 413));
         let e = parse(&ok[..ok.len() - 1], &t).unwrap_err();
         assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Malformed, "data"));
         let e = parse(&ok[..300], &t).unwrap_err();

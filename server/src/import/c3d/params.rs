@@ -30,9 +30,20 @@ pub struct Params<'a> {
 impl<'a> Params<'a> {
     /// Walks the section `section` (starting with its 4-byte header).
     pub fn parse(section: &'a [u8], processor: Processor) -> Result<Self, ImportError> {
-        let bad = |what: &str| ImportError::malformed("parameters", format!("parameter section damaged: {what}"));
+        Self::parse_at(section, processor, 0)
+    }
+
+    /// [`Params::parse`] of a section that starts at byte `base` of the
+    /// file: damage (a record past the end, a name that is not printable
+    /// ASCII, a bad parameter type or size, a parameter of an undeclared
+    /// group) → 400 "parameter section damaged at byte N", N counted from
+    /// the start of the file.
+    pub fn parse_at(section: &'a [u8], processor: Processor, base: usize) -> Result<Self, ImportError> {
+        let bad = |at: usize, what: &str| {
+            ImportError::malformed("parameters", format!("parameter section damaged at byte {}: {what}", base + at))
+        };
         let mut groups: HashMap<u8, String> = HashMap::new();
-        let mut records: Vec<(u8, String, Param<'a>)> = Vec::new();
+        let mut records: Vec<(usize, u8, String, Param<'a>)> = Vec::new();
         let mut pos = 4usize;
         while pos + 2 <= section.len() {
             let name_len = (section[pos] as i8).unsigned_abs() as usize;
@@ -41,18 +52,22 @@ impl<'a> Params<'a> {
             }
             let id = section[pos + 1] as i8;
             let name_end = pos + 2 + name_len;
-            let name = section.get(pos + 2..name_end).ok_or_else(|| bad("name past the end"))?;
+            let name = section.get(pos + 2..name_end).ok_or_else(|| bad(pos, "record name past the end"))?;
+            if let Some(k) = name.iter().position(|b| !(b.is_ascii_graphic() || *b == b' ')) {
+                return Err(bad(pos + 2 + k, &format!("byte {:#04x} in a record name", name[k])));
+            }
             let name = String::from_utf8_lossy(name).trim().to_ascii_uppercase();
             let offset = processor.i16([
-                *section.get(name_end).ok_or_else(|| bad("offset past the end"))?,
-                *section.get(name_end + 1).ok_or_else(|| bad("offset past the end"))?,
+                *section.get(name_end).ok_or_else(|| bad(name_end, "record offset past the end"))?,
+                *section.get(name_end + 1).ok_or_else(|| bad(name_end, "record offset past the end"))?,
             ]);
             let body = name_end + 2;
             if id < 0 {
                 groups.insert(id.unsigned_abs(), name);
             } else if id > 0 {
-                let param = param(section, body).ok_or_else(|| bad(&format!("parameter {name}")))?;
-                records.push((id as u8, name, param));
+                let param =
+                    param(section, body).ok_or_else(|| bad(body, &format!("parameter {name}: bad type or size")))?;
+                records.push((pos, id as u8, name, param));
             }
             if offset <= 0 {
                 break;
@@ -60,8 +75,8 @@ impl<'a> Params<'a> {
             pos = name_end + offset as usize;
         }
         let mut map = HashMap::with_capacity(records.len());
-        for (id, name, p) in records {
-            let group = groups.get(&id).cloned().unwrap_or_else(|| id.to_string());
+        for (at, id, name, p) in records {
+            let group = groups.get(&id).ok_or_else(|| bad(at, &format!("parameter {name} of undeclared group {id}")))?;
             map.entry(format!("{group}:{name}")).or_insert(p);
         }
         Ok(Self { map, processor })

@@ -74,7 +74,8 @@ impl<'a> C3dPoints<'a> {
             .ok_or_else(|| bad("header", format!("data block {data_block} is outside the file")))?;
         let n_blocks = bytes[section_start + 2] as usize;
         let section_end = if n_blocks == 0 { data_start } else { (section_start + n_blocks * BLOCK).min(data_start) };
-        let params = Params::parse(&bytes[section_start..section_end.max(section_start + 4)], processor)?;
+        let params =
+            Params::parse_at(&bytes[section_start..section_end.max(section_start + 4)], processor, section_start)?;
 
         let float = header_scale < 0.0;
         let scale = params.number("POINT:SCALE", false).filter(|s| s.is_finite()).unwrap_or(header_scale as f64).abs();
