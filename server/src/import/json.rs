@@ -4,9 +4,9 @@
 //!
 //! Numbers are read by serde_json with `float_roundtrip` (correctly rounded),
 //! so every value is kept exactly. A leading UTF-8 byte-order mark is
-//! skipped. Syntax errors, values of the wrong JSON type and unknown keys
-//! (`"frame_rate": 100`) → 400 naming the path (`frames[1].t`; the message
-//! adds line and column); wrong array lengths, unknown or repeated marker
+//! skipped. Text that is not JSON → 400 naming `line L, column C`; values
+//! of the wrong JSON type and unknown keys (`"frame_rate": 100`) → 400
+//! naming the path (`frames[1].t`; the message adds line and column); wrong array lengths, unknown or repeated marker
 //! ids, non-rotations, a bad frame rate, frame times that do not strictly
 //! increase → 422 naming the path (`frames[3].positions[1]`). Marker
 //! documents need the tool: `markers` ids are mapped onto its marker order.
@@ -58,8 +58,17 @@ pub fn parse_with(bytes: &[u8], tool: Option<&Tool>, limits: &Limits) -> Result<
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let doc: Doc = serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();
-        let field = if path == "." || path.is_empty() { "body".to_string() } else { path };
-        ImportError::malformed(field, e.into_inner().to_string())
+        let e = e.into_inner();
+        // Text that is not JSON has no path yet: name where it breaks. A
+        // value of the wrong type or an unknown key is named by its path.
+        let field = if e.is_syntax() || e.is_eof() {
+            format!("line {}, column {}", e.line(), e.column())
+        } else if path == "." || path.is_empty() {
+            "body".to_string()
+        } else {
+            path
+        };
+        ImportError::malformed(field, e.to_string())
     })?;
     de.end().map_err(|e| ImportError::malformed("body", e.to_string()))?;
     if let Some(r) = doc.frame_rate_hz
