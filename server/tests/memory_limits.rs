@@ -27,14 +27,15 @@ impl Server {
     /// Starts the server in `dir`, under an address-space limit of
     /// `limit_bytes` when given.
     fn start(dir: &Path, limit_bytes: Option<u64>, extra: &[&str]) -> Self {
-        let exe = env!("CARGO_BIN_EXE_trackerr");
+        // TRACKERR_TEST_BIN runs these tests against another build (e.g. an older one, to see them fail).
+        let exe = std::env::var("TRACKERR_TEST_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_trackerr").to_string());
         let mut command = match limit_bytes {
             Some(limit) => {
                 let mut c = Command::new("prlimit");
-                c.arg(format!("--as={limit}")).arg("--").arg(exe);
+                c.arg(format!("--as={limit}")).arg("--").arg(&exe);
                 c
             }
-            None => Command::new(exe),
+            None => Command::new(&exe),
         };
         let mut child = command
             .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1"])
@@ -60,10 +61,16 @@ impl Server {
 
     /// The server's address space now (`VmSize`), bytes.
     fn vm_size(&self) -> u64 {
+        self.vm("VmSize:")
+    }
+
+    /// A `/proc/<pid>/status` figure, bytes (0 when unreadable).
+    fn vm(&self, key: &str) -> u64 {
         let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).unwrap_or_default();
-        let kb = status.lines().find_map(|l| l.strip_prefix("VmSize:")).and_then(|v| {
-            v.trim().trim_end_matches("kB").trim().parse::<u64>().ok()
-        });
+        let kb = status
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok());
         kb.unwrap_or(0) * 1024
     }
 
@@ -106,8 +113,13 @@ impl Server {
 
     fn post_json(&self, path: &str, body: &serde_json::Value) -> (u16, String) {
         let (status, body) = self.request("POST", path, "application/json", body.to_string().as_bytes());
-        (status, String::from_utf8_lossy(&body).into_owned())
+        (status, short(&body))
     }
+}
+
+/// The start of a body, for assertion messages.
+fn short(body: &[u8]) -> String {
+    String::from_utf8_lossy(&body[..body.len().min(600)]).into_owned()
 }
 
 impl Drop for Server {
@@ -238,7 +250,7 @@ fn many_marker_tools_and_huge_grids_are_refused_within_an_address_space_limit() 
     let small = c3d(&["M7"], 10_000, |j, _| Some([j as i16, 1, 2]));
     assert!(small.len() < 100_000);
     let (status, body) = server.request("POST", &upload_path("huge", "c3d"), "application/octet-stream", &small);
-    assert_eq!(status, 404, "the tool was not stored: {}", String::from_utf8_lossy(&body));
+    assert_eq!(status, 404, "the tool was not stored: {}", short(&body));
     server.assert_healthy("a 20,000-marker tool and a small C3D");
 
     // A tool at the cap is accepted and the small C3D against it is stored
@@ -246,7 +258,7 @@ fn many_marker_tools_and_huge_grids_are_refused_within_an_address_space_limit() 
     let (status, body) = server.post_json("/api/v1/tools", &tool("wide", 256));
     assert_eq!(status, 201, "{body}");
     let (status, body) = server.request("POST", &upload_path("wide", "c3d"), "application/octet-stream", &small);
-    assert_eq!(status, 201, "{}", String::from_utf8_lossy(&body));
+    assert_eq!(status, 201, "{}", short(&body));
     server.assert_healthy("a C3D against a 256-marker tool");
 
     // A 64 MB C3D against the built-in 22-marker composite: 8 million frames
@@ -257,7 +269,7 @@ fn many_marker_tools_and_huge_grids_are_refused_within_an_address_space_limit() 
     let big = c3d(&[&label], 8_000_000, |j, _| (j % 2 == 0).then_some([1, 2, 3]));
     assert!(big.len() > 60_000_000);
     let (status, body) = server.request("POST", &upload_path("composite", "c3d"), "application/octet-stream", &big);
-    let body = String::from_utf8_lossy(&body);
+    let body = short(&body);
     assert_eq!(status, 413, "{body}");
     assert!(body.contains(r#""field":"frames""#) && body.contains("--max-upload-samples"), "{body}");
     server.assert_healthy("a 64 MB C3D against the composite");
@@ -307,10 +319,11 @@ fn declared_content_lengths_reserve_nothing_within_an_address_space_limit() {
     server.assert_healthy("the idle uploads closed");
 }
 
-/// The frames of a session of 4 million samples, whose JSON is about
-/// 250 MB, are streamed: a server restarted under a limit that holds the
-/// stored frames but not the whole document answers them completely and
-/// keeps answering.
+/// The frames of a session of 8 million samples (40,000 frames of a
+/// 200-marker tool, 3 markers seen a frame, stored compactly) are streamed
+/// from the stored frames: a server restarted under a limit that holds them
+/// but not the decoded grid (25 bytes a sample) answers the whole document
+/// and keeps answering.
 #[test]
 fn large_frame_downloads_stream_within_an_address_space_limit() {
     if !have_prlimit() {
@@ -318,33 +331,38 @@ fn large_frame_downloads_stream_within_an_address_space_limit() {
     }
     let dir = tempfile::tempdir().unwrap();
     let idle = idle_vm_size(dir.path());
-    let (markers, frames) = (200usize, 20_000usize);
+    let (markers, frames) = (200usize, 40_000usize);
     let session = {
         let server = Server::start(dir.path(), None, &[]);
         let (status, body) = server.post_json("/api/v1/trackers", &serde_json::json!({"name": TRACKER}));
         assert_eq!(status, 201, "{body}");
         let (status, body) = server.post_json("/api/v1/tools", &tool("many", markers));
         assert_eq!(status, 201, "{body}");
-        let labels: Vec<String> = (0..markers).map(|k| format!("M{k}")).collect();
-        let labels: Vec<&str> = labels.iter().map(String::as_str).collect();
-        // Coordinates × scale 0.1 (as f32) print with 17 digits: ~60 bytes of JSON a sample.
-        let body = c3d(&labels, frames, |j, i| Some([-12345 + (j % 1000) as i16, 12345 - i as i16, -22061]));
-        let (status, answer) = server.request("POST", &upload_path("many", "c3d"), "application/octet-stream", &body);
-        let answer = String::from_utf8_lossy(&answer).into_owned();
-        assert_eq!(status, 201, "{answer}");
-        let v: serde_json::Value = serde_json::from_str(&answer).unwrap();
+        let mut csv = String::from("frame,time,marker,x,y,z\n");
+        for j in 0..frames {
+            for (k, p) in [(0usize, [0.0, 0.0, 0.0]), (1, [1.0, 1.0, 1.0]), (2, [2.0, 4.0, 2.0])] {
+                let t = j as f64 / 100.0;
+                csv.push_str(&format!("{j},{t},M{k},{},{},{}\n", p[0] - 805.25, p[1] + 0.5, p[2] - 2206.125));
+            }
+        }
+        let (status, answer) = server.request("POST", &upload_path("many", "csv-long"), "text/csv", csv.as_bytes());
+        assert_eq!(status, 201, "{}", short(&answer));
+        let v: serde_json::Value = serde_json::from_slice(&answer).unwrap();
         v["id"].as_i64().unwrap()
     };
-    // Stored frames: 96 MB of positions in the blob, read once from SQLite;
-    // the whole document alone would be over 250 MB.
-    let mut server = Server::start(dir.path(), Some(idle + 400 * MIB), &[]);
+    let limit = std::env::var("TRACKERR_TEST_FRAMES_MIB").ok().and_then(|v| v.parse::<u64>().ok()).unwrap_or(128);
+    let mut server = Server::start(dir.path(), (limit > 0).then_some(idle + limit * MIB), &[]);
     let (status, body) = server.request("GET", &format!("/api/v1/sessions/{session}/frames"), "application/json", b"");
-    assert_eq!(status, 200);
-    assert!(body.len() > 200_000_000, "{} bytes", body.len());
-    assert!(body.starts_with(br#"{"kind":"markers","frame_rate_hz":100.0,"markers":["M0","M1""#));
-    assert!(body.ends_with(b"]]}]}"), "the document is complete");
-    let frames_seen = body.windows(5).filter(|w| w == b"{\"t\":").count();
-    assert_eq!(frames_seen, frames);
+    eprintln!("idle {} MiB, peak {} MiB", idle / MIB, server.vm("VmPeak:") / MIB);
+    assert_eq!(status, 200, "{}", short(&body));
+    assert!(body.starts_with(br#"{"kind":"markers","markers":["M0","M1","M2""#), "{}", short(&body));
+    assert!(body.ends_with(b"null]}]}"), "the document is complete");
+    let doc: serde_json::Value = serde_json::from_slice(&body).expect("the streamed document is JSON");
     drop(body);
-    server.assert_healthy("a 250 MB frames download");
+    let got = doc["frames"].as_array().unwrap();
+    assert_eq!(got.len(), frames);
+    assert_eq!(got[frames - 1]["positions"][2], serde_json::json!([2.0 - 805.25, 4.5, 2.0 - 2206.125]));
+    assert_eq!(got[7]["positions"].as_array().unwrap().len(), markers);
+    drop(doc);
+    server.assert_healthy("a streamed download of 8 million samples");
 }
