@@ -210,7 +210,8 @@ export interface paths {
         /**
          * The frames of a session as the `json` upload document, every number
          *     exactly as stored (markers not seen are `null`; poses are the 4×4 matrices
-         *     as uploaded).
+         *     as uploaded). The document is streamed in chunks encoded from the stored
+         *     frames as the client reads, so memory does not grow with its size.
          */
         get: operations["get_session_frames"];
         put?: never;
@@ -233,8 +234,9 @@ export interface paths {
         put?: never;
         /**
          * Registers a tool. Validation: name, units (`mm`), at least 3 non-collinear
-         *     markers, unique ids across `markers` and `faulty_markers`, finite numbers,
-         *     unit normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
+         *     markers and at most `--max-tool-markers` (256 by default, `markers` and
+         *     `faulty_markers` together), unique ids across both, finite numbers, unit
+         *     normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
          */
         post: operations["create_tool"];
         delete?: never;
@@ -2171,7 +2173,7 @@ export interface operations {
         };
         requestBody?: never;
         responses: {
-            /** @description The session in the `json` format */
+            /** @description The session in the `json` format (streamed) */
             200: {
                 headers: {
                     [name: string]: unknown;
@@ -2396,7 +2398,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Invalid tool */
+            /** @description Invalid tool, or more markers than `--max-tool-markers` (256 by default); `errors` names the field */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -3243,7 +3245,8 @@ export interface operations {
                 tool: string;
                 /**
                  * @description `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
-                 *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it).
+                 *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it). The
+                 *     Content-Type must be the format's: `application/json`, `text/csv` or `application/octet-stream`.
                  */
                 format?: "json" | "csv-long" | "csv-wide" | "csv-poses" | "c3d" | "n3d";
                 /** @description Frame rate in Hz, overriding the one the file states. */
@@ -3404,7 +3407,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Body over the upload limit (512 MiB by default) */
+            /** @description Body over the upload limit (512 MiB by default; `body`), or more `frames × tool markers` samples than `--max-upload-samples` (16 million by default; `frames`) */
             413: {
                 headers: {
                     [name: string]: unknown;
@@ -3413,7 +3416,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown format or unsupported Content-Type */
+            /** @description Unknown format (`format`), or a Content-Type that is not the format's (`Content-Type`: `application/json` for json, `text/csv` for the CSV layouts, `application/octet-stream` for c3d and n3d) */
             415: {
                 headers: {
                     [name: string]: unknown;
@@ -3422,7 +3425,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame */
+            /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, frames whose numbers or times do not strictly increase, non-rotations, no usable frame, repeated n3d `columns` */
             422: {
                 headers: {
                     [name: string]: unknown;
