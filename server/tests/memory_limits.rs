@@ -96,12 +96,16 @@ impl Server {
         let head = String::from_utf8_lossy(&response[..split]).to_string();
         let status = head.split(' ').nth(1).and_then(|s| s.parse().ok()).expect("status code");
         let raw = &response[split + 4..];
-        let body = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(raw) } else { raw.to_vec() };
+        let body =
+            if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(raw) } else { raw.to_vec() };
         (status, body)
     }
 
     fn alive_note(&self) -> String {
-        Command::new("kill").args(["-0", &self.child.id().to_string()]).status().map_or("?".into(), |s| s.success().to_string())
+        Command::new("kill")
+            .args(["-0", &self.child.id().to_string()])
+            .status()
+            .map_or("?".into(), |s| s.success().to_string())
     }
 
     /// Asserts that the server process runs and `/healthz` answers 200.
@@ -217,7 +221,9 @@ fn c3d(labels: &[&str], frames: usize, point: impl Fn(usize, usize) -> Option<[i
 /// A tool of `n` markers `M0`, `M1`, … on a non-collinear layout.
 fn tool(name: &str, n: usize) -> serde_json::Value {
     let markers: Vec<serde_json::Value> = (0..n)
-        .map(|k| serde_json::json!({"id": format!("M{k}"), "position": [k as f64, (k * k % 97) as f64, (k % 7) as f64]}))
+        .map(
+            |k| serde_json::json!({"id": format!("M{k}"), "position": [k as f64, (k * k % 97) as f64, (k % 7) as f64]}),
+        )
         .collect();
     serde_json::json!({"name": name, "units": "mm", "markers": markers})
 }
@@ -273,7 +279,8 @@ fn many_marker_tools_and_huge_grids_are_refused_within_an_address_space_limit() 
     assert_eq!(status, 413, "{body}");
     assert!(body.contains(r#""field":"frames""#) && body.contains("--max-upload-samples"), "{body}");
     server.assert_healthy("a 64 MB C3D against the composite");
-    let (status, list) = server.request("GET", &format!("/api/v1/trackers/{TRACKER}/sessions"), "application/json", b"");
+    let (status, list) =
+        server.request("GET", &format!("/api/v1/trackers/{TRACKER}/sessions"), "application/json", b"");
     assert_eq!(status, 200);
     let list: serde_json::Value = serde_json::from_slice(&list).unwrap();
     assert_eq!(list.as_array().unwrap().len(), 1, "only the accepted session is stored");

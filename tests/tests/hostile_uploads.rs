@@ -31,7 +31,12 @@ async fn setup_with(app: TestApp) -> TestApp {
     app
 }
 
-async fn upload(app: &TestApp, query: &str, content_type: Option<&str>, body: impl Into<reqwest::Body>) -> reqwest::Response {
+async fn upload(
+    app: &TestApp,
+    query: &str,
+    content_type: Option<&str>,
+    body: impl Into<reqwest::Body>,
+) -> reqwest::Response {
     let mut r = app.client.post(app.url(&format!("/api/v1/trackers/{TRACKER}/sessions?{query}")));
     if let Some(ct) = content_type {
         r = r.header("content-type", ct);
@@ -285,7 +290,10 @@ async fn c3d_errors_list_labels_and_name_the_damaged_byte() {
     let bin = Some("application/octet-stream");
     let p = refused(&app, "tool=abc&format=c3d", bin, c3d(&["LASI", "RASI"], 3), 422, "POINT:LABELS").await;
     let detail = p["detail"].as_str().unwrap();
-    assert!(detail.contains(r#"labels found: "LASI", "RASI""#) && detail.contains(r#"ids wanted: "A", "B", "C""#), "{p}");
+    assert!(
+        detail.contains(r#"labels found: "LASI", "RASI""#) && detail.contains(r#"ids wanted: "A", "B", "C""#),
+        "{p}"
+    );
     let mut damaged = c3d(&["A", "B", "C"], 3);
     damaged[512 + 4 + 2] = 0x07; // the first byte of the first record's name
     let p = refused(&app, "tool=abc&format=c3d", bin, damaged, 400, "parameters").await;

@@ -92,9 +92,8 @@ pub(crate) fn split<'a>(line: &'a [u8], row: usize, out: &mut Vec<Cow<'a, [u8]>>
 /// The content of a quoted cell whose opening quote precedes `s`, and what
 /// follows its closing quote.
 fn quoted(s: &[u8], row: usize) -> Result<(Cow<'_, [u8]>, &[u8]), ImportError> {
-    let unterminated = || {
-        ImportError::malformed(format!("row {row}"), "unterminated quoted cell (a quoted cell may not span lines)")
-    };
+    let unterminated =
+        || ImportError::malformed(format!("row {row}"), "unterminated quoted cell (a quoted cell may not span lines)");
     let mut owned: Option<Vec<u8>> = None;
     let (mut from, mut k) = (0, 0);
     loop {

@@ -76,7 +76,8 @@ impl<'a> Params<'a> {
         }
         let mut map = HashMap::with_capacity(records.len());
         for (at, id, name, p) in records {
-            let group = groups.get(&id).ok_or_else(|| bad(at, &format!("parameter {name} of undeclared group {id}")))?;
+            let group =
+                groups.get(&id).ok_or_else(|| bad(at, &format!("parameter {name} of undeclared group {id}")))?;
             map.entry(format!("{group}:{name}")).or_insert(p);
         }
         Ok(Self { map, processor })
