@@ -35,11 +35,93 @@ struct Doc {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Frame {
+    #[serde(deserialize_with = "budget::frame_time")]
     t: f64,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "budget::positions")]
     positions: Option<Vec<Option<Vec<f64>>>>,
     #[serde(default)]
     matrix: Option<Vec<Vec<f64>>>,
+}
+
+/// The document is parsed whole before the grid is checked, so its parts are
+/// counted while it is parsed: one per frame, one per position, within
+/// [`budget::allowance`] of [`Limits::max_samples`]. A document over it
+/// stops parsing at once (413 naming `frames`) instead of growing with the
+/// body.
+mod budget {
+    use serde::Deserialize;
+    use serde::de::{Deserializer, Error, SeqAccess, Visitor};
+    use std::cell::Cell;
+
+    thread_local! {
+        /// Parts left to parse on this thread (parsing is synchronous).
+        static LEFT: Cell<usize> = const { Cell::new(usize::MAX) };
+        /// Whether the allowance ran out.
+        static OVER: Cell<bool> = const { Cell::new(false) };
+    }
+
+    /// The parts a document within `max_samples` can have: a markers frame
+    /// counts 1 plus one per listed marker, and is at least 3 samples.
+    pub(super) fn allowance(max_samples: usize) -> usize {
+        max_samples.saturating_add(max_samples / 2).saturating_add(16)
+    }
+
+    /// Runs `parse` with `parts` parts allowed; also says whether they ran out.
+    pub(super) fn with<T>(parts: usize, parse: impl FnOnce() -> T) -> (T, bool) {
+        LEFT.with(|l| l.set(parts));
+        OVER.with(|o| o.set(false));
+        let out = parse();
+        LEFT.with(|l| l.set(usize::MAX));
+        (out, OVER.with(|o| o.replace(false)))
+    }
+
+    fn charge<E: Error>() -> Result<(), E> {
+        LEFT.with(|l| match l.get().checked_sub(1) {
+            Some(left) => {
+                l.set(left);
+                Ok(())
+            }
+            None => {
+                OVER.with(|o| o.set(true));
+                Err(E::custom("more frames and positions than the sample limit allows"))
+            }
+        })
+    }
+
+    /// A frame's `t`, counting the frame.
+    pub(super) fn frame_time<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        charge()?;
+        f64::deserialize(d)
+    }
+
+    /// A frame's `positions`, counting each.
+    pub(super) fn positions<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Vec<Option<Vec<f64>>>>, D::Error> {
+        struct Seq;
+        impl<'de> Visitor<'de> for Seq {
+            type Value = Option<Vec<Option<Vec<f64>>>>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an array of positions ([x, y, z] or null)")
+            }
+            fn visit_none<E: Error>(self) -> Result<Self::Value, E> {
+                Ok(None)
+            }
+            fn visit_unit<E: Error>(self) -> Result<Self::Value, E> {
+                Ok(None)
+            }
+            fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+                d.deserialize_seq(self)
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+                let mut out = Vec::new();
+                while let Some(p) = seq.next_element::<Option<Vec<f64>>>()? {
+                    charge()?;
+                    out.push(p);
+                }
+                Ok(Some(out))
+            }
+        }
+        d.deserialize_option(Seq)
+    }
 }
 
 /// Parses a `json` body within the default [`Limits`]; `tool` is needed for
@@ -56,7 +138,20 @@ pub fn parse_with(bytes: &[u8], tool: Option<&Tool>, limits: &Limits) -> Result<
         return Err(ImportError::malformed("body", "empty body: expected a JSON document"));
     }
     let mut de = serde_json::Deserializer::from_slice(bytes);
-    let doc: Doc = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+    let (doc, over) =
+        budget::with(budget::allowance(limits.max_samples), || serde_path_to_error::deserialize::<_, Doc>(&mut de));
+    if over {
+        return Err(ImportError::new(
+            super::ImportErrorKind::TooLarge,
+            "frames",
+            format!(
+                "the document has more frames and positions than {} samples allow (--max-upload-samples); split the \
+                 session",
+                limits.max_samples
+            ),
+        ));
+    }
+    let doc: Doc = doc.map_err(|e| {
         let path = e.path().to_string();
         let e = e.into_inner();
         // Text that is not JSON has no path yet: name where it breaks. A
@@ -254,6 +349,16 @@ mod tests {
         assert_eq!(err(&markers_doc(&format!("{frame}, {frame}"))), (u, "frames[1].t".into()));
         let later = r#"{"t": 0.4, "positions": [[1, 2, 3], null]}"#;
         assert_eq!(err(&markers_doc(&format!("{frame}, {later}"))), (u, "frames[1].t".into()));
+        // The document stops parsing once its frames and positions exceed the cap.
+        let many: Vec<String> = (0..100).map(|j| format!(r#"{{"t": {j}, "positions": [null, null]}}"#)).collect();
+        let e = parse_with(
+            markers_doc(&many.join(",")).as_bytes(),
+            Some(&tool(&["A", "B", "C"])),
+            &Limits { max_samples: 30 },
+        )
+        .unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::TooLarge, "frames"));
+        assert!(e.message.contains("more frames and positions"), "{}", e.message);
         assert_eq!(err(&markers_doc(r#"{"t": NaN, "positions": [null, null]}"#)).0, ImportErrorKind::Malformed);
         assert_eq!(err("").0, ImportErrorKind::Malformed);
         let e = parse(markers_doc("").as_bytes(), None).unwrap_err();
