@@ -38,7 +38,7 @@ struct Frame {
     #[serde(deserialize_with = "budget::frame_time")]
     t: f64,
     #[serde(default, deserialize_with = "budget::positions")]
-    positions: Option<Vec<Option<Vec<f64>>>>,
+    positions: budget::Positions,
     #[serde(default)]
     matrix: Option<Vec<Vec<f64>>>,
 }
@@ -94,11 +94,14 @@ mod budget {
         f64::deserialize(d)
     }
 
+    /// A frame's positions as uploaded: `[x, y, z]` or `null` each.
+    pub(super) type Positions = Option<Vec<Option<Vec<f64>>>>;
+
     /// A frame's `positions`, counting each.
-    pub(super) fn positions<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Vec<Option<Vec<f64>>>>, D::Error> {
+    pub(super) fn positions<'de, D: Deserializer<'de>>(d: D) -> Result<Positions, D::Error> {
         struct Seq;
         impl<'de> Visitor<'de> for Seq {
-            type Value = Option<Vec<Option<Vec<f64>>>>;
+            type Value = Positions;
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
                 f.write_str("an array of positions ([x, y, z] or null)")
             }
