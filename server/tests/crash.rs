@@ -62,7 +62,9 @@ impl Server {
         stream.read_to_string(&mut response).expect("read response");
         let (head, body) = response.split_once("\r\n\r\n").expect("headers end");
         let status = head.split(' ').nth(1).and_then(|s| s.parse().ok()).expect("status code");
-        (status, body.to_string())
+        // Streamed answers (the frames of a session) come chunked.
+        let chunked = head.to_ascii_lowercase().contains("transfer-encoding: chunked");
+        (status, if chunked { dechunk(body) } else { body.to_string() })
     }
 
     fn json(&self, method: &str, path: &str, body: Option<&serde_json::Value>) -> (u16, serde_json::Value) {
@@ -655,4 +657,18 @@ fn kill_9_during_uploads_loses_no_acknowledged_session() {
         listed.len(),
         started.elapsed()
     );
+}
+
+/// The body of a chunked transfer encoding (sizes in hex, each chunk then CRLF).
+fn dechunk(mut raw: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = raw.split_once("\r\n") {
+        let size = usize::from_str_radix(size.trim(), 16).expect("chunk size");
+        if size == 0 {
+            break;
+        }
+        out.push_str(&rest[..size]);
+        raw = &rest[size + 2..];
+    }
+    out
 }
