@@ -3,14 +3,17 @@
 //! and `{"kind": "poses", "frame_rate_hz"?: R, "frames": [{"t", "matrix": [[4 rows of 4]]}]}`.
 //!
 //! Numbers are read by serde_json with `float_roundtrip` (correctly rounded),
-//! so every value is kept exactly. Syntax errors and values of the wrong
-//! JSON type → 400 naming `line L, column C`; wrong array lengths, unknown or
-//! repeated marker ids, non-rotations, a bad frame rate → 422 naming the path
-//! (`frames[3].positions[1]`). Marker documents need the tool: `markers` ids
-//! are mapped onto its marker order.
+//! so every value is kept exactly. A leading UTF-8 byte-order mark is
+//! skipped. Text that is not JSON → 400 naming `line L, column C`; values
+//! of the wrong JSON type and unknown keys (`"frame_rate": 100`) → 400
+//! naming the path (`frames[1].t`; the message adds line and column); wrong array lengths, unknown or repeated marker
+//! ids, non-rotations, a bad frame rate, frame times that do not strictly
+//! increase → 422 naming the path (`frames[3].positions[1]`). Marker
+//! documents need the tool: `markers` ids are mapped onto its marker order.
 
 use super::csv_poses::pose_from_row_major;
-use super::{ImportError, ParsedSession, check_usable, require_tool};
+use super::order::{At, FrameOrder};
+use super::{ImportError, Limits, POSE_SAMPLES, ParsedSession, check_usable, require_tool};
 use serde::Deserialize;
 use trackerr_core::Vec3;
 use trackerr_core::frames::{MarkerFrames, PoseFrames};
@@ -18,6 +21,7 @@ use trackerr_core::tool::Tool;
 
 /// The document, both kinds in one shape (one pass, no buffering).
 #[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Doc {
     kind: String,
     #[serde(default)]
@@ -29,29 +33,157 @@ struct Doc {
 
 /// One frame of either kind.
 #[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Frame {
+    #[serde(deserialize_with = "budget::frame_time")]
     t: f64,
-    #[serde(default)]
-    positions: Option<Vec<Option<Vec<f64>>>>,
+    #[serde(default, deserialize_with = "budget::positions")]
+    positions: budget::Positions,
     #[serde(default)]
     matrix: Option<Vec<Vec<f64>>>,
 }
 
-/// Parses a `json` body; `tool` is needed for `"kind": "markers"`.
+/// The document is parsed whole before the grid is checked, so its parts are
+/// counted while it is parsed: one per frame, one per position, within
+/// [`budget::allowance`] of [`Limits::max_samples`]. A document over it
+/// stops parsing at once (413 naming `frames`) instead of growing with the
+/// body.
+mod budget {
+    use serde::Deserialize;
+    use serde::de::{Deserializer, Error, SeqAccess, Visitor};
+    use std::cell::Cell;
+
+    thread_local! {
+        /// Parts left to parse on this thread (parsing is synchronous).
+        static LEFT: Cell<usize> = const { Cell::new(usize::MAX) };
+        /// Whether the allowance ran out.
+        static OVER: Cell<bool> = const { Cell::new(false) };
+    }
+
+    /// The parts a document within `max_samples` can have: a markers frame
+    /// counts 1 plus one per listed marker, and is at least 3 samples.
+    pub(super) fn allowance(max_samples: usize) -> usize {
+        max_samples.saturating_add(max_samples / 2).saturating_add(16)
+    }
+
+    /// Runs `parse` with `parts` parts allowed; also says whether they ran out.
+    pub(super) fn with<T>(parts: usize, parse: impl FnOnce() -> T) -> (T, bool) {
+        LEFT.with(|l| l.set(parts));
+        OVER.with(|o| o.set(false));
+        let out = parse();
+        LEFT.with(|l| l.set(usize::MAX));
+        (out, OVER.with(|o| o.replace(false)))
+    }
+
+    fn charge<E: Error>() -> Result<(), E> {
+        LEFT.with(|l| match l.get().checked_sub(1) {
+            Some(left) => {
+                l.set(left);
+                Ok(())
+            }
+            None => {
+                OVER.with(|o| o.set(true));
+                Err(E::custom("more frames and positions than the sample limit allows"))
+            }
+        })
+    }
+
+    /// A frame's `t`, counting the frame.
+    pub(super) fn frame_time<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        charge()?;
+        f64::deserialize(d)
+    }
+
+    /// A frame's positions as uploaded: `[x, y, z]` or `null` each.
+    pub(super) type Positions = Option<Vec<Option<Vec<f64>>>>;
+
+    /// A frame's `positions`, counting each.
+    pub(super) fn positions<'de, D: Deserializer<'de>>(d: D) -> Result<Positions, D::Error> {
+        struct Seq;
+        impl<'de> Visitor<'de> for Seq {
+            type Value = Positions;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an array of positions ([x, y, z] or null)")
+            }
+            fn visit_none<E: Error>(self) -> Result<Self::Value, E> {
+                Ok(None)
+            }
+            fn visit_unit<E: Error>(self) -> Result<Self::Value, E> {
+                Ok(None)
+            }
+            fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+                d.deserialize_seq(self)
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+                let mut out = Vec::new();
+                while let Some(p) = seq.next_element::<Option<Vec<f64>>>()? {
+                    charge()?;
+                    out.push(p);
+                }
+                Ok(Some(out))
+            }
+        }
+        d.deserialize_option(Seq)
+    }
+}
+
+/// Parses a `json` body within the default [`Limits`]; `tool` is needed for
+/// `"kind": "markers"`.
 pub fn parse(bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
+    parse_with(bytes, tool, &Limits::default())
+}
+
+/// [`parse`] within `limits`: the frame count times the tool's marker count
+/// (or [`POSE_SAMPLES`] per pose) is checked before the grid is reserved.
+pub fn parse_with(bytes: &[u8], tool: Option<&Tool>, limits: &Limits) -> Result<ParsedSession, ImportError> {
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
     if bytes.trim_ascii().is_empty() {
         return Err(ImportError::malformed("body", "empty body: expected a JSON document"));
     }
-    let doc: Doc = serde_json::from_slice(bytes)
-        .map_err(|e| ImportError::malformed(format!("line {}, column {}", e.line(), e.column()), e.to_string()))?;
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let (doc, over) =
+        budget::with(budget::allowance(limits.max_samples), || serde_path_to_error::deserialize::<_, Doc>(&mut de));
+    if over {
+        return Err(ImportError::new(
+            super::ImportErrorKind::TooLarge,
+            "frames",
+            format!(
+                "the document has more frames and positions than {} samples allow (--max-upload-samples); split the \
+                 session",
+                limits.max_samples
+            ),
+        ));
+    }
+    let doc: Doc = doc.map_err(|e| {
+        let path = e.path().to_string();
+        let e = e.into_inner();
+        // Text that is not JSON has no path yet: name where it breaks. A
+        // value of the wrong type or an unknown key is named by its path.
+        let field = if e.is_syntax() || e.is_eof() {
+            format!("line {}, column {}", e.line(), e.column())
+        } else if path == "." || path.is_empty() {
+            "body".to_string()
+        } else {
+            path
+        };
+        ImportError::malformed(field, e.to_string())
+    })?;
+    de.end().map_err(|e| ImportError::malformed("body", e.to_string()))?;
     if let Some(r) = doc.frame_rate_hz
         && !(r.is_finite() && r > 0.0)
     {
         return Err(ImportError::unusable("frame_rate_hz", format!("frame rate {r} must be a positive number")));
     }
     match doc.kind.as_str() {
-        "markers" => markers(doc, require_tool(tool)?),
-        "poses" => poses(doc),
+        "markers" => {
+            let tool = require_tool(tool)?;
+            limits.check_samples(doc.frames.len(), tool.markers.len())?;
+            markers(doc, tool)
+        }
+        "poses" => {
+            limits.check_samples(doc.frames.len(), POSE_SAMPLES)?;
+            poses(doc)
+        }
         other => Err(ImportError::unusable("kind", format!("kind {other:?} must be \"markers\" or \"poses\""))),
     }
 }
@@ -79,7 +211,9 @@ fn markers(doc: Doc, tool: &Tool) -> Result<ParsedSession, ImportError> {
     frames.positions.reserve(doc.frames.len() * n);
     frames.seen.reserve(doc.frames.len() * n);
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
+    let mut order = FrameOrder::new();
     for (j, frame) in doc.frames.into_iter().enumerate() {
+        order.next(None, frame.t, At::Json(j))?;
         let positions = frame.positions.ok_or_else(|| {
             ImportError::unusable(format!("frames[{j}].positions"), "a markers frame needs \"positions\"")
         })?;
@@ -117,7 +251,9 @@ fn poses(doc: Doc) -> Result<ParsedSession, ImportError> {
     let mut frames =
         PoseFrames { times: Vec::with_capacity(doc.frames.len()), poses: Vec::with_capacity(doc.frames.len()) };
     let mut last_rows = Vec::with_capacity(doc.frames.len());
+    let mut order = FrameOrder::new();
     for (j, frame) in doc.frames.into_iter().enumerate() {
+        order.next(None, frame.t, At::Json(j))?;
         let field = format!("frames[{j}].matrix");
         let rows = frame.matrix.ok_or_else(|| ImportError::unusable(&field, "a poses frame needs \"matrix\""))?;
         if rows.len() != 4 || rows.iter().any(|r| r.len() != 4) {
@@ -202,8 +338,30 @@ mod tests {
             (u, "frames[0].matrix".into())
         );
         let (k, f) = err(&markers_doc(r#"{"t": 0, "positions": [[1, 2, "x"], null]}"#));
-        assert_eq!(k, ImportErrorKind::Malformed);
-        assert!(f.starts_with("line 1, column"), "{f}");
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frames[0].positions[0][2]"));
+        let (k, f) = err(&markers_doc(r#"{"t": 0, "positions": [null, null]}, {"t": "x", "positions": [null, null]}"#));
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frames[1].t"));
+        let (k, f) = err(r#"{"kind": "poses", "frame_rate": 100, "frames": []}"#);
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frame_rate"));
+        let (k, f) = err(&markers_doc(r#"{"t": 0, "positions": [null, null], "seen": 1}"#));
+        assert_eq!((k, f.as_str()), (ImportErrorKind::Malformed, "frames[0].seen"));
+        let ok = markers_doc(r#"{"t": 0, "positions": [[1, 2, 3], null]}"#);
+        assert!(parse(format!("\u{feff}{ok}").as_bytes(), Some(&tool(&["A", "B", "C"]))).is_ok());
+        assert_eq!(err(&format!("{ok} x")).0, ImportErrorKind::Malformed);
+        let frame = r#"{"t": 0.5, "positions": [[1, 2, 3], null]}"#;
+        assert_eq!(err(&markers_doc(&format!("{frame}, {frame}"))), (u, "frames[1].t".into()));
+        let later = r#"{"t": 0.4, "positions": [[1, 2, 3], null]}"#;
+        assert_eq!(err(&markers_doc(&format!("{frame}, {later}"))), (u, "frames[1].t".into()));
+        // The document stops parsing once its frames and positions exceed the cap.
+        let many: Vec<String> = (0..100).map(|j| format!(r#"{{"t": {j}, "positions": [null, null]}}"#)).collect();
+        let e = parse_with(
+            markers_doc(&many.join(",")).as_bytes(),
+            Some(&tool(&["A", "B", "C"])),
+            &Limits { max_samples: 30 },
+        )
+        .unwrap_err();
+        assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::TooLarge, "frames"));
+        assert!(e.message.contains("more frames and positions"), "{}", e.message);
         assert_eq!(err(&markers_doc(r#"{"t": NaN, "positions": [null, null]}"#)).0, ImportErrorKind::Malformed);
         assert_eq!(err("").0, ImportErrorKind::Malformed);
         let e = parse(markers_doc("").as_bytes(), None).unwrap_err();
