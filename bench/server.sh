@@ -13,7 +13,7 @@ cleanup() {
 trap cleanup EXIT
 
 start_server() {
-    RUST_LOG=warn "$BIN" serve --db "$TMP/trackerr.db" --bind 127.0.0.1:0 > "$TMP/server.log" 2>&1 &
+    RUST_LOG=warn "$BIN" serve --create --db "$TMP/trackerr.db" --bind 127.0.0.1:0 > "$TMP/server.log" 2>&1 &
     PID=$!
     ADDR=""
     for _ in $(seq 1 100); do

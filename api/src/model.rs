@@ -574,6 +574,12 @@ pub struct CorrectResponse {
     pub iterations: usize,
     /// Whether the pose settled within the tolerance (always true without a systematic part).
     pub converged: bool,
+    /// The RMS FRE the model's random part predicts for this pose and these
+    /// markers, mm (docs/method.md §6); `null` for a model without a random part.
+    pub expected_fre_mm: Option<f64>,
+    /// Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
+    /// a correction that did not settle); empty for a plausible frame.
+    pub warnings: Vec<String>,
 }
 
 fn vec3(v: &Vec3) -> [f64; 3] {

@@ -76,7 +76,7 @@ fn start_server(args: &Args, dir: &std::path::Path) -> (Server, String) {
     match &args.server {
         Some(bin) => {
             let mut child = Command::new(bin)
-                .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--db"])
+                .args(["serve", "--create", "--bind", "127.0.0.1:0", "--workers", "1", "--db"])
                 .arg(&db)
                 .arg("--web-dir")
                 .arg(dir.join("no-web"))

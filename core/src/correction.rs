@@ -2,8 +2,12 @@
 //! (REFERENCE.md §3.8, paper §7.2 and Fig. 12): register, compute each
 //! marker's θ, φ from that registration, subtract `f(θ, φ)` from its measured
 //! position, register again; iterate until the pose settles.
+//!
+//! [`expected_fre_rms`] is what the random part of the model predicts for
+//! the FRE of a frame (REFERENCE.md §6), the yardstick of a frame's plausibility.
 
 use crate::angles::theta_phi_deg;
+use crate::first_order::{FirstOrder, FirstOrderError, FleCovariance};
 use crate::geometry::{Mat3, Rigid, Vec3};
 use crate::model::Systematic;
 use crate::registration::{RegistrationError, fre_rms, register_pairs};
@@ -146,6 +150,21 @@ fn subtract_systematic(tool: &Tool, measured: &[Vec3], seen: &[bool], f: &System
         .collect()
 }
 
+/// The RMS FRE expected at `rotation` for the `seen` markers of `tool` with
+/// independent random FLE of covariance `sigma` (mm², tracker coordinates),
+/// REFERENCE.md §6: `sqrt((1/N) Σ_k tr Σ_FRE_k)` with
+/// `Σ_FRE_k = Σ_i B_ki Σ B_kiᵀ`. For isotropic FLE this is Fitzpatrick's
+/// `<FRE²> = (1 − 2/N) <FLE²>` (paper eq. 3). The systematic part is not in
+/// it: after [`correct`] the residual is the random part only.
+pub fn expected_fre_rms(tool: &Tool, seen: &[bool], rotation: &Mat3, sigma: &Mat3) -> Result<f64, FirstOrderError> {
+    let fo = FirstOrder::with_visible(&tool.positions(), seen, rotation)?;
+    let mut sum = 0.0;
+    for k in 0..fo.n() {
+        sum += fo.fre_covariance(k, FleCovariance::Homogeneous(*sigma))?.trace();
+    }
+    Ok((sum / fo.n() as f64).max(0.0).sqrt())
+}
+
 /// Change between two poses, the stopping rule of REFERENCE.md §3.8's
 /// iteration: `|ΔT|` (mm) and the angle of `R_b R_aᵀ` (rad).
 pub fn pose_change(a: &Rigid, b: &Rigid) -> (f64, f64) {
@@ -212,6 +231,49 @@ mod tests {
         assert_eq!(c.corrected[2], measured[2]);
         let (dt, dr) = pose_change(&c.pose, &truth);
         assert!(dt < 1e-8 && dr < 1e-10, "{dt} {dr}");
+    }
+
+    #[test]
+    fn expected_fre_is_fitzpatrick_for_isotropic_fle_and_follows_the_covariance() {
+        let t = tool(true);
+        let r = rot_x(-25.0) * rot_y(15.0) * rot_z(30.0);
+        let s = 0.2;
+        let iso = Mat3::identity() * (s * s);
+        for (seen, n) in [([true; 5], 5.0), ([true, true, false, true, true], 4.0)] {
+            let e = expected_fre_rms(&t, &seen, &r, &iso).unwrap();
+            let fitzpatrick = ((1.0 - 2.0 / n) * 3.0 * s * s).sqrt(); // paper eq. 3, <FLE²> = 3 s²
+            assert!((e - fitzpatrick).abs() < 1e-12, "{e} {fitzpatrick}");
+        }
+        // Anisotropic: against a Monte-Carlo of the real registration.
+        let sigma = Mat3::from_diagonal(&Vec3::new(0.01, 0.04, 0.25));
+        let e = expected_fre_rms(&t, &[true; 5], &r, &sigma).unwrap();
+        let pose = Rigid { rotation: r, translation: Vec3::new(-200.0, 50.0, -2000.0) };
+        let exact: Vec<Vec3> = t.positions().iter().map(|p| pose.apply(p)).collect();
+        let mut state = 12345u64;
+        let mut gauss = || {
+            // Box–Muller from a 64-bit LCG: deterministic, no dependency.
+            let mut u = || {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (a, b) = (u(), u());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        };
+        let (mut sum, trials) = (0.0, 4000);
+        for _ in 0..trials {
+            let x: Vec<Vec3> = exact
+                .iter()
+                .map(|x| x + Vec3::new(0.1 * gauss(), 0.2 * gauss(), 0.5 * gauss()))
+                .collect();
+            let est = register_pairs(t.positions().iter().zip(&x)).unwrap();
+            sum += fre_rms(&t.positions(), &x, &est).powi(2);
+        }
+        let simulated = (sum / trials as f64).sqrt();
+        assert!((simulated / e - 1.0).abs() < 0.05, "simulated {simulated} vs expected {e}");
+        assert!(matches!(
+            expected_fre_rms(&t, &[true, true, false, false, false], &r, &sigma),
+            Err(FirstOrderError::TooFewMarkers(2))
+        ));
     }
 
     #[test]

@@ -65,7 +65,9 @@ impl Application {
             .map_err(|source| StartupError::Bind { addr: config.bind.clone(), source })?;
         let local_addr =
             listener.local_addr().map_err(|source| StartupError::Bind { addr: config.bind.clone(), source })?;
-        let db = store::connect(&config.db_path)
+        config.local_addr = Some(local_addr);
+        let create = config.create || config.db_path == std::path::Path::new(crate::config::DEFAULT_DB);
+        let db = store::open(&config.db_path, create)
             .await
             .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
         if !local_addr.ip().is_loopback() {

@@ -14,6 +14,17 @@ pub const DEFAULT_BODY_LIMIT: usize = 1 << 20;
 /// Default body limit of session uploads: 512 MiB.
 pub const DEFAULT_UPLOAD_LIMIT: usize = 512 << 20;
 
+// --- Hostile-input hardening ("sec"): request origin, database safety, /correct plausibility.
+/// Default free space below which `/healthz` reports the database's file
+/// system as (nearly) full: 16 MiB (docs/reliability.md, "Database safety").
+pub const DEFAULT_MIN_FREE_DISK: u64 = 16 << 20;
+/// Default hard limit of the RMS FRE of `/correct`, mm: frames above are
+/// refused with 422 (docs/reliability.md, "Correction plausibility").
+pub const DEFAULT_CORRECT_MAX_FRE_MM: f64 = 10.0;
+/// Default bound of a marker coordinate of `/correct`, mm (100 m): beyond,
+/// the coordinate is refused naming the marker.
+pub const DEFAULT_MAX_COORDINATE_MM: f64 = 1e5;
+
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]
 pub struct Config {
@@ -36,6 +47,22 @@ pub struct Config {
     /// Require a token on `/api/v1` even while none exists (then every call is
     /// 401). [`crate::app::Application::build`] sets it on a non-loopback address.
     pub require_token: bool,
+    // --- Hostile-input hardening ("sec"), docs/reliability.md "Request origin" and "Database safety".
+    /// Host names (optionally `name:port`) under which the server is reached
+    /// besides its bound address (`--public-name`); see [`crate::http::origin`].
+    pub public_names: Vec<String>,
+    /// The address actually bound (the real port for port 0); set by
+    /// [`crate::app::Application::build`].
+    pub local_addr: Option<std::net::SocketAddr>,
+    /// Create the database when `db_path` does not exist (`--create`); without
+    /// it only [`DEFAULT_DB`] is created.
+    pub create: bool,
+    /// Free bytes on the database's file system below which `/healthz` is 503.
+    pub min_free_disk: u64,
+    /// RMS FRE (mm) above which `/correct` refuses a frame with 422.
+    pub correct_max_fre_mm: f64,
+    /// Largest absolute marker coordinate (mm) `/correct` accepts.
+    pub max_coordinate_mm: f64,
 }
 
 impl Config {
@@ -51,15 +78,21 @@ impl Config {
             request_timeout: crate::http::limits::DEFAULT_REQUEST_TIMEOUT,
             max_in_flight: crate::http::limits::DEFAULT_MAX_IN_FLIGHT,
             require_token: false,
+            public_names: Vec::new(),
+            local_addr: None,
+            create: false,
+            min_free_disk: DEFAULT_MIN_FREE_DISK,
+            correct_max_fre_mm: DEFAULT_CORRECT_MAX_FRE_MM,
+            max_coordinate_mm: DEFAULT_MAX_COORDINATE_MM,
         }
     }
 
-    /// A configuration for tests: the database at `db_path`, listening on
-    /// `127.0.0.1:0` (a free port), no web client directory.
+    /// A configuration for tests: the database at `db_path` (created when
+    /// missing), listening on `127.0.0.1:0` (a free port), no web client directory.
     pub fn for_tests(db_path: impl Into<PathBuf>) -> Self {
         let db_path = db_path.into();
         let web_dir = db_path.with_file_name("no-web-client");
-        Self { bind: "127.0.0.1:0".to_string(), web_dir, ..Self::new(db_path) }
+        Self { bind: "127.0.0.1:0".to_string(), web_dir, create: true, ..Self::new(db_path) }
     }
 }
 

@@ -38,23 +38,20 @@ enum TokenCommand {
         /// Name of the token.
         #[arg(long)]
         name: String,
-        /// SQLite database file.
-        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-        db: PathBuf,
+        #[command(flatten)]
+        db: TokenDb,
     },
     /// List tokens (never the tokens themselves).
     List {
-        /// SQLite database file.
-        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-        db: PathBuf,
+        #[command(flatten)]
+        db: TokenDb,
     },
     /// Revoke a token by name.
     Revoke {
         /// Name of the token.
         name: String,
-        /// SQLite database file.
-        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-        db: PathBuf,
+        #[command(flatten)]
+        db: TokenDb,
     },
 }
 
@@ -85,6 +82,33 @@ struct ServeArgs {
     /// Directory of the built web client, served at `/`.
     #[arg(long, env = "TRACKERR_WEB_DIR", default_value = config::DEFAULT_WEB_DIR)]
     web_dir: PathBuf,
+    // --- Hostile-input hardening ("sec"): docs/reliability.md, "Request origin" and "Database safety".
+    /// A host name (`name` or `name:port`) the server is reached under besides its address; repeatable.
+    #[arg(long = "public-name", env = "TRACKERR_PUBLIC_NAME", value_delimiter = ',')]
+    public_names: Vec<String>,
+    /// Create the database if it does not exist (always done for the default path).
+    #[arg(long, env = "TRACKERR_CREATE")]
+    create: bool,
+    /// Free bytes on the database's file system below which /healthz answers 503.
+    #[arg(long, env = "TRACKERR_MIN_FREE_DISK", default_value_t = config::DEFAULT_MIN_FREE_DISK)]
+    min_free_disk: u64,
+    /// RMS FRE (mm) above which /correct refuses a frame with 422.
+    #[arg(long, env = "TRACKERR_CORRECT_MAX_FRE_MM", default_value_t = config::DEFAULT_CORRECT_MAX_FRE_MM)]
+    correct_max_fre_mm: f64,
+    /// Largest absolute marker coordinate (mm) /correct accepts.
+    #[arg(long, env = "TRACKERR_MAX_COORDINATE_MM", default_value_t = config::DEFAULT_MAX_COORDINATE_MM)]
+    max_coordinate_mm: f64,
+}
+
+/// The database of a `token` command.
+#[derive(Debug, Args)]
+struct TokenDb {
+    /// SQLite database file.
+    #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
+    db: PathBuf,
+    /// Create the database if it does not exist (always done for the default path).
+    #[arg(long, env = "TRACKERR_CREATE")]
+    create: bool,
 }
 
 #[derive(Debug, Args)]
@@ -127,6 +151,11 @@ fn serve(args: ServeArgs) -> ExitCode {
     if let Some(workers) = args.workers {
         config.workers = workers as usize;
     }
+    config.public_names = args.public_names;
+    config.create = args.create;
+    config.min_free_disk = args.min_free_disk;
+    config.correct_max_fre_mm = args.correct_max_fre_mm;
+    config.max_coordinate_mm = args.max_coordinate_mm;
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {
@@ -216,5 +245,5 @@ fn token(command: TokenCommand) -> ExitCode {
         TokenCommand::List { db } => (db, Action::List),
         TokenCommand::Revoke { name, db } => (db, Action::Revoke { name }),
     };
-    report(run(&db, action))
+    report(run(&db.db, db.create, action))
 }

@@ -25,7 +25,7 @@ struct Server {
 impl Server {
     fn start(db: &Path, workers: u32) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_trackerr"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", &workers.to_string(), "--db"])
+            .args(["serve", "--create", "--bind", "127.0.0.1:0", "--workers", &workers.to_string(), "--db"])
             .arg(db)
             .env_remove("TRACKERR_DB")
             .env_remove("TRACKERR_BIND")

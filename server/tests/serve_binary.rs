@@ -23,7 +23,7 @@ fn serve_prints_address_answers_and_stops_on_sigterm() {
     let cwd = tempfile::tempdir().unwrap();
     let db = cwd.path().join("nested/dir/trackerr.db");
     let mut child = Command::new(env!("CARGO_BIN_EXE_trackerr"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--db"])
+        .args(["serve", "--create", "--bind", "127.0.0.1:0", "--db"])
         .arg(&db)
         .current_dir(cwd.path())
         .env_remove("TRACKERR_DB")

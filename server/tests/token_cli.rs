@@ -12,6 +12,7 @@ fn trackerr(args: &[&str], db: &Path) -> Output {
         .args(args)
         .arg("--db")
         .arg(db)
+        .arg("--create")
         .env_remove("TRACKERR_DB")
         .env_remove("TRACKERR_BIND")
         .output()
@@ -68,7 +69,7 @@ fn http_get(addr: &str, path: &str) -> u16 {
 
 fn serve_public(db: &Path) -> std::process::Child {
     Command::new(env!("CARGO_BIN_EXE_trackerr"))
-        .args(["serve", "--bind", "0.0.0.0:0", "--db"])
+        .args(["serve", "--create", "--bind", "0.0.0.0:0", "--db"])
         .arg(db)
         .env_remove("TRACKERR_DB")
         .env_remove("TRACKERR_BIND")

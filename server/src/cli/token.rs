@@ -22,9 +22,10 @@ pub enum Action {
     },
 }
 
-/// Runs `action` on the database at `db_path` (created and migrated if missing)
-/// and returns what to print, or the error message.
-pub fn run(db_path: &Path, action: Action) -> Result<String, String> {
+/// Runs `action` on the database at `db_path` and returns what to print, or
+/// the error message. A missing database is created (and migrated) only with
+/// `create` or at the default path [`crate::config::DEFAULT_DB`], as for `serve`.
+pub fn run(db_path: &Path, create: bool, action: Action) -> Result<String, String> {
     if let Action::Create { scope, name } = &action {
         if tokens::Scope::parse(scope).is_none() {
             return Err(format!("unknown scope {scope:?}: expected admin, lab or reader"));
@@ -38,7 +39,8 @@ pub fn run(db_path: &Path, action: Action) -> Result<String, String> {
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
     runtime.block_on(async move {
-        let db = store::connect(db_path)
+        let create = create || db_path == Path::new(crate::config::DEFAULT_DB);
+        let db = store::open(db_path, create)
             .await
             .map_err(|e| format!("cannot open the database {}: {e}", db_path.display()))?;
         let out = execute(&db, action).await;

@@ -1,7 +1,7 @@
 //! The one error type of the HTTP layer, answered as RFC 9457
 //! `application/problem+json`. Internal errors are logged, never sent.
 
-use crate::store::StoreError;
+use crate::store::{self, StoreError};
 use axum::extract::rejection::BytesRejection;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -34,6 +34,9 @@ pub enum ApiError {
     /// 415: unsupported `Content-Type` or format.
     #[error("{0}")]
     UnsupportedMediaType(String),
+    /// 421: the `Host` names another server (DNS rebinding, a misrouted request).
+    #[error("{0}")]
+    Misdirected(String),
     /// 422: well-formed but unusable; one entry per refused field.
     #[error("validation failed")]
     Validation(Vec<FieldError>),
@@ -43,6 +46,9 @@ pub enum ApiError {
     /// 503: the service cannot answer now (e.g. the database is unreachable).
     #[error("{0}")]
     Unavailable(String),
+    /// 507: the database's file system is full (SQLite's `SQLITE_FULL`, `ENOSPC`).
+    #[error("{0}")]
+    InsufficientStorage(String),
     /// 500: a bug or an infrastructure failure. Logged with its cause; the
     /// client only learns that something went wrong.
     #[error("internal error: {0}")]
@@ -80,8 +86,10 @@ impl ApiError {
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::Misdirected(_) => StatusCode::MISDIRECTED_REQUEST,
             Self::Validation(_) | Self::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            Self::InsufficientStorage(_) => StatusCode::INSUFFICIENT_STORAGE,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -137,6 +145,7 @@ impl IntoResponse for ApiError {
         match &self {
             Self::Internal(e) => tracing::error!(error = %e, source = ?e.source(), "internal error"),
             Self::Unavailable(e) => tracing::warn!(error = %e, "service unavailable"),
+            Self::InsufficientStorage(e) => tracing::error!(error = %e, "insufficient storage"),
             _ => {}
         }
         problem_response(&self.to_problem())
@@ -148,6 +157,8 @@ impl From<StoreError> for ApiError {
         match e {
             StoreError::Conflict { .. } | StoreError::ReadOnly { .. } => Self::Conflict(e.to_string()),
             StoreError::NotFound { .. } => Self::NotFound(e.to_string()),
+            ref full if full.is_storage_full() => Self::InsufficientStorage(store::STORAGE_FULL.to_string()),
+            StoreError::Gone(message) => Self::Unavailable(message),
             other => Self::Internal(Box::new(other)),
         }
     }
@@ -155,7 +166,7 @@ impl From<StoreError> for ApiError {
 
 impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> Self {
-        Self::Internal(Box::new(e))
+        Self::from(StoreError::from(e))
     }
 }
 

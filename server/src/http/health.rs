@@ -1,10 +1,19 @@
-//! `GET /healthz`: 200 once the database is open and migrated.
+//! `GET /healthz`: 200 while the database answers, its file is still the one
+//! opened, and its file system has room; 503 problem+json naming the cause
+//! otherwise (docs/reliability.md, "Database safety").
+//!
+//! Also [`guard_writes`], the middleware that refuses every state-changing
+//! request with 503 once the database file is gone or replaced, so that
+//! nothing is acknowledged that would not be stored.
 
 use super::AppState;
 use super::error::ApiError;
-use crate::store;
+use crate::store::{self, Db};
 use axum::Json;
-use axum::extract::State;
+use axum::extract::{Request, State};
+use axum::http::Method;
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use trackerr_api::problem::Problem;
 use utoipa::ToSchema;
@@ -23,7 +32,8 @@ pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(healthz))
 }
 
-/// Liveness and readiness: answers 200 once the database is open and migrated.
+/// Liveness and readiness: 200 while the database answers, is still the file
+/// at its path and has at least `--min-free-disk` bytes free.
 #[utoipa::path(
     get,
     path = "/healthz",
@@ -31,10 +41,35 @@ pub fn router() -> OpenApiRouter<AppState> {
     operation_id = "healthz",
     responses(
         (status = 200, description = "The server is up and its database answers", body = Health),
-        (status = 503, description = "The database does not answer", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "The database does not answer, its file was deleted or replaced, or its file \
+            system is (nearly) full; `detail` names the cause", body = Problem, content_type = "application/problem+json"),
     )
 )]
 async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
     store::ping(&state.db).await.map_err(|e| ApiError::Unavailable(format!("database: {e}")))?;
+    match store::file::free_bytes(&state.db) {
+        Ok(free) if free < state.config.min_free_disk => {
+            return Err(ApiError::Unavailable(format!(
+                "database: storage (nearly) full: {free} bytes free on the file system of {}, \
+                 below --min-free-disk {}; writes may fail with 507 until space is freed",
+                store::file::path_of(&state.db).display(),
+                state.config.min_free_disk
+            )));
+        }
+        Ok(_) => {}
+        Err(e) => tracing::warn!(error = %e, "cannot read the free space of the database's file system"),
+    }
     Ok(Json(Health { status: "ok".into() }))
+}
+
+/// Middleware: a state-changing request (anything but GET, HEAD, OPTIONS) is
+/// 503 problem+json, before its handler runs, when the database file is no
+/// longer the one the server opened ([`store::file::check`]).
+pub async fn guard_writes(State(db): State<Db>, request: Request, next: Next) -> Response {
+    if !matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS)
+        && let Err(e) = store::file::check(&db)
+    {
+        return ApiError::from(e).into_response();
+    }
+    next.run(request).await
 }

@@ -18,6 +18,7 @@ pub mod jobs;
 pub mod limits;
 pub mod metrics;
 pub mod models;
+pub mod origin;
 pub mod realtime;
 pub mod sessions;
 pub mod tools;
@@ -89,7 +90,9 @@ pub fn router(state: AppState) -> Router {
     let permits = Arc::new(tokio::sync::Semaphore::new(state.config.max_in_flight.max(1)));
     api.merge(docs::swagger_ui())
         .fallback(web::fallback)
+        .layer(middleware::from_fn_with_state(state.db.clone(), health::guard_writes))
         .layer(middleware::from_fn_with_state(auth, auth::require))
+        .layer(middleware::from_fn_with_state(Arc::new(origin::Policy::from_config(&state.config)), origin::check))
         .layer(DefaultBodyLimit::max(state.config.body_limit))
         .layer(middleware::from_fn_with_state(state.config.request_timeout, limits::timeout))
         .layer(middleware::from_fn_with_state(permits, limits::shed_load))

@@ -24,7 +24,7 @@ use trackerr_api::model::{
     CorrectRequest, CorrectResponse, ModelRef, ModelSource, Pose, PredictRequest, PredictResponse, TargetError, ToolRef,
 };
 use trackerr_api::problem::{FieldError, Problem};
-use trackerr_core::correction::{CorrectionError, CorrectionOptions, correct};
+use trackerr_core::correction::{CorrectionError, CorrectionOptions, correct, expected_fre_rms};
 use trackerr_core::first_order::FirstOrderError;
 use trackerr_core::geometry::{Vec3, is_rotation};
 use trackerr_core::model::ErrorModel;
@@ -36,6 +36,11 @@ use utoipa_axum::routes;
 
 /// Tolerance of the `pose.rotation` check (orthonormality and determinant).
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
+/// An RMS FRE above this multiple of the one the model predicts is warned
+/// about in `/correct` (docs/reliability.md, "Correction plausibility"): for
+/// 6 markers with isotropic FLE (`N·FRE²/σ²` is χ² with `3N − 6 = 12`
+/// degrees of freedom) a ratio of 3 has a chance of about 1e-17 under the model.
+pub const IMPLAUSIBLE_FRE_RATIO: f64 = 3.0;
 /// Most entries per cache before it is emptied (tools and models are few).
 const CACHE_CAPACITY: usize = 4096;
 /// Longest time a cached active model id is used without reading the database.
@@ -331,8 +336,8 @@ fn prediction_error(e: PredictionError) -> ApiError {
         (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown tracker, tool or model, or no active model", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, \
-            a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown marker ids (`markers.<id>`), coordinates beyond the bound (`markers.<id>`), \
+            fewer than 3 markers, collinear markers, an RMS FRE above the hard limit (`markers`), a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`)", body = Problem, content_type = "application/problem+json"),
     )
 )]
 async fn correct_frame(
@@ -369,6 +374,13 @@ async fn correct_frame(
         match tool.index.get(id) {
             None => errors.push(FieldError::new(format!("markers.{id}"), tool.unknown(id))),
             Some(_) if !finite(x) => errors.push(FieldError::new(format!("markers.{id}"), "must be finite numbers")),
+            Some(_) if x.iter().any(|v| v.abs() > state.config.max_coordinate_mm) => errors.push(FieldError::new(
+                format!("markers.{id}"),
+                format!(
+                    "coordinates must lie within ±{} mm of the tracker's origin (--max-coordinate-mm)",
+                    state.config.max_coordinate_mm
+                ),
+            )),
             Some(&k) => {
                 measured[k] = Vec3::from(*x);
                 seen[k] = true;
@@ -414,9 +426,67 @@ async fn correct_frame(
             "the correction overflows (not a finite number): the marker positions or the model's values are too large",
         ));
     }
+    let (expected_fre_mm, warnings) =
+        plausibility(&tool.tool, &seen, &pose, model, fre_mm, converged, state.config.correct_max_fre_mm)?;
     let corrected =
         given.into_iter().map(|(id, k)| (id.clone(), [corrected[k].x, corrected[k].y, corrected[k].z])).collect();
-    Ok(Json(CorrectResponse { corrected, pose: Pose::from_core(&pose), fre_mm, model_id, iterations, converged }))
+    Ok(Json(CorrectResponse {
+        corrected,
+        pose: Pose::from_core(&pose),
+        fre_mm,
+        model_id,
+        iterations,
+        converged,
+        expected_fre_mm,
+        warnings,
+    }))
+}
+
+/// Plausibility of a corrected frame (docs/reliability.md, "Correction
+/// plausibility"): the FRE against what the model's random part predicts
+/// for this pose and these markers ([`expected_fre_rms`], docs/method.md §6).
+/// Above [`IMPLAUSIBLE_FRE_RATIO`] × the expected FRE the frame is warned
+/// about; above `max_fre_mm` it is refused (422 `markers`).
+fn plausibility(
+    tool: &Tool,
+    seen: &[bool],
+    pose: &trackerr_core::geometry::Rigid,
+    model: &ErrorModel,
+    fre_mm: f64,
+    converged: bool,
+    max_fre_mm: f64,
+) -> Result<(Option<f64>, Vec<String>), ApiError> {
+    let expected = match &model.random {
+        Some(r) => expected_fre_rms(tool, seen, &pose.rotation, &r.covariance()).ok().filter(|e| e.is_finite()),
+        None => None,
+    };
+    let predicted = expected.map_or_else(String::new, |e| format!("; the model predicts {e:.3} mm for this pose"));
+    if fre_mm > max_fre_mm {
+        return Err(ApiError::field(
+            "markers",
+            format!(
+                "RMS FRE {fre_mm:.3} mm is above the limit of {max_fre_mm} mm (--correct-max-fre-mm){predicted}: \
+                 these markers cannot be tool {:?} (swapped or mislabelled markers, another tool, a scale error)",
+                tool.name
+            ),
+        ));
+    }
+    let mut warnings = Vec::new();
+    if let Some(e) = expected
+        && fre_mm > IMPLAUSIBLE_FRE_RATIO * e
+    {
+        warnings.push(format!(
+            "RMS FRE {fre_mm:.3} mm is {:.1} × the {e:.3} mm the model predicts for this pose (warned above \
+             {IMPLAUSIBLE_FRE_RATIO} ×): the frame is unlikely to be tool {:?} (swapped or mislabelled markers, \
+             another tool, a scale error) or the model does not fit this tracker",
+            fre_mm / e.max(f64::MIN_POSITIVE),
+            tool.name
+        ));
+    }
+    if !converged {
+        warnings.push("the correction did not settle within its passes: the pose may be off".to_string());
+    }
+    Ok((expected, warnings))
 }
 
 fn registration_error(e: RegistrationError) -> ApiError {
@@ -425,7 +495,10 @@ fn registration_error(e: RegistrationError) -> ApiError {
             ApiError::field("markers", format!("at least 3 markers are needed, got {n}"))
         }
         RegistrationError::Degenerate => ApiError::field("markers", "the markers are coincident or collinear"),
-        RegistrationError::NonFinite => ApiError::field("markers", "not finite"),
+        RegistrationError::NonFinite => ApiError::field(
+            "markers",
+            "the registration is not finite: the marker coordinates are too large (see --max-coordinate-mm)",
+        ),
         other => ApiError::Unprocessable(other.to_string()),
     }
 }

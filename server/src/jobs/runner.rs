@@ -37,7 +37,12 @@ pub async fn worker(db: Db, owner: String, mut shutdown: watch::Receiver<bool>) 
         if *shutdown.borrow() {
             return;
         }
-        match store::jobs::claim(&db, &owner).await {
+        // Never claim into a database file that was deleted or replaced (docs/reliability.md, "Database safety").
+        let claimed = match store::file::check(&db) {
+            Ok(()) => store::jobs::claim(&db, &owner).await,
+            Err(e) => Err(e),
+        };
+        match claimed {
             Ok(Some(job)) => run_one(&db, &owner, job, &shutdown).await,
             Ok(None) => {
                 tokio::select! {
@@ -96,23 +101,27 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
     };
     heartbeat.abort();
     let id = job.id;
-    let written = match outcome {
-        Outcome::Done(Ok(result)) => {
-            // A `serde_json::Value` always encodes (no NaN can be in one).
-            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
-            store::jobs::succeed(db, id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
-        }
-        Outcome::Done(Err(Failure::Failed(error))) => {
-            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
-            store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
-        }
-        Outcome::Done(Err(Failure::Stopped(Stop::Cancelled))) | Outcome::CancelledNow => {
-            store::jobs::mark_cancelled(db, id, owner).await.map(|ok| (ok, "cancelled"))
-        }
-        Outcome::Done(Err(Failure::Stopped(Stop::Interrupted))) | Outcome::Abandoned => {
-            store::jobs::release(db, id, owner).await.map(|ok| (ok, "re-queued"))
-        }
-        Outcome::Lost => Ok((false, "lease lost")),
+    // Nothing is stored into a database file that was deleted or replaced: the outcome is dropped.
+    let written = match store::file::check(db) {
+        Err(e) => Err(e),
+        Ok(()) => match outcome {
+            Outcome::Done(Ok(result)) => {
+                // A `serde_json::Value` always encodes (no NaN can be in one).
+                metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+                store::jobs::succeed(db, id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
+            }
+            Outcome::Done(Err(Failure::Failed(error))) => {
+                metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+                store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
+            }
+            Outcome::Done(Err(Failure::Stopped(Stop::Cancelled))) | Outcome::CancelledNow => {
+                store::jobs::mark_cancelled(db, id, owner).await.map(|ok| (ok, "cancelled"))
+            }
+            Outcome::Done(Err(Failure::Stopped(Stop::Interrupted))) | Outcome::Abandoned => {
+                store::jobs::release(db, id, owner).await.map(|ok| (ok, "re-queued"))
+            }
+            Outcome::Lost => Ok((false, "lease lost")),
+        },
     };
     match written {
         Ok((true, what)) => tracing::info!(job = id, kind = %job.kind, elapsed = ?started.elapsed(), "job {what}"),

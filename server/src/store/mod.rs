@@ -2,6 +2,7 @@
 //! resource. Queries use runtime `query_as` with explicit column lists and
 //! `$n` placeholders; writing transactions start with `BEGIN IMMEDIATE`.
 
+pub mod file;
 pub mod frame_blob;
 pub mod jobs;
 pub mod models;
@@ -13,7 +14,7 @@ pub mod trackers;
 use sqlx::SqlitePool;
 use sqlx::migrate::Migrator;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// The database handle shared by every request and worker.
@@ -69,6 +70,49 @@ pub enum StoreError {
     /// The database directory could not be created.
     #[error("cannot create the database directory: {0}")]
     Io(#[from] std::io::Error),
+    /// The database file does not exist and creating it was not asked for.
+    #[error(
+        "it does not exist: pass --create to create a new, empty database at {} \
+         (or check the path: a mistyped --db, an unmounted volume?)", .0.display()
+    )]
+    Missing(PathBuf),
+    /// The file the server opened is no longer the one at its path (see [`file::check`]).
+    #[error("{0}")]
+    Gone(String),
+}
+
+/// What a client is told when the database's file system is full.
+pub const STORAGE_FULL: &str = "insufficient storage: the database's file system is full (SQLITE_FULL / ENOSPC); \
+     nothing was stored. Free space on it and retry (no restart needed)";
+
+/// `ENOSPC` ("no space left on device") on Linux and the BSDs.
+const ENOSPC: i32 = 28;
+/// SQLite's primary result code `SQLITE_FULL`.
+const SQLITE_FULL: i64 = 13;
+
+impl StoreError {
+    /// Whether this is a full file system: SQLite's `SQLITE_FULL` (any
+    /// extended code) or an I/O error `ENOSPC`.
+    pub fn is_storage_full(&self) -> bool {
+        match self {
+            Self::Database(e) => sqlx_is_storage_full(e),
+            Self::Migrate(
+                sqlx::migrate::MigrateError::Execute(e) | sqlx::migrate::MigrateError::ExecuteMigration(e, _),
+            ) => sqlx_is_storage_full(e),
+            Self::Io(e) => e.raw_os_error() == Some(ENOSPC),
+            _ => false,
+        }
+    }
+}
+
+fn sqlx_is_storage_full(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::Database(d) => {
+            d.code().and_then(|c| c.parse::<i64>().ok()).is_some_and(|c| c & 0xff == SQLITE_FULL)
+        }
+        sqlx::Error::Io(io) => io.raw_os_error() == Some(ENOSPC),
+        _ => false,
+    }
 }
 
 /// Whether `e` is a unique-constraint violation.
@@ -80,6 +124,16 @@ pub fn is_unique_violation(e: &sqlx::Error) -> bool {
 /// migrates the database at `path`, then inserts the builtin tools that are
 /// absent. WAL journal, `synchronous=NORMAL`, foreign keys on, [`BUSY_TIMEOUT`].
 pub async fn connect(path: &Path) -> Result<Db, StoreError> {
+    open(path, true).await
+}
+
+/// As [`connect`], but a missing file is [`StoreError::Missing`] unless
+/// `create` (docs/reliability.md, "Database safety"). Records the file's
+/// identity for [`file::check`].
+pub async fn open(path: &Path, create: bool) -> Result<Db, StoreError> {
+    if !create && !path.exists() {
+        return Err(StoreError::Missing(path.to_path_buf()));
+    }
     if let Some(parent) = path.parent()
         && !parent.as_os_str().is_empty()
     {
@@ -87,7 +141,7 @@ pub async fn connect(path: &Path) -> Result<Db, StoreError> {
     }
     let options = SqliteConnectOptions::new()
         .filename(path)
-        .create_if_missing(true)
+        .create_if_missing(create)
         .journal_mode(SqliteJournalMode::Wal)
         .synchronous(SqliteSynchronous::Normal)
         .foreign_keys(true)
@@ -99,6 +153,7 @@ pub async fn connect(path: &Path) -> Result<Db, StoreError> {
     }
     MIGRATOR.run(&pool).await?;
     tools::insert_builtins(&pool).await?;
+    file::record(&file::path_of(&pool))?;
     Ok(pool)
 }
 
@@ -114,8 +169,9 @@ pub async fn integrity_check(db: &Db) -> Result<(), StoreError> {
     }
 }
 
-/// Whether the database answers (for `/healthz`).
+/// Whether the database answers and its file is still the one opened (for `/healthz`).
 pub async fn ping(db: &Db) -> Result<(), StoreError> {
+    file::check(db)?;
     sqlx::query("SELECT 1").execute(db).await?;
     Ok(())
 }
