@@ -4,7 +4,7 @@
 //! position, register again; iterate until the pose settles.
 //!
 //! [`expected_fre_rms`] is what the random part of the model predicts for
-//! the FRE of a frame (REFERENCE.md §6), the yardstick of a frame's plausibility.
+//! the FRE of a frame (docs/method.md §6), the yardstick of a frame's plausibility.
 
 use crate::angles::theta_phi_deg;
 use crate::first_order::{FirstOrder, FirstOrderError, FleCovariance};
@@ -152,7 +152,7 @@ fn subtract_systematic(tool: &Tool, measured: &[Vec3], seen: &[bool], f: &System
 
 /// The RMS FRE expected at `rotation` for the `seen` markers of `tool` with
 /// independent random FLE of covariance `sigma` (mm², tracker coordinates),
-/// REFERENCE.md §6: `sqrt((1/N) Σ_k tr Σ_FRE_k)` with
+/// docs/method.md §6: `sqrt((1/N) Σ_k tr Σ_FRE_k)` with
 /// `Σ_FRE_k = Σ_i B_ki Σ B_kiᵀ`. For isotropic FLE this is Fitzpatrick's
 /// `<FRE²> = (1 − 2/N) <FLE²>` (paper eq. 3). The systematic part is not in
 /// it: after [`correct`] the residual is the random part only.

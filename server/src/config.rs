@@ -16,10 +16,10 @@ pub const DEFAULT_UPLOAD_LIMIT: usize = 512 << 20;
 
 // --- Hostile-input hardening ("sec"): request origin, database safety, /correct plausibility.
 /// Default free space below which `/healthz` reports the database's file
-/// system as (nearly) full: 16 MiB (docs/reliability.md, "Database safety").
+/// system as (nearly) full: 16 MiB (docs/reliability.md, "Disk full").
 pub const DEFAULT_MIN_FREE_DISK: u64 = 16 << 20;
 /// Default hard limit of the RMS FRE of `/correct`, mm: frames above are
-/// refused with 422 (docs/reliability.md, "Correction plausibility").
+/// refused with 422 (docs/reliability.md, "/correct plausibility").
 pub const DEFAULT_CORRECT_MAX_FRE_MM: f64 = 10.0;
 /// Default bound of a marker coordinate of `/correct`, mm (100 m): beyond,
 /// the coordinate is refused naming the marker.
@@ -47,7 +47,7 @@ pub struct Config {
     /// Require a token on `/api/v1` even while none exists (then every call is
     /// 401). [`crate::app::Application::build`] sets it on a non-loopback address.
     pub require_token: bool,
-    // --- Hostile-input hardening ("sec"), docs/reliability.md "Request origin" and "Database safety".
+    // --- Hostile-input hardening ("sec"), docs/reliability.md, "Host and Origin", "Database identity", "Disk full", "/correct plausibility".
     /// Host names (optionally `name:port`) under which the server is reached
     /// besides its bound address (`--public-name`); see [`crate::http::origin`].
     pub public_names: Vec<String>,

@@ -82,7 +82,7 @@ struct ServeArgs {
     /// Directory of the built web client, served at `/`.
     #[arg(long, env = "TRACKERR_WEB_DIR", default_value = config::DEFAULT_WEB_DIR)]
     web_dir: PathBuf,
-    // --- Hostile-input hardening ("sec"): docs/reliability.md, "Request origin" and "Database safety".
+    // --- Hostile-input hardening ("sec"): docs/reliability.md, "Host and Origin", "Database identity", "Disk full", "/correct plausibility".
     /// A host name (`name` or `name:port`) the server is reached under besides its address; repeatable.
     #[arg(long = "public-name", env = "TRACKERR_PUBLIC_NAME", value_delimiter = ',')]
     public_names: Vec<String>,

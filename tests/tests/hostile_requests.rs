@@ -1,5 +1,5 @@
-//! Hostile requests and a hostile environment (docs/reliability.md, "Request
-//! origin", "Database safety", "Correction plausibility"): foreign `Host`
+//! Hostile requests and a hostile environment (docs/reliability.md, "Host and
+//! Origin", "Database identity", "Disk full", "/correct plausibility"): foreign `Host`
 //! (DNS rebinding) and `Origin` (cross-site requests), with and without
 //! tokens; a database file deleted or replaced under the running server; a
 //! full file system (a real, small tmpfs); implausible `/correct` frames.
@@ -173,8 +173,9 @@ impl Drop for Tmpfs {
     }
 }
 
-/// Writes `path` until the file system is full.
-fn fill(path: &Path) {
+/// Writes `path` until the file system is full, then gives back `margin`
+/// bytes: room for small writes (a job row), not for a session.
+fn fill(path: &Path, margin: u64) {
     let mut f = std::fs::File::create(path).unwrap();
     let chunk = vec![0xa5u8; 64 * 1024];
     loop {
@@ -185,6 +186,9 @@ fn fill(path: &Path) {
     }
     // Single bytes, to the last free byte.
     while f.write_all(&[0]).and_then(|()| f.sync_all()).is_ok() {}
+    let len = f.metadata().unwrap().len();
+    f.set_len(len.saturating_sub(margin)).unwrap();
+    f.sync_all().unwrap();
 }
 
 /// A JSON marker session of `frames` frames of `standard-pointer`, about 150 B per frame.
@@ -246,26 +250,35 @@ async fn a_full_file_system_is_507_degraded_health_and_recovers() {
     assert_eq!(app.get("/healthz").await.status(), 200);
     let session = pointer_session(30_000); // ~4.3 MB stored: more than any slack of the WAL
     let filler = dir.join("filler");
-    fill(&filler);
+    fill(&filler, 256 << 10);
 
     let body = expect_problem(app.get("/healthz").await, 503).await;
-    assert!(body["detail"].as_str().unwrap().contains("storage (nearly) full"), "{body}");
+    let detail = body["detail"].as_str().unwrap();
+    assert!(detail.contains("degraded") && detail.contains("storage (nearly) full"), "{body}");
     let body = expect_problem(upload(&app, &session).await, 507).await;
     assert!(body["detail"].as_str().unwrap().contains("SQLITE_FULL"), "{body}");
     assert_eq!(body["type"], "urn:trackerr:problem:insufficient-storage", "{body}");
+    // Reads still answer.
+    assert_eq!(app.get("/api/v1/trackers/disk-1").await.status(), 200);
 
-    // A job whose result does not fit fails with the cause.
+    // A job is still accepted (its row is small), but the session it makes
+    // does not fit: it fails with the cause.
     let id = synthesize(&app, 60_000).await;
     let job = wait_job(&app, id).await;
     assert_eq!(job["status"], "failed", "{job}");
     assert_eq!(job["error"]["title"], "insufficient storage", "{job}");
+    assert!(job["error"]["detail"].as_str().unwrap().contains("full"), "{job}");
+    // The refused upload stored nothing.
+    let sessions: Value = app.get("/api/v1/trackers/disk-1/sessions").await.json().await.unwrap();
+    assert_eq!(sessions.as_array().map(Vec::len), Some(0), "{sessions}");
 
     // Space is back: no restart needed.
     std::fs::remove_file(&filler).unwrap();
     assert_eq!(app.get("/healthz").await.status(), 200);
     assert_eq!(upload(&app, &session).await.status(), 201);
     let id = synthesize(&app, 60_000).await;
-    assert_eq!(wait_job(&app, id).await["status"], "succeeded");
+    let job = wait_job(&app, id).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
 }
 
 // --- /correct plausibility.

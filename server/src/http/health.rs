@@ -1,6 +1,6 @@
 //! `GET /healthz`: 200 while the database answers, its file is still the one
 //! opened, and its file system has room; 503 problem+json naming the cause
-//! otherwise (docs/reliability.md, "Database safety").
+//! otherwise (docs/reliability.md, "Database identity" and "Disk full").
 //!
 //! Also [`guard_writes`], the middleware that refuses every state-changing
 //! request with 503 once the database file is gone or replaced, so that
@@ -50,8 +50,9 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
     match store::file::free_bytes(&state.db) {
         Ok(free) if free < state.config.min_free_disk => {
             return Err(ApiError::Unavailable(format!(
-                "database: storage (nearly) full: {free} bytes free on the file system of {}, \
-                 below --min-free-disk {}; writes may fail with 507 until space is freed",
+                "degraded: storage (nearly) full: {free} bytes free on the file system of {}, \
+                 below --min-free-disk {}; writes may fail with 507 until space is freed (reads and \
+                 the real-time routes still answer)",
                 store::file::path_of(&state.db).display(),
                 state.config.min_free_disk
             )));
@@ -64,12 +65,21 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
 
 /// Middleware: a state-changing request (anything but GET, HEAD, OPTIONS) is
 /// 503 problem+json, before its handler runs, when the database file is no
-/// longer the one the server opened ([`store::file::check`]).
+/// longer the one the server opened ([`store::file::check`]); and a success
+/// of one is turned into that 503 when the file went away while it ran, so
+/// that no write is acknowledged that only reached a deleted file.
 pub async fn guard_writes(State(db): State<Db>, request: Request, next: Next) -> Response {
-    if !matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS)
+    if matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS) {
+        return next.run(request).await;
+    }
+    if let Err(e) = store::file::check(&db) {
+        return ApiError::from(e).into_response();
+    }
+    let response = next.run(request).await;
+    if response.status().is_success()
         && let Err(e) = store::file::check(&db)
     {
         return ApiError::from(e).into_response();
     }
-    next.run(request).await
+    response
 }

@@ -1,4 +1,4 @@
-//! Request origin (docs/reliability.md, "Request origin"): every request must
+//! Host and Origin checks (docs/reliability.md, "Host and Origin"): every request must
 //! name this server in its `Host` (against DNS rebinding), and a
 //! state-changing request (anything but GET, HEAD, OPTIONS) that carries an
 //! `Origin` must come from one of the same names (against cross-site

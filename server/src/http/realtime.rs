@@ -37,7 +37,7 @@ use utoipa_axum::routes;
 /// Tolerance of the `pose.rotation` check (orthonormality and determinant).
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
 /// An RMS FRE above this multiple of the one the model predicts is warned
-/// about in `/correct` (docs/reliability.md, "Correction plausibility"): for
+/// about in `/correct` (docs/reliability.md, "/correct plausibility"): for
 /// 6 markers with isotropic FLE (`N·FRE²/σ²` is χ² with `3N − 6 = 12`
 /// degrees of freedom) a ratio of 3 has a chance of about 1e-17 under the model.
 pub const IMPLAUSIBLE_FRE_RATIO: f64 = 3.0;

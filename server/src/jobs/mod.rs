@@ -62,7 +62,9 @@ impl From<StoreError> for Failure {
     fn from(e: StoreError) -> Self {
         match e {
             StoreError::NotFound { .. } => Self::failed("not found", e.to_string()),
-            ref full if full.is_storage_full() => Self::failed("insufficient storage", crate::store::STORAGE_FULL),
+            ref full if full.is_storage_full() => {
+                Self::failed(crate::store::STORAGE_FULL_TITLE, crate::store::STORAGE_FULL)
+            }
             other => {
                 tracing::error!(error = %other, "job storage error");
                 Self::failed(

@@ -37,12 +37,14 @@ pub async fn worker(db: Db, owner: String, mut shutdown: watch::Receiver<bool>) 
         if *shutdown.borrow() {
             return;
         }
-        // Never claim into a database file that was deleted or replaced (docs/reliability.md, "Database safety").
-        let claimed = match store::file::check(&db) {
-            Ok(()) => store::jobs::claim(&db, &owner).await,
-            Err(e) => Err(e),
-        };
-        match claimed {
+        // Never claim from a database file that was deleted or replaced
+        // (docs/reliability.md, "Database identity").
+        if let Err(e) = store::file::check(&db) {
+            tracing::error!(error = %e, "not claiming jobs");
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            continue;
+        }
+        match store::jobs::claim(&db, &owner).await {
             Ok(Some(job)) => run_one(&db, &owner, job, &shutdown).await,
             Ok(None) => {
                 tokio::select! {
@@ -101,33 +103,51 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
     };
     heartbeat.abort();
     let id = job.id;
-    // Nothing is stored into a database file that was deleted or replaced: the outcome is dropped.
-    let written = match store::file::check(db) {
-        Err(e) => Err(e),
-        Ok(()) => match outcome {
-            Outcome::Done(Ok(result)) => {
-                // A `serde_json::Value` always encodes (no NaN can be in one).
-                metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
-                store::jobs::succeed(db, id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
-            }
-            Outcome::Done(Err(Failure::Failed(error))) => {
-                metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
-                store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
-            }
-            Outcome::Done(Err(Failure::Stopped(Stop::Cancelled))) | Outcome::CancelledNow => {
-                store::jobs::mark_cancelled(db, id, owner).await.map(|ok| (ok, "cancelled"))
-            }
-            Outcome::Done(Err(Failure::Stopped(Stop::Interrupted))) | Outcome::Abandoned => {
-                store::jobs::release(db, id, owner).await.map(|ok| (ok, "re-queued"))
-            }
-            Outcome::Lost => Ok((false, "lease lost")),
-        },
+    // Nothing is stored into a database file that was deleted or replaced:
+    // the outcome is dropped (docs/reliability.md, "Database identity").
+    if let Err(e) = store::file::check(db) {
+        tracing::error!(job = id, error = %e, "the job's outcome was dropped");
+        return;
+    }
+    let written = match outcome {
+        Outcome::Done(Ok(result)) => {
+            // A `serde_json::Value` always encodes (no NaN can be in one).
+            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            store::jobs::succeed(db, id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
+        }
+        Outcome::Done(Err(Failure::Failed(error))) => {
+            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
+        }
+        Outcome::Done(Err(Failure::Stopped(Stop::Cancelled))) | Outcome::CancelledNow => {
+            store::jobs::mark_cancelled(db, id, owner).await.map(|ok| (ok, "cancelled"))
+        }
+        Outcome::Done(Err(Failure::Stopped(Stop::Interrupted))) | Outcome::Abandoned => {
+            store::jobs::release(db, id, owner).await.map(|ok| (ok, "re-queued"))
+        }
+        Outcome::Lost => Ok((false, "lease lost")),
     };
     match written {
         Ok((true, what)) => tracing::info!(job = id, kind = %job.kind, elapsed = ?started.elapsed(), "job {what}"),
         Ok((false, what)) => {
             tracing::warn!(job = id, "job {what}: the lease was no longer held; the outcome was dropped")
         }
+        Err(e) if e.is_storage_full() => fail_for_storage(db, id, owner, &job.kind).await,
+        Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),
+    }
+}
+
+/// The outcome of job `id` did not fit on the database's file system (a
+/// result is larger than its error): ends the job failed with that cause
+/// (docs/reliability.md, "Disk full"), or leaves it to the reaper when even
+/// that does not fit.
+async fn fail_for_storage(db: &Db, id: i64, owner: &str, kind: &str) {
+    let error = trackerr_api::job::JobError {
+        title: store::STORAGE_FULL_TITLE.into(),
+        detail: store::STORAGE_FULL.into(),
+    };
+    match store::jobs::fail(db, id, owner, &error).await {
+        Ok(_) => tracing::error!(job = id, kind, "job failed: its result does not fit on the database's file system"),
         Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),
     }
 }

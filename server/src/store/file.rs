@@ -1,11 +1,13 @@
 //! The database file the server opened, and whether it is still there
-//! (docs/reliability.md, "Database safety"): the device and inode of the file
+//! (docs/reliability.md, "Database identity"): the device and inode of the file
 //! are recorded when it is opened, and [`check`] compares them with the file
 //! now at the path. A deleted, moved or replaced file (or an unmounted
 //! volume) fails the check, so that `/healthz`, writes and the job workers
 //! fail loudly instead of writing into a file nobody will ever read again.
 //!
-//! Also [`free_bytes`]: the space left on the database's file system.
+//! Also [`free_bytes`], the space left on the database's file system, and
+//! [`check_usable`], the start-up check that an existing file can be written
+//! (docs/reliability.md, "Disk full").
 
 use super::{Db, StoreError};
 use std::collections::HashMap;
@@ -66,6 +68,42 @@ pub fn check(db: &Db) -> Result<(), StoreError> {
             path.display()
         ))),
     }
+}
+
+/// Start-up check of the existing database file at `path`: a regular file
+/// this process may read and write, in a directory it may write (SQLite
+/// creates the `-wal` and `-shm` files next to the database).
+/// [`StoreError::Unusable`] naming the cause otherwise (a directory, a
+/// read-only file system, missing permission).
+pub fn check_usable(path: &Path) -> Result<(), StoreError> {
+    const HINT: &str = "; the server writes the database file and, next to it, its -wal and -shm files \
+                        (a read-only mount, or missing permission?)";
+    let meta = std::fs::metadata(path).map_err(|e| StoreError::Unusable(format!("it cannot be read: {e}")))?;
+    if meta.is_dir() {
+        return Err(StoreError::Unusable("it is a directory, not a database file".into()));
+    }
+    if !meta.is_file() {
+        return Err(StoreError::Unusable("it is not a regular file".into()));
+    }
+    access(path, libc::R_OK | libc::W_OK)
+        .map_err(|e| StoreError::Unusable(format!("it cannot be read and written: {e}{HINT}")))?;
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    access(dir, libc::W_OK).map_err(|e| {
+        StoreError::Unusable(format!("its directory {} cannot be written: {e}{HINT}", dir.display()))
+    })
+}
+
+/// `access(2)`: whether this process may use `path` in `mode`, the real
+/// reason (e.g. `EROFS`, which holds for root too) when not.
+fn access(path: &Path, mode: libc::c_int) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes())
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+    // SAFETY: `c` is a valid NUL-terminated path; access reads it only.
+    if unsafe { libc::access(c.as_ptr(), mode) } == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
 }
 
 /// Bytes available to this process on the file system holding the database

@@ -79,9 +79,17 @@ pub enum StoreError {
     /// The file the server opened is no longer the one at its path (see [`file::check`]).
     #[error("{0}")]
     Gone(String),
+    /// The database file (or its directory) cannot be used at start-up: not
+    /// a regular file, read-only, not readable; the text says which.
+    #[error("{0}")]
+    Unusable(String),
 }
 
-/// What a client is told when the database's file system is full.
+/// The `title` of a job that failed because the database's file system is full.
+pub const STORAGE_FULL_TITLE: &str = "insufficient storage";
+
+/// What a client is told when the database's file system is full
+/// (docs/reliability.md, "Disk full").
 pub const STORAGE_FULL: &str = "insufficient storage: the database's file system is full (SQLITE_FULL / ENOSPC); \
      nothing was stored. Free space on it and retry (no restart needed)";
 
@@ -128,11 +136,19 @@ pub async fn connect(path: &Path) -> Result<Db, StoreError> {
 }
 
 /// As [`connect`], but a missing file is [`StoreError::Missing`] unless
-/// `create` (docs/reliability.md, "Database safety"). Records the file's
-/// identity for [`file::check`].
+/// `create` (docs/reliability.md, "Database identity"), and a file that
+/// cannot be used (a directory, a read-only file or file system, no
+/// permission) is [`StoreError::Unusable`] naming the cause ("Disk full").
+/// Records the file's identity for [`file::check`].
 pub async fn open(path: &Path, create: bool) -> Result<Db, StoreError> {
-    if !create && !path.exists() {
-        return Err(StoreError::Missing(path.to_path_buf()));
+    match std::fs::metadata(path) {
+        Ok(_) => file::check_usable(path)?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if !create {
+                return Err(StoreError::Missing(path.to_path_buf()));
+            }
+        }
+        Err(e) => return Err(StoreError::Unusable(format!("it cannot be read: {e}"))),
     }
     if let Some(parent) = path.parent()
         && !parent.as_os_str().is_empty()
