@@ -261,10 +261,8 @@ mod tests {
         };
         let (mut sum, trials) = (0.0, 4000);
         for _ in 0..trials {
-            let x: Vec<Vec3> = exact
-                .iter()
-                .map(|x| x + Vec3::new(0.1 * gauss(), 0.2 * gauss(), 0.5 * gauss()))
-                .collect();
+            let x: Vec<Vec3> =
+                exact.iter().map(|x| x + Vec3::new(0.1 * gauss(), 0.2 * gauss(), 0.5 * gauss())).collect();
             let est = register_pairs(t.positions().iter().zip(&x)).unwrap();
             sum += fre_rms(&t.positions(), &x, &est).powi(2);
         }

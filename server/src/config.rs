@@ -14,7 +14,7 @@ pub const DEFAULT_BODY_LIMIT: usize = 1 << 20;
 /// Default body limit of session uploads: 512 MiB.
 pub const DEFAULT_UPLOAD_LIMIT: usize = 512 << 20;
 
-// --- Hostile-input hardening ("sec"): request origin, database safety, /correct plausibility.
+// --- Hostile-input hardening ("sec"): Host and Origin, database identity, disk full, /correct plausibility.
 /// Default free space below which `/healthz` reports the database's file
 /// system as (nearly) full: 16 MiB (docs/reliability.md, "Disk full").
 pub const DEFAULT_MIN_FREE_DISK: u64 = 16 << 20;
@@ -24,6 +24,9 @@ pub const DEFAULT_CORRECT_MAX_FRE_MM: f64 = 10.0;
 /// Default bound of a marker coordinate of `/correct`, mm (100 m): beyond,
 /// the coordinate is refused naming the marker.
 pub const DEFAULT_MAX_COORDINATE_MM: f64 = 1e5;
+/// Default ratio of the RMS FRE of `/correct` to the one the model predicts
+/// above which the answer carries a warning (docs/reliability.md, "/correct plausibility").
+pub const DEFAULT_CORRECT_WARN_FRE_RATIO: f64 = 3.0;
 
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]
@@ -63,6 +66,8 @@ pub struct Config {
     pub correct_max_fre_mm: f64,
     /// Largest absolute marker coordinate (mm) `/correct` accepts.
     pub max_coordinate_mm: f64,
+    /// Ratio of the RMS FRE to the model's expected one above which `/correct` warns.
+    pub correct_warn_fre_ratio: f64,
 }
 
 impl Config {
@@ -84,6 +89,7 @@ impl Config {
             min_free_disk: DEFAULT_MIN_FREE_DISK,
             correct_max_fre_mm: DEFAULT_CORRECT_MAX_FRE_MM,
             max_coordinate_mm: DEFAULT_MAX_COORDINATE_MM,
+            correct_warn_fre_ratio: DEFAULT_CORRECT_WARN_FRE_RATIO,
         }
     }
 

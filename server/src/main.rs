@@ -93,11 +93,25 @@ struct ServeArgs {
     #[arg(long, env = "TRACKERR_MIN_FREE_DISK", default_value_t = config::DEFAULT_MIN_FREE_DISK)]
     min_free_disk: u64,
     /// RMS FRE (mm) above which /correct refuses a frame with 422.
-    #[arg(long, env = "TRACKERR_CORRECT_MAX_FRE_MM", default_value_t = config::DEFAULT_CORRECT_MAX_FRE_MM)]
+    #[arg(long, env = "TRACKERR_CORRECT_MAX_FRE_MM", default_value_t = config::DEFAULT_CORRECT_MAX_FRE_MM,
+          value_parser = positive)]
     correct_max_fre_mm: f64,
     /// Largest absolute marker coordinate (mm) /correct accepts.
-    #[arg(long, env = "TRACKERR_MAX_COORDINATE_MM", default_value_t = config::DEFAULT_MAX_COORDINATE_MM)]
+    #[arg(long, env = "TRACKERR_MAX_COORDINATE_MM", default_value_t = config::DEFAULT_MAX_COORDINATE_MM,
+          value_parser = positive)]
     max_coordinate_mm: f64,
+    /// Ratio of the RMS FRE to the one the model predicts above which /correct adds a warning.
+    #[arg(long, env = "TRACKERR_CORRECT_WARN_FRE_RATIO", default_value_t = config::DEFAULT_CORRECT_WARN_FRE_RATIO,
+          value_parser = positive)]
+    correct_warn_fre_ratio: f64,
+}
+
+/// A finite number above 0 (the /correct bounds).
+fn positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{text:?} is not a finite number above 0")),
+    }
 }
 
 /// The database of a `token` command.
@@ -156,6 +170,7 @@ fn serve(args: ServeArgs) -> ExitCode {
     config.min_free_disk = args.min_free_disk;
     config.correct_max_fre_mm = args.correct_max_fre_mm;
     config.max_coordinate_mm = args.max_coordinate_mm;
+    config.correct_warn_fre_ratio = args.correct_warn_fre_ratio;
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {

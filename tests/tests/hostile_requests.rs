@@ -198,7 +198,8 @@ fn pointer_session(frames: usize) -> Value {
     let ids: Vec<&str> = tool.markers.iter().map(|m| m.id.as_str()).collect();
     let frames: Vec<Value> = (0..frames)
         .map(|k| {
-            let pose = Rigid { rotation: rot_z(k as f64 * 0.01), translation: Vec3::new(0.0, 0.0, -2000.0 - k as f64 * 1e-3) };
+            let pose =
+                Rigid { rotation: rot_z(k as f64 * 0.01), translation: Vec3::new(0.0, 0.0, -2000.0 - k as f64 * 1e-3) };
             let positions: Vec<[f64; 3]> =
                 tool.markers.iter().map(|m| pose.apply(&m.position)).map(|x| [x.x, x.y, x.z]).collect();
             json!({"t": k as f64 / 30.0, "positions": positions})
@@ -306,8 +307,12 @@ fn frame(tool: &Tool, model: &ErrorModel, noise: impl Fn(usize) -> Vec3) -> serd
 async fn correct_app() -> TestApp {
     let app = spawn_app().await;
     assert_eq!(app.post_json("/api/v1/trackers", &json!({"name": "cam"})).await.status(), 201);
-    let rec: Value =
-        app.post_json("/api/v1/trackers/cam/models", &read_json("reference/table3-model.json")).await.json().await.unwrap();
+    let rec: Value = app
+        .post_json("/api/v1/trackers/cam/models", &read_json("reference/table3-model.json"))
+        .await
+        .json()
+        .await
+        .unwrap();
     let r = app
         .client
         .put(app.url("/api/v1/trackers/cam/active-model"))
@@ -348,7 +353,10 @@ async fn correct_refuses_scaled_and_swapped_frames() {
     let app = correct_app().await;
     let (tool, model) = (composite(), ErrorModel::paper_table3());
     let exact = frame(&tool, &model, |_| Vec3::zeros());
-    let centroid = exact.values().map(|v| Vec3::new(v[0].as_f64().unwrap(), v[1].as_f64().unwrap(), v[2].as_f64().unwrap())).sum::<Vec3>()
+    let centroid = exact
+        .values()
+        .map(|v| Vec3::new(v[0].as_f64().unwrap(), v[1].as_f64().unwrap(), v[2].as_f64().unwrap()))
+        .sum::<Vec3>()
         / exact.len() as f64;
     let scaled = exact
         .iter()

@@ -139,6 +139,30 @@ pub fn complete(openapi: &mut utoipa::openapi::OpenApi) {
             {
                 r.headers.insert("Retry-After".to_string(), string_header("Seconds to wait (load shedding only)"));
             }
+            // Host and Origin, database identity, disk full (docs/reliability.md).
+            add(
+                responses,
+                "421",
+                "The `Host` names another server: use its address, a loopback name or a `--public-name`",
+            );
+            if method != Method::GET {
+                let cross = "A cross-origin request: the `Origin` is not this server";
+                if let Some(r) = add(responses, "403", cross)
+                    && r.description != cross
+                {
+                    r.description.push_str("; or a cross-origin request (the `Origin` is not this server)");
+                }
+            }
+            if super::health::writes(&method, path) {
+                if let Some(r) = add(responses, "503", unavailable) {
+                    r.description.push_str("; or the database file was deleted or replaced since the server opened it");
+                }
+                add(
+                    responses,
+                    "507",
+                    "The database's file system is full: nothing was stored; retry once space is freed",
+                );
+            }
         }
     }
 }

@@ -63,13 +63,21 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
     Ok(Json(Health { status: "ok".into() }))
 }
 
-/// Middleware: a state-changing request (anything but GET, HEAD, OPTIONS) is
-/// 503 problem+json, before its handler runs, when the database file is no
-/// longer the one the server opened ([`store::file::check`]); and a success
-/// of one is turned into that 503 when the file went away while it ran, so
-/// that no write is acknowledged that only reached a deleted file.
+/// Whether `method` on `path` may write to the database: an `/api/v1` route
+/// that needs more than the `reader` scope (so not `POST /predict` nor
+/// `POST /trackers/{tracker}/correct`, which only compute).
+pub fn writes(method: &Method, path: &str) -> bool {
+    path.strip_prefix(super::API_BASE)
+        .is_some_and(|p| super::auth::required_scope(method, p) != crate::store::tokens::Scope::Reader)
+}
+
+/// Middleware: a request that [`writes`] is 503 problem+json, before its
+/// handler runs, when the database file is no longer the one the server
+/// opened ([`store::file::check`]); and a success of one is turned into that
+/// 503 when the file went away while it ran, so that no write is
+/// acknowledged that only reached a deleted file.
 pub async fn guard_writes(State(db): State<Db>, request: Request, next: Next) -> Response {
-    if matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS) {
+    if !writes(request.method(), request.uri().path()) {
         return next.run(request).await;
     }
     if let Err(e) = store::file::check(&db) {

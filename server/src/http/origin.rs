@@ -97,7 +97,9 @@ fn split_authority(authority: &str) -> Option<(String, Option<u16>)> {
         return Some((format!("[{inside}]"), port));
     }
     match authority.rsplit_once(':') {
-        Some((host, port)) if !host.is_empty() && !host.contains(':') => Some((host.to_string(), Some(port.parse().ok()?))),
+        Some((host, port)) if !host.is_empty() && !host.contains(':') => {
+            Some((host.to_string(), Some(port.parse().ok()?)))
+        }
         Some(_) => None,
         None => Some((authority.to_string(), None)),
     }

@@ -36,11 +36,6 @@ use utoipa_axum::routes;
 
 /// Tolerance of the `pose.rotation` check (orthonormality and determinant).
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
-/// An RMS FRE above this multiple of the one the model predicts is warned
-/// about in `/correct` (docs/reliability.md, "/correct plausibility"): for
-/// 6 markers with isotropic FLE (`N·FRE²/σ²` is χ² with `3N − 6 = 12`
-/// degrees of freedom) a ratio of 3 has a chance of about 1e-17 under the model.
-pub const IMPLAUSIBLE_FRE_RATIO: f64 = 3.0;
 /// Most entries per cache before it is emptied (tools and models are few).
 const CACHE_CAPACITY: usize = 4096;
 /// Longest time a cached active model id is used without reading the database.
@@ -427,7 +422,7 @@ async fn correct_frame(
         ));
     }
     let (expected_fre_mm, warnings) =
-        plausibility(&tool.tool, &seen, &pose, model, fre_mm, converged, state.config.correct_max_fre_mm)?;
+        plausibility(&tool.tool, &seen, &pose, model, (fre_mm, converged), &state.config)?;
     let corrected =
         given.into_iter().map(|(id, k)| (id.clone(), [corrected[k].x, corrected[k].y, corrected[k].z])).collect();
     Ok(Json(CorrectResponse {
@@ -442,25 +437,28 @@ async fn correct_frame(
     }))
 }
 
-/// Plausibility of a corrected frame (docs/reliability.md, "Correction
-/// plausibility"): the FRE against what the model's random part predicts
-/// for this pose and these markers ([`expected_fre_rms`], docs/method.md §6).
-/// Above [`IMPLAUSIBLE_FRE_RATIO`] × the expected FRE the frame is warned
-/// about; above `max_fre_mm` it is refused (422 `markers`).
+/// Plausibility of a corrected frame (docs/reliability.md, "/correct
+/// plausibility"): the RMS FRE against the one the model's random part
+/// predicts for this pose and these markers ([`expected_fre_rms`],
+/// docs/method.md §6). Above `config.correct_warn_fre_ratio` × the expected
+/// FRE the frame is warned about; above `config.correct_max_fre_mm` it is
+/// refused (422 `markers`). For 6 markers with isotropic FLE, `N·FRE²/σ²` is
+/// χ² with `3N − 6 = 12` degrees of freedom, and the default ratio of 3 has a
+/// chance of about 1e-17 under the model (6e-6 for 3 markers).
 fn plausibility(
     tool: &Tool,
     seen: &[bool],
     pose: &trackerr_core::geometry::Rigid,
     model: &ErrorModel,
-    fre_mm: f64,
-    converged: bool,
-    max_fre_mm: f64,
+    (fre_mm, converged): (f64, bool),
+    config: &crate::config::Config,
 ) -> Result<(Option<f64>, Vec<String>), ApiError> {
     let expected = match &model.random {
         Some(r) => expected_fre_rms(tool, seen, &pose.rotation, &r.covariance()).ok().filter(|e| e.is_finite()),
         None => None,
     };
     let predicted = expected.map_or_else(String::new, |e| format!("; the model predicts {e:.3} mm for this pose"));
+    let max_fre_mm = config.correct_max_fre_mm;
     if fre_mm > max_fre_mm {
         return Err(ApiError::field(
             "markers",
@@ -472,14 +470,15 @@ fn plausibility(
         ));
     }
     let mut warnings = Vec::new();
-    if let Some(e) = expected
-        && fre_mm > IMPLAUSIBLE_FRE_RATIO * e
+    let ratio = config.correct_warn_fre_ratio;
+    if let Some(e) = expected.filter(|e| *e > 0.0)
+        && fre_mm > ratio * e
     {
         warnings.push(format!(
             "RMS FRE {fre_mm:.3} mm is {:.1} × the {e:.3} mm the model predicts for this pose (warned above \
-             {IMPLAUSIBLE_FRE_RATIO} ×): the frame is unlikely to be tool {:?} (swapped or mislabelled markers, \
-             another tool, a scale error) or the model does not fit this tracker",
-            fre_mm / e.max(f64::MIN_POSITIVE),
+             {ratio} ×, --correct-warn-fre-ratio): the frame is unlikely to be tool {:?} (swapped or mislabelled \
+             markers, another tool, a scale error) or the model does not fit this tracker",
+            fre_mm / e,
             tool.name
         ));
     }

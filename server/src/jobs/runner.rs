@@ -142,10 +142,8 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
 /// (docs/reliability.md, "Disk full"), or leaves it to the reaper when even
 /// that does not fit.
 async fn fail_for_storage(db: &Db, id: i64, owner: &str, kind: &str) {
-    let error = trackerr_api::job::JobError {
-        title: store::STORAGE_FULL_TITLE.into(),
-        detail: store::STORAGE_FULL.into(),
-    };
+    let error =
+        trackerr_api::job::JobError { title: store::STORAGE_FULL_TITLE.into(), detail: store::STORAGE_FULL.into() };
     match store::jobs::fail(db, id, owner, &error).await {
         Ok(_) => tracing::error!(job = id, kind, "job failed: its result does not fit on the database's file system"),
         Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),

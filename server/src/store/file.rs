@@ -91,9 +91,8 @@ pub fn check_usable(path: &Path) -> Result<(), StoreError> {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    access(dir, libc::W_OK).map_err(|e| {
-        StoreError::Unusable(format!("its directory {} cannot be written: {e}{HINT}", dir.display()))
-    })
+    access(dir, libc::W_OK)
+        .map_err(|e| StoreError::Unusable(format!("its directory {} cannot be written: {e}{HINT}", dir.display())))
 }
 
 /// `access(2)`: whether this process may use `path` in `mode`, the real
