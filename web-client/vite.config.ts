@@ -12,7 +12,17 @@ export default defineConfig({
   },
   server: {
     proxy: {
-      '/api': { target: process.env.TRACKERR_URL ?? 'http://127.0.0.1:8080', changeOrigin: true },
+      // The server refuses writes whose Origin is not its own (docs/reliability.md,
+      // "Host and Origin"): the dev page's Origin is rewritten to the server's.
+      '/api': {
+        target: process.env.TRACKERR_URL ?? 'http://127.0.0.1:8080',
+        changeOrigin: true,
+        configure: (proxy, options) => {
+          proxy.on('proxyReq', (req) => {
+            if (req.getHeader('origin')) req.setHeader('origin', new URL(String(options.target)).origin);
+          });
+        },
+      },
     },
   },
   test: {

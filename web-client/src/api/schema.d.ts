@@ -412,7 +412,10 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** Liveness and readiness: answers 200 once the database is open and migrated. */
+        /**
+         * Liveness and readiness: 200 while the database answers, is still the file
+         *     at its path and has at least `--min-free-disk` bytes free.
+         */
         get: operations["healthz"];
         put?: never;
         post?: never;
@@ -504,6 +507,12 @@ export interface components {
             };
             /**
              * Format: double
+             * @description The RMS FRE the model's random part predicts for this pose and these
+             *     markers, mm (docs/method.md §6); `null` for a model without a random part.
+             */
+            expected_fre_mm?: number | null;
+            /**
+             * Format: double
              * @description RMS FRE of the corrected markers, mm.
              */
             fre_mm: number;
@@ -516,6 +525,11 @@ export interface components {
             model_id: number;
             /** @description Registration of the tool onto the corrected markers. */
             pose: components["schemas"]["Pose"];
+            /**
+             * @description Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
+             *     a correction that did not settle); empty for a plausible frame.
+             */
+            warnings: string[];
         };
         /**
          * @description An error model (format of `reference/table3-model.json`): a systematic
@@ -1340,6 +1354,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1397,7 +1420,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1442,6 +1465,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown kind, or params that cannot run */
             422: {
                 headers: {
@@ -1451,11 +1483,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -1507,6 +1548,15 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1568,7 +1618,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1586,11 +1636,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -1642,6 +1710,15 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1721,6 +1798,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1777,6 +1863,15 @@ export interface operations {
             };
             /** @description Unknown builtin model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1859,6 +1954,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1888,6 +1992,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": Record<string, never>;
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
@@ -1977,6 +2090,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A cross-origin request: the `Origin` is not this server */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tool, model or builtin model */
             404: {
                 headers: {
@@ -1997,6 +2119,15 @@ export interface operations {
             };
             /** @description Not JSON */
             415: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2076,6 +2207,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2128,7 +2268,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `admin`, which this route needs */
+            /** @description The token's scope does not include `admin`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2146,11 +2286,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2209,6 +2367,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2245,6 +2412,15 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2360,7 +2536,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2396,6 +2572,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Invalid tool */
             422: {
                 headers: {
@@ -2405,11 +2590,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2468,6 +2662,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2504,6 +2707,15 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2567,7 +2779,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2603,6 +2815,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Invalid name or field */
             422: {
                 headers: {
@@ -2612,11 +2833,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2668,6 +2898,15 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2733,7 +2972,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2769,6 +3008,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The model belongs to another tracker (field `model_id`) */
             422: {
                 headers: {
@@ -2778,11 +3026,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2876,6 +3133,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A cross-origin request: the `Origin` is not this server */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker, tool or model, or no active model */
             404: {
                 headers: {
@@ -2903,7 +3169,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Unknown marker ids (`markers.<id>`), coordinates beyond the bound (`markers.<id>`), fewer than 3 markers, collinear markers, an RMS FRE above the hard limit (`markers`), a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -2989,6 +3264,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -3045,6 +3329,15 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3112,7 +3405,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3148,6 +3441,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Invalid model; `errors` names the field */
             422: {
                 headers: {
@@ -3157,11 +3459,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -3213,6 +3524,15 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3386,7 +3706,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3422,6 +3742,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame */
             422: {
                 headers: {
@@ -3431,11 +3760,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -3462,7 +3800,16 @@ export interface operations {
                     "application/json": components["schemas"]["Health"];
                 };
             };
-            /** @description The database does not answer */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database does not answer, its file was deleted or replaced, or its file system is (nearly) full; `detail` names the cause */
             503: {
                 headers: {
                     [name: string]: unknown;
@@ -3489,6 +3836,15 @@ export interface operations {
                 };
                 content: {
                     "text/plain": string;
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
