@@ -471,8 +471,9 @@ async fn bodies_over_the_upload_limit_are_413() {
     refused(&app, "tool=quad&format=csv-wide", "text/csv", body.clone(), 413, Some("body")).await;
     // Without Content-Length (chunked, over raw TCP): the limit holds while reading.
     let before = session_count(&app).await;
+    let host = app.address.trim_start_matches("http://");
     let mut request = format!(
-        "POST /api/v1/trackers/{TRACKER}/sessions?tool=quad&format=csv-wide HTTP/1.1\r\nHost: x\r\n\
+        "POST /api/v1/trackers/{TRACKER}/sessions?tool=quad&format=csv-wide HTTP/1.1\r\nHost: {host}\r\n\
          Content-Type: text/csv\r\nTransfer-Encoding: chunked\r\nConnection: close\r\n\r\n"
     );
     for chunk in body.as_bytes().chunks(1000) {
