@@ -21,10 +21,26 @@ fn trackerr(args: &[&str], cwd: &Path) -> Command {
     command
 }
 
-/// `serve` on `db`, expected to refuse to start: its output.
+/// `serve` on `db`, expected to refuse to start (exit within 20 s): its output.
 fn serve_refused(db: &Path, extra: &[&str]) -> Output {
-    let mut command = trackerr(&["serve", "--bind", "127.0.0.1:0"], &std::env::temp_dir());
-    let out = command.args(extra).arg("--db").arg(db).output().expect("run trackerr");
+    let mut child = trackerr(&["serve", "--bind", "127.0.0.1:0"], &std::env::temp_dir())
+        .args(extra)
+        .arg("--db")
+        .arg(db)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run trackerr");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            child.kill().unwrap();
+            let out = child.wait_with_output().unwrap();
+            panic!("serve started on {}: {}", db.display(), String::from_utf8_lossy(&out.stdout));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().unwrap();
     assert!(!out.status.success(), "serve started on {}", db.display());
     assert!(out.stdout.is_empty(), "nothing listened: {}", String::from_utf8_lossy(&out.stdout));
     out
@@ -132,9 +148,7 @@ fn a_database_on_a_read_only_file_system_is_refused_naming_the_cause() {
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     fs.remount("ro");
-    let started = Instant::now();
     let message = stderr(&serve_refused(&db, &[]));
-    assert!(started.elapsed() < Duration::from_secs(20), "refused at once");
     assert!(
         message.contains(&db.display().to_string()) && message.contains("Read-only file system"),
         "the path and the cause: {message}"
