@@ -21,6 +21,19 @@ pub const DEFAULT_MAX_UPLOAD_SAMPLES: usize = 16_000_000;
 /// Default cap on the markers of one tool (`markers` and `faulty_markers`
 /// together): 256.
 pub const DEFAULT_MAX_TOOL_MARKERS: usize = 256;
+// Host and Origin, database identity, disk full, /correct plausibility.
+/// Default free space below which `/healthz` reports the database's file
+/// system as (nearly) full: 16 MiB (docs/reliability.md, "Disk full").
+pub const DEFAULT_MIN_FREE_DISK: u64 = 16 << 20;
+/// Default hard limit of the RMS FRE of `/correct`, mm: frames above are
+/// refused with 422 (docs/reliability.md, "/correct plausibility").
+pub const DEFAULT_CORRECT_MAX_FRE_MM: f64 = 10.0;
+/// Default bound of a marker coordinate of `/correct`, mm (100 m): beyond,
+/// the coordinate is refused naming the marker.
+pub const DEFAULT_MAX_COORDINATE_MM: f64 = 1e5;
+/// Default ratio of the RMS FRE of `/correct` to the one the model predicts
+/// above which the answer carries a warning (docs/reliability.md, "/correct plausibility").
+pub const DEFAULT_CORRECT_WARN_FRE_RATIO: f64 = 3.0;
 
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]
@@ -48,6 +61,24 @@ pub struct Config {
     pub max_upload_samples: usize,
     /// Most markers (active and faulty) a tool may have; beyond, 422 naming `markers`.
     pub max_tool_markers: usize,
+    // docs/reliability.md, "Host and Origin", "Database identity", "Disk full", "/correct plausibility".
+    /// Host names (optionally `name:port`) under which the server is reached
+    /// besides its bound address (`--public-name`); see [`crate::http::origin`].
+    pub public_names: Vec<String>,
+    /// The address actually bound (the real port for port 0); set by
+    /// [`crate::app::Application::build`].
+    pub local_addr: Option<std::net::SocketAddr>,
+    /// Create the database when `db_path` does not exist (`--create`); without
+    /// it only [`DEFAULT_DB`] is created.
+    pub create: bool,
+    /// Free bytes on the database's file system below which `/healthz` is 503.
+    pub min_free_disk: u64,
+    /// RMS FRE (mm) above which `/correct` refuses a frame with 422.
+    pub correct_max_fre_mm: f64,
+    /// Largest absolute marker coordinate (mm) `/correct` accepts.
+    pub max_coordinate_mm: f64,
+    /// Ratio of the RMS FRE to the model's expected one above which `/correct` warns.
+    pub correct_warn_fre_ratio: f64,
 }
 
 impl Config {
@@ -63,6 +94,13 @@ impl Config {
             request_timeout: crate::http::limits::DEFAULT_REQUEST_TIMEOUT,
             max_in_flight: crate::http::limits::DEFAULT_MAX_IN_FLIGHT,
             require_token: false,
+            public_names: Vec::new(),
+            local_addr: None,
+            create: false,
+            min_free_disk: DEFAULT_MIN_FREE_DISK,
+            correct_max_fre_mm: DEFAULT_CORRECT_MAX_FRE_MM,
+            max_coordinate_mm: DEFAULT_MAX_COORDINATE_MM,
+            correct_warn_fre_ratio: DEFAULT_CORRECT_WARN_FRE_RATIO,
             max_upload_samples: DEFAULT_MAX_UPLOAD_SAMPLES,
             max_tool_markers: DEFAULT_MAX_TOOL_MARKERS,
         }
@@ -73,12 +111,13 @@ impl Config {
         crate::import::Limits { max_samples: self.max_upload_samples }
     }
 
-    /// A configuration for tests: the database at `db_path`, listening on
-    /// `127.0.0.1:0` (a free port), no web client directory.
+
+    /// A configuration for tests: the database at `db_path` (created when
+    /// missing), listening on `127.0.0.1:0` (a free port), no web client directory.
     pub fn for_tests(db_path: impl Into<PathBuf>) -> Self {
         let db_path = db_path.into();
         let web_dir = db_path.with_file_name("no-web-client");
-        Self { bind: "127.0.0.1:0".to_string(), web_dir, ..Self::new(db_path) }
+        Self { bind: "127.0.0.1:0".to_string(), web_dir, create: true, ..Self::new(db_path) }
     }
 }
 

@@ -38,23 +38,20 @@ enum TokenCommand {
         /// Name of the token.
         #[arg(long)]
         name: String,
-        /// SQLite database file.
-        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-        db: PathBuf,
+        #[command(flatten)]
+        db: TokenDb,
     },
     /// List tokens (never the tokens themselves).
     List {
-        /// SQLite database file.
-        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-        db: PathBuf,
+        #[command(flatten)]
+        db: TokenDb,
     },
     /// Revoke a token by name.
     Revoke {
         /// Name of the token.
         name: String,
-        /// SQLite database file.
-        #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-        db: PathBuf,
+        #[command(flatten)]
+        db: TokenDb,
     },
 }
 
@@ -85,6 +82,28 @@ struct ServeArgs {
     /// Directory of the built web client, served at `/`.
     #[arg(long, env = "TRACKERR_WEB_DIR", default_value = config::DEFAULT_WEB_DIR)]
     web_dir: PathBuf,
+    // docs/reliability.md, "Host and Origin", "Database identity", "Disk full", "/correct plausibility".
+    /// A host name (`name` or `name:port`) the server is reached under besides its address; repeatable.
+    #[arg(long = "public-name", env = "TRACKERR_PUBLIC_NAME", value_delimiter = ',')]
+    public_names: Vec<String>,
+    /// Create the database if it does not exist (always done for the default path).
+    #[arg(long, env = "TRACKERR_CREATE")]
+    create: bool,
+    /// Free bytes on the database's file system below which /healthz answers 503.
+    #[arg(long, env = "TRACKERR_MIN_FREE_DISK", default_value_t = config::DEFAULT_MIN_FREE_DISK)]
+    min_free_disk: u64,
+    /// RMS FRE (mm) above which /correct refuses a frame with 422.
+    #[arg(long, env = "TRACKERR_CORRECT_MAX_FRE_MM", default_value_t = config::DEFAULT_CORRECT_MAX_FRE_MM,
+          value_parser = positive)]
+    correct_max_fre_mm: f64,
+    /// Largest absolute marker coordinate (mm) /correct accepts.
+    #[arg(long, env = "TRACKERR_MAX_COORDINATE_MM", default_value_t = config::DEFAULT_MAX_COORDINATE_MM,
+          value_parser = positive)]
+    max_coordinate_mm: f64,
+    /// Ratio of the RMS FRE to the one the model predicts above which /correct adds a warning.
+    #[arg(long, env = "TRACKERR_CORRECT_WARN_FRE_RATIO", default_value_t = config::DEFAULT_CORRECT_WARN_FRE_RATIO,
+          value_parser = positive)]
+    correct_warn_fre_ratio: f64,
     #[command(flatten)]
     memory: MemoryArgs,
 }
@@ -108,6 +127,25 @@ impl MemoryArgs {
         config.max_upload_samples = self.max_upload_samples;
         config.max_tool_markers = self.max_tool_markers;
     }
+}
+
+/// A finite number above 0 (the /correct bounds).
+fn positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{text:?} is not a finite number above 0")),
+    }
+}
+
+/// The database of a `token` command.
+#[derive(Debug, Args)]
+struct TokenDb {
+    /// SQLite database file.
+    #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
+    db: PathBuf,
+    /// Create the database if it does not exist (always done for the default path).
+    #[arg(long, env = "TRACKERR_CREATE")]
+    create: bool,
 }
 
 #[derive(Debug, Args)]
@@ -151,6 +189,12 @@ fn serve(args: ServeArgs) -> ExitCode {
         config.workers = workers as usize;
     }
     args.memory.apply(&mut config);
+    config.public_names = args.public_names;
+    config.create = args.create;
+    config.min_free_disk = args.min_free_disk;
+    config.correct_max_fre_mm = args.correct_max_fre_mm;
+    config.max_coordinate_mm = args.max_coordinate_mm;
+    config.correct_warn_fre_ratio = args.correct_warn_fre_ratio;
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {
@@ -240,5 +284,5 @@ fn token(command: TokenCommand) -> ExitCode {
         TokenCommand::List { db } => (db, Action::List),
         TokenCommand::Revoke { name, db } => (db, Action::Revoke { name }),
     };
-    report(run(&db, action))
+    report(run(&db.db, db.create, action))
 }

@@ -37,6 +37,13 @@ pub async fn worker(db: Db, owner: String, mut shutdown: watch::Receiver<bool>) 
         if *shutdown.borrow() {
             return;
         }
+        // Never claim from a database file that was deleted or replaced
+        // (docs/reliability.md, "Database identity").
+        if let Err(e) = store::file::check(&db) {
+            tracing::error!(error = %e, "not claiming jobs");
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            continue;
+        }
         match store::jobs::claim(&db, &owner).await {
             Ok(Some(job)) => run_one(&db, &owner, job, &shutdown).await,
             Ok(None) => {
@@ -96,6 +103,12 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
     };
     heartbeat.abort();
     let id = job.id;
+    // Nothing is stored into a database file that was deleted or replaced:
+    // the outcome is dropped (docs/reliability.md, "Database identity").
+    if let Err(e) = store::file::check(db) {
+        tracing::error!(job = id, error = %e, "the job's outcome was dropped");
+        return;
+    }
     let written = match outcome {
         Outcome::Done(Ok(result)) => {
             // A `serde_json::Value` always encodes (no NaN can be in one).
@@ -119,6 +132,20 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
         Ok((false, what)) => {
             tracing::warn!(job = id, "job {what}: the lease was no longer held; the outcome was dropped")
         }
+        Err(e) if e.is_storage_full() => fail_for_storage(db, id, owner, &job.kind).await,
+        Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),
+    }
+}
+
+/// The outcome of job `id` did not fit on the database's file system (a
+/// result is larger than its error): ends the job failed with that cause
+/// (docs/reliability.md, "Disk full"), or leaves it to the reaper when even
+/// that does not fit.
+async fn fail_for_storage(db: &Db, id: i64, owner: &str, kind: &str) {
+    let error =
+        trackerr_api::job::JobError { title: store::STORAGE_FULL_TITLE.into(), detail: store::STORAGE_FULL.into() };
+    match store::jobs::fail(db, id, owner, &error).await {
+        Ok(_) => tracing::error!(job = id, kind, "job failed: its result does not fit on the database's file system"),
         Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),
     }
 }

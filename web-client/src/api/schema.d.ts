@@ -210,8 +210,7 @@ export interface paths {
         /**
          * The frames of a session as the `json` upload document, every number
          *     exactly as stored (markers not seen are `null`; poses are the 4×4 matrices
-         *     as uploaded). The document is streamed in chunks encoded from the stored
-         *     frames as the client reads, so memory does not grow with its size.
+         *     as uploaded).
          */
         get: operations["get_session_frames"];
         put?: never;
@@ -234,9 +233,8 @@ export interface paths {
         put?: never;
         /**
          * Registers a tool. Validation: name, units (`mm`), at least 3 non-collinear
-         *     markers and at most `--max-tool-markers` (256 by default, `markers` and
-         *     `faulty_markers` together), unique ids across both, finite numbers, unit
-         *     normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
+         *     markers, unique ids across `markers` and `faulty_markers`, finite numbers,
+         *     unit normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
          */
         post: operations["create_tool"];
         delete?: never;
@@ -414,7 +412,10 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** Liveness and readiness: answers 200 once the database is open and migrated. */
+        /**
+         * Liveness and readiness: 200 while the database answers, is still the file
+         *     at its path and has at least `--min-free-disk` bytes free.
+         */
         get: operations["healthz"];
         put?: never;
         post?: never;
@@ -506,6 +507,12 @@ export interface components {
             };
             /**
              * Format: double
+             * @description The RMS FRE the model's random part predicts for this pose and these
+             *     markers, mm (docs/method.md §6); `null` for a model without a random part.
+             */
+            expected_fre_mm?: number | null;
+            /**
+             * Format: double
              * @description RMS FRE of the corrected markers, mm.
              */
             fre_mm: number;
@@ -518,6 +525,11 @@ export interface components {
             model_id: number;
             /** @description Registration of the tool onto the corrected markers. */
             pose: components["schemas"]["Pose"];
+            /**
+             * @description Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
+             *     a correction that did not settle); empty for a plausible frame.
+             */
+            warnings: string[];
         };
         /**
          * @description An error model (format of `reference/table3-model.json`): a systematic
@@ -1342,6 +1354,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1399,7 +1420,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1444,6 +1465,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown kind, or params that cannot run */
             422: {
                 headers: {
@@ -1453,11 +1483,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -1509,6 +1548,15 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1570,7 +1618,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1588,11 +1636,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -1644,6 +1710,15 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1723,6 +1798,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1779,6 +1863,15 @@ export interface operations {
             };
             /** @description Unknown builtin model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1861,6 +1954,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1890,6 +1992,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": Record<string, never>;
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
@@ -1979,6 +2090,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A cross-origin request: the `Origin` is not this server */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tool, model or builtin model */
             404: {
                 headers: {
@@ -1999,6 +2119,15 @@ export interface operations {
             };
             /** @description Not JSON */
             415: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2078,6 +2207,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2130,7 +2268,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `admin`, which this route needs */
+            /** @description The token's scope does not include `admin`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2148,11 +2286,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2173,7 +2329,7 @@ export interface operations {
         };
         requestBody?: never;
         responses: {
-            /** @description The session in the `json` format (streamed) */
+            /** @description The session in the `json` format */
             200: {
                 headers: {
                     [name: string]: unknown;
@@ -2204,6 +2360,15 @@ export interface operations {
             };
             /** @description Unknown session */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2247,6 +2412,15 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2362,7 +2536,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2398,7 +2572,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Invalid tool, or more markers than `--max-tool-markers` (256 by default); `errors` names the field */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid tool */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -2407,11 +2590,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2470,6 +2662,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2506,6 +2707,15 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2569,7 +2779,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2605,6 +2815,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Invalid name or field */
             422: {
                 headers: {
@@ -2614,11 +2833,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2670,6 +2898,15 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2735,7 +2972,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2771,6 +3008,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The model belongs to another tracker (field `model_id`) */
             422: {
                 headers: {
@@ -2780,11 +3026,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2878,6 +3133,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A cross-origin request: the `Origin` is not this server */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker, tool or model, or no active model */
             404: {
                 headers: {
@@ -2905,7 +3169,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Unknown marker ids (`markers.<id>`), coordinates beyond the bound (`markers.<id>`), fewer than 3 markers, collinear markers, an RMS FRE above the hard limit (`markers`), a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -2991,6 +3264,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -3047,6 +3329,15 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3114,7 +3405,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3150,6 +3441,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Invalid model; `errors` names the field */
             422: {
                 headers: {
@@ -3159,11 +3459,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -3222,6 +3531,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -3245,8 +3563,7 @@ export interface operations {
                 tool: string;
                 /**
                  * @description `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
-                 *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it). The
-                 *     Content-Type must be the format's: `application/json`, `text/csv` or `application/octet-stream`.
+                 *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it).
                  */
                 format?: "json" | "csv-long" | "csv-wide" | "csv-poses" | "c3d" | "n3d";
                 /** @description Frame rate in Hz, overriding the one the file states. */
@@ -3389,7 +3706,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3407,7 +3724,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Body over the upload limit (512 MiB by default; `body`), or more `frames × tool markers` samples than `--max-upload-samples` (16 million by default; `frames`) */
+            /** @description Body over the upload limit (512 MiB by default) */
             413: {
                 headers: {
                     [name: string]: unknown;
@@ -3416,7 +3733,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown format (`format`), or a Content-Type that is not the format's (`Content-Type`: `application/json` for json, `text/csv` for the CSV layouts, `application/octet-stream` for c3d and n3d) */
+            /** @description Unknown format or unsupported Content-Type */
             415: {
                 headers: {
                     [name: string]: unknown;
@@ -3425,7 +3742,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, frames whose numbers or times do not strictly increase, non-rotations, no usable frame, repeated n3d `columns` */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -3434,11 +3760,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -3465,7 +3800,16 @@ export interface operations {
                     "application/json": components["schemas"]["Health"];
                 };
             };
-            /** @description The database does not answer */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database does not answer, its file was deleted or replaced, or its file system is (nearly) full; `detail` names the cause */
             503: {
                 headers: {
                     [name: string]: unknown;
@@ -3492,6 +3836,15 @@ export interface operations {
                 };
                 content: {
                     "text/plain": string;
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
