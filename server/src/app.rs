@@ -106,6 +106,10 @@ impl Application {
         let Self { listener, state, shutdown_tx, .. } = self;
         let db = state.db.clone();
         let workers = crate::jobs::start(&state);
+        let limits = http::conn::ConnLimits {
+            header_read_timeout: state.config.header_read_timeout,
+            max_per_address: state.config.max_connections_per_address.max(1),
+        };
         let router = http::router(state);
         let (stopping_tx, mut stopping_rx) = watch::channel(false);
         let graceful = async move {
@@ -114,7 +118,10 @@ impl Application {
             let _ = shutdown_tx.send(true);
             let _ = stopping_tx.send(true);
         };
-        let server = axum::serve(listener, router).with_graceful_shutdown(graceful).into_future();
+        let server = async move {
+            http::conn::serve(listener, router, limits, graceful).await;
+            Ok(())
+        };
         let deadline = async move {
             let _ = stopping_rx.wait_for(|stopping| *stopping).await;
             tokio::time::sleep(SHUTDOWN_GRACE).await;

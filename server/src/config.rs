@@ -36,6 +36,25 @@ pub struct Config {
     /// Require a token on `/api/v1` even while none exists (then every call is
     /// 401). [`crate::app::Application::build`] sets it on a non-loopback address.
     pub require_token: bool,
+    // Connections and slow clients (docs/reliability.md, "Connections and slow clients").
+    /// Time a client has to send a request head (and, on a fresh connection,
+    /// its first bytes); a connection idle between requests for this long is closed too.
+    pub header_read_timeout: std::time::Duration,
+    /// A request body that delivers no byte for this long fails with 408.
+    pub body_idle_timeout: std::time::Duration,
+    /// Slowest average body rate accepted after [`Config::body_rate_grace`], bytes/s (0: no minimum).
+    pub body_min_rate: u64,
+    /// Time spent waiting for body bytes before [`Config::body_min_rate`] applies.
+    pub body_rate_grace: std::time::Duration,
+    /// Open connections allowed from one peer IP address; beyond, new ones get 503 and are closed.
+    pub max_connections_per_address: usize,
+    /// Requests handled at once on the real-time routes (`/correct`,
+    /// `/predict`, the model poll, `/healthz`), a pool apart from [`Config::max_in_flight`].
+    pub max_in_flight_realtime: usize,
+    /// Longest request target (URI) answered, bytes; beyond, 414 problem+json.
+    pub max_uri_bytes: usize,
+    /// Largest request header section answered, bytes; beyond, 431 problem+json.
+    pub max_header_bytes: usize,
 }
 
 impl Config {
@@ -51,6 +70,14 @@ impl Config {
             request_timeout: crate::http::limits::DEFAULT_REQUEST_TIMEOUT,
             max_in_flight: crate::http::limits::DEFAULT_MAX_IN_FLIGHT,
             require_token: false,
+            header_read_timeout: crate::http::conn::DEFAULT_HEADER_READ_TIMEOUT,
+            body_idle_timeout: crate::http::body_rate::DEFAULT_BODY_IDLE_TIMEOUT,
+            body_min_rate: crate::http::body_rate::DEFAULT_BODY_MIN_RATE,
+            body_rate_grace: crate::http::body_rate::DEFAULT_BODY_RATE_GRACE,
+            max_connections_per_address: crate::http::conn::DEFAULT_MAX_CONNECTIONS_PER_ADDRESS,
+            max_in_flight_realtime: crate::http::limits::DEFAULT_MAX_IN_FLIGHT_REALTIME,
+            max_uri_bytes: crate::http::head_limits::DEFAULT_MAX_URI_BYTES,
+            max_header_bytes: crate::http::head_limits::DEFAULT_MAX_HEADER_BYTES,
         }
     }
 

@@ -24,6 +24,11 @@ impl TestApp {
         format!("{}{path}", self.address)
     }
 
+    /// The server's `host:port`, e.g. `127.0.0.1:40123` (for raw TCP clients).
+    pub fn socket_addr(&self) -> String {
+        self.address.trim_start_matches("http://").to_string()
+    }
+
     /// `GET path`.
     pub async fn get(&self, path: &str) -> reqwest::Response {
         self.client.get(self.url(path)).send().await.expect("GET request")

@@ -1,10 +1,11 @@
-//! Request limits (docs/reliability.md): a global bound on in-flight
-//! requests that sheds load with 503 instead of queueing, and a per-request
-//! timeout (not for job event streams nor session uploads).
+//! Request limits (docs/reliability.md): bounds on in-flight requests that
+//! shed load with 503 instead of queueing, one pool for the real-time routes
+//! and one for the rest (so that uploads cannot starve `/correct`), and a
+//! per-request timeout (not for job event streams nor session uploads).
 
 use super::API_BASE;
 use super::error::ApiError;
-use axum::extract::{Request, State};
+use axum::extract::{MatchedPath, Request, State};
 use axum::http::{HeaderValue, Method, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
@@ -14,13 +15,47 @@ use tokio::sync::Semaphore;
 
 /// Default bound on requests being handled at once.
 pub const DEFAULT_MAX_IN_FLIGHT: usize = 256;
+/// Default bound on real-time requests (see [`is_realtime`]) handled at once.
+pub const DEFAULT_MAX_IN_FLIGHT_REALTIME: usize = 64;
 /// Default time a handler may take to produce its response head.
 pub const DEFAULT_REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// Answers 503 (`Retry-After: 1`) when `permits` are all taken; the permit is
-/// held until the handler returns its response head.
-pub async fn shed_load(State(permits): State<Arc<Semaphore>>, request: Request, next: Next) -> Response {
-    let Ok(_permit) = permits.clone().try_acquire_owned() else {
+/// The two permit pools of [`shed_load`].
+#[derive(Debug, Clone)]
+pub struct Permits {
+    /// Every route but the real-time ones.
+    pub general: Arc<Semaphore>,
+    /// The real-time routes ([`is_realtime`]).
+    pub realtime: Arc<Semaphore>,
+}
+
+impl Permits {
+    /// Pools of `general` and `realtime` permits (at least one each).
+    pub fn new(general: usize, realtime: usize) -> Self {
+        Self { general: Arc::new(Semaphore::new(general.max(1))), realtime: Arc::new(Semaphore::new(realtime.max(1))) }
+    }
+}
+
+/// Whether the route (its matched template) is a real-time one: `POST
+/// /api/v1/trackers/{tracker}/correct`, `POST /api/v1/predict`, `GET
+/// /api/v1/trackers/{tracker}/model` (the model poll) and `GET /healthz`.
+pub fn is_realtime(method: &Method, route: &str) -> bool {
+    let read = matches!(*method, Method::GET | Method::HEAD);
+    match route.strip_prefix(API_BASE) {
+        Some("/trackers/{tracker}/correct" | "/predict") => *method == Method::POST,
+        Some("/trackers/{tracker}/model") => read,
+        Some(_) => false,
+        None => read && route == "/healthz",
+    }
+}
+
+/// Answers 503 (`Retry-After: 1`) when the request's pool (real-time or
+/// general) has no permit left; the permit is held until the handler returns
+/// its response head.
+pub async fn shed_load(State(permits): State<Permits>, request: Request, next: Next) -> Response {
+    let realtime = request.extensions().get::<MatchedPath>().is_some_and(|m| is_realtime(request.method(), m.as_str()));
+    let pool = if realtime { &permits.realtime } else { &permits.general };
+    let Ok(_permit) = pool.clone().try_acquire_owned() else {
         let mut response =
             ApiError::Unavailable("the server is at its limit of concurrent requests; retry shortly".into())
                 .into_response();
@@ -74,18 +109,37 @@ mod tests {
 
     #[tokio::test]
     async fn sheds_load_when_no_permit_is_left() {
-        let permits = Arc::new(Semaphore::new(1));
+        let permits = Permits::new(1, 1);
         let app = Router::new()
             .route("/api/v1/x", get(|| async { "ok" }))
+            .route("/healthz", get(|| async { "ok" }))
             .layer(middleware::from_fn_with_state(permits.clone(), shed_load));
         assert_eq!(app.clone().oneshot(get_request("/api/v1/x")).await.unwrap().status(), 200);
-        let held = permits.clone().try_acquire_owned().unwrap();
+        let held = permits.general.clone().try_acquire_owned().unwrap();
         let refused = app.clone().oneshot(get_request("/api/v1/x")).await.unwrap();
         assert_eq!(refused.status(), 503);
         assert_eq!(refused.headers()[header::RETRY_AFTER], "1");
         assert!(refused.headers()[header::CONTENT_TYPE].to_str().unwrap().starts_with("application/problem+json"));
+        // The real-time pool is apart: taken general permits do not refuse it, and the other way round.
+        assert_eq!(app.clone().oneshot(get_request("/healthz")).await.unwrap().status(), 200);
         drop(held);
-        assert_eq!(app.oneshot(get_request("/api/v1/x")).await.unwrap().status(), 200);
+        let held = permits.realtime.clone().try_acquire_owned().unwrap();
+        assert_eq!(app.clone().oneshot(get_request("/healthz")).await.unwrap().status(), 503);
+        assert_eq!(app.clone().oneshot(get_request("/api/v1/x")).await.unwrap().status(), 200);
+        drop(held);
+        assert_eq!(app.oneshot(get_request("/healthz")).await.unwrap().status(), 200);
+    }
+
+    #[test]
+    fn realtime_routes() {
+        assert!(is_realtime(&Method::POST, "/api/v1/trackers/{tracker}/correct"));
+        assert!(is_realtime(&Method::POST, "/api/v1/predict"));
+        assert!(is_realtime(&Method::GET, "/api/v1/trackers/{tracker}/model"));
+        assert!(is_realtime(&Method::GET, "/healthz"));
+        assert!(!is_realtime(&Method::POST, "/api/v1/trackers/{tracker}/sessions"));
+        assert!(!is_realtime(&Method::GET, "/api/v1/trackers/{tracker}/models"));
+        assert!(!is_realtime(&Method::PUT, "/api/v1/trackers/{tracker}/model"));
+        assert!(!is_realtime(&Method::GET, "/metrics"));
     }
 
     #[tokio::test]

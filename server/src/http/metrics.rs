@@ -6,7 +6,14 @@
 //! * `trackerr_http_requests_total{method,route,status}`: counter;
 //! * `trackerr_http_request_duration_seconds{method,route}`: histogram (time
 //!   to the response head), `route` being the matched route template
-//!   (`/api/v1/jobs/{id}`), `other` for unmatched paths (web client, 404s).
+//!   (`/api/v1/jobs/{id}`), `other` for unmatched paths (web client, 404s);
+//! * `trackerr_connections_open`: gauge, open client connections;
+//! * `trackerr_connections_refused_total{reason="per_address_limit"}`:
+//!   counter, connections refused (503, closed) beyond the per-address cap;
+//! * `trackerr_header_timeouts_total`: counter, connections closed because no
+//!   complete request head arrived within the header-read timeout;
+//! * `trackerr_slow_bodies_total{reason}`: counter, requests answered 408
+//!   because their body stalled (`idle`) or was too slow (`too_slow`).
 //!
 //! The counters live in this process (they start at zero when it starts).
 
@@ -19,6 +26,7 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::sync::{LazyLock, Mutex};
 use std::time::Instant;
 use utoipa_axum::router::OpenApiRouter;
@@ -77,6 +85,68 @@ fn registry() -> std::sync::MutexGuard<'static, Registry> {
 /// Records a finished job run of `kind` that took `seconds`.
 pub fn observe_job(kind: &str, seconds: f64) {
     registry().job_seconds.entry(kind.to_string()).or_default().observe(&JOB_BUCKETS, seconds);
+}
+
+static CONNECTIONS_OPEN: AtomicI64 = AtomicI64::new(0);
+static CONNECTIONS_REFUSED: AtomicU64 = AtomicU64::new(0);
+static HEADER_TIMEOUTS: AtomicU64 = AtomicU64::new(0);
+static SLOW_BODIES_IDLE: AtomicU64 = AtomicU64::new(0);
+static SLOW_BODIES_TOO_SLOW: AtomicU64 = AtomicU64::new(0);
+
+/// Counts one open connection in `trackerr_connections_open` until dropped.
+pub struct OpenConnection(());
+
+impl Drop for OpenConnection {
+    fn drop(&mut self) {
+        CONNECTIONS_OPEN.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// Records an accepted connection; keep the guard while it is open.
+pub fn connection_opened() -> OpenConnection {
+    CONNECTIONS_OPEN.fetch_add(1, Ordering::Relaxed);
+    OpenConnection(())
+}
+
+/// Records a connection refused beyond the per-address cap.
+pub fn connection_refused() {
+    CONNECTIONS_REFUSED.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Records a connection closed by the header-read timeout.
+pub fn header_timeout() {
+    HEADER_TIMEOUTS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Records a request answered 408 for its body: `idle` when no byte came for
+/// the idle limit, else too slow on average.
+pub fn slow_body(idle: bool) {
+    let counter = if idle { &SLOW_BODIES_IDLE } else { &SLOW_BODIES_TOO_SLOW };
+    counter.fetch_add(1, Ordering::Relaxed);
+}
+
+fn render_connections(out: &mut String) {
+    let _ = write!(
+        out,
+        "# HELP trackerr_connections_open Open client connections.\n\
+         # TYPE trackerr_connections_open gauge\n\
+         trackerr_connections_open {}\n\
+         # HELP trackerr_connections_refused_total Connections refused beyond the per-address limit.\n\
+         # TYPE trackerr_connections_refused_total counter\n\
+         trackerr_connections_refused_total{{reason=\"per_address_limit\"}} {}\n\
+         # HELP trackerr_header_timeouts_total Connections closed for a request head not read in time.\n\
+         # TYPE trackerr_header_timeouts_total counter\n\
+         trackerr_header_timeouts_total {}\n\
+         # HELP trackerr_slow_bodies_total Requests answered 408 for a stalled or too slow body.\n\
+         # TYPE trackerr_slow_bodies_total counter\n\
+         trackerr_slow_bodies_total{{reason=\"idle\"}} {}\n\
+         trackerr_slow_bodies_total{{reason=\"too_slow\"}} {}\n",
+        CONNECTIONS_OPEN.load(Ordering::Relaxed),
+        CONNECTIONS_REFUSED.load(Ordering::Relaxed),
+        HEADER_TIMEOUTS.load(Ordering::Relaxed),
+        SLOW_BODIES_IDLE.load(Ordering::Relaxed),
+        SLOW_BODIES_TOO_SLOW.load(Ordering::Relaxed),
+    );
 }
 
 /// Middleware counting every request by method, matched route and status.
@@ -147,6 +217,7 @@ async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
         h.render(&mut out, "trackerr_http_request_duration_seconds", &labels, &HTTP_BUCKETS);
     }
     drop(r);
+    render_connections(&mut out);
     let mut response = out.into_response();
     response
         .headers_mut()

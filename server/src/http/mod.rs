@@ -10,14 +10,18 @@
 //! `UPDATE_OPENAPI=1 cargo test -p trackerr-server --test openapi`.
 
 pub mod auth;
+pub mod body_rate;
+pub mod conn;
 pub mod docs;
 pub mod error;
 pub mod extract;
+pub mod head_limits;
 pub mod health;
 pub mod jobs;
 pub mod limits;
 pub mod metrics;
 pub mod models;
+pub mod options;
 pub mod realtime;
 pub mod sessions;
 pub mod tools;
@@ -81,19 +85,34 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 }
 
 /// The complete application router: API, Swagger UI, web client, body
-/// limit, bearer-token auth, request timeout, load shedding, problem+json for
-/// every error answer, request tracing.
+/// limit, bearer-token auth, request timeout, slow-body limits, load
+/// shedding, head-size limits, `OPTIONS` answers, problem+json for every
+/// error answer, request tracing.
+///
+/// Layers run from the last added (outermost) to the first; add a new one
+/// at the place in the list where it should see requests.
 pub fn router(state: AppState) -> Router {
     let (api, _spec) = api_routes().split_for_parts();
-    let auth = auth::Auth::new(state.db.clone(), state.config.require_token);
-    let permits = Arc::new(tokio::sync::Semaphore::new(state.config.max_in_flight.max(1)));
+    let config = &state.config;
+    let auth = auth::Auth::new(state.db.clone(), config.require_token);
+    let permits = limits::Permits::new(config.max_in_flight, config.max_in_flight_realtime);
+    let body_rate = body_rate::BodyRate {
+        idle_timeout: config.body_idle_timeout,
+        min_rate: config.body_min_rate,
+        grace: config.body_rate_grace,
+    };
+    let head_limits =
+        head_limits::HeadLimits { max_uri_bytes: config.max_uri_bytes, max_header_bytes: config.max_header_bytes };
     api.merge(docs::swagger_ui())
         .fallback(web::fallback)
         .layer(middleware::from_fn_with_state(auth, auth::require))
-        .layer(DefaultBodyLimit::max(state.config.body_limit))
-        .layer(middleware::from_fn_with_state(state.config.request_timeout, limits::timeout))
+        .layer(DefaultBodyLimit::max(config.body_limit))
+        .layer(middleware::from_fn_with_state(config.request_timeout, limits::timeout))
+        .layer(middleware::from_fn_with_state(body_rate, body_rate::enforce))
         .layer(middleware::from_fn_with_state(permits, limits::shed_load))
-        // Outside the limits, so that shed (503) and timed-out requests are counted too.
+        .layer(middleware::from_fn_with_state(head_limits, head_limits::check))
+        .layer(middleware::from_fn(options::answer))
+        // Outside the limits, so that shed (503), timed-out, 408, 414 and 431 answers are counted too.
         .layer(middleware::from_fn(metrics::track))
         .layer(middleware::map_response(problem_for_bare_errors))
         .layer(TraceLayer::new_for_http())
