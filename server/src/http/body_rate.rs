@@ -14,7 +14,7 @@ use axum::extract::{Request, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::Next;
 use axum::response::Response;
-use http_body::{Frame, SizeHint};
+use http_body::{Body as _, Frame, SizeHint};
 use std::pin::Pin;
 use std::sync::{Arc, OnceLock};
 use std::task::{Context, Poll, ready};
@@ -196,29 +196,35 @@ mod tests {
         to_bytes(Body::new(RateBody::new(body, limits, Arc::default())), usize::MAX).await
     }
 
-    #[tokio::test(start_paused = true)]
+    // Real (short) times: the tokio feature that pauses the clock is not built here.
+
+    #[tokio::test]
     async fn a_stalled_body_fails_after_the_idle_limit() {
-        let err = read(trickle(3, Duration::from_secs(5)), limits(4_000, 0, 0)).await.unwrap_err();
-        assert_eq!(SlowBody::find(&err), Some(&SlowBody::Idle(Duration::from_secs(4))));
-        assert!(err.to_string().contains("no byte of the request body arrived for 4 s"), "{err}");
+        let start = std::time::Instant::now();
+        let err = read(trickle(3, Duration::from_millis(600)), limits(200, 0, 0)).await.unwrap_err();
+        assert_eq!(SlowBody::find(&err), Some(&SlowBody::Idle(Duration::from_millis(200))));
+        assert!(err.to_string().contains("no byte of the request body arrived for 0.2 s"), "{err}");
+        let took = start.elapsed();
+        assert!(took >= Duration::from_millis(200) && took < Duration::from_millis(600), "{took:?}");
     }
 
-    #[tokio::test(start_paused = true)]
+    #[tokio::test]
     async fn a_trickle_fails_below_the_minimum_rate_after_the_grace() {
-        let err = read(trickle(100, Duration::from_secs(1)), limits(4_000, 10, 3_000)).await.unwrap_err();
-        assert_eq!(SlowBody::find(&err), Some(&SlowBody::TooSlow(10)));
-        assert_eq!(err.to_string(), "request body slower than 10 bytes/s");
+        // 1 byte per 20 ms = 50 bytes/s, never idle for 200 ms, under the minimum of 100.
+        let err = read(trickle(100, Duration::from_millis(20)), limits(200, 100, 300)).await.unwrap_err();
+        assert_eq!(SlowBody::find(&err), Some(&SlowBody::TooSlow(100)));
+        assert_eq!(err.to_string(), "request body slower than 100 bytes/s");
     }
 
-    #[tokio::test(start_paused = true)]
+    #[tokio::test]
     async fn steady_bodies_and_slow_handlers_pass() {
-        // 1 byte per 50 ms = 20 bytes/s, above the minimum of 10.
-        let body = read(trickle(50, Duration::from_millis(50)), limits(1_000, 10, 500)).await.unwrap();
-        assert_eq!(body.len(), 50);
+        // 1 byte per 10 ms = 100 bytes/s (less on a loaded machine), above the minimum of 10.
+        let body = read(trickle(30, Duration::from_millis(10)), limits(1_000, 10, 100)).await.unwrap();
+        assert_eq!(body.len(), 30);
         // A handler pausing between reads longer than the idle limit is not the client's fault.
         let mut body =
             Body::new(RateBody::new(Body::from("abcdef"), limits(10, 1_000_000, 0), Arc::default())).into_data_stream();
-        tokio::time::sleep(Duration::from_secs(60)).await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
         assert_eq!(body.next().await.unwrap().unwrap(), "abcdef");
         assert!(body.next().await.is_none());
     }

@@ -1,27 +1,39 @@
 //! The accept loop (docs/reliability.md, "Connections and slow clients"):
-//! HTTP/1 and HTTP/2 through hyper with a header-read timeout, a cap on open
+//! HTTP/1.1 through hyper with a header-read timeout, a cap on open
 //! connections per peer IP address, and graceful shutdown.
 //!
 //! A connection beyond the per-address cap gets a 503 problem+json with
 //! `Connection: close` and is closed; it never reaches the router.
+//!
+//! hyper answers a request head it cannot parse itself, with an empty body:
+//! 400 (bad method, target, version or header line), 414 (a target over
+//! 65,534 bytes) and 431 (more than 100 header fields, or a head over its
+//! read buffer of about 400 KB). [`ProblemIo`] rewrites those answers into
+//! problem+json on their way out; smaller oversized heads are answered by
+//! [`super::head_limits`] with the sizes in the message.
 
 use super::metrics;
 use axum::Router;
 use axum::body::Body;
 use axum::extract::ConnectInfo;
+use axum::http::StatusCode;
 use hyper::body::Incoming;
-use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
-use hyper_util::server::conn::auto::Builder;
+use hyper::server::conn::http1;
+use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::server::graceful::GracefulShutdown;
 use hyper_util::service::TowerToHyperService;
 use std::collections::HashMap;
 use std::future::Future;
-use std::net::{IpAddr, SocketAddr};
+use std::io::IoSlice;
+use std::net::IpAddr;
+use std::pin::Pin;
 use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll, ready};
 use std::time::Duration;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tower::ServiceExt;
+use trackerr_api::problem::FieldError;
 
 /// Default time a client has to send a request head.
 pub const DEFAULT_HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
@@ -78,7 +90,7 @@ impl Drop for AddressSlot {
 /// The answer of a refused connection.
 fn refusal(max: usize) -> Vec<u8> {
     let detail = format!("too many open connections from this address (the limit is {max}); retry shortly");
-    let problem = super::error::problem(axum::http::StatusCode::SERVICE_UNAVAILABLE, detail, vec![]);
+    let problem = super::error::problem(StatusCode::SERVICE_UNAVAILABLE, detail, vec![]);
     let body = serde_json::to_vec(&problem).unwrap_or_default();
     let mut out = format!(
         "HTTP/1.1 503 Service Unavailable\r\ncontent-type: {}\r\ncontent-length: {}\r\nretry-after: 1\r\n\
@@ -110,14 +122,168 @@ fn is_connection_error(e: &std::io::Error) -> bool {
     matches!(e.kind(), ConnectionRefused | ConnectionAborted | ConnectionReset)
 }
 
+/// The problem+json answer replacing hyper's empty answer `head` (a complete
+/// response head, nothing after it) when it is one of hyper's own parse-error
+/// answers: status 400, 414 or 431 with `content-length: 0`. Our handlers
+/// never send those (every error answer of the router has a problem body, see
+/// `problem_for_bare_errors`), so the match cannot catch one of theirs.
+fn problem_for_bare_answer(head: &[u8]) -> Option<Vec<u8>> {
+    const LONGEST: usize = 256;
+    if head.len() > LONGEST {
+        return None;
+    }
+    let head = std::str::from_utf8(head).ok()?.strip_suffix("\r\n\r\n")?;
+    let mut lines = head.split("\r\n");
+    let status_line = lines.next()?;
+    let (version, rest) = status_line.split_once(' ')?;
+    if !matches!(version, "HTTP/1.1" | "HTTP/1.0") {
+        return None;
+    }
+    let (status, field, detail) = match rest {
+        "400 Bad Request" => (
+            StatusCode::BAD_REQUEST,
+            "head",
+            "the request head does not parse (its method, target, version or a header line)".to_string(),
+        ),
+        "414 URI Too Long" => (
+            StatusCode::URI_TOO_LONG,
+            "uri",
+            format!("the request target is longer than {} bytes", u16::MAX - 1),
+        ),
+        "431 Request Header Fields Too Large" => (
+            StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
+            "headers",
+            format!("the request head has more than {HYPER_MAX_HEADERS} header fields or is larger than the server reads"),
+        ),
+        _ => return None,
+    };
+    let mut kept = Vec::new();
+    let mut empty_body = false;
+    for line in lines {
+        let (name, value) = line.split_once(": ")?;
+        match name.to_ascii_lowercase().as_str() {
+            "content-length" if value == "0" => empty_body = true,
+            "date" | "connection" => kept.push(line),
+            _ => return None,
+        }
+    }
+    if !empty_body {
+        return None;
+    }
+    let problem = super::error::problem(status, detail.clone(), vec![FieldError::new(field, detail)]);
+    let body = serde_json::to_vec(&problem).ok()?;
+    let mut out = format!("{status_line}\r\ncontent-type: {}\r\ncontent-length: {}\r\n", trackerr_api::problem::PROBLEM_JSON, body.len());
+    for line in kept.iter().filter(|l| !l.to_ascii_lowercase().starts_with("connection:")) {
+        out.push_str(line);
+        out.push_str("\r\n");
+    }
+    out.push_str("connection: close\r\n\r\n");
+    let mut out = out.into_bytes();
+    out.extend_from_slice(&body);
+    Some(out)
+}
+
+/// hyper's default limit on header fields in a request head.
+const HYPER_MAX_HEADERS: usize = 100;
+
+/// The connection's stream, with hyper's empty parse-error answers rewritten
+/// into problem+json ([`problem_for_bare_answer`]).
+pub struct ProblemIo<S> {
+    inner: S,
+    /// A rewritten answer not yet written out, and how much of it was.
+    pending: Vec<u8>,
+    written: usize,
+}
+
+impl<S> ProblemIo<S> {
+    /// Wraps `inner`.
+    pub fn new(inner: S) -> Self {
+        Self { inner, pending: Vec::new(), written: 0 }
+    }
+}
+
+impl<S: AsyncWrite + Unpin> ProblemIo<S> {
+    /// Writes out what is left of a rewritten answer.
+    fn poll_drain(&mut self, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        while self.written < self.pending.len() {
+            let n = ready!(Pin::new(&mut self.inner).poll_write(cx, &self.pending[self.written..]))?;
+            if n == 0 {
+                return Poll::Ready(Err(std::io::ErrorKind::WriteZero.into()));
+            }
+            self.written += n;
+        }
+        self.pending = Vec::new();
+        self.written = 0;
+        Poll::Ready(Ok(()))
+    }
+
+    /// Takes `buf` in full when it is one of hyper's bare answers (queued, rewritten).
+    fn poll_rewrite(&mut self, cx: &mut Context<'_>, buf: &[u8]) -> Option<Poll<std::io::Result<usize>>> {
+        let answer = problem_for_bare_answer(buf)?;
+        self.pending = answer;
+        self.written = 0;
+        Some(match self.poll_drain(cx) {
+            Poll::Ready(Err(e)) => Poll::Ready(Err(e)),
+            // Accepted: the rest is written by the next write, flush or shutdown.
+            _ => Poll::Ready(Ok(buf.len())),
+        })
+    }
+}
+
+impl<S: AsyncRead + Unpin> AsyncRead for ProblemIo<S> {
+    fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<std::io::Result<()>> {
+        Pin::new(&mut self.inner).poll_read(cx, buf)
+    }
+}
+
+impl<S: AsyncWrite + Unpin> AsyncWrite for ProblemIo<S> {
+    fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<std::io::Result<usize>> {
+        let this = &mut *self;
+        ready!(this.poll_drain(cx))?;
+        if let Some(answer) = this.poll_rewrite(cx, buf) {
+            return answer;
+        }
+        Pin::new(&mut this.inner).poll_write(cx, buf)
+    }
+
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[IoSlice<'_>],
+    ) -> Poll<std::io::Result<usize>> {
+        let this = &mut *self;
+        ready!(this.poll_drain(cx))?;
+        let total: usize = bufs.iter().map(|b| b.len()).sum();
+        if total <= 256 {
+            let joined: Vec<u8> = bufs.iter().flat_map(|b| b.iter().copied()).collect();
+            if let Some(answer) = this.poll_rewrite(cx, &joined) {
+                return answer;
+            }
+        }
+        Pin::new(&mut this.inner).poll_write_vectored(cx, bufs)
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.inner.is_write_vectored()
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        ready!(self.poll_drain(cx))?;
+        Pin::new(&mut self.inner).poll_flush(cx)
+    }
+
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        ready!(self.poll_drain(cx))?;
+        Pin::new(&mut self.inner).poll_shutdown(cx)
+    }
+}
+
 /// Serves `router` on `listener` until `signal` resolves; then stops
 /// accepting, asks every open connection to finish its request in progress
 /// and close, and resolves once all are closed (the caller bounds that wait).
 pub async fn serve(listener: TcpListener, router: Router, limits: ConnLimits, signal: impl Future<Output = ()>) {
-    let mut builder = Builder::new(TokioExecutor::new());
-    builder.http1().timer(TokioTimer::new()).header_read_timeout(limits.header_read_timeout);
-    builder.http2().timer(TokioTimer::new());
-    let builder = Arc::new(builder);
+    let mut builder = http1::Builder::new();
+    builder.timer(TokioTimer::new()).header_read_timeout(limits.header_read_timeout);
     let graceful = GracefulShutdown::new();
     let counts = Arc::new(AddressCounts::default());
     let answer: Arc<[u8]> = refusal(limits.max_per_address).into();
@@ -148,13 +314,12 @@ pub async fn serve(listener: TcpListener, router: Router, limits: ConnLimits, si
             request.extensions_mut().insert(ConnectInfo(peer));
             request
         });
-        let builder = builder.clone();
-        let watcher = graceful.watcher();
+        let conn = builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), TowerToHyperService::new(service));
+        let conn = graceful.watch(conn);
         tokio::spawn(async move {
             let _open = metrics::connection_opened();
-            let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), TowerToHyperService::new(service));
-            if let Err(e) = watcher.watch(conn).await {
-                if e.downcast_ref::<hyper::Error>().is_some_and(hyper::Error::is_timeout) {
+            if let Err(e) = conn.await {
+                if e.is_timeout() {
                     metrics::header_timeout();
                 }
                 tracing::trace!(%peer, "connection ended: {e}");
@@ -196,5 +361,56 @@ mod tests {
         let problem: serde_json::Value = serde_json::from_str(body).unwrap();
         assert_eq!(problem["status"], 503);
         assert!(problem["detail"].as_str().unwrap().contains("limit is 3"));
+    }
+
+    #[test]
+    fn hyper_bare_answers_become_problems() {
+        let bare = b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\ndate: Fri, 18 Dec 2026 23:01:32 GMT\r\n\r\n";
+        let text = String::from_utf8(problem_for_bare_answer(bare).expect("rewritten")).unwrap();
+        let (head, body) = text.split_once("\r\n\r\n").unwrap();
+        assert!(head.starts_with("HTTP/1.1 431 Request Header Fields Too Large\r\n"), "{head}");
+        assert!(head.contains("content-type: application/problem+json"), "{head}");
+        assert!(head.contains(&format!("content-length: {}", body.len())), "{head}");
+        assert!(head.contains("date: Fri, 18 Dec 2026 23:01:32 GMT") && head.contains("connection: close"), "{head}");
+        let problem: serde_json::Value = serde_json::from_str(body).unwrap();
+        assert_eq!((problem["status"].as_u64(), problem["errors"][0]["field"].as_str()), (Some(431), Some("headers")));
+        for (bare, field) in [
+            &b"HTTP/1.1 414 URI Too Long\r\ncontent-length: 0\r\n\r\n"[..],
+            b"HTTP/1.1 400 Bad Request\r\nconnection: close\r\ncontent-length: 0\r\n\r\n",
+        ]
+        .into_iter()
+        .zip(["uri", "head"])
+        {
+            let text = String::from_utf8(problem_for_bare_answer(bare).expect("rewritten")).unwrap();
+            assert_eq!(text.matches("connection: close").count(), 1, "{text}");
+            assert!(text.contains(&format!("\"field\":\"{field}\"")), "{text}");
+        }
+        // Answers with a body, other statuses, or more than a head are left alone.
+        for other in [
+            &b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 12\r\n\r\n"[..],
+            b"HTTP/1.1 200 OK\r\ncontent-length: 0\r\n\r\n",
+            b"HTTP/1.1 400 Bad Request\r\ncontent-length: 0\r\ncontent-type: text/plain\r\n\r\n",
+            b"HTTP/1.1 400 Bad Request\r\ncontent-length: 0\r\n\r\nx",
+        ] {
+            assert!(problem_for_bare_answer(other).is_none(), "{}", String::from_utf8_lossy(other));
+        }
+    }
+
+    #[tokio::test]
+    async fn problem_io_writes_the_rewritten_answer() {
+        let (client, server) = tokio::io::duplex(64);
+        let mut io = ProblemIo::new(server);
+        let bare = b"HTTP/1.1 414 URI Too Long\r\ncontent-length: 0\r\n\r\n";
+        let writer = tokio::spawn(async move {
+            assert_eq!(io.write(bare).await.unwrap(), bare.len(), "the bare answer is taken whole");
+            io.write_all(b"").await.unwrap();
+            io.shutdown().await.unwrap();
+        });
+        let mut out = String::new();
+        let mut client = client;
+        client.read_to_string(&mut out).await.unwrap();
+        writer.await.unwrap();
+        assert!(out.starts_with("HTTP/1.1 414 URI Too Long\r\ncontent-type: application/problem+json"), "{out}");
+        assert!(out.ends_with('}'), "the whole body, through a 64-byte pipe: {out}");
     }
 }

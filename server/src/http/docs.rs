@@ -68,8 +68,9 @@ impl utoipa::Modify for BearerAuth {
 /// extractors give, whatever the handler: 400 for a path or query parameter or
 /// a body that does not parse, 413 over the body limit, 415 for a body that is
 /// not JSON, 401 and 403 (`/api/v1` routes once a token exists; 403 only where
-/// the route needs more than the `reader` scope), and 503 (load shedding,
-/// request timeout). Documented answers of the handler are kept.
+/// the route needs more than the `reader` scope), 503 (load shedding,
+/// request timeout), 408 for a body too slow, and 414/431 for a request head
+/// over the limits. Documented answers of the handler are kept.
 pub fn complete(openapi: &mut utoipa::openapi::OpenApi) {
     use super::API_BASE;
     use super::auth::required_scope;
@@ -139,6 +140,12 @@ pub fn complete(openapi: &mut utoipa::openapi::OpenApi) {
             {
                 r.headers.insert("Retry-After".to_string(), string_header("Seconds to wait (load shedding only)"));
             }
+            // Connections and slow clients (docs/reliability.md).
+            if has_body {
+                add(responses, "408", "The body stalled or arrived too slowly (`errors` names `body`); the connection is closed");
+            }
+            add(responses, "414", "The request target (path and query) is over the limit (`errors` names `uri`)");
+            add(responses, "431", "The request's header fields are over the limit (`errors` names `headers`)");
         }
     }
 }

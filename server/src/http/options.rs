@@ -1,4 +1,5 @@
-//! `OPTIONS` on every route (docs/reliability.md, "Scopes"): 204 with an `Allow`
+//! `OPTIONS` on every route (docs/reliability.md, "Connections and slow
+//! clients"): 204 with an `Allow`
 //! header listing the route's methods. The router answers `OPTIONS` with a
 //! 405 carrying `Allow`; this middleware turns that answer into the 204. No
 //! CORS headers are added, so cross-site callers stay refused.
