@@ -1,8 +1,10 @@
 # Sourced by the bench scripts: builds the release server and starts it on
 # 127.0.0.1:0 with a fresh database in $TMP, stopped (and $TMP removed) on
 # exit. Sets BIN, TMP, PID and ADDR (http://127.0.0.1:PORT).
-cargo build --release -q -p trackerr-server
-BIN="${CARGO_TARGET_DIR:-target}/release/trackerr"
+# PROFILE=debug uses the debug build instead of the release one.
+PROFILE="${PROFILE:-release}"
+if [[ "$PROFILE" = debug ]]; then cargo build -q -p trackerr-server; else cargo build --release -q -p trackerr-server; fi
+BIN="${CARGO_TARGET_DIR:-target}/$PROFILE/trackerr"
 
 TMP="$(mktemp -d)"
 PID=""

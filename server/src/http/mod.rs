@@ -103,7 +103,8 @@ pub fn router(state: AppState) -> Router {
     };
     let head_limits =
         head_limits::HeadLimits { max_uri_bytes: config.max_uri_bytes, max_header_bytes: config.max_header_bytes };
-    api.merge(docs::swagger_ui())
+    let app = api
+        .merge(docs::swagger_ui())
         .fallback(web::fallback)
         .layer(middleware::from_fn_with_state(auth, auth::require))
         .layer(DefaultBodyLimit::max(config.body_limit))
@@ -111,12 +112,13 @@ pub fn router(state: AppState) -> Router {
         .layer(middleware::from_fn_with_state(body_rate, body_rate::enforce))
         .layer(middleware::from_fn_with_state(permits, limits::shed_load))
         .layer(middleware::from_fn_with_state(head_limits, head_limits::check))
-        .layer(middleware::from_fn(options::answer))
         // Outside the limits, so that shed (503), timed-out, 408, 414 and 431 answers are counted too.
         .layer(middleware::from_fn(metrics::track))
         .layer(middleware::map_response(problem_for_bare_errors))
         .layer(TraceLayer::new_for_http())
-        .with_state(state)
+        .with_state(state);
+    // Outside every layer above: the method router adds `Allow` to its 405 after them.
+    Router::new().fallback_service(app).layer(middleware::from_fn(options::answer))
 }
 
 async fn api_not_found(OriginalUri(uri): OriginalUri) -> ApiError {

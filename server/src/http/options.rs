@@ -1,8 +1,9 @@
 //! `OPTIONS` on every route (docs/reliability.md, "Connections and slow
-//! clients"): 204 with an `Allow`
-//! header listing the route's methods. The router answers `OPTIONS` with a
-//! 405 carrying `Allow`; this middleware turns that answer into the 204. No
-//! CORS headers are added, so cross-site callers stay refused.
+//! clients"): 204 with an `Allow` header listing the route's methods. The
+//! router answers `OPTIONS` with a 405 carrying `Allow` (added by axum's
+//! method router outside the router's layers, so this middleware wraps the
+//! whole router); it turns that answer into the 204. No CORS headers are
+//! added, so cross-site callers stay refused.
 
 use axum::extract::Request;
 use axum::http::{HeaderValue, Method, StatusCode, header};
