@@ -293,6 +293,25 @@ async fn oversized_heads_are_problem_json() {
     assert_eq!(app.get(&format!("/api/v1/tools?pad={}", "a".repeat(900))).await.status(), 200);
     let ok = app.client.get(app.url("/api/v1/tools")).header("x-big", "b".repeat(1500)).send().await.unwrap();
     assert_eq!(ok.status(), 200);
+
+    // Heads hyper refuses itself (more than 100 fields, a target over 65,534
+    // bytes, a line that does not parse): its empty answers, rewritten.
+    let host = app.socket_addr();
+    let many: String = (0..120).map(|i| format!("x-f{i}: 1\r\n")).collect();
+    for (head, status, field) in [
+        (format!("GET /api/v1/tools HTTP/1.1\r\nHost: {host}\r\n{many}\r\n"), 431, "headers"),
+        (format!("GET /{} HTTP/1.1\r\nHost: {host}\r\n\r\n", "a".repeat(70_000)), 414, "uri"),
+        (format!("GET /api/v1/tools HTTP/1.1\r\nHost: {host}\r\nno colon here\r\n\r\n"), 400, "head"),
+    ] {
+        let mut stream = connect(&app).await;
+        stream.write_all(head.as_bytes()).await.unwrap();
+        let answer = read_until_closed(&mut stream, Instant::now() + MARGIN).await.expect("answered and closed");
+        let (got, head, problem) = parse_answer(&answer);
+        assert_eq!(got, status, "{answer}");
+        assert!(head.contains("content-type: application/problem+json"), "{head}");
+        assert_eq!(error_fields(&problem), [field], "{problem}");
+        assert_eq!(problem["status"], status);
+    }
 }
 
 #[tokio::test]
