@@ -115,19 +115,23 @@ def rss_mib():
         if line.startswith(("VmRSS", "VmHWM")):
             yield line.split()[0].rstrip(":"), int(line.split()[1]) / 1024
 
+async def first_answer(r):
+    try:
+        data = await asyncio.wait_for(r.read(4096), 1)
+    except asyncio.TimeoutError:
+        return "held"
+    return "503" if data.startswith(b"HTTP/1.1 503") else "other"
+
 async def main():
+    global END
     held = [c for c in await asyncio.gather(*(idle("127.0.0.6") for _ in range(80))) if c]
-    await asyncio.sleep(1)
-    for r, w in held:
-        try:
-            data = await asyncio.wait_for(r.read(4096), 0.2)
-            refused["503" if data.startswith(b"HTTP/1.1 503") else "other"] += 1
-        except asyncio.TimeoutError:
-            pass
+    for outcome in await asyncio.gather(*(first_answer(r) for r, _ in held)):
+        refused[outcome] = refused.get(outcome, 0) + 1
+    END = time.monotonic() + minutes * 60
     tasks = [slow("head" if i % 2 else "body", f"127.0.0.{2 + i % 4}", i) for i in range(200)]
     await asyncio.gather(prober(), *tasks)
     # Idle connections are closed by the header-read timeout too (no request on them).
-    print(f"80 idle connections from one address: {refused['503']} refused with 503 at once, {refused['other']} other answers")
+    print(f"80 idle connections from one address: {refused.get('held', 0)} held, {refused['503']} refused with 503 at once, {refused['other']} other answers")
     for kind, label in [("head", "slow heads"), ("body", "slow bodies")]:
         l = sorted(lives[kind])
         if l:

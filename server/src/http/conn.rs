@@ -145,15 +145,15 @@ fn problem_for_bare_answer(head: &[u8]) -> Option<Vec<u8>> {
             "head",
             "the request head does not parse (its method, target, version or a header line)".to_string(),
         ),
-        "414 URI Too Long" => (
-            StatusCode::URI_TOO_LONG,
-            "uri",
-            format!("the request target is longer than {} bytes", u16::MAX - 1),
-        ),
+        "414 URI Too Long" => {
+            (StatusCode::URI_TOO_LONG, "uri", format!("the request target is longer than {} bytes", u16::MAX - 1))
+        }
         "431 Request Header Fields Too Large" => (
             StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
             "headers",
-            format!("the request head has more than {HYPER_MAX_HEADERS} header fields or is larger than the server reads"),
+            format!(
+                "the request head has more than {HYPER_MAX_HEADERS} header fields or is larger than the server reads"
+            ),
         ),
         _ => return None,
     };
@@ -172,7 +172,11 @@ fn problem_for_bare_answer(head: &[u8]) -> Option<Vec<u8>> {
     }
     let problem = super::error::problem(status, detail.clone(), vec![FieldError::new(field, detail)]);
     let body = serde_json::to_vec(&problem).ok()?;
-    let mut out = format!("{status_line}\r\ncontent-type: {}\r\ncontent-length: {}\r\n", trackerr_api::problem::PROBLEM_JSON, body.len());
+    let mut out = format!(
+        "{status_line}\r\ncontent-type: {}\r\ncontent-length: {}\r\n",
+        trackerr_api::problem::PROBLEM_JSON,
+        body.len()
+    );
     for line in kept.iter().filter(|l| !l.to_ascii_lowercase().starts_with("connection:")) {
         out.push_str(line);
         out.push_str("\r\n");

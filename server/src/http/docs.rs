@@ -142,7 +142,11 @@ pub fn complete(openapi: &mut utoipa::openapi::OpenApi) {
             }
             // Connections and slow clients (docs/reliability.md).
             if has_body {
-                add(responses, "408", "The body stalled or arrived too slowly (`errors` names `body`); the connection is closed");
+                add(
+                    responses,
+                    "408",
+                    "The body stalled or arrived too slowly (`errors` names `body`); the connection is closed",
+                );
             }
             add(responses, "414", "The request target (path and query) is over the limit (`errors` names `uri`)");
             add(responses, "431", "The request's header fields are over the limit (`errors` names `headers`)");
