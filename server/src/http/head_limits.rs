@@ -2,9 +2,10 @@
 //! clients"): a request target longer than the URI limit is answered 414, a
 //! header section larger than the header limit 431, both problem+json.
 //!
-//! These limits sit below hyper's own, which answer with an empty body and
-//! close the connection: a request target over 65,534 bytes (414), more than
-//! 100 header fields, or a head over hyper's read buffer of 417,792 bytes (431).
+//! These limits sit below hyper's own: a request target over 65,534 bytes
+//! (414), more than 100 header fields, or a head over hyper's read buffer of
+//! 417,792 bytes (431). hyper answers those itself, with an empty body that
+//! [`super::conn::ProblemIo`] rewrites into problem+json.
 
 use super::error::{problem, problem_response};
 use axum::extract::{Request, State};
