@@ -412,10 +412,7 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /**
-         * Liveness and readiness: 200 while the database answers, is still the file
-         *     at its path and has at least `--min-free-disk` bytes free.
-         */
+        /** Liveness and readiness: answers 200 once the database is open and migrated. */
         get: operations["healthz"];
         put?: never;
         post?: never;
@@ -507,12 +504,6 @@ export interface components {
             };
             /**
              * Format: double
-             * @description The RMS FRE the model's random part predicts for this pose and these
-             *     markers, mm (docs/method.md §6); `null` for a model without a random part.
-             */
-            expected_fre_mm?: number | null;
-            /**
-             * Format: double
              * @description RMS FRE of the corrected markers, mm.
              */
             fre_mm: number;
@@ -525,11 +516,6 @@ export interface components {
             model_id: number;
             /** @description Registration of the tool onto the corrected markers. */
             pose: components["schemas"]["Pose"];
-            /**
-             * @description Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
-             *     a correction that did not settle); empty for a plausible frame.
-             */
-            warnings: string[];
         };
         /**
          * @description An error model (format of `reference/table3-model.json`): a systematic
@@ -1354,8 +1340,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1420,7 +1415,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `lab`, which this route needs */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1431,6 +1426,15 @@ export interface operations {
             };
             /** @description A named session, tool, tracker or model does not exist */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1456,8 +1460,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Not JSON */
-            415: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1465,8 +1469,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description Not JSON */
+            415: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1483,20 +1487,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
-            503: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
-                    /** @description Seconds to wait (load shedding only) */
-                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
                 headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1555,8 +1559,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1618,7 +1631,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `lab`, which this route needs */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1636,8 +1649,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1645,20 +1658,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
-                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -1717,8 +1730,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1798,8 +1820,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1870,8 +1901,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1954,8 +1994,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1994,8 +2043,17 @@ export interface operations {
                     "application/json": Record<string, never>;
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2090,8 +2148,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description A cross-origin request: the `Origin` is not this server */
-            403: {
+            /** @description Unknown tool, model or builtin model */
+            404: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2099,8 +2157,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown tool, model or builtin model */
-            404: {
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2117,6 +2175,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -2126,8 +2193,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description Unusable input: not a rotation, unknown or too few visible markers, a tool without normals for a model with a systematic part, an invalid inline tool or model */
+            422: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2135,8 +2202,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unusable input: not a rotation, unknown or too few visible markers, a tool without normals for a model with a systematic part, an invalid inline tool or model */
-            422: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2207,8 +2274,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2268,7 +2344,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `admin`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `admin`, which this route needs */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2286,8 +2362,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2295,20 +2371,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
-                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2367,8 +2443,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2418,8 +2503,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2536,8 +2630,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `lab`, which this route needs */
             403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2563,8 +2666,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Not JSON */
-            415: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2572,8 +2675,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description Not JSON */
+            415: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2590,20 +2693,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
-            503: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
-                    /** @description Seconds to wait (load shedding only) */
-                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
                 headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -2662,8 +2765,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2713,8 +2825,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2779,8 +2900,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `lab`, which this route needs */
             403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2806,8 +2936,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Not JSON */
-            415: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2815,8 +2945,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description Not JSON */
+            415: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2833,20 +2963,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
-            503: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
-                    /** @description Seconds to wait (load shedding only) */
-                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
                 headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -2905,8 +3035,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2972,7 +3111,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `lab`, which this route needs */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2990,8 +3129,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3008,15 +3165,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The model belongs to another tracker (field `model_id`) */
             422: {
                 headers: {
@@ -3026,20 +3174,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
-            503: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
-                    /** @description Seconds to wait (load shedding only) */
-                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
                 headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -3133,8 +3281,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description A cross-origin request: the `Origin` is not this server */
-            403: {
+            /** @description Unknown tracker, tool or model, or no active model */
+            404: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3142,8 +3290,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown tracker, tool or model, or no active model */
-            404: {
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3160,6 +3308,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -3169,8 +3326,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
+            422: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3178,8 +3335,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown marker ids (`markers.<id>`), coordinates beyond the bound (`markers.<id>`), fewer than 3 markers, collinear markers, an RMS FRE above the hard limit (`markers`), a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
-            422: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3264,8 +3421,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3336,8 +3502,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3405,7 +3580,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `lab`, which this route needs */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3423,8 +3598,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3441,15 +3634,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description Invalid model; `errors` names the field */
             422: {
                 headers: {
@@ -3459,20 +3643,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
-            503: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
-                    /** @description Seconds to wait (load shedding only) */
-                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
                 headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -3531,8 +3715,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3706,7 +3899,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
+            /** @description The token's scope does not include `lab`, which this route needs */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3724,8 +3917,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Body over the upload limit (512 MiB by default) */
             413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3742,15 +3953,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame */
             422: {
                 headers: {
@@ -3760,20 +3962,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
-            503: {
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
-                    /** @description Seconds to wait (load shedding only) */
-                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The database's file system is full: nothing was stored; retry once space is freed */
-            507: {
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            503: {
                 headers: {
+                    /** @description Seconds to wait (load shedding only) */
+                    "Retry-After"?: string;
                     [name: string]: unknown;
                 };
                 content: {
@@ -3800,8 +4002,8 @@ export interface operations {
                     "application/json": components["schemas"]["Health"];
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3809,7 +4011,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The database does not answer, its file was deleted or replaced, or its file system is (nearly) full; `detail` names the cause */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database does not answer */
             503: {
                 headers: {
                     [name: string]: unknown;
@@ -3838,8 +4049,17 @@ export interface operations {
                     "text/plain": string;
                 };
             };
-            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
-            421: {
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
