@@ -2,6 +2,7 @@
 //! status, and the result shapes of the kinds that the server computes
 //! itself (`fit_error_model`, `synthesize_session`).
 
+use crate::problem::FieldError;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::fmt;
@@ -20,6 +21,36 @@ pub const JOB_KINDS: [&str; 9] = [
     "validate_estimation",
     "reproduce_paper",
 ];
+
+/// Largest magnitude of a coordinate in job params (a divot, a pose
+/// translation), mm. Optical trackers measure within a few metres of the
+/// camera; ±1e6 mm (1 km) accepts any real set-up while keeping squares and
+/// sums of squares (≈1e12 mm²) far from overflow and positions resolved to
+/// better than 1e-9 mm.
+pub const MAX_COORDINATE_MM: f64 = 1e6;
+/// Largest magnitude of a target distance along a tool (the laparoscope
+/// `distances_mm`), mm: a laparoscope is about 0.3–0.5 m long; 10 m accepts
+/// any instrument with margin.
+pub const MAX_DISTANCE_MM: f64 = 1e4;
+
+/// The refusal of a point whose coordinates are not finite or beyond
+/// ±[`MAX_COORDINATE_MM`]; `field` names it, e.g. `poses.synthetic.divot`.
+pub fn check_point_mm(field: &str, point: &[f64; 3]) -> Option<FieldError> {
+    if point.iter().all(|v| v.is_finite() && v.abs() <= MAX_COORDINATE_MM) {
+        return None;
+    }
+    Some(FieldError::new(field, format!("coordinates must be finite and within ±{MAX_COORDINATE_MM:e} mm")))
+}
+
+/// The refusal of distances that are not finite or beyond
+/// ±[`MAX_DISTANCE_MM`], naming the first (`field[i]`).
+pub fn check_distances_mm(field: &str, distances: &[f64]) -> Option<FieldError> {
+    let i = distances.iter().position(|v| !(v.is_finite() && v.abs() <= MAX_DISTANCE_MM))?;
+    Some(FieldError::new(
+        format!("{field}[{i}]"),
+        format!("must be a finite distance within ±{MAX_DISTANCE_MM:e} mm, got {}", distances[i]),
+    ))
+}
 
 /// Body of `POST /api/v1/jobs`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -271,6 +302,15 @@ mod tests {
             assert_eq!(serde_json::to_value(s).unwrap(), s.as_str());
         }
         assert!("done".parse::<JobStatus>().is_err());
+    }
+
+    #[test]
+    fn physical_bounds_of_points_and_distances() {
+        assert_eq!(check_point_mm("divot", &[-235.0, -140.0, -2206.0]), None);
+        assert_eq!(check_point_mm("divot", &[1e308, 0.0, 0.0]).unwrap().field, "divot");
+        assert!(check_point_mm("divot", &[0.0, f64::NAN, 0.0]).is_some());
+        assert_eq!(check_distances_mm("d", &[0.0, 30.0, -300.0]), None);
+        assert_eq!(check_distances_mm("d", &[0.0, -1e308]).unwrap().field, "d[1]");
     }
 
     #[test]

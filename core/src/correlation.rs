@@ -35,25 +35,88 @@ pub struct Correlations {
     pub speed: AxisCorrelation,
 }
 
-/// Pearson's r of two equally long series (two-pass, mean-centred); `None`
-/// for fewer than two pairs, unequal lengths, a non-finite value or a zero
-/// variance, so that no NaN escapes. Clamped to [−1, 1].
-pub fn pearson(a: &[f64], b: &[f64]) -> Option<f64> {
+/// Why a Pearson coefficient is undefined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Undefined {
+    /// Fewer than two pairs.
+    TooFewPairs,
+    /// The two series differ in length.
+    UnequalLengths,
+    /// A value is NaN or infinite.
+    NotFinite,
+    /// The first series is constant (zero variance).
+    FirstConstant,
+    /// The second series is constant (zero variance).
+    SecondConstant,
+}
+
+impl Undefined {
+    /// The reason in words, naming the series `a` and `b`.
+    pub fn reason(self, a: &str, b: &str) -> String {
+        match self {
+            Self::TooFewPairs => format!("fewer than two ({a}, {b}) pairs"),
+            Self::UnequalLengths => format!("{a} and {b} differ in length"),
+            Self::NotFinite => format!("a {a} or {b} value is not a finite number"),
+            Self::FirstConstant => format!("{a} is the same in every sample (zero variance)"),
+            Self::SecondConstant => format!("{b} is the same in every sample (zero variance)"),
+        }
+    }
+}
+
+/// Pearson's r of two equally long series, or why it is undefined: fewer
+/// than two pairs, unequal lengths, a non-finite value, or a series of zero
+/// variance. Each series is divided by its largest magnitude first and then
+/// mean-centred (two passes), so that no intermediate overflows or
+/// underflows for any finite input (values near ±1e308 or 1e-320 alike).
+/// Clamped to [−1, 1].
+pub fn pearson_checked(a: &[f64], b: &[f64]) -> Result<f64, Undefined> {
     let n = a.len();
-    if n < 2 || b.len() != n || !a.iter().chain(b).all(|v| v.is_finite()) {
+    if b.len() != n {
+        return Err(Undefined::UnequalLengths);
+    }
+    if n < 2 {
+        return Err(Undefined::TooFewPairs);
+    }
+    if !a.iter().chain(b).all(|v| v.is_finite()) {
+        return Err(Undefined::NotFinite);
+    }
+    let da = centred_scaled(a).ok_or(Undefined::FirstConstant)?;
+    let db = centred_scaled(b).ok_or(Undefined::SecondConstant)?;
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in da.iter().zip(&db) {
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    // Scaled deviations are at most 2 in magnitude: the sums are finite and,
+    // with a non-zero deviation present, positive.
+    if saa <= 0.0 {
+        return Err(Undefined::FirstConstant);
+    }
+    if sbb <= 0.0 {
+        return Err(Undefined::SecondConstant);
+    }
+    Ok((sab / (saa.sqrt() * sbb.sqrt())).clamp(-1.0, 1.0))
+}
+
+/// `(v − mean) / max|v|` for finite `v`; `None` when every value is equal
+/// (zero variance).
+fn centred_scaled(v: &[f64]) -> Option<Vec<f64>> {
+    let scale = v.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+    if scale == 0.0 {
         return None;
     }
-    let (ma, mb) = (a.iter().sum::<f64>() / n as f64, b.iter().sum::<f64>() / n as f64);
-    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
-    for (x, y) in a.iter().zip(b) {
-        let (da, db) = (x - ma, y - mb);
-        sab += da * db;
-        saa += da * da;
-        sbb += db * db;
-    }
-    let denominator = (saa * sbb).sqrt();
-    (saa > 0.0 && sbb > 0.0 && denominator > 0.0 && denominator.is_finite())
-        .then(|| (sab / denominator).clamp(-1.0, 1.0))
+    let scaled: Vec<f64> = v.iter().map(|x| x / scale).collect();
+    let mean = scaled.iter().sum::<f64>() / v.len() as f64;
+    let centred: Vec<f64> = scaled.iter().map(|x| x - mean).collect();
+    (v.iter().any(|x| *x != v[0]) && centred.iter().any(|d| *d != 0.0)).then_some(centred)
+}
+
+/// [`pearson_checked`] without the reason: `None` where undefined, so that
+/// no NaN escapes.
+pub fn pearson(a: &[f64], b: &[f64]) -> Option<f64> {
+    pearson_checked(a, b).ok()
 }
 
 /// Correlates each error axis of `samples` with `variable` (samples for which
@@ -108,5 +171,52 @@ mod tests {
         assert_eq!(pearson(&[1.0], &[2.0]), None);
         assert_eq!(pearson(&[1.0, f64::NAN], &[2.0, 3.0]), None);
         assert_eq!(correlations(&[]).theta.x, None);
+    }
+
+    #[test]
+    fn huge_and_tiny_values_do_not_overflow() {
+        // saa · sbb overflows to infinity unscaled: the old code reported no correlation.
+        let a: Vec<f64> = (0..20).map(|k| 1e300 * k as f64 / 20.0).collect();
+        let b: Vec<f64> = a.iter().map(|x| -0.5 * x).collect();
+        assert!((pearson_checked(&a, &a).unwrap() - 1.0).abs() < 1e-12);
+        assert!((pearson_checked(&a, &b).unwrap() + 1.0).abs() < 1e-12);
+        // Near the largest finite value even the sums of the values overflow.
+        let big = [f64::MAX, -f64::MAX, f64::MAX, -f64::MAX];
+        assert!((pearson_checked(&big, &[1.0, -1.0, 1.0, -1.0]).unwrap() - 1.0).abs() < 1e-12);
+        // Squares of subnormal deviations underflow to zero unscaled.
+        let tiny: Vec<f64> = (0..10).map(|k| 1e-320 * k as f64).collect();
+        let line: Vec<f64> = (0..10).map(|k| 3.0 * k as f64 + 1.0).collect();
+        assert!(pearson_checked(&tiny, &line).unwrap() > 0.999);
+    }
+
+    #[test]
+    fn undefined_correlations_say_why() {
+        assert_eq!(pearson_checked(&[1.0], &[2.0]), Err(Undefined::TooFewPairs));
+        assert_eq!(pearson_checked(&[], &[]), Err(Undefined::TooFewPairs));
+        assert_eq!(pearson_checked(&[1.0, 2.0], &[1.0]), Err(Undefined::UnequalLengths));
+        assert_eq!(pearson_checked(&[1.0, f64::INFINITY], &[1.0, 2.0]), Err(Undefined::NotFinite));
+        assert_eq!(pearson_checked(&[0.1; 7], &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]), Err(Undefined::FirstConstant));
+        assert_eq!(pearson_checked(&[1.0, 2.0, 3.0], &[0.0; 3]), Err(Undefined::SecondConstant));
+        assert_eq!(pearson_checked(&[1e308; 3], &[1.0, 2.0, 3.0]), Err(Undefined::FirstConstant));
+        assert!(Undefined::FirstConstant.reason("PTS RMS", "E_cal").contains("PTS RMS"));
+    }
+
+    /// Property: r is invariant under positive scaling and shifting of
+    /// either series (within rounding), for scales from 1e-300 to 1e300.
+    #[test]
+    fn invariant_under_scaling() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..200 {
+            let n = rng.random_range(2..40);
+            let a: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let b: Vec<f64> = a.iter().map(|x| x + rng.random_range(-1.0..1.0)).collect();
+            let r = pearson_checked(&a, &b).unwrap();
+            let scale = 10f64.powi(rng.random_range(-300..300));
+            let shifted: Vec<f64> = a.iter().map(|x| x * scale + 2.0 * scale).collect();
+            let r2 = pearson_checked(&shifted, &b).unwrap();
+            assert!((r - r2).abs() < 1e-9, "r {r} vs {r2} at scale {scale:e}");
+            assert!((-1.0..=1.0).contains(&r));
+        }
     }
 }

@@ -75,7 +75,7 @@ fn r5_independent_models_underestimate_calibration_error() {
             s.e_cal_mm.mean,
             s.e_cal_mm.median,
             s.e_cal_mm.sd,
-            s.corr_pts_ecal
+            s.corr_pts_ecal.expect("1000 noisy calibrations have a defined correlation")
         );
     }
     let (two, m3) = (&stats[0], &stats[2]);
@@ -84,12 +84,14 @@ fn r5_independent_models_underestimate_calibration_error() {
         "R5 paper (Fig. 13): mean E_cal two-component ~0.1 mm vs ~0.05 mm for model 3 (×2); measured {:.4} vs {:.4} mm (×{ratio:.2})",
         two.e_cal_mm.mean, m3.e_cal_mm.mean
     );
-    let worst_corr = stats.iter().map(|s| s.corr_pts_ecal.abs()).fold(0.0, f64::max);
+    let worst_corr = stats.iter().map(|s| s.corr_pts_ecal.map_or(f64::INFINITY, f64::abs)).fold(0.0, f64::max);
     eprintln!("R5 paper: no correlation of PTS and E_cal within a model; measured max |corr| = {worst_corr:.3}");
     // REFERENCE.md §7 R5 "holds when".
     assert!(ratio >= 2.0, "R5: two-component mean E_cal is only {ratio:.2}× model 3's");
     for s in &stats {
-        assert!(s.corr_pts_ecal.abs() < 0.3, "R5: |corr(PTS, E_cal)| = {:.3} for {}", s.corr_pts_ecal, s.label);
+        let corr = s.corr_pts_ecal.unwrap_or_else(|| panic!("R5: corr undefined for {}: {:?}", s.label, s.corr_pts_ecal_undefined));
+        assert!(corr.abs() < 0.3, "R5: |corr(PTS, E_cal)| = {corr:.3} for {}", s.label);
+        assert_eq!(s.corr_pts_ecal_undefined, None);
         assert!(s.samples.len() == 1000);
     }
 }

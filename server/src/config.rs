@@ -14,6 +14,22 @@ pub const DEFAULT_BODY_LIMIT: usize = 1 << 20;
 /// Default body limit of session uploads: 512 MiB.
 pub const DEFAULT_UPLOAD_LIMIT: usize = 512 << 20;
 
+// --- Job limits (docs/reliability.md, "Job limits").
+/// Default most queued + running jobs of one caller (a token; all anonymous
+/// callers of an open server together): a lab's parameter sweep fits, one
+/// client cannot occupy the queue.
+pub const DEFAULT_MAX_JOBS_PER_CALLER: usize = 20;
+/// Default most queued + running jobs of all callers together.
+pub const DEFAULT_MAX_JOBS: usize = 200;
+/// Default largest estimated compute time of one job, seconds (one hour:
+/// the full `reproduce_paper` at default settings, the largest job a lab
+/// runs routinely, is estimated well below; see `jobs::budget`).
+pub const DEFAULT_MAX_JOB_SECONDS: u64 = 3600;
+/// Default wall-clock limit of one run of a job: twice the estimate budget,
+/// so that a job within its estimate still finishes on a loaded machine.
+pub const DEFAULT_JOB_TIME_LIMIT: std::time::Duration = std::time::Duration::from_secs(2 * DEFAULT_MAX_JOB_SECONDS);
+// --- End of job limits.
+
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]
 pub struct Config {
@@ -36,6 +52,16 @@ pub struct Config {
     /// Require a token on `/api/v1` even while none exists (then every call is
     /// 401). [`crate::app::Application::build`] sets it on a non-loopback address.
     pub require_token: bool,
+    // --- Job limits (docs/reliability.md, "Job limits").
+    /// Most queued + running jobs of one caller; beyond, `POST /jobs` is 429.
+    pub max_jobs_per_caller: usize,
+    /// Most queued + running jobs of all callers; beyond, `POST /jobs` is 429.
+    pub max_jobs: usize,
+    /// Largest estimated compute time of a job (`jobs::budget`), seconds; beyond, `POST /jobs` is 422.
+    pub max_job_seconds: u64,
+    /// Wall-clock time one run of a job may take; beyond, it ends `failed`.
+    pub job_time_limit: std::time::Duration,
+    // --- End of job limits.
 }
 
 impl Config {
@@ -51,6 +77,12 @@ impl Config {
             request_timeout: crate::http::limits::DEFAULT_REQUEST_TIMEOUT,
             max_in_flight: crate::http::limits::DEFAULT_MAX_IN_FLIGHT,
             require_token: false,
+            // --- Job limits.
+            max_jobs_per_caller: DEFAULT_MAX_JOBS_PER_CALLER,
+            max_jobs: DEFAULT_MAX_JOBS,
+            max_job_seconds: DEFAULT_MAX_JOB_SECONDS,
+            job_time_limit: DEFAULT_JOB_TIME_LIMIT,
+            // --- End of job limits.
         }
     }
 

@@ -85,6 +85,24 @@ struct ServeArgs {
     /// Directory of the built web client, served at `/`.
     #[arg(long, env = "TRACKERR_WEB_DIR", default_value = config::DEFAULT_WEB_DIR)]
     web_dir: PathBuf,
+    // --- Job limits (docs/reliability.md, "Job limits").
+    /// Most queued + running jobs of one token (all anonymous callers of an open server share one count).
+    #[arg(long, env = "TRACKERR_MAX_JOBS_PER_CALLER", default_value_t = config::DEFAULT_MAX_JOBS_PER_CALLER,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000).map(|v| v as usize))]
+    max_jobs_per_caller: usize,
+    /// Most queued + running jobs of all callers together.
+    #[arg(long, env = "TRACKERR_MAX_JOBS", default_value_t = config::DEFAULT_MAX_JOBS,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000).map(|v| v as usize))]
+    max_jobs: usize,
+    /// Largest estimated compute time of one job, seconds; larger jobs are refused at submission.
+    #[arg(long, env = "TRACKERR_MAX_JOB_SECONDS", default_value_t = config::DEFAULT_MAX_JOB_SECONDS,
+          value_parser = clap::value_parser!(u64).range(1..=31_536_000))]
+    max_job_seconds: u64,
+    /// Wall-clock seconds one run of a job may take; then it fails.
+    #[arg(long, env = "TRACKERR_JOB_TIME_LIMIT_SECONDS", default_value_t = config::DEFAULT_JOB_TIME_LIMIT.as_secs(),
+          value_parser = clap::value_parser!(u64).range(1..=31_536_000))]
+    job_time_limit_seconds: u64,
+    // --- End of job limits.
 }
 
 #[derive(Debug, Args)]
@@ -127,6 +145,12 @@ fn serve(args: ServeArgs) -> ExitCode {
     if let Some(workers) = args.workers {
         config.workers = workers as usize;
     }
+    // --- Job limits.
+    config.max_jobs_per_caller = args.max_jobs_per_caller;
+    config.max_jobs = args.max_jobs;
+    config.max_job_seconds = args.max_job_seconds;
+    config.job_time_limit = std::time::Duration::from_secs(args.job_time_limit_seconds);
+    // --- End of job limits.
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {

@@ -4,6 +4,7 @@ import composite from '../../reference/bodies/composite.json';
 import type { Mat3, Systematic, Tool } from '../src/api/types';
 import {
   calibrationFigure,
+  correlationText,
   coefficientRows,
   distanceSweepFigure,
   laparoscopeFigure,
@@ -115,6 +116,12 @@ describe('calibrationFigure (Fig. 13)', () => {
     expect(f.data[0]).toMatchObject({ type: 'scattergl', x: [1], y: [2] });
     const pairs = calibrationFigure({ models: [{ label: 'm', pts_rms_mm: { mean: 0 }, e_cal_mm: { mean: 0 }, samples: [[0.16, 0.15], [0.18, 0.17]] }] });
     expect(pairs.data[0]).toMatchObject({ x: [0.16, 0.18], y: [0.15, 0.17] });
+  });
+  it('says when the correlation is undefined instead of showing a number', () => {
+    const m = { label: 'm', pts_rms_mm: { mean: 0.2 }, e_cal_mm: { mean: 0.1 }, corr_pts_ecal: null, corr_pts_ecal_undefined: 'fewer than two (PTS RMS, E_cal) pairs' };
+    expect(calibrationFigure({ models: [m] }).data[0].name).toBe('m (r undefined)');
+    expect(correlationText(m)).toBe('undefined: fewer than two (PTS RMS, E_cal) pairs');
+    expect(correlationText({ ...m, corr_pts_ecal: -0.01234, corr_pts_ecal_undefined: null })).toBe('-0.0123');
   });
 });
 

@@ -25,7 +25,7 @@ use super::normal::fill_standard_normal;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, Summary, validate_models};
 use crate::angles::theta_phi_deg;
-use crate::correlation::pearson;
+use crate::correlation::pearson_checked;
 use crate::geometry::{Mat3, Rigid, Vec3, centroid};
 use crate::model::ErrorModel;
 use crate::pivot::{MIN_POSES, pivot_tip};
@@ -52,8 +52,12 @@ pub struct CalibrationStats {
     /// Calibration error `|p − p_true|` (paper eq. 8), mm.
     pub e_cal_mm: Summary,
     /// Pearson correlation of PTS RMS and `E_cal` over the repeats
-    /// (REFERENCE.md §7 R5: PTS does not predict `E_cal`).
-    pub corr_pts_ecal: f64,
+    /// (REFERENCE.md §7 R5: PTS does not predict `E_cal`); `None` where it
+    /// is undefined (one repeat, a noise-free model, non-finite statistics),
+    /// with the reason in [`Self::corr_pts_ecal_undefined`].
+    pub corr_pts_ecal: Option<f64>,
+    /// Why [`Self::corr_pts_ecal`] is `None`, in words; `None` when it is defined.
+    pub corr_pts_ecal_undefined: Option<String>,
     /// `[pts_rms_mm, e_cal_mm]` of the first ≤ [`SCATTER_CAP`] repeats (Fig. 13 scatter).
     pub samples: Vec<[f64; 2]>,
 }
@@ -131,12 +135,13 @@ pub fn simulate_calibration(
         .map(|((label, _), pairs)| {
             let pts: Vec<f64> = pairs.iter().map(|p| p[0]).collect();
             let e_cal: Vec<f64> = pairs.iter().map(|p| p[1]).collect();
+            let corr = pearson_checked(&pts, &e_cal);
             CalibrationStats {
                 label: label.clone(),
                 pts_rms_mm: Summary::of(&pts),
                 e_cal_mm: Summary::of(&e_cal),
-                // 0 when a variance is zero (noise-free models): no relation to measure.
-                corr_pts_ecal: pearson(&pts, &e_cal).unwrap_or(0.0),
+                corr_pts_ecal: corr.ok(),
+                corr_pts_ecal_undefined: corr.err().map(|u| u.reason("PTS RMS", "E_cal")),
                 samples: pairs.into_iter().take(SCATTER_CAP).collect(),
             }
         })
@@ -275,6 +280,20 @@ mod tests {
         assert!(r[0].e_cal_mm.mean < 1e-9 && r[0].pts_rms_mm.mean < 1e-9, "{:?}", r[0]);
         assert!(r[1].e_cal_mm.mean > 1e-3 && r[1].pts_rms_mm.mean > 0.05);
         assert_eq!(r[1].samples.len(), 20);
+        assert!(r[1].corr_pts_ecal.is_some() && r[1].corr_pts_ecal_undefined.is_none(), "{:?}", r[1]);
+    }
+
+    #[test]
+    fn one_repeat_has_no_correlation_and_says_why() {
+        let tool = pointer();
+        let sweep = pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), 200, 30.0, 1).unwrap().poses;
+        let m = vec![("noisy".to_string(), ErrorModel::independent(Vec3::new(0.03, 0.03, 0.1)))];
+        let r = simulate_calibration(&tool, &sweep, &m, 50, 1, 3, None).unwrap();
+        assert_eq!(r[0].corr_pts_ecal, None, "{:?}", r[0]);
+        let why = r[0].corr_pts_ecal_undefined.as_deref().unwrap_or_default();
+        assert!(why.contains("fewer than two"), "{why}");
+        let json = serde_json::to_value(&r[0]).unwrap();
+        assert!(json["corr_pts_ecal"].is_null() && json["corr_pts_ecal_undefined"].is_string(), "{json}");
     }
 
     #[test]

@@ -455,20 +455,28 @@ fn r5(stats: &[super::calibration::CalibrationStats], sizes: &Sizes) -> Claim {
         (Some(t), Some(m)) if m.e_cal_mm.mean > 0.0 => t.e_cal_mm.mean / m.e_cal_mm.mean,
         _ => 0.0,
     };
-    let worst_corr = stats.iter().map(|s| s.corr_pts_ecal.abs()).fold(0.0, f64::max);
+    // An undefined correlation cannot show that PTS does not predict E_cal:
+    // the claim then does not hold (worst_corr is None).
+    let worst_corr: Option<f64> =
+        stats.iter().map(|s| s.corr_pts_ecal.map(f64::abs)).try_fold(0.0, |m: f64, c| c.map(|c| m.max(c)));
     let listing: Vec<String> = stats
         .iter()
         .map(|s| {
-            format!(
-                "{}: E_cal {:.4} mm, PTS RMS {:.4} mm, corr {:+.3}",
-                s.label, s.e_cal_mm.mean, s.pts_rms_mm.mean, s.corr_pts_ecal
-            )
+            let corr = match (s.corr_pts_ecal, &s.corr_pts_ecal_undefined) {
+                (Some(c), _) => format!("{c:+.3}"),
+                (None, why) => format!("undefined ({})", why.as_deref().unwrap_or("no value")),
+            };
+            format!("{}: E_cal {:.4} mm, PTS RMS {:.4} mm, corr {corr}", s.label, s.e_cal_mm.mean, s.pts_rms_mm.mean)
         })
         .collect();
     let figures: Vec<Value> = stats
         .iter()
-        .map(|s| json!({"label": s.label, "pts_rms_mm": s.pts_rms_mm, "e_cal_mm": s.e_cal_mm, "corr_pts_ecal": s.corr_pts_ecal}))
+        .map(|s| {
+            json!({"label": s.label, "pts_rms_mm": s.pts_rms_mm, "e_cal_mm": s.e_cal_mm,
+                   "corr_pts_ecal": s.corr_pts_ecal, "corr_pts_ecal_undefined": s.corr_pts_ecal_undefined})
+        })
         .collect();
+    let worst_text = worst_corr.map_or_else(|| "undefined".to_string(), |c| format!("{c:.3}"));
     Claim {
         id: "R5".into(),
         claim: "1000 simulated calibrations × 100 poses: independent models underestimate E_cal; PTS does not \
@@ -478,13 +486,13 @@ fn r5(stats: &[super::calibration::CalibrationStats], sizes: &Sizes) -> Claim {
                 independent models; no correlation of PTS and E_cal"
             .into(),
         measured: format!(
-            "{} calibrations × {} poses per model: {}; two-component / model 3 = {ratio:.2}×, max |corr| {worst_corr:.3}; holds when ≥ 2× and every \
+            "{} calibrations × {} poses per model: {}; two-component / model 3 = {ratio:.2}×, max |corr| {worst_text}; holds when ≥ 2× and every \
              |corr| < 0.3",
             sizes.calibration_repeats,
             sizes.calibration_poses,
             listing.join("; ")
         ),
-        holds: ratio >= 2.0 && worst_corr < 0.3,
+        holds: ratio >= 2.0 && worst_corr.is_some_and(|c| c < 0.3),
         figures: json!({"models": figures, "ratio_two_component_to_model3": ratio, "max_abs_corr": worst_corr,
                         "repeats": sizes.calibration_repeats, "poses": sizes.calibration_poses}),
     }

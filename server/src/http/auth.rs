@@ -6,6 +6,12 @@
 //! or with an unknown/revoked token, 403 when the token's scope does not
 //! include the route's. The token list is cached for [`CACHE_TTL`], so a
 //! revocation (or a first token) takes effect within that time.
+//!
+//! Every request that passes gets a [`Caller`] in its extensions: which token
+//! (if any) let it in, and a handle on the cached list, so that a long-lived
+//! response (a job event stream) can re-check it while it runs
+//! ([`Caller::still_allowed`]) and the job queue can count work per caller
+//! ([`Caller::key`]).
 
 use super::API_BASE;
 use super::error::ApiError;
@@ -79,6 +85,49 @@ impl Auth {
     }
 }
 
+/// Who made a request, as the middleware let it in: the digest of its
+/// bearer token, or none on an open server (no token exists yet).
+#[derive(Clone)]
+pub struct Caller {
+    auth: Arc<Auth>,
+    digest: Option<[u8; 32]>,
+}
+
+/// The [`Caller::key`] of every request on an open server: anonymous callers
+/// share one bucket (the server does not see client addresses).
+pub const ANONYMOUS: &str = "anonymous";
+
+impl Caller {
+    /// A stable name of the caller for per-caller limits: `token:<sha-256 hex>`
+    /// for a token (the digest the token list stores, never the secret), or
+    /// [`ANONYMOUS`].
+    pub fn key(&self) -> String {
+        match &self.digest {
+            Some(d) => format!("token:{}", d.iter().map(|b| format!("{b:02x}")).collect::<String>()),
+            None => ANONYMOUS.to_string(),
+        }
+    }
+
+    /// Whether the request would still be let in now, by the token list at
+    /// most [`CACHE_TTL`] old: its token is not revoked, or (no token) the
+    /// server is still open. `false` when the list cannot be read.
+    pub async fn still_allowed(&self) -> bool {
+        let Ok(active) = self.auth.tokens().await else {
+            return false;
+        };
+        match &self.digest {
+            Some(d) => active.iter().fold(false, |found, t| tokens::digests_equal(&t.digest, d) | found),
+            None => active.is_empty() && !self.auth.always,
+        }
+    }
+}
+
+impl std::fmt::Debug for Caller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Caller").field("key", &self.key()).finish()
+    }
+}
+
 /// The scope a request needs: GET/HEAD/OPTIONS and the real-time services
 /// (`POST /predict`, `POST /trackers/{t}/correct`) need `reader`; `DELETE`
 /// needs `admin`; every other write needs `lab`.
@@ -103,7 +152,7 @@ fn unauthorized(detail: &str) -> Response {
 }
 
 /// The middleware: see the module documentation.
-pub async fn require(State(auth): State<Arc<Auth>>, request: Request, next: Next) -> Response {
+pub async fn require(State(auth): State<Arc<Auth>>, mut request: Request, next: Next) -> Response {
     let path = request.uri().path();
     let Some(api_path) = path.strip_prefix(API_BASE).filter(|p| p.is_empty() || p.starts_with('/')) else {
         return next.run(request).await;
@@ -116,6 +165,7 @@ pub async fn require(State(auth): State<Arc<Auth>>, request: Request, next: Next
         Err(e) => return e.into_response(),
     };
     if active.is_empty() && !auth.always {
+        request.extensions_mut().insert(Caller { auth: auth.clone(), digest: None });
         return next.run(request).await;
     }
     let needed = required_scope(request.method(), api_path);
@@ -148,6 +198,7 @@ pub async fn require(State(auth): State<Arc<Auth>>, request: Request, next: Next
         ))
         .into_response();
     }
+    request.extensions_mut().insert(Caller { auth: auth.clone(), digest: Some(digest) });
     next.run(request).await
 }
 

@@ -1,15 +1,16 @@
 //! `/api/v1/jobs` (API.md, "Jobs"): submit (params checked before queuing),
 //! read, list, follow (server-sent events), cancel, and fetch the result.
 
-use super::error::ApiError;
+use super::auth::Caller;
+use super::error::{ApiError, problem, problem_response};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::tools::JsonText;
 use super::{API_BASE, AppState};
-use crate::jobs::{self, kinds};
-use crate::store::{self, jobs::CancelOutcome};
-use axum::Json;
+use crate::jobs::{self, budget, kinds};
+use crate::store::{self, jobs::CancelOutcome, jobs::Caps, jobs::Inserted};
 use axum::extract::State;
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::{Extension, Json};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
@@ -30,6 +31,9 @@ const EVENT_POLL: Duration = Duration::from_millis(200);
 /// Default and largest page of `GET /jobs`.
 const LIST_DEFAULT: i64 = 100;
 const LIST_MAX: i64 = 1000;
+/// The `Retry-After` of a 429 for a full queue, seconds: about the time a
+/// small job takes, after which a slot may be free.
+pub const QUEUE_FULL_RETRY_AFTER_SECS: u64 = 30;
 
 /// The routes of this module, relative to `/api/v1`.
 pub fn router() -> OpenApiRouter<AppState> {
@@ -47,8 +51,12 @@ async fn load(state: &AppState, id: i64) -> Result<Job, ApiError> {
 }
 
 /// Submits a job. The params are checked first (400 wrong types or unknown
-/// fields, 404 unknown session/tool/tracker/model, 422 unusable or beyond the
-/// bounds); the stored params have every default filled in (e.g. `seed`: 0).
+/// fields, 404 unknown session/tool/tracker/model, 422 unusable, beyond the
+/// bounds, or estimated above the compute budget, naming the params that
+/// drive the cost); the stored params have every default filled in (e.g.
+/// `seed`: 0). 429 with `Retry-After` when the caller (its token; all
+/// anonymous callers of an open server together) or the server already has
+/// as many queued and running jobs as allowed (docs/reliability.md, "Job limits").
 #[utoipa::path(
     post,
     path = "/jobs",
@@ -62,17 +70,55 @@ async fn load(state: &AppState, id: i64) -> Result<Job, ApiError> {
         (status = 404, description = "A named session, tool, tracker or model does not exist", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "A name to create is taken (`save_as`)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unknown kind, or params that cannot run", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown kind, params that cannot run, or a job estimated above the compute budget", body = Problem, content_type = "application/problem+json"),
+        (status = 429, description = "Too many queued and running jobs (of this caller or of the server)", body = Problem, content_type = "application/problem+json",
+            headers(("Retry-After" = u64, description = "Seconds after which to try again"))),
     )
 )]
-async fn create_job(State(state): State<AppState>, ApiJson(body): ApiJson<NewJob>) -> Result<Response, ApiError> {
+async fn create_job(
+    State(state): State<AppState>,
+    caller: Option<Extension<Caller>>,
+    ApiJson(body): ApiJson<NewJob>,
+) -> Result<Response, ApiError> {
     let checked = kinds::validate(&body.kind, body.params, &state.db).await?;
+    if let Some(estimate) = budget::estimate(&body.kind, &checked.params, &state.db).await? {
+        budget::check(&estimate, state.config.max_job_seconds)?;
+    }
     let seed = checked.seed.map(|s| s as i64);
-    let row = store::jobs::insert(&state.db, &body.kind, &checked.params, seed).await?;
+    let key = caller.map_or_else(|| super::auth::ANONYMOUS.to_string(), |Extension(c)| c.key());
+    let caps = Caps { per_caller: cap(state.config.max_jobs_per_caller), total: cap(state.config.max_jobs) };
+    let row = match store::jobs::insert(&state.db, &body.kind, &checked.params, seed, &key, caps).await? {
+        Inserted::Queued(row) => row,
+        Inserted::CallerFull { active } => {
+            return Ok(queue_full(format!(
+                "you already have {active} queued or running jobs, the most this server allows per caller \
+                 (--max-jobs-per-caller {}); wait for one to finish or cancel one",
+                state.config.max_jobs_per_caller
+            )));
+        }
+        Inserted::ServerFull { active } => {
+            return Ok(queue_full(format!(
+                "the server already has {active} queued or running jobs, the most it allows (--max-jobs {}); \
+                 try again later",
+                state.config.max_jobs
+            )));
+        }
+    };
     jobs::notify_queued();
     let job = row.to_api()?;
     let location = format!("{API_BASE}/jobs/{}", job.id);
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(job)).into_response())
+}
+
+fn cap(limit: usize) -> i64 {
+    i64::try_from(limit).unwrap_or(i64::MAX)
+}
+
+/// 429 problem+json with `Retry-After`.
+fn queue_full(detail: String) -> Response {
+    let mut response = problem_response(&problem(StatusCode::TOO_MANY_REQUESTS, detail, vec![]));
+    response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(QUEUE_FULL_RETRY_AFTER_SECS));
+    response
 }
 
 /// Filters of `GET /jobs`.
@@ -158,6 +204,9 @@ async fn get_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Re
 /// (`{"progress", "stage"}`) whenever either changes, then one `status` event
 /// whose data is the whole job in its final state, then the stream closes.
 /// For a finished job: one `progress` and the `status` event at once.
+/// The stream ends early, without a `status` event, once the token that
+/// opened it is revoked (within `auth::CACHE_TTL` plus one poll) or, on an
+/// open server, once a first token exists.
 #[utoipa::path(
     get,
     path = "/jobs/{id}/events",
@@ -169,8 +218,13 @@ async fn get_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Re
         (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn job_events(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Response, ApiError> {
+async fn job_events(
+    State(state): State<AppState>,
+    caller: Option<Extension<Caller>>,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Response, ApiError> {
     let first = load(&state, id).await?;
+    let caller = caller.map(|Extension(c)| c);
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Event, Infallible>>(16);
     let db = state.db.clone();
     let mut shutdown = state.shutdown.clone();
@@ -196,6 +250,12 @@ async fn job_events(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) ->
                 () = tokio::time::sleep(EVENT_POLL) => {}
                 () = tx.closed() => return,
                 _ = shutdown.wait_for(|s| *s) => return,
+            }
+            if let Some(caller) = &caller
+                && !caller.still_allowed().await
+            {
+                tracing::info!(job = id, "event stream ended: its token is no longer valid");
+                return;
             }
             match store::jobs::get(&db, id).await.map(|r| r.map(|r| r.to_api())) {
                 Ok(Some(Ok(next))) => job = next,

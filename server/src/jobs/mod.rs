@@ -6,12 +6,15 @@
 //! * [`runner`]: the worker loop (claim → run the kind → store the result or
 //!   the error) with its heartbeat.
 //! * [`progress`]: the [`Progress`] handle a kind reports through.
+//! * [`budget`]: the compute estimate of a job from its params, refused at
+//!   submission beyond `Config::max_job_seconds` (docs/reliability.md, "Job limits").
 //! * [`kinds`]: one module per job kind: `validate` (before queuing) and `run`
 //!   (params → core call → result JSON). Computation runs on rayon via
 //!   [`JobContext::compute`], never on a tokio worker.
 //!
 //! [`start`] spawns the workers; [`Workers::join`] waits for them at shutdown.
 
+pub mod budget;
 pub mod kinds;
 pub mod progress;
 pub mod queue;
@@ -137,7 +140,8 @@ pub fn start(state: &AppState) -> Workers {
     let mut handles = Vec::new();
     handles.push(tokio::spawn(queue::reaper(state.db.clone(), state.shutdown.clone())));
     for k in 0..state.config.workers.max(1) {
-        handles.push(tokio::spawn(runner::worker(state.db.clone(), instance.owner(k), state.shutdown.clone())));
+        let limit = state.config.job_time_limit;
+        handles.push(tokio::spawn(runner::worker(state.db.clone(), instance.owner(k), limit, state.shutdown.clone())));
     }
     tracing::info!(workers = state.config.workers.max(1), instance = %instance.id(), "job workers started");
     Workers { handles }

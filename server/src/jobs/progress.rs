@@ -100,7 +100,8 @@ impl Progress {
         self.inner.cancelled.store(true, Ordering::Relaxed);
     }
 
-    /// Flags the job interrupted (shutdown, or the lease was lost).
+    /// Flags the job interrupted (shutdown, the lease was lost, or its time
+    /// limit passed): the computation returns at its next checkpoint.
     pub fn interrupt(&self) {
         self.inner.interrupted.store(true, Ordering::Relaxed);
     }

@@ -10,6 +10,11 @@
 //! finish, then its progress is flagged interrupted (kinds return at their
 //! next checkpoint) and after [`CHECKPOINT_GRACE`] more it is returned to the
 //! queue (status `queued`, progress 0) regardless.
+//!
+//! Time limit: a run still going after the worker's time limit
+//! (`Config::job_time_limit`, docs/reliability.md "Job limits") is stopped the
+//! same way (its progress flagged, the rest of its work discarded) and ends
+//! `failed` with "time limit of N s exceeded" ([`time_limit_error`]).
 
 use super::progress::{Progress, Stop};
 use super::{Failure, JobContext, QUEUED, kinds};
@@ -19,6 +24,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
+use trackerr_api::job::JobError;
 
 /// How often an idle worker looks for queued jobs (besides being woken).
 pub const IDLE_POLL: Duration = Duration::from_millis(500);
@@ -31,14 +37,26 @@ pub const FINISH_GRACE: Duration = Duration::from_secs(2);
 /// After [`FINISH_GRACE`], how long to wait for a checkpoint before re-queuing.
 pub const CHECKPOINT_GRACE: Duration = Duration::from_secs(1);
 
-/// One worker, until shutdown.
-pub async fn worker(db: Db, owner: String, mut shutdown: watch::Receiver<bool>) {
+/// The error of a job stopped after running for `limit`.
+pub fn time_limit_error(limit: Duration) -> JobError {
+    JobError {
+        title: "time limit exceeded".into(),
+        detail: format!(
+            "time limit of {} s exceeded: the job ran longer than this server allows (--job-time-limit-seconds); \
+             submit a smaller job",
+            limit.as_secs_f64()
+        ),
+    }
+}
+
+/// One worker, until shutdown; each run it claims may take at most `time_limit`.
+pub async fn worker(db: Db, owner: String, time_limit: Duration, mut shutdown: watch::Receiver<bool>) {
     loop {
         if *shutdown.borrow() {
             return;
         }
         match store::jobs::claim(&db, &owner).await {
-            Ok(Some(job)) => run_one(&db, &owner, job, &shutdown).await,
+            Ok(Some(job)) => run_one(&db, &owner, job, time_limit, &shutdown).await,
             Ok(None) => {
                 tokio::select! {
                     () = QUEUED.notified() => {}
@@ -57,11 +75,18 @@ pub async fn worker(db: Db, owner: String, mut shutdown: watch::Receiver<bool>) 
 enum Outcome {
     Done(Result<serde_json::Value, Failure>),
     CancelledNow,
+    TimedOut,
     Lost,
     Abandoned,
 }
 
-async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &watch::Receiver<bool>) {
+async fn run_one(
+    db: &Db,
+    owner: &str,
+    job: store::jobs::Claimed,
+    time_limit: Duration,
+    shutdown: &watch::Receiver<bool>,
+) {
     let started = Instant::now();
     let progress = Progress::new();
     let lost = Arc::new(AtomicBool::new(false));
@@ -84,6 +109,11 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
         if progress.cancel_seen() {
             break Outcome::CancelledNow;
         }
+        if started.elapsed() >= time_limit {
+            // Stops the computation at its next checkpoint; its result is discarded.
+            progress.interrupt();
+            break Outcome::TimedOut;
+        }
         if *shutdown.borrow() {
             let since = *stopping_since.get_or_insert_with(Instant::now);
             if since.elapsed() >= FINISH_GRACE {
@@ -105,6 +135,11 @@ async fn run_one(db: &Db, owner: &str, job: store::jobs::Claimed, shutdown: &wat
         Outcome::Done(Err(Failure::Failed(error))) => {
             metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
             store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
+        }
+        Outcome::TimedOut => {
+            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            tracing::warn!(job = id, kind = %job.kind, limit = ?time_limit, "job exceeded its time limit");
+            store::jobs::fail(db, id, owner, &time_limit_error(time_limit)).await.map(|ok| (ok, "failed"))
         }
         Outcome::Done(Err(Failure::Stopped(Stop::Cancelled))) | Outcome::CancelledNow => {
             store::jobs::mark_cancelled(db, id, owner).await.map(|ok| (ok, "cancelled"))

@@ -128,22 +128,73 @@ fn lease_end(from: SystemTime) -> String {
     rfc3339(from + LEASE)
 }
 
-/// Queues a job whose params were checked; returns it.
-pub async fn insert(db: &Db, kind: &str, params: &serde_json::Value, seed: Option<i64>) -> Result<JobRow, StoreError> {
+/// The caps [`insert`] enforces on queued + running jobs
+/// (docs/reliability.md, "Job limits").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Caps {
+    /// Most of one caller (`submitted_by`).
+    pub per_caller: i64,
+    /// Most of all callers together.
+    pub total: i64,
+}
+
+/// What [`insert`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Inserted {
+    /// The job was queued.
+    Queued(Box<JobRow>),
+    /// The caller already has `active` queued + running jobs, at or over [`Caps::per_caller`].
+    CallerFull {
+        /// Its queued + running jobs.
+        active: i64,
+    },
+    /// The server already has `active` queued + running jobs, at or over [`Caps::total`].
+    ServerFull {
+        /// All queued + running jobs.
+        active: i64,
+    },
+}
+
+/// Queues a job whose params were checked, submitted by `caller` (see
+/// `http::auth::Caller::key`), unless that would exceed `caps`. Counting and
+/// inserting happen in one write transaction, so concurrent submissions
+/// cannot overshoot a cap.
+pub async fn insert(
+    db: &Db,
+    kind: &str,
+    params: &serde_json::Value,
+    seed: Option<i64>,
+    caller: &str,
+    caps: Caps,
+) -> Result<Inserted, StoreError> {
     let mut tx = db.begin_with(BEGIN_WRITE).await?;
+    let (total, mine): (i64, i64) = sqlx::query_as(
+        "SELECT COUNT(*), COALESCE(SUM(CASE WHEN submitted_by = $1 THEN 1 ELSE 0 END), 0) FROM jobs \
+         WHERE status IN ('queued', 'running')",
+    )
+    .bind(caller)
+    .fetch_one(&mut *tx)
+    .await?;
+    if mine >= caps.per_caller {
+        return Ok(Inserted::CallerFull { active: mine });
+    }
+    if total >= caps.total {
+        return Ok(Inserted::ServerFull { active: total });
+    }
     let row: JobRow = sqlx::query_as(concat!(
-        "INSERT INTO jobs (kind, status, params, progress, seed, attempts, cancel_requested, created_at) \
-         VALUES ($1, 'queued', $2, 0, $3, 0, 0, $4) RETURNING ",
+        "INSERT INTO jobs (kind, status, params, progress, seed, attempts, cancel_requested, created_at, submitted_by) \
+         VALUES ($1, 'queued', $2, 0, $3, 0, 0, $4, $5) RETURNING ",
         columns!()
     ))
     .bind(kind)
     .bind(params.to_string())
     .bind(seed)
     .bind(now_rfc3339())
+    .bind(caller)
     .fetch_one(&mut *tx)
     .await?;
     tx.commit().await?;
-    Ok(row)
+    Ok(Inserted::Queued(Box::new(row)))
 }
 
 /// The job `id`, if any.

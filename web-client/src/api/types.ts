@@ -214,7 +214,10 @@ export interface CalibrationResult {
     label: string;
     pts_rms_mm: Summary;
     e_cal_mm: Summary;
-    corr_pts_ecal?: number;
+    /** Pearson r of PTS RMS and E_cal over the repeats; `null` where undefined (see the reason). */
+    corr_pts_ecal?: number | null;
+    /** Why `corr_pts_ecal` is `null` (e.g. one repeat, zero variance); `null` when it is defined. */
+    corr_pts_ecal_undefined?: string | null;
     /** Per-repeat `[pts_rms_mm, e_cal_mm]` pairs (the server's first ≤ N repeats), or objects. */
     samples?: ([number, number] | { pts_rms_mm: number; e_cal_mm: number })[];
     pts_rms_samples_mm?: number[];

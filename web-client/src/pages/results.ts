@@ -18,6 +18,7 @@ import type { Route } from '../router';
 import { href } from '../router';
 import {
   calibrationFigure,
+  correlationText,
   distanceSweepFigure,
   laparoscopeFigure,
   looFigure,
@@ -236,7 +237,7 @@ function calibrationView(box: HTMLElement, r: CalibrationResult): void {
     plot(calibrationFigure(r), 'plot-calibration'),
     table(
       ['model', 'PTS RMS mean', 'median', 'sd', 'E_cal mean', 'median', 'sd', 'corr(PTS, E_cal)'],
-      (r.models ?? []).map((m) => [m.label, fmt(m.pts_rms_mm?.mean), fmt(m.pts_rms_mm?.median), fmt(m.pts_rms_mm?.sd), fmt(m.e_cal_mm?.mean), fmt(m.e_cal_mm?.median), fmt(m.e_cal_mm?.sd), fmt(m.corr_pts_ecal, 3)]),
+      (r.models ?? []).map((m) => [m.label, fmt(m.pts_rms_mm?.mean), fmt(m.pts_rms_mm?.median), fmt(m.pts_rms_mm?.sd), fmt(m.e_cal_mm?.mean), fmt(m.e_cal_mm?.median), fmt(m.e_cal_mm?.sd), correlationText(m)]),
     ),
   );
 }

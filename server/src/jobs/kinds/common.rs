@@ -38,6 +38,13 @@ pub fn parse_stored<T: DeserializeOwned>(params: Value) -> Result<T, Failure> {
     serde_json::from_value(params).map_err(|e| Failure::failed("invalid stored params", e.to_string()))
 }
 
+/// Parses params of `kind` that its `validate` already normalised (for
+/// [`crate::jobs::budget`]); a failure is a bug, answered as 500.
+pub fn parse_value<T: DeserializeOwned>(params: &Value, kind: &str) -> Result<T, ApiError> {
+    serde_json::from_value(params.clone())
+        .map_err(|e| ApiError::internal(format!("validated {kind} params do not parse: {e}")))
+}
+
 /// The normalised params of `p` (defaults filled in).
 pub fn validated<T: Serialize>(p: &T, seed: Option<u64>) -> Result<Validated, ApiError> {
     Ok(Validated { params: serde_json::to_value(p).map_err(ApiError::internal)?, seed })

@@ -25,6 +25,7 @@ use crate::store::sessions::SessionData;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use std::collections::HashSet;
+use trackerr_api::job::{check_distances_mm, check_point_mm};
 use trackerr_api::model::ModelRef;
 use trackerr_api::session::SessionKind;
 use trackerr_core::geometry::{Rigid, Vec3};
@@ -174,7 +175,7 @@ pub struct SyntheticPoses {
     #[serde(default = "default_rate")]
     #[schema(exclusive_minimum = 0, maximum = 1_000_000)]
     pub frame_rate_hz: f64,
-    /// Divot, mm (default (−235, −140, −2206)).
+    /// Divot, mm (default (−235, −140, −2206)), each coordinate within ±1e6 mm.
     #[serde(default = "default_divot")]
     #[schema(value_type = trackerr_api::doc::Point3)]
     pub divot: [f64; 3],
@@ -252,8 +253,8 @@ pub async fn validate_calibration(params: Value, db: &Db) -> Result<Validated, A
             }
             common::bound("poses.synthetic.frames", s.frames, 3, MAX_POSES)?;
             common::positive_finite("poses.synthetic.frame_rate_hz", s.frame_rate_hz, 1e6)?;
-            if !s.divot.iter().all(|v| v.is_finite()) {
-                return Err(ApiError::field("poses.synthetic.divot", "must be finite numbers"));
+            if let Some(e) = check_point_mm("poses.synthetic.divot", &s.divot) {
+                return Err(ApiError::Validation(vec![e]));
             }
             s.frames
         }
@@ -330,7 +331,7 @@ pub struct LaparoscopeParams {
     /// Numbers of IREDs obscured (default 0 to 6), each leaving at least 3 of every collar.
     #[serde(default = "default_obscured")]
     pub obscured: Vec<usize>,
-    /// Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers.
+    /// Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers, each within ±1e4 mm.
     #[serde(default)]
     #[schema(min_items = 1, max_items = 1000)]
     pub distances_mm: Option<Vec<f64>>,
@@ -373,10 +374,13 @@ pub async fn validate_laparoscope(params: Value, db: &Db) -> Result<Validated, A
             format!("{k} obscured IREDs leave fewer than 3 of a {fewest}-IRED collar"),
         ));
     }
-    if let Some(d) = &p.distances_mm
-        && (d.is_empty() || d.len() > MAX_DISTANCES || !d.iter().all(|v| v.is_finite()))
-    {
-        return Err(ApiError::field("distances_mm", format!("must be 1 to {MAX_DISTANCES} finite numbers")));
+    if let Some(d) = &p.distances_mm {
+        if d.is_empty() || d.len() > MAX_DISTANCES {
+            return Err(ApiError::field("distances_mm", format!("must be 1 to {MAX_DISTANCES} finite numbers")));
+        }
+        if let Some(e) = check_distances_mm("distances_mm", d) {
+            return Err(ApiError::Validation(vec![e]));
+        }
     }
     validated(&p, Some(p.seed))
 }

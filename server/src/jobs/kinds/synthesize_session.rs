@@ -15,7 +15,7 @@ use crate::store::sessions::{self, SessionData};
 use crate::store::{self, Db};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use trackerr_api::job::SynthesizeSessionResult;
+use trackerr_api::job::{SynthesizeSessionResult, check_point_mm};
 use trackerr_api::model::{ModelRef, Pose};
 use trackerr_core::geometry::{Rigid, Vec3, is_rotation};
 use trackerr_core::synth::{
@@ -124,8 +124,8 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
                 return Err(ApiError::field("tool", format!("tool {:?} has no tip to pivot about", p.tool)));
             }
             let divot = m.divot.get_or_insert(DEFAULT_DIVOT);
-            if !divot.iter().all(|v| v.is_finite()) {
-                return Err(ApiError::field("motion.divot", "must be finite numbers"));
+            if let Some(e) = check_point_mm("motion.divot", divot) {
+                return Err(ApiError::Validation(vec![e]));
             }
         }
         MotionKind::Laparoscope | MotionKind::Static if m.divot.is_some() => {
@@ -139,6 +139,9 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
             let finite = rigid.rotation.iter().chain(rigid.translation.iter()).all(|v| v.is_finite());
             if !finite || !is_rotation(&rigid.rotation, crate::import::csv_poses::ROTATION_TOLERANCE) {
                 return Err(ApiError::field("motion.pose", "rotation must be a proper rotation, all numbers finite"));
+            }
+            if let Some(e) = check_point_mm("motion.pose.translation", &pose.translation) {
+                return Err(ApiError::Validation(vec![e]));
             }
         }
         (MotionKind::Static, None) => {
