@@ -144,6 +144,7 @@ pub fn correlations(samples: &[LooSample]) -> Correlations {
 mod tests {
     use super::*;
     use crate::geometry::Vec3;
+    use proptest::prelude::*;
 
     fn sample(k: usize) -> LooSample {
         let t = k as f64;
@@ -201,22 +202,66 @@ mod tests {
         assert!(Undefined::FirstConstant.reason("PTS RMS", "E_cal").contains("PTS RMS"));
     }
 
-    /// Property: r is invariant under positive scaling and shifting of
-    /// either series (within rounding), for scales from 1e-300 to 1e300.
-    #[test]
-    fn invariant_under_scaling() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        for _ in 0..200 {
-            let n = rng.random_range(2..40);
-            let a: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let b: Vec<f64> = a.iter().map(|x| x + rng.random_range(-1.0..1.0)).collect();
+    /// The textbook two-pass formula, for inputs where it cannot overflow.
+    fn pearson_naive(a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len() as f64;
+        let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+        let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+        for (x, y) in a.iter().zip(b) {
+            sab += (x - ma) * (y - mb);
+            saa += (x - ma) * (x - ma);
+            sbb += (y - mb) * (y - mb);
+        }
+        sab / (saa * sbb).sqrt()
+    }
+
+    /// Two related series of 3 to 40 values in [−1, 1].
+    fn arb_pair() -> impl Strategy<Value = (Vec<f64>, Vec<f64>)> {
+        prop::collection::vec((-1.0..1.0f64, -1.0..1.0f64), 3..40)
+            .prop_map(|v| v.into_iter().map(|(x, e)| (x, x + e)).unzip())
+            .prop_filter("both series vary", |(a, b): &(Vec<f64>, Vec<f64>)| {
+                let spread = |v: &[f64]| v.iter().fold(f64::MIN, |m, x| m.max(*x)) - v.iter().fold(f64::MAX, |m, x| m.min(*x));
+                spread(a) > 1e-3 && spread(b) > 1e-3
+            })
+    }
+
+    proptest! {
+        /// r agrees with the textbook formula where that cannot overflow,
+        /// lies in [−1, 1], and is symmetric.
+        #[test]
+        fn agrees_with_the_textbook_formula((a, b) in arb_pair()) {
             let r = pearson_checked(&a, &b).unwrap();
-            let scale = 10f64.powi(rng.random_range(-300..300));
-            let shifted: Vec<f64> = a.iter().map(|x| x * scale + 2.0 * scale).collect();
-            let r2 = pearson_checked(&shifted, &b).unwrap();
-            assert!((r - r2).abs() < 1e-9, "r {r} vs {r2} at scale {scale:e}");
-            assert!((-1.0..=1.0).contains(&r));
+            prop_assert!((r - pearson_naive(&a, &b)).abs() < 1e-12, "{} vs {}", r, pearson_naive(&a, &b));
+            prop_assert!((-1.0..=1.0).contains(&r));
+            prop_assert!((r - pearson_checked(&b, &a).unwrap()).abs() < 1e-15);
+        }
+
+        /// r is unchanged by a positive scale and a shift of either series
+        /// for scales from 1e-300 to 1e300 (where `saa·sbb` of the textbook
+        /// formula overflows or underflows), and flips sign under a negative scale.
+        #[test]
+        fn invariant_under_scaling_and_shifting((a, b) in arb_pair(), exponent in -300i32..300, shift in -5.0..5.0f64) {
+            let r = pearson_checked(&a, &b).unwrap();
+            let scale = 10f64.powi(exponent);
+            let moved: Vec<f64> = a.iter().map(|x| (x + shift) * scale).collect();
+            let r2 = pearson_checked(&moved, &b).unwrap();
+            prop_assert!((r - r2).abs() < 1e-9, "r {} vs {} at scale {:e}", r, r2, scale);
+            let both: Vec<f64> = b.iter().map(|y| -y * scale).collect();
+            let r3 = pearson_checked(&moved, &both).unwrap();
+            prop_assert!((r + r3).abs() < 1e-9, "r {} vs {} at scale {:e}", r, r3, scale);
+        }
+
+        /// A series against a positive (negative) multiple of itself is
+        /// r = 1 (−1) at any magnitude up to the largest finite number.
+        #[test]
+        fn exact_relations_at_any_magnitude(v in prop::collection::vec(-1.0..1.0f64, 2..30), exponent in -300i32..=308) {
+            prop_assume!(v.iter().any(|x| *x != v[0]));
+            let scale = 10f64.powi(exponent).min(f64::MAX);
+            let a: Vec<f64> = v.iter().map(|x| x * scale).collect();
+            prop_assume!(a.iter().any(|x| *x != a[0]));
+            prop_assert!((pearson_checked(&a, &v).unwrap() - 1.0).abs() < 1e-12);
+            let neg: Vec<f64> = v.iter().map(|x| -x).collect();
+            prop_assert!((pearson_checked(&a, &neg).unwrap() + 1.0).abs() < 1e-12);
         }
     }
 }

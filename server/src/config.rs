@@ -14,7 +14,7 @@ pub const DEFAULT_BODY_LIMIT: usize = 1 << 20;
 /// Default body limit of session uploads: 512 MiB.
 pub const DEFAULT_UPLOAD_LIMIT: usize = 512 << 20;
 
-// --- Job limits (docs/reliability.md, "Job limits").
+// --- Job limits (docs/reliability.md, "Job queue bounds").
 /// Default most queued + running jobs of one caller (a token; all anonymous
 /// callers of an open server together): a lab's parameter sweep fits, one
 /// client cannot occupy the queue.
@@ -52,7 +52,7 @@ pub struct Config {
     /// Require a token on `/api/v1` even while none exists (then every call is
     /// 401). [`crate::app::Application::build`] sets it on a non-loopback address.
     pub require_token: bool,
-    // --- Job limits (docs/reliability.md, "Job limits").
+    // --- Job limits (docs/reliability.md, "Job queue bounds").
     /// Most queued + running jobs of one caller; beyond, `POST /jobs` is 429.
     pub max_jobs_per_caller: usize,
     /// Most queued + running jobs of all callers; beyond, `POST /jobs` is 429.

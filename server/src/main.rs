@@ -85,15 +85,22 @@ struct ServeArgs {
     /// Directory of the built web client, served at `/`.
     #[arg(long, env = "TRACKERR_WEB_DIR", default_value = config::DEFAULT_WEB_DIR)]
     web_dir: PathBuf,
-    // --- Job limits (docs/reliability.md, "Job limits").
+    /// Job queue bounds and compute budget (docs/reliability.md, "Job queue bounds").
+    #[command(flatten)]
+    job_limits: JobLimitArgs,
+}
+
+/// The job queue bounds of `serve` (docs/reliability.md, "Job queue bounds").
+#[derive(Debug, Args)]
+struct JobLimitArgs {
     /// Most queued + running jobs of one token (all anonymous callers of an open server share one count).
-    #[arg(long, env = "TRACKERR_MAX_JOBS_PER_CALLER", default_value_t = config::DEFAULT_MAX_JOBS_PER_CALLER,
-          value_parser = clap::value_parser!(u64).range(1..=1_000_000).map(|v| v as usize))]
-    max_jobs_per_caller: usize,
+    #[arg(long, env = "TRACKERR_MAX_JOBS_PER_CALLER", default_value_t = config::DEFAULT_MAX_JOBS_PER_CALLER as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_jobs_per_caller: u64,
     /// Most queued + running jobs of all callers together.
-    #[arg(long, env = "TRACKERR_MAX_JOBS", default_value_t = config::DEFAULT_MAX_JOBS,
-          value_parser = clap::value_parser!(u64).range(1..=1_000_000).map(|v| v as usize))]
-    max_jobs: usize,
+    #[arg(long, env = "TRACKERR_MAX_JOBS", default_value_t = config::DEFAULT_MAX_JOBS as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_jobs: u64,
     /// Largest estimated compute time of one job, seconds; larger jobs are refused at submission.
     #[arg(long, env = "TRACKERR_MAX_JOB_SECONDS", default_value_t = config::DEFAULT_MAX_JOB_SECONDS,
           value_parser = clap::value_parser!(u64).range(1..=31_536_000))]
@@ -102,7 +109,16 @@ struct ServeArgs {
     #[arg(long, env = "TRACKERR_JOB_TIME_LIMIT_SECONDS", default_value_t = config::DEFAULT_JOB_TIME_LIMIT.as_secs(),
           value_parser = clap::value_parser!(u64).range(1..=31_536_000))]
     job_time_limit_seconds: u64,
-    // --- End of job limits.
+}
+
+impl JobLimitArgs {
+    /// Sets the job limits of `config`.
+    fn apply(&self, config: &mut Config) {
+        config.max_jobs_per_caller = self.max_jobs_per_caller as usize;
+        config.max_jobs = self.max_jobs as usize;
+        config.max_job_seconds = self.max_job_seconds;
+        config.job_time_limit = std::time::Duration::from_secs(self.job_time_limit_seconds);
+    }
 }
 
 #[derive(Debug, Args)]
@@ -145,12 +161,7 @@ fn serve(args: ServeArgs) -> ExitCode {
     if let Some(workers) = args.workers {
         config.workers = workers as usize;
     }
-    // --- Job limits.
-    config.max_jobs_per_caller = args.max_jobs_per_caller;
-    config.max_jobs = args.max_jobs;
-    config.max_job_seconds = args.max_job_seconds;
-    config.job_time_limit = std::time::Duration::from_secs(args.job_time_limit_seconds);
-    // --- End of job limits.
+    args.job_limits.apply(&mut config);
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {

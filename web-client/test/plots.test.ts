@@ -119,7 +119,7 @@ describe('calibrationFigure (Fig. 13)', () => {
   });
   it('says when the correlation is undefined instead of showing a number', () => {
     const m = { label: 'm', pts_rms_mm: { mean: 0.2 }, e_cal_mm: { mean: 0.1 }, corr_pts_ecal: null, corr_pts_ecal_undefined: 'fewer than two (PTS RMS, E_cal) pairs' };
-    expect(calibrationFigure({ models: [m] }).data[0].name).toBe('m (r undefined)');
+    expect(calibrationFigure({ models: [m] }).data[0].name).toBe('m (r undefined: fewer than two (PTS RMS, E_cal) pairs)');
     expect(correlationText(m)).toBe('undefined: fewer than two (PTS RMS, E_cal) pairs');
     expect(correlationText({ ...m, corr_pts_ecal: -0.01234, corr_pts_ecal_undefined: null })).toBe('-0.0123');
   });

@@ -52,7 +52,7 @@ pub struct CalibrationStats {
     /// Calibration error `|p − p_true|` (paper eq. 8), mm.
     pub e_cal_mm: Summary,
     /// Pearson correlation of PTS RMS and `E_cal` over the repeats
-    /// (REFERENCE.md §7 R5: PTS does not predict `E_cal`); `None` where it
+    /// (claim R5 of docs/reproduction.md: PTS does not predict `E_cal`); `None` where it
     /// is undefined (one repeat, a noise-free model, non-finite statistics),
     /// with the reason in [`Self::corr_pts_ecal_undefined`].
     pub corr_pts_ecal: Option<f64>,

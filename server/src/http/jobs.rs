@@ -56,7 +56,7 @@ async fn load(state: &AppState, id: i64) -> Result<Job, ApiError> {
 /// drive the cost); the stored params have every default filled in (e.g.
 /// `seed`: 0). 429 with `Retry-After` when the caller (its token; all
 /// anonymous callers of an open server together) or the server already has
-/// as many queued and running jobs as allowed (docs/reliability.md, "Job limits").
+/// as many queued and running jobs as allowed (docs/reliability.md, "Job queue bounds").
 #[utoipa::path(
     post,
     path = "/jobs",

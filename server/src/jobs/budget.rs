@@ -1,4 +1,4 @@
-//! Compute budgets (docs/reliability.md, "Job limits"): before a job is
+//! Compute budgets (docs/reliability.md, "Job queue bounds"): before a job is
 //! queued, its kind estimates the computation its params ask for — the work
 //! units it will do (repeats × models × poses registered, frames × markers
 //! synthesized, …) times the measured cost of one unit — and `POST /jobs`
@@ -87,32 +87,31 @@ pub fn check(estimate: &Estimate, max_seconds: u64) -> Result<(), ApiError> {
 /// The estimate of a job of `kind` with validated (normalised) `params`;
 /// `None` for kinds without one (see the module documentation).
 pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Estimate>, ApiError> {
-    let parse = |what| crate::jobs::kinds::common::parse_value(params, what);
     Ok(match kind {
         "simulate_calibration" => {
-            let p: CalibrationParams = parse(kind)?;
+            let p: CalibrationParams = common::parse_value(params, kind)?;
             Some(calibration(p.repeats, p.models.len() as u64, p.n_poses, &p.poses))
         }
         "simulate_laparoscope" => {
-            let p: LaparoscopeParams = parse(kind)?;
+            let p: LaparoscopeParams = common::parse_value(params, kind)?;
             let distances = p.distances_mm.as_ref().map_or(0, Vec::len) as u64;
             Some(laparoscope(p.poses, p.collars.len() as u64, p.models.len() as u64, p.obscured.len() as u64, distances))
         }
         "simulate_visibility" => {
-            let p: VisibilityParams = parse(kind)?;
+            let p: VisibilityParams = common::parse_value(params, kind)?;
             let session = common::require_session(db, p.session).await?;
             Some(visibility(p.repeats, p.models.len() as u64, session.frame_count as u64))
         }
         "validate_estimation" => {
-            let _: EstimationParams = parse(kind)?;
+            let _: EstimationParams = common::parse_value(params, kind)?;
             Some(Estimate::new(ESTIMATION_SECONDS, "one estimation validation at fixed sizes".into(), &[]))
         }
         "reproduce_paper" => {
-            let p: ReproduceParams = parse(kind)?;
+            let p: ReproduceParams = common::parse_value(params, kind)?;
             Some(reproduce(p.quick))
         }
         "synthesize_session" => {
-            let p: synthesize_session::Params = parse(kind)?;
+            let p: synthesize_session::Params = common::parse_value(params, kind)?;
             let (_, tool) = common::require_tool(db, &p.tool).await?;
             Some(synthesis(p.motion.frames.unwrap_or(0), tool.markers.len() as u64))
         }
@@ -169,7 +168,7 @@ pub fn synthesis(frames: u64, markers: u64) -> Estimate {
     )
 }
 
-/// `reproduce_paper`: its experiments (REFERENCE.md §7, see
+/// `reproduce_paper`: its experiments (docs/reproduction.md, see
 /// `trackerr_core::sim::reproduce`) at the sizes of [`Sizes::new`], each
 /// with the unit cost of its kind.
 pub fn reproduce(quick: bool) -> Estimate {

@@ -7,7 +7,7 @@
 //!   the error) with its heartbeat.
 //! * [`progress`]: the [`Progress`] handle a kind reports through.
 //! * [`budget`]: the compute estimate of a job from its params, refused at
-//!   submission beyond `Config::max_job_seconds` (docs/reliability.md, "Job limits").
+//!   submission beyond `Config::max_job_seconds` (docs/reliability.md, "Job queue bounds").
 //! * [`kinds`]: one module per job kind: `validate` (before queuing) and `run`
 //!   (params → core call → result JSON). Computation runs on rayon via
 //!   [`JobContext::compute`], never on a tokio worker.

@@ -12,7 +12,7 @@
 //! queue (status `queued`, progress 0) regardless.
 //!
 //! Time limit: a run still going after the worker's time limit
-//! (`Config::job_time_limit`, docs/reliability.md "Job limits") is stopped the
+//! (`Config::job_time_limit`, docs/reliability.md "Job queue bounds") is stopped the
 //! same way (its progress flagged, the rest of its work discarded) and ends
 //! `failed` with "time limit of N s exceeded" ([`time_limit_error`]).
 

@@ -129,7 +129,7 @@ fn lease_end(from: SystemTime) -> String {
 }
 
 /// The caps [`insert`] enforces on queued + running jobs
-/// (docs/reliability.md, "Job limits").
+/// (docs/reliability.md, "Job queue bounds").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Caps {
     /// Most of one caller (`submitted_by`).

@@ -295,10 +295,6 @@ export function visibilityFigure(r: VisibilityResult): Figure {
 }
 
 /**
- * Fig. 13: PTS against E_cal per model. Per-repeat points when the result has
- * them; otherwise each model's mean with ±1 sd error bars.
- */
-/**
  * The correlation of PTS RMS and E_cal of one calibration model as table text:
  * the number, or `undefined: <reason>` when the server reports none (never a
  * made-up 0).
@@ -308,6 +304,10 @@ export function correlationText(m: CalibrationResult['models'][number], digits =
   return m.corr_pts_ecal_undefined ? `undefined: ${m.corr_pts_ecal_undefined}` : '—';
 }
 
+/**
+ * Fig. 13: PTS against E_cal per model. Per-repeat points when the result has
+ * them; otherwise each model's mean with ±1 sd error bars.
+ */
 export function calibrationFigure(r: CalibrationResult): Figure {
   const data: Trace[] = [];
   (r.models ?? []).forEach((m, i) => {
@@ -321,7 +321,7 @@ export function calibrationFigure(r: CalibrationResult): Figure {
       px = m.pts_rms_samples_mm;
       py = m.e_cal_samples_mm;
     }
-    const corr = m.corr_pts_ecal != null ? ` (r = ${m.corr_pts_ecal.toFixed(2)})` : m.corr_pts_ecal_undefined ? ' (r undefined)' : '';
+    const corr = m.corr_pts_ecal != null ? ` (r = ${m.corr_pts_ecal.toFixed(2)})` : m.corr_pts_ecal_undefined ? ` (r undefined: ${m.corr_pts_ecal_undefined})` : '';
     if (px && py) {
       data.push({ type: 'scattergl', mode: 'markers', name: m.label + corr, x: px, y: py, marker: { size: 3, color, opacity: 0.5 } });
     } else {
