@@ -13,10 +13,13 @@
 //! cargo test -p trackerr-server --lib budget::tests::measure_unit_costs -- --ignored --nocapture
 //! ```
 //!
-//! (trackerr-core is optimised in test builds too, Cargo.toml; the figures
-//! below were measured on a shared 2-core x86-64 VM and rounded up). The jobs
-//! run on every core, so a job usually finishes well within its estimate; the
-//! wall-clock limit (`Config::job_time_limit`) catches the rest.
+//! (trackerr-core is optimised in test builds too, Cargo.toml). The
+//! reference machine is the 2-core x86-64 KVM VM of docs/reliability.md
+//! ("Load"), one thread, measured while other builds shared its cores, and
+//! rounded up to one significant digit; the figures are in
+//! docs/reliability.md, "Job queue bounds". The jobs run on every core, so a
+//! job usually finishes well within its estimate; the wall-clock limit
+//! (`Config::job_time_limit`) catches the rest.
 //!
 //! `pivot_calibration`, `reference_body` and `fit_error_model` work on one
 //! stored session, whose size the upload limit bounds; they have no estimate
@@ -35,23 +38,25 @@ use trackerr_core::sim::reproduce::Sizes;
 /// Seconds per simulated calibration pose: one registration of the pointer's
 /// markers and its share of the pivot solve (`simulate_calibration`, per
 /// repeat × model × `n_poses`).
-pub const CALIBRATION_POSE_SECONDS: f64 = 1.0e-6;
+pub const CALIBRATION_POSE_SECONDS: f64 = 2.0e-6;
 /// Seconds per laparoscope registration: one collar, model and pose at one
 /// obscuration level (`simulate_laparoscope`, per poses × collars × models ×
 /// levels, plus one level for a distance sweep).
-pub const LAPAROSCOPE_REGISTRATION_SECONDS: f64 = 1.0e-6;
+pub const LAPAROSCOPE_REGISTRATION_SECONDS: f64 = 5.0e-7;
 /// Seconds per distance of a laparoscope distance sweep (per poses × collars
 /// × models × distances).
-pub const LAPAROSCOPE_DISTANCE_SECONDS: f64 = 1.0e-7;
+pub const LAPAROSCOPE_DISTANCE_SECONDS: f64 = 3.0e-8;
 /// Seconds per simulated visibility frame (`simulate_visibility`, per
 /// repeats × models × session frames).
-pub const VISIBILITY_FRAME_SECONDS: f64 = 1.0e-5;
-/// Seconds of one `validate_estimation` run (fixed sizes: the default sweeps
-/// of `trackerr_core::sim::validation::ValidationOptions`).
-pub const ESTIMATION_SECONDS: f64 = 10.0;
+pub const VISIBILITY_FRAME_SECONDS: f64 = 2.0e-5;
+/// Seconds of one `validate_estimation` run with `method: paper` (fixed
+/// sizes: the default sweeps of `trackerr_core::sim::validation::ValidationOptions`).
+pub const ESTIMATION_SECONDS: f64 = 1.0;
+/// Seconds of one `validate_estimation` run with `method: joint`.
+pub const JOINT_ESTIMATION_SECONDS: f64 = 10.0;
 /// Seconds per synthesized marker sample (`synthesize_session`, per frames ×
 /// markers).
-pub const SYNTHESIS_SAMPLE_SECONDS: f64 = 1.0e-6;
+pub const SYNTHESIS_SAMPLE_SECONDS: f64 = 4.0e-7;
 
 /// The estimated computation of one job.
 #[derive(Debug, Clone, PartialEq)]
@@ -103,8 +108,9 @@ pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Esti
             Some(visibility(p.repeats, p.models.len() as u64, session.frame_count as u64))
         }
         "validate_estimation" => {
-            let _: EstimationParams = common::parse_value(params, kind)?;
-            Some(Estimate::new(ESTIMATION_SECONDS, "one estimation validation at fixed sizes".into(), &[]))
+            let p: EstimationParams = common::parse_value(params, kind)?;
+            let seconds = if p.method == "joint" { JOINT_ESTIMATION_SECONDS } else { ESTIMATION_SECONDS };
+            Some(Estimate::new(seconds, format!("one {} estimation validation at fixed sizes", p.method), &["method"]))
         }
         "reproduce_paper" => {
             let p: ReproduceParams = common::parse_value(params, kind)?;
@@ -173,9 +179,9 @@ pub fn synthesis(frames: u64, markers: u64) -> Estimate {
 /// with the unit cost of its kind.
 pub fn reproduce(quick: bool) -> Estimate {
     let s = Sizes::new(quick);
-    // R1, R2: one estimation validation; R3, R4: five curves on the composite
+    // R1, R2: one joint estimation validation; R3, R4: five curves on the composite
     // session; R5: three models; R6, R7: two collars × two models, 7 levels, 31 distances.
-    let seconds = ESTIMATION_SECONDS
+    let seconds = JOINT_ESTIMATION_SECONDS
         + visibility(s.visibility_repeats as u64, 5, s.composite_frames as u64).seconds
         + (s.calibration_repeats * 3 * s.calibration_poses + s.pointer_frames) as f64 * CALIBRATION_POSE_SECONDS
         + laparoscope(s.laparoscope_poses as u64, 2, 2, 7, 31).seconds;
@@ -281,8 +287,12 @@ mod tests {
                 visibility::simulate_visibility(&composite, &frames, &curves, None, &opts, 1, None).unwrap();
             });
 
-            timed("estimation validation", 1.0, ESTIMATION_SECONDS, &mut || {
+            timed("estimation validation (paper)", 1.0, ESTIMATION_SECONDS, &mut || {
                 validation::validate_estimation(&truth, &pointer, &composite, &options, 1, None).unwrap();
+            });
+            let joint = validation::ValidationOptions { method: validation::Method::Joint, ..Default::default() };
+            timed("estimation validation (joint)", 1.0, JOINT_ESTIMATION_SECONDS, &mut || {
+                validation::validate_estimation(&truth, &pointer, &composite, &joint, 1, None).unwrap();
             });
 
             timed("synthesized marker sample", 5838.0 * composite.markers.len() as f64, SYNTHESIS_SAMPLE_SECONDS, &mut || {
