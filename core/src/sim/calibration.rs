@@ -135,17 +135,42 @@ pub fn simulate_calibration(
         .map(|((label, _), pairs)| {
             let pts: Vec<f64> = pairs.iter().map(|p| p[0]).collect();
             let e_cal: Vec<f64> = pairs.iter().map(|p| p[1]).collect();
-            let corr = pearson_checked(&pts, &e_cal);
+            let (corr_pts_ecal, corr_pts_ecal_undefined) = pts_ecal_correlation(&pts, &e_cal);
             CalibrationStats {
                 label: label.clone(),
                 pts_rms_mm: Summary::of(&pts),
                 e_cal_mm: Summary::of(&e_cal),
-                corr_pts_ecal: corr.ok(),
-                corr_pts_ecal_undefined: corr.err().map(|u| u.reason("PTS RMS", "E_cal")),
+                corr_pts_ecal,
+                corr_pts_ecal_undefined,
                 samples: pairs.into_iter().take(SCATTER_CAP).collect(),
             }
         })
         .collect())
+}
+
+/// Below this, a PTS RMS or `E_cal` is rounding, not error, mm: positions
+/// about 2 m from the camera carry about 1e-12 mm of floating-point rounding,
+/// so a noise-free model gives values of 1e-13 to 1e-12 mm whose "correlation"
+/// is that of the rounding.
+pub const NUMERICAL_ZERO_MM: f64 = 1e-9;
+
+/// Pearson's r of PTS RMS and `E_cal` over the repeats, or why it is
+/// undefined: fewer than two repeats, a non-finite value, a series constant
+/// or below [`NUMERICAL_ZERO_MM`] in every repeat (a noise-free model).
+fn pts_ecal_correlation(pts: &[f64], e_cal: &[f64]) -> (Option<f64>, Option<String>) {
+    let zero = |v: &[f64]| v.len() >= 2 && v.iter().all(|x| x.abs() < NUMERICAL_ZERO_MM);
+    for (name, v) in [("PTS RMS", pts), ("E_cal", e_cal)] {
+        if zero(v) {
+            return (
+                None,
+                Some(format!("{name} is below {NUMERICAL_ZERO_MM:e} mm (rounding) in every repeat: a noise-free model")),
+            );
+        }
+    }
+    match pearson_checked(pts, e_cal) {
+        Ok(r) => (Some(r), None),
+        Err(u) => (None, Some(u.reason("PTS RMS", "E_cal"))),
+    }
 }
 
 /// A model prepared for the sweep. The systematic part depends only on the
@@ -281,6 +306,18 @@ mod tests {
         assert!(r[1].e_cal_mm.mean > 1e-3 && r[1].pts_rms_mm.mean > 0.05);
         assert_eq!(r[1].samples.len(), 20);
         assert!(r[1].corr_pts_ecal.is_some() && r[1].corr_pts_ecal_undefined.is_none(), "{:?}", r[1]);
+        // The noise-free model's values are rounding: no correlation (was a number of the rounding).
+        assert_eq!(r[0].corr_pts_ecal, None, "{:?}", r[0]);
+        assert!(r[0].corr_pts_ecal_undefined.as_deref().is_some_and(|w| w.contains("noise-free")), "{:?}", r[0]);
+    }
+
+    #[test]
+    fn non_finite_statistics_have_no_correlation() {
+        let (r, why) = pts_ecal_correlation(&[0.1, f64::NAN, 0.3], &[0.2, 0.1, 0.4]);
+        assert_eq!(r, None);
+        assert!(why.is_some_and(|w| w.contains("not a finite number")));
+        let (r, why) = pts_ecal_correlation(&[0.1, 0.2, 0.3], &[0.2, 0.1, 0.4]);
+        assert!(r.is_some() && why.is_none());
     }
 
     #[test]
