@@ -220,7 +220,8 @@ mod tests {
         prop::collection::vec((-1.0..1.0f64, -1.0..1.0f64), 3..40)
             .prop_map(|v| v.into_iter().map(|(x, e)| (x, x + e)).unzip())
             .prop_filter("both series vary", |(a, b): &(Vec<f64>, Vec<f64>)| {
-                let spread = |v: &[f64]| v.iter().fold(f64::MIN, |m, x| m.max(*x)) - v.iter().fold(f64::MAX, |m, x| m.min(*x));
+                let spread =
+                    |v: &[f64]| v.iter().fold(f64::MIN, |m, x| m.max(*x)) - v.iter().fold(f64::MAX, |m, x| m.min(*x));
                 spread(a) > 1e-3 && spread(b) > 1e-3
             })
     }

@@ -89,7 +89,9 @@ fn r5_independent_models_underestimate_calibration_error() {
     // REFERENCE.md §7 R5 "holds when".
     assert!(ratio >= 2.0, "R5: two-component mean E_cal is only {ratio:.2}× model 3's");
     for s in &stats {
-        let corr = s.corr_pts_ecal.unwrap_or_else(|| panic!("R5: corr undefined for {}: {:?}", s.label, s.corr_pts_ecal_undefined));
+        let corr = s
+            .corr_pts_ecal
+            .unwrap_or_else(|| panic!("R5: corr undefined for {}: {:?}", s.label, s.corr_pts_ecal_undefined));
         assert!(corr.abs() < 0.3, "R5: |corr(PTS, E_cal)| = {corr:.3} for {}", s.label);
         assert_eq!(s.corr_pts_ecal_undefined, None);
         assert!(s.samples.len() == 1000);

@@ -128,7 +128,8 @@ async fn anonymous_callers_of_an_open_server_share_one_count() {
     let first = queued(&app, None, &long_job()).await;
     // Another client (its own connections) is the same anonymous caller; its
     // `dir` is only a placeholder, the server's database is `app`'s.
-    let other = TestApp { address: app.address.clone(), client: reqwest::Client::new(), dir: tempfile::tempdir().unwrap() };
+    let other =
+        TestApp { address: app.address.clone(), client: reqwest::Client::new(), dir: tempfile::tempdir().unwrap() };
     let second = queued(&other, None, &small_job()).await;
     let detail = queue_full(&other, None, &small_job()).await;
     assert!(detail.contains("--max-jobs-per-caller 2"), "{detail}");
@@ -243,7 +244,8 @@ async fn an_event_stream_ends_within_the_revocation_window() {
     assert!(took <= revocation_bound(), "the stream ended {took:?} after the revocation");
     assert!(!text.contains("event: status"), "ended by the revocation, not by the job: {text}");
     // The job itself is untouched, and a new stream with the revoked token is refused.
-    let job: Value = app.authed(Method::GET, &format!("/api/v1/jobs/{id}"), &admin).send().await.unwrap().json().await.unwrap();
+    let job: Value =
+        app.authed(Method::GET, &format!("/api/v1/jobs/{id}"), &admin).send().await.unwrap().json().await.unwrap();
     assert_eq!(job["status"], "running", "{job}");
     let again = app.authed(Method::GET, &format!("/api/v1/jobs/{id}/events"), &watcher).send().await.unwrap();
     assert_eq!(again.status(), 401);

@@ -72,9 +72,7 @@ async fn absurd_but_finite_params_are_refused_naming_the_field() {
     p["poses"] = json!({"synthetic": {"kind": "pivot", "frames": 200, "divot": [1e308, 0, -2000]}});
     assert_eq!(refused_fields(&app, "simulate_calibration", p).await, ["poses.synthetic.divot"]);
 
-    let synth = |motion: Value| {
-        json!({"tracker": TRACKER, "tool": "standard-pointer", "truth": {"builtin": "paper-table3"}, "motion": motion})
-    };
+    let synth = |motion: Value| json!({"tracker": TRACKER, "tool": "standard-pointer", "truth": {"builtin": "paper-table3"}, "motion": motion});
     let divot = synth(json!({"kind": "pivot", "frames": 10, "divot": [0, -1e300, 0]}));
     assert_eq!(refused_fields(&app, "synthesize_session", divot).await, ["motion.divot"]);
     let pose = json!({"rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "translation": [0, 0, 1e200]});

@@ -163,7 +163,9 @@ fn pts_ecal_correlation(pts: &[f64], e_cal: &[f64]) -> (Option<f64>, Option<Stri
         if zero(v) {
             return (
                 None,
-                Some(format!("{name} is below {NUMERICAL_ZERO_MM:e} mm (rounding) in every repeat: a noise-free model")),
+                Some(format!(
+                    "{name} is below {NUMERICAL_ZERO_MM:e} mm (rounding) in every repeat: a noise-free model"
+                )),
             );
         }
     }

@@ -42,10 +42,10 @@ pub const CALIBRATION_POSE_SECONDS: f64 = 2.0e-6;
 /// Seconds per laparoscope registration: one collar, model and pose at one
 /// obscuration level (`simulate_laparoscope`, per poses × collars × models ×
 /// levels, plus one level for a distance sweep).
-pub const LAPAROSCOPE_REGISTRATION_SECONDS: f64 = 5.0e-7;
+pub const LAPAROSCOPE_REGISTRATION_SECONDS: f64 = 1.0e-6;
 /// Seconds per distance of a laparoscope distance sweep (per poses × collars
 /// × models × distances).
-pub const LAPAROSCOPE_DISTANCE_SECONDS: f64 = 3.0e-8;
+pub const LAPAROSCOPE_DISTANCE_SECONDS: f64 = 4.0e-8;
 /// Seconds per simulated visibility frame (`simulate_visibility`, per
 /// repeats × models × session frames).
 pub const VISIBILITY_FRAME_SECONDS: f64 = 2.0e-5;
@@ -56,7 +56,7 @@ pub const ESTIMATION_SECONDS: f64 = 1.0;
 pub const JOINT_ESTIMATION_SECONDS: f64 = 10.0;
 /// Seconds per synthesized marker sample (`synthesize_session`, per frames ×
 /// markers).
-pub const SYNTHESIS_SAMPLE_SECONDS: f64 = 4.0e-7;
+pub const SYNTHESIS_SAMPLE_SECONDS: f64 = 5.0e-7;
 
 /// The estimated computation of one job.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,7 +100,13 @@ pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Esti
         "simulate_laparoscope" => {
             let p: LaparoscopeParams = common::parse_value(params, kind)?;
             let distances = p.distances_mm.as_ref().map_or(0, Vec::len) as u64;
-            Some(laparoscope(p.poses, p.collars.len() as u64, p.models.len() as u64, p.obscured.len() as u64, distances))
+            Some(laparoscope(
+                p.poses,
+                p.collars.len() as u64,
+                p.models.len() as u64,
+                p.obscured.len() as u64,
+                distances,
+            ))
         }
         "simulate_visibility" => {
             let p: VisibilityParams = common::parse_value(params, kind)?;
@@ -145,7 +151,8 @@ pub fn calibration(repeats: u64, models: u64, n_poses: u64, poses: &PoseSource) 
 pub fn laparoscope(poses: u64, collars: u64, models: u64, levels: u64, distances: u64) -> Estimate {
     let cells = poses as f64 * collars as f64 * models as f64;
     let registrations = cells * (levels + u64::from(distances > 0)) as f64;
-    let seconds = registrations * LAPAROSCOPE_REGISTRATION_SECONDS + cells * distances as f64 * LAPAROSCOPE_DISTANCE_SECONDS;
+    let seconds =
+        registrations * LAPAROSCOPE_REGISTRATION_SECONDS + cells * distances as f64 * LAPAROSCOPE_DISTANCE_SECONDS;
     Estimate::new(
         seconds,
         format!(
@@ -185,7 +192,11 @@ pub fn reproduce(quick: bool) -> Estimate {
         + visibility(s.visibility_repeats as u64, 5, s.composite_frames as u64).seconds
         + (s.calibration_repeats * 3 * s.calibration_poses + s.pointer_frames) as f64 * CALIBRATION_POSE_SECONDS
         + laparoscope(s.laparoscope_poses as u64, 2, 2, 7, 31).seconds;
-    Estimate::new(seconds, format!("the paper's experiments at {} sizes", if quick { "quick" } else { "full" }), &["quick"])
+    Estimate::new(
+        seconds,
+        format!("the paper's experiments at {} sizes", if quick { "quick" } else { "full" }),
+        &["quick"],
+    )
 }
 
 #[cfg(test)]
@@ -270,8 +281,16 @@ mod tests {
             });
             let distances: Vec<f64> = (0..200).map(f64::from).collect();
             let t0 = Instant::now();
-            laparoscope::simulate_laparoscope(std::slice::from_ref(&collar), &models, &lap, &[], Some(&distances), 1, None)
-                .unwrap();
+            laparoscope::simulate_laparoscope(
+                std::slice::from_ref(&collar),
+                &models,
+                &lap,
+                &[],
+                Some(&distances),
+                1,
+                None,
+            )
+            .unwrap();
             let sweep_only = t0.elapsed().as_secs_f64() - 2000.0 * LAPAROSCOPE_REGISTRATION_SECONDS;
             eprintln!(
                 "laparoscope distance: {:.3e} s per unit (constant {LAPAROSCOPE_DISTANCE_SECONDS:.3e})",
@@ -295,9 +314,14 @@ mod tests {
                 validation::validate_estimation(&truth, &pointer, &composite, &joint, 1, None).unwrap();
             });
 
-            timed("synthesized marker sample", 5838.0 * composite.markers.len() as f64, SYNTHESIS_SAMPLE_SECONDS, &mut || {
-                validation::synthesize_sweep(&composite, &truth, 5838, &options, 2).unwrap();
-            });
+            timed(
+                "synthesized marker sample",
+                5838.0 * composite.markers.len() as f64,
+                SYNTHESIS_SAMPLE_SECONDS,
+                &mut || {
+                    validation::synthesize_sweep(&composite, &truth, 5838, &options, 2).unwrap();
+                },
+            );
 
             let t0 = Instant::now();
             reproduce::reproduce(true, 0, None).unwrap();

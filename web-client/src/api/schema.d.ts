@@ -16,8 +16,12 @@ export interface paths {
         put?: never;
         /**
          * Submits a job. The params are checked first (400 wrong types or unknown
-         *     fields, 404 unknown session/tool/tracker/model, 422 unusable or beyond the
-         *     bounds); the stored params have every default filled in (e.g. `seed`: 0).
+         *     fields, 404 unknown session/tool/tracker/model, 422 unusable, beyond the
+         *     bounds, or estimated above the compute budget, naming the params that
+         *     drive the cost); the stored params have every default filled in (e.g.
+         *     `seed`: 0). 429 with `Retry-After` when the caller (its token; all
+         *     anonymous callers of an open server together) or the server already has
+         *     as many queued and running jobs as allowed (docs/reliability.md, "Job queue bounds").
          */
         post: operations["create_job"];
         delete?: never;
@@ -76,6 +80,9 @@ export interface paths {
          *     (`{"progress", "stage"}`) whenever either changes, then one `status` event
          *     whose data is the whole job in its final state, then the stream closes.
          *     For a finished job: one `progress` and the `status` event at once.
+         *     The stream ends early, without a `status` event, once the token that
+         *     opened it is revoked (within `auth::CACHE_TTL` plus one poll) or, on an
+         *     open server, once a first token exists.
          */
         get: operations["job_events"];
         put?: never;
@@ -1088,7 +1095,7 @@ export interface components {
         SimulateLaparoscopeParams: {
             /** @description Collar tools (1 to 16), every marker with a normal. */
             collars: string[];
-            /** @description Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers. */
+            /** @description Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers, each within ±1e4 mm. */
             distances_mm?: number[] | null;
             /** @description Models compared, 1 to 32, labels distinct. */
             models: components["schemas"]["ModelRef"][];
@@ -1181,7 +1188,7 @@ export interface components {
         SyntheticKind: "pivot";
         /** @description A synthetic pose pool. */
         SyntheticPoses: {
-            /** @description Divot, mm (default (−235, −140, −2206)). */
+            /** @description Divot, mm (default (−235, −140, −2206)), each coordinate within ±1e6 mm. */
             divot?: components["schemas"]["Point3"];
             /**
              * Format: double
@@ -1442,9 +1449,20 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown kind, or params that cannot run */
+            /** @description Unknown kind, params that cannot run, or a job estimated above the compute budget */
             422: {
                 headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Too many queued and running jobs (of this caller or of the server) */
+            429: {
+                headers: {
+                    /** @description Seconds after which to try again */
+                    "Retry-After"?: number;
                     [name: string]: unknown;
                 };
                 content: {
