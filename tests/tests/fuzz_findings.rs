@@ -78,6 +78,17 @@ async fn overflowing_statistics_are_refused_and_not_stored() {
     assert_eq!(sessions, json!([]));
 }
 
+/// Stores `model` for tracker `t1` through the store, past the import's
+/// checks (a model stored by an earlier version); its record as JSON.
+async fn store_unchecked(app: &TestApp, model: &Value) -> Value {
+    let model: trackerr_core::model::ErrorModel = serde_json::from_value(model.clone()).unwrap();
+    let db = trackerr_server::store::connect(&app.db_path()).await.unwrap();
+    let record =
+        trackerr_server::store::models::insert(&db, "t1", json!({"kind": "import"}), &model, false).await.unwrap();
+    db.close().await;
+    serde_json::to_value(record).unwrap()
+}
+
 #[tokio::test]
 async fn overflowing_predictions_and_corrections_are_refused() {
     let app = setup().await;
@@ -92,7 +103,16 @@ async fn overflowing_predictions_and_corrections_are_refused() {
     let model = json!({"systematic": {"kind": "polynomial", "terms": [{"theta": 1, "phi": 0}],
         "coefficients": {"x": [1e307], "y": [1e307], "z": [1e307]},
         "domain": {"theta": [-60, 60], "phi": [-60, 60]}}, "random": null});
-    let record: Value = app.post_json("/api/v1/trackers/t1/models", &model).await.json().await.unwrap();
+    // Refused at import and inline (beyond `trackerr_api::model::MAX_SYSTEMATIC_MM`) ...
+    let r = app.post_json("/api/v1/trackers/t1/models", &model).await;
+    assert_eq!(fields_of(r, 422).await, ["systematic.coefficients"]);
+    let inline = json!({"tool": "standard-pointer", "model": {"inline": model}, "pose": identity});
+    assert_eq!(
+        fields_of(app.post_json("/api/v1/predict", &inline).await, 422).await,
+        ["model.inline.systematic.coefficients"]
+    );
+    // ... and where one was stored before that bound, the services still answer 422.
+    let record = store_unchecked(&app, &model).await;
     let tilted = json!({"rotation": [[0.8, 0, 0.6], [0, 1, 0], [-0.6, 0, 0.8]], "translation": [0, 0, -2000]});
     let predict = json!({"tool": "standard-pointer", "model": {"model_id": record["id"]}, "pose": tilted});
     assert_eq!(fields_of(app.post_json("/api/v1/predict", &predict).await, 422).await.len(), 1);
@@ -102,7 +122,7 @@ async fn overflowing_predictions_and_corrections_are_refused() {
     let constant = json!({"systematic": {"kind": "polynomial", "terms": [{"theta": 0, "phi": 0}],
         "coefficients": {"x": [1e308], "y": [-1e308], "z": [1e308]},
         "domain": {"theta": [-60, 60], "phi": [-60, 60]}}, "random": null});
-    let record: Value = app.post_json("/api/v1/trackers/t1/models", &constant).await.json().await.unwrap();
+    let record = store_unchecked(&app, &constant).await;
     frame["model_id"] = record["id"].clone();
     let r = app.post_json("/api/v1/trackers/t1/correct", &frame).await;
     assert_eq!(fields_of(r, 422).await, ["markers"]);
