@@ -472,8 +472,13 @@ fn r5(stats: &[super::calibration::CalibrationStats], sizes: &Sizes) -> Claim {
     let figures: Vec<Value> = stats
         .iter()
         .map(|s| {
-            json!({"label": s.label, "pts_rms_mm": s.pts_rms_mm, "e_cal_mm": s.e_cal_mm,
-                   "corr_pts_ecal": s.corr_pts_ecal, "corr_pts_ecal_undefined": s.corr_pts_ecal_undefined})
+            let mut figure = json!({"label": s.label, "pts_rms_mm": s.pts_rms_mm, "e_cal_mm": s.e_cal_mm,
+                                    "corr_pts_ecal": s.corr_pts_ecal});
+            // The reason only where the correlation is undefined (`null`).
+            if let Some(why) = &s.corr_pts_ecal_undefined {
+                figure["corr_pts_ecal_undefined"] = json!(why);
+            }
+            figure
         })
         .collect();
     let worst_text = worst_corr.map_or_else(|| "undefined".to_string(), |c| format!("{c:.3}"));
