@@ -34,6 +34,21 @@ pub const DEFAULT_MAX_COORDINATE_MM: f64 = 1e5;
 /// Default ratio of the RMS FRE of `/correct` to the one the model predicts
 /// above which the answer carries a warning (docs/reliability.md, "/correct plausibility").
 pub const DEFAULT_CORRECT_WARN_FRE_RATIO: f64 = 3.0;
+// Job limits (docs/reliability.md, "Job queue bounds").
+/// Default most queued + running jobs of one caller (a token; all anonymous
+/// callers of an open server together): a lab's parameter sweep fits, one
+/// client cannot occupy the queue.
+pub const DEFAULT_MAX_JOBS_PER_CALLER: usize = 20;
+/// Default most queued + running jobs of all callers together.
+pub const DEFAULT_MAX_JOBS: usize = 200;
+/// Default largest estimated compute time of one job, seconds (one hour:
+/// the full `reproduce_paper` at default settings, the largest job a lab
+/// runs routinely, is estimated well below; see `jobs::budget`).
+pub const DEFAULT_MAX_JOB_SECONDS: u64 = 3600;
+/// Default wall-clock limit of one run of a job: twice the estimate budget,
+/// so that a job within its estimate still finishes on a loaded machine.
+pub const DEFAULT_JOB_TIME_LIMIT: std::time::Duration = std::time::Duration::from_secs(2 * DEFAULT_MAX_JOB_SECONDS);
+// --- End of job limits.
 
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]
@@ -98,6 +113,15 @@ pub struct Config {
     pub max_uri_bytes: usize,
     /// Largest request header section answered, bytes; beyond, 431 problem+json.
     pub max_header_bytes: usize,
+    // Job limits (docs/reliability.md, "Job queue bounds").
+    /// Most queued + running jobs of one caller; beyond, `POST /jobs` is 429.
+    pub max_jobs_per_caller: usize,
+    /// Most queued + running jobs of all callers; beyond, `POST /jobs` is 429.
+    pub max_jobs: usize,
+    /// Largest estimated compute time of a job (`jobs::budget`), seconds; beyond, `POST /jobs` is 422.
+    pub max_job_seconds: u64,
+    /// Wall-clock time one run of a job may take; beyond, it ends `failed`.
+    pub job_time_limit: std::time::Duration,
 }
 
 impl Config {
@@ -130,7 +154,11 @@ impl Config {
             max_in_flight_realtime: crate::http::limits::DEFAULT_MAX_IN_FLIGHT_REALTIME,
             max_uri_bytes: crate::http::head_limits::DEFAULT_MAX_URI_BYTES,
             max_header_bytes: crate::http::head_limits::DEFAULT_MAX_HEADER_BYTES,
-        }
+            max_jobs_per_caller: DEFAULT_MAX_JOBS_PER_CALLER,
+            max_jobs: DEFAULT_MAX_JOBS,
+            max_job_seconds: DEFAULT_MAX_JOB_SECONDS,
+            job_time_limit: DEFAULT_JOB_TIME_LIMIT,
+                }
     }
 
     /// What a session upload may allocate under this configuration.

@@ -109,6 +109,9 @@ struct ServeArgs {
     memory: MemoryArgs,
     #[command(flatten)]
     conn: ConnArgs,
+    /// Job queue bounds and compute budget (docs/reliability.md, "Job queue bounds").
+    #[command(flatten)]
+    job_limits: JobLimitArgs,
 }
 
 /// Memory limits of uploads and tools (docs/reliability.md, "Memory").
@@ -210,6 +213,37 @@ impl ConnArgs {
     }
 }
 
+/// The job queue bounds of `serve` (docs/reliability.md, "Job queue bounds").
+#[derive(Debug, Args)]
+struct JobLimitArgs {
+    /// Most queued + running jobs of one token (all anonymous callers of an open server share one count).
+    #[arg(long, env = "TRACKERR_MAX_JOBS_PER_CALLER", default_value_t = config::DEFAULT_MAX_JOBS_PER_CALLER as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_jobs_per_caller: u64,
+    /// Most queued + running jobs of all callers together.
+    #[arg(long, env = "TRACKERR_MAX_JOBS", default_value_t = config::DEFAULT_MAX_JOBS as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_jobs: u64,
+    /// Largest estimated compute time of one job, seconds; larger jobs are refused at submission.
+    #[arg(long, env = "TRACKERR_MAX_JOB_SECONDS", default_value_t = config::DEFAULT_MAX_JOB_SECONDS,
+          value_parser = clap::value_parser!(u64).range(1..=31_536_000))]
+    max_job_seconds: u64,
+    /// Wall-clock seconds one run of a job may take; then it fails.
+    #[arg(long, env = "TRACKERR_JOB_TIME_LIMIT_SECONDS", default_value_t = config::DEFAULT_JOB_TIME_LIMIT.as_secs(),
+          value_parser = clap::value_parser!(u64).range(1..=31_536_000))]
+    job_time_limit_seconds: u64,
+}
+
+impl JobLimitArgs {
+    /// Sets the job limits of `config`.
+    fn apply(&self, config: &mut Config) {
+        config.max_jobs_per_caller = self.max_jobs_per_caller as usize;
+        config.max_jobs = self.max_jobs as usize;
+        config.max_job_seconds = self.max_job_seconds;
+        config.job_time_limit = std::time::Duration::from_secs(self.job_time_limit_seconds);
+    }
+}
+
 #[derive(Debug, Args)]
 struct PivotArgs {
     /// The session file.
@@ -258,6 +292,7 @@ fn serve(args: ServeArgs) -> ExitCode {
     config.max_coordinate_mm = args.max_coordinate_mm;
     config.correct_warn_fre_ratio = args.correct_warn_fre_ratio;
     args.conn.apply(&mut config);
+    args.job_limits.apply(&mut config);
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {

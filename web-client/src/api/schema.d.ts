@@ -16,8 +16,12 @@ export interface paths {
         put?: never;
         /**
          * Submits a job. The params are checked first (400 wrong types or unknown
-         *     fields, 404 unknown session/tool/tracker/model, 422 unusable or beyond the
-         *     bounds); the stored params have every default filled in (e.g. `seed`: 0).
+         *     fields, 404 unknown session/tool/tracker/model, 422 unusable, beyond the
+         *     bounds, or estimated above the compute budget, naming the params that
+         *     drive the cost); the stored params have every default filled in (e.g.
+         *     `seed`: 0). 429 with `Retry-After` when the caller (its token; all
+         *     anonymous callers of an open server together) or the server already has
+         *     as many queued and running jobs as allowed (docs/reliability.md, "Job queue bounds").
          */
         post: operations["create_job"];
         delete?: never;
@@ -76,6 +80,9 @@ export interface paths {
          *     (`{"progress", "stage"}`) whenever either changes, then one `status` event
          *     whose data is the whole job in its final state, then the stream closes.
          *     For a finished job: one `progress` and the `status` event at once.
+         *     The stream ends early, without a `status` event, once the token that
+         *     opened it is revoked (within `auth::CACHE_TTL` plus one poll) or, on an
+         *     open server, once a first token exists.
          */
         get: operations["job_events"];
         put?: never;
@@ -1088,7 +1095,7 @@ export interface components {
         SimulateLaparoscopeParams: {
             /** @description Collar tools (1 to 16), every marker with a normal. */
             collars: string[];
-            /** @description Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers. */
+            /** @description Target distances along the scope for the distance sweep, mm: 1 to 1000 numbers, each within ±1e4 mm. */
             distances_mm?: number[] | null;
             /** @description Models compared, 1 to 32, labels distinct. */
             models: components["schemas"]["ModelRef"][];
@@ -1181,7 +1188,7 @@ export interface components {
         SyntheticKind: "pivot";
         /** @description A synthetic pose pool. */
         SyntheticPoses: {
-            /** @description Divot, mm (default (−235, −140, −2206)). */
+            /** @description Divot, mm (default (−235, −140, −2206)), each coordinate within ±1e6 mm. */
             divot?: components["schemas"]["Point3"];
             /**
              * Format: double
@@ -1340,24 +1347,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1433,15 +1422,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description A name to create is taken (`save_as`) */
             409: {
                 headers: {
@@ -1460,15 +1440,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -1478,7 +1449,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown kind, or params that cannot run */
+            /** @description Unknown kind, params that cannot run, or a job estimated above the compute budget */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -1487,9 +1458,11 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
+            /** @description Too many queued and running jobs (of this caller or of the server) */
+            429: {
                 headers: {
+                    /** @description Seconds after which to try again */
+                    "Retry-After"?: number;
                     [name: string]: unknown;
                 };
                 content: {
@@ -1552,24 +1525,6 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1649,24 +1604,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1723,24 +1660,6 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1820,24 +1739,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1894,24 +1795,6 @@ export interface operations {
             };
             /** @description Unknown builtin model */
             404: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1994,24 +1877,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2041,24 +1906,6 @@ export interface operations {
                 };
                 content: {
                     "application/json": Record<string, never>;
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
@@ -2157,26 +2004,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2195,15 +2024,6 @@ export interface operations {
             };
             /** @description Unusable input: not a rotation, unknown or too few visible markers, a tool without normals for a model with a systematic part, an invalid inline tool or model */
             422: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2267,24 +2087,6 @@ export interface operations {
             };
             /** @description Unknown session */
             404: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2362,24 +2164,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2443,24 +2227,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2497,24 +2263,6 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2639,15 +2387,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The name is taken or belongs to a builtin body */
             409: {
                 headers: {
@@ -2666,15 +2405,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -2686,15 +2416,6 @@ export interface operations {
             };
             /** @description Invalid tool */
             422: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2765,24 +2486,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2819,24 +2522,6 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2909,15 +2594,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The name is taken */
             409: {
                 headers: {
@@ -2936,15 +2612,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -2956,15 +2623,6 @@ export interface operations {
             };
             /** @description Invalid name or field */
             422: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3028,24 +2686,6 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3129,26 +2769,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3167,15 +2789,6 @@ export interface operations {
             };
             /** @description The model belongs to another tracker (field `model_id`) */
             422: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3290,26 +2903,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3328,15 +2923,6 @@ export interface operations {
             };
             /** @description Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
             422: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3421,24 +3007,6 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -3495,24 +3063,6 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3598,26 +3148,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3636,15 +3168,6 @@ export interface operations {
             };
             /** @description Invalid model; `errors` names the field */
             422: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3708,24 +3231,6 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3917,26 +3422,8 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
-            408: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description Body over the upload limit (512 MiB by default) */
             413: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3955,15 +3442,6 @@ export interface operations {
             };
             /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame */
             422: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -4002,24 +3480,6 @@ export interface operations {
                     "application/json": components["schemas"]["Health"];
                 };
             };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
             /** @description The database does not answer */
             503: {
                 headers: {
@@ -4047,24 +3507,6 @@ export interface operations {
                 };
                 content: {
                     "text/plain": string;
-                };
-            };
-            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
-            414: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
-                };
-            };
-            /** @description The request's header fields are over the limit (`errors` names `headers`) */
-            431: {
-                headers: {
-                    [name: string]: unknown;
-                };
-                content: {
-                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
