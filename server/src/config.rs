@@ -48,7 +48,6 @@ pub const DEFAULT_MAX_JOB_SECONDS: u64 = 3600;
 /// Default wall-clock limit of one run of a job: twice the estimate budget,
 /// so that a job within its estimate still finishes on a loaded machine.
 pub const DEFAULT_JOB_TIME_LIMIT: std::time::Duration = std::time::Duration::from_secs(2 * DEFAULT_MAX_JOB_SECONDS);
-// --- End of job limits.
 
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]

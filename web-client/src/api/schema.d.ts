@@ -217,7 +217,8 @@ export interface paths {
         /**
          * The frames of a session as the `json` upload document, every number
          *     exactly as stored (markers not seen are `null`; poses are the 4×4 matrices
-         *     as uploaded).
+         *     as uploaded). The document is streamed in chunks encoded from the stored
+         *     frames as the client reads, so memory does not grow with its size.
          */
         get: operations["get_session_frames"];
         put?: never;
@@ -240,8 +241,9 @@ export interface paths {
         put?: never;
         /**
          * Registers a tool. Validation: name, units (`mm`), at least 3 non-collinear
-         *     markers, unique ids across `markers` and `faulty_markers`, finite numbers,
-         *     unit normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
+         *     markers and at most `--max-tool-markers` (256 by default, `markers` and
+         *     `faulty_markers` together), unique ids across both, finite numbers, unit
+         *     normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
          */
         post: operations["create_tool"];
         delete?: never;
@@ -419,7 +421,10 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** Liveness and readiness: answers 200 once the database is open and migrated. */
+        /**
+         * Liveness and readiness: 200 while the database answers, is still the file
+         *     at its path and has at least `--min-free-disk` bytes free.
+         */
         get: operations["healthz"];
         put?: never;
         post?: never;
@@ -511,6 +516,12 @@ export interface components {
             };
             /**
              * Format: double
+             * @description The RMS FRE the model's random part predicts for this pose and these
+             *     markers, mm (docs/method.md §6); `null` for a model without a random part.
+             */
+            expected_fre_mm?: number | null;
+            /**
+             * Format: double
              * @description RMS FRE of the corrected markers, mm.
              */
             fre_mm: number;
@@ -523,6 +534,11 @@ export interface components {
             model_id: number;
             /** @description Registration of the tool onto the corrected markers. */
             pose: components["schemas"]["Pose"];
+            /**
+             * @description Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
+             *     a correction that did not settle); empty for a plausible frame.
+             */
+            warnings: string[];
         };
         /**
          * @description An error model (format of `reference/table3-model.json`): a systematic
@@ -1347,6 +1363,33 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1404,7 +1447,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1415,6 +1458,15 @@ export interface operations {
             };
             /** @description A named session, tool, tracker or model does not exist */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1440,8 +1492,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not JSON */
             415: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1469,11 +1539,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -1525,6 +1613,33 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1586,7 +1701,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -1604,11 +1719,47 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -1660,6 +1811,33 @@ export interface operations {
             };
             /** @description Unknown job */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1739,6 +1917,33 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1795,6 +2000,33 @@ export interface operations {
             };
             /** @description Unknown builtin model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1877,6 +2109,33 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -1906,6 +2165,33 @@ export interface operations {
                 };
                 content: {
                     "application/json": Record<string, never>;
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
@@ -1995,8 +2281,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A cross-origin request: the `Origin` is not this server */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tool, model or builtin model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2013,6 +2317,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -2022,8 +2335,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unusable input: not a rotation, unknown or too few visible markers, a tool without normals for a model with a systematic part, an invalid inline tool or model */
             422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2094,6 +2425,33 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2146,7 +2504,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `admin`, which this route needs */
+            /** @description The token's scope does not include `admin`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2164,11 +2522,47 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2189,7 +2583,7 @@ export interface operations {
         };
         requestBody?: never;
         responses: {
-            /** @description The session in the `json` format */
+            /** @description The session in the `json` format (streamed) */
             200: {
                 headers: {
                     [name: string]: unknown;
@@ -2220,6 +2614,33 @@ export interface operations {
             };
             /** @description Unknown session */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2263,6 +2684,33 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2378,8 +2826,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2405,6 +2862,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -2414,7 +2880,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Invalid tool */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Invalid tool, or more markers than `--max-tool-markers` (256 by default); `errors` names the field */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -2423,11 +2898,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2486,6 +2979,33 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -2522,6 +3042,33 @@ export interface operations {
                 headers: {
                     /** @description `Bearer realm="trackerr"` */
                     "WWW-Authenticate"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2585,8 +3132,17 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2612,8 +3168,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not JSON */
             415: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2630,11 +3204,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2686,6 +3278,33 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2751,7 +3370,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -2769,8 +3388,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2787,6 +3424,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The model belongs to another tracker (field `model_id`) */
             422: {
                 headers: {
@@ -2796,11 +3442,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -2894,8 +3558,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description A cross-origin request: the `Origin` is not this server */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Unknown tracker, tool or model, or no active model */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2912,6 +3594,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not JSON */
             415: {
                 headers: {
@@ -2921,8 +3612,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown marker ids (`markers.<id>`), fewer than 3 markers, collinear markers, a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Unknown marker ids (`markers.<id>`), coordinates beyond the bound (`markers.<id>`), fewer than 3 markers, collinear markers, an RMS FRE above the hard limit (`markers`), a model of another tracker (`model_id`), a tool without normals for a systematic model (`tool`) */
             422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3007,6 +3716,33 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -3063,6 +3799,33 @@ export interface operations {
             };
             /** @description Unknown tracker */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3130,7 +3893,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3148,8 +3911,26 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The body is over the limit (1 MiB by default) */
             413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3166,6 +3947,15 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Invalid model; `errors` names the field */
             422: {
                 headers: {
@@ -3175,11 +3965,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -3238,6 +4046,33 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
             503: {
                 headers: {
@@ -3261,7 +4096,8 @@ export interface operations {
                 tool: string;
                 /**
                  * @description `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
-                 *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it).
+                 *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it). The
+                 *     Content-Type must be the format's: `application/json`, `text/csv` or `application/octet-stream`.
                  */
                 format?: "json" | "csv-long" | "csv-wide" | "csv-poses" | "c3d" | "n3d";
                 /** @description Frame rate in Hz, overriding the one the file states. */
@@ -3404,7 +4240,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The token's scope does not include `lab`, which this route needs */
+            /** @description The token's scope does not include `lab`, which this route needs; or a cross-origin request (the `Origin` is not this server) */
             403: {
                 headers: {
                     [name: string]: unknown;
@@ -3422,7 +4258,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Body over the upload limit (512 MiB by default) */
+            /** @description The body stalled or arrived too slowly (`errors` names `body`); the connection is closed */
+            408: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Body over the upload limit (512 MiB by default; `body`), or more `frames × tool markers` samples than `--max-upload-samples` (16 million by default; `frames`) */
             413: {
                 headers: {
                     [name: string]: unknown;
@@ -3431,7 +4276,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unknown format or unsupported Content-Type */
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Unknown format (`format`), or a Content-Type that is not the format's (`Content-Type`: `application/json` for json, `text/csv` for the CSV layouts, `application/octet-stream` for c3d and n3d) */
             415: {
                 headers: {
                     [name: string]: unknown;
@@ -3440,7 +4294,16 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, duplicate frames, non-rotations, no usable frame */
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Unusable: NaN/inf, ragged rows, unknown marker ids, frames whose numbers or times do not strictly increase, non-rotations, no usable frame, repeated n3d `columns` */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -3449,11 +4312,29 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out; or the database file was deleted or replaced since the server opened it */
             503: {
                 headers: {
                     /** @description Seconds to wait (load shedding only) */
                     "Retry-After"?: string;
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database's file system is full: nothing was stored; retry once space is freed */
+            507: {
+                headers: {
                     [name: string]: unknown;
                 };
                 content: {
@@ -3480,7 +4361,34 @@ export interface operations {
                     "application/json": components["schemas"]["Health"];
                 };
             };
-            /** @description The database does not answer */
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The database does not answer, its file was deleted or replaced, or its file system is (nearly) full; `detail` names the cause */
             503: {
                 headers: {
                     [name: string]: unknown;
@@ -3507,6 +4415,33 @@ export interface operations {
                 };
                 content: {
                     "text/plain": string;
+                };
+            };
+            /** @description The request target (path and query) is over the limit (`errors` names `uri`) */
+            414: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The `Host` names another server: use its address, a loopback name or a `--public-name` */
+            421: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The request's header fields are over the limit (`errors` names `headers`) */
+            431: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
                 };
             };
             /** @description The server is at its limit of concurrent requests (`Retry-After: 1`) or the request timed out */
