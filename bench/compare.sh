@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Rust (trackerr-core) against its Python peers (scikit-surgery), same work,
 # same data, one run (docs/performance.md, "Core mathematics"):
-#   R5: 1000 simulated pivot calibrations × 100 poses (REFERENCE.md §5);
+#   R5: 1000 simulated pivot calibrations × 100 poses (docs/method.md §5);
 #   leave-one-out over a 5530-frame × 22-marker composite session (§3.5).
 # Needs bench/.venv (bench/python/setup.sh). Usage: bench/compare.sh [RUST_RUNS]
 set -euo pipefail

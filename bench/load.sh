@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Load figures of the navigation-system routes (issue 8, docs/reliability.md
+# Load figures of the navigation-system routes (docs/reliability.md
 # "Load"): wrk (Debian's package) against a release server on loopback with a
 # fresh database, a tracker and the reference model active:
 #   GET  /api/v1/trackers/bench/model              (the poll, 200 with the body)

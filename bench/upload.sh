@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Session upload benchmark (issue 5): a FRAMES-frame × 22-marker csv-wide file
+# Session upload benchmark: a FRAMES-frame × 22-marker csv-wide file
 # (~60 MB for 100,000 frames) uploaded to a release server with a fresh
 # database. Prints the wall time of the upload (curl, request to answer) and
 # the server's peak resident memory (VmHWM), plus the machine.

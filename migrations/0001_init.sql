@@ -1,4 +1,4 @@
--- trackerr schema, version 1: every table the project needs (API.md).
+-- trackerr schema, version 1: every table the project needs (docs/api.md).
 -- Timestamps are RFC 3339 UTC text with milliseconds ("2026-12-13T19:49:34.123Z"),
 -- written by the server, so they sort lexicographically. JSON columns hold
 -- serde_json text. The SQL stays portable (no SQLite-only types) so that a
@@ -15,7 +15,7 @@ CREATE TABLE trackers (
     active_model_id INTEGER REFERENCES models (id)        -- NULL until a model is activated
 );
 
--- Rigid bodies. `json` is the tool JSON exactly as given (API.md "Tools").
+-- Rigid bodies. `json` is the tool JSON exactly as given (docs/api.md "Tools").
 CREATE TABLE tools (
     name       TEXT PRIMARY KEY NOT NULL,
     json       TEXT NOT NULL,

@@ -1,4 +1,4 @@
-//! Jobs on the wire (API.md, "Jobs"): the submission, the job document, its
+//! Jobs on the wire (docs/api.md, "Jobs"): the submission, the job document, its
 //! status, and the result shapes of the kinds that the server computes
 //! itself (`fit_error_model`, `synthesize_session`).
 
@@ -9,7 +9,7 @@ use std::fmt;
 use std::str::FromStr;
 use utoipa::ToSchema;
 
-/// Every job kind of API.md, in its order.
+/// Every job kind of docs/api.md, in its order.
 pub const JOB_KINDS: [&str; 9] = [
     "pivot_calibration",
     "reference_body",
@@ -56,10 +56,10 @@ pub fn check_distances_mm(field: &str, distances: &[f64]) -> Option<FieldError> 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewJob {
-    /// One of the kinds of API.md, e.g. `pivot_calibration`.
+    /// One of the kinds of docs/api.md, e.g. `pivot_calibration`.
     #[schema(example = "pivot_calibration")]
     pub kind: String,
-    /// The kind's parameters (API.md, "Jobs"); checked before the job is queued.
+    /// The kind's parameters (docs/api.md, "Jobs"); checked before the job is queued.
     #[serde(default = "empty_object")]
     #[schema(value_type = Object)]
     pub params: Value,

@@ -1,4 +1,4 @@
-//! trackerr-api: the wire types of API.md, shared by the server, the tests and
+//! trackerr-api: the wire types of docs/api.md, shared by the server, the tests and
 //! any Rust client.
 
 pub mod doc;

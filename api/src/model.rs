@@ -1,6 +1,6 @@
-//! Error models on the wire (API.md, "Error models"), model references of job
+//! Error models on the wire (docs/api.md, "Error models"), model references of job
 //! parameters and of `/predict`, and the bodies of the real-time services
-//! (API.md, "Real-time services"; REFERENCE.md §3.8 and §6).
+//! (docs/api.md, "Real-time services"; docs/method.md §3.8 and §6).
 //!
 //! The model JSON itself is [`trackerr_core::model::ErrorModel`] with its
 //! serde shape (`reference/table3-model.json`); the `*Doc` types below only
@@ -142,7 +142,7 @@ pub struct ActiveModelChanged {
 // ---------------------------------------------------------------------------
 // Model references
 
-/// A reference to an error model in job parameters and `/predict` (API.md,
+/// A reference to an error model in job parameters and `/predict` (docs/api.md,
 /// "Jobs"): `{"model_id": N}`, `{"builtin": "paper-table3"}` or
 /// `{"inline": MODEL}`, each optionally with `"label"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -187,7 +187,7 @@ impl ModelRef {
         self
     }
 
-    /// The label results use (API.md, "Jobs"): the given `label`, else the
+    /// The label results use (docs/api.md, "Jobs"): the given `label`, else the
     /// builtin's name, `model-<id>`, or `inline-<position>`.
     pub fn label_or_default(&self, position: usize) -> String {
         if let Some(label) = &self.label {
@@ -471,7 +471,7 @@ impl Pose {
     }
 }
 
-/// A tool given by name (a stored tool) or as tool JSON (API.md, "Tools").
+/// A tool given by name (a stored tool) or as tool JSON (docs/api.md, "Tools").
 #[derive(Debug, Clone, PartialEq)]
 pub enum ToolRef {
     /// A stored tool.
@@ -531,7 +531,7 @@ impl ToSchema for ToolRef {
 }
 
 /// Body of `POST /predict`: first-order TRE of targets of a tool at a pose
-/// under a model (REFERENCE.md §6).
+/// under a model (docs/method.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PredictRequest {
@@ -602,7 +602,7 @@ pub struct PredictResponse {
     pub targets: BTreeMap<String, TargetError>,
 }
 
-/// Body of `POST /trackers/{tracker}/correct`: one measured frame (REFERENCE.md §3.8).
+/// Body of `POST /trackers/{tracker}/correct`: one measured frame (docs/method.md §3.8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CorrectRequest {

@@ -1,5 +1,5 @@
-//! Results of the `pivot_calibration` and `reference_body` jobs (API.md,
-//! "Jobs"; REFERENCE.md §3.2–§3.3), and of `trackerr pivot --json`.
+//! Results of the `pivot_calibration` and `reference_body` jobs (docs/api.md,
+//! "Jobs"; docs/method.md §3.2–§3.3), and of `trackerr pivot --json`.
 
 use crate::tool::ToolSpec;
 use serde::{Deserialize, Serialize};
@@ -9,7 +9,7 @@ use trackerr_core::reference_body::ReferenceBody;
 use trackerr_core::tool::Tool;
 use utoipa::ToSchema;
 
-/// Result of a pivot calibration (paper §5.2.2 eq. 6–7, REFERENCE.md §3.3):
+/// Result of a pivot calibration (paper §5.2.2 eq. 6–7, docs/method.md §3.3):
 /// the least-squares solution of `[R_i | −I]·[p; q] = −T_i`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PivotCalibrationResult {
@@ -58,7 +58,7 @@ impl From<PivotCalibration> for PivotCalibrationResult {
     }
 }
 
-/// Result of a reference-body refinement (paper §5.2.1, REFERENCE.md §3.2).
+/// Result of a reference-body refinement (paper §5.2.1, docs/method.md §3.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ReferenceBodyResult {
     /// The refined tool: the nominal tool with refined marker positions, in the nominal tool frame.

@@ -1,5 +1,5 @@
 //! Problem details (RFC 9457): the body of every 4xx/5xx answer, served as
-//! `application/problem+json` (API.md, "Errors").
+//! `application/problem+json` (docs/api.md, "Errors").
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;

@@ -1,4 +1,4 @@
-//! Sessions on the wire (API.md, "Sessions"): the session resource with its
+//! Sessions on the wire (docs/api.md, "Sessions"): the session resource with its
 //! Table 1/2 statistics, and the `json` upload/download documents of marker
 //! and pose sessions.
 
@@ -79,7 +79,7 @@ impl SessionKind {
     }
 }
 
-/// The paper's Table 1/2 statistics of a session (REFERENCE.md §2): over every
+/// The paper's Table 1/2 statistics of a session (docs/method.md §2): over every
 /// seen marker (for pose sessions: over the tool's markers placed by each pose).
 /// A quantity without any sample is `null`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]

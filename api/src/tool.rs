@@ -1,5 +1,5 @@
 //! Tools (rigid bodies) on the wire: the JSON of `reference/bodies/*.json`
-//! (API.md, "Tools"), its validation and its conversion to
+//! (docs/api.md, "Tools"), its validation and its conversion to
 //! [`trackerr_core::tool::Tool`].
 
 use crate::doc::{LengthUnitDoc, Point3};

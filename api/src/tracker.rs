@@ -1,5 +1,5 @@
 //! Trackers: one physical tracking system, owner of error models
-//! (API.md, "Trackers").
+//! (docs/api.md, "Trackers").
 
 use crate::problem::FieldError;
 use serde::{Deserialize, Serialize};

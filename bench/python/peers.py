@@ -3,14 +3,14 @@
 (docs/performance.md, "Core mathematics"), written as a user of
 scikit-surgery would write them.
 
-* R5 (REFERENCE.md §5 "Calibration Monte-Carlo", paper §8.1): 1000 repeats,
+* R5 (docs/method.md §5 "Calibration Monte-Carlo", paper §8.1): 1000 repeats,
   each drawing 100 poses without replacement from the 5838-frame pivot sweep
   of the standard pointer, perturbing the markers with the reference model
   (Table 3 systematic f(θ, φ) from each marker's true normal + normal noise
   σ = (0.023, 0.026, 0.110) mm), registering each frame with
   sksurgerycore's orthogonal_procrustes and calibrating with
   sksurgerycalibration's pivot_calibration; records RMS PTS and |p − p_true|.
-* Leave-one-out (REFERENCE.md §3.5) over the 5530-frame × 22-marker composite
+* Leave-one-out (docs/method.md §3.5) over the 5530-frame × 22-marker composite
   session: for every frame and seen marker (≥ 4 seen), orthogonal_procrustes
   of the other seen markers, e = x_m − (R p_i + T), and θ, φ of R n_i.
 
@@ -42,7 +42,7 @@ def load_model():
 
 
 def systematic(normals, terms, coef):
-    """f(θ, φ) (paper eq. 17, REFERENCE.md §2/§4) for tracker-frame normals (..., 3)."""
+    """f(θ, φ) (paper eq. 17, docs/method.md §2/§4) for tracker-frame normals (..., 3)."""
     theta = np.degrees(np.arctan2(normals[..., 0], normals[..., 2]))
     phi = np.degrees(np.arctan2(normals[..., 1], normals[..., 2]))
     basis = np.stack([theta**a * phi**b for a, b in terms], axis=-1)

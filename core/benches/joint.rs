@@ -1,6 +1,6 @@
-//! Benchmark of the joint body + pose + systematic fit (issue 9,
+//! Benchmark of the joint body + pose + systematic fit (docs/joint-estimation.md,
 //! `trackerr_core::joint`) on a 5530-frame composite pivot sweep with the
-//! reference model (REFERENCE.md §5), from a nominal geometry off by up to
+//! reference model (docs/method.md §5), from a nominal geometry off by up to
 //! 2 mm per marker. Target: under 2 s per fit.
 
 use criterion::{Criterion, criterion_group, criterion_main};

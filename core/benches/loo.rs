@@ -1,4 +1,4 @@
-//! Benchmark of the leave-one-out inner loop (REFERENCE.md §3.5) and the
+//! Benchmark of the leave-one-out inner loop (docs/method.md §3.5) and the
 //! systematic fit (§3.6) on a 5530-frame composite pivot sweep (§5).
 
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -1,4 +1,4 @@
-//! Benchmark of one registration (REFERENCE.md §3.1), the inner loop of every
+//! Benchmark of one registration (docs/method.md §3.1), the inner loop of every
 //! simulation: the standard pointer (6 IREDs, target ≤ 0.3 µs) and the
 //! composite body (22 active IREDs, target ≤ 0.6 µs), each on noisy
 //! measurements, through the public API `register` and through

@@ -1,4 +1,4 @@
-//! Benchmarks of the Monte-Carlo simulations of REFERENCE.md §5 (claims R5,
+//! Benchmarks of the Monte-Carlo simulations of docs/method.md §5 (claims R5,
 //! R6; paper §8): 1000 calibrations × 100 poses of the standard pointer under
 //! one model (target ≤ 50 ms), and 6000 laparoscope poses × 2 collars ×
 //! 2 models × 7 obscuration levels (target ≤ 100 ms). Each also on one thread.

@@ -4,10 +4,10 @@
 //! Usage: `cargo run --release -p trackerr-core --example export_bench_data -- DIR [RUNS]`
 //!
 //! Writes to DIR:
-//! * `pointer.json`, `composite.json`: the canonical bodies (REFERENCE.md §5),
+//! * `pointer.json`, `composite.json`: the canonical bodies (docs/method.md §5),
 //!   active markers only: `{"positions": [[x,y,z]..], "normals": [..], "tip": [..]}`;
 //! * `pointer_sweep.f64`: the 5838-frame pivot sweep of the standard pointer
-//!   (REFERENCE.md §5), per frame `R` row-major then `T`, 12 little-endian f64;
+//!   (docs/method.md §5), per frame `R` row-major then `T`, 12 little-endian f64;
 //! * `composite_frames.f64`: the 5530-frame × 22-marker composite session
 //!   synthesized with the reference model and the 70° visibility cone,
 //!   per frame and marker `x, y, z` (NaN when not seen);

@@ -1,5 +1,5 @@
 //! Correction of measured marker positions for the systematic error
-//! (REFERENCE.md §3.8, paper §7.2 and Fig. 12): register, compute each
+//! (docs/method.md §3.8, paper §7.2 and Fig. 12): register, compute each
 //! marker's θ, φ from that registration, subtract `f(θ, φ)` from its measured
 //! position, register again; iterate until the pose settles.
 //!
@@ -13,7 +13,7 @@ use crate::model::Systematic;
 use crate::registration::{RegistrationError, fre_rms, register_pairs};
 use crate::tool::Tool;
 
-/// Stopping rule of [`correct`] (REFERENCE.md §3.8).
+/// Stopping rule of [`correct`] (docs/method.md §3.8).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CorrectionOptions {
     /// Stop when the translation changes by less than this (mm) and the
@@ -29,7 +29,7 @@ impl Default for CorrectionOptions {
     }
 }
 
-/// A corrected frame (REFERENCE.md §3.8).
+/// A corrected frame (docs/method.md §3.8).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Correction {
     /// `x_m − f(θ, φ)` per tool marker, θ and φ from the pose of the last
@@ -48,7 +48,7 @@ pub struct Correction {
     pub converged: bool,
 }
 
-/// Why a frame cannot be corrected (REFERENCE.md §3.8).
+/// Why a frame cannot be corrected (docs/method.md §3.8).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CorrectionError {
     /// A marker of the tool has no normal, so θ, φ are unknown.
@@ -72,7 +72,7 @@ pub enum CorrectionError {
     InvalidTolerance,
 }
 
-/// Corrects one frame for the systematic error `f` (REFERENCE.md §3.8,
+/// Corrects one frame for the systematic error `f` (docs/method.md §3.8,
 /// paper Fig. 12). `measured[i]` is tool marker `i` in tracker coordinates,
 /// used when `seen[i]`. Each pass recomputes θ, φ of every seen marker from
 /// the current pose (`R·n`) and subtracts `f(θ, φ)` from the ORIGINAL
@@ -165,7 +165,7 @@ pub fn expected_fre_rms(tool: &Tool, seen: &[bool], rotation: &Mat3, sigma: &Mat
     Ok((sum / fo.n() as f64).max(0.0).sqrt())
 }
 
-/// Change between two poses, the stopping rule of REFERENCE.md §3.8's
+/// Change between two poses, the stopping rule of docs/method.md §3.8's
 /// iteration: `|ΔT|` (mm) and the angle of `R_b R_aᵀ` (rad).
 pub fn pose_change(a: &Rigid, b: &Rigid) -> (f64, f64) {
     let d: Mat3 = b.rotation * a.rotation.transpose();

@@ -1,6 +1,6 @@
 //! Correlation of the leave-one-out FLE with the marker's state (paper §6.1,
-//! the dependence of FLE on θ, φ, x, y, z and speed s; REFERENCE.md §3.5 and the
-//! `correlations` diagnostics of API.md `fit_error_model`).
+//! the dependence of FLE on θ, φ, x, y, z and speed s; docs/method.md §3.5 and the
+//! `correlations` diagnostics of docs/api.md `fit_error_model`).
 
 use crate::loo::LooSample;
 use serde::Serialize;
@@ -128,7 +128,7 @@ pub fn correlate(samples: &[LooSample], variable: impl Fn(&LooSample) -> Option<
     AxisCorrelation { x: axis(0), y: axis(1), z: axis(2) }
 }
 
-/// All correlations of the `fit_error_model` diagnostics (API.md).
+/// All correlations of the `fit_error_model` diagnostics (docs/api.md).
 pub fn correlations(samples: &[LooSample]) -> Correlations {
     Correlations {
         theta: correlate(samples, |s| Some(s.theta)),

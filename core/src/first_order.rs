@@ -1,5 +1,5 @@
 //! First-order maps from fiducial localisation error (FLE) to fiducial and
-//! target registration error (FRE, TRE), REFERENCE.md §6.
+//! target registration error (FRE, TRE), docs/method.md §6.
 //!
 //! The registered points are centred in tracker coordinates,
 //! `r_i = R(p_i − p̄)`, with `M = Σ_i (|r_i|² I − r_i r_iᵀ)`. For small FLE
@@ -15,16 +15,16 @@
 use crate::geometry::{Mat3, Vec3, centroid, skew};
 use nalgebra::{SMatrix, SVector};
 
-/// A 9×9 matrix acting on column-major `vec` of 3×3 matrices (REFERENCE.md §6).
+/// A 9×9 matrix acting on column-major `vec` of 3×3 matrices (docs/method.md §6).
 pub type Mat9 = SMatrix<f64, 9, 9>;
-/// The column-major `vec` of a 3×3 matrix (REFERENCE.md §6).
+/// The column-major `vec` of a 3×3 matrix (docs/method.md §6).
 pub type Vec9 = SVector<f64, 9>;
 
 /// Relative size of the smallest eigenvalue of `M` below which the marker set
 /// is taken as collinear (rotation about the line not determined).
 const DEGENERACY_RATIO: f64 = 1e-10;
 
-/// Why first-order maps cannot be built or applied (REFERENCE.md §6).
+/// Why first-order maps cannot be built or applied (docs/method.md §6).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FirstOrderError {
     /// Fewer than three registered markers.
@@ -48,7 +48,7 @@ pub enum FirstOrderError {
     Degenerate,
 }
 
-/// FLE covariances of the registered markers (REFERENCE.md §6): one matrix
+/// FLE covariances of the registered markers (docs/method.md §6): one matrix
 /// for all (homogeneous) or one per registered marker (heterogeneous).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FleCovariance<'a> {
@@ -82,7 +82,7 @@ impl FleCovariance<'_> {
     }
 }
 
-/// The first-order FLE → FRE/TRE maps of one registration (REFERENCE.md §6):
+/// The first-order FLE → FRE/TRE maps of one registration (docs/method.md §6):
 /// the registered markers' tool positions and the registration's rotation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FirstOrder {
@@ -97,13 +97,13 @@ pub struct FirstOrder {
 
 impl FirstOrder {
     /// Maps for the registration of all `points_tool` (tool frame) with
-    /// rotation `R` (REFERENCE.md §6).
+    /// rotation `R` (docs/method.md §6).
     pub fn new(points_tool: &[Vec3], rotation: &Mat3) -> Result<Self, FirstOrderError> {
         Self::build((0..points_tool.len()).collect(), points_tool, rotation)
     }
 
     /// Maps for the registration of the visible markers only: `p̄` and `M`
-    /// over the markers with `visible[i]` (REFERENCE.md §6). Registered
+    /// over the markers with `visible[i]` (docs/method.md §6). Registered
     /// markers are then numbered in tool order, see [`Self::indices`].
     pub fn with_visible(points_tool: &[Vec3], visible: &[bool], rotation: &Mat3) -> Result<Self, FirstOrderError> {
         if visible.len() != points_tool.len() {
@@ -152,7 +152,7 @@ impl FirstOrder {
         &self.r
     }
 
-    /// `M = Σ_i (|r_i|² I − r_i r_iᵀ)` (REFERENCE.md §6).
+    /// `M = Σ_i (|r_i|² I − r_i r_iᵀ)` (docs/method.md §6).
     pub fn moment(&self) -> Mat3 {
         self.moment
     }
@@ -163,13 +163,13 @@ impl FirstOrder {
     }
 
     /// `C_i = I/N − [r_t]× M⁻¹ [r_i]×`, the TRE map of registered marker `i`
-    /// (REFERENCE.md §6). Panics if `i ≥ N`.
+    /// (docs/method.md §6). Panics if `i ≥ N`.
     pub fn tre_map(&self, target_tool: &Vec3, i: usize) -> Mat3 {
         let rt = skew(&self.centred_target(target_tool));
         self.c_from_skew(&rt, i)
     }
 
-    /// All `C_i` for one target, in registered order (REFERENCE.md §6).
+    /// All `C_i` for one target, in registered order (docs/method.md §6).
     pub fn tre_maps(&self, target_tool: &Vec3) -> Vec<Mat3> {
         let rt = skew(&self.centred_target(target_tool));
         (0..self.n()).map(|i| self.c_from_skew(&rt, i)).collect()
@@ -177,7 +177,7 @@ impl FirstOrder {
 
     /// `B_ki = I/N − [r_k]× M⁻¹ [r_i]× − δ_ki I`, the FRE map from the FLE of
     /// registered marker `i` to the FRE of registered marker `k`
-    /// (REFERENCE.md §6). Panics if `k` or `i ≥ N`.
+    /// (docs/method.md §6). Panics if `k` or `i ≥ N`.
     pub fn fre_map(&self, k: usize, i: usize) -> Mat3 {
         let mut b = self.c_from_skew(&skew(&self.r[k]), i);
         if k == i {
@@ -186,7 +186,7 @@ impl FirstOrder {
         b
     }
 
-    /// All `B_ki` for FRE marker `k`, in registered order (REFERENCE.md §6).
+    /// All `B_ki` for FRE marker `k`, in registered order (docs/method.md §6).
     pub fn fre_maps(&self, k: usize) -> Vec<Mat3> {
         (0..self.n()).map(|i| self.fre_map(k, i)).collect()
     }
@@ -195,39 +195,39 @@ impl FirstOrder {
         Mat3::identity() / self.n() as f64 - rt * self.k[i]
     }
 
-    /// `Σ_TRE = Σ_i C_i Σ_i C_iᵀ` (REFERENCE.md §6), symmetric.
+    /// `Σ_TRE = Σ_i C_i Σ_i C_iᵀ` (docs/method.md §6), symmetric.
     pub fn tre_covariance(&self, target_tool: &Vec3, fle: FleCovariance<'_>) -> Result<Mat3, FirstOrderError> {
         fle.check(self.n())?;
         Ok(sandwich_sum(&self.tre_maps(target_tool), &fle))
     }
 
-    /// `Σ_FRE_k = Σ_i B_ki Σ_i B_kiᵀ` (REFERENCE.md §6), symmetric. Panics if `k ≥ N`.
+    /// `Σ_FRE_k = Σ_i B_ki Σ_i B_kiᵀ` (docs/method.md §6), symmetric. Panics if `k ≥ N`.
     pub fn fre_covariance(&self, k: usize, fle: FleCovariance<'_>) -> Result<Mat3, FirstOrderError> {
         fle.check(self.n())?;
         Ok(sandwich_sum(&self.fre_maps(k), &fle))
     }
 
     /// The 9×9 map `Σ_i B_ki ⊗ B_ki` with `vec Σ_FRE_k = map · vec Σ` for a
-    /// homogeneous FLE covariance Σ (REFERENCE.md §6, §3.7). Panics if `k ≥ N`.
+    /// homogeneous FLE covariance Σ (docs/method.md §6, §3.7). Panics if `k ≥ N`.
     pub fn fre_covariance_map(&self, k: usize) -> Mat9 {
         self.fre_maps(k).iter().map(|b| kron3(b, b)).sum()
     }
 
     /// The 9×9 map `Σ_i C_i ⊗ C_i` with `vec Σ_TRE = map · vec Σ` for a
-    /// homogeneous FLE covariance (REFERENCE.md §6).
+    /// homogeneous FLE covariance (docs/method.md §6).
     pub fn tre_covariance_map(&self, target_tool: &Vec3) -> Mat9 {
         self.tre_maps(target_tool).iter().map(|c| kron3(c, c)).sum()
     }
 
     /// The TRE bias of a systematic FLE, `TRE_sys = Σ_i C_i f_i` with `f_i`
-    /// the systematic error of registered marker `i` (REFERENCE.md §6).
+    /// the systematic error of registered marker `i` (docs/method.md §6).
     pub fn tre_bias(&self, target_tool: &Vec3, fle_systematic: &[Vec3]) -> Result<Vec3, FirstOrderError> {
         self.check_vectors(fle_systematic)?;
         Ok(self.tre_maps(target_tool).iter().zip(fle_systematic).map(|(c, f)| c * f).sum())
     }
 
     /// The FRE of registered marker `k` for given FLE vectors, `Σ_i B_ki ε_i`
-    /// (REFERENCE.md §6). Panics if `k ≥ N`.
+    /// (docs/method.md §6). Panics if `k ≥ N`.
     pub fn fre_of(&self, k: usize, fle: &[Vec3]) -> Result<Vec3, FirstOrderError> {
         self.check_vectors(fle)?;
         Ok(self.fre_maps(k).iter().zip(fle).map(|(b, e)| b * e).sum())
@@ -241,7 +241,7 @@ impl FirstOrder {
     }
 }
 
-/// `M = Σ_i (|r_i|² I − r_i r_iᵀ)` of centred points (REFERENCE.md §6).
+/// `M = Σ_i (|r_i|² I − r_i r_iᵀ)` of centred points (docs/method.md §6).
 pub fn moment_matrix(centred: &[Vec3]) -> Mat3 {
     centred.iter().map(|r| Mat3::identity() * r.norm_squared() - r * r.transpose()).sum()
 }
@@ -262,24 +262,24 @@ fn sandwich_sum(maps: &[Mat3], fle: &FleCovariance<'_>) -> Mat3 {
     symmetrise(&s)
 }
 
-/// `(S + Sᵀ) / 2`: covariances are reported exactly symmetric (REFERENCE.md §6).
+/// `(S + Sᵀ) / 2`: covariances are reported exactly symmetric (docs/method.md §6).
 pub fn symmetrise(s: &Mat3) -> Mat3 {
     (s + s.transpose()) * 0.5
 }
 
 /// The Kronecker product `A ⊗ B` of two 3×3 matrices:
 /// `(A ⊗ B)[3i + k, 3j + l] = A[i, j] B[k, l]`, so that
-/// `vec(B X Aᵀ) = (A ⊗ B) vec X` with column-major `vec` (REFERENCE.md §6).
+/// `vec(B X Aᵀ) = (A ⊗ B) vec X` with column-major `vec` (docs/method.md §6).
 pub fn kron3(a: &Mat3, b: &Mat3) -> Mat9 {
     Mat9::from_fn(|r, c| a[(r / 3, c / 3)] * b[(r % 3, c % 3)])
 }
 
-/// Column-major `vec` of a 3×3 matrix (REFERENCE.md §6).
+/// Column-major `vec` of a 3×3 matrix (docs/method.md §6).
 pub fn vec3x3(m: &Mat3) -> Vec9 {
     Vec9::from_column_slice(m.as_slice())
 }
 
-/// Inverse of [`vec3x3`] (REFERENCE.md §6).
+/// Inverse of [`vec3x3`] (docs/method.md §6).
 pub fn unvec3x3(v: &Vec9) -> Mat3 {
     Mat3::from_column_slice(v.as_slice())
 }

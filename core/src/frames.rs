@@ -1,4 +1,4 @@
-//! Session data in the compact layout the inner loops want (ARCHITECTURE.md,
+//! Session data in the compact layout the inner loops want (docs/design.md,
 //! "Performance shape"): frame-major marker positions with a seen mask, or
 //! tool poses.
 

@@ -1,5 +1,5 @@
 //! Small geometric vocabulary shared by every module: vectors, rigid
-//! transforms and the elementary rotations of REFERENCE.md §5.
+//! transforms and the elementary rotations of docs/method.md §5.
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
@@ -9,7 +9,7 @@ pub type Vec3 = Vector3<f64>;
 pub type Mat3 = Matrix3<f64>;
 
 /// A rigid transform `x = R·p + T` mapping tool coordinates to tracker
-/// coordinates (REFERENCE.md §3.1).
+/// coordinates (docs/method.md §3.1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rigid {
     /// `R`, a proper rotation.
@@ -51,22 +51,22 @@ impl Rigid {
     }
 }
 
-/// Right-handed rotation by `deg` degrees about tracker X (REFERENCE.md §5, `Rx`).
+/// Right-handed rotation by `deg` degrees about tracker X (docs/method.md §5, `Rx`).
 pub fn rot_x(deg: f64) -> Mat3 {
     Rotation3::from_axis_angle(&Vector3::x_axis(), deg.to_radians()).into_inner()
 }
 
-/// Right-handed rotation by `deg` degrees about tracker Y (REFERENCE.md §5, `Ry`).
+/// Right-handed rotation by `deg` degrees about tracker Y (docs/method.md §5, `Ry`).
 pub fn rot_y(deg: f64) -> Mat3 {
     Rotation3::from_axis_angle(&Vector3::y_axis(), deg.to_radians()).into_inner()
 }
 
-/// Right-handed rotation by `deg` degrees about tracker Z (REFERENCE.md §5, `Rz`).
+/// Right-handed rotation by `deg` degrees about tracker Z (docs/method.md §5, `Rz`).
 pub fn rot_z(deg: f64) -> Mat3 {
     Rotation3::from_axis_angle(&Vector3::z_axis(), deg.to_radians()).into_inner()
 }
 
-/// The cross-product matrix `[v]×` of REFERENCE.md §6: `[v]× w = v × w`.
+/// The cross-product matrix `[v]×` of docs/method.md §6: `[v]× w = v × w`.
 #[inline]
 pub fn skew(v: &Vec3) -> Mat3 {
     Mat3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)

@@ -1,11 +1,11 @@
 //! Joint estimation of the body geometry, the per-frame poses and the
-//! systematic function (issue 9; the paper's §9 future work, REFERENCE.md §7
+//! systematic function (docs/joint-estimation.md; the paper's §9 future work, docs/method.md §7
 //! "Note on R2").
 //!
 //! # Why
 //!
 //! The paper refines the reference body from the same session it fits
-//! (REFERENCE.md §3.2). Each refined marker position then contains that
+//! (docs/method.md §3.2). Each refined marker position then contains that
 //! marker's mean systematic error, the leave-one-out residuals lose it, and the
 //! fitted function comes out 20–30 % too small. Here body, poses and function
 //! are estimated together from every seen marker, so nothing is absorbed
@@ -17,8 +17,8 @@
 //!
 //! ```text
 //! x_{j,i} = R_j (p_i − c) + o_j + f(θ_{j,i}, φ_{j,i}; c_f) + ε_{j,i},     m_{j,i} = R_j n_i
-//! θ_{j,i} = atan2(m_x, m_z),  φ_{j,i} = atan2(m_y, m_z)   (degrees, REFERENCE.md §2)
-//! f_k(θ, φ) = Σ_t c_{k,t} θ^{a_t} φ^{b_t}                  (paper eq. 17, REFERENCE.md §4)
+//! θ_{j,i} = atan2(m_x, m_z),  φ_{j,i} = atan2(m_y, m_z)   (degrees, docs/method.md §2)
+//! f_k(θ, φ) = Σ_t c_{k,t} θ^{a_t} φ^{b_t}                  (paper eq. 17, docs/method.md §4)
 //! ```
 //!
 //! `p_i` are the body's marker positions in the tool frame, `n_i` the known
@@ -32,7 +32,7 @@
 //! `r = x − model`; `W` is `I` in a first pass and, with
 //! [`Weighting::ResidualCovariance`], the inverse of the residual covariance
 //! of that pass in a second one (maximum likelihood for the normal random part
-//! of REFERENCE.md §5).
+//! of docs/method.md §5).
 //!
 //! # Solver
 //!
@@ -77,13 +77,13 @@
 //!   differences along this flat direction and stalls the iteration).
 //!   [`Gauge::Nominal`] instead holds the orientation to the nominal's by
 //!   `Σ_i p_i × (p_nom,i − c) = 0` (the linearised condition that registering
-//!   the body onto the nominal gives the identity, REFERENCE.md §3.2); both
+//!   the body onto the nominal gives the identity, docs/method.md §3.2); both
 //!   constraints are linear in `p`, so every step stays in the orthogonal
 //!   complement of their gradients. That keeps the tool frame but turns the
 //!   normals by the nominal's own registration error and biases `f`: on
 //!   noise-free composite sessions 2–6 % of X's shape, against 0.00 % with
 //!   the centroid gauge.
-//! * **The constant term** of `f` (REFERENCE.md §4) is a translation shared by
+//! * **The constant term** of `f` (docs/method.md §4) is a translation shared by
 //!   all markers and is absorbed by every `o_j`: it is not an unknown, is
 //!   reported as 0 and listed in [`JointFit::unobservable_terms`].
 //! * **Displacement along the normals** (exact in the physics, near-null in
@@ -228,7 +228,7 @@ pub struct JointFit {
     /// [`Gauge::Nominal`] up to the linearisation of its constraint).
     pub frame_rotation_deg: f64,
     /// The rigid transform registering the nominal geometry onto the fitted
-    /// body (REFERENCE.md §3.1): maps a point given in the nominal's frame
+    /// body (docs/method.md §3.1): maps a point given in the nominal's frame
     /// (e.g. a calibrated tip) into the fitted body's frame.
     pub nominal_to_body: Rigid,
     /// Marquardt steps taken, both passes together.
@@ -272,7 +272,7 @@ pub enum JointError {
 
 /// Fits body, poses and systematic function jointly (module docs): starts
 /// from `nominal` (tool frame, mm), the poses registering each frame onto it
-/// (REFERENCE.md §3.1) and `f = 0`. `normals` are unit normals in the tool
+/// (docs/method.md §3.1) and `f = 0`. `normals` are unit normals in the tool
 /// frame, in marker order; `frames` the session in the same marker order.
 pub fn fit_joint(
     nominal: &[Vec3],
@@ -1109,7 +1109,7 @@ fn apply_step(p: &Problem, s: &State, lin: &Linearisation, db: &DVector<f64>) ->
 
 /// The body after step `δp`. With [`Gauge::Centroid`] the step's rigid
 /// rotation about the centroid, `ω_b = M⁻¹ Σ q_i × δp_i` (`q_i = p_i − c`,
-/// `M = Σ |q_i|² I − q_i q_iᵀ`, REFERENCE.md §6), is applied as an exact
+/// `M = Σ |q_i|² I − q_i q_iᵀ`, docs/method.md §6), is applied as an exact
 /// rotation and only the rest additively: an additive rotation would stretch
 /// the body by `O(|ω|²)`, which is the size of the cost differences along the
 /// nearly flat rotation direction and made steps there fail.
@@ -1286,7 +1286,7 @@ mod tests {
         crate::model::ErrorModel::paper_table3().systematic.unwrap()
     }
 
-    /// Frames of a sweep like REFERENCE.md §5 (all markers seen), with `f`
+    /// Frames of a sweep like docs/method.md §5 (all markers seen), with `f`
     /// and independent noise of σ per axis.
     fn frames(body: &[Vec3], normals: &[Vec3], f: &Systematic, sigma: Vec3, n: usize, seed: u64) -> MarkerFrames {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

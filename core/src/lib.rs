@@ -1,6 +1,6 @@
 //! trackerr-core: the mathematics of Thompson, Penney, Dasgupta and Hawkes,
 //! *Improved modelling of tool tracking errors by modelling dependent marker
-//! errors*, as fixed by REFERENCE.md. Pure: no I/O, no async; every random
+//! errors*, as fixed by docs/method.md. Pure: no I/O, no async; every random
 //! result is reproducible from its seed.
 
 pub mod angles;

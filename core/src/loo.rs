@@ -1,4 +1,4 @@
-//! Leave-one-out FLE samples (paper §5.3, eq. 11–14; REFERENCE.md §3.5).
+//! Leave-one-out FLE samples (paper §5.3, eq. 11–14; docs/method.md §3.5).
 //!
 //! For each frame and each seen marker i, the *other* seen markers are
 //! registered to the reference body, marker i of the reference is mapped with
@@ -20,7 +20,7 @@ use rayon::prelude::*;
 /// in frame order, so the chunking never changes the result.
 const CHUNK_BYTES: usize = 64 * 1024;
 
-/// One leave-one-out FLE sample (REFERENCE.md §3.5).
+/// One leave-one-out FLE sample (docs/method.md §3.5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LooSample {
     /// Frame index in the session.
@@ -29,13 +29,13 @@ pub struct LooSample {
     pub marker: usize,
     /// `e = x_m − x_rb,loo` (paper eq. 11 without the TRE term), tracker axes, mm.
     pub error: Vec3,
-    /// θ of `R·n_i`, degrees (REFERENCE.md §2), `R` the leave-one-out registration.
+    /// θ of `R·n_i`, degrees (docs/method.md §2), `R` the leave-one-out registration.
     pub theta: f64,
-    /// φ of `R·n_i`, degrees (REFERENCE.md §2).
+    /// φ of `R·n_i`, degrees (docs/method.md §2).
     pub phi: f64,
     /// The measured position `x_m`, tracker coordinates, mm.
     pub position: Vec3,
-    /// Speed of the marker (REFERENCE.md §2), mm/s; `None` in the first frame,
+    /// Speed of the marker (docs/method.md §2), mm/s; `None` in the first frame,
     /// after a gap (marker not seen in the previous frame) or without a valid Δt.
     pub speed: Option<f64>,
 }
@@ -51,7 +51,7 @@ pub enum LooError {
     NonFinite,
 }
 
-/// Leave-one-out FLE samples of a session (paper §5.3, REFERENCE.md §3.5).
+/// Leave-one-out FLE samples of a session (paper §5.3, docs/method.md §3.5).
 ///
 /// `reference[i]` and `normals[i]` are marker i of the reference body (tool
 /// frame); `frames` has the same marker columns. Frames with fewer than four

@@ -1,5 +1,5 @@
 //! The two-component error model of the paper (§6): a systematic part
-//! `f(θ, φ)`, a polynomial per tracker axis (eq. 17, REFERENCE.md §4), and a
+//! `f(θ, φ)`, a polynomial per tracker axis (eq. 17, docs/method.md §4), and a
 //! random part, a zero-mean normal with a full 3×3 covariance (§6.1.1).
 //!
 //! The serde shape is the JSON of `reference/table3-model.json`: terms are
@@ -25,7 +25,7 @@ impl Term {
     }
 
     /// Whether this is the constant term, which rigid-body data cannot observe
-    /// (REFERENCE.md §4).
+    /// (docs/method.md §4).
     pub fn is_constant(&self) -> bool {
         self.theta == 0 && self.phi == 0
     }
@@ -39,7 +39,7 @@ fn power(x: f64, n: u32) -> f64 {
 }
 
 /// The ten terms of eq. 17 in the row order of the paper's Table 3
-/// (REFERENCE.md §4): φ³, φ², φ, 1, θ³, θ², θ, φ²θ, φθ, φθ².
+/// (docs/method.md §4): φ³, φ², φ, 1, θ³, θ², θ, φ²θ, φθ, φθ².
 pub fn paper_terms() -> Vec<Term> {
     [(0, 3), (0, 2), (0, 1), (0, 0), (3, 0), (2, 0), (1, 0), (1, 2), (1, 1), (2, 1)]
         .into_iter()
@@ -124,7 +124,7 @@ impl Systematic {
     }
 
     /// `f(θ, φ)` without its constant term: the part rigid-body data can see
-    /// (REFERENCE.md §4).
+    /// (docs/method.md §4).
     pub fn eval_shape(&self, theta: f64, phi: f64) -> Vec3 {
         let mut f = self.eval(theta, phi);
         for (t, term) in self.terms.iter().enumerate() {
@@ -269,7 +269,7 @@ pub struct Units {
 }
 
 impl Units {
-    /// Millimetres and degrees (REFERENCE.md, units).
+    /// Millimetres and degrees (docs/method.md, units).
     pub fn paper() -> Self {
         Self { length: "mm".into(), angle: "deg".into() }
     }
@@ -291,12 +291,12 @@ impl ModelError {
     }
 }
 
-/// The reference model of REFERENCE.md §5 (`reference/table3-model.json`):
+/// The reference model of docs/method.md §5 (`reference/table3-model.json`):
 /// Table 3's systematic function and the random part of Fig. 6.
 pub const PAPER_TABLE3_JSON: &str = include_str!("../../reference/table3-model.json");
 
 impl ErrorModel {
-    /// The built-in model `paper-table3` (REFERENCE.md §5).
+    /// The built-in model `paper-table3` (docs/method.md §5).
     pub fn paper_table3() -> Self {
         serde_json::from_str(PAPER_TABLE3_JSON).expect("the shipped reference model parses")
     }
@@ -333,7 +333,7 @@ impl ErrorModel {
 }
 
 /// Grid step (degrees) of the Table 4 statistics: θ, φ ∈ {−60, −59.5, …, 60}.
-/// With this grid the reference model gives REFERENCE.md §4's figures
+/// With this grid the reference model gives docs/method.md §4's figures
 /// (0.0407, 0.0431, 0.1337 mm); the continuous mean is 0.0401, 0.0425, 0.1324.
 pub const TABLE4_GRID_STEP_DEG: f64 = 0.5;
 
@@ -360,7 +360,7 @@ mod tests {
 
     #[test]
     fn reference_model_reproduces_table4_reading() {
-        // REFERENCE.md §4: this reading of Table 3 gives 0.0407, 0.0431, 0.1337 mm.
+        // docs/method.md §4: this reading of Table 3 gives 0.0407, 0.0431, 0.1337 mm.
         let m = ErrorModel::paper_table3();
         m.validate().unwrap();
         let s = m.systematic.as_ref().unwrap();

@@ -1,5 +1,5 @@
-//! Pivot calibration (paper §5.2.2, eq. 6–7; REFERENCE.md §3.3) and the
-//! calibration error `E_cal` (paper §5.2.3, eq. 8; REFERENCE.md §3.4).
+//! Pivot calibration (paper §5.2.2, eq. 6–7; docs/method.md §3.3) and the
+//! calibration error `E_cal` (paper §5.2.3, eq. 8; docs/method.md §3.4).
 //!
 //! Every pose `i` gives `q ≈ R_i p + T_i` (paper eq. 6): the tip `p` (tool
 //! frame) sits in the divot `q` (tracker frame). Stacked over the `N` poses,
@@ -13,9 +13,9 @@
 //! Two entry points share that machinery:
 //!
 //! * [`pivot_calibration`]: the full result of the `pivot_calibration` job
-//!   (API.md): tip, divot, per-pose PTS, condition number, tip covariance,
+//!   (docs/api.md): tip, divot, per-pose PTS, condition number, tip covariance,
 //!   warnings.
-//! * [`pivot_tip`]: the Monte-Carlo fast path (REFERENCE.md §5, R5). The
+//! * [`pivot_tip`]: the Monte-Carlo fast path (docs/method.md §5, R5). The
 //!   divot is eliminated exactly — at the optimum `q = mean_i(R_i p + T_i)`,
 //!   so `Σ_i |(R_i − R̄) p + (T_i − T̄)|²` is minimised over `p` alone, a 3N×3
 //!   problem with the same optimum — and only `p`, `q`, the PTS RMS and the
@@ -28,11 +28,11 @@ use nalgebra::{Matrix6, SMatrix, SVector, Vector6};
 
 /// Fewest poses accepted. Two poses always differ by a rotation about a single
 /// axis, along which the tip is not determined, so three is the minimum for a
-/// full-rank stacked system (REFERENCE.md §3.3).
+/// full-rank stacked system (docs/method.md §3.3).
 pub const MIN_POSES: usize = 3;
 
 /// Condition number of the stacked 3N×6 system above which the result carries
-/// a [`PivotWarning::PoorConditioning`] (REFERENCE.md §3.3: "warn").
+/// a [`PivotWarning::PoorConditioning`] (docs/method.md §3.3: "warn").
 ///
 /// Why 20: the singular values of `A = [R_i | −I]` are exactly
 /// `sqrt(N (1 ± s_k))`, `s_k` the singular values of the mean rotation `R̄`,
@@ -48,7 +48,7 @@ pub const MIN_POSES: usize = 3;
 pub const WARN_CONDITION: f64 = 20.0;
 
 /// Condition number above which the calibration is refused
-/// ([`PivotError::Degenerate`], REFERENCE.md §3.3: "fail with a reason").
+/// ([`PivotError::Degenerate`], docs/method.md §3.3: "fail with a reason").
 ///
 /// Why 1e4: by `cond ≈ 2/δ` (see [`WARN_CONDITION`]) this is an RMS swing
 /// off the dominant rotation axis of 2·10⁻⁴ rad (0.011°). At a tip distance of
@@ -64,7 +64,7 @@ pub const REFUSE_CONDITION: f64 = 1e4;
 /// enough for matrices printed with 6 decimals or stored as `f32`.
 pub const ROTATION_TOLERANCE: f64 = 1e-3;
 
-/// Why a pivot calibration cannot be computed (REFERENCE.md §3.3). Never a
+/// Why a pivot calibration cannot be computed (docs/method.md §3.3). Never a
 /// NaN result.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PivotError {
@@ -111,8 +111,8 @@ pub enum PivotWarning {
     },
 }
 
-/// Result of a pivot calibration (REFERENCE.md §3.3; the `pivot_calibration`
-/// job result of API.md).
+/// Result of a pivot calibration (docs/method.md §3.3; the `pivot_calibration`
+/// job result of docs/api.md).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PivotCalibration {
     /// `p`, the tip in the tool frame, mm.
@@ -144,7 +144,7 @@ pub struct PivotCalibration {
     pub warnings: Vec<PivotWarning>,
 }
 
-/// Result of the fast path [`pivot_tip`] (REFERENCE.md §3.3, §5 "Calibration
+/// Result of the fast path [`pivot_tip`] (docs/method.md §3.3, §5 "Calibration
 /// Monte-Carlo").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PivotTip {
@@ -159,13 +159,13 @@ pub struct PivotTip {
     pub condition_number: f64,
 }
 
-/// Calibration error `E_cal = p − p_gs` (paper eq. 8, REFERENCE.md §3.4).
+/// Calibration error `E_cal = p − p_gs` (paper eq. 8, docs/method.md §3.4).
 #[inline]
 pub fn calibration_error(tip: &Vec3, gold_standard: &Vec3) -> Vec3 {
     tip - gold_standard
 }
 
-/// Full pivot calibration (paper eq. 6–7, REFERENCE.md §3.3) of tool poses
+/// Full pivot calibration (paper eq. 6–7, docs/method.md §3.3) of tool poses
 /// `x = R_i p + T_i` (tool to tracker).
 ///
 /// Solves `[R_i | −I]·[p; q] = −T_i` by Givens QR of the stacked system and
@@ -229,7 +229,7 @@ pub fn pivot_calibration(poses: &[Rigid]) -> Result<PivotCalibration, PivotError
     })
 }
 
-/// Fast pivot calibration for Monte-Carlo use (REFERENCE.md §3.3 and §5,
+/// Fast pivot calibration for Monte-Carlo use (docs/method.md §3.3 and §5,
 /// "Calibration Monte-Carlo"): the same optimum as [`pivot_calibration`],
 /// with the divot eliminated exactly.
 ///
@@ -269,7 +269,7 @@ pub fn pivot_tip(poses: &[Rigid]) -> Result<PivotTip, PivotError> {
 }
 
 /// Registers the tool geometry onto every frame with at least three seen
-/// markers (REFERENCE.md §3.1), giving the poses `R_i, T_i` that pivot
+/// markers (docs/method.md §3.1), giving the poses `R_i, T_i` that pivot
 /// calibration needs (paper §5.2.2). Frames with fewer than three seen
 /// markers, or whose seen markers are collinear or non-finite, are skipped.
 /// Returns the poses and the index of the frame each came from.
@@ -429,7 +429,7 @@ fn solve_upper3(b: &Mat3, c: &Vec3) -> Vec3 {
 }
 
 /// Householder QR of the reduced 3N×3 system `B p = c`, rows
-/// `(R_i − R̄)` and `−(T_i − T̄)` (REFERENCE.md §3.3, fast path): returns the
+/// `(R_i − R̄)` and `−(T_i − T̄)` (docs/method.md §3.3, fast path): returns the
 /// 3×3 triangle, the first three entries of `Qᵀc` and the residual norm.
 fn householder_reduced(poses: &[Rigid], r_mean: &Mat3, t_mean: &Vec3) -> (Mat3, Vec3, f64) {
     let m = 3 * poses.len();
@@ -525,7 +525,7 @@ mod tests {
         rotations.iter().map(|r| Rigid { rotation: *r, translation: divot - r * tip }).collect()
     }
 
-    /// A pivot sweep like REFERENCE.md §5: base orientation times swings of
+    /// A pivot sweep like docs/method.md §5: base orientation times swings of
     /// up to `spread` degrees about X and Y.
     fn sweep(n: usize, spread: f64, base: Mat3) -> Vec<Mat3> {
         (0..n)

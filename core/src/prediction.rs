@@ -1,5 +1,5 @@
 //! First-order prediction of the error at a target of a tracked tool
-//! (REFERENCE.md §6): the bias from the systematic part `f(θ, φ)` and the
+//! (docs/method.md §6): the bias from the systematic part `f(θ, φ)` and the
 //! covariance from the random part, and Fitzpatrick 1998 (paper eq. 1 and 3)
 //! as the isotropic special case.
 
@@ -9,7 +9,7 @@ use crate::geometry::{Mat3, Rigid, Vec3, centroid};
 use crate::model::{ErrorModel, Systematic};
 use crate::tool::Tool;
 
-/// The predicted TRE at one target (REFERENCE.md §6), tracker coordinates.
+/// The predicted TRE at one target (docs/method.md §6), tracker coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetPrediction {
     /// `TRE_sys = Σ_i C_i f(θ_i, φ_i)`, mm: the systematic part, a bias.
@@ -20,7 +20,7 @@ pub struct TargetPrediction {
     pub rms: f64,
 }
 
-/// Why a prediction cannot be made (REFERENCE.md §6).
+/// Why a prediction cannot be made (docs/method.md §6).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PredictionError {
     /// The first-order maps cannot be built (too few visible markers,
@@ -47,7 +47,7 @@ pub enum PredictionError {
 
 /// First-order TRE at `target_tool_frame` for a tool at `pose` with the
 /// markers `visible` registered, under a two-component `model`
-/// (REFERENCE.md §6): bias from the systematic part (θ, φ of each visible
+/// (docs/method.md §6): bias from the systematic part (θ, φ of each visible
 /// marker from `R·n`), covariance from the homogeneous random part. A part
 /// missing from the model contributes zero.
 pub fn predict_target(
@@ -64,7 +64,7 @@ pub fn predict_target(
 
 /// As [`predict_target`] with heterogeneous random FLE: `covariances[i]` is
 /// the FLE covariance of tool marker `i` (one per tool marker, visible or
-/// not), REFERENCE.md §6.
+/// not), docs/method.md §6.
 pub fn predict_target_heterogeneous(
     tool: &Tool,
     pose: &Rigid,
@@ -103,7 +103,7 @@ fn predict(
 }
 
 /// `f(θ_i, φ_i)` of each listed tool marker at `pose`, θ and φ from `R·n_i`
-/// (REFERENCE.md §2, §6).
+/// (docs/method.md §2, §6).
 pub fn systematic_fle(
     tool: &Tool,
     pose: &Rigid,

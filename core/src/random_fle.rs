@@ -1,9 +1,9 @@
 //! Estimation of the random FLE component from the FRE of a body whose
-//! markers share one normal (REFERENCE.md §3.7, paper §5.5 and eq. 4):
+//! markers share one normal (docs/method.md §3.7, paper §5.5 and eq. 4):
 //! every marker then has the same systematic error, which registration
 //! removes, so the FRE sees only the random part. Per marker, the FRE
 //! covariance across frames equals the frame-averaged first-order map
-//! (`vec Σ_FRE_k = (mean_j Σ_i B_ki ⊗ B_ki) vec Σ`, REFERENCE.md §6)
+//! (`vec Σ_FRE_k = (mean_j Σ_i B_ki ⊗ B_ki) vec Σ`, docs/method.md §6)
 //! applied to the FLE covariance, which is solved for by least squares.
 
 use crate::first_order::{FirstOrder, FirstOrderError, Mat9, Vec9, symmetrise, vec3x3};
@@ -13,13 +13,13 @@ use crate::registration::{fre, register};
 use nalgebra::{SMatrix, SVector};
 
 /// Fewest usable frames (every marker seen, registration possible) for the
-/// FRE covariance of REFERENCE.md §3.7.
+/// FRE covariance of docs/method.md §3.7.
 pub const MIN_FRAMES: usize = 10;
 
 /// Largest condition number of the solved system that is still accepted.
 const MAX_CONDITION: f64 = 1e12;
 
-/// The result of [`estimate_random_fle`] (REFERENCE.md §3.7).
+/// The result of [`estimate_random_fle`] (docs/method.md §3.7).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RandomFleEstimate {
     /// `Σ_FLE` per marker (mm², tracker coordinates), symmetric.
@@ -51,7 +51,7 @@ impl RandomFleEstimate {
     }
 }
 
-/// Why the random FLE cannot be estimated (REFERENCE.md §3.7).
+/// Why the random FLE cannot be estimated (docs/method.md §3.7).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RandomFleError {
     /// The session and the reference body disagree on the marker count.
@@ -114,7 +114,7 @@ impl Sums {
 }
 
 /// Estimates the random FLE covariance from a session of a body whose
-/// markers share one normal (the standard pointer), REFERENCE.md §3.7 and
+/// markers share one normal (the standard pointer), docs/method.md §3.7 and
 /// §6. `reference` is the body's geometry in the tool frame, in the
 /// session's marker order. Only frames with every marker seen are used; each
 /// is registered to `reference`, its FRE recorded per marker and its
@@ -182,7 +182,7 @@ fn solve_all(sums: &Sums, skipped: usize) -> Result<RandomFleEstimate, RandomFle
 
 /// The duplication matrix `D` with `vec Σ = D vech Σ` for symmetric Σ,
 /// vech order (00, 10, 20, 11, 21, 22): the symmetric form of the 9×9 map of
-/// REFERENCE.md §6 that [`solve_symmetric`] inverts.
+/// docs/method.md §6 that [`solve_symmetric`] inverts.
 pub fn duplication() -> SMatrix<f64, 9, 6> {
     let mut d = SMatrix::<f64, 9, 6>::zeros();
     let mut col = 0;

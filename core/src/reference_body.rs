@@ -1,9 +1,9 @@
-//! Reference rigid body by iterative averaging (paper §5.2.1; REFERENCE.md
+//! Reference rigid body by iterative averaging (paper §5.2.1; docs/method.md
 //! §3.2).
 //!
 //! Starting from a nominal geometry `X_ref,0` (a physical measurement within
 //! about 5 mm), every frame with at least three seen markers is registered
-//! onto the current body (REFERENCE.md §3.1), its seen markers are mapped back
+//! onto the current body (docs/method.md §3.1), its seen markers are mapped back
 //! into the tool frame, and the per-marker average is the next body
 //! `X_ref,k+1`. After each pass the new body is registered onto the previous
 //! one and kept in that frame, so the tool frame — and with it a calibrated
@@ -20,7 +20,7 @@ pub const DEFAULT_TOLERANCE_MM: f64 = 1e-4;
 /// Default maximum number of averaging passes (the paper needed 3–4).
 pub const DEFAULT_MAX_ITERATIONS: usize = 20;
 
-/// Stopping rule of the iteration (REFERENCE.md §3.2).
+/// Stopping rule of the iteration (docs/method.md §3.2).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReferenceBodyOptions {
     /// Stop when the largest per-marker change of a pass is below this, mm.
@@ -60,8 +60,8 @@ pub enum ReferenceBodyError {
     NoUsableFrames,
 }
 
-/// A refined reference body and how it was reached (REFERENCE.md §3.2; the
-/// `reference_body` job result of API.md).
+/// A refined reference body and how it was reached (docs/method.md §3.2; the
+/// `reference_body` job result of docs/api.md).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReferenceBody {
     /// Refined marker positions in the tool frame (the nominal body's frame),
@@ -97,7 +97,7 @@ impl ReferenceBody {
 }
 
 /// Refines the reference body of `tool` from a marker session (paper §5.2.1,
-/// REFERENCE.md §3.2); see [`refine_reference_body`].
+/// docs/method.md §3.2); see [`refine_reference_body`].
 pub fn refine_tool(
     tool: &Tool,
     frames: &MarkerFrames,
@@ -106,7 +106,7 @@ pub fn refine_tool(
     refine_reference_body(&tool.positions(), frames, options)
 }
 
-/// Iterative averaging of the reference body (paper §5.2.1, REFERENCE.md
+/// Iterative averaging of the reference body (paper §5.2.1, docs/method.md
 /// §3.2) from a nominal geometry `nominal` (tool frame, marker order of the
 /// frames).
 ///
@@ -189,7 +189,7 @@ fn usable_frames(nominal: &[Vec3], frames: &MarkerFrames) -> Vec<usize> {
     (0..frames.len()).filter(|&j| frames.seen_count(j) >= 3 && register_frame(nominal, frames, j).is_some()).collect()
 }
 
-/// Registration of the seen markers of `body` onto frame `j` (REFERENCE.md §3.1).
+/// Registration of the seen markers of `body` onto frame `j` (docs/method.md §3.1).
 fn register_frame(body: &[Vec3], frames: &MarkerFrames, j: usize) -> Option<Rigid> {
     let (positions, seen) = frames.frame(j);
     register_pairs(body.iter().zip(positions).zip(seen).filter(|(_, s)| **s).map(|(pair, _)| pair)).ok()
@@ -220,7 +220,7 @@ fn average_pass(body: &[Vec3], frames: &MarkerFrames, usable: &[usize]) -> (Vec<
 }
 
 /// Registers the new body onto the previous one (on the markers that were
-/// averaged) and returns it in the previous body's frame (REFERENCE.md §3.2:
+/// averaged) and returns it in the previous body's frame (docs/method.md §3.2:
 /// no drift of the tool frame). Falls back to the unaligned average when
 /// fewer than three markers were averaged or they are collinear.
 fn align_onto(average: &[Vec3], previous: &[Vec3], counts: &[usize]) -> Vec<Vec3> {
@@ -237,7 +237,7 @@ fn align_onto(average: &[Vec3], previous: &[Vec3], counts: &[usize]) -> Vec<Vec3
 }
 
 /// Mean over the used frames of the per-frame RMS FRE of `body`
-/// (REFERENCE.md §1: FRE with every seen marker in the registration).
+/// (docs/method.md §1: FRE with every seen marker in the registration).
 fn mean_frame_fre_rms(body: &[Vec3], frames: &MarkerFrames, usable: &[usize]) -> f64 {
     let mut total = 0.0;
     let mut n = 0usize;
@@ -342,7 +342,7 @@ mod tests {
             prop_assert!(rb.fre_rms_mm <= rb.nominal_fre_rms_mm);
             prop_assert!(rigid_distance(&rb.positions, &truth) < 0.1);
             // No drift: the first pass is put exactly into the nominal frame and
-            // later passes onto the previous body (REFERENCE.md §3.2), so the
+            // later passes onto the previous body (docs/method.md §3.2), so the
             // best rigid fit of the refined body onto the nominal moves it by a
             // small fraction of the later passes' changes (measured ≤ ~0.01 mm
             // here for 5 mm nominal errors and 0.1 mm noise).

@@ -1,6 +1,6 @@
 //! Rigid point-set registration by orthogonal Procrustes (Arun 1987 /
-//! Umeyama 1991) with the reflection guard, REFERENCE.md §3.1, and the FRE
-//! of REFERENCE.md §1.
+//! Umeyama 1991) with the reflection guard, docs/method.md §3.1, and the FRE
+//! of docs/method.md §1.
 
 use crate::geometry::{Mat3, Rigid, Vec3};
 use nalgebra::SVD;
@@ -28,7 +28,7 @@ const DEGENERACY_RATIO: f64 = 1e-10;
 
 /// Running sums for a registration of tool points `p_i` onto measured points
 /// `x_i`, so that markers can be added or removed in O(1) (the leave-one-out
-/// loop of REFERENCE.md §3.5 removes one marker from a full frame).
+/// loop of docs/method.md §3.5 removes one marker from a full frame).
 ///
 /// Coordinates are accumulated relative to fixed origins (chosen by the
 /// caller, e.g. the first point of each set) to keep the sums well
@@ -92,7 +92,7 @@ impl CrossCovariance {
         self.n == 0
     }
 
-    /// The least-squares rigid transform (REFERENCE.md §3.1): with
+    /// The least-squares rigid transform (docs/method.md §3.1): with
     /// `H = Σ (p_i − p̄)(x_i − x̄)ᵀ = U S Vᵀ`, `R = V D Uᵀ`,
     /// `D = diag(1, 1, sign det(V Uᵀ))`, `T = x̄ − R p̄`.
     ///
@@ -130,7 +130,7 @@ impl CrossCovariance {
     }
 }
 
-/// The registration rotation of REFERENCE.md §3.1 from a centred
+/// The registration rotation of docs/method.md §3.1 from a centred
 /// cross-covariance `H = Σ (p_i − p̄)(x_i − x̄)ᵀ` that the caller built itself
 /// (the R5 Monte-Carlo assembles it from precomputed parts): the rotation
 /// maximising `tr(R H)`, i.e. `V D Uᵀ` of [`CrossCovariance::solve`].
@@ -152,7 +152,7 @@ fn rotation_from(h: &Mat3, start: f64) -> Result<Mat3, RegistrationError> {
     }
 }
 
-/// The rotation of REFERENCE.md §3.1 by SVD: `H = U S Vᵀ`, `R = V D Uᵀ`,
+/// The rotation of docs/method.md §3.1 by SVD: `H = U S Vᵀ`, `R = V D Uᵀ`,
 /// `D = diag(1, 1, sign det(V Uᵀ))` (on the axis of the smallest singular value).
 fn svd_rotation(h: &Mat3) -> Result<Mat3, RegistrationError> {
     let svd = SVD::new(*h, true, true);
@@ -322,7 +322,7 @@ fn sorted_top_two(s: &nalgebra::Vector3<f64>) -> (f64, f64) {
 }
 
 /// Registers tool points `tool[i]` onto measured points `measured[i]`
-/// (REFERENCE.md §3.1), returning `x = R·p + T`.
+/// (docs/method.md §3.1), returning `x = R·p + T`.
 pub fn register(tool: &[Vec3], measured: &[Vec3]) -> Result<Rigid, RegistrationError> {
     if tool.len() != measured.len() {
         return Err(RegistrationError::LengthMismatch { tool: tool.len(), measured: measured.len() });
@@ -330,7 +330,7 @@ pub fn register(tool: &[Vec3], measured: &[Vec3]) -> Result<Rigid, RegistrationE
     register_pairs(tool.iter().zip(measured))
 }
 
-/// Registers the correspondences `(p_i, x_i)` of an iterator (REFERENCE.md §3.1);
+/// Registers the correspondences `(p_i, x_i)` of an iterator (docs/method.md §3.1);
 /// used for the markers seen in a frame without collecting them.
 pub fn register_pairs<'a>(
     pairs: impl Iterator<Item = (&'a Vec3, &'a Vec3)> + Clone,
@@ -349,7 +349,7 @@ pub fn register_pairs<'a>(
 }
 
 /// Fiducial registration error of each marker, `FRE_i = R·p_i + T − x_i`
-/// (REFERENCE.md §1), for a transform from [`register`].
+/// (docs/method.md §1), for a transform from [`register`].
 pub fn fre(tool: &[Vec3], measured: &[Vec3], transform: &Rigid) -> Vec<Vec3> {
     tool.iter().zip(measured).map(|(p, x)| transform.apply(p) - x).collect()
 }

@@ -1,6 +1,6 @@
 //! Summary statistics of a marker session: the paper's Table 1 and Table 2
 //! (min, max, mean, sd of x, y, z, θ, φ and speed over the seen markers),
-//! with the angles and speed of REFERENCE.md §2.
+//! with the angles and speed of docs/method.md §2.
 
 use crate::angles::{phi_deg, speed, theta_deg};
 use crate::frames::MarkerFrames;
@@ -36,11 +36,11 @@ pub struct SessionStats {
     /// Tracker z of every seen marker, mm.
     pub z: Option<Stat>,
     /// θ = atan2(n_x, n_z) of every seen marker with a normal, degrees
-    /// (REFERENCE.md §2), `n = R·n_tool` from the frame's registration.
+    /// (docs/method.md §2), `n = R·n_tool` from the frame's registration.
     pub theta: Option<Stat>,
-    /// φ = atan2(n_y, n_z), degrees (REFERENCE.md §2).
+    /// φ = atan2(n_y, n_z), degrees (docs/method.md §2).
     pub phi: Option<Stat>,
-    /// Marker speed `|x_j − x_(j−1)| / Δt`, mm/s (REFERENCE.md §2).
+    /// Marker speed `|x_j − x_(j−1)| / Δt`, mm/s (docs/method.md §2).
     pub speed: Option<Stat>,
 }
 
@@ -105,7 +105,7 @@ pub fn stat(values: impl IntoIterator<Item = f64>) -> Option<Stat> {
 }
 
 /// The paper's Table 1/2 statistics of `frames` recorded with `tool`
-/// (REFERENCE.md §2; API.md session `stats`).
+/// (docs/method.md §2; docs/api.md session `stats`).
 ///
 /// * x, y, z: every seen marker of every frame.
 /// * θ, φ: every seen marker that has a normal, `n = R·n_tool` with `R` from

@@ -1,8 +1,8 @@
 //! The synthesizer: simulated motion and simulated "measured" marker
-//! positions under a two-component error model (REFERENCE.md §5).
+//! positions under a two-component error model (docs/method.md §5).
 //!
 //! Every function is bit-for-bit reproducible from its parameters and seed
-//! (ChaCha8Rng, REFERENCE.md §5 last paragraph). Marker noise is drawn in fixed
+//! (ChaCha8Rng, docs/method.md §5 last paragraph). Marker noise is drawn in fixed
 //! chunks of [`CHUNK_FRAMES`] frames, one ChaCha stream per chunk, so the result
 //! does not depend on the number of threads.
 
@@ -17,24 +17,24 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use std::f64::consts::TAU;
 
-/// Frames of the pointer's pivot sweep (REFERENCE.md §5).
+/// Frames of the pointer's pivot sweep (docs/method.md §5).
 pub const POINTER_SWEEP_FRAMES: usize = 5838;
-/// Frames of the composite body's pivot sweep (REFERENCE.md §5).
+/// Frames of the composite body's pivot sweep (docs/method.md §5).
 pub const COMPOSITE_SWEEP_FRAMES: usize = 5530;
-/// Frame rate of the simulated sweeps, Hz (REFERENCE.md §5: t = j / 30 s).
+/// Frame rate of the simulated sweeps, Hz (docs/method.md §5: t = j / 30 s).
 pub const DEFAULT_FRAME_RATE_HZ: f64 = 30.0;
-/// Default divot `q` of the pivot sweep in tracker coordinates, mm (REFERENCE.md §5).
+/// Default divot `q` of the pivot sweep in tracker coordinates, mm (docs/method.md §5).
 pub const DEFAULT_DIVOT: [f64; 3] = [-235.0, -140.0, -2206.0];
-/// Default visibility cone half-angle, degrees (REFERENCE.md §5).
+/// Default visibility cone half-angle, degrees (docs/method.md §5).
 pub const DEFAULT_VISIBILITY_CONE_DEG: f64 = 70.0;
-/// Default number of laparoscope poses (REFERENCE.md §5).
+/// Default number of laparoscope poses (docs/method.md §5).
 pub const LAPAROSCOPE_POSES: usize = 6000;
-/// The trocar point in the collar frame, mm (REFERENCE.md §5).
+/// The trocar point in the collar frame, mm (docs/method.md §5).
 pub const LAPAROSCOPE_TROCAR_TOOL: [f64; 3] = [0.0, 0.0, 100.0];
-/// Where the trocar sits in tracker coordinates, mm (REFERENCE.md §5).
+/// Where the trocar sits in tracker coordinates, mm (docs/method.md §5).
 pub const LAPAROSCOPE_TROCAR_TRACKER: [f64; 3] = [-220.0, -20.0, -2200.0];
 /// Frames per random stream in [`synthesize_markers`]: fixed, so that results
-/// do not depend on the thread count (ARCHITECTURE.md, reproducible randomness).
+/// do not depend on the thread count (docs/design.md, reproducible randomness).
 pub const CHUNK_FRAMES: usize = 256;
 
 /// Stream of the pivot sweep's phases (kept apart from the marker-noise
@@ -53,7 +53,7 @@ pub enum SynthError {
     #[error("visibility cone must be in (0, 180] degrees, got {0}")]
     BadCone(f64),
     /// A marker has no normal but the model has a systematic part or a
-    /// visibility cone was requested (θ, φ need normals, REFERENCE.md §2).
+    /// visibility cone was requested (θ, φ need normals, docs/method.md §2).
     #[error("marker {0:?} has no normal, needed for θ, φ (systematic error) or visibility")]
     MissingNormal(String),
     /// A pose, the tip or the divot contains a non-finite value.
@@ -64,7 +64,7 @@ pub enum SynthError {
     InvalidModel(String),
 }
 
-/// Random phases `u₀ … u₄` of the pivot sweep, uniform in [0, 2π) (REFERENCE.md §5).
+/// Random phases `u₀ … u₄` of the pivot sweep, uniform in [0, 2π) (docs/method.md §5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PivotPhases(pub [f64; 5]);
 
@@ -79,7 +79,7 @@ impl PivotPhases {
         Self(u)
     }
 
-    /// The sweep angles (α, β, γ) in degrees at time `t` seconds (REFERENCE.md §5):
+    /// The sweep angles (α, β, γ) in degrees at time `t` seconds (docs/method.md §5):
     /// `α = 18 + 23·(sin(2πt/23 + u₀) + sin(2πt/9.7 + u₁))`,
     /// `β = −4 + 22·(sin(2πt/17 + u₂) + sin(2πt/7.3 + u₃))`,
     /// `γ = 10·sin(2πt/31 + u₄)`.
@@ -93,7 +93,7 @@ impl PivotPhases {
     }
 }
 
-/// The pivot sweep of REFERENCE.md §5: frame `j` at `t = j / frame_rate_hz` has
+/// The pivot sweep of docs/method.md §5: frame `j` at `t = j / frame_rate_hz` has
 /// `R = Rx(α)·Ry(β)·Rz(γ)` and `T = q − R·tip`, so the tip stays on the divot `q`.
 /// Defaults: [`POINTER_SWEEP_FRAMES`] / [`COMPOSITE_SWEEP_FRAMES`] frames at
 /// [`DEFAULT_FRAME_RATE_HZ`], `q` = [`DEFAULT_DIVOT`].
@@ -120,7 +120,7 @@ pub fn pivot_sweep(
     Ok(out)
 }
 
-/// Laparoscope poses of REFERENCE.md §5: `R = Rx(α)·Ry(β)·Rx(180°)·Rz(γ)`,
+/// Laparoscope poses of docs/method.md §5: `R = Rx(α)·Ry(β)·Rx(180°)·Rz(γ)`,
 /// α, β ~ U[−60°, 60°], γ ~ U[−180°, 180°), with the collar-frame trocar
 /// [`LAPAROSCOPE_TROCAR_TOOL`] placed at [`LAPAROSCOPE_TROCAR_TRACKER`].
 pub fn laparoscope_poses(n: usize, seed: u64) -> Vec<Rigid> {
@@ -140,7 +140,7 @@ pub fn laparoscope_poses(n: usize, seed: u64) -> Vec<Rigid> {
 }
 
 /// One fixed pose repeated for `frames` frames at `t = j / frame_rate_hz`
-/// (the `static` motion kind of API.md `synthesize_session`).
+/// (the `static` motion kind of docs/api.md `synthesize_session`).
 pub fn static_poses(pose: &Rigid, frames: usize, frame_rate_hz: f64) -> Result<PoseFrames, SynthError> {
     check_rate(frame_rate_hz)?;
     Ok(at_frame_rate(vec![*pose; frames], frame_rate_hz))
@@ -153,7 +153,7 @@ pub fn at_frame_rate(poses: Vec<Rigid>, frame_rate_hz: f64) -> PoseFrames {
     PoseFrames { times, poses }
 }
 
-/// Visibility (REFERENCE.md §5): a marker at `x` (tracker coordinates) with
+/// Visibility (docs/method.md §5): a marker at `x` (tracker coordinates) with
 /// normal `n` is seen when `n` is within `cone_deg` of the direction from the
 /// marker to the camera origin. A zero normal or a marker at the origin is not seen.
 #[inline]
@@ -162,7 +162,7 @@ pub fn is_visible(x: &Vec3, n: &Vec3, cone_deg: f64) -> bool {
     a.is_finite() && a <= cone_deg
 }
 
-/// The error model prepared for drawing FLE (paper §6, REFERENCE.md §5):
+/// The error model prepared for drawing FLE (paper §6, docs/method.md §5):
 /// the systematic function `f(θ, φ)` and the factor `L` (`L Lᵀ = Σ`) of the
 /// random part.
 #[derive(Debug, Clone)]
@@ -183,7 +183,7 @@ impl<'m> FleSampler<'m> {
     }
 
     /// One FLE sample `f(θ, φ) + L z`, `z ~ N(0, I)`, for a marker with normal
-    /// `n` in tracker coordinates (θ, φ of REFERENCE.md §2). Always draws three
+    /// `n` in tracker coordinates (θ, φ of docs/method.md §2). Always draws three
     /// standard normals, with or without a random part, so that the stream
     /// stays aligned whatever the model.
     #[inline]
@@ -198,7 +198,7 @@ impl<'m> FleSampler<'m> {
     }
 }
 
-/// Perturbs one frame (REFERENCE.md §5): `out[i] = perfect[i] + f(θ_i, φ_i) + ε_i`
+/// Perturbs one frame (docs/method.md §5): `out[i] = perfect[i] + f(θ_i, φ_i) + ε_i`
 /// with θ, φ from `normals[i]` (tracker coordinates) and `ε_i ~ N(0, Σ)`.
 /// `normals` may be empty only when the model has no systematic part. Reusable by
 /// Monte-Carlo code: perfect positions `R·p + T` and normals `R·n` in, measured out.
@@ -222,9 +222,9 @@ pub fn perturb_frame<R: Rng + ?Sized>(
     }
 }
 
-/// Simulated measured markers (REFERENCE.md §5): for every pose `(R, T)` and
+/// Simulated measured markers (docs/method.md §5): for every pose `(R, T)` and
 /// marker `(p, n)`, `x_measured = R·p + T + f(θ, φ) + ε`, θ, φ from `R·n`
-/// (REFERENCE.md §2), `ε ~ N(0, Σ)` with the model's full covariance. With a
+/// (docs/method.md §2), `ε ~ N(0, Σ)` with the model's full covariance. With a
 /// cone, a marker whose true normal `R·n` is outside `visibility_cone_deg` of
 /// the direction from its true position to the camera origin is not seen
 /// (its noise is still drawn, so visibility does not shift the streams).
@@ -346,7 +346,7 @@ mod tests {
             assert!(is_rotation(&p.rotation, 1e-12));
             assert!((p.apply(&tip) - q).norm() < 1e-9);
         }
-        // φ = −α for a normal along +z (REFERENCE.md §5).
+        // φ = −α for a normal along +z (docs/method.md §5).
         let ph = PivotPhases::from_seed(3);
         let (alpha, _, _) = ph.angles_deg(s.times[77]);
         assert!((phi_deg(&(s.poses[77].rotation * Vec3::z())) + alpha).abs() < 1e-9);

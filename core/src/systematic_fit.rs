@@ -1,5 +1,5 @@
 //! Fitting the systematic function `f(θ, φ)` (paper §5.4 eq. 14, §6.1.2
-//! eq. 17; REFERENCE.md §3.6), method `paper`: linear least squares by QR of
+//! eq. 17; docs/method.md §3.6), method `paper`: linear least squares by QR of
 //! the leave-one-out FLE samples, each tracker axis separately.
 //!
 //! The model is linear in its coefficients, so QR gives the optimum the paper
@@ -20,9 +20,9 @@ pub const ANGLE_SCALE_DEG: f64 = 60.0;
 /// as rank deficient (terms not separable from these samples).
 const RANK_TOLERANCE: f64 = 1e-10;
 
-/// The label of the constant term in every fit (REFERENCE.md §4).
+/// The label of the constant term in every fit (docs/method.md §4).
 pub const CONSTANT_TERM_NOTE: &str = "not observable from rigid-body data: a translation shared by all markers cancels \
-     in every registration; the fitted value comes from the other terms' correlation (REFERENCE.md §4)";
+     in every registration; the fitted value comes from the other terms' correlation (docs/method.md §4)";
 
 /// Why a systematic function cannot be fitted. Never NaN coefficients.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -47,7 +47,7 @@ pub enum FitError {
     BadDomain,
 }
 
-/// A fitted systematic function with its diagnostics (REFERENCE.md §3.6).
+/// A fitted systematic function with its diagnostics (docs/method.md §3.6).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SystematicFit {
     /// The function, with named terms, and the domain it was fitted on.
@@ -72,7 +72,7 @@ impl SystematicFit {
 }
 
 /// Fits `f` on [`paper_terms`] (eq. 17, Table 3 order) to leave-one-out
-/// samples, the domain being the observed θ, φ range (REFERENCE.md §3.6).
+/// samples, the domain being the observed θ, φ range (docs/method.md §3.6).
 pub fn fit_paper(samples: &[LooSample]) -> Result<SystematicFit, FitError> {
     fit_samples(samples, &paper_terms(), None)
 }

@@ -1,5 +1,5 @@
 //! Tools (rigid bodies): markers with positions and optional unit normals in
-//! the tool frame, an optional tip and named targets (REFERENCE.md §1).
+//! the tool frame, an optional tip and named targets (docs/method.md §1).
 
 use crate::geometry::{Mat3, Vec3, centroid};
 use std::collections::BTreeMap;

@@ -1,5 +1,5 @@
 //! Validation of the estimation pipeline on simulated data (paper §7.1,
-//! Table 4; REFERENCE.md §7 R2): synthesize a composite pivot session with the
+//! Table 4; docs/method.md §7 R2): synthesize a composite pivot session with the
 //! reference model, take leave-one-out FLE samples, fit the systematic
 //! function, and compare it with the truth.
 //!
@@ -106,7 +106,7 @@ fn print_coefficients(title: &str, truth: &Systematic, fit: &SystematicFit) {
     }
 }
 
-/// REFERENCE.md §7 R2 on one composite session: (a) the true (stored)
+/// docs/method.md §7 R2 on one composite session: (a) the true (stored)
 /// geometry as reference, (b) a reference body refined from the same session.
 #[test]
 fn r2_leave_one_out_recovers_the_systematic_function() {
@@ -170,7 +170,7 @@ fn r2_leave_one_out_recovers_the_systematic_function() {
 /// eq. 10, `x_m − x_true` with θ, φ of the true pose, is exactly `f`, so the
 /// fit recovers all ten coefficients, the constant included, to 1e-6
 /// relative — the invariant of synthesizer, angles and fit together.
-/// (b) A constant systematic error is invisible to leave-one-out (REFERENCE.md
+/// (b) A constant systematic error is invisible to leave-one-out (docs/method.md
 /// §4): every LOO error vanishes. (c) The leave-one-out fit with the true
 /// geometry does NOT recover the shape coefficients to 1e-6: the LOO error is
 /// `f_i − TRE_sys,i` (paper eq. 13), and TRE_sys is neither zero nor a function
@@ -250,7 +250,7 @@ fn synthesis_is_reproducible() {
 }
 
 /// The pointer's pivot sweep spreads φ ≈ −18 ± 23° and θ ≈ −4 ± 22°
-/// (REFERENCE.md §5, paper Table 1): mean within ±5°, sd within ±6°.
+/// (docs/method.md §5, paper Table 1): mean within ±5°, sd within ±6°.
 #[test]
 fn pointer_sweep_angle_statistics() {
     let tool = common::body("standard-pointer");

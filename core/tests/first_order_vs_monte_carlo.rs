@@ -1,7 +1,7 @@
-//! First-order maps (REFERENCE.md §6) against Monte-Carlo simulation of the
+//! First-order maps (docs/method.md §6) against Monte-Carlo simulation of the
 //! same set-up, Fitzpatrick 1998 (paper eq. 1) as the isotropic special case,
-//! random FLE recovery (REFERENCE.md §3.7, R1) and the systematic correction
-//! (REFERENCE.md §3.8).
+//! random FLE recovery (docs/method.md §3.7, R1) and the systematic correction
+//! (docs/method.md §3.8).
 //!
 //! Run: `cargo test -p trackerr-core --release --test first_order_vs_monte_carlo -- --nocapture`.
 
@@ -53,7 +53,7 @@ fn facing_pose() -> Rigid {
 /// A target ~150 mm from the marker centroid (tool frame).
 const TARGET: Vec3 = Vec3::new(25.0, -135.0, 45.0);
 
-/// Systematic FLE `f(θ, φ)` of every marker at `pose` (REFERENCE.md §2, §4).
+/// Systematic FLE `f(θ, φ)` of every marker at `pose` (docs/method.md §2, §4).
 fn systematic_errors(tool: &Tool, model: &ErrorModel, pose: &Rigid) -> Vec<Vec3> {
     tool.markers
         .iter()
@@ -309,7 +309,7 @@ proptest! {
     }
 }
 
-/// Test 4 (REFERENCE.md R1, paper Fig. 9): a standard-pointer-like body (6
+/// Test 4 (docs/method.md R1, paper Fig. 9): a standard-pointer-like body (6
 /// markers, all normals +z) over 5000 poses, perturbed with the systematic and
 /// random part of paper-table3; the random FLE estimate recovers each σ
 /// within 10 %.
@@ -363,7 +363,7 @@ fn random_fle_recovered_from_flat_pointer() {
     println!("elapsed {:.2?}", start.elapsed());
 }
 
-/// Test 5 (REFERENCE.md §3.8): a noise-free frame with only the systematic
+/// Test 5 (docs/method.md §3.8): a noise-free frame with only the systematic
 /// error; after correction the corrected markers match the truth to under
 /// 1 % of the systematic error, and the pose is closer to the truth.
 #[test]

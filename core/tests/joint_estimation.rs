@@ -1,11 +1,11 @@
-//! Issue 9: joint estimation of body, poses and systematic function
+//! Joint estimation of body, poses and systematic function
 //! (`trackerr_core::joint`) against the paper's method (leave-one-out +
-//! linear fit, REFERENCE.md §3.5–3.6) with the true geometry and with a
+//! linear fit, docs/method.md §3.5–3.6) with the true geometry and with a
 //! reference body refined from the same session (§3.2, §7 note on R2).
 //!
 //! Sessions: the reference model `paper-table3` (systematic + random) on the
 //! canonical composite body (22 active markers), pivot sweep of 5530 frames,
-//! 70° visibility cone (REFERENCE.md §5). The nominal geometry is off by up
+//! 70° visibility cone (docs/method.md §5). The nominal geometry is off by up
 //! to 2 mm per marker. Figure: Table 4's statistic
 //! `100 · mean|f_shape,est − f_shape,true| / mean|f_shape,true|` over
 //! θ, φ ∈ ±45°, per tracker axis.

@@ -1,4 +1,4 @@
-//! Conformance of the pivot calibration (REFERENCE.md §3.3) with
+//! Conformance of the pivot calibration (docs/method.md §3.3) with
 //! scikit-surgery's algebraic least squares on its own recording
 //! (`testdata/pivot-sksurgery/SOURCE.md`): 1151 tool-to-tracker poses, and the
 //! 57-pose subset that scikit-surgerycalibration's tests use.

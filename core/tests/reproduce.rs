@@ -1,4 +1,4 @@
-//! The quick reproduction of REFERENCE.md §7 (claims R1–R7, `trackerr
+//! The quick reproduction of docs/method.md §7 (claims R1–R7, `trackerr
 //! reproduce --quick`): every claim is computed from a real run (no
 //! placeholder), the result is deterministic (same bytes twice for one
 //! seed), and the claims that hold at quick size are asserted.

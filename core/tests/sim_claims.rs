@@ -1,5 +1,5 @@
-//! Claims R5, R6 and R7 of REFERENCE.md §7 (paper §8, Figs 13, 16, 17),
-//! evaluated on full-size runs of the simulations of REFERENCE.md §5
+//! Claims R5, R6 and R7 of docs/method.md §7 (paper §8, Figs 13, 16, 17),
+//! evaluated on full-size runs of the simulations of docs/method.md §5
 //! (1000 calibrations × 100 poses; 6000 laparoscope poses), with their
 //! "holds when" criteria asserted unchanged, plus reproducibility: the same
 //! (parameters, seed) give identical serialized bytes, whatever the thread count.
@@ -18,9 +18,9 @@ use trackerr_core::synth::{
 };
 use trackerr_core::tool::Tool;
 
-/// Independent model 2 of the paper's Table 5 (REFERENCE.md §5), mm.
+/// Independent model 2 of the paper's Table 5 (docs/method.md §5), mm.
 const MODEL2_SIGMA: [f64; 3] = [0.029, 0.024, 0.172];
-/// Independent model 3 of the paper's Table 5 (REFERENCE.md §5), mm.
+/// Independent model 3 of the paper's Table 5 (docs/method.md §5), mm.
 const MODEL3_SIGMA: [f64; 3] = [0.024, 0.023, 0.081];
 const SEED: u64 = 20_260_613;
 
@@ -86,7 +86,7 @@ fn r5_independent_models_underestimate_calibration_error() {
     );
     let worst_corr = stats.iter().map(|s| s.corr_pts_ecal.map_or(f64::INFINITY, f64::abs)).fold(0.0, f64::max);
     eprintln!("R5 paper: no correlation of PTS and E_cal within a model; measured max |corr| = {worst_corr:.3}");
-    // REFERENCE.md §7 R5 "holds when".
+    // docs/method.md §7 R5 "holds when".
     assert!(ratio >= 2.0, "R5: two-component mean E_cal is only {ratio:.2}× model 3's");
     for s in &stats {
         let corr = s

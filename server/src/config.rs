@@ -1,5 +1,5 @@
 //! Server configuration: what `trackerr serve` takes from its flags and
-//! environment (API.md, "Command line").
+//! environment (docs/api.md, "Command line").
 
 use std::path::PathBuf;
 
@@ -157,14 +157,13 @@ impl Config {
             max_jobs: DEFAULT_MAX_JOBS,
             max_job_seconds: DEFAULT_MAX_JOB_SECONDS,
             job_time_limit: DEFAULT_JOB_TIME_LIMIT,
-                }
+        }
     }
 
     /// What a session upload may allocate under this configuration.
     pub fn import_limits(&self) -> crate::import::Limits {
         crate::import::Limits { max_samples: self.max_upload_samples }
     }
-
 
     /// A configuration for tests: the database at `db_path` (created when
     /// missing), listening on `127.0.0.1:0` (a free port), no web client directory.

@@ -1,4 +1,4 @@
-//! `trackerr`: the server and the command-line tools (API.md, "Command line").
+//! `trackerr`: the server and the command-line tools (docs/api.md, "Command line").
 
 use clap::{Args, Parser, Subcommand};
 use std::io::Write;
@@ -22,7 +22,7 @@ enum Command {
     Serve(ServeArgs),
     /// Pivot calibration of one session file.
     Pivot(PivotArgs),
-    /// Run the paper's experiments R1–R7 and print the claim table (REFERENCE.md §7).
+    /// Run the paper's experiments R1–R7 and print the claim table (docs/method.md §7).
     Reproduce(ReproduceArgs),
     /// Create, list or revoke API tokens.
     #[command(subcommand)]

@@ -1,4 +1,4 @@
-//! `trackerr pivot` (API.md, "Command line") against scikit-surgery's pivot
+//! `trackerr pivot` (docs/api.md, "Command line") against scikit-surgery's pivot
 //! recording (`testdata/pivot-sksurgery/SOURCE.md`), through the real binary
 //! and through `cli::pivot::run` in-process.
 

@@ -387,7 +387,7 @@ async fn lab_flow_fits_and_stores_model_versions() {
         "fit (paper, stored): samples {}, frames {}, residual {}, sigma {}, corr(e_x, theta) {}",
         d["samples"], d["frames_used"], d["residual_rms_mm"], d["random"]["sigma_mm"], d["correlations"]["theta"]["x"]
     );
-    // The random part recovers the truth (REFERENCE.md §7, R1).
+    // The random part recovers the truth (docs/method.md §7, R1).
     let sigma = &d["random"]["sigma_mm"];
     for (axis, truth) in [("x", 0.023), ("y", 0.026), ("z", 0.110)] {
         let got = sigma[axis].as_f64().unwrap();

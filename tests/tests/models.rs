@@ -1,4 +1,4 @@
-//! Error models of a tracker (API.md, "Error models"): import, list, read,
+//! Error models of a tracker (docs/api.md, "Error models"): import, list, read,
 //! activate, the polled active model with ETag / 304, and every refusal.
 
 use serde_json::{Value, json};

@@ -1,6 +1,6 @@
-//! Real-time services (API.md, "Real-time services"): `POST /predict` against
-//! a direct first-order computation (REFERENCE.md §6), `POST
-//! /trackers/{tracker}/correct` on noise-free frames (REFERENCE.md §3.8), and
+//! Real-time services (docs/api.md, "Real-time services"): `POST /predict` against
+//! a direct first-order computation (docs/method.md §6), `POST
+//! /trackers/{tracker}/correct` on noise-free frames (docs/method.md §3.8), and
 //! every refusal.
 
 use serde_json::{Value, json};

@@ -1,6 +1,6 @@
 #!/usr/bin/env node
 // A tiny stand-in for the trackerr server: serves dist/ at `/` and canned,
-// API.md-shaped answers under /api/v1, in memory. For developing and
+// docs/api.md-shaped answers under /api/v1, in memory. For developing and
 // end-to-end testing the web client while the real routes are being built.
 //
 //   node e2e/mock-server.mjs [--port 0] [--token SECRET]

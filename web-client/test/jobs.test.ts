@@ -4,7 +4,7 @@ import { defaultParams, KIND_HELP } from '../src/lib/jobs';
 import { parseHash, href } from '../src/router';
 
 describe('job parameter templates', () => {
-  it('has a template and help for every kind of API.md', () => {
+  it('has a template and help for every kind of docs/api.md', () => {
     for (const k of JOB_KINDS) {
       expect(defaultParams(k)).toBeTypeOf('object');
       expect(KIND_HELP[k]).toBeTruthy();

@@ -15,12 +15,12 @@ describe('evalSystematic', () => {
   it('is the constant at θ = φ = 0', () => {
     expect(evalSystematic(sys, 0, 0)).toEqual([-0.00046, -0.0029, -0.095]);
   });
-  it('reproduces the paper Table 4 mean absolute error (REFERENCE.md §4)', () => {
+  it('reproduces the paper Table 4 mean absolute error (docs/method.md §4)', () => {
     const g = linspace(-59.75, 59.75, 240); // cell midpoints
     const sum = [0, 0, 0];
     for (const t of g) for (const p of g) evalSystematic(sys, t, p).forEach((v, k) => (sum[k] += Math.abs(v)));
     const mean = sum.map((s) => s / g.length ** 2);
-    // Within 5 % of REFERENCE.md's 0.0407, 0.0431, 0.1337 mm (the grid differs); a wrong term order is off by orders of magnitude.
+    // Within 5 % of docs/method.md's 0.0407, 0.0431, 0.1337 mm (the grid differs); a wrong term order is off by orders of magnitude.
     [0.0407, 0.0431, 0.1337].forEach((ref, k) => expect(Math.abs(mean[k] / ref - 1)).toBeLessThan(0.05));
   });
 });

@@ -1,20 +1,20 @@
 //! R5, the pointer-calibration Monte-Carlo of the paper's §8.1 / Fig. 13,
-//! exactly as REFERENCE.md §5 "Calibration Monte-Carlo" fixes it.
+//! exactly as docs/method.md §5 "Calibration Monte-Carlo" fixes it.
 //!
 //! Each repeat draws `n_poses` poses without replacement from a pivot sweep
 //! (5838 frames for the standard pointer, [`crate::synth::pivot_sweep`]; its
 //! poses keep the tip exactly on the divot, the paper's "perfect" calibration
 //! sets), perturbs every marker with the model — the systematic part
-//! `f(θ, φ)` from the marker's true normal `R·n` (REFERENCE.md §2) plus the
+//! `f(θ, φ)` from the marker's true normal `R·n` (docs/method.md §2) plus the
 //! random part `L z`, `L Lᵀ = Σ` the model's full covariance — registers each
-//! frame to the tool geometry (REFERENCE.md §3.1), calibrates with the fast
+//! frame to the tool geometry (docs/method.md §3.1), calibrates with the fast
 //! path [`crate::pivot::pivot_tip`] (§3.3) and records the RMS pointer tip
 //! spread and `E_cal = |p − p_true|` (§3.4).
 //!
 //! Visibility: every marker is seen (no visibility cone). The paper draws its
 //! poses from frames that the tracker recorded with the pointer tracked, and
 //! on the flat pointer all markers share one normal, so a cone would either
-//! keep a whole frame or drop it; the sweep of REFERENCE.md §5 is the pool.
+//! keep a whole frame or drop it; the sweep of docs/method.md §5 is the pool.
 //!
 //! All models of one call share the random numbers (pose draws and standard
 //! normals) of each chunk — common random numbers — so their differences are
@@ -41,7 +41,7 @@ pub const REPEATS_PER_CHUNK: usize = 8;
 /// for the Fig. 13 scatter (the first repeats, in repeat order).
 pub const SCATTER_CAP: usize = 2000;
 
-/// Per-model result of [`simulate_calibration`] (API.md `simulate_calibration`
+/// Per-model result of [`simulate_calibration`] (docs/api.md `simulate_calibration`
 /// result `models[]`; paper Fig. 13).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CalibrationStats {
@@ -62,7 +62,7 @@ pub struct CalibrationStats {
     pub samples: Vec<[f64; 2]>,
 }
 
-/// The calibration Monte-Carlo of REFERENCE.md §5 (claim R5, paper §8.1,
+/// The calibration Monte-Carlo of docs/method.md §5 (claim R5, paper §8.1,
 /// Fig. 13): `repeats` calibrations of `n_poses` poses drawn without
 /// replacement from `poses` (tool-to-tracker transforms with the tip on a
 /// fixed divot, e.g. [`crate::synth::pivot_sweep`] of
@@ -76,7 +76,7 @@ pub struct CalibrationStats {
 /// Errors: no models or an invalid one; a tool without a tip, or without
 /// normals when a model has a systematic part; `n_poses` outside
 /// `3..=poses.len()`; `repeats == 0`; non-finite poses; cancellation; a
-/// degenerate simulated calibration (REFERENCE.md §3.3).
+/// degenerate simulated calibration (docs/method.md §3.3).
 pub fn simulate_calibration(
     tool: &Tool,
     poses: &[Rigid],
@@ -182,7 +182,7 @@ fn pts_ecal_correlation(pts: &[f64], e_cal: &[f64]) -> (Option<f64>, Option<Stri
 /// `H_j = Σ p̃_i (b_i − b̄_j)ᵀ = Σ p̃_i b_iᵀ` with the centred tool points
 /// `p̃_i = p_i − p̄`.
 /// With the random part `L z_i` added, since `Σ p̃_i = 0`,
-/// `H = H_j + (Σ p̃_i z_iᵀ) Lᵀ` and `x̄ = b̄_j + L z̄`: REFERENCE.md §3.1's
+/// `H = H_j + (Σ p̃_i z_iᵀ) Lᵀ` and `x̄ = b̄_j + L z̄`: docs/method.md §3.1's
 /// sums without forming the measured points.
 struct Prepared {
     h_base: Vec<Mat3>,

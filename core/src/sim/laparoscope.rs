@@ -1,5 +1,5 @@
 //! R6 and R7, the laparoscope-collar simulation of the paper's §8.2
-//! (Figs 14–17), exactly as REFERENCE.md §5 "Laparoscope" fixes it.
+//! (Figs 14–17), exactly as docs/method.md §5 "Laparoscope" fixes it.
 //!
 //! For every pose (e.g. [`crate::synth::laparoscope_poses`], 6000 of them),
 //! collar and model, the 12 IREDs are perturbed once (systematic part from
@@ -7,7 +7,7 @@
 //! then, for every obscuration level `k`, a run of `k` IREDs adjacent in
 //! azimuth order around the ring, starting at a uniformly drawn IRED (drawn
 //! anew for every pose and level), is hidden, the visible IREDs are
-//! registered to the collar geometry (REFERENCE.md §3.1) and the collar's
+//! registered to the collar geometry (docs/method.md §3.1) and the collar's
 //! `target` (200 mm beyond the lens) is mapped with the estimate. The
 //! projected error is the target error's component perpendicular to the true
 //! scope axis `R·ẑ`; its RMS over poses is reported (Fig. 16). The distance
@@ -17,7 +17,7 @@
 //! Collars and models share each chunk's random numbers (common random
 //! numbers), so flat and bumpy see the same noise and the same obscured runs;
 //! the noise of a pose is shared across obscuration levels, which
-//! REFERENCE.md §5 allows (the RMS does not depend on it).
+//! docs/method.md §5 allows (the RMS does not depend on it).
 
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, validate_models};
@@ -33,11 +33,11 @@ use serde::Serialize;
 pub const POSES_PER_CHUNK: usize = 200;
 /// IREDs hidden in the distance sweep: 5 of 12 seen (paper §8.2, Fig. 17).
 pub const DISTANCE_SWEEP_OBSCURED: usize = 7;
-/// Name of the collar target whose projected error is reported (REFERENCE.md §5:
+/// Name of the collar target whose projected error is reported (docs/method.md §5:
 /// 200 mm beyond the lens, collar frame (0, 0, 380)).
 pub const TARGET_NAME: &str = "target";
 
-/// One row of Fig. 16 (API.md `simulate_laparoscope` result `rows[]`).
+/// One row of Fig. 16 (docs/api.md `simulate_laparoscope` result `rows[]`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LaparoscopeRow {
     /// Collar (tool) name.
@@ -50,7 +50,7 @@ pub struct LaparoscopeRow {
     pub rms_projected_error_mm: f64,
 }
 
-/// One point of Fig. 17 (API.md `simulate_laparoscope` result `distance_sweep[]`).
+/// One point of Fig. 17 (docs/api.md `simulate_laparoscope` result `distance_sweep[]`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DistanceRow {
     /// Collar (tool) name.
@@ -63,7 +63,7 @@ pub struct DistanceRow {
     pub rms_projected_error_mm: f64,
 }
 
-/// Result of [`simulate_laparoscope`] (API.md `simulate_laparoscope`).
+/// Result of [`simulate_laparoscope`] (docs/api.md `simulate_laparoscope`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LaparoscopeResult {
     /// For each collar, model and obscuration level, in that nesting order.
@@ -73,7 +73,7 @@ pub struct LaparoscopeResult {
     pub distance_sweep: Option<Vec<DistanceRow>>,
 }
 
-/// The laparoscope simulation of REFERENCE.md §5 (claims R6 and R7; paper
+/// The laparoscope simulation of docs/method.md §5 (claims R6 and R7; paper
 /// §8.2, Figs 16 and 17).
 ///
 /// `collars` need marker normals and a target named [`TARGET_NAME`]; the

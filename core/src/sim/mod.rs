@@ -1,4 +1,4 @@
-//! Monte-Carlo simulations of the paper's §8 (REFERENCE.md §5 "Calibration
+//! Monte-Carlo simulations of the paper's §8 (docs/method.md §5 "Calibration
 //! Monte-Carlo" and "Laparoscope", §7 claims R5–R7), on a deterministic
 //! parallel driver ([`parallel`]): every result is bit-for-bit reproducible
 //! from (parameters, seed) whatever the number of threads.
@@ -26,7 +26,7 @@ pub enum SimError {
     /// A parameter is out of range or inconsistent.
     #[error("invalid parameter {name}: {reason}")]
     InvalidParameter {
-        /// Parameter name as in API.md.
+        /// Parameter name as in docs/api.md.
         name: &'static str,
         /// What is wrong with it.
         reason: String,
@@ -47,14 +47,14 @@ pub enum SimError {
         /// What is missing.
         reason: String,
     },
-    /// A simulated frame could not be registered (REFERENCE.md §3.1).
+    /// A simulated frame could not be registered (docs/method.md §3.1).
     #[error("registration of a simulated frame failed: {0}")]
     Registration(#[from] RegistrationError),
-    /// A simulated calibration was refused (REFERENCE.md §3.3).
+    /// A simulated calibration was refused (docs/method.md §3.3).
     #[error("simulated pivot calibration failed: {0}")]
     Pivot(#[from] PivotError),
     /// An estimation step (synthesis, random FLE, leave-one-out, fit,
-    /// reference body, joint fit, correction) failed ([`validation`], REFERENCE.md §3).
+    /// reference body, joint fit, correction) failed ([`validation`], docs/method.md §3).
     #[error(transparent)]
     Estimation(#[from] validation::EstimationError),
 }
@@ -70,7 +70,7 @@ pub(crate) fn validate_models(models: &[(String, crate::model::ErrorModel)]) -> 
     Ok(())
 }
 
-/// Summary statistics of a sample (API.md `{mean, median, sd}`).
+/// Summary statistics of a sample (docs/api.md `{mean, median, sd}`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Summary {
     /// Arithmetic mean.

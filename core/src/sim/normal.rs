@@ -1,5 +1,5 @@
 //! Standard normal deviates in bulk for the Monte-Carlo inner loops (the
-//! random FLE `L z`, `z ~ N(0, I)`, of REFERENCE.md §2), by the ziggurat
+//! random FLE `L z`, `z ~ N(0, I)`, of docs/method.md §2), by the ziggurat
 //! method: Marsaglia & Tsang (2000), "The ziggurat method for generating
 //! random variables", with 256 layers and Doornik's (2005) tables and tail.
 //!

@@ -1,5 +1,5 @@
-//! Deterministic parallel Monte-Carlo driver (ARCHITECTURE.md "Reproducible
-//! randomness"; REFERENCE.md §5, last paragraph: every simulation is
+//! Deterministic parallel Monte-Carlo driver (docs/design.md "Reproducible
+//! randomness"; docs/method.md §5, last paragraph: every simulation is
 //! bit-for-bit reproducible from (parameters, seed)).
 //!
 //! Work is cut into fixed-size chunks of items (repeats, poses); chunk `c`

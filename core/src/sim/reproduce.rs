@@ -1,12 +1,12 @@
-//! `trackerr reproduce` / the `reproduce_paper` job (API.md): runs the
+//! `trackerr reproduce` / the `reproduce_paper` job (docs/api.md): runs the
 //! paper's experiments on the canonical bodies and the simulated motion of
-//! REFERENCE.md §5 and applies every claim's "holds when" test of
-//! REFERENCE.md §7 (R1–R7) to the computed numbers. Nothing is assumed: a
+//! docs/method.md §5 and applies every claim's "holds when" test of
+//! docs/method.md §7 (R1–R7) to the computed numbers. Nothing is assumed: a
 //! claim that does not hold is reported with `holds: false`.
 //!
 //! | claim | run |
 //! |---|---|
-//! | R1, R2 | [`super::validation::validate_on_sessions`] (paper §7.1, Fig. 9, Table 4; with the joint method of issue 9) |
+//! | R1, R2 | [`super::validation::validate_on_sessions`] (paper §7.1, Fig. 9, Table 4; with the joint method of docs/joint-estimation.md) |
 //! | R3, R4 | [`super::visibility::simulate_visibility`] on the same composite session (paper §7.2, Figs 11–12) |
 //! | R5 | [`super::calibration::simulate_calibration`] (paper §8.1, Fig. 13) |
 //! | R6, R7 | [`super::laparoscope::simulate_laparoscope`] (paper §8.2, Figs 16–17) |
@@ -36,12 +36,12 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 
-/// Independent model 2 of the paper's Table 5 (REFERENCE.md §5), σ in mm.
+/// Independent model 2 of the paper's Table 5 (docs/method.md §5), σ in mm.
 pub const MODEL2_SIGMA: [f64; 3] = [0.029, 0.024, 0.172];
-/// Independent model 3 of the paper's Table 5 (REFERENCE.md §5), σ in mm.
+/// Independent model 3 of the paper's Table 5 (docs/method.md §5), σ in mm.
 pub const MODEL3_SIGMA: [f64; 3] = [0.024, 0.023, 0.081];
 
-/// The canonical bodies of REFERENCE.md §5 (`reference/bodies/*.json`).
+/// The canonical bodies of docs/method.md §5 (`reference/bodies/*.json`).
 const BODIES: [(&str, &str); 4] = [
     ("standard-pointer", include_str!("../../../reference/bodies/standard-pointer.json")),
     ("composite", include_str!("../../../reference/bodies/composite.json")),
@@ -49,7 +49,7 @@ const BODIES: [(&str, &str); 4] = [
     ("collar-bumpy", include_str!("../../../reference/bodies/collar-bumpy.json")),
 ];
 
-/// One canonical body of REFERENCE.md §5 by name (`standard-pointer`,
+/// One canonical body of docs/method.md §5 by name (`standard-pointer`,
 /// `composite`, `collar-flat`, `collar-bumpy`), active markers only (faulty
 /// markers are never seen).
 pub fn canonical_body(name: &str) -> Result<Tool, SimError> {
@@ -91,7 +91,7 @@ pub fn canonical_body(name: &str) -> Result<Tool, SimError> {
     Tool::new(name, markers, tip, targets).map_err(|e| fail(e.to_string()))
 }
 
-/// Run sizes of a reproduction. Full sizes are the paper's (REFERENCE.md §5);
+/// Run sizes of a reproduction. Full sizes are the paper's (docs/method.md §5);
 /// `quick` reduces repeats and pose counts only.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Sizes {
@@ -145,7 +145,7 @@ impl Sizes {
     }
 }
 
-/// One claim of REFERENCE.md §7 with its computed test (API.md
+/// One claim of docs/method.md §7 with its computed test (docs/api.md
 /// `reproduce_paper` `claims[]`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Claim {
@@ -157,13 +157,13 @@ pub struct Claim {
     pub paper: String,
     /// What this run measured, with the numbers.
     pub measured: String,
-    /// Whether REFERENCE.md §7's "holds when" test passed.
+    /// Whether docs/method.md §7's "holds when" test passed.
     pub holds: bool,
     /// The same numbers, machine-readable.
     pub figures: Value,
 }
 
-/// Result of [`reproduce`] (API.md `reproduce_paper`).
+/// Result of [`reproduce`] (docs/api.md `reproduce_paper`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Reproduction {
     /// Whether this was a quick run.
@@ -189,7 +189,7 @@ fn stage<'p>(progress: Option<Progress<'p>>, a: f64, b: f64) -> impl Fn(f64) -> 
     move |f: f64| progress.is_none_or(|p| p(a + (b - a) * f.clamp(0.0, 1.0)))
 }
 
-/// Runs the reproduction (REFERENCE.md §7) with the sizes of [`Sizes::new`].
+/// Runs the reproduction (docs/method.md §7) with the sizes of [`Sizes::new`].
 /// Sub-seeds of every experiment derive from `seed` ([`derive_seed`]).
 /// `progress` gets the fraction done; `false` cancels.
 pub fn reproduce(quick: bool, seed: u64, progress: Option<Progress<'_>>) -> Result<Reproduction, SimError> {
@@ -338,7 +338,7 @@ fn r2(v: &EstimationValidation) -> Result<Claim, SimError> {
         measured: format!(
             "mean |f| over ±60°: true {t} mm; stored geometry {s} mm ({sp}); refined body {r} mm ({rp}), \
              mean |Δ| {rd} mm ({rdp} of the truth, Table 4's percentage); shape only (constant dropped): stored \
-             {ssp} (mean |Δ shape| {sdp}), refined {rsp} (mean |Δ shape| {rdsp}); joint method (issue 9): {j} mm ({jp}), shape {jsp}, mean |Δ shape| {jdp}. \
+             {ssp} (mean |Δ shape| {sdp}), refined {rsp} (mean |Δ shape| {rdsp}); joint method (body, poses and function fitted together): {j} mm ({jp}), shape {jsp}, mean |Δ shape| {jdp}. \
              {n} composite frames with all 22 seen; holds when stored is within 15 % on every axis and the \
              refined body underestimates X and Z by 5–40 %",
             t = xyz(stored.mean_abs_true.vec(), 4),

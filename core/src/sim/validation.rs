@@ -1,23 +1,23 @@
 //! Validation of the estimation pipeline on simulated sessions (paper §7.1,
-//! Fig. 9 and Table 4; REFERENCE.md §7 claims R1 and R2, and issue 9's joint
+//! Fig. 9 and Table 4; docs/method.md §7 claims R1 and R2, and the joint
 //! method, docs/joint-estimation.md).
 //!
-//! A truth model (REFERENCE.md §5: `x_measured = R·p + T + f(θ, φ) + N(0, Σ)`)
-//! drives two synthesized pivot sweeps (REFERENCE.md §5, 70° visibility cone):
+//! A truth model (docs/method.md §5: `x_measured = R·p + T + f(θ, φ) + N(0, Σ)`)
+//! drives two synthesized pivot sweeps (docs/method.md §5, 70° visibility cone):
 //!
 //! * the **random part** from the standard pointer (every marker shares one
 //!   normal, so registration removes `f` and the FRE sees only the random
-//!   part, REFERENCE.md §3.7) by [`crate::random_fle::estimate_random_fle`]:
+//!   part, docs/method.md §3.7) by [`crate::random_fle::estimate_random_fle`]:
 //!   σ true against σ estimated (paper Fig. 9);
 //! * the **systematic part** from the composite body: leave-one-out on the
-//!   frames with every marker seen (REFERENCE.md §3.5) and the linear fit
+//!   frames with every marker seen (docs/method.md §3.5) and the linear fit
 //!   (§3.6), with (a) the stored — here the true — geometry as reference,
 //!   (b) a reference body refined from the same session (§3.2, what the
-//!   paper did), and (c) on request issue 9's joint fit of body, poses and
+//!   paper did), and (c) on request the joint fit (docs/joint-estimation.md) of body, poses and
 //!   function ([`crate::joint::fit_joint`]). Each is compared with the truth
 //!   by the statistic of the paper's Table 4 ([`table4_mean_abs`], θ, φ ∈
 //!   ±60°): mean |f| true and estimated, mean |difference| and the percentage.
-//!   Because the constant term is unobservable (REFERENCE.md §4), the same
+//!   Because the constant term is unobservable (docs/method.md §4), the same
 //!   figures are also given for the shape (constant dropped).
 
 use super::SimError;
@@ -41,34 +41,34 @@ use serde::Serialize;
 /// Half range (degrees) of the Table 4 statistic: θ, φ ∈ ±60° (paper §7.1.2).
 pub const TABLE4_HALF_RANGE_DEG: f64 = 60.0;
 
-/// Why an estimation step inside a simulation failed (REFERENCE.md §3), with
+/// Why an estimation step inside a simulation failed (docs/method.md §3), with
 /// the typed error of the step. Never a NaN result.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EstimationError {
-    /// Synthesizing a session failed (REFERENCE.md §5).
+    /// Synthesizing a session failed (docs/method.md §5).
     #[error("synthesis: {0}")]
     Synth(#[from] SynthError),
-    /// The random-FLE estimate failed (REFERENCE.md §3.7).
+    /// The random-FLE estimate failed (docs/method.md §3.7).
     #[error("random FLE estimate: {0}")]
     RandomFle(#[from] RandomFleError),
-    /// Leave-one-out sampling failed (REFERENCE.md §3.5).
+    /// Leave-one-out sampling failed (docs/method.md §3.5).
     #[error("leave-one-out: {0}")]
     Loo(#[from] LooError),
-    /// The systematic fit failed (REFERENCE.md §3.6).
+    /// The systematic fit failed (docs/method.md §3.6).
     #[error("systematic fit: {0}")]
     Fit(#[from] FitError),
-    /// Refining the reference body failed (REFERENCE.md §3.2).
+    /// Refining the reference body failed (docs/method.md §3.2).
     #[error("reference body: {0}")]
     ReferenceBody(#[from] ReferenceBodyError),
-    /// The joint fit failed (issue 9, docs/joint-estimation.md).
+    /// The joint fit failed (docs/joint-estimation.md).
     #[error("joint fit: {0}")]
     Joint(#[from] JointError),
-    /// Correcting a frame failed (REFERENCE.md §3.8).
+    /// Correcting a frame failed (docs/method.md §3.8).
     #[error("correction: {0}")]
     Correction(#[from] CorrectionError),
 }
 
-/// Per-axis values along tracker X, Y, Z (API.md `{x, y, z}`).
+/// Per-axis values along tracker X, Y, Z (docs/api.md `{x, y, z}`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Xyz {
     /// Tracker X.
@@ -92,30 +92,30 @@ impl Xyz {
     }
 }
 
-/// Which estimator gives the main systematic figure (API.md
+/// Which estimator gives the main systematic figure (docs/api.md
 /// `validate_estimation` `method`; `fit_error_model` `method`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
-    /// Leave-one-out + linear least squares (paper §5.3–5.4, REFERENCE.md §3.5–3.6).
+    /// Leave-one-out + linear least squares (paper §5.3–5.4, docs/method.md §3.5–3.6).
     Paper,
-    /// Joint estimation of body, poses and function (issue 9, docs/joint-estimation.md).
+    /// Joint estimation of body, poses and function (docs/joint-estimation.md).
     Joint,
 }
 
-/// Reference geometry of the paper's method (API.md `fit_error_model` `reference`).
+/// Reference geometry of the paper's method (docs/api.md `fit_error_model` `reference`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Reference {
     /// The tool's geometry as stored (in simulation: the true geometry).
     Stored,
-    /// A body refined from the same session (REFERENCE.md §3.2; what the paper did).
+    /// A body refined from the same session (docs/method.md §3.2; what the paper did).
     Refined,
     /// Body estimated together with the function (the joint method; started from the stored geometry).
     Estimated,
 }
 
-/// Sizes and settings of [`validate_estimation`] (defaults: REFERENCE.md §5).
+/// Sizes and settings of [`validate_estimation`] (defaults: docs/method.md §5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ValidationOptions {
     /// Frames of the pointer sweep ([`POINTER_SWEEP_FRAMES`]).
@@ -153,7 +153,7 @@ impl Default for ValidationOptions {
 }
 
 /// The random part: σ of the truth against σ estimated from the pointer's
-/// FRE (paper Fig. 9, REFERENCE.md §7 R1).
+/// FRE (paper Fig. 9, docs/method.md §7 R1).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RandomValidation {
     /// `sqrt(diag Σ)` of the truth, mm.
@@ -177,7 +177,7 @@ pub struct Table4 {
     /// `<|f_est − f_true|>`, mm.
     pub mean_abs_difference: Xyz,
     /// `100·(<|f_est|> − <|f_true|>)/<|f_true|>`: the signed under- or
-    /// overestimate of the error's size (what REFERENCE.md §7 R2 tests).
+    /// overestimate of the error's size (what docs/method.md §7 R2 tests).
     pub percent: Xyz,
     /// `100·<|f_est − f_true|>/<|f_true|>`: the size of the difference. The
     /// paper's Table 4 "percentage error" equals this number with a minus
@@ -187,7 +187,7 @@ pub struct Table4 {
 
 impl Table4 {
     /// The statistics of `estimate` against `truth`; with `shape` the constant
-    /// term of both is dropped (REFERENCE.md §4). `None` when the truth's
+    /// term of both is dropped (docs/method.md §4). `None` when the truth's
     /// mean |f| is zero on an axis (no percentage can be formed).
     pub fn of(truth: &Systematic, estimate: &Systematic, shape: bool, half_range_deg: f64) -> Option<Self> {
         let f = |s: &Systematic, t: f64, p: f64| if shape { s.eval_shape(t, p) } else { s.eval(t, p) };
@@ -224,7 +224,7 @@ pub struct SystematicValidation {
     pub percent: Xyz,
     /// `100·<|f_est − f_true|>/<|f_true|>` (Table 4's percentage, unsigned).
     pub difference_percent: Xyz,
-    /// The same statistics of the shape (constant term dropped, REFERENCE.md §4).
+    /// The same statistics of the shape (constant term dropped, docs/method.md §4).
     pub shape: Table4,
     /// Marker samples fitted.
     pub samples: usize,
@@ -266,8 +266,8 @@ impl SystematicValidation {
     }
 }
 
-/// Result of [`validate_estimation`] (API.md `validate_estimation`): `random`
-/// and `systematic` as in API.md, plus every variant computed.
+/// Result of [`validate_estimation`] (docs/api.md `validate_estimation`): `random`
+/// and `systematic` as in docs/api.md, plus every variant computed.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EstimationValidation {
     /// σ true and estimated (R1).
@@ -284,7 +284,7 @@ pub struct EstimationValidation {
     pub half_range_deg: f64,
 }
 
-/// Deterministic seed derivation (REFERENCE.md §5, last paragraph: every
+/// Deterministic seed derivation (docs/method.md §5, last paragraph: every
 /// simulation is reproducible from its seed): SplitMix64 of `seed` and `k`, so that the
 /// sessions of one run are independent but fixed by its seed.
 pub fn derive_seed(seed: u64, k: u64) -> u64 {
@@ -294,7 +294,7 @@ pub fn derive_seed(seed: u64, k: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// A synthesized pivot session of `tool` (REFERENCE.md §5): the sweep of
+/// A synthesized pivot session of `tool` (docs/method.md §5): the sweep of
 /// `frames` frames (phases from `seed`) and the measured markers under
 /// `model` with the visibility cone (noise from `seed`).
 pub fn synthesize_sweep(
@@ -325,7 +325,7 @@ pub(crate) fn normals_of(tool: &Tool) -> Result<Vec<Vec3>, SimError> {
         .collect()
 }
 
-/// The paper's method (REFERENCE.md §3.5–3.6): leave-one-out samples on the
+/// The paper's method (docs/method.md §3.5–3.6): leave-one-out samples on the
 /// frames with every marker seen against `reference`, then the linear fit.
 pub fn fit_paper_method(
     reference: &[Vec3],
@@ -344,7 +344,7 @@ fn check_progress(progress: Option<Progress<'_>>, fraction: f64) -> Result<(), S
 }
 
 /// R1/R2 validation of the estimation pipeline (paper §7.1, Fig. 9, Table 4;
-/// REFERENCE.md §7), synthesizing both sessions from `truth` and `seed`
+/// docs/method.md §7), synthesizing both sessions from `truth` and `seed`
 /// (pointer: [`derive_seed`]`(seed, 0)`, composite: `derive_seed(seed, 1)`).
 ///
 /// `random_tool` must have markers sharing one normal (the standard pointer)

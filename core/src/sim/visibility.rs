@@ -1,11 +1,11 @@
 //! Pointer-calibration error as markers are masked (paper §7.2, Figs 11 and
-//! 12; REFERENCE.md §7 claims R3 and R4), by the procedure REFERENCE.md §7
+//! 12; docs/method.md §7 claims R3 and R4), by the procedure docs/method.md §7
 //! fixes:
 //!
 //! 1. The "measured" session is a composite session (in the reproduction,
 //!    synthesized with the reference model). Only frames with every marker
 //!    seen are kept; the pseudo gold standard is the pivot calibration
-//!    (REFERENCE.md §3.3) with all markers.
+//!    (docs/method.md §3.3) with all markers.
 //! 2. Masks hide the most oblique markers first: the largest mean angle,
 //!    over the kept frames, between the marker's normal `R·n` and the
 //!    direction from the marker to the camera. Visible counts go from all
@@ -18,12 +18,12 @@
 //!    against the true tip. With several repeats the curves are the mean
 //!    `E_cal` over repeats; all models share each repeat's random numbers.
 //! 4. With a correction model, the measured frames are corrected
-//!    (REFERENCE.md §3.8) at every mask before calibrating, against the
+//!    (docs/method.md §3.8) at every mask before calibrating, against the
 //!    corrected all-marker calibration (paper Fig. 12).
 //!
 //! Independent models of the paper's comparison come from the same session
 //! by [`independent_models`]: homogeneous anisotropic from the composite FRE
-//! (Wiles & Peters, REFERENCE.md §3.7), heterogeneous anisotropic (one
+//! (Wiles & Peters, docs/method.md §3.7), heterogeneous anisotropic (one
 //! covariance per marker), and isotropic from the FRE by paper eq. 3.
 
 use super::SimError;
@@ -46,7 +46,7 @@ use serde::Serialize;
 
 /// Fewest kept frames (every marker seen) for the procedure.
 pub const MIN_FRAMES: usize = 10;
-/// Fewest visible markers of a mask (REFERENCE.md §7: 22 → 3).
+/// Fewest visible markers of a mask (docs/method.md §7: 22 → 3).
 pub const MIN_VISIBLE: usize = 3;
 
 /// Label of the homogeneous anisotropic model from the composite FRE (Wiles).
@@ -90,7 +90,7 @@ impl VisibilityModel {
     }
 }
 
-/// One simulated curve (API.md `simulate_visibility` `models[]`).
+/// One simulated curve (docs/api.md `simulate_visibility` `models[]`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ModelCurve {
     /// The model's label.
@@ -101,7 +101,7 @@ pub struct ModelCurve {
     pub rms_difference_to_measured_mm: f64,
 }
 
-/// Result of [`simulate_visibility`] (API.md `simulate_visibility`).
+/// Result of [`simulate_visibility`] (docs/api.md `simulate_visibility`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct VisibilityResult {
     /// Markers visible, from all down to 3.
@@ -149,7 +149,7 @@ fn kept_frames(frames: &MarkerFrames) -> Vec<usize> {
 }
 
 /// The independent models of paper §7.2 from a composite session
-/// (REFERENCE.md §7, R3): homogeneous anisotropic from the composite FRE
+/// (docs/method.md §7, R3): homogeneous anisotropic from the composite FRE
 /// (Wiles & Peters, [`estimate_random_fle`] on the frames with every marker
 /// seen), heterogeneous anisotropic (its per-marker covariances) and
 /// isotropic from the RMS FRE by paper eq. 3 (`FLE = FRE / sqrt(1 − 2/N)`,
@@ -228,7 +228,7 @@ pub fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
 
 /// Pivot-calibrated tips per visible count: for every frame the markers
 /// are hidden one by one in `order` (nested masks), each mask registered
-/// (REFERENCE.md §3.1), and
+/// (docs/method.md §3.1), and
 /// per count the poses are calibrated by [`pivot_tip`] (§3.3). Returns the
 /// tips (index 0: all visible) and the divot of the all-visible calibration.
 fn tips_per_count(positions: &[Vec3], measured: &[Vec<Vec3>], order: &[usize]) -> Result<(Vec<Vec3>, Vec3), SimError> {
@@ -266,7 +266,7 @@ fn tips_per_count(positions: &[Vec3], measured: &[Vec<Vec3>], order: &[usize]) -
 }
 
 /// As [`tips_per_count`] with every masked frame corrected for `f` first
-/// (REFERENCE.md §3.8).
+/// (docs/method.md §3.8).
 fn corrected_tips(tool: &Tool, measured: &[Vec<Vec3>], order: &[usize], f: &Systematic) -> Result<Vec<Vec3>, SimError> {
     let n = tool.markers.len();
     let levels = n - MIN_VISIBLE + 1;
@@ -330,7 +330,7 @@ impl<'a> Prepared<'a> {
     }
 }
 
-/// The visibility experiment of paper §7.2 (Figs 11, 12; REFERENCE.md §7 R3,
+/// The visibility experiment of paper §7.2 (Figs 11, 12; docs/method.md §7 R3,
 /// R4), module docs for the procedure. `tool` needs normals and a tip;
 /// `frames` is the measured session in the tool's marker order; `models`
 /// give the simulated curves; `correction` adds the corrected measured

@@ -1,5 +1,5 @@
-//! Test helper: the canonical bodies of REFERENCE.md §5, parsed from
-//! `reference/bodies/*.json` (the tool JSON of API.md) into `core::tool::Tool`.
+//! Test helper: the canonical bodies of docs/method.md §5, parsed from
+//! `reference/bodies/*.json` (the tool JSON of docs/api.md) into `core::tool::Tool`.
 //! Faulty markers are left out: they are never seen.
 
 #![allow(dead_code)]

@@ -1,9 +1,9 @@
-//! `trackerr pivot FILE [--format F] [--tool TOOL.json] [--json]` (API.md,
-//! "Command line"): pivot calibration (REFERENCE.md §3.3) of one session file.
+//! `trackerr pivot FILE [--format F] [--tool TOOL.json] [--json]` (docs/api.md,
+//! "Command line"): pivot calibration (docs/method.md §3.3) of one session file.
 //!
 //! Pose sessions are calibrated directly; marker sessions need the tool, whose
 //! geometry is registered onto every frame with at least three seen markers
-//! (REFERENCE.md §3.1) to give the poses.
+//! (docs/method.md §3.1) to give the poses.
 
 use crate::import::{self, Format, ParsedSession};
 use std::fmt::Write as _;
@@ -39,7 +39,7 @@ pub fn run(file: &Path, format: Option<&str>, tool: Option<&Path>, json: bool) -
     }
 }
 
-/// Reads and validates a tool JSON file (API.md, "Tools").
+/// Reads and validates a tool JSON file (docs/api.md, "Tools").
 fn load_tool(path: &Path) -> Result<Tool, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read tool {}: {e}", path.display()))?;
     let spec: ToolSpec =
@@ -96,7 +96,7 @@ struct Session {
 }
 
 /// Poses of a parsed session: as given, or registered from the markers of
-/// every frame with at least three seen markers (REFERENCE.md §3.1).
+/// every frame with at least three seen markers (docs/method.md §3.1).
 fn poses_of(parsed: ParsedSession, tool: Option<&Tool>) -> Result<Session, String> {
     match parsed {
         ParsedSession::Poses { frames, .. } => {

@@ -1,6 +1,6 @@
-//! `trackerr reproduce [--quick] [--json] [--seed N]` (API.md, "Command
+//! `trackerr reproduce [--quick] [--json] [--seed N]` (docs/api.md, "Command
 //! line"): runs the paper's experiments R1–R7 in-process
-//! ([`trackerr_core::sim::reproduce`], REFERENCE.md §7) and prints the claim
+//! ([`trackerr_core::sim::reproduce`], docs/method.md §7) and prints the claim
 //! table, or with `--json` the `reproduce_paper` job result.
 //!
 //! A claim that does not hold is a result, not a failure: it is printed as
@@ -13,8 +13,8 @@ use trackerr_core::sim::reproduce::{Reproduction, reproduce};
 
 /// Runs the reproduction and returns what to print: the claim table (id,
 /// claim, paper, measured, holds), or with `json` the pretty JSON of the
-/// `reproduce_paper` job result (API.md). `Err` only when the run itself
-/// fails (REFERENCE.md §7: a claim that does not hold is reported, not an error).
+/// `reproduce_paper` job result (docs/api.md). `Err` only when the run itself
+/// fails (docs/method.md §7: a claim that does not hold is reported, not an error).
 pub fn run(quick: bool, json: bool, seed: u64) -> Result<String, String> {
     let started = Instant::now();
     let result = reproduce(quick, seed, None).map_err(|e| format!("the reproduction could not run: {e}"))?;
@@ -47,7 +47,7 @@ fn wrap(text: &str, width: usize) -> Vec<String> {
 fn table(r: &Reproduction, seconds: f64) -> String {
     let mut out = String::new();
     let kind = if r.quick { "quick" } else { "full" };
-    let _ = writeln!(out, "trackerr reproduce: {kind} run, seed {} (REFERENCE.md §7, claims R1–R7)\n", r.seed);
+    let _ = writeln!(out, "trackerr reproduce: {kind} run, seed {} (docs/method.md §7, claims R1–R7)\n", r.seed);
     let _ = writeln!(out, "{:<4}  {:<5}  claim / paper / measured", "id", "holds");
     let _ = writeln!(out, "{}", "-".repeat(100));
     for c in &r.claims {

@@ -1,4 +1,4 @@
-//! `trackerr token create|list|revoke` (API.md, "Command line"; docs/reliability.md).
+//! `trackerr token create|list|revoke` (docs/api.md, "Command line"; docs/reliability.md).
 
 use crate::store::{self, StoreError, tokens};
 use std::path::Path;

@@ -1,4 +1,4 @@
-//! `/api/v1/jobs` (API.md, "Jobs"): submit (params checked before queuing),
+//! `/api/v1/jobs` (docs/api.md, "Jobs"): submit (params checked before queuing),
 //! read, list, follow (server-sent events), cancel, and fetch the result.
 
 use super::auth::Caller;
@@ -300,7 +300,7 @@ async fn cancel_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) ->
     operation_id = "job_result",
     params(("id" = i64, Path, description = "Job id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
-        (status = 200, description = "The result; its shape depends on the kind (API.md, \"Jobs\")", body = Object),
+        (status = 200, description = "The result; its shape depends on the kind (docs/api.md, \"Jobs\")", body = Object),
         (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The job has not succeeded", body = Problem, content_type = "application/problem+json"),
     )
@@ -344,7 +344,7 @@ fn job_kinds() -> Vec<(&'static str, Cow<'static, str>, RefOr<Schema>, bool)> {
 impl PartialSchema for NewJobDoc {
     fn schema() -> RefOr<Schema> {
         let mut one_of = OneOfBuilder::new().description(Some(
-            "Body of `POST /api/v1/jobs`: `kind` and its `params` (API.md, \"Jobs\"); `params` defaults to `{}`.",
+            "Body of `POST /api/v1/jobs`: `kind` and its `params` (docs/api.md, \"Jobs\"); `params` defaults to `{}`.",
         ));
         for (kind, name, _, required) in job_kinds() {
             let mut branch = ObjectBuilder::new()

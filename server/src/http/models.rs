@@ -1,4 +1,4 @@
-//! Error models of a tracker (API.md, "Error models"): import, list, read,
+//! Error models of a tracker (docs/api.md, "Error models"): import, list, read,
 //! activate, and the active model that navigation systems poll (with a strong
 //! `ETag` and `If-None-Match` → 304). Also the builtin models.
 

@@ -1,6 +1,6 @@
-//! Real-time services (API.md, "Real-time services"): first-order prediction
-//! of the error at a tool's targets (REFERENCE.md §6) and correction of one
-//! measured frame with a tracker's model (REFERENCE.md §3.8).
+//! Real-time services (docs/api.md, "Real-time services"): first-order prediction
+//! of the error at a tool's targets (docs/method.md §6) and correction of one
+//! measured frame with a tracker's model (docs/method.md §3.8).
 //!
 //! Both answer synchronously and are on the hot path of navigation systems,
 //! so parsed tools (by name) and stored models (by id) are cached in memory:
@@ -162,7 +162,7 @@ fn finite(v: &[f64]) -> bool {
 }
 
 /// First-order prediction of the error at the tool's targets for a pose
-/// and a model (REFERENCE.md §6): bias from the systematic part (θ, φ of each
+/// and a model (docs/method.md §6): bias from the systematic part (θ, φ of each
 /// registered marker from `R·n`), covariance from the random part. Targets
 /// default to the tool's tip (`tip`) and its named targets.
 #[utoipa::path(
@@ -309,7 +309,7 @@ fn prediction_error(e: PredictionError) -> ApiError {
 }
 
 /// Corrects one measured frame for the systematic error of the tracker's
-/// active model (or `model_id`, a model of this tracker), REFERENCE.md §3.8:
+/// active model (or `model_id`, a model of this tracker), docs/method.md §3.8:
 /// register, compute each marker's θ, φ from the registration, subtract
 /// `f(θ, φ)`, register again until the pose settles. A model without a
 /// systematic part only registers (`corrected` = measured).

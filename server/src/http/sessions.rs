@@ -1,4 +1,4 @@
-//! Sessions (API.md, "Sessions"): upload in any import format, read the
+//! Sessions (docs/api.md, "Sessions"): upload in any import format, read the
 //! metadata and statistics, download the frames as the `json` document,
 //! list a tracker's sessions, delete.
 //!
@@ -291,7 +291,7 @@ fn prepare_upload(
     })
 }
 
-/// Uploads a session of `tracker` recorded with `tool` (API.md, "Sessions").
+/// Uploads a session of `tracker` recorded with `tool` (docs/api.md, "Sessions").
 /// The body is the file: `json` (`application/json`), `csv-long`, `csv-wide`,
 /// `csv-poses` (`text/csv` with `format=`), `c3d` or `n3d`
 /// (`application/octet-stream` with `format=`). Every number is stored exactly

@@ -1,4 +1,4 @@
-//! `/api/v1/tools`: create, list and read tools (API.md, "Tools"). A tool's
+//! `/api/v1/tools`: create, list and read tools (docs/api.md, "Tools"). A tool's
 //! JSON is stored and served exactly as given; the builtin canonical bodies
 //! are read-only.
 

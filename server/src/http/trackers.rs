@@ -1,4 +1,4 @@
-//! `/api/v1/trackers`: create, list and read trackers (API.md, "Trackers").
+//! `/api/v1/trackers`: create, list and read trackers (docs/api.md, "Trackers").
 
 use super::error::ApiError;
 use super::extract::{ApiJson, ApiPath};

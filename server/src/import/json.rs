@@ -1,4 +1,4 @@
-//! `json`: the two documents of API.md,
+//! `json`: the two documents of docs/api.md,
 //! `{"kind": "markers", "frame_rate_hz"?: R, "markers": [ids], "frames": [{"t", "positions": [[x, y, z] | null, ...]}]}`
 //! and `{"kind": "poses", "frame_rate_hz"?: R, "frames": [{"t", "matrix": [[4 rows of 4]]}]}`.
 //!

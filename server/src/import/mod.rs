@@ -1,4 +1,4 @@
-//! Session importers, one module per upload format (API.md, "Sessions").
+//! Session importers, one module per upload format (docs/api.md, "Sessions").
 //!
 //! [`parse`] turns an uploaded body into a [`ParsedSession`]: raw marker
 //! frames in the tool's marker order, or tool poses. Every importer parses
@@ -91,7 +91,7 @@ impl Limits {
     }
 }
 
-/// An upload format of API.md, "Sessions".
+/// An upload format of docs/api.md, "Sessions".
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Format {
     /// `json`: the `markers` or `poses` JSON document.
@@ -109,7 +109,7 @@ pub enum Format {
 }
 
 impl Format {
-    /// Every format, in the order of API.md.
+    /// Every format, in the order of docs/api.md.
     pub const ALL: [Format; 6] =
         [Format::Json, Format::CsvLong, Format::CsvWide, Format::CsvPoses, Format::C3d, Format::N3d];
 

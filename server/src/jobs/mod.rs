@@ -1,4 +1,4 @@
-//! The job queue and its workers (ARCHITECTURE.md, "Job queue"; API.md, "Jobs").
+//! The job queue and its workers (docs/design.md, "Job queue"; docs/api.md, "Jobs").
 //!
 //! * [`queue`]: lease owners, the reaper (at start-up and every
 //!   [`queue::REAP_EVERY`]) and the start-up check for leases of dead local

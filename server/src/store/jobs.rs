@@ -1,4 +1,4 @@
-//! Queries of the `jobs` table: the queue (ARCHITECTURE.md, "Job queue").
+//! Queries of the `jobs` table: the queue (docs/design.md, "Job queue").
 //!
 //! A worker *claims* the oldest queued job with one atomic
 //! `UPDATE … WHERE id = (SELECT … LIMIT 1) RETURNING …` that sets it running,
@@ -74,7 +74,7 @@ impl JobRow {
         self.status.parse().map_err(|_| StoreError::Corrupt(format!("job {}: status {:?}", self.id, self.status)))
     }
 
-    /// The wire form (API.md, `GET /jobs/{id}`).
+    /// The wire form (docs/api.md, `GET /jobs/{id}`).
     pub fn to_api(&self) -> Result<Job, StoreError> {
         let params = serde_json::from_str(&self.params)
             .map_err(|e| StoreError::Corrupt(format!("job {} params: {e}", self.id)))?;

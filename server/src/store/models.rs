@@ -1,6 +1,6 @@
 //! Queries of the `models` table (versioned error models of a tracker), the
 //! tracker's active model, the builtin models, and the resolution of model
-//! references (API.md, "Error models" and "Jobs").
+//! references (docs/api.md, "Error models" and "Jobs").
 
 use super::{BEGIN_WRITE, Db, StoreError, now_rfc3339};
 use std::sync::LazyLock;
@@ -261,7 +261,7 @@ impl ResolveError {
     }
 }
 
-/// Resolves a model reference to its label and model (API.md, "Jobs").
+/// Resolves a model reference to its label and model (docs/api.md, "Jobs").
 /// Labels default to the builtin's name, `model-<id>`, or `inline-<position>`.
 /// With `tracker`, a stored model must belong to it (else 422 on `model_id`).
 /// An inline model is validated (422 naming `inline.<field>`); an unknown

@@ -89,7 +89,7 @@ pub struct SessionRow {
 }
 
 impl SessionRow {
-    /// The wire form of API.md.
+    /// The wire form of docs/api.md.
     pub fn to_api(&self) -> Session {
         Session {
             id: self.id,

@@ -1,7 +1,7 @@
-// Wire types of API.md that the client relies on. Routes and request bodies
+// Wire types of docs/api.md that the client relies on. Routes and request bodies
 // are also generated from the server's OpenAPI document into schema.d.ts
 // (`npm run gen-types`); job results are free-form JSON there, so their shapes
-// live here, every field the paper's figures need optional where API.md
+// live here, every field the paper's figures need optional where docs/api.md
 // leaves it open.
 
 export type Vec3 = [number, number, number];
@@ -141,7 +141,7 @@ export interface Job {
   error?: { title: string; detail: string } | null;
 }
 
-// ---- job results (API.md, Jobs table) ----
+// ---- job results (docs/api.md, Jobs table) ----
 
 export interface PivotResult {
   tip: Vec3;
@@ -154,7 +154,7 @@ export interface PivotResult {
   tip_covariance_mm2?: Mat3;
   frames_used?: number;
   warnings?: string[];
-  /** Per-frame |PTS| when the server provides it (not in API.md yet). */
+  /** Per-frame |PTS| when the server provides it (not in docs/api.md yet). */
   pts_mm?: number[];
 }
 

@@ -1,4 +1,4 @@
-// Session upload formats (API.md, Sessions): which format a file is, which
+// Session upload formats (docs/api.md, Sessions): which format a file is, which
 // Content-Type goes with it, and the upload URL.
 
 export const FORMATS = ['json', 'csv-long', 'csv-wide', 'csv-poses', 'c3d', 'n3d'] as const;

@@ -1,4 +1,4 @@
-// Parameters prefilled per job kind (API.md, Jobs), from what the user was
+// Parameters prefilled per job kind (docs/api.md, Jobs), from what the user was
 // looking at: a tracker, a session, a tool.
 import type { JobKind } from '../api/types';
 
@@ -16,7 +16,7 @@ const diag = (s: [number, number, number]) => [
   [0, 0, s[2] ** 2],
 ];
 
-/** Independent model 3 of the paper's Table 5 (REFERENCE.md §5). */
+/** Independent model 3 of the paper's Table 5 (docs/method.md §5). */
 const INDEPENDENT_MODEL_3 = { systematic: null, random: { kind: 'normal', covariance: diag([0.024, 0.023, 0.081]) } };
 const PAPER = { builtin: 'paper-table3', label: 'two-component (paper Table 3)' };
 

@@ -1,5 +1,5 @@
 // The error model's mathematics the client needs for drawing: named terms,
-// evaluation of the systematic function f(θ, φ) (REFERENCE.md §3.6, §4),
+// evaluation of the systematic function f(θ, φ) (docs/method.md §3.6, §4),
 // σ ellipses of the random part (Fig. 6) and the pointer tip spread of a
 // pivot calibration (§3.3).
 import type { PolyTerm, SessionFrames, Systematic, Vec3 } from '../api/types';
@@ -67,7 +67,7 @@ export function covarianceEllipse(cov: readonly (readonly number[])[], i: number
 }
 
 /**
- * Pointer tip spread of a pose session (REFERENCE.md §3.3):
+ * Pointer tip spread of a pose session (docs/method.md §3.3):
  * |R_i p + T_i − q| per frame, for tip p (tool frame) and divot q.
  * Returns [] for marker sessions (those need a registration per frame).
  */

@@ -382,7 +382,7 @@ export interface SweepSeries {
 }
 
 /**
- * Reads the laparoscope distance sweep, whose shape API.md leaves open.
+ * Reads the laparoscope distance sweep, whose shape docs/api.md leaves open.
  * Accepts rows `[{collar, model, distance_mm, rms_projected_error_mm, obscured?}]`,
  * series `[{collar, model, distances_mm | distance_mm: [..], rms_projected_error_mm: [..]}]`,
  * or `{distances_mm: [..], rows|series: [...]}` (the distances shared).

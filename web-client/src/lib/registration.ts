@@ -1,6 +1,6 @@
 // Rigid registration for drawing only (the server does the real work):
 // Horn's closed-form quaternion method (J. Opt. Soc. Am. A 4(4), 1987), which
-// maximises the same objective as the SVD method of REFERENCE.md §3.1, with a
+// maximises the same objective as the SVD method of docs/method.md §3.1, with a
 // cyclic Jacobi eigen solver for the 4×4 symmetric matrix. Used to show the
 // per-frame pointer tip spread of marker sessions.
 import type { Mat3, SessionFrames, Tool, Vec3 } from '../api/types';

@@ -12,7 +12,7 @@ export function modelView(model: ErrorModel | null | undefined, opts: { fileName
   const sys = model.systematic;
   if (sys) {
     const rows = coefficientRows(sys).map((r) => [
-      r.term === '1' ? h('span', { title: 'A constant is not observable from rigid-body data (REFERENCE.md §4): it comes from the correlation with the other terms.' }, '1 (constant*)') : r.term,
+      r.term === '1' ? h('span', { title: 'A constant is not observable from rigid-body data (docs/method.md §4): it comes from the correlation with the other terms.' }, '1 (constant*)') : r.term,
       fmt(r.x),
       fmt(r.y),
       fmt(r.z),

@@ -18,7 +18,7 @@ use trackerr_core::frames::MarkerFrames;
 use trackerr_core::model::ErrorModel;
 use trackerr_core::tool::Tool;
 
-/// Largest `repeats` (API.md, "Jobs").
+/// Largest `repeats` (docs/api.md, "Jobs").
 pub const MAX_REPEATS: u64 = 1_000_000;
 /// Largest `poses`.
 pub const MAX_POSES: u64 = 1_000_000;

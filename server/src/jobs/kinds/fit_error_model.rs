@@ -1,4 +1,4 @@
-//! `fit_error_model` (paper §5.3–§5.5, REFERENCE.md §3.5–§3.7): params
+//! `fit_error_model` (paper §5.3–§5.5, docs/method.md §3.5–§3.7): params
 //! `tracker`, `random_session` (markers of a body whose markers share one
 //! normal, e.g. the standard pointer), `systematic_session` (markers of a body
 //! with varied normals, e.g. the composite), `reference`? (`stored`, the
@@ -124,7 +124,7 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
                 field,
                 format!(
                     "tool {:?}: the random part is estimated on a body whose markers share one normal \
-                     (REFERENCE.md §3.7), e.g. standard-pointer",
+                     (docs/method.md §3.7), e.g. standard-pointer",
                     tool.name
                 ),
             ));

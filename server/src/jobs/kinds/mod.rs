@@ -1,9 +1,9 @@
-//! One module per job kind (API.md, "Jobs"). Each has
+//! One module per job kind (docs/api.md, "Jobs"). Each has
 //!
 //! * `validate(params, db)`, called by `POST /jobs` before queuing: parses the
 //!   params (400 for wrong types, unknown or missing fields), checks that the
 //!   sessions, tools, trackers and models they name exist (404) and that they
-//!   can run (422, incl. the bounds of API.md), and returns the params with
+//!   can run (422, incl. the bounds of docs/api.md), and returns the params with
 //!   every default filled in — what is stored and what `run` gets, so that a
 //!   re-run after an interruption computes exactly the same thing;
 //! * `run(ctx, params)`: loads what it needs, calls core on rayon

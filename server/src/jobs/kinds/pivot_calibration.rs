@@ -1,4 +1,4 @@
-//! `pivot_calibration` (REFERENCE.md §3.3): params `session`, `tool`?
+//! `pivot_calibration` (docs/method.md §3.3): params `session`, `tool`?
 //! (default: the session's tool). A pose session is calibrated directly; a
 //! marker session is first registered frame by frame (≥ 3 seen markers) with
 //! the tool's stored geometry, exactly as `trackerr pivot` does. Result: the
@@ -29,7 +29,7 @@ pub struct Params {
     pub tool: Option<String>,
 }
 
-/// Checks the params (API.md, "Jobs").
+/// Checks the params (docs/api.md, "Jobs").
 pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
     let mut p: Params = parse(params)?;
     let session = common::require_session(db, p.session).await?;

@@ -1,4 +1,4 @@
-//! `reference_body` (REFERENCE.md §3.2): params `session` (markers), `tool`?
+//! `reference_body` (docs/method.md §3.2): params `session` (markers), `tool`?
 //! (nominal geometry, default the session's tool), `tolerance_mm`? (default
 //! 1e-4), `max_iterations`? (default 20, at most 1000), `save_as`? (a new
 //! tool name: the refined tool is stored under it). Result: the

@@ -1,4 +1,4 @@
-//! The simulation kinds (API.md, "Jobs"; REFERENCE.md §5, §7):
+//! The simulation kinds (docs/api.md, "Jobs"; docs/method.md §5, §7):
 //!
 //! * `simulate_calibration`: `tool`, `models` [refs], `poses`
 //!   (`{"session": id}` or `{"synthetic": {"kind": "pivot", "frames"?, "frame_rate_hz"?, "divot"?}}`,

@@ -1,4 +1,4 @@
-//! `synthesize_session` (REFERENCE.md §5): params `tracker`, `tool`, `truth`
+//! `synthesize_session` (docs/method.md §5): params `tracker`, `tool`, `truth`
 //! (model reference), `motion` {`kind`: `pivot` | `laparoscope` | `static`,
 //! `frames` (default 5838, or 5530 for `composite`; at most 10,000,000),
 //! `frame_rate_hz` (30), `divot` (pivot only, default (−235, −140, −2206)),
@@ -73,7 +73,7 @@ pub struct Motion {
     pub pose: Option<Pose>,
 }
 
-/// Kinds of simulated motion (REFERENCE.md §5).
+/// Kinds of simulated motion (docs/method.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum MotionKind {
