@@ -19,7 +19,7 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the HTTP server.
-    Serve(ServeArgs),
+    Serve(Box<ServeArgs>),
     /// Pivot calibration of one session file.
     Pivot(PivotArgs),
     /// Run the paper's experiments R1–R7 and print the claim table (docs/method.md §7).
@@ -106,12 +106,47 @@ struct ServeArgs {
           value_parser = positive)]
     correct_warn_fre_ratio: f64,
     #[command(flatten)]
+    requests: RequestArgs,
+    #[command(flatten)]
     memory: MemoryArgs,
     #[command(flatten)]
     conn: ConnArgs,
     /// Job queue bounds and compute budget (docs/reliability.md, "Job queue bounds").
     #[command(flatten)]
     job_limits: JobLimitArgs,
+}
+
+/// Request bodies, concurrency and the response timeout (docs/reliability.md, "Limits").
+#[derive(Debug, Args)]
+struct RequestArgs {
+    /// Largest request body outside session uploads, bytes (413 beyond).
+    #[arg(long, env = "TRACKERR_BODY_LIMIT", value_name = "BYTES", default_value_t = config::DEFAULT_BODY_LIMIT as u64,
+          value_parser = clap::value_parser!(u64).range(1024..=(1 << 30)))]
+    body_limit: u64,
+    /// Largest session upload body, bytes (413 beyond).
+    #[arg(long, env = "TRACKERR_UPLOAD_LIMIT", value_name = "BYTES", default_value_t = config::DEFAULT_UPLOAD_LIMIT as u64,
+          value_parser = clap::value_parser!(u64).range(1024..=(16 << 30)))]
+    upload_limit: u64,
+    /// Requests handled at once outside the real-time routes (503 beyond, never queued).
+    #[arg(long, env = "TRACKERR_MAX_IN_FLIGHT", value_name = "N",
+          default_value_t = http::limits::DEFAULT_MAX_IN_FLIGHT as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_in_flight: u64,
+    /// Seconds to produce a response head, uploads and event streams excepted (503 beyond).
+    #[arg(long, env = "TRACKERR_REQUEST_TIMEOUT", value_name = "SECONDS",
+          default_value_t = http::limits::DEFAULT_REQUEST_TIMEOUT.as_secs(),
+          value_parser = clap::value_parser!(u64).range(1..=3600))]
+    request_timeout: u64,
+}
+
+impl RequestArgs {
+    /// Sets the request limits of `config`.
+    fn apply(&self, config: &mut Config) {
+        config.body_limit = self.body_limit as usize;
+        config.upload_limit = self.upload_limit as usize;
+        config.max_in_flight = self.max_in_flight as usize;
+        config.request_timeout = std::time::Duration::from_secs(self.request_timeout);
+    }
 }
 
 /// Memory limits of uploads and tools (docs/reliability.md, "Memory").
@@ -262,7 +297,7 @@ struct PivotArgs {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Serve(args) => serve(args),
+        Command::Serve(args) => serve(*args),
         Command::Pivot(args) => pivot(args),
         Command::Reproduce(args) => reproduce(args),
         Command::Token(command) => token(command),
@@ -284,6 +319,7 @@ fn serve(args: ServeArgs) -> ExitCode {
     if let Some(workers) = args.workers {
         config.workers = workers as usize;
     }
+    args.requests.apply(&mut config);
     args.memory.apply(&mut config);
     config.public_names = args.public_names;
     config.create = args.create;

@@ -123,13 +123,13 @@ async fn uploads_over_the_sample_cap_are_413_naming_frames() {
 async fn each_format_needs_its_content_type() {
     let app = setup_with(spawn_app().await).await;
     let body = wide_rows(3);
-    // The cross-site "simple request" types, whatever format= says.
+    // The cross-site "simple request" types, whatever format= says. (With a
+    // foreign `Origin` the request is 403 before this: hostile_requests.rs.)
     for ct in ["text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x"] {
         let r = app
             .client
             .post(app.url(&format!("/api/v1/trackers/{TRACKER}/sessions?tool=abc&format=csv-wide")))
             .header("content-type", ct)
-            .header("origin", "http://evil.example")
             .body(body.clone())
             .send()
             .await

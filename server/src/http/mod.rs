@@ -109,7 +109,7 @@ pub fn router(state: AppState) -> Router {
         .fallback(web::fallback)
         .layer(middleware::from_fn_with_state(state.db.clone(), health::guard_writes))
         .layer(middleware::from_fn_with_state(auth, auth::require))
-        .layer(middleware::from_fn_with_state(Arc::new(origin::Policy::from_config(&config)), origin::check))
+        .layer(middleware::from_fn_with_state(Arc::new(origin::Policy::from_config(config)), origin::check))
         .layer(DefaultBodyLimit::max(config.body_limit))
         .layer(middleware::from_fn_with_state(config.request_timeout, limits::timeout))
         .layer(middleware::from_fn_with_state(body_rate, body_rate::enforce))

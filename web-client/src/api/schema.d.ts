@@ -178,7 +178,7 @@ export interface paths {
         put?: never;
         /**
          * First-order prediction of the error at the tool's targets for a pose
-         *     and a model (REFERENCE.md §6): bias from the systematic part (θ, φ of each
+         *     and a model (docs/method.md §6): bias from the systematic part (θ, φ of each
          *     registered marker from `R·n`), covariance from the random part. Targets
          *     default to the tool's tip (`tip`) and its named targets.
          */
@@ -335,7 +335,7 @@ export interface paths {
         put?: never;
         /**
          * Corrects one measured frame for the systematic error of the tracker's
-         *     active model (or `model_id`, a model of this tracker), REFERENCE.md §3.8:
+         *     active model (or `model_id`, a model of this tracker), docs/method.md §3.8:
          *     register, compute each marker's θ, φ from the registration, subtract
          *     `f(θ, φ)`, register again until the pose settles. A model without a
          *     systematic part only registers (`corrected` = measured).
@@ -400,7 +400,7 @@ export interface paths {
         get: operations["list_sessions"];
         put?: never;
         /**
-         * Uploads a session of `tracker` recorded with `tool` (API.md, "Sessions").
+         * Uploads a session of `tracker` recorded with `tool` (docs/api.md, "Sessions").
          *     The body is the file: `json` (`application/json`), `csv-long`, `csv-wide`,
          *     `csv-poses` (`text/csv` with `format=`), `c3d` or `n3d`
          *     (`application/octet-stream` with `format=`). Every number is stored exactly
@@ -492,7 +492,7 @@ export interface components {
             /** @description Z. */
             z: number[];
         };
-        /** @description Body of `POST /trackers/{tracker}/correct`: one measured frame (REFERENCE.md §3.8). */
+        /** @description Body of `POST /trackers/{tracker}/correct`: one measured frame (docs/method.md §3.8). */
         CorrectRequest: {
             /** @description Measured position per seen marker id, tracker coordinates, mm; at least 3. */
             markers: {
@@ -793,11 +793,11 @@ export interface components {
             pose?: components["schemas"]["Pose"] | null;
         };
         /**
-         * @description Kinds of simulated motion (REFERENCE.md §5).
+         * @description Kinds of simulated motion (docs/method.md §5).
          * @enum {string}
          */
         MotionKind: "pivot" | "laparoscope" | "static";
-        /** @description Body of `POST /api/v1/jobs`: `kind` and its `params` (API.md, "Jobs"); `params` defaults to `{}`. */
+        /** @description Body of `POST /api/v1/jobs`: `kind` and its `params` (docs/api.md, "Jobs"); `params` defaults to `{}`. */
         NewJob: {
             /** @enum {string} */
             kind: "pivot_calibration";
@@ -908,7 +908,7 @@ export interface components {
         };
         /**
          * @description Body of `POST /predict`: first-order TRE of targets of a tool at a pose
-         *     under a model (REFERENCE.md §6).
+         *     under a model (docs/method.md §6).
          */
         PredictRequest: {
             /** @description The error model. */
@@ -1066,7 +1066,7 @@ export interface components {
          */
         SessionKind: "markers" | "poses";
         /**
-         * @description The paper's Table 1/2 statistics of a session (REFERENCE.md §2): over every
+         * @description The paper's Table 1/2 statistics of a session (docs/method.md §2): over every
          *     seen marker (for pose sessions: over the tool's markers placed by each pose).
          *     A quantity without any sample is `null`.
          */
@@ -1870,7 +1870,7 @@ export interface operations {
         };
         requestBody?: never;
         responses: {
-            /** @description The result; its shape depends on the kind (API.md, "Jobs") */
+            /** @description The result; its shape depends on the kind (docs/api.md, "Jobs") */
             200: {
                 headers: {
                     [name: string]: unknown;
