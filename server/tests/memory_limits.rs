@@ -373,3 +373,81 @@ fn large_frame_downloads_stream_within_an_address_space_limit() {
     drop(doc);
     server.assert_healthy("a streamed download of 8 million samples");
 }
+
+/// The soak version of the tests above, run by `bench/memory_soak.sh` (not in
+/// CI: it runs for `TRACKERR_SOAK_SECONDS`, 120 by default). One server under
+/// an address-space limit of idle + 1 GiB takes, round after round, a
+/// 20,000-marker tool, a 64 MB C3D against the composite, eight connections
+/// declaring 512 MiB, and a full download of a 3-million-sample session. It
+/// must answer each as in the bounded tests, stay healthy, and not grow: its
+/// resident memory after the last round is within 64 MiB of the first.
+#[test]
+#[ignore = "soak: minutes long; bench/memory_soak.sh runs it and docs/reliability.md has its figures"]
+fn soak_hostile_uploads_within_an_address_space_limit() {
+    if !have_prlimit() {
+        return;
+    }
+    let seconds = std::env::var("TRACKERR_SOAK_SECONDS").ok().and_then(|v| v.parse::<u64>().ok()).unwrap_or(120);
+    let dir = tempfile::tempdir().unwrap();
+    let idle = idle_vm_size(dir.path());
+    let mut server = Server::start(dir.path(), Some(idle + 1024 * MIB), &[]);
+    let (status, body) = server.post_json("/api/v1/trackers", &serde_json::json!({"name": TRACKER}));
+    assert_eq!(status, 201, "{body}");
+    let (status, body) = server.post_json("/api/v1/tools", &tool("many", 200));
+    assert_eq!(status, 201, "{body}");
+    let mut csv = String::from("frame,time,marker,x,y,z\n");
+    for j in 0..15_000 {
+        csv.push_str(&format!("{j},{},M0,1,2,3\n", j as f64 / 100.0));
+    }
+    let (status, answer) = server.request("POST", &upload_path("many", "csv-long"), "text/csv", csv.as_bytes());
+    assert_eq!(status, 201, "{}", short(&answer));
+    let session = serde_json::from_slice::<serde_json::Value>(&answer).unwrap()["id"].as_i64().unwrap();
+
+    let composite: serde_json::Value =
+        serde_json::from_str(include_str!("../../reference/bodies/composite.json")).unwrap();
+    let label = composite["markers"][0]["id"].as_str().unwrap().to_string();
+    let big = c3d(&[&label], 8_000_000, |j, _| (j % 2 == 0).then_some([1, 2, 3]));
+    let huge_tool = tool("huge", 20_000);
+    let started = Instant::now();
+    let (mut rounds, mut first_rss) = (0u64, 0u64);
+    while rounds == 0 || started.elapsed() < Duration::from_secs(seconds) {
+        let (status, body) = server.post_json("/api/v1/tools", &huge_tool);
+        assert_eq!(status, 422, "{body}");
+        let (status, body) = server.request("POST", &upload_path("composite", "c3d"), "application/octet-stream", &big);
+        assert_eq!(status, 413, "{}", short(&body));
+        let idle_uploads: Vec<TcpStream> = (0..8)
+            .map(|_| {
+                let mut stream = TcpStream::connect(&server.addr).unwrap();
+                write!(
+                    stream,
+                    "POST {} HTTP/1.1\r\nHost: {}\r\nContent-Type: text/csv\r\nContent-Length: {}\r\n\r\nframe",
+                    upload_path("standard-pointer", "csv-wide"),
+                    server.addr,
+                    512u64 * MIB
+                )
+                .unwrap();
+                stream
+            })
+            .collect();
+        let (status, body) =
+            server.request("GET", &format!("/api/v1/sessions/{session}/frames"), "application/json", b"");
+        assert_eq!(status, 200, "{}", short(&body));
+        drop(idle_uploads);
+        server.assert_healthy(&format!("round {rounds}"));
+        rounds += 1;
+        if rounds == 1 {
+            first_rss = server.vm("VmRSS:");
+        }
+    }
+    let (last_rss, peak_rss) = (server.vm("VmRSS:"), server.vm("VmHWM:"));
+    eprintln!(
+        "soak: {rounds} rounds in {:.0} s; idle address space {} MiB, limit idle + 1024 MiB; \
+         resident after round 1 {} MiB, at the end {} MiB, peak {} MiB",
+        started.elapsed().as_secs_f64(),
+        idle / MIB,
+        first_rss / MIB,
+        last_rss / MIB,
+        peak_rss / MIB
+    );
+    assert!(last_rss <= first_rss + 64 * MIB, "resident memory grew from {first_rss} to {last_rss} bytes");
+}
