@@ -166,6 +166,21 @@ fn idle_vm_size(dir: &Path) -> u64 {
     vm
 }
 
+/// A server in a new directory under an address-space limit of its idle
+/// size + `margin_mib`, with the tracker [`TRACKER`]; `None` (skipped, with
+/// the reason printed) without `prlimit`. Returns the idle size too.
+fn limited_server_with_tracker(margin_mib: u64) -> Option<(tempfile::TempDir, Server, u64)> {
+    if !have_prlimit() {
+        return None;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let idle = idle_vm_size(dir.path());
+    let server = Server::start(dir.path(), Some(idle + margin_mib * MIB), &[]);
+    let (status, body) = server.post_json("/api/v1/trackers", &serde_json::json!({"name": TRACKER}));
+    assert_eq!(status, 201, "{body}");
+    Some((dir, server, idle))
+}
+
 /// A C3D file (Intel, integer storage, scale 0.1, 100 Hz) of `labels` and
 /// `frames` frames; point `i` of frame `j` is `point(j, i)` (in file units),
 /// `None` for a missing sample. The frame count is in `POINT:LONG_FRAMES`.
@@ -238,14 +253,7 @@ fn upload_path(tool: &str, format: &str) -> String {
 /// far below what the grids would need.
 #[test]
 fn many_marker_tools_and_huge_grids_are_refused_within_an_address_space_limit() {
-    if !have_prlimit() {
-        return;
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let limit = idle_vm_size(dir.path()) + 1024 * MIB;
-    let mut server = Server::start(dir.path(), Some(limit), &[]);
-    let (status, body) = server.post_json("/api/v1/trackers", &serde_json::json!({"name": TRACKER}));
-    assert_eq!(status, 201, "{body}");
+    let Some((_dir, mut server, _)) = limited_server_with_tracker(1024) else { return };
 
     // The reproduction: a 20,000-marker tool (under the 1 MiB body
     // limit), then a small integer C3D with one matching point.
@@ -291,14 +299,7 @@ fn many_marker_tools_and_huge_grids_are_refused_within_an_address_space_limit() 
 /// so under a limit far below 8 × 512 MiB it keeps answering.
 #[test]
 fn declared_content_lengths_reserve_nothing_within_an_address_space_limit() {
-    if !have_prlimit() {
-        return;
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let limit = idle_vm_size(dir.path()) + 1024 * MIB;
-    let mut server = Server::start(dir.path(), Some(limit), &[]);
-    let (status, body) = server.post_json("/api/v1/trackers", &serde_json::json!({"name": TRACKER}));
-    assert_eq!(status, 201, "{body}");
+    let Some((_dir, mut server, _)) = limited_server_with_tracker(1024) else { return };
     let mut idle = Vec::new();
     for _ in 0..8 {
         let mut stream = TcpStream::connect(&server.addr).unwrap();
@@ -384,15 +385,8 @@ fn large_frame_downloads_stream_within_an_address_space_limit() {
 #[test]
 #[ignore = "soak: minutes long; bench/memory_soak.sh runs it and docs/reliability.md has its figures"]
 fn soak_hostile_uploads_within_an_address_space_limit() {
-    if !have_prlimit() {
-        return;
-    }
     let seconds = std::env::var("TRACKERR_SOAK_SECONDS").ok().and_then(|v| v.parse::<u64>().ok()).unwrap_or(120);
-    let dir = tempfile::tempdir().unwrap();
-    let idle = idle_vm_size(dir.path());
-    let mut server = Server::start(dir.path(), Some(idle + 1024 * MIB), &[]);
-    let (status, body) = server.post_json("/api/v1/trackers", &serde_json::json!({"name": TRACKER}));
-    assert_eq!(status, 201, "{body}");
+    let Some((_dir, mut server, idle)) = limited_server_with_tracker(1024) else { return };
     let (status, body) = server.post_json("/api/v1/tools", &tool("many", 200));
     assert_eq!(status, 201, "{body}");
     let mut csv = String::from("frame,time,marker,x,y,z\n");

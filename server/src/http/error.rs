@@ -152,6 +152,13 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// `response` with `Retry-After: secs`: the 429 and 503 answers a client may
+/// simply retry (a full job queue, shed load).
+pub fn with_retry_after(mut response: Response, secs: u64) -> Response {
+    response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(secs));
+    response
+}
+
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {

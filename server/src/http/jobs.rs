@@ -9,7 +9,7 @@ use super::{API_BASE, AppState};
 use crate::jobs::{self, budget, kinds};
 use crate::store::{self, jobs::CancelOutcome, jobs::Caps, jobs::Inserted};
 use axum::extract::State;
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
@@ -116,9 +116,8 @@ fn cap(limit: usize) -> i64 {
 
 /// 429 problem+json with `Retry-After`.
 fn queue_full(detail: String) -> Response {
-    let mut response = problem_response(&problem(StatusCode::TOO_MANY_REQUESTS, detail, vec![]));
-    response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(QUEUE_FULL_RETRY_AFTER_SECS));
-    response
+    let response = problem_response(&problem(StatusCode::TOO_MANY_REQUESTS, detail, vec![]));
+    super::error::with_retry_after(response, QUEUE_FULL_RETRY_AFTER_SECS)
 }
 
 /// Filters of `GET /jobs`.

@@ -6,7 +6,7 @@
 use super::API_BASE;
 use super::error::ApiError;
 use axum::extract::{MatchedPath, Request, State};
-use axum::http::{HeaderValue, Method, header};
+use axum::http::Method;
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use std::sync::Arc;
@@ -56,11 +56,8 @@ pub async fn shed_load(State(permits): State<Permits>, request: Request, next: N
     let realtime = request.extensions().get::<MatchedPath>().is_some_and(|m| is_realtime(request.method(), m.as_str()));
     let pool = if realtime { &permits.realtime } else { &permits.general };
     let Ok(_permit) = pool.clone().try_acquire_owned() else {
-        let mut response =
-            ApiError::Unavailable("the server is at its limit of concurrent requests; retry shortly".into())
-                .into_response();
-        response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
-        return response;
+        let refused = ApiError::Unavailable("the server is at its limit of concurrent requests; retry shortly".into());
+        return super::error::with_retry_after(refused.into_response(), 1);
     };
     next.run(request).await
 }
@@ -94,6 +91,7 @@ mod tests {
     use super::*;
     use axum::Router;
     use axum::body::Body;
+    use axum::http::header;
     use axum::middleware;
     use axum::routing::get;
     use tower::ServiceExt;

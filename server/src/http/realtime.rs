@@ -457,9 +457,9 @@ fn plausibility(
         Some(r) => expected_fre_rms(tool, seen, &pose.rotation, &r.covariance()).ok().filter(|e| e.is_finite()),
         None => None,
     };
-    let predicted = expected.map_or_else(String::new, |e| format!("; the model predicts {e:.3} mm for this pose"));
     let max_fre_mm = config.correct_max_fre_mm;
     if fre_mm > max_fre_mm {
+        let predicted = expected.map_or_else(String::new, |e| format!("; the model predicts {e:.3} mm for this pose"));
         return Err(ApiError::field(
             "markers",
             format!(
