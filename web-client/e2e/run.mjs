@@ -211,7 +211,8 @@ try {
     await page.waitForURL((u) => u.hash === `#/trackers/${tracker}`);
     await page.getByTestId('tracker-detail').waitFor();
     await page.getByTestId(`tracker-${tracker}`).waitFor();
-    const noModel = await page.getByTestId('no-active-model').isVisible();
+    // The detail box is drawn before its model request returns: wait for the answer, do not sample it.
+    const noModel = await page.getByTestId('no-active-model').waitFor({ timeout: 10_000 }).then(() => true, () => false);
     check(noModel, 'a new tracker should show the "no active model" empty state');
     await shot('trackers');
     return 'listed, detail shows the empty model state';
@@ -280,9 +281,10 @@ try {
     await page.waitForURL((u) => /^#\/sessions\/\d+$/.test(u.hash), { timeout: 30_000 });
     sessionId = Number(new URL(page.url()).hash.split('/')[2]);
     await page.getByTestId('session-title').waitFor();
-    const stats = await page.getByTestId('session-stats').isVisible().catch(() => false);
+    const stats = await page.getByTestId('session-stats').waitFor({ timeout: 10_000 }).then(() => true, () => false);
+    check(stats, 'a stored session should show its statistics table');
     await shot('sessions');
-    return `session #${sessionId} (dropped); broken file refused at the file field ("${fileErr.slice(0, 50)}"); stats table ${stats ? 'shown' : 'absent'}`;
+    return `session #${sessionId} (dropped); broken file refused at the file field ("${fileErr.slice(0, 50)}"); stats table shown`;
   });
 
   const started =
