@@ -136,17 +136,18 @@ impl Workers {
     }
 }
 
-/// Starts `state.config.workers` workers and the reaper. They stop claiming
-/// when `state.shutdown` becomes true.
+/// Starts `state.config.workers` workers (none for 0: jobs then wait for
+/// [`runner::try_execute`]) and the reaper. They stop claiming when
+/// `state.shutdown` becomes true.
 pub fn start(state: &AppState) -> Workers {
     let instance = queue::Instance::new();
     let mut handles = Vec::new();
     handles.push(tokio::spawn(queue::reaper(state.db.clone(), state.shutdown.clone())));
-    for k in 0..state.config.workers.max(1) {
+    for k in 0..state.config.workers {
         let limit = state.config.job_time_limit;
         handles.push(tokio::spawn(runner::worker(state.db.clone(), instance.owner(k), limit, state.shutdown.clone())));
     }
-    tracing::info!(workers = state.config.workers.max(1), instance = %instance.id(), "job workers started");
+    tracing::info!(workers = state.config.workers, instance = %instance.id(), "job workers started");
     Workers { handles }
 }
 

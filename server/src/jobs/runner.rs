@@ -79,6 +79,26 @@ pub async fn worker(db: Db, owner: String, time_limit: Duration, mut shutdown: w
     }
 }
 
+/// One step of a worker: claims the oldest queued job, if any, and runs it
+/// to its end (result, failure or cancellation stored). Returns whether a
+/// job was run. Tests drain the queue with it, deterministically, on a
+/// server started with no workers (`Config::workers = 0`).
+pub async fn try_execute(
+    db: &Db,
+    owner: &str,
+    time_limit: Duration,
+    shutdown: &watch::Receiver<bool>,
+) -> Result<bool, store::StoreError> {
+    store::file::check(db)?;
+    match store::jobs::claim(db, owner).await? {
+        Some(job) => {
+            run_one(db, owner, job, time_limit, shutdown).await;
+            Ok(true)
+        }
+        None => Ok(false),
+    }
+}
+
 enum Outcome {
     Done(Result<serde_json::Value, Failure>),
     CancelledNow,
