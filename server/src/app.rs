@@ -71,7 +71,8 @@ impl Application {
             .await
             .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
         if !local_addr.ip().is_loopback() {
-            let any = store::tokens::any_active(&db)
+            let any = db
+                .any_active_token()
                 .await
                 .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
             if !any {

@@ -7,4 +7,5 @@ pub mod config;
 pub mod http;
 pub mod import;
 pub mod jobs;
+pub mod services;
 pub mod store;

@@ -234,8 +234,8 @@ fn sigterm_returns_the_running_job_to_the_queue() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let (first, second) = runtime.block_on(async {
         let pool = trackerr_server::store::connect(&db).await.unwrap();
-        let first = trackerr_server::store::jobs::get(&pool, ids[0]).await.unwrap().unwrap();
-        let second = trackerr_server::store::jobs::get(&pool, ids[1]).await.unwrap().unwrap();
+        let first = pool.job(ids[0]).await.unwrap().unwrap();
+        let second = pool.job(ids[1]).await.unwrap().unwrap();
         pool.close().await;
         (first, second)
     });

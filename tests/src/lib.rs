@@ -45,12 +45,12 @@ impl TestApp {
     }
 
     /// Creates an API token in this server's database through
-    /// `trackerr_server::store::tokens` and returns it. Running servers see it
+    /// `trackerr_server::services::tokens` and returns it. Running servers see it
     /// within `trackerr_server::http::auth::CACHE_TTL`.
     pub async fn create_token(&self, scope: &str, name: &str) -> String {
         let scope = trackerr_server::store::tokens::Scope::parse(scope).expect("a known scope");
         let db = trackerr_server::store::connect(&self.db_path()).await.expect("the database opens");
-        let token = trackerr_server::store::tokens::create(&db, name, scope).await.expect("the token is created");
+        let token = trackerr_server::services::tokens::create(&db, name, scope).await.expect("the token is created");
         db.close().await;
         token
     }
@@ -58,7 +58,7 @@ impl TestApp {
     /// Revokes the token named `name` in this server's database.
     pub async fn revoke_token(&self, name: &str) {
         let db = trackerr_server::store::connect(&self.db_path()).await.expect("the database opens");
-        trackerr_server::store::tokens::revoke(&db, name).await.expect("the token is revoked");
+        db.revoke_token(name).await.expect("the token is revoked");
         db.close().await;
     }
 

@@ -104,7 +104,7 @@ async fn revocation_takes_effect_within_the_cache_window_and_use_is_recorded() {
 
     tokio::time::sleep(Duration::from_millis(200)).await;
     let db = trackerr_server::store::connect(&app.db_path()).await.unwrap();
-    let listed = trackerr_server::store::tokens::list(&db).await.unwrap();
+    let listed = db.tokens().await.unwrap();
     db.close().await;
     let gone = listed.iter().find(|t| t.name == "gone").unwrap();
     assert!(gone.revoked_at.is_some() && gone.last_used_at.is_some(), "{gone:?}");

@@ -83,8 +83,7 @@ async fn overflowing_statistics_are_refused_and_not_stored() {
 async fn store_unchecked(app: &TestApp, model: &Value) -> Value {
     let model: trackerr_core::model::ErrorModel = serde_json::from_value(model.clone()).unwrap();
     let db = trackerr_server::store::connect(&app.db_path()).await.unwrap();
-    let record =
-        trackerr_server::store::models::insert(&db, "t1", json!({"kind": "import"}), &model, false).await.unwrap();
+    let record = db.insert_model("t1", json!({"kind": "import"}), &model, false).await.unwrap();
     db.close().await;
     serde_json::to_value(record).unwrap()
 }

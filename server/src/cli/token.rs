@@ -30,7 +30,7 @@ pub fn run(db_path: &Path, create: bool, action: Action) -> Result<String, Strin
         if tokens::Scope::parse(scope).is_none() {
             return Err(format!("unknown scope {scope:?}: expected admin, lab or reader"));
         }
-        if !tokens::valid_name(name) {
+        if !crate::services::tokens::valid_name(name) {
             return Err(format!("invalid token name {name:?}: expected [A-Za-z0-9._-]{{1,64}}"));
         }
     }
@@ -53,7 +53,7 @@ async fn execute(db: &store::Db, action: Action) -> Result<String, String> {
     match action {
         Action::Create { scope, name } => {
             let scope = tokens::Scope::parse(&scope).expect("checked above");
-            match tokens::create(db, &name, scope).await {
+            match crate::services::tokens::create(db, &name, scope).await {
                 Ok(token) => Ok(format!("{token}\n")),
                 Err(StoreError::Conflict { .. }) => {
                     Err(format!("a token named {name:?} already exists; revoke it first or choose another name"))
@@ -62,7 +62,7 @@ async fn execute(db: &store::Db, action: Action) -> Result<String, String> {
             }
         }
         Action::List => {
-            let all = tokens::list(db).await.map_err(|e| e.to_string())?;
+            let all = db.tokens().await.map_err(|e| e.to_string())?;
             let mut out =
                 format!("{:<24} {:<7} {:<25} {:<25} {}\n", "NAME", "SCOPE", "CREATED", "LAST USED", "REVOKED");
             for t in all {
@@ -77,7 +77,7 @@ async fn execute(db: &store::Db, action: Action) -> Result<String, String> {
             }
             Ok(out)
         }
-        Action::Revoke { name } => match tokens::revoke(db, &name).await {
+        Action::Revoke { name } => match db.revoke_token(&name).await {
             Ok(()) => Ok(format!(
                 "revoked {name} (takes effect on running servers within {} s)\n",
                 crate::http::auth::CACHE_TTL.as_secs()

@@ -16,17 +16,17 @@
 use super::API_BASE;
 use super::error::ApiError;
 use crate::store::Db;
-use crate::store::tokens::{self, ActiveToken, Scope};
+use crate::store::tokens::{ActiveToken, Scope};
 use axum::extract::{Request, State};
 use axum::http::{HeaderValue, Method, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex, RwLock};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// How long the token list is cached.
-pub const CACHE_TTL: Duration = Duration::from_secs(1);
+pub use crate::services::tokens::CACHE_TTL;
 
 /// The auth middleware's state: the database and the cached token list.
 pub struct Auth {
@@ -65,7 +65,7 @@ impl Auth {
         if let Some(t) = self.cached() {
             return Ok(t);
         }
-        let fresh = Arc::new(tokens::active(&self.db).await.map_err(ApiError::from)?);
+        let fresh = Arc::new(self.db.active_tokens().await.map_err(ApiError::from)?);
         *self.cache.write().unwrap_or_else(|e| e.into_inner()) = Some((Instant::now(), fresh.clone()));
         self.touched.lock().unwrap_or_else(|e| e.into_inner()).clear();
         Ok(fresh)
@@ -78,7 +78,7 @@ impl Auth {
         }
         let db = self.db.clone();
         tokio::spawn(async move {
-            if let Err(e) = tokens::touch(&db, &digest).await {
+            if let Err(e) = db.touch_token(&digest).await {
                 tracing::warn!(error = %e, "cannot record token use");
             }
         });
@@ -116,7 +116,9 @@ impl Caller {
             return false;
         };
         match &self.digest {
-            Some(d) => active.iter().fold(false, |found, t| tokens::digests_equal(&t.digest, d) | found),
+            Some(d) => {
+                active.iter().fold(false, |found, t| crate::services::tokens::digests_equal(&t.digest, d) | found)
+            }
             None => active.is_empty() && !self.auth.always,
         }
     }
@@ -179,11 +181,11 @@ pub async fn require(State(auth): State<Arc<Auth>>, mut request: Request, next: 
     let Some(presented) = presented.filter(|t| !t.is_empty()) else {
         return unauthorized("this server requires `Authorization: Bearer <token>`");
     };
-    let digest = tokens::digest(presented);
+    let digest = crate::services::tokens::digest(presented);
     // Every entry is compared (constant time each), so timing does not reveal which matched.
     let mut scope = None;
     for t in active.iter() {
-        if tokens::digests_equal(&t.digest, &digest) {
+        if crate::services::tokens::digests_equal(&t.digest, &digest) {
             scope = Some(t.scope);
         }
     }

@@ -51,7 +51,7 @@ impl utoipa::Modify for BearerAuth {
             SecurityScheme::Http(
                 HttpBuilder::new()
                     .scheme(HttpAuthScheme::Bearer)
-                    .bearer_format(format!("{}<64 hex digits>", crate::store::tokens::TOKEN_PREFIX))
+                    .bearer_format(format!("{}<64 hex digits>", crate::services::tokens::TOKEN_PREFIX))
                     .description(Some(
                         "`trackerr token create --scope admin|lab|reader --name NAME`; needed on every /api/v1 route \
                          (except /api/v1/openapi.json) once any unrevoked token exists. reader: GET plus POST /predict \

@@ -164,16 +164,11 @@ impl From<StoreError> for ApiError {
         match e {
             StoreError::Conflict { .. } | StoreError::ReadOnly { .. } => Self::Conflict(e.to_string()),
             StoreError::NotFound { .. } => Self::NotFound(e.to_string()),
+            StoreError::Invalid { field, message } => Self::field(field, message),
             ref full if full.is_storage_full() => Self::InsufficientStorage(store::STORAGE_FULL.to_string()),
             StoreError::Gone(message) => Self::Unavailable(message),
             other => Self::Internal(Box::new(other)),
         }
-    }
-}
-
-impl From<sqlx::Error> for ApiError {
-    fn from(e: sqlx::Error) -> Self {
-        Self::from(StoreError::from(e))
     }
 }
 

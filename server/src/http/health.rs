@@ -8,7 +8,7 @@
 
 use super::AppState;
 use super::error::ApiError;
-use crate::store::{self, Db};
+use crate::store::Db;
 use axum::Json;
 use axum::extract::{Request, State};
 use axum::http::Method;
@@ -46,14 +46,14 @@ pub fn router() -> OpenApiRouter<AppState> {
     )
 )]
 async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
-    store::ping(&state.db).await.map_err(|e| ApiError::Unavailable(format!("database: {e}")))?;
-    match store::file::free_bytes(&state.db) {
+    state.db.ping().await.map_err(|e| ApiError::Unavailable(format!("database: {e}")))?;
+    match state.db.free_bytes().unwrap_or(Ok(u64::MAX)) {
         Ok(free) if free < state.config.min_free_disk => {
             return Err(ApiError::Unavailable(format!(
                 "degraded: storage (nearly) full: {free} bytes free on the file system of {}, \
                  below --min-free-disk {}; writes may fail with 507 until space is freed (reads and \
                  the real-time routes still answer)",
-                store::file::path_of(&state.db).display(),
+                state.db.location().display(),
                 state.config.min_free_disk
             )));
         }
@@ -73,19 +73,19 @@ pub fn writes(method: &Method, path: &str) -> bool {
 
 /// Middleware: a request that [`writes`] is 503 problem+json, before its
 /// handler runs, when the database file is no longer the one the server
-/// opened ([`store::file::check`]); and a success of one is turned into that
+/// opened ([`Backend::check_identity`](crate::store::Backend::check_identity)); and a success of one is turned into that
 /// 503 when the file went away while it ran, so that no write is
 /// acknowledged that only reached a deleted file.
 pub async fn guard_writes(State(db): State<Db>, request: Request, next: Next) -> Response {
     if !writes(request.method(), request.uri().path()) {
         return next.run(request).await;
     }
-    if let Err(e) = store::file::check(&db) {
+    if let Err(e) = db.check_identity() {
         return ApiError::from(e).into_response();
     }
     let response = next.run(request).await;
     if response.status().is_success()
-        && let Err(e) = store::file::check(&db)
+        && let Err(e) = db.check_identity()
     {
         return ApiError::from(e).into_response();
     }

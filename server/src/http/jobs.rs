@@ -6,8 +6,8 @@ use super::error::{ApiError, problem, problem_response};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::tools::JsonText;
 use super::{API_BASE, AppState};
-use crate::jobs::{self, budget, kinds};
-use crate::store::{self, jobs::CancelOutcome, jobs::Caps, jobs::Inserted};
+use crate::jobs::{budget, kinds};
+use crate::store::{jobs::CancelOutcome, jobs::Caps, jobs::Inserted};
 use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
@@ -46,7 +46,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 }
 
 async fn load(state: &AppState, id: i64) -> Result<Job, ApiError> {
-    let row = store::jobs::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("job", &id.to_string()))?;
+    let row = state.db.job(id).await?.ok_or_else(|| ApiError::not_found("job", &id.to_string()))?;
     Ok(row.to_api()?)
 }
 
@@ -87,7 +87,7 @@ async fn create_job(
     let seed = checked.seed.map(|s| s as i64);
     let key = caller.map_or_else(|| super::auth::ANONYMOUS.to_string(), |Extension(c)| c.key());
     let caps = Caps { per_caller: cap(state.config.max_jobs_per_caller), total: cap(state.config.max_jobs) };
-    let row = match store::jobs::insert(&state.db, &body.kind, &checked.params, seed, &key, caps).await? {
+    let row = match state.db.submit(&body.kind, &checked.params, seed, &key, caps).await? {
         Inserted::Queued(row) => row,
         Inserted::CallerFull { active } => {
             return Ok(queue_full(format!(
@@ -104,7 +104,6 @@ async fn create_job(
             )));
         }
     };
-    jobs::notify_queued();
     let job = row.to_api()?;
     let location = format!("{API_BASE}/jobs/{}", job.id);
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(job)).into_response())
@@ -178,7 +177,7 @@ async fn list_jobs(State(state): State<AppState>, ApiQuery(q): ApiQuery<ListQuer
     if !(1..=LIST_MAX).contains(&limit) {
         return Err(ApiError::malformed("limit", format!("must be between 1 and {LIST_MAX}, got {limit}")));
     }
-    let rows = store::jobs::list(&state.db, status, kind.as_deref(), limit).await?;
+    let rows = state.db.jobs(status, kind.as_deref(), limit).await?;
     let jobs = rows.iter().map(|r| r.to_api()).collect::<Result<Vec<_>, _>>()?;
     Ok(Json(JobList { jobs }))
 }
@@ -256,7 +255,7 @@ async fn job_events(
                 tracing::info!(job = id, "event stream ended: its token is no longer valid");
                 return;
             }
-            match store::jobs::get(&db, id).await.map(|r| r.map(|r| r.to_api())) {
+            match db.job(id).await.map(|r| r.map(|r| r.to_api())) {
                 Ok(Some(Ok(next))) => job = next,
                 Ok(_) => return,
                 Err(e) => {
@@ -284,7 +283,7 @@ async fn job_events(
     )
 )]
 async fn cancel_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Json<Job>, ApiError> {
-    match store::jobs::cancel(&state.db, id).await? {
+    match state.db.cancel(id).await? {
         CancelOutcome::NotFound => Err(ApiError::not_found("job", &id.to_string())),
         CancelOutcome::Job(row) => Ok(Json(row.to_api()?)),
     }
@@ -305,7 +304,7 @@ async fn cancel_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) ->
     )
 )]
 async fn job_result(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<JsonText, ApiError> {
-    let row = store::jobs::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("job", &id.to_string()))?;
+    let row = state.db.job(id).await?.ok_or_else(|| ApiError::not_found("job", &id.to_string()))?;
     let status = row.status()?;
     match (status, row.result) {
         (JobStatus::Succeeded, Some(result)) => Ok(JsonText(result)),

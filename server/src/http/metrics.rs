@@ -19,7 +19,6 @@
 
 use super::AppState;
 use super::error::ApiError;
-use crate::store;
 use axum::extract::{MatchedPath, Request, State};
 use axum::http::{HeaderValue, header};
 use axum::middleware::Next;
@@ -182,7 +181,7 @@ fn escape(v: &str) -> String {
     responses((status = 200, description = "Prometheus text format 0.0.4", content_type = "text/plain", body = String))
 )]
 async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
-    let counts = store::jobs::counts(&state.db).await?;
+    let counts = state.db.job_counts().await?;
     let mut out = String::new();
     out.push_str("# HELP trackerr_jobs Jobs in the database by kind and status.\n# TYPE trackerr_jobs gauge\n");
     for (kind, status, n) in &counts {

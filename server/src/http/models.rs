@@ -5,8 +5,7 @@
 use super::error::ApiError;
 use super::extract::{ApiJson, ApiPath};
 use super::{API_BASE, AppState};
-use crate::store;
-use crate::store::models::ResolveError;
+use crate::services::models::ResolveError;
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -61,15 +60,14 @@ async fn import_model(
     ApiPath(tracker): ApiPath<String>,
     ApiJson(model): ApiJson<ErrorModel>,
 ) -> Result<impl IntoResponse, ApiError> {
-    if !store::trackers::exists(&state.db, &tracker).await? {
+    if !state.db.tracker_exists(&tracker).await? {
         return Err(ApiError::not_found("tracker", &tracker));
     }
     let errors = validate_model(&model);
     if !errors.is_empty() {
         return Err(ApiError::Validation(errors));
     }
-    let record =
-        store::models::insert(&state.db, &tracker, serde_json::json!({"kind": "import"}), &model, false).await?;
+    let record = state.db.insert_model(&tracker, serde_json::json!({"kind": "import"}), &model, false).await?;
     let location = format!("{API_BASE}/models/{}", record.id);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(record)))
 }
@@ -90,7 +88,7 @@ async fn list_models(
     State(state): State<AppState>,
     ApiPath(tracker): ApiPath<String>,
 ) -> Result<Json<Vec<ModelRecord>>, ApiError> {
-    Ok(Json(store::models::list_for_tracker(&state.db, &tracker).await?))
+    Ok(Json(state.db.models_of(&tracker).await?))
 }
 
 /// Reads one model. Models never change, so the `ETag` of an id is stable.
@@ -115,8 +113,7 @@ async fn get_model(
     ApiPath(id): ApiPath<i64>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let record =
-        store::models::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
+    let record = state.db.model(id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
     tagged_json(&record, &headers, None)
 }
 
@@ -142,9 +139,8 @@ async fn activate_model(
     ApiPath(tracker): ApiPath<String>,
     ApiJson(body): ApiJson<ActivateModel>,
 ) -> Result<Json<ActiveModelChanged>, ApiError> {
-    let active_model = store::models::activate(&state.db, &tracker, body.model_id).await?;
-    let tracker =
-        store::trackers::get(&state.db, &tracker).await?.ok_or_else(|| ApiError::not_found("tracker", &tracker))?;
+    let active_model = state.db.activate_model(&tracker, body.model_id).await?;
+    let tracker = state.db.tracker(&tracker).await?.ok_or_else(|| ApiError::not_found("tracker", &tracker))?;
     Ok(Json(ActiveModelChanged { tracker, active_model }))
 }
 
@@ -175,7 +171,9 @@ async fn get_active_model(
     ApiPath(tracker): ApiPath<String>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let record = store::models::active(&state.db, &tracker)
+    let record = state
+        .db
+        .active_model(&tracker)
         .await?
         .ok_or_else(|| ApiError::NotFound(format!("tracker {tracker:?} has no active model")))?;
     tagged_json(&record, &headers, Some("no-cache"))
@@ -195,7 +193,7 @@ async fn get_active_model(
     )
 )]
 async fn get_builtin_model(ApiPath(name): ApiPath<String>) -> Result<Json<&'static ErrorModel>, ApiError> {
-    store::models::builtin(&name).map(Json).ok_or_else(|| ApiError::not_found("builtin model", &name))
+    crate::services::models::builtin(&name).map(Json).ok_or_else(|| ApiError::not_found("builtin model", &name))
 }
 
 /// The strong entity tag of a body: `"m<id>-<sha256 prefix>"`.

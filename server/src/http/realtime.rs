@@ -5,7 +5,7 @@
 //! Both answer synchronously and are on the hot path of navigation systems,
 //! so parsed tools (by name) and stored models (by id) are cached in memory:
 //! both are immutable once created. The active model id of a tracker is
-//! cached too, and dropped whenever [`store::models::activation_generation`]
+//! cached too, and dropped whenever [`Store::activation_generation`](crate::store::Store::activation_generation)
 //! changes (every activation in this process), so an activation takes effect
 //! at once; an entry is also re-read after [`ACTIVE_MAX_AGE`], which bounds
 //! the staleness when another process changes the database.
@@ -13,8 +13,7 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{ApiJson, ApiPath};
-use crate::store;
-use crate::store::models::ResolveError;
+use crate::services::models::ResolveError;
 use axum::extract::State;
 use axum::{Extension, Json};
 use std::collections::{BTreeMap, HashMap, HashSet};
@@ -102,7 +101,7 @@ impl Cache {
         if let Some(t) = self.tools.read().unwrap_or_else(|e| e.into_inner()).get(name) {
             return Ok(t.clone());
         }
-        let spec = store::tools::get_spec(&state.db, name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
+        let spec = state.db.tool_spec(name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
         let tool = spec.to_core().map_err(|e| ApiError::internal(format!("stored tool {name:?} is invalid: {e:?}")))?;
         let faulty = spec.faulty_markers.iter().map(|m| m.id.clone()).collect();
         let cached = Arc::new(CachedTool::new(tool, faulty));
@@ -115,8 +114,7 @@ impl Cache {
         if let Some(m) = self.models.read().unwrap_or_else(|e| e.into_inner()).get(&id) {
             return Ok(m.clone());
         }
-        let record =
-            store::models::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
+        let record = state.db.model(id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
         let cached = Arc::new(CachedModel { tracker: record.tracker, model: Arc::new(record.model) });
         insert_bounded(&self.models, id, cached.clone());
         Ok(cached)
@@ -125,7 +123,7 @@ impl Cache {
     /// The id of `tracker`'s active model: 404 for an unknown tracker or
     /// when none is active.
     async fn active_id(&self, state: &AppState, tracker: &str) -> Result<i64, ApiError> {
-        let generation = store::models::activation_generation();
+        let generation = state.db.activation_generation();
         if let Some(&(id, g, at)) = self.active.read().unwrap_or_else(|e| e.into_inner()).get(tracker)
             && g == generation
             && at.elapsed() < ACTIVE_MAX_AGE
@@ -133,14 +131,16 @@ impl Cache {
             return Ok(id);
         }
         let read_at = Instant::now();
-        let id = store::models::active_id(&state.db, tracker)
+        let id = state
+            .db
+            .active_model_id(tracker)
             .await?
             .ok_or_else(|| ApiError::NotFound(format!("tracker {tracker:?} has no active model")))?;
         insert_bounded(&self.active, tracker.to_string(), (id, generation, read_at));
         Ok(id)
     }
 
-    /// A model reference resolved like [`store::models::resolve`] (label,
+    /// A model reference resolved like [`crate::services::models::resolve`] (label,
     /// validation, fields prefixed `model.`), stored models from the cache.
     async fn resolve(&self, state: &AppState, reference: &ModelRef) -> Result<(String, Arc<ErrorModel>), ApiError> {
         if let ModelSource::ModelId(id) = reference.source {
@@ -150,7 +150,7 @@ impl Cache {
             let cached = self.model(state, id).await?;
             return Ok((reference.label_or_default(0), cached.model.clone()));
         }
-        let (label, model) = store::models::resolve(&state.db, None, reference, 0)
+        let (label, model) = crate::services::models::resolve(&state.db, None, reference, 0)
             .await
             .map_err(|e| ApiError::from(e.prefixed("model")))?;
         Ok((label, Arc::new(model)))
@@ -348,7 +348,7 @@ async fn correct_frame(
     let cached = cache.model(&state, model_id).await?;
     if cached.tracker != tracker {
         // A model of this tracker proves that it exists; otherwise tell 404 from 422.
-        if !store::trackers::exists(&state.db, &tracker).await? {
+        if !state.db.tracker_exists(&tracker).await? {
             return Err(ApiError::not_found("tracker", &tracker));
         }
         return Err(ResolveError::Invalid {

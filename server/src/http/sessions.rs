@@ -22,9 +22,9 @@ use super::error::{ApiError, problem, problem_response};
 use super::extract::{ApiPath, ApiQuery};
 use super::{API_BASE, AppState};
 use crate::import::{self, Format, ImportError, ParsedSession};
+use crate::store::StoreError;
 use crate::store::frame_blob;
-use crate::store::sessions::{self, NewSession, SessionData, SessionRow};
-use crate::store::{self as db_store, StoreError};
+use crate::store::sessions::{NewSession, SessionData, SessionRow};
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{DefaultBodyLimit, State};
@@ -244,7 +244,7 @@ fn prepare_upload(
         Some(columns) => import::n3d::parse_columns_with(&bytes, tool, columns, limits)?,
         None => import::parse_with(format, &bytes, Some(tool), limits)?,
     };
-    let sha256 = sessions::sha256_hex(&bytes);
+    let sha256 = crate::services::sessions::sha256_hex(&bytes);
     drop(bytes);
     let frame_rate_hz = frame_rate_hz.or(parsed.frame_rate_hz());
     let (data, ignored_labels, blob) = match parsed {
@@ -267,7 +267,7 @@ fn prepare_upload(
             (SessionData::Poses(frames), Vec::new(), blob)
         }
     };
-    let stats = sessions::compute_stats(tool, &data)
+    let stats = crate::services::sessions::compute_stats(tool, &data)
         .map_err(|e| UploadError::field(StatusCode::UNPROCESSABLE_ENTITY, "frames", e.to_string()))?;
     let (kind, frame_count) = (data.kind(), data.len());
     let (marker_count, seen_fraction, marker_ids) = match data {
@@ -336,12 +336,10 @@ async fn upload_session(
     let Some(tool_name) = params.tool.clone() else {
         return Err(UploadError::field(StatusCode::BAD_REQUEST, "tool", "the query needs tool=NAME"));
     };
-    if !db_store::trackers::exists(&state.db, &tracker).await? {
+    if !state.db.tracker_exists(&tracker).await? {
         return Err(ApiError::not_found("tracker", &tracker).into());
     }
-    let spec = db_store::tools::get_spec(&state.db, &tool_name)
-        .await?
-        .ok_or_else(|| ApiError::not_found("tool", &tool_name))?;
+    let spec = state.db.tool_spec(&tool_name).await?.ok_or_else(|| ApiError::not_found("tool", &tool_name))?;
     let tool = spec.to_core().map_err(|errors| {
         ApiError::internal(StoreError::Corrupt(format!("stored tool {tool_name:?} is invalid: {errors:?}")))
     })?;
@@ -373,8 +371,8 @@ async fn upload_session(
     })
     .await
     .map_err(ApiError::internal)??;
-    let id = sessions::insert(&state.db, new).await?;
-    let row = sessions::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
+    let id = state.db.insert_session(new).await?;
+    let row = state.db.session(id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
     let location = format!("{API_BASE}/sessions/{id}");
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(row.to_api())).into_response())
 }
@@ -395,10 +393,10 @@ async fn list_sessions(
     State(state): State<AppState>,
     ApiPath(tracker): ApiPath<String>,
 ) -> Result<Json<Vec<Session>>, ApiError> {
-    if !db_store::trackers::exists(&state.db, &tracker).await? {
+    if !state.db.tracker_exists(&tracker).await? {
         return Err(ApiError::not_found("tracker", &tracker));
     }
-    let rows = sessions::list_for_tracker(&state.db, &tracker).await?;
+    let rows = state.db.sessions_of(&tracker).await?;
     Ok(Json(rows.iter().map(SessionRow::to_api).collect()))
 }
 
@@ -415,7 +413,7 @@ async fn list_sessions(
     )
 )]
 async fn get_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Json<Session>, ApiError> {
-    let row = sessions::get(&state.db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
+    let row = state.db.session(id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
     Ok(Json(row.to_api()))
 }
 
@@ -432,7 +430,7 @@ async fn get_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -
     )
 )]
 async fn delete_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<StatusCode, ApiError> {
-    if sessions::delete(&state.db, id).await? {
+    if state.db.delete_session(id).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(ApiError::not_found("session", &id.to_string()))
@@ -456,7 +454,7 @@ async fn delete_session(State(state): State<AppState>, ApiPath(id): ApiPath<i64>
 )]
 async fn get_frames(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Response, ApiError> {
     let (row, blob) =
-        sessions::get_with_blob(&state.db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
+        state.db.session_with_blob(id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
     // Checked before the answer starts, so that a damaged blob is a 500 problem, not a cut stream.
     frame_blob::check(&blob)?;
     let (tx, rx) = tokio::sync::mpsc::channel::<Vec<u8>>(FRAMES_CHUNKS_AHEAD);

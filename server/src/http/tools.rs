@@ -5,7 +5,6 @@
 use super::error::ApiError;
 use super::extract::{ApiPath, RawJson};
 use super::{API_BASE, AppState};
-use crate::store;
 use axum::extract::State;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -63,7 +62,7 @@ async fn create_tool(State(state): State<AppState>, body: RawJson<ToolSpec>) -> 
     if !errors.is_empty() {
         return Err(ApiError::Validation(errors));
     }
-    let tool = store::tools::create(&state.db, &body.value.name, &body.text).await?;
+    let tool = state.db.create_tool(&body.value.name, &body.text).await?;
     let location = format!("{API_BASE}/tools/{}", tool.name);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], JsonText(tool.json)))
 }
@@ -94,7 +93,7 @@ pub fn check_marker_count(spec: &ToolSpec, max: usize) -> Result<(), ApiError> {
     responses((status = 200, description = "Every tool", body = Vec<ToolSpec>))
 )]
 async fn list_tools(State(state): State<AppState>) -> Result<JsonText, ApiError> {
-    let tools = store::tools::list(&state.db).await?;
+    let tools = state.db.tools().await?;
     let mut body = String::from("[");
     for (i, tool) in tools.iter().enumerate() {
         if i > 0 {
@@ -119,6 +118,6 @@ async fn list_tools(State(state): State<AppState>) -> Result<JsonText, ApiError>
     )
 )]
 async fn get_tool(State(state): State<AppState>, ApiPath(name): ApiPath<String>) -> Result<JsonText, ApiError> {
-    let tool = store::tools::get(&state.db, &name).await?.ok_or_else(|| ApiError::not_found("tool", &name))?;
+    let tool = state.db.tool(&name).await?.ok_or_else(|| ApiError::not_found("tool", &name))?;
     Ok(JsonText(tool.json))
 }

@@ -3,7 +3,6 @@
 use super::error::ApiError;
 use super::extract::{ApiJson, ApiPath};
 use super::{API_BASE, AppState};
-use crate::store;
 use axum::Json;
 use axum::extract::State;
 use axum::http::{StatusCode, header};
@@ -42,7 +41,7 @@ async fn create_tracker(
     if !errors.is_empty() {
         return Err(ApiError::Validation(errors));
     }
-    let tracker = store::trackers::create(&state.db, &new).await?;
+    let tracker = state.db.create_tracker(&new).await?;
     let location = format!("{API_BASE}/trackers/{}", tracker.name);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(tracker)))
 }
@@ -56,7 +55,7 @@ async fn create_tracker(
     responses((status = 200, description = "Every tracker", body = Vec<Tracker>))
 )]
 async fn list_trackers(State(state): State<AppState>) -> Result<Json<Vec<Tracker>>, ApiError> {
-    Ok(Json(store::trackers::list(&state.db).await?))
+    Ok(Json(state.db.trackers().await?))
 }
 
 /// Reads one tracker.
@@ -72,6 +71,6 @@ async fn list_trackers(State(state): State<AppState>) -> Result<Json<Vec<Tracker
     )
 )]
 async fn get_tracker(State(state): State<AppState>, ApiPath(name): ApiPath<String>) -> Result<Json<Tracker>, ApiError> {
-    let tracker = store::trackers::get(&state.db, &name).await?.ok_or_else(|| ApiError::not_found("tracker", &name))?;
+    let tracker = state.db.tracker(&name).await?.ok_or_else(|| ApiError::not_found("tracker", &name))?;
     Ok(Json(tracker))
 }

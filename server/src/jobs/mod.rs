@@ -24,20 +24,10 @@ use crate::http::AppState;
 use crate::store::{Db, StoreError};
 pub use progress::{Progress, Stop};
 use std::panic::AssertUnwindSafe;
-use std::sync::LazyLock;
 use std::time::Duration;
-use tokio::sync::{Notify, oneshot};
+use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use trackerr_api::job::JobError;
-
-/// Woken when a job is queued, so that an idle worker claims it at once
-/// (workers also poll every [`runner::IDLE_POLL`]).
-pub(crate) static QUEUED: LazyLock<Notify> = LazyLock::new(Notify::new);
-
-/// Tells idle workers that a job was queued.
-pub fn notify_queued() {
-    QUEUED.notify_one();
-}
 
 /// Why a run did not produce a result.
 #[derive(Debug)]

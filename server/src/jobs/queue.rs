@@ -74,11 +74,11 @@ pub fn owner_is_dead(owner: &str) -> bool {
 /// local processes. Returns the ids re-queued.
 pub async fn reap_once(db: &Db, check_dead: bool) -> Result<Vec<i64>, store::StoreError> {
     let dead: Vec<String> = if check_dead {
-        store::jobs::lease_owners(db).await?.into_iter().filter(|o| owner_is_dead(o)).collect()
+        db.lease_owners().await?.into_iter().filter(|o| owner_is_dead(o)).collect()
     } else {
         Vec::new()
     };
-    store::jobs::reap(db, &dead).await
+    db.reap(&dead).await
 }
 
 /// The reaper task: a pass at start-up (with the dead-process check), then
@@ -89,7 +89,6 @@ pub async fn reaper(db: Db, mut shutdown: watch::Receiver<bool>) {
         match reap_once(&db, first).await {
             Ok(ids) if !ids.is_empty() => {
                 tracing::info!(jobs = ?ids, "re-queued interrupted jobs");
-                super::notify_queued();
             }
             Ok(_) => {}
             Err(e) => tracing::warn!(error = %e, "job reaper failed"),

@@ -17,7 +17,7 @@
 //! `failed` with "time limit of N s exceeded" ([`time_limit_error`]).
 
 use super::progress::{Progress, Stop};
-use super::{Failure, JobContext, QUEUED, kinds};
+use super::{Failure, JobContext, kinds};
 use crate::http::metrics;
 use crate::store::{self, Db, jobs::Beat};
 use std::sync::Arc;
@@ -57,17 +57,16 @@ pub async fn worker(db: Db, owner: String, time_limit: Duration, mut shutdown: w
         }
         // Never claim from a database file that was deleted or replaced
         // (docs/reliability.md, "Database identity").
-        if let Err(e) = store::file::check(&db) {
+        if let Err(e) = db.check_identity() {
             tracing::error!(error = %e, "not claiming jobs");
             tokio::time::sleep(Duration::from_secs(1)).await;
             continue;
         }
-        match store::jobs::claim(&db, &owner).await {
+        match db.claim(&owner).await {
             Ok(Some(job)) => run_one(&db, &owner, job, time_limit, &shutdown).await,
             Ok(None) => {
                 tokio::select! {
-                    () = QUEUED.notified() => {}
-                    () = tokio::time::sleep(IDLE_POLL) => {}
+                    () = db.wait_queued(IDLE_POLL) => {}
                     _ = shutdown.wait_for(|s| *s) => return,
                 }
             }
@@ -89,8 +88,8 @@ pub async fn try_execute(
     time_limit: Duration,
     shutdown: &watch::Receiver<bool>,
 ) -> Result<bool, store::StoreError> {
-    store::file::check(db)?;
-    match store::jobs::claim(db, owner).await? {
+    db.check_identity()?;
+    match db.claim(owner).await? {
         Some(job) => {
             run_one(db, owner, job, time_limit, shutdown).await;
             Ok(true)
@@ -155,7 +154,7 @@ async fn run_one(
     let id = job.id;
     // Nothing is stored into a database file that was deleted or replaced:
     // the outcome is dropped (docs/reliability.md, "Database identity").
-    if let Err(e) = store::file::check(db) {
+    if let Err(e) = db.check_identity() {
         tracing::error!(job = id, error = %e, "the job's outcome was dropped");
         return;
     }
@@ -163,22 +162,22 @@ async fn run_one(
         Outcome::Done(Ok(result)) => {
             // A `serde_json::Value` always encodes (no NaN can be in one).
             metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
-            store::jobs::succeed(db, id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
+            db.succeed(id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
         }
         Outcome::Done(Err(Failure::Failed(error))) => {
             metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
-            store::jobs::fail(db, id, owner, &error).await.map(|ok| (ok, "failed"))
+            db.fail(id, owner, &error).await.map(|ok| (ok, "failed"))
         }
         Outcome::TimedOut => {
             metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
             tracing::warn!(job = id, kind = %job.kind, limit = ?time_limit, "job exceeded its time limit");
-            store::jobs::fail(db, id, owner, &time_limit_error(time_limit)).await.map(|ok| (ok, "failed"))
+            db.fail(id, owner, &time_limit_error(time_limit)).await.map(|ok| (ok, "failed"))
         }
         Outcome::Done(Err(Failure::Stopped(Stop::Cancelled))) | Outcome::CancelledNow => {
-            store::jobs::mark_cancelled(db, id, owner).await.map(|ok| (ok, "cancelled"))
+            db.mark_cancelled(id, owner).await.map(|ok| (ok, "cancelled"))
         }
         Outcome::Done(Err(Failure::Stopped(Stop::Interrupted))) | Outcome::Abandoned => {
-            store::jobs::release(db, id, owner).await.map(|ok| (ok, "re-queued"))
+            db.release(id, owner).await.map(|ok| (ok, "re-queued"))
         }
         Outcome::Lost => Ok((false, "lease lost")),
     };
@@ -199,7 +198,7 @@ async fn run_one(
 async fn fail_for_storage(db: &Db, id: i64, owner: &str, kind: &str) {
     let error =
         trackerr_api::job::JobError { title: store::STORAGE_FULL_TITLE.into(), detail: store::STORAGE_FULL.into() };
-    match store::jobs::fail(db, id, owner, &error).await {
+    match db.fail(id, owner, &error).await {
         Ok(_) => tracing::error!(job = id, kind, "job failed: its result does not fit on the database's file system"),
         Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),
     }
@@ -218,7 +217,7 @@ async fn heartbeat(db: Db, id: i64, owner: String, progress: Progress, lost: Arc
             continue;
         }
         let stage = progress.current_stage();
-        match store::jobs::heartbeat(&db, id, &owner, progress.fraction(), stage.as_deref()).await {
+        match db.heartbeat(id, &owner, progress.fraction(), stage.as_deref()).await {
             Ok(Beat::Held { cancel_requested }) => {
                 last_version = version;
                 last_write = Instant::now();

@@ -1,35 +1,218 @@
-//! Storage: the SQLite pool, migrations, and one module of queries per
-//! resource. Queries use runtime `query_as` with explicit column lists and
-//! `$n` placeholders; writing transactions start with `BEGIN IMMEDIATE`.
+//! Storage behind two traits (docs/design.md, "Storage"): a [`Store`] for
+//! trackers, tools, sessions, models and tokens, and a [`JobQueue`] for the
+//! job queue. A backend implements both ([`Backend`]); the rest of the server
+//! holds a [`Db`], a shared handle on one, and never names the database
+//! library. SQLite ([`sqlite`]) is the one backend today; every backend runs
+//! the same conformance suite (`conformance`, in the tests).
+//!
+//! The records stored and returned are in [`jobs`], [`sessions`], [`tokens`]
+//! and [`tools`]; the session frames' blob layout is [`frame_blob`].
 
-pub mod file;
 pub mod frame_blob;
 pub mod jobs;
-pub mod models;
 pub mod sessions;
+pub mod sqlite;
 pub mod tokens;
 pub mod tools;
-pub mod trackers;
 
-use sqlx::SqlitePool;
-use sqlx::migrate::Migrator;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+#[cfg(test)]
+mod conformance;
+
+use async_trait::async_trait;
+use jobs::{Beat, CancelOutcome, Caps, Claimed, Inserted, JobRow};
+use sessions::{LoadedSession, NewSession, SessionRow};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokens::{ActiveToken, Scope, TokenInfo};
+use tools::StoredTool;
+use trackerr_api::job::{JobError, JobStatus};
+use trackerr_api::model::ModelRecord;
+use trackerr_api::tool::ToolSpec;
+use trackerr_api::tracker::{NewTracker, Tracker};
+use trackerr_core::model::ErrorModel;
 
-/// The database handle shared by every request and worker.
-pub type Db = SqlitePool;
+/// The storage handle shared by every request and worker.
+pub type Db = Arc<dyn Backend>;
 
-/// The migrations of `migrations/`, embedded at compile time.
-pub static MIGRATOR: Migrator = sqlx::migrate!("../migrations");
+/// Trackers, tools, sessions, models and tokens. Every write is one
+/// transaction; a method that names a missing parent answers
+/// [`StoreError::NotFound`].
+#[async_trait]
+pub trait Store: Send + Sync {
+    /// Inserts a tracker (already validated); [`StoreError::Conflict`] when the name is taken.
+    async fn create_tracker(&self, new: &NewTracker) -> Result<Tracker, StoreError>;
+    /// Every tracker, by name.
+    async fn trackers(&self) -> Result<Vec<Tracker>, StoreError>;
+    /// The tracker named `name`, if any.
+    async fn tracker(&self, name: &str) -> Result<Option<Tracker>, StoreError>;
+    /// Whether a tracker named `name` exists.
+    async fn tracker_exists(&self, name: &str) -> Result<bool, StoreError>;
 
-/// How long a connection waits for a lock before failing with `SQLITE_BUSY`.
-pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
+    /// Inserts the builtin tools ([`tools::BUILTINS`]) that are absent; an
+    /// existing row of the same name is left alone.
+    async fn insert_builtin_tools(&self) -> Result<(), StoreError>;
+    /// Inserts a user tool whose JSON text `json` (already validated) is named
+    /// `name`: [`StoreError::ReadOnly`] for a builtin's name,
+    /// [`StoreError::Conflict`] for any other taken name.
+    async fn create_tool(&self, name: &str, json: &str) -> Result<StoredTool, StoreError>;
+    /// Every tool, by name.
+    async fn tools(&self) -> Result<Vec<StoredTool>, StoreError>;
+    /// The tool named `name`, if any.
+    async fn tool(&self, name: &str) -> Result<Option<StoredTool>, StoreError>;
+    /// The parsed tool named `name`, if any.
+    async fn tool_spec(&self, name: &str) -> Result<Option<ToolSpec>, StoreError> {
+        self.tool(name).await?.map(|t| t.spec()).transpose()
+    }
 
-/// The statement that opens every writing transaction: takes the write lock
-/// at once, so that concurrent writers queue on `busy_timeout` instead of
-/// failing when a read lock cannot be upgraded.
-pub const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
+    /// Stores `new` and returns its id; [`StoreError::NotFound`] when its
+    /// tracker or tool does not exist.
+    async fn insert_session(&self, new: NewSession) -> Result<i64, StoreError>;
+    /// The metadata of session `id`, if any.
+    async fn session(&self, id: i64) -> Result<Option<SessionRow>, StoreError>;
+    /// The sessions of `tracker`, oldest first.
+    async fn sessions_of(&self, tracker: &str) -> Result<Vec<SessionRow>, StoreError>;
+    /// Deletes session `id`; `false` when there was none.
+    async fn delete_session(&self, id: i64) -> Result<bool, StoreError>;
+    /// The metadata and the encoded frames ([`frame_blob`]) of session `id`, if any.
+    async fn session_with_blob(&self, id: i64) -> Result<Option<(SessionRow, Vec<u8>)>, StoreError>;
+    /// Session `id` with its decoded frames; [`StoreError::NotFound`] when absent.
+    async fn load_session(&self, id: i64) -> Result<LoadedSession, StoreError> {
+        let (meta, blob) = self
+            .session_with_blob(id)
+            .await?
+            .ok_or_else(|| StoreError::NotFound { what: "session", key: id.to_string() })?;
+        let data = sessions::session_data(&meta, &blob)?;
+        Ok(LoadedSession { meta, data })
+    }
+
+    /// Stores `model` (already validated) as the next version of `tracker`'s
+    /// models (`max(version) + 1`), made as `source` describes; with
+    /// `activate` it also becomes the tracker's active model.
+    async fn insert_model(
+        &self,
+        tracker: &str,
+        source: serde_json::Value,
+        model: &ErrorModel,
+        activate: bool,
+    ) -> Result<ModelRecord, StoreError>;
+    /// The model with this id, if any.
+    async fn model(&self, id: i64) -> Result<Option<ModelRecord>, StoreError>;
+    /// Every model of `tracker`, by version; [`StoreError::NotFound`] for an unknown tracker.
+    async fn models_of(&self, tracker: &str) -> Result<Vec<ModelRecord>, StoreError>;
+    /// Makes model `model_id` the active model of `tracker` and returns it:
+    /// [`StoreError::NotFound`] for an unknown tracker or model,
+    /// [`StoreError::Invalid`] on `model_id` for a model of another tracker.
+    async fn activate_model(&self, tracker: &str, model_id: i64) -> Result<ModelRecord, StoreError>;
+    /// The active model of `tracker`, `None` when none is active;
+    /// [`StoreError::NotFound`] for an unknown tracker.
+    async fn active_model(&self, tracker: &str) -> Result<Option<ModelRecord>, StoreError>;
+    /// The id of `tracker`'s active model, without reading the model.
+    async fn active_model_id(&self, tracker: &str) -> Result<Option<i64>, StoreError>;
+    /// Changes after every activation committed through this handle: a cache
+    /// of active model ids that read it *before* reading the store stays
+    /// valid while it is unchanged.
+    fn activation_generation(&self) -> u64;
+
+    /// Stores a token named `name` with `scope` whose SHA-256 is `digest`; a
+    /// name already held by a token that is not revoked is a conflict.
+    async fn insert_token(&self, name: &str, scope: Scope, digest: &[u8; 32]) -> Result<(), StoreError>;
+    /// Every token, oldest first (revoked ones included).
+    async fn tokens(&self) -> Result<Vec<TokenInfo>, StoreError>;
+    /// Revokes the token named `name` (not found when no unrevoked token has that name).
+    async fn revoke_token(&self, name: &str) -> Result<(), StoreError>;
+    /// The tokens that are not revoked.
+    async fn active_tokens(&self) -> Result<Vec<ActiveToken>, StoreError>;
+    /// Whether any token is not revoked (then the API requires one).
+    async fn any_active_token(&self) -> Result<bool, StoreError>;
+    /// Records that the token with `digest` was used now.
+    async fn touch_token(&self, digest: &[u8; 32]) -> Result<(), StoreError>;
+}
+
+/// The job queue (docs/design.md, "Job queue"; the rules in [`jobs`]). Lease
+/// times come from the database's clock. Every write of a run is conditioned
+/// on `owner` still holding the lease: `false` (or [`Beat::Lost`]) when it does not.
+#[async_trait]
+pub trait JobQueue: Send + Sync {
+    /// Queues a job whose params were checked, submitted by `caller`, unless
+    /// that would exceed `caps` (counted and inserted atomically).
+    async fn submit(
+        &self,
+        kind: &str,
+        params: &serde_json::Value,
+        seed: Option<i64>,
+        caller: &str,
+        caps: Caps,
+    ) -> Result<Inserted, StoreError>;
+    /// The job `id`, if any.
+    async fn job(&self, id: i64) -> Result<Option<JobRow>, StoreError>;
+    /// Jobs, newest first, optionally of one status and/or kind, at most `limit`.
+    async fn jobs(&self, status: Option<JobStatus>, kind: Option<&str>, limit: i64) -> Result<Vec<JobRow>, StoreError>;
+    /// Claims the oldest queued job for `owner`: running, leased for
+    /// [`jobs::LEASE`], one more attempt, progress reset. `None` when the
+    /// queue is empty. Concurrent claims never get the same job.
+    async fn claim(&self, owner: &str) -> Result<Option<Claimed>, StoreError>;
+    /// Extends the lease of `id` held by `owner` and writes its progress.
+    async fn heartbeat(&self, id: i64, owner: &str, progress: f64, stage: Option<&str>) -> Result<Beat, StoreError>;
+    /// Stores the result of the run of `id` held by `owner`.
+    async fn succeed(&self, id: i64, owner: &str, result: &str) -> Result<bool, StoreError>;
+    /// Marks the run of `id` held by `owner` failed with `error`.
+    async fn fail(&self, id: i64, owner: &str, error: &JobError) -> Result<bool, StoreError>;
+    /// Marks the run of `id` held by `owner` cancelled (it saw `cancel_requested`).
+    async fn mark_cancelled(&self, id: i64, owner: &str) -> Result<bool, StoreError>;
+    /// Returns the run of `id` held by `owner` to the queue (graceful
+    /// shutdown): queued, progress 0, lease cleared; the attempt still counts.
+    async fn release(&self, id: i64, owner: &str) -> Result<bool, StoreError>;
+    /// A queued job is cancelled at once; a running one gets
+    /// `cancel_requested`; a finished one is left as it is.
+    async fn cancel(&self, id: i64) -> Result<CancelOutcome, StoreError>;
+    /// The reaper: running jobs whose lease expired (or whose owner is in
+    /// `dead_owners`) go back to the queue with progress 0; those that ran
+    /// [`jobs::MAX_ATTEMPTS`] times fail; a cancel requested before the
+    /// interruption is honoured. Returns the ids re-queued.
+    async fn reap(&self, dead_owners: &[String]) -> Result<Vec<i64>, StoreError>;
+    /// Owners of the leases of running jobs.
+    async fn lease_owners(&self) -> Result<Vec<String>, StoreError>;
+    /// Number of jobs per (kind, status), for `/metrics`.
+    async fn job_counts(&self) -> Result<Vec<(String, String, i64)>, StoreError>;
+    /// The row (`what`: `session`, `model`, `tool`) that an earlier run of
+    /// job `id` created, if it recorded one.
+    async fn job_output(&self, id: i64, what: &str) -> Result<Option<String>, StoreError>;
+    /// Records that job `id` created the row `reference` (see [`JobQueue::job_output`]).
+    async fn record_job_output(&self, id: i64, what: &str, reference: &str) -> Result<(), StoreError>;
+    /// Tells idle workers that a job was queued.
+    fn notify_queued(&self);
+    /// Waits until [`JobQueue::notify_queued`] is called or `timeout` passes
+    /// (the idle worker's wake-up).
+    async fn wait_queued(&self, timeout: Duration);
+}
+
+/// A storage backend: both traits, plus what the server asks of the database as a whole.
+#[async_trait]
+pub trait Backend: Store + JobQueue + std::fmt::Debug {
+    /// Whether the database answers and is still the one opened (for `/healthz`).
+    async fn ping(&self) -> Result<(), StoreError>;
+    /// [`StoreError::Gone`] unless the database is still the one opened (a
+    /// file backend: same device and inode at its path; docs/reliability.md,
+    /// "Database identity"). Cheap: called before every claim and write of a result.
+    fn check_identity(&self) -> Result<(), StoreError>;
+    /// Free bytes where the database grows, when the backend can tell (docs/reliability.md, "Disk full").
+    fn free_bytes(&self) -> Option<std::io::Result<u64>>;
+    /// Where the data lives, for messages (a file path).
+    fn location(&self) -> PathBuf;
+    /// Closes the connections (waits for those in use).
+    async fn close(&self);
+}
+
+/// Opens the SQLite database at `path` (see [`sqlite::SqliteStore::open`]).
+pub async fn open(path: &Path, create: bool) -> Result<Db, StoreError> {
+    Ok(Arc::new(sqlite::SqliteStore::open(path, create).await?))
+}
+
+/// As [`open`], creating the file if missing.
+pub async fn connect(path: &Path) -> Result<Db, StoreError> {
+    open(path, true).await
+}
 
 /// Why a storage operation failed.
 #[derive(Debug, thiserror::Error)]
@@ -61,12 +244,24 @@ pub enum StoreError {
     /// Stored data that does not decode (a bug or a hand-edited database).
     #[error("corrupt stored data: {0}")]
     Corrupt(String),
-    /// The database failed.
+    /// The stored data refuses the request: `field` of the request is at
+    /// fault (e.g. activating a model of another tracker: `model_id`).
+    #[error("{field}: {message}")]
+    Invalid {
+        /// The request field at fault.
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// The database failed (the backend's error, as text and source).
     #[error("database error: {0}")]
-    Database(#[from] sqlx::Error),
+    Database(Box<dyn std::error::Error + Send + Sync>),
+    /// The database's file system is full (SQLite's `SQLITE_FULL`, `ENOSPC`).
+    #[error("database error: {0}")]
+    Full(Box<dyn std::error::Error + Send + Sync>),
     /// A migration failed.
     #[error("migration failed: {0}")]
-    Migrate(#[from] sqlx::migrate::MigrateError),
+    Migrate(Box<dyn std::error::Error + Send + Sync>),
     /// The database directory could not be created.
     #[error("cannot create the database directory: {0}")]
     Io(#[from] std::io::Error),
@@ -76,7 +271,7 @@ pub enum StoreError {
          (or check the path: a mistyped --db, an unmounted volume?)", .0.display()
     )]
     Missing(PathBuf),
-    /// The file the server opened is no longer the one at its path (see [`file::check`]).
+    /// The file the server opened is no longer the one at its path (see [`Backend::check_identity`]).
     #[error("{0}")]
     Gone(String),
     /// The database file (or its directory) cannot be used at start-up: not
@@ -94,102 +289,17 @@ pub const STORAGE_FULL: &str = "insufficient storage: the database's file system
      nothing was stored. Free space on it and retry (no restart needed)";
 
 /// `ENOSPC` ("no space left on device") on Linux and the BSDs.
-const ENOSPC: i32 = 28;
-/// SQLite's primary result code `SQLITE_FULL`.
-const SQLITE_FULL: i64 = 13;
+pub(crate) const ENOSPC: i32 = 28;
 
 impl StoreError {
-    /// Whether this is a full file system: SQLite's `SQLITE_FULL` (any
-    /// extended code) or an I/O error `ENOSPC`.
+    /// Whether this is a full file system: [`StoreError::Full`] or an I/O error `ENOSPC`.
     pub fn is_storage_full(&self) -> bool {
         match self {
-            Self::Database(e) => sqlx_is_storage_full(e),
-            Self::Migrate(
-                sqlx::migrate::MigrateError::Execute(e) | sqlx::migrate::MigrateError::ExecuteMigration(e, _),
-            ) => sqlx_is_storage_full(e),
+            Self::Full(_) => true,
             Self::Io(e) => e.raw_os_error() == Some(ENOSPC),
             _ => false,
         }
     }
-}
-
-fn sqlx_is_storage_full(e: &sqlx::Error) -> bool {
-    match e {
-        sqlx::Error::Database(d) => {
-            d.code().and_then(|c| c.parse::<i64>().ok()).is_some_and(|c| c & 0xff == SQLITE_FULL)
-        }
-        sqlx::Error::Io(io) => io.raw_os_error() == Some(ENOSPC),
-        _ => false,
-    }
-}
-
-/// Whether `e` is a unique-constraint violation.
-pub fn is_unique_violation(e: &sqlx::Error) -> bool {
-    e.as_database_error().is_some_and(|d| d.is_unique_violation())
-}
-
-/// Opens (creating the file and its parent directory if missing) and
-/// migrates the database at `path`, then inserts the builtin tools that are
-/// absent. WAL journal, `synchronous=NORMAL`, foreign keys on, [`BUSY_TIMEOUT`].
-pub async fn connect(path: &Path) -> Result<Db, StoreError> {
-    open(path, true).await
-}
-
-/// As [`connect`], but a missing file is [`StoreError::Missing`] unless
-/// `create` (docs/reliability.md, "Database identity"), and a file that
-/// cannot be used (a directory, a read-only file or file system, no
-/// permission) is [`StoreError::Unusable`] naming the cause ("Disk full").
-/// Records the file's identity for [`file::check`].
-pub async fn open(path: &Path, create: bool) -> Result<Db, StoreError> {
-    match std::fs::metadata(path) {
-        Ok(_) => file::check_usable(path)?,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            if !create {
-                return Err(StoreError::Missing(path.to_path_buf()));
-            }
-        }
-        Err(e) => return Err(StoreError::Unusable(format!("it cannot be read: {e}"))),
-    }
-    if let Some(parent) = path.parent()
-        && !parent.as_os_str().is_empty()
-    {
-        std::fs::create_dir_all(parent)?;
-    }
-    let options = SqliteConnectOptions::new()
-        .filename(path)
-        .create_if_missing(create)
-        .journal_mode(SqliteJournalMode::Wal)
-        .synchronous(SqliteSynchronous::Normal)
-        .foreign_keys(true)
-        .busy_timeout(BUSY_TIMEOUT);
-    let pool = SqlitePoolOptions::new().max_connections(8).connect_with(options).await?;
-    if let Err(e) = integrity_check(&pool).await {
-        pool.close().await;
-        return Err(e);
-    }
-    MIGRATOR.run(&pool).await?;
-    tools::insert_builtins(&pool).await?;
-    file::record(&file::path_of(&pool))?;
-    Ok(pool)
-}
-
-/// `PRAGMA integrity_check`: [`StoreError::Corrupt`] listing the first
-/// problems SQLite reports (a corrupt page, index or constraint) unless it answers `ok`.
-pub async fn integrity_check(db: &Db) -> Result<(), StoreError> {
-    let rows: Vec<(String,)> = sqlx::query_as("PRAGMA integrity_check(20)").fetch_all(db).await?;
-    let problems: Vec<String> = rows.into_iter().map(|(r,)| r).filter(|r| r != "ok").collect();
-    if problems.is_empty() {
-        Ok(())
-    } else {
-        Err(StoreError::Corrupt(format!("PRAGMA integrity_check failed (restore a backup): {}", problems.join("; "))))
-    }
-}
-
-/// Whether the database answers and its file is still the one opened (for `/healthz`).
-pub async fn ping(db: &Db) -> Result<(), StoreError> {
-    file::check(db)?;
-    sqlx::query("SELECT 1").execute(db).await?;
-    Ok(())
 }
 
 /// The current time as RFC 3339 UTC text with milliseconds, e.g.
@@ -224,24 +334,6 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[tokio::test]
-    async fn integrity_check_refuses_a_database_breaking_its_constraints() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("t.db");
-        let db = connect(&path).await.unwrap();
-        integrity_check(&db).await.unwrap();
-        let mut conn = db.acquire().await.unwrap();
-        sqlx::query("PRAGMA ignore_check_constraints = ON").execute(&mut *conn).await.unwrap();
-        sqlx::query("INSERT INTO tokens (name, scope, hash, created_at) VALUES ('x', 'root', 'h', 't')")
-            .execute(&mut *conn)
-            .await
-            .unwrap();
-        drop(conn);
-        db.close().await;
-        let err = connect(&path).await.expect_err("a CHECK violation is refused");
-        assert!(matches!(&err, StoreError::Corrupt(m) if m.contains("integrity_check")), "{err}");
-    }
 
     #[test]
     fn timestamps() {

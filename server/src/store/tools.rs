@@ -1,7 +1,8 @@
-//! Queries of the `tools` table, and the builtin canonical bodies of
-//! `reference/bodies/`, inserted at every start when absent.
+//! The tool records a backend's [`Store`](super::Store) keeps, and the
+//! builtin canonical bodies of `reference/bodies/` (docs/method.md §5),
+//! inserted at every start when absent.
 
-use super::{BEGIN_WRITE, Db, StoreError, is_unique_violation, now_rfc3339};
+use super::StoreError;
 use trackerr_api::tool::ToolSpec;
 
 /// The canonical bodies (name, JSON text), compiled in. Read-only in every database.
@@ -13,7 +14,7 @@ pub const BUILTINS: [(&str, &str); 4] = [
 ];
 
 /// One row of `tools`.
-#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct StoredTool {
     /// Unique name.
     pub name: String,
@@ -30,68 +31,4 @@ impl StoredTool {
     pub fn spec(&self) -> Result<ToolSpec, StoreError> {
         serde_json::from_str(&self.json).map_err(|e| StoreError::Corrupt(format!("tool {:?}: {e}", self.name)))
     }
-}
-
-/// Inserts the [`BUILTINS`] that are absent (an existing row of the same name is left alone).
-pub async fn insert_builtins(db: &Db) -> Result<(), StoreError> {
-    let mut tx = db.begin_with(BEGIN_WRITE).await?;
-    let now = now_rfc3339();
-    for (name, json) in BUILTINS {
-        sqlx::query(
-            "INSERT INTO tools (name, json, builtin, created_at) VALUES ($1, $2, 1, $3) ON CONFLICT (name) DO NOTHING",
-        )
-        .bind(name)
-        .bind(json.trim())
-        .bind(&now)
-        .execute(&mut *tx)
-        .await?;
-    }
-    tx.commit().await?;
-    Ok(())
-}
-
-/// Inserts a user tool whose JSON text `json` (already validated) is named
-/// `name`. [`StoreError::ReadOnly`] for the name of a builtin,
-/// [`StoreError::Conflict`] for any other taken name.
-pub async fn create(db: &Db, name: &str, json: &str) -> Result<StoredTool, StoreError> {
-    let mut tx = db.begin_with(BEGIN_WRITE).await?;
-    let existing: Option<(bool,)> =
-        sqlx::query_as("SELECT builtin FROM tools WHERE name = $1").bind(name).fetch_optional(&mut *tx).await?;
-    match existing {
-        Some((true,)) => return Err(StoreError::ReadOnly { what: "tool", key: name.to_string() }),
-        Some((false,)) => return Err(StoreError::Conflict { what: "tool", key: name.to_string() }),
-        None => {}
-    }
-    let row: StoredTool = sqlx::query_as(
-        "INSERT INTO tools (name, json, builtin, created_at) VALUES ($1, $2, 0, $3) \
-         RETURNING name, json, builtin, created_at",
-    )
-    .bind(name)
-    .bind(json)
-    .bind(now_rfc3339())
-    .fetch_one(&mut *tx)
-    .await
-    .map_err(|e| {
-        if is_unique_violation(&e) { StoreError::Conflict { what: "tool", key: name.to_string() } } else { e.into() }
-    })?;
-    tx.commit().await?;
-    Ok(row)
-}
-
-/// Every tool, by name.
-pub async fn list(db: &Db) -> Result<Vec<StoredTool>, StoreError> {
-    Ok(sqlx::query_as("SELECT name, json, builtin, created_at FROM tools ORDER BY name").fetch_all(db).await?)
-}
-
-/// The tool named `name`, if any.
-pub async fn get(db: &Db, name: &str) -> Result<Option<StoredTool>, StoreError> {
-    Ok(sqlx::query_as("SELECT name, json, builtin, created_at FROM tools WHERE name = $1")
-        .bind(name)
-        .fetch_optional(db)
-        .await?)
-}
-
-/// The parsed tool named `name`, if any (for sessions and jobs).
-pub async fn get_spec(db: &Db, name: &str) -> Result<Option<ToolSpec>, StoreError> {
-    get(db, name).await?.map(|t| t.spec()).transpose()
 }

@@ -5,9 +5,9 @@
 use super::Validated;
 use crate::http::error::ApiError;
 use crate::jobs::Failure;
-use crate::store::models::ResolveError;
+use crate::services::models::ResolveError;
 use crate::store::sessions::{LoadedSession, SessionData, SessionRow};
-use crate::store::{self, Db, StoreError};
+use crate::store::{Db, StoreError};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
@@ -68,12 +68,12 @@ pub fn positive_finite(field: &str, value: f64, hi: f64) -> Result<(), ApiError>
 
 /// 404 unless the tracker exists.
 pub async fn require_tracker(db: &Db, name: &str) -> Result<(), ApiError> {
-    if store::trackers::exists(db, name).await? { Ok(()) } else { Err(ApiError::not_found("tracker", name)) }
+    if db.tracker_exists(name).await? { Ok(()) } else { Err(ApiError::not_found("tracker", name)) }
 }
 
 /// The stored tool `name` (404 when unknown), parsed and converted.
 pub async fn require_tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), ApiError> {
-    let spec = store::tools::get_spec(db, name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
+    let spec = db.tool_spec(name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
     let tool = spec.to_core().map_err(|errors| {
         ApiError::Unprocessable(format!(
             "stored tool {name:?} is unusable: {}",
@@ -85,7 +85,7 @@ pub async fn require_tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), ApiEr
 
 /// The session `id`'s metadata (404 when unknown).
 pub async fn require_session(db: &Db, id: i64) -> Result<SessionRow, ApiError> {
-    store::sessions::get(db, id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))
+    db.session(id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))
 }
 
 /// 422 on `field` unless the session holds raw markers.
@@ -120,7 +120,9 @@ pub async fn resolve_model(
     position: usize,
     field: &str,
 ) -> Result<(String, ErrorModel), ApiError> {
-    store::models::resolve(db, tracker, reference, position).await.map_err(|e| ApiError::from(e.prefixed(field)))
+    crate::services::models::resolve(db, tracker, reference, position)
+        .await
+        .map_err(|e| ApiError::from(e.prefixed(field)))
 }
 
 /// Resolves a model reference when running.
@@ -130,7 +132,7 @@ pub async fn run_resolve_model(
     reference: &ModelRef,
     position: usize,
 ) -> Result<(String, ErrorModel), Failure> {
-    store::models::resolve(db, tracker, reference, position).await.map_err(|e| match e {
+    crate::services::models::resolve(db, tracker, reference, position).await.map_err(|e| match e {
         ResolveError::Store(s) => s.into(),
         other => Failure::failed("model not usable", other.to_string()),
     })
@@ -138,12 +140,13 @@ pub async fn run_resolve_model(
 
 /// Loads a session when running.
 pub async fn load_session(db: &Db, id: i64) -> Result<LoadedSession, Failure> {
-    Ok(store::sessions::load(db, id).await?)
+    Ok(db.load_session(id).await?)
 }
 
 /// Loads and converts a stored tool when running.
 pub async fn load_tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), Failure> {
-    let spec = store::tools::get_spec(db, name)
+    let spec = db
+        .tool_spec(name)
         .await?
         .ok_or_else(|| Failure::from(StoreError::NotFound { what: "tool", key: name.to_string() }))?;
     let tool = spec.to_core().map_err(|errors| {

@@ -17,7 +17,7 @@ use super::Validated;
 use super::common::{self, parse, parse_stored, validated};
 use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext};
-use crate::store::{self, Db};
+use crate::store::Db;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use trackerr_api::job::{
@@ -258,7 +258,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
 /// Stores the model once per job: the version an interrupted run of this job
 /// stored (its `source.job_id`) is reused.
 async fn store_model(ctx: &JobContext, p: &Params, model: &ErrorModel) -> Result<ModelRecord, Failure> {
-    let existing = store::models::list_for_tracker(&ctx.db, &p.tracker).await?;
+    let existing = ctx.db.models_of(&p.tracker).await?;
     if let Some(record) = existing.into_iter().find(|r| r.source.get("job_id") == Some(&json!(ctx.job_id))) {
         return Ok(record);
     }
@@ -271,7 +271,7 @@ async fn store_model(ctx: &JobContext, p: &Params, model: &ErrorModel) -> Result
         "method": p.method,
         "reference": p.reference,
     });
-    Ok(store::models::insert(&ctx.db, &p.tracker, source, model, p.activate).await?)
+    Ok(ctx.db.insert_model(&p.tracker, source, model, p.activate).await?)
 }
 
 fn xyz(v: &Vec3) -> Xyz {

@@ -8,7 +8,7 @@ use super::Validated;
 use super::common::{self, parse, parse_stored, validated};
 use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext};
-use crate::store::{self, Db, StoreError};
+use crate::store::{Db, StoreError};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use trackerr_api::pivot::ReferenceBodyResult;
@@ -67,7 +67,7 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
         if let Some(e) = check_name("save_as", name) {
             return Err(ApiError::Validation(vec![e]));
         }
-        if store::tools::get(db, name).await?.is_some() {
+        if db.tool(name).await?.is_some() {
             return Err(ApiError::Conflict(format!("tool {name:?} already exists (save_as)")));
         }
     }
@@ -104,20 +104,19 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
 /// Stores the refined tool under `name`, once: a re-run of this job after an
 /// interruption finds the tool it already stored.
 async fn save(ctx: &JobContext, name: &str, result: &ReferenceBodyResult) -> Result<(), Failure> {
-    if store::jobs::output(&ctx.db, ctx.job_id, "tool").await?.as_deref() == Some(name) {
+    if ctx.db.job_output(ctx.job_id, "tool").await?.as_deref() == Some(name) {
         return Ok(());
     }
     let json = serde_json::to_string(&result.tool).map_err(|e| Failure::failed("internal error", e.to_string()))?;
-    match store::tools::create(&ctx.db, name, &json).await {
+    match ctx.db.create_tool(name, &json).await {
         Ok(_) => {}
         // Stored by an interrupted run of this job just before it could record it.
-        Err(StoreError::Conflict { .. }) if store::tools::get(&ctx.db, name).await?.is_some_and(|t| t.json == json) => {
-        }
+        Err(StoreError::Conflict { .. }) if ctx.db.tool(name).await?.is_some_and(|t| t.json == json) => {}
         Err(StoreError::Conflict { .. } | StoreError::ReadOnly { .. }) => {
             return Err(Failure::failed("cannot save the tool", format!("tool {name:?} already exists")));
         }
         Err(e) => return Err(e.into()),
     }
-    store::jobs::record_output(&ctx.db, ctx.job_id, "tool", name).await?;
+    ctx.db.record_job_output(ctx.job_id, "tool", name).await?;
     Ok(())
 }

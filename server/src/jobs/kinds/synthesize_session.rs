@@ -11,8 +11,8 @@ use super::Validated;
 use super::common::{self, MAX_FRAMES, parse, parse_stored, validated};
 use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext};
+use crate::store::Db;
 use crate::store::sessions::{self, SessionData};
-use crate::store::{self, Db};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use trackerr_api::job::{SynthesizeSessionResult, check_point_mm};
@@ -210,24 +210,24 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
             progress.stage("statistics", 0.6);
             let marker_ids = tool.markers.iter().map(|m| m.id.clone()).collect();
             let data = SessionData::Markers { marker_ids, frames: markers };
-            let new = sessions::prepare_frames(&tracker, &tool_name, "synthetic", Some(rate), &data, &tool)?;
+            let new =
+                crate::services::sessions::prepare_frames(&tracker, &tool_name, "synthetic", Some(rate), &data, &tool)?;
             Ok(new)
         })
         .await?;
     ctx.progress.stage("storing", 0.9);
     let frames = prepared.frame_count;
     let seen_fraction = prepared.seen_fraction.unwrap_or(1.0);
-    let session = sessions::insert(&ctx.db, prepared).await?;
-    store::jobs::record_output(&ctx.db, ctx.job_id, "session", &session.to_string()).await?;
+    let session = ctx.db.insert_session(prepared).await?;
+    ctx.db.record_job_output(ctx.job_id, "session", &session.to_string()).await?;
     let result = SynthesizeSessionResult { session, frames, seen_fraction };
     serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
 }
 
 /// The session an interrupted run of this job stored, if it still exists.
 async fn reuse(ctx: &JobContext) -> Result<Option<sessions::SessionRow>, Failure> {
-    let Some(id) = store::jobs::output(&ctx.db, ctx.job_id, "session").await?.and_then(|s| s.parse::<i64>().ok())
-    else {
+    let Some(id) = ctx.db.job_output(ctx.job_id, "session").await?.and_then(|s| s.parse::<i64>().ok()) else {
         return Ok(None);
     };
-    Ok(sessions::get(&ctx.db, id).await?)
+    Ok(ctx.db.session(id).await?)
 }

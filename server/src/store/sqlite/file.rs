@@ -142,7 +142,8 @@ mod tests {
     async fn a_deleted_or_replaced_file_fails_the_check() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.db");
-        let db = super::super::open(&path, true).await.unwrap();
+        let store = super::super::SqliteStore::open(&path, true).await.unwrap();
+        let db = store.pool.clone();
         check(&db).unwrap();
         assert!(free_bytes(&db).unwrap() > 0);
         let moved = dir.path().join("moved.db");

@@ -30,7 +30,7 @@ impl From<TrackerRow> for Tracker {
 }
 
 /// Inserts a tracker (already validated); [`StoreError::Conflict`] when the name is taken.
-pub async fn create(db: &Db, new: &NewTracker) -> Result<Tracker, StoreError> {
+pub(super) async fn create(db: &Db, new: &NewTracker) -> Result<Tracker, StoreError> {
     let mut tx = db.begin_with(BEGIN_WRITE).await?;
     let row: TrackerRow = sqlx::query_as(
         "INSERT INTO trackers (name, vendor, model, serial, notes, created_at, active_model_id) \
@@ -53,7 +53,7 @@ pub async fn create(db: &Db, new: &NewTracker) -> Result<Tracker, StoreError> {
 }
 
 /// Every tracker, by name.
-pub async fn list(db: &Db) -> Result<Vec<Tracker>, StoreError> {
+pub(super) async fn list(db: &Db) -> Result<Vec<Tracker>, StoreError> {
     let rows: Vec<TrackerRow> = sqlx::query_as(
         "SELECT name, vendor, model, serial, notes, created_at, active_model_id FROM trackers ORDER BY name",
     )
@@ -63,7 +63,7 @@ pub async fn list(db: &Db) -> Result<Vec<Tracker>, StoreError> {
 }
 
 /// The tracker named `name`, if any.
-pub async fn get(db: &Db, name: &str) -> Result<Option<Tracker>, StoreError> {
+pub(super) async fn get(db: &Db, name: &str) -> Result<Option<Tracker>, StoreError> {
     let row: Option<TrackerRow> = sqlx::query_as(
         "SELECT name, vendor, model, serial, notes, created_at, active_model_id FROM trackers WHERE name = $1",
     )
@@ -74,7 +74,7 @@ pub async fn get(db: &Db, name: &str) -> Result<Option<Tracker>, StoreError> {
 }
 
 /// Whether a tracker named `name` exists.
-pub async fn exists(db: &Db, name: &str) -> Result<bool, StoreError> {
+pub(super) async fn exists(db: &Db, name: &str) -> Result<bool, StoreError> {
     let row: Option<(i64,)> =
         sqlx::query_as("SELECT 1 FROM trackers WHERE name = $1").bind(name).fetch_optional(db).await?;
     Ok(row.is_some())

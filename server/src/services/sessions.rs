@@ -1,0 +1,127 @@
+//! Session preparation (docs/api.md, "Sessions"): the statistics of a
+//! session's frames and the [`NewSession`] a backend stores. Uploads prepare
+//! one off the async workers (parse, statistics, blob: CPU work) and store it
+//! with [`Store::insert_session`](crate::store::Store::insert_session); jobs
+//! that synthesise frames prepare theirs with [`prepare_frames`].
+
+use crate::store::StoreError;
+use crate::store::frame_blob;
+use crate::store::sessions::{NewSession, SessionData};
+use sha2::{Digest, Sha256};
+use trackerr_api::session::SessionStats;
+use trackerr_core::frames::{MarkerFrames, PoseFrames};
+use trackerr_core::session_stats::{SessionStatsError, session_stats};
+use trackerr_core::tool::Tool;
+
+/// Why the statistics of a session cannot be computed or kept.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StatsError {
+    /// The frames do not fit the tool, or hold non-finite values.
+    #[error(transparent)]
+    Frames(#[from] SessionStatsError),
+    /// A statistic overflows (JSON has no infinity, and it could not be read back).
+    #[error("the {0} statistics are not finite numbers: coordinates too large, or time stamps too close together")]
+    NotFinite(&'static str),
+}
+
+/// The paper's Table 1/2 statistics of `data` recorded with `tool`
+/// (`core::session_stats`). Pose sessions are summarised over the tool's
+/// markers placed by each pose (all seen), so that x, y, z, θ, φ and speed
+/// mean the same for both kinds. Every statistic is a finite number.
+pub fn compute_stats(tool: &Tool, data: &SessionData) -> Result<SessionStats, StatsError> {
+    let stats: SessionStats = match data {
+        SessionData::Markers { frames, .. } => session_stats(tool, frames)?,
+        SessionData::Poses(poses) => session_stats(tool, &markers_of_poses(tool, poses))?,
+    }
+    .into();
+    let all = [
+        ("x", &stats.x),
+        ("y", &stats.y),
+        ("z", &stats.z),
+        ("theta", &stats.theta),
+        ("phi", &stats.phi),
+        ("speed", &stats.speed),
+    ];
+    for (name, stat) in all {
+        if let Some(s) = stat
+            && ![s.min, s.max, s.mean, s.sd.unwrap_or(0.0)].iter().all(|v| v.is_finite())
+        {
+            return Err(StatsError::NotFinite(name));
+        }
+    }
+    Ok(stats)
+}
+
+/// The tool's markers placed by each pose, all seen.
+fn markers_of_poses(tool: &Tool, poses: &PoseFrames) -> MarkerFrames {
+    let local = tool.positions();
+    let mut frames = MarkerFrames::new(local.len());
+    frames.times.reserve(poses.times.len());
+    frames.positions.reserve(poses.times.len() * local.len());
+    frames.seen.reserve(poses.times.len() * local.len());
+    for (t, pose) in poses.times.iter().zip(&poses.poses) {
+        frames.push(*t, local.iter().map(|p| Some(pose.apply(p))));
+    }
+    frames
+}
+
+/// Hex SHA-256 of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+/// The blob of `data`; poses get the last matrix row `0 0 0 1`.
+pub fn encode(data: &SessionData) -> Vec<u8> {
+    match data {
+        SessionData::Markers { frames, .. } => frame_blob::encode_markers(frames),
+        SessionData::Poses(p) => {
+            let matrices: Vec<[f64; 16]> = p.poses.iter().map(frame_blob::matrix_of).collect();
+            frame_blob::encode_poses(&p.times, &matrices)
+        }
+    }
+}
+
+/// Prepares a session made by a job (no uploaded body: `sha256` is that of
+/// the blob). CPU work in proportion to the frames.
+pub fn prepare_frames(
+    tracker: &str,
+    tool: &str,
+    format: &str,
+    frame_rate_hz: Option<f64>,
+    data: &SessionData,
+    tool_core: &Tool,
+) -> Result<NewSession, StoreError> {
+    if let SessionData::Markers { marker_ids, frames } = data
+        && (marker_ids.len() != frames.n_markers || marker_ids.len() != tool_core.markers.len())
+    {
+        return Err(StoreError::Corrupt(format!(
+            "{} marker ids for {} columns and a tool of {} markers",
+            marker_ids.len(),
+            frames.n_markers,
+            tool_core.markers.len()
+        )));
+    }
+    let stats = compute_stats(tool_core, data).map_err(|e| StoreError::Corrupt(format!("session frames: {e}")))?;
+    let blob = encode(data);
+    let (marker_count, seen_fraction, marker_ids) = match data {
+        SessionData::Markers { marker_ids, frames } => {
+            (frames.n_markers, Some(frames.seen_fraction()), marker_ids.clone())
+        }
+        SessionData::Poses(_) => (0, None, Vec::new()),
+    };
+    Ok(NewSession {
+        tracker: tracker.to_string(),
+        tool: tool.to_string(),
+        kind: data.kind(),
+        format: format.to_string(),
+        frame_count: data.len(),
+        marker_count,
+        frame_rate_hz,
+        seen_fraction,
+        sha256: sha256_hex(&blob),
+        marker_ids,
+        ignored_labels: Vec::new(),
+        stats,
+        data: blob,
+    })
+}
