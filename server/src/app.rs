@@ -108,7 +108,7 @@ impl Application {
     pub async fn run_until_stopped(self, shutdown: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
         let Self { listener, state, shutdown_tx, .. } = self;
         let db = state.db.clone();
-        let workers = crate::jobs::start(&state);
+        let workers = crate::jobs::start(&state.db, state.config.workers, state.config.job_time_limit, &state.shutdown);
         let limits = http::conn::ConnLimits {
             header_read_timeout: state.config.header_read_timeout,
             max_per_address: state.config.max_connections_per_address.max(1),

@@ -2,6 +2,40 @@
 //! environment (docs/api.md, "Command line").
 
 use std::path::PathBuf;
+use std::time::Duration;
+
+// Defaults of the HTTP limits (docs/reliability.md, "Limits"), kept here so that the
+// configuration depends on no layer.
+
+/// Default longest wait for the next body byte.
+pub const DEFAULT_BODY_IDLE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Default slowest average body rate accepted after the grace period, bytes/s.
+pub const DEFAULT_BODY_MIN_RATE: u64 = 1024;
+
+/// Default waiting time before the minimum rate applies.
+pub const DEFAULT_BODY_RATE_GRACE: Duration = Duration::from_secs(10);
+
+/// Default time a client has to send a request head.
+pub const DEFAULT_HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Default number of open connections allowed from one IP address.
+pub const DEFAULT_MAX_CONNECTIONS_PER_ADDRESS: usize = 64;
+
+/// Default longest request target, bytes.
+pub const DEFAULT_MAX_URI_BYTES: usize = 8 * 1024;
+
+/// Default largest header section, bytes (each field counted as `name: value\r\n`).
+pub const DEFAULT_MAX_HEADER_BYTES: usize = 32 * 1024;
+
+/// Default bound on requests being handled at once.
+pub const DEFAULT_MAX_IN_FLIGHT: usize = 256;
+
+/// Default bound on real-time requests (see [`is_realtime`]) handled at once.
+pub const DEFAULT_MAX_IN_FLIGHT_REALTIME: usize = 64;
+
+/// Default time a handler may take to produce its response head.
+pub const DEFAULT_REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Default database path, relative to the working directory.
 pub const DEFAULT_DB: &str = "data/trackerr.db";
@@ -77,7 +111,7 @@ pub struct Config {
     pub max_tool_markers: usize,
     // docs/reliability.md, "Host and Origin", "Database identity", "Disk full", "/correct plausibility".
     /// Host names (optionally `name:port`) under which the server is reached
-    /// besides its bound address (`--public-name`); see [`crate::http::origin`].
+    /// besides its bound address (`--public-name`); see `http::origin`.
     pub public_names: Vec<String>,
     /// The address actually bound (the real port for port 0); set by
     /// [`crate::app::Application::build`].
@@ -133,8 +167,8 @@ impl Config {
             web_dir: PathBuf::from(DEFAULT_WEB_DIR),
             body_limit: DEFAULT_BODY_LIMIT,
             upload_limit: DEFAULT_UPLOAD_LIMIT,
-            request_timeout: crate::http::limits::DEFAULT_REQUEST_TIMEOUT,
-            max_in_flight: crate::http::limits::DEFAULT_MAX_IN_FLIGHT,
+            request_timeout: DEFAULT_REQUEST_TIMEOUT,
+            max_in_flight: DEFAULT_MAX_IN_FLIGHT,
             require_token: false,
             public_names: Vec::new(),
             local_addr: None,
@@ -145,14 +179,14 @@ impl Config {
             correct_warn_fre_ratio: DEFAULT_CORRECT_WARN_FRE_RATIO,
             max_upload_samples: DEFAULT_MAX_UPLOAD_SAMPLES,
             max_tool_markers: DEFAULT_MAX_TOOL_MARKERS,
-            header_read_timeout: crate::http::conn::DEFAULT_HEADER_READ_TIMEOUT,
-            body_idle_timeout: crate::http::body_rate::DEFAULT_BODY_IDLE_TIMEOUT,
-            body_min_rate: crate::http::body_rate::DEFAULT_BODY_MIN_RATE,
-            body_rate_grace: crate::http::body_rate::DEFAULT_BODY_RATE_GRACE,
-            max_connections_per_address: crate::http::conn::DEFAULT_MAX_CONNECTIONS_PER_ADDRESS,
-            max_in_flight_realtime: crate::http::limits::DEFAULT_MAX_IN_FLIGHT_REALTIME,
-            max_uri_bytes: crate::http::head_limits::DEFAULT_MAX_URI_BYTES,
-            max_header_bytes: crate::http::head_limits::DEFAULT_MAX_HEADER_BYTES,
+            header_read_timeout: DEFAULT_HEADER_READ_TIMEOUT,
+            body_idle_timeout: DEFAULT_BODY_IDLE_TIMEOUT,
+            body_min_rate: DEFAULT_BODY_MIN_RATE,
+            body_rate_grace: DEFAULT_BODY_RATE_GRACE,
+            max_connections_per_address: DEFAULT_MAX_CONNECTIONS_PER_ADDRESS,
+            max_in_flight_realtime: DEFAULT_MAX_IN_FLIGHT_REALTIME,
+            max_uri_bytes: DEFAULT_MAX_URI_BYTES,
+            max_header_bytes: DEFAULT_MAX_HEADER_BYTES,
             max_jobs_per_caller: DEFAULT_MAX_JOBS_PER_CALLER,
             max_jobs: DEFAULT_MAX_JOBS,
             max_job_seconds: DEFAULT_MAX_JOB_SECONDS,

@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use trackerr_server::app::Application;
 use trackerr_server::config::{self, Config};
-use trackerr_server::http;
 
 /// Analysis server for optical tracking errors.
 #[derive(Debug, Parser)]
@@ -129,12 +128,12 @@ struct RequestArgs {
     upload_limit: u64,
     /// Requests handled at once outside the real-time routes (503 beyond, never queued).
     #[arg(long, env = "TRACKERR_MAX_IN_FLIGHT", value_name = "N",
-          default_value_t = http::limits::DEFAULT_MAX_IN_FLIGHT as u64,
+          default_value_t = config::DEFAULT_MAX_IN_FLIGHT as u64,
           value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     max_in_flight: u64,
     /// Seconds to produce a response head, uploads and event streams excepted (503 beyond).
     #[arg(long, env = "TRACKERR_REQUEST_TIMEOUT", value_name = "SECONDS",
-          default_value_t = http::limits::DEFAULT_REQUEST_TIMEOUT.as_secs(),
+          default_value_t = config::DEFAULT_REQUEST_TIMEOUT.as_secs(),
           value_parser = clap::value_parser!(u64).range(1..=3600))]
     request_timeout: u64,
 }
@@ -194,41 +193,41 @@ struct TokenDb {
 struct ConnArgs {
     /// Seconds a client has to send a request head; idle connections are closed after it too.
     #[arg(long, env = "TRACKERR_HEADER_READ_TIMEOUT", value_name = "SECONDS",
-          default_value_t = http::conn::DEFAULT_HEADER_READ_TIMEOUT.as_secs(),
+          default_value_t = config::DEFAULT_HEADER_READ_TIMEOUT.as_secs(),
           value_parser = clap::value_parser!(u64).range(1..=3600))]
     header_read_timeout: u64,
     /// Seconds a request body may deliver no byte before it is answered 408.
     #[arg(long, env = "TRACKERR_BODY_IDLE_TIMEOUT", value_name = "SECONDS",
-          default_value_t = http::body_rate::DEFAULT_BODY_IDLE_TIMEOUT.as_secs(),
+          default_value_t = config::DEFAULT_BODY_IDLE_TIMEOUT.as_secs(),
           value_parser = clap::value_parser!(u64).range(1..=3600))]
     body_idle_timeout: u64,
     /// Slowest average request body rate accepted after the grace period, bytes/s (0: no minimum).
     #[arg(long, env = "TRACKERR_BODY_MIN_RATE", value_name = "BYTES_PER_S",
-          default_value_t = http::body_rate::DEFAULT_BODY_MIN_RATE)]
+          default_value_t = config::DEFAULT_BODY_MIN_RATE)]
     body_min_rate: u64,
     /// Seconds of waiting for body bytes before the minimum rate applies.
     #[arg(long, env = "TRACKERR_BODY_RATE_GRACE", value_name = "SECONDS",
-          default_value_t = http::body_rate::DEFAULT_BODY_RATE_GRACE.as_secs(),
+          default_value_t = config::DEFAULT_BODY_RATE_GRACE.as_secs(),
           value_parser = clap::value_parser!(u64).range(0..=3600))]
     body_rate_grace: u64,
     /// Open connections allowed from one IP address; beyond, 503 and closed.
     #[arg(long, env = "TRACKERR_MAX_CONNECTIONS_PER_ADDRESS", value_name = "N",
-          default_value_t = http::conn::DEFAULT_MAX_CONNECTIONS_PER_ADDRESS as u64,
+          default_value_t = config::DEFAULT_MAX_CONNECTIONS_PER_ADDRESS as u64,
           value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     max_connections_per_address: u64,
     /// Real-time requests (/correct, /predict, the model poll, /healthz) handled at once; beyond, 503.
     #[arg(long, env = "TRACKERR_MAX_IN_FLIGHT_REALTIME", value_name = "N",
-          default_value_t = http::limits::DEFAULT_MAX_IN_FLIGHT_REALTIME as u64,
+          default_value_t = config::DEFAULT_MAX_IN_FLIGHT_REALTIME as u64,
           value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     max_in_flight_realtime: u64,
     /// Longest request target (URI) answered, bytes; beyond, 414.
     #[arg(long, env = "TRACKERR_MAX_URI_BYTES", value_name = "BYTES",
-          default_value_t = http::head_limits::DEFAULT_MAX_URI_BYTES as u64,
+          default_value_t = config::DEFAULT_MAX_URI_BYTES as u64,
           value_parser = clap::value_parser!(u64).range(64..=65_534))]
     max_uri_bytes: u64,
     /// Largest request header section answered, bytes; beyond, 431.
     #[arg(long, env = "TRACKERR_MAX_HEADER_BYTES", value_name = "BYTES",
-          default_value_t = http::head_limits::DEFAULT_MAX_HEADER_BYTES as u64,
+          default_value_t = config::DEFAULT_MAX_HEADER_BYTES as u64,
           value_parser = clap::value_parser!(u64).range(1024..=400_000))]
     max_header_bytes: u64,
 }

@@ -80,7 +80,7 @@ async fn execute(db: &store::Db, action: Action) -> Result<String, String> {
         Action::Revoke { name } => match db.revoke_token(&name).await {
             Ok(()) => Ok(format!(
                 "revoked {name} (takes effect on running servers within {} s)\n",
-                crate::http::auth::CACHE_TTL.as_secs()
+                crate::services::tokens::CACHE_TTL.as_secs()
             )),
             Err(StoreError::NotFound { .. }) => Err(format!("no active token named {name:?}")),
             Err(e) => Err(e.to_string()),

@@ -22,13 +22,6 @@ use std::time::Duration;
 use tokio::time::{Instant, Sleep};
 use trackerr_api::problem::FieldError;
 
-/// Default longest wait for the next body byte.
-pub const DEFAULT_BODY_IDLE_TIMEOUT: Duration = Duration::from_secs(10);
-/// Default slowest average body rate accepted after the grace period, bytes/s.
-pub const DEFAULT_BODY_MIN_RATE: u64 = 1024;
-/// Default waiting time before the minimum rate applies.
-pub const DEFAULT_BODY_RATE_GRACE: Duration = Duration::from_secs(10);
-
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
 /// The limits of request bodies.

@@ -35,10 +35,6 @@ use tokio::net::{TcpListener, TcpStream};
 use tower::ServiceExt;
 use trackerr_api::problem::FieldError;
 
-/// Default time a client has to send a request head.
-pub const DEFAULT_HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
-/// Default number of open connections allowed from one IP address.
-pub const DEFAULT_MAX_CONNECTIONS_PER_ADDRESS: usize = 64;
 /// Time a refused connection gets to receive its 503 before it is closed.
 const REFUSAL_LINGER: Duration = Duration::from_secs(1);
 

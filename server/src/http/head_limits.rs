@@ -14,11 +14,6 @@ use axum::middleware::Next;
 use axum::response::Response;
 use trackerr_api::problem::FieldError;
 
-/// Default longest request target, bytes.
-pub const DEFAULT_MAX_URI_BYTES: usize = 8 * 1024;
-/// Default largest header section, bytes (each field counted as `name: value\r\n`).
-pub const DEFAULT_MAX_HEADER_BYTES: usize = 32 * 1024;
-
 /// The limits of [`check`].
 #[derive(Debug, Clone, Copy)]
 pub struct HeadLimits {

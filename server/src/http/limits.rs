@@ -13,13 +13,6 @@ use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::Semaphore;
 
-/// Default bound on requests being handled at once.
-pub const DEFAULT_MAX_IN_FLIGHT: usize = 256;
-/// Default bound on real-time requests (see [`is_realtime`]) handled at once.
-pub const DEFAULT_MAX_IN_FLIGHT_REALTIME: usize = 64;
-/// Default time a handler may take to produce its response head.
-pub const DEFAULT_REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
-
 /// The two permit pools of [`shed_load`].
 #[derive(Debug, Clone)]
 pub struct Permits {

@@ -19,6 +19,7 @@
 
 use super::AppState;
 use super::error::ApiError;
+use crate::metrics::Histogram;
 use axum::extract::{MatchedPath, Request, State};
 use axum::http::{HeaderValue, header};
 use axum::middleware::Next;
@@ -33,57 +34,17 @@ use utoipa_axum::routes;
 
 /// Upper bounds of the HTTP duration buckets, seconds.
 const HTTP_BUCKETS: [f64; 10] = [0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0];
-/// Upper bounds of the job duration buckets, seconds.
-const JOB_BUCKETS: [f64; 12] = [0.01, 0.05, 0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0, 1800.0];
-
-#[derive(Debug, Clone, Default)]
-struct Histogram {
-    counts: Vec<u64>,
-    sum: f64,
-    count: u64,
-}
-
-impl Histogram {
-    fn observe(&mut self, bounds: &[f64], v: f64) {
-        if self.counts.is_empty() {
-            self.counts = vec![0; bounds.len()];
-        }
-        for (c, b) in self.counts.iter_mut().zip(bounds) {
-            if v <= *b {
-                *c += 1;
-            }
-        }
-        self.sum += v;
-        self.count += 1;
-    }
-
-    fn render(&self, out: &mut String, name: &str, labels: &str, bounds: &[f64]) {
-        let sep = if labels.is_empty() { "" } else { "," };
-        for (b, c) in bounds.iter().zip(&self.counts) {
-            let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"{b}\"}} {c}");
-        }
-        let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}", self.count);
-        let _ = writeln!(out, "{name}_sum{{{labels}}} {}", self.sum);
-        let _ = writeln!(out, "{name}_count{{{labels}}} {}", self.count);
-    }
-}
 
 #[derive(Default)]
 struct Registry {
     requests: BTreeMap<(String, String, u16), u64>,
     request_seconds: BTreeMap<(String, String), Histogram>,
-    job_seconds: BTreeMap<String, Histogram>,
 }
 
 static REGISTRY: LazyLock<Mutex<Registry>> = LazyLock::new(|| Mutex::new(Registry::default()));
 
 fn registry() -> std::sync::MutexGuard<'static, Registry> {
     REGISTRY.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// Records a finished job run of `kind` that took `seconds`.
-pub fn observe_job(kind: &str, seconds: f64) {
-    registry().job_seconds.entry(kind.to_string()).or_default().observe(&JOB_BUCKETS, seconds);
 }
 
 static CONNECTIONS_OPEN: AtomicI64 = AtomicI64::new(0);
@@ -168,9 +129,7 @@ pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(metrics))
 }
 
-fn escape(v: &str) -> String {
-    v.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
-}
+use crate::metrics::escape;
 
 /// Prometheus metrics of jobs and HTTP requests.
 #[utoipa::path(
@@ -187,14 +146,8 @@ async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
     for (kind, status, n) in &counts {
         let _ = writeln!(out, "trackerr_jobs{{kind=\"{}\",status=\"{}\"}} {n}", escape(kind), escape(status));
     }
+    crate::jobs::metrics::render(&mut out);
     let r = registry();
-    out.push_str(
-        "# HELP trackerr_job_duration_seconds Duration of finished job runs.\n\
-         # TYPE trackerr_job_duration_seconds histogram\n",
-    );
-    for (kind, h) in &r.job_seconds {
-        h.render(&mut out, "trackerr_job_duration_seconds", &format!("kind=\"{}\"", escape(kind)), &JOB_BUCKETS);
-    }
     out.push_str(
         "# HELP trackerr_http_requests_total HTTP requests by method, route and status.\n\
          # TYPE trackerr_http_requests_total counter\n",

@@ -5,7 +5,6 @@
 use super::error::ApiError;
 use super::extract::{ApiJson, ApiPath};
 use super::{API_BASE, AppState};
-use crate::services::models::ResolveError;
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -25,16 +24,6 @@ pub fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(activate_model))
         .routes(routes!(get_active_model))
         .routes(routes!(get_builtin_model))
-}
-
-impl From<ResolveError> for ApiError {
-    fn from(e: ResolveError) -> Self {
-        match e {
-            ResolveError::NotFound { what, key } => ApiError::not_found(what, &key),
-            ResolveError::Invalid { field, message } => ApiError::field(field, message),
-            ResolveError::Store(e) => e.into(),
-        }
-    }
 }
 
 /// Imports a model (format of `reference/table3-model.json`) as the next

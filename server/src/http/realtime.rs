@@ -96,13 +96,12 @@ fn insert_bounded<K: std::hash::Hash + Eq, V>(map: &RwLock<HashMap<K, V>>, key: 
 }
 
 impl Cache {
-    /// The stored tool `name`; 404 when unknown.
+    /// The stored tool `name`; 404 when unknown, 422 when it no longer converts.
     async fn tool(&self, state: &AppState, name: &str) -> Result<Arc<CachedTool>, ApiError> {
         if let Some(t) = self.tools.read().unwrap_or_else(|e| e.into_inner()).get(name) {
             return Ok(t.clone());
         }
-        let spec = state.db.tool_spec(name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
-        let tool = spec.to_core().map_err(|e| ApiError::internal(format!("stored tool {name:?} is invalid: {e:?}")))?;
+        let (spec, tool) = crate::services::tools::load(&state.db, name).await?;
         let faulty = spec.faulty_markers.iter().map(|m| m.id.clone()).collect();
         let cached = Arc::new(CachedTool::new(tool, faulty));
         insert_bounded(&self.tools, name.to_string(), cached.clone());

@@ -339,10 +339,7 @@ async fn upload_session(
     if !state.db.tracker_exists(&tracker).await? {
         return Err(ApiError::not_found("tracker", &tracker).into());
     }
-    let spec = state.db.tool_spec(&tool_name).await?.ok_or_else(|| ApiError::not_found("tool", &tool_name))?;
-    let tool = spec.to_core().map_err(|errors| {
-        ApiError::internal(StoreError::Corrupt(format!("stored tool {tool_name:?} is invalid: {errors:?}")))
-    })?;
+    let (_, tool) = crate::services::tools::load(&state.db, &tool_name).await?;
     let format = resolve_format(params.format.as_deref(), &headers)?;
     let frame_rate_hz = match params.frame_rate_hz.as_deref() {
         None => None,

@@ -29,7 +29,7 @@ use super::kinds::simulations::{
     CalibrationParams, EstimationParams, LaparoscopeParams, PoseSource, ReproduceParams, VisibilityParams,
 };
 use super::kinds::{common, synthesize_session};
-use crate::http::error::ApiError;
+use crate::services::Error;
 use crate::store::Db;
 use serde_json::Value;
 use trackerr_api::problem::FieldError;
@@ -76,7 +76,7 @@ impl Estimate {
 }
 
 /// 422 naming every field of `estimate` when it is above `max_seconds`.
-pub fn check(estimate: &Estimate, max_seconds: u64) -> Result<(), ApiError> {
+pub fn check(estimate: &Estimate, max_seconds: u64) -> Result<(), Error> {
     if estimate.seconds <= max_seconds as f64 {
         return Ok(());
     }
@@ -86,12 +86,12 @@ pub fn check(estimate: &Estimate, max_seconds: u64) -> Result<(), ApiError> {
         estimate.seconds.ceil(),
         estimate.work
     );
-    Err(ApiError::Validation(estimate.fields.iter().map(|f| FieldError::new(*f, message.clone())).collect()))
+    Err(Error::Validation(estimate.fields.iter().map(|f| FieldError::new(*f, message.clone())).collect()))
 }
 
 /// The estimate of a job of `kind` with validated (normalised) `params`;
 /// `None` for kinds without one (see the module documentation).
-pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Estimate>, ApiError> {
+pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Estimate>, Error> {
     Ok(match kind {
         "simulate_calibration" => {
             let p: CalibrationParams = common::parse_value(params, kind)?;
@@ -110,7 +110,7 @@ pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Esti
         }
         "simulate_visibility" => {
             let p: VisibilityParams = common::parse_value(params, kind)?;
-            let session = common::require_session(db, p.session).await?;
+            let session = common::session(db, p.session).await?;
             Some(visibility(p.repeats, p.models.len() as u64, session.frame_count as u64))
         }
         "validate_estimation" => {
@@ -124,7 +124,7 @@ pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Esti
         }
         "synthesize_session" => {
             let p: synthesize_session::Params = common::parse_value(params, kind)?;
-            let (_, tool) = common::require_tool(db, &p.tool).await?;
+            let (_, tool) = common::tool(db, &p.tool).await?;
             Some(synthesis(p.motion.frames.unwrap_or(0), tool.markers.len() as u64))
         }
         _ => None,
@@ -231,7 +231,7 @@ mod tests {
         let big = calibration(1_000_000, 32, 100_000, &sweep(5838));
         assert!(big.seconds > 1e3 * small.seconds);
         check(&small, 3600).expect("the default calibration is accepted");
-        let ApiError::Validation(errors) = check(&big, 3600).unwrap_err() else { panic!("not a validation error") };
+        let Error::Validation(errors) = check(&big, 3600).unwrap_err() else { panic!("not a validation error") };
         let fields: Vec<&str> = errors.iter().map(|e| e.field.as_str()).collect();
         assert_eq!(fields, ["repeats", "n_poses"]);
         assert!(errors[0].message.contains("3600 s"), "{}", errors[0].message);

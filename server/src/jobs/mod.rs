@@ -16,16 +16,17 @@
 
 pub mod budget;
 pub mod kinds;
+pub mod metrics;
 pub mod progress;
 pub mod queue;
 pub mod runner;
 
-use crate::http::AppState;
+use crate::services::Error;
 use crate::store::{Db, StoreError};
 pub use progress::{Progress, Stop};
 use std::panic::AssertUnwindSafe;
 use std::time::Duration;
-use tokio::sync::oneshot;
+use tokio::sync::{oneshot, watch};
 use tokio::task::JoinHandle;
 use trackerr_api::job::JobError;
 
@@ -51,21 +52,20 @@ impl From<Stop> for Failure {
     }
 }
 
+impl From<Error> for Failure {
+    /// A run fails with the same class and message as the request would
+    /// have been refused with (internal causes are logged, not stored).
+    fn from(e: Error) -> Self {
+        if let Error::Internal(cause) = &e {
+            tracing::error!(error = %cause, "job internal error");
+        }
+        Self::failed(e.title(), e.message())
+    }
+}
+
 impl From<StoreError> for Failure {
     fn from(e: StoreError) -> Self {
-        match e {
-            StoreError::NotFound { .. } => Self::failed("not found", e.to_string()),
-            ref full if full.is_storage_full() => {
-                Self::failed(crate::store::STORAGE_FULL_TITLE, crate::store::STORAGE_FULL)
-            }
-            other => {
-                tracing::error!(error = %other, "job storage error");
-                Self::failed(
-                    "internal error",
-                    "the server failed to read or write the database; the failure was logged",
-                )
-            }
-        }
+        Self::from(Error::from(e))
     }
 }
 
@@ -126,18 +126,17 @@ impl Workers {
     }
 }
 
-/// Starts `state.config.workers` workers (none for 0: jobs then wait for
-/// [`runner::try_execute`]) and the reaper. They stop claiming when
-/// `state.shutdown` becomes true.
-pub fn start(state: &AppState) -> Workers {
+/// Starts `workers` workers (none for 0: jobs then wait for
+/// [`runner::try_execute`]) and the reaper on `db`; each run may take at
+/// most `time_limit`. They stop claiming when `shutdown` becomes true.
+pub fn start(db: &Db, workers: usize, time_limit: Duration, shutdown: &watch::Receiver<bool>) -> Workers {
     let instance = queue::Instance::new();
     let mut handles = Vec::new();
-    handles.push(tokio::spawn(queue::reaper(state.db.clone(), state.shutdown.clone())));
-    for k in 0..state.config.workers {
-        let limit = state.config.job_time_limit;
-        handles.push(tokio::spawn(runner::worker(state.db.clone(), instance.owner(k), limit, state.shutdown.clone())));
+    handles.push(tokio::spawn(queue::reaper(db.clone(), shutdown.clone())));
+    for k in 0..workers {
+        handles.push(tokio::spawn(runner::worker(db.clone(), instance.owner(k), time_limit, shutdown.clone())));
     }
-    tracing::info!(workers = state.config.workers, instance = %instance.id(), "job workers started");
+    tracing::info!(workers, instance = %instance.id(), "job workers started");
     Workers { handles }
 }
 

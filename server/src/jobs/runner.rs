@@ -16,9 +16,9 @@
 //! same way (its progress flagged, the rest of its work discarded) and ends
 //! `failed` with "time limit of N s exceeded" ([`time_limit_error`]).
 
+use super::metrics;
 use super::progress::{Progress, Stop};
 use super::{Failure, JobContext, kinds};
-use crate::http::metrics;
 use crate::store::{self, Db, jobs::Beat};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -161,15 +161,15 @@ async fn run_one(
     let written = match outcome {
         Outcome::Done(Ok(result)) => {
             // A `serde_json::Value` always encodes (no NaN can be in one).
-            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            metrics::observe(&job.kind, started.elapsed().as_secs_f64());
             db.succeed(id, owner, &result.to_string()).await.map(|ok| (ok, "succeeded"))
         }
         Outcome::Done(Err(Failure::Failed(error))) => {
-            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            metrics::observe(&job.kind, started.elapsed().as_secs_f64());
             db.fail(id, owner, &error).await.map(|ok| (ok, "failed"))
         }
         Outcome::TimedOut => {
-            metrics::observe_job(&job.kind, started.elapsed().as_secs_f64());
+            metrics::observe(&job.kind, started.elapsed().as_secs_f64());
             tracing::warn!(job = id, kind = %job.kind, limit = ?time_limit, "job exceeded its time limit");
             db.fail(id, owner, &time_limit_error(time_limit)).await.map(|ok| (ok, "failed"))
         }

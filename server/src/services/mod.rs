@@ -3,10 +3,18 @@
 //! know the [`Store`](crate::store::Store) traits, never axum or the
 //! database library (docs/design.md, "Layers").
 //!
+//! * [`error`]: the domain error, [`Error`];
+//! * [`json`]: JSON values to typed params, naming the field at fault;
 //! * [`models`]: the builtin models and the resolution of model references;
 //! * [`sessions`]: session statistics and the records a backend stores;
-//! * [`tokens`]: making API tokens.
+//! * [`tokens`]: making API tokens;
+//! * [`tools`]: stored tools as geometry.
 
+pub mod error;
+pub mod json;
 pub mod models;
 pub mod sessions;
 pub mod tokens;
+pub mod tools;
+
+pub use error::Error;

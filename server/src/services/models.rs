@@ -113,3 +113,13 @@ pub fn check_owner(tracker: Option<&str>, record: &ModelRecord) -> Result<(), Re
         _ => Ok(()),
     }
 }
+
+impl From<ResolveError> for super::Error {
+    fn from(e: ResolveError) -> Self {
+        match e {
+            ResolveError::NotFound { what, key } => super::Error::not_found(what, &key),
+            ResolveError::Invalid { field, message } => super::Error::field(field, message),
+            ResolveError::Store(e) => e.into(),
+        }
+    }
+}

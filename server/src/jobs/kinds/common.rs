@@ -1,11 +1,11 @@
 //! What every kind needs: params parsing, bounds, and loading sessions, tools
-//! and models both at validation (answers [`ApiError`]) and when running
-//! (answers [`Failure`]).
+//! and models. Each loader answers the domain [`Error`]: a refusal at
+//! validation, a failed job (with the same class and message) at run time.
 
 use super::Validated;
-use crate::http::error::ApiError;
 use crate::jobs::Failure;
-use crate::services::models::ResolveError;
+use crate::services::Error;
+use crate::services::models;
 use crate::store::sessions::{LoadedSession, SessionData, SessionRow};
 use crate::store::{Db, StoreError};
 use serde::Serialize;
@@ -29,8 +29,8 @@ pub const MAX_N_POSES: u64 = 100_000;
 
 /// Parses `params` as `T`: 400 naming the offending field (`params.<path>`)
 /// for wrong types, unknown fields and missing required ones.
-pub fn parse<T: DeserializeOwned>(params: Value) -> Result<T, ApiError> {
-    crate::http::extract::from_json_value(params, "params")
+pub fn parse<T: DeserializeOwned>(params: Value) -> Result<T, Error> {
+    crate::services::json::from_json_value(params, "params")
 }
 
 /// Parses stored params when running (they were validated: a failure is a bug).
@@ -40,58 +40,53 @@ pub fn parse_stored<T: DeserializeOwned>(params: Value) -> Result<T, Failure> {
 
 /// Parses params of `kind` that its `validate` already normalised (for
 /// [`crate::jobs::budget`]); a failure is a bug, answered as 500.
-pub fn parse_value<T: DeserializeOwned>(params: &Value, kind: &str) -> Result<T, ApiError> {
+pub fn parse_value<T: DeserializeOwned>(params: &Value, kind: &str) -> Result<T, Error> {
     serde_json::from_value(params.clone())
-        .map_err(|e| ApiError::internal(format!("validated {kind} params do not parse: {e}")))
+        .map_err(|e| Error::internal(format!("validated {kind} params do not parse: {e}")))
 }
 
 /// The normalised params of `p` (defaults filled in).
-pub fn validated<T: Serialize>(p: &T, seed: Option<u64>) -> Result<Validated, ApiError> {
-    Ok(Validated { params: serde_json::to_value(p).map_err(ApiError::internal)?, seed })
+pub fn validated<T: Serialize>(p: &T, seed: Option<u64>) -> Result<Validated, Error> {
+    Ok(Validated { params: serde_json::to_value(p).map_err(Error::internal)?, seed })
 }
 
 /// 422 on `field` unless `lo <= value <= hi`.
-pub fn bound(field: &str, value: u64, lo: u64, hi: u64) -> Result<(), ApiError> {
+pub fn bound(field: &str, value: u64, lo: u64, hi: u64) -> Result<(), Error> {
     if value < lo || value > hi {
-        return Err(ApiError::field(field, format!("must be between {lo} and {hi}, got {value}")));
+        return Err(Error::field(field, format!("must be between {lo} and {hi}, got {value}")));
     }
     Ok(())
 }
 
 /// 422 on `field` unless `value` is finite and in `(lo, hi]`.
-pub fn positive_finite(field: &str, value: f64, hi: f64) -> Result<(), ApiError> {
+pub fn positive_finite(field: &str, value: f64, hi: f64) -> Result<(), Error> {
     if !(value.is_finite() && value > 0.0 && value <= hi) {
-        return Err(ApiError::field(field, format!("must be a finite number in (0, {hi}], got {value}")));
+        return Err(Error::field(field, format!("must be a finite number in (0, {hi}], got {value}")));
     }
     Ok(())
 }
 
 /// 404 unless the tracker exists.
-pub async fn require_tracker(db: &Db, name: &str) -> Result<(), ApiError> {
-    if db.tracker_exists(name).await? { Ok(()) } else { Err(ApiError::not_found("tracker", name)) }
+pub async fn require_tracker(db: &Db, name: &str) -> Result<(), Error> {
+    if db.tracker_exists(name).await? { Ok(()) } else { Err(Error::not_found("tracker", name)) }
 }
 
-/// The stored tool `name` (404 when unknown), parsed and converted.
-pub async fn require_tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), ApiError> {
-    let spec = db.tool_spec(name).await?.ok_or_else(|| ApiError::not_found("tool", name))?;
-    let tool = spec.to_core().map_err(|errors| {
-        ApiError::Unprocessable(format!(
-            "stored tool {name:?} is unusable: {}",
-            errors.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
-        ))
-    })?;
-    Ok((spec, tool))
+/// The stored tool `name` (404 when unknown, 422 when it no longer
+/// converts), parsed and converted: the same answer at validation and at run
+/// time, where it fails the job ([`crate::services::tools::load`]).
+pub async fn tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), Error> {
+    crate::services::tools::load(db, name).await
 }
 
 /// The session `id`'s metadata (404 when unknown).
-pub async fn require_session(db: &Db, id: i64) -> Result<SessionRow, ApiError> {
-    db.session(id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))
+pub async fn session(db: &Db, id: i64) -> Result<SessionRow, Error> {
+    db.session(id).await?.ok_or_else(|| Error::not_found("session", &id.to_string()))
 }
 
 /// 422 on `field` unless the session holds raw markers.
-pub fn require_markers(field: &str, session: &SessionRow) -> Result<(), ApiError> {
+pub fn require_markers(field: &str, session: &SessionRow) -> Result<(), Error> {
     if session.kind != SessionKind::Markers {
-        return Err(ApiError::field(
+        return Err(Error::field(
             field,
             format!("session {} holds tool poses; this job needs raw marker positions", session.id),
         ));
@@ -101,9 +96,9 @@ pub fn require_markers(field: &str, session: &SessionRow) -> Result<(), ApiError
 
 /// 422 on `field` unless every marker of `session` is a marker of `tool`
 /// (when the job uses another tool than the session's).
-pub fn check_marker_ids(field: &str, session: &SessionRow, tool: &Tool) -> Result<(), ApiError> {
+pub fn check_marker_ids(field: &str, session: &SessionRow, tool: &Tool) -> Result<(), Error> {
     if let Some(id) = session.marker_ids.iter().find(|id| tool.index_of(id).is_none()) {
-        return Err(ApiError::field(
+        return Err(Error::field(
             field,
             format!("session {} has marker {id:?}, which tool {:?} does not have", session.id, tool.name),
         ));
@@ -111,48 +106,24 @@ pub fn check_marker_ids(field: &str, session: &SessionRow, tool: &Tool) -> Resul
     Ok(())
 }
 
-/// Resolves a model reference at validation: 404 unknown, 422 unusable
-/// (field `<field>.<inner field>`).
+/// Resolves a model reference: 404 unknown, 422 unusable (field
+/// `<field>.<inner field>`), at validation and, failing the job, at run time.
 pub async fn resolve_model(
     db: &Db,
     tracker: Option<&str>,
     reference: &ModelRef,
     position: usize,
     field: &str,
-) -> Result<(String, ErrorModel), ApiError> {
-    crate::services::models::resolve(db, tracker, reference, position)
-        .await
-        .map_err(|e| ApiError::from(e.prefixed(field)))
+) -> Result<(String, ErrorModel), Error> {
+    models::resolve(db, tracker, reference, position).await.map_err(|e| Error::from(e.prefixed(field)))
 }
 
-/// Resolves a model reference when running.
-pub async fn run_resolve_model(
-    db: &Db,
-    tracker: Option<&str>,
-    reference: &ModelRef,
-    position: usize,
-) -> Result<(String, ErrorModel), Failure> {
-    crate::services::models::resolve(db, tracker, reference, position).await.map_err(|e| match e {
-        ResolveError::Store(s) => s.into(),
-        other => Failure::failed("model not usable", other.to_string()),
-    })
-}
-
-/// Loads a session when running.
-pub async fn load_session(db: &Db, id: i64) -> Result<LoadedSession, Failure> {
-    Ok(db.load_session(id).await?)
-}
-
-/// Loads and converts a stored tool when running.
-pub async fn load_tool(db: &Db, name: &str) -> Result<(ToolSpec, Tool), Failure> {
-    let spec = db
-        .tool_spec(name)
-        .await?
-        .ok_or_else(|| Failure::from(StoreError::NotFound { what: "tool", key: name.to_string() }))?;
-    let tool = spec.to_core().map_err(|errors| {
-        Failure::failed("tool not usable", errors.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
-    })?;
-    Ok((spec, tool))
+/// Session `id` with its frames (404 when unknown).
+pub async fn load_session(db: &Db, id: i64) -> Result<LoadedSession, Error> {
+    match db.load_session(id).await {
+        Err(StoreError::NotFound { .. }) => Err(Error::not_found("session", &id.to_string())),
+        other => Ok(other?),
+    }
 }
 
 /// The marker frames of `data` with their columns in `tool`'s marker order:

@@ -15,8 +15,8 @@
 
 use super::Validated;
 use super::common::{self, parse, parse_stored, validated};
-use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext};
+use crate::services::Error;
 use crate::store::Db;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -97,30 +97,30 @@ fn default_method() -> String {
 }
 
 /// Checks the params.
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
     let p: Params = parse(params)?;
     common::require_tracker(db, &p.tracker).await?;
     if !matches!(p.reference.as_str(), "stored" | "refined") {
-        return Err(ApiError::field("reference", "must be \"stored\" or \"refined\""));
+        return Err(Error::field("reference", "must be \"stored\" or \"refined\""));
     }
     if !matches!(p.method.as_str(), "paper" | "joint") {
-        return Err(ApiError::field("method", "must be \"paper\" or \"joint\""));
+        return Err(Error::field("method", "must be \"paper\" or \"joint\""));
     }
     for (field, id) in [("random_session", p.random_session), ("systematic_session", p.systematic_session)] {
-        let session = common::require_session(db, id).await?;
+        let session = common::session(db, id).await?;
         common::require_markers(field, &session)?;
         if session.tracker != p.tracker {
-            return Err(ApiError::field(
+            return Err(Error::field(
                 field,
                 format!("session {id} was recorded on tracker {:?}, not {:?}", session.tracker, p.tracker),
             ));
         }
-        let (_, tool) = common::require_tool(db, &session.tool).await?;
+        let (_, tool) = common::tool(db, &session.tool).await?;
         if !tool.has_normals() {
-            return Err(ApiError::field(field, format!("tool {:?} has markers without normals", tool.name)));
+            return Err(Error::field(field, format!("tool {:?} has markers without normals", tool.name)));
         }
         if field == "random_session" && !shares_one_normal(&tool) {
-            return Err(ApiError::field(
+            return Err(Error::field(
                 field,
                 format!(
                     "tool {:?}: the random part is estimated on a body whose markers share one normal \
@@ -153,8 +153,8 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     ctx.progress.stage("loading", 0.0);
     let random = common::load_session(&ctx.db, p.random_session).await?;
     let systematic = common::load_session(&ctx.db, p.systematic_session).await?;
-    let (_, random_tool) = common::load_tool(&ctx.db, &random.meta.tool).await?;
-    let (_, systematic_tool) = common::load_tool(&ctx.db, &systematic.meta.tool).await?;
+    let (_, random_tool) = common::tool(&ctx.db, &random.meta.tool).await?;
+    let (_, systematic_tool) = common::tool(&ctx.db, &systematic.meta.tool).await?;
     let (method, reference) = (p.method.clone(), p.reference.clone());
     let (random_id, systematic_id) = (p.random_session, p.systematic_session);
     let fitted = ctx

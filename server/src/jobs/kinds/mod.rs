@@ -20,7 +20,7 @@ pub mod simulations;
 pub mod synthesize_session;
 
 use super::{Failure, JobContext};
-use crate::http::error::ApiError;
+use crate::services::Error;
 use crate::store::Db;
 use serde_json::Value;
 use trackerr_api::job::JOB_KINDS;
@@ -35,9 +35,9 @@ pub struct Validated {
 }
 
 /// Checks `params` of `kind` before the job is queued.
-pub async fn validate(kind: &str, params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate(kind: &str, params: Value, db: &Db) -> Result<Validated, Error> {
     if !params.is_object() {
-        return Err(ApiError::malformed("params", "must be a JSON object"));
+        return Err(Error::malformed("params", "must be a JSON object"));
     }
     match kind {
         "pivot_calibration" => pivot_calibration::validate(params, db).await,
@@ -49,7 +49,7 @@ pub async fn validate(kind: &str, params: Value, db: &Db) -> Result<Validated, A
         "simulate_laparoscope" => simulations::validate_laparoscope(params, db).await,
         "validate_estimation" => simulations::validate_estimation(params, db).await,
         "reproduce_paper" => simulations::validate_reproduce(params, db).await,
-        other => Err(ApiError::field("kind", format!("unknown job kind {other:?}; known: {}", JOB_KINDS.join(", ")))),
+        other => Err(Error::field("kind", format!("unknown job kind {other:?}; known: {}", JOB_KINDS.join(", ")))),
     }
 }
 

@@ -6,8 +6,8 @@
 
 use super::Validated;
 use super::common::{self, parse, parse_stored, validated};
-use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext};
+use crate::services::Error;
 use crate::store::Db;
 use crate::store::sessions::SessionData;
 use serde::{Deserialize, Serialize};
@@ -30,15 +30,15 @@ pub struct Params {
 }
 
 /// Checks the params (docs/api.md, "Jobs").
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
     let mut p: Params = parse(params)?;
-    let session = common::require_session(db, p.session).await?;
+    let session = common::session(db, p.session).await?;
     let tool_name = p.tool.clone().unwrap_or_else(|| session.tool.clone());
-    let (_, tool) = common::require_tool(db, &tool_name).await?;
+    let (_, tool) = common::tool(db, &tool_name).await?;
     match session.kind {
         SessionKind::Markers => common::check_marker_ids("tool", &session, &tool)?,
         SessionKind::Poses if session.frame_count < MIN_POSES => {
-            return Err(ApiError::field(
+            return Err(Error::field(
                 "session",
                 format!("a pivot calibration needs at least {MIN_POSES} poses; session has {}", session.frame_count),
             ));
@@ -55,7 +55,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     ctx.progress.stage("loading", 0.0);
     let session = common::load_session(&ctx.db, p.session).await?;
     let tool_name = p.tool.unwrap_or_else(|| session.meta.tool.clone());
-    let (_, tool) = common::load_tool(&ctx.db, &tool_name).await?;
+    let (_, tool) = common::tool(&ctx.db, &tool_name).await?;
     let result = ctx
         .compute(move |progress| {
             progress.check()?;

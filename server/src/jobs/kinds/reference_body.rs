@@ -6,8 +6,8 @@
 
 use super::Validated;
 use super::common::{self, parse, parse_stored, validated};
-use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext};
+use crate::services::Error;
 use crate::store::{Db, StoreError};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -54,21 +54,21 @@ fn default_iterations() -> usize {
 }
 
 /// Checks the params; 409 when `save_as` is taken.
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
     let mut p: Params = parse(params)?;
-    let session = common::require_session(db, p.session).await?;
+    let session = common::session(db, p.session).await?;
     common::require_markers("session", &session)?;
     let tool_name = p.tool.clone().unwrap_or_else(|| session.tool.clone());
-    let (_, tool) = common::require_tool(db, &tool_name).await?;
+    let (_, tool) = common::tool(db, &tool_name).await?;
     common::check_marker_ids("tool", &session, &tool)?;
     common::positive_finite("tolerance_mm", p.tolerance_mm, 1000.0)?;
     common::bound("max_iterations", p.max_iterations as u64, 1, MAX_ITERATIONS as u64)?;
     if let Some(name) = &p.save_as {
         if let Some(e) = check_name("save_as", name) {
-            return Err(ApiError::Validation(vec![e]));
+            return Err(Error::Validation(vec![e]));
         }
         if db.tool(name).await?.is_some() {
-            return Err(ApiError::Conflict(format!("tool {name:?} already exists (save_as)")));
+            return Err(Error::Conflict(format!("tool {name:?} already exists (save_as)")));
         }
     }
     p.tool = Some(tool_name);
@@ -81,7 +81,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     ctx.progress.stage("loading", 0.0);
     let session = common::load_session(&ctx.db, p.session).await?;
     let tool_name = p.tool.clone().unwrap_or_else(|| session.meta.tool.clone());
-    let (spec, tool) = common::load_tool(&ctx.db, &tool_name).await?;
+    let (spec, tool) = common::tool(&ctx.db, &tool_name).await?;
     let options = ReferenceBodyOptions { tolerance_mm: p.tolerance_mm, max_iterations: p.max_iterations };
     let mut result = ctx
         .compute(move |progress| {

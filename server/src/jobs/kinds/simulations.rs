@@ -18,8 +18,8 @@
 
 use super::Validated;
 use super::common::{self, MAX_N_POSES, MAX_POSES, MAX_REPEATS, parse, parse_stored, validated};
-use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext, Progress};
+use crate::services::Error;
 use crate::store::Db;
 use crate::store::sessions::SessionData;
 use serde::{Deserialize, Serialize};
@@ -51,16 +51,16 @@ fn default_seed() -> u64 {
 
 /// Resolves and checks a list of model references: 1 to [`MAX_MODELS`],
 /// distinct labels. Returns the labels.
-async fn check_models(db: &Db, models: &[ModelRef], field: &str) -> Result<Vec<String>, ApiError> {
+async fn check_models(db: &Db, models: &[ModelRef], field: &str) -> Result<Vec<String>, Error> {
     if models.is_empty() || models.len() > MAX_MODELS {
-        return Err(ApiError::field(field, format!("must list 1 to {MAX_MODELS} models")));
+        return Err(Error::field(field, format!("must list 1 to {MAX_MODELS} models")));
     }
     let mut labels = Vec::new();
     let mut seen = HashSet::new();
     for (i, r) in models.iter().enumerate() {
         let (label, _) = common::resolve_model(db, None, r, i, &format!("{field}[{i}]")).await?;
         if !seen.insert(label.clone()) {
-            return Err(ApiError::field(format!("{field}[{i}].label"), format!("label {label:?} is used twice")));
+            return Err(Error::field(format!("{field}[{i}].label"), format!("label {label:?} is used twice")));
         }
         labels.push(label);
     }
@@ -70,7 +70,7 @@ async fn check_models(db: &Db, models: &[ModelRef], field: &str) -> Result<Vec<S
 async fn load_models(db: &Db, models: &[ModelRef]) -> Result<Vec<(String, ErrorModel)>, Failure> {
     let mut out = Vec::with_capacity(models.len());
     for (i, r) in models.iter().enumerate() {
-        out.push(common::run_resolve_model(db, None, r, i).await?);
+        out.push(common::resolve_model(db, None, r, i, "").await?);
     }
     Ok(out)
 }
@@ -224,24 +224,24 @@ fn default_repeats() -> u64 {
 }
 
 /// Checks `simulate_calibration` params.
-pub async fn validate_calibration(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate_calibration(params: Value, db: &Db) -> Result<Validated, Error> {
     let p: CalibrationParams = parse(params)?;
-    let (_, tool) = common::require_tool(db, &p.tool).await?;
+    let (_, tool) = common::tool(db, &p.tool).await?;
     if tool.tip.is_none() {
-        return Err(ApiError::field("tool", format!("tool {:?} has no tip", p.tool)));
+        return Err(Error::field("tool", format!("tool {:?} has no tip", p.tool)));
     }
     check_models(db, &p.models, "models").await?;
     common::bound("n_poses", p.n_poses, 3, MAX_N_POSES)?;
     common::bound("repeats", p.repeats, 1, MAX_REPEATS)?;
     if p.repeats.saturating_mul(p.models.len() as u64) > MAX_CALIBRATIONS {
-        return Err(ApiError::field(
+        return Err(Error::field(
             "repeats",
             format!("repeats × models must be at most {MAX_CALIBRATIONS}, got {}", p.repeats * p.models.len() as u64),
         ));
     }
     let available = match &p.poses {
         PoseSource::Session(id) => {
-            let session = common::require_session(db, *id).await?;
+            let session = common::session(db, *id).await?;
             if session.kind == SessionKind::Markers {
                 common::check_marker_ids("poses.session", &session, &tool)?;
             }
@@ -249,18 +249,18 @@ pub async fn validate_calibration(params: Value, db: &Db) -> Result<Validated, A
         }
         PoseSource::Synthetic(s) => {
             if s.kind != "pivot" {
-                return Err(ApiError::field("poses.synthetic.kind", "only \"pivot\" is supported"));
+                return Err(Error::field("poses.synthetic.kind", "only \"pivot\" is supported"));
             }
             common::bound("poses.synthetic.frames", s.frames, 3, MAX_POSES)?;
             common::positive_finite("poses.synthetic.frame_rate_hz", s.frame_rate_hz, 1e6)?;
             if let Some(e) = check_point_mm("poses.synthetic.divot", &s.divot) {
-                return Err(ApiError::Validation(vec![e]));
+                return Err(Error::Validation(vec![e]));
             }
             s.frames
         }
     };
     if p.n_poses > available {
-        return Err(ApiError::field("n_poses", format!("must be at most the {available} poses available")));
+        return Err(Error::field("n_poses", format!("must be at most the {available} poses available")));
     }
     validated(&p, Some(p.seed))
 }
@@ -268,7 +268,7 @@ pub async fn validate_calibration(params: Value, db: &Db) -> Result<Validated, A
 pub(super) async fn run_calibration(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: CalibrationParams = parse_stored(params)?;
     ctx.progress.stage("loading", 0.0);
-    let (_, tool) = common::load_tool(&ctx.db, &p.tool).await?;
+    let (_, tool) = common::tool(&ctx.db, &p.tool).await?;
     let models = load_models(&ctx.db, &p.models).await?;
     let session = match &p.poses {
         PoseSource::Session(id) => Some(common::load_session(&ctx.db, *id).await?),
@@ -350,36 +350,36 @@ fn default_obscured() -> Vec<usize> {
 }
 
 /// Checks `simulate_laparoscope` params.
-pub async fn validate_laparoscope(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate_laparoscope(params: Value, db: &Db) -> Result<Validated, Error> {
     let p: LaparoscopeParams = parse(params)?;
     if p.collars.is_empty() || p.collars.len() > MAX_COLLARS {
-        return Err(ApiError::field("collars", format!("must list 1 to {MAX_COLLARS} tools")));
+        return Err(Error::field("collars", format!("must list 1 to {MAX_COLLARS} tools")));
     }
     let mut fewest = usize::MAX;
     for (i, name) in p.collars.iter().enumerate() {
-        let (_, tool) = common::require_tool(db, name).await?;
+        let (_, tool) = common::tool(db, name).await?;
         if !tool.has_normals() {
-            return Err(ApiError::field(format!("collars[{i}]"), format!("tool {name:?} has markers without normals")));
+            return Err(Error::field(format!("collars[{i}]"), format!("tool {name:?} has markers without normals")));
         }
         fewest = fewest.min(tool.markers.len());
     }
     check_models(db, &p.models, "models").await?;
     common::bound("poses", p.poses, 1, MAX_POSES)?;
     if p.obscured.is_empty() && p.distances_mm.is_none() {
-        return Err(ApiError::field("obscured", "give at least one obscuration level or distances_mm"));
+        return Err(Error::field("obscured", "give at least one obscuration level or distances_mm"));
     }
     if let Some((i, k)) = p.obscured.iter().enumerate().find(|(_, k)| **k + 3 > fewest) {
-        return Err(ApiError::field(
+        return Err(Error::field(
             format!("obscured[{i}]"),
             format!("{k} obscured IREDs leave fewer than 3 of a {fewest}-IRED collar"),
         ));
     }
     if let Some(d) = &p.distances_mm {
         if d.is_empty() || d.len() > MAX_DISTANCES {
-            return Err(ApiError::field("distances_mm", format!("must be 1 to {MAX_DISTANCES} finite numbers")));
+            return Err(Error::field("distances_mm", format!("must be 1 to {MAX_DISTANCES} finite numbers")));
         }
         if let Some(e) = check_distances_mm("distances_mm", d) {
-            return Err(ApiError::Validation(vec![e]));
+            return Err(Error::Validation(vec![e]));
         }
     }
     validated(&p, Some(p.seed))
@@ -390,7 +390,7 @@ pub(super) async fn run_laparoscope(ctx: &JobContext, params: Value) -> Result<V
     ctx.progress.stage("loading", 0.0);
     let mut collars = Vec::with_capacity(p.collars.len());
     for name in &p.collars {
-        collars.push(common::load_tool(&ctx.db, name).await?.1);
+        collars.push(common::tool(&ctx.db, name).await?.1);
     }
     let models = load_models(&ctx.db, &p.models).await?;
     let result = ctx
@@ -450,21 +450,21 @@ fn default_visibility_repeats() -> u64 {
 pub const MAX_VISIBILITY_REPEATS: u64 = 1000;
 
 /// Checks `simulate_visibility` params.
-pub async fn validate_visibility(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate_visibility(params: Value, db: &Db) -> Result<Validated, Error> {
     let mut p: VisibilityParams = parse(params)?;
-    let session = common::require_session(db, p.session).await?;
+    let session = common::session(db, p.session).await?;
     common::require_markers("session", &session)?;
     let tool_name = p.tool.clone().unwrap_or_else(|| session.tool.clone());
-    let (_, tool) = common::require_tool(db, &tool_name).await?;
+    let (_, tool) = common::tool(db, &tool_name).await?;
     common::check_marker_ids("tool", &session, &tool)?;
     if tool.tip.is_none() || !tool.has_normals() {
-        return Err(ApiError::field("tool", format!("tool {tool_name:?} needs a tip and a normal on every marker")));
+        return Err(Error::field("tool", format!("tool {tool_name:?} needs a tip and a normal on every marker")));
     }
     check_models(db, &p.models, "models").await?;
     if let Some(r) = &p.correction_model {
         let (_, m) = common::resolve_model(db, Some(&session.tracker), r, 0, "correction_model").await?;
         if m.systematic.is_none() {
-            return Err(ApiError::field("correction_model", "the model has no systematic part to correct with"));
+            return Err(Error::field("correction_model", "the model has no systematic part to correct with"));
         }
     }
     common::bound("repeats", p.repeats, 1, MAX_VISIBILITY_REPEATS)?;
@@ -477,10 +477,10 @@ pub(super) async fn run_visibility(ctx: &JobContext, params: Value) -> Result<Va
     ctx.progress.stage("loading", 0.0);
     let session = common::load_session(&ctx.db, p.session).await?;
     let tool_name = p.tool.clone().unwrap_or_else(|| session.meta.tool.clone());
-    let (_, tool) = common::load_tool(&ctx.db, &tool_name).await?;
+    let (_, tool) = common::tool(&ctx.db, &tool_name).await?;
     let models = load_models(&ctx.db, &p.models).await?;
     let correction = match &p.correction_model {
-        Some(r) => Some(common::run_resolve_model(&ctx.db, Some(&session.meta.tracker), r, 0).await?.1),
+        Some(r) => Some(common::resolve_model(&ctx.db, Some(&session.meta.tracker), r, 0, "").await?.1),
         None => None,
     };
     let result = ctx
@@ -525,20 +525,20 @@ fn default_method() -> String {
 }
 
 /// Checks `validate_estimation` params.
-pub async fn validate_estimation(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate_estimation(params: Value, db: &Db) -> Result<Validated, Error> {
     let p: EstimationParams = parse(params)?;
     let (_, truth) = common::resolve_model(db, None, &p.truth, 0, "truth").await?;
     if truth.systematic.is_none() || truth.random.is_none() {
-        return Err(ApiError::field("truth", "the true model needs a systematic and a random part"));
+        return Err(Error::field("truth", "the true model needs a systematic and a random part"));
     }
     for (field, name) in [("random_tool", &p.random_tool), ("systematic_tool", &p.systematic_tool)] {
-        let (_, tool) = common::require_tool(db, name).await?;
+        let (_, tool) = common::tool(db, name).await?;
         if tool.tip.is_none() || !tool.has_normals() {
-            return Err(ApiError::field(field, format!("tool {name:?} needs a tip and a normal on every marker")));
+            return Err(Error::field(field, format!("tool {name:?} needs a tip and a normal on every marker")));
         }
     }
     if !matches!(p.method.as_str(), "paper" | "joint") {
-        return Err(ApiError::field("method", "must be \"paper\" or \"joint\""));
+        return Err(Error::field("method", "must be \"paper\" or \"joint\""));
     }
     validated(&p, Some(p.seed))
 }
@@ -546,9 +546,9 @@ pub async fn validate_estimation(params: Value, db: &Db) -> Result<Validated, Ap
 pub(super) async fn run_estimation(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let p: EstimationParams = parse_stored(params)?;
     ctx.progress.stage("loading", 0.0);
-    let (_, truth) = common::run_resolve_model(&ctx.db, None, &p.truth, 0).await?;
-    let (_, random_tool) = common::load_tool(&ctx.db, &p.random_tool).await?;
-    let (_, systematic_tool) = common::load_tool(&ctx.db, &p.systematic_tool).await?;
+    let (_, truth) = common::resolve_model(&ctx.db, None, &p.truth, 0, "").await?;
+    let (_, random_tool) = common::tool(&ctx.db, &p.random_tool).await?;
+    let (_, systematic_tool) = common::tool(&ctx.db, &p.systematic_tool).await?;
     let result = ctx
         .compute(move |progress| {
             progress.stage("estimation", 0.02);
@@ -577,7 +577,7 @@ pub struct ReproduceParams {
 }
 
 /// Checks `reproduce_paper` params.
-pub async fn validate_reproduce(params: Value, _db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate_reproduce(params: Value, _db: &Db) -> Result<Validated, Error> {
     let p: ReproduceParams = parse(params)?;
     validated(&p, Some(p.seed))
 }

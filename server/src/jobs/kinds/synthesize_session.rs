@@ -9,8 +9,8 @@
 
 use super::Validated;
 use super::common::{self, MAX_FRAMES, parse, parse_stored, validated};
-use crate::http::error::ApiError;
 use crate::jobs::{Failure, JobContext};
+use crate::services::Error;
 use crate::store::Db;
 use crate::store::sessions::{self, SessionData};
 use serde::{Deserialize, Serialize};
@@ -94,10 +94,10 @@ fn default_rate() -> f64 {
 }
 
 /// Checks the params and fills in the defaults.
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
+pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
     let mut p: Params = parse(params)?;
     common::require_tracker(db, &p.tracker).await?;
-    let (_, tool) = common::require_tool(db, &p.tool).await?;
+    let (_, tool) = common::tool(db, &p.tool).await?;
     let (_, truth) = common::resolve_model(db, Some(&p.tracker), &p.truth, 0, "truth").await?;
     let m = &mut p.motion;
     let frames = m.frames.unwrap_or(if p.tool == "composite" {
@@ -108,7 +108,7 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
     common::bound("motion.frames", frames, 1, MAX_FRAMES)?;
     let samples = frames.saturating_mul(tool.markers.len() as u64);
     if samples > MAX_MARKER_SAMPLES {
-        return Err(ApiError::field(
+        return Err(Error::field(
             "motion.frames",
             format!(
                 "{frames} frames of {} markers are {samples} marker samples; at most {MAX_MARKER_SAMPLES} per session",
@@ -121,15 +121,15 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
     match m.kind {
         MotionKind::Pivot => {
             if tool.tip.is_none() {
-                return Err(ApiError::field("tool", format!("tool {:?} has no tip to pivot about", p.tool)));
+                return Err(Error::field("tool", format!("tool {:?} has no tip to pivot about", p.tool)));
             }
             let divot = m.divot.get_or_insert(DEFAULT_DIVOT);
             if let Some(e) = check_point_mm("motion.divot", divot) {
-                return Err(ApiError::Validation(vec![e]));
+                return Err(Error::Validation(vec![e]));
             }
         }
         MotionKind::Laparoscope | MotionKind::Static if m.divot.is_some() => {
-            return Err(ApiError::field("motion.divot", "only a pivot motion has a divot"));
+            return Err(Error::field("motion.divot", "only a pivot motion has a divot"));
         }
         MotionKind::Laparoscope | MotionKind::Static => {}
     }
@@ -138,10 +138,10 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
             let rigid = pose.to_core();
             let finite = rigid.rotation.iter().chain(rigid.translation.iter()).all(|v| v.is_finite());
             if !finite || !is_rotation(&rigid.rotation, crate::import::csv_poses::ROTATION_TOLERANCE) {
-                return Err(ApiError::field("motion.pose", "rotation must be a proper rotation, all numbers finite"));
+                return Err(Error::field("motion.pose", "rotation must be a proper rotation, all numbers finite"));
             }
             if let Some(e) = check_point_mm("motion.pose.translation", &pose.translation) {
-                return Err(ApiError::Validation(vec![e]));
+                return Err(Error::Validation(vec![e]));
             }
         }
         (MotionKind::Static, None) => {
@@ -150,14 +150,14 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, ApiError> {
                 translation: DEFAULT_DIVOT.into(),
             }))
         }
-        (_, Some(_)) => return Err(ApiError::field("motion.pose", "only a static motion has a pose")),
+        (_, Some(_)) => return Err(Error::field("motion.pose", "only a static motion has a pose")),
         (_, None) => {}
     }
     if let Some(cone) = p.visibility_cone_deg {
         common::positive_finite("visibility_cone_deg", cone, 180.0)?;
     }
     if (truth.systematic.is_some() || p.visibility_cone_deg.is_some()) && !tool.has_normals() {
-        return Err(ApiError::field(
+        return Err(Error::field(
             "tool",
             format!("tool {:?} has markers without normals, needed for θ, φ and visibility", p.tool),
         ));
@@ -179,8 +179,8 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
         return serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()));
     }
     ctx.progress.stage("loading", 0.0);
-    let (_, tool) = common::load_tool(&ctx.db, &p.tool).await?;
-    let (_, truth) = common::run_resolve_model(&ctx.db, Some(&p.tracker), &p.truth, 0).await?;
+    let (_, tool) = common::tool(&ctx.db, &p.tool).await?;
+    let (_, truth) = common::resolve_model(&ctx.db, Some(&p.tracker), &p.truth, 0, "").await?;
     let motion = p.motion.clone();
     let (cone, seed) = (p.visibility_cone_deg, p.seed);
     let (tracker, tool_name) = (p.tracker.clone(), p.tool.clone());
