@@ -9,18 +9,60 @@ use std::fmt;
 use std::str::FromStr;
 use utoipa::ToSchema;
 
-/// Every job kind of docs/api.md, in its order.
-pub const JOB_KINDS: [&str; 9] = [
-    "pivot_calibration",
-    "reference_body",
-    "fit_error_model",
-    "synthesize_session",
-    "simulate_calibration",
-    "simulate_visibility",
-    "simulate_laparoscope",
-    "validate_estimation",
-    "reproduce_paper",
-];
+/// How a systematic part is estimated (docs/method.md §3.5–§3.6).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimationMethod {
+    /// Leave-one-out and linear least squares on the ten terms (the paper's method).
+    #[default]
+    Paper,
+    /// Body, poses and function estimated together.
+    Joint,
+}
+
+impl EstimationMethod {
+    /// The wire name: `paper` or `joint`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Joint => "joint",
+        }
+    }
+}
+
+impl fmt::Display for EstimationMethod {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The reference geometry of a fit: the tool as stored, or refined from the
+/// session first (docs/method.md §3.2).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceGeometry {
+    /// The session tool's geometry as stored.
+    #[default]
+    Stored,
+    /// Refined from the systematic session first.
+    Refined,
+}
+
+impl ReferenceGeometry {
+    /// The wire name: `stored` or `refined`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Stored => "stored",
+            Self::Refined => "refined",
+        }
+    }
+}
+
+impl fmt::Display for ReferenceGeometry {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
 
 /// Largest magnitude of a coordinate in job params (a divot, a pose
 /// translation), mm. Optical trackers measure within a few metres of the
@@ -254,10 +296,10 @@ pub struct RandomDiagnostics {
 /// Diagnostics of a `fit_error_model` run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct FitDiagnostics {
-    /// Method used: `paper` or `joint`.
-    pub method: String,
-    /// Reference geometry used: `stored` or `refined`.
-    pub reference: String,
+    /// Method used.
+    pub method: EstimationMethod,
+    /// Reference geometry used.
+    pub reference: ReferenceGeometry,
     /// Marker samples the systematic function was fitted to.
     pub samples: usize,
     /// Frames of the systematic session that took part.

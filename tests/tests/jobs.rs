@@ -176,9 +176,10 @@ async fn params_are_checked_before_queuing() {
     let fit = json!({"tracker": TRACKER, "random_session": session, "systematic_session": session});
     let p = refused(&app, "fit_error_model", fit.clone(), 422).await;
     assert_eq!(error_fields(&p), ["random_session"]);
+    // An enumerated param is an enum: a value outside it does not parse (400), naming the field.
     let mut bad = fit.clone();
     bad["method"] = json!("magic");
-    assert_eq!(error_fields(&refused(&app, "fit_error_model", bad, 422).await), ["method"]);
+    assert_eq!(error_fields(&refused(&app, "fit_error_model", bad, 400).await), ["params.method"]);
     let p = refused(&app, "synthesize_session", synth_params("standard-pointer", 10_000_001, 0), 422).await;
     assert_eq!(error_fields(&p), ["motion.frames"]);
     let mut inline = synth_params("standard-pointer", 10, 0);

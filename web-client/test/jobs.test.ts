@@ -2,6 +2,14 @@ import { describe, expect, it } from 'vitest';
 import { JOB_KINDS } from '../src/api/types';
 import { defaultParams, KIND_HELP } from '../src/lib/jobs';
 import { parseHash, href } from '../src/router';
+import spec from '../../docs/openapi.json';
+
+describe('job kinds', () => {
+  it('are the kinds of the OpenAPI document (regenerate with `npm run gen-types`)', () => {
+    const inSpec = spec.components.schemas.NewJob.oneOf.map((b) => b.properties.kind.enum[0]);
+    expect([...JOB_KINDS]).toEqual(inSpec);
+  });
+});
 
 describe('job parameter templates', () => {
   it('has a template and help for every kind of docs/api.md', () => {

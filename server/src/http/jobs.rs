@@ -6,7 +6,7 @@ use super::error::{ApiError, problem, problem_response};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::tools::JsonText;
 use super::{API_BASE, AppState};
-use crate::jobs::{budget, kinds};
+use crate::jobs::{budget, registry};
 use crate::store::{jobs::CancelOutcome, jobs::Caps, jobs::Inserted};
 use axum::extract::State;
 use axum::http::{StatusCode, header};
@@ -18,9 +18,9 @@ use std::borrow::Cow;
 use std::convert::Infallible;
 use std::time::Duration;
 use tokio_stream::wrappers::ReceiverStream;
-use trackerr_api::job::{JOB_KINDS, Job, JobList, JobProgress, JobStatus, NewJob};
+use trackerr_api::job::{Job, JobList, JobProgress, JobStatus, NewJob};
 use trackerr_api::problem::Problem;
-use utoipa::openapi::schema::{ObjectBuilder, OneOfBuilder, Type};
+use utoipa::openapi::schema::{AnyOfBuilder, ObjectBuilder, OneOfBuilder, Type};
 use utoipa::openapi::{Ref, RefOr, Schema};
 use utoipa::{IntoParams, PartialSchema, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
@@ -80,8 +80,9 @@ async fn create_job(
     caller: Option<Extension<Caller>>,
     ApiJson(body): ApiJson<NewJob>,
 ) -> Result<Response, ApiError> {
-    let checked = kinds::validate(&body.kind, body.params, &state.db).await?;
-    if let Some(estimate) = budget::estimate(&body.kind, &checked.params, &state.db).await? {
+    let checked = registry::validate(&body.kind, body.params, &state.db).await?;
+    let kind = registry::kind(&body.kind).ok_or_else(|| ApiError::internal("a validated kind is registered"))?;
+    if let Some(estimate) = kind.estimate(&checked.params, &state.db).await? {
         budget::check(&estimate, state.config.max_job_seconds)?;
     }
     let seed = checked.seed.map(|s| s as i64);
@@ -145,7 +146,7 @@ fn status_filter() -> ObjectBuilder {
 }
 
 fn kind_filter() -> ObjectBuilder {
-    enum_or_empty(JOB_KINDS)
+    enum_or_empty(registry::names())
 }
 
 /// Lists jobs, newest first.
@@ -169,9 +170,10 @@ async fn list_jobs(State(state): State<AppState>, ApiQuery(q): ApiQuery<ListQuer
         .map_err(|e| ApiError::malformed("status", e.to_string()))?;
     let kind = q.kind.filter(|k| !k.is_empty());
     if let Some(k) = &kind
-        && !JOB_KINDS.contains(&k.as_str())
+        && registry::kind(k).is_none()
     {
-        return Err(ApiError::malformed("kind", format!("unknown job kind {k:?}; known: {}", JOB_KINDS.join(", "))));
+        let known = registry::names().join(", ");
+        return Err(ApiError::malformed("kind", format!("unknown job kind {k:?}; known: {known}")));
     }
     let limit = q.limit.unwrap_or(LIST_DEFAULT);
     if !(1..=LIST_MAX).contains(&limit) {
@@ -298,7 +300,7 @@ async fn cancel_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) ->
     operation_id = "job_result",
     params(("id" = i64, Path, description = "Job id", minimum = 1, maximum = 9_223_372_036_854_775_807_i64)),
     responses(
-        (status = 200, description = "The result; its shape depends on the kind (docs/api.md, \"Jobs\")", body = Object),
+        (status = 200, description = "The result; its shape depends on the kind (docs/api.md, \"Jobs\")", body = JobResultDoc),
         (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The job has not succeeded", body = Problem, content_type = "application/problem+json"),
     )
@@ -313,45 +315,23 @@ async fn job_result(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) ->
     }
 }
 
-/// The schema of a `POST /jobs` body ([`NewJob`]): one alternative per kind,
-/// each with the schema of its `params` (the structs the kinds parse).
+/// The schema of a `POST /jobs` body ([`NewJob`]): one alternative per
+/// registered kind, each with the schema of its `params`.
 struct NewJobDoc;
-
-/// `(kind, params schema name, params schema, whether params has a required field)`.
-fn job_kinds() -> Vec<(&'static str, Cow<'static, str>, RefOr<Schema>, bool)> {
-    use crate::jobs::kinds::{fit_error_model, pivot_calibration, reference_body, simulations, synthesize_session};
-    fn entry<T: ToSchema>(
-        kind: &'static str,
-        required: bool,
-    ) -> (&'static str, Cow<'static, str>, RefOr<Schema>, bool) {
-        (kind, T::name(), T::schema(), required)
-    }
-    vec![
-        entry::<pivot_calibration::Params>("pivot_calibration", true),
-        entry::<reference_body::Params>("reference_body", true),
-        entry::<fit_error_model::Params>("fit_error_model", true),
-        entry::<synthesize_session::Params>("synthesize_session", true),
-        entry::<simulations::CalibrationParams>("simulate_calibration", true),
-        entry::<simulations::VisibilityParams>("simulate_visibility", true),
-        entry::<simulations::LaparoscopeParams>("simulate_laparoscope", true),
-        entry::<simulations::EstimationParams>("validate_estimation", true),
-        entry::<simulations::ReproduceParams>("reproduce_paper", false),
-    ]
-}
 
 impl PartialSchema for NewJobDoc {
     fn schema() -> RefOr<Schema> {
         let mut one_of = OneOfBuilder::new().description(Some(
             "Body of `POST /api/v1/jobs`: `kind` and its `params` (docs/api.md, \"Jobs\"); `params` defaults to `{}`.",
         ));
-        for (kind, name, _, required) in job_kinds() {
+        for kind in registry::REGISTRY {
             let mut branch = ObjectBuilder::new()
-                .title(Some(kind))
-                .property("kind", ObjectBuilder::new().schema_type(Type::String).enum_values(Some([kind])))
+                .title(Some(kind.name()))
+                .property("kind", ObjectBuilder::new().schema_type(Type::String).enum_values(Some([kind.name()])))
                 .required("kind")
-                .property("params", Ref::from_schema_name(name))
+                .property("params", Ref::from_schema_name(kind.params_schema().0))
                 .additional_properties(Some(utoipa::openapi::schema::AdditionalProperties::<Schema>::FreeForm(false)));
-            if required {
+            if !kind.params_optional() {
                 branch = branch.required("params");
             }
             one_of = one_of.item(branch);
@@ -366,23 +346,38 @@ impl ToSchema for NewJobDoc {
     }
 
     fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
-        use crate::jobs::kinds::{fit_error_model, pivot_calibration, reference_body, simulations, synthesize_session};
-        for (_, name, schema, _) in job_kinds() {
-            schemas.push((name.into_owned(), schema));
+        for kind in registry::REGISTRY {
+            kind.schemas(schemas);
         }
-        <pivot_calibration::Params as ToSchema>::schemas(schemas);
-        <reference_body::Params as ToSchema>::schemas(schemas);
-        <fit_error_model::Params as ToSchema>::schemas(schemas);
-        <synthesize_session::Params as ToSchema>::schemas(schemas);
-        <simulations::CalibrationParams as ToSchema>::schemas(schemas);
-        schemas.push((simulations::SyntheticPoses::name().into_owned(), simulations::SyntheticPoses::schema()));
-        <simulations::SyntheticPoses as ToSchema>::schemas(schemas);
-        <simulations::VisibilityParams as ToSchema>::schemas(schemas);
-        <simulations::LaparoscopeParams as ToSchema>::schemas(schemas);
-        <simulations::EstimationParams as ToSchema>::schemas(schemas);
-        <simulations::ReproduceParams as ToSchema>::schemas(schemas);
         schemas.push((JobProgress::name().into_owned(), JobProgress::schema()));
         schemas.push((Job::name().into_owned(), Job::schema()));
+    }
+}
+
+/// The schema of `GET /jobs/{id}/result`: the result of one of the
+/// registered kinds (the job's `kind` says which).
+struct JobResultDoc;
+
+impl PartialSchema for JobResultDoc {
+    fn schema() -> RefOr<Schema> {
+        let mut any_of = AnyOfBuilder::new()
+            .description(Some("The result of a succeeded job; the job's `kind` says which alternative it is."));
+        for kind in registry::REGISTRY {
+            any_of = any_of.item(Ref::from_schema_name(kind.output_schema().0));
+        }
+        any_of.into()
+    }
+}
+
+impl ToSchema for JobResultDoc {
+    fn name() -> Cow<'static, str> {
+        Cow::Borrowed("JobResult")
+    }
+
+    fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+        for kind in registry::REGISTRY {
+            kind.schemas(schemas);
+        }
     }
 }
 

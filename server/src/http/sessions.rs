@@ -65,7 +65,7 @@ pub struct UploadParams {
     /// `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
     /// (`application/json` → `json`; `text/csv` and `application/octet-stream` need it). The
     /// Content-Type must be the format's: `application/json`, `text/csv` or `application/octet-stream`.
-    #[param(value_type = Option<UploadFormat>, inline)]
+    #[param(value_type = Option<crate::import::Format>, inline)]
     pub format: Option<String>,
     /// Frame rate in Hz, overriding the one the file states.
     #[param(value_type = Option<f64>, exclusive_minimum = 0)]
@@ -74,19 +74,6 @@ pub struct UploadParams {
     /// tool's markers, in tool order, e.g. `1,2,3,4,5,6`; default: file marker k is tool marker k.
     #[param(pattern = "^[1-9][0-9]*(,[1-9][0-9]*)*$")]
     pub columns: Option<String>,
-}
-
-/// The formats of `format=`.
-#[allow(dead_code)]
-#[derive(utoipa::ToSchema)]
-#[serde(rename_all = "kebab-case")]
-enum UploadFormat {
-    Json,
-    CsvLong,
-    CsvWide,
-    CsvPoses,
-    C3d,
-    N3d,
 }
 
 /// The 0-based n3d columns of a `columns=` value: 400 unless it is marker

@@ -91,8 +91,9 @@ impl Limits {
     }
 }
 
-/// An upload format of docs/api.md, "Sessions".
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// An upload format of `format=` (docs/api.md, "Sessions").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, utoipa::ToSchema)]
+#[schema(rename_all = "kebab-case")]
 pub enum Format {
     /// `json`: the `markers` or `poses` JSON document.
     Json,
@@ -344,6 +345,13 @@ pub(crate) mod test_support {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn format_schema_lists_the_format_names() {
+        let schema = serde_json::to_value(<Format as utoipa::PartialSchema>::schema()).unwrap();
+        let names: Vec<&str> = Format::ALL.iter().map(|f| f.as_str()).collect();
+        assert_eq!(schema["enum"], serde_json::json!(names), "{schema}");
+    }
 
     #[test]
     fn format_names_round_trip() {

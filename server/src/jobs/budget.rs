@@ -25,13 +25,9 @@
 //! stored session, whose size the upload limit bounds; they have no estimate
 //! and only the wall-clock limit applies.
 
-use super::kinds::simulations::{
-    CalibrationParams, EstimationParams, LaparoscopeParams, PoseSource, ReproduceParams, VisibilityParams,
-};
-use super::kinds::{common, synthesize_session};
+use super::kinds::simulate_calibration::PoseSource;
 use crate::services::Error;
-use crate::store::Db;
-use serde_json::Value;
+use trackerr_api::job::EstimationMethod;
 use trackerr_api::problem::FieldError;
 use trackerr_core::sim::reproduce::Sizes;
 
@@ -89,46 +85,13 @@ pub fn check(estimate: &Estimate, max_seconds: u64) -> Result<(), Error> {
     Err(Error::Validation(estimate.fields.iter().map(|f| FieldError::new(*f, message.clone())).collect()))
 }
 
-/// The estimate of a job of `kind` with validated (normalised) `params`;
-/// `None` for kinds without one (see the module documentation).
-pub async fn estimate(kind: &str, params: &Value, db: &Db) -> Result<Option<Estimate>, Error> {
-    Ok(match kind {
-        "simulate_calibration" => {
-            let p: CalibrationParams = common::parse_value(params, kind)?;
-            Some(calibration(p.repeats, p.models.len() as u64, p.n_poses, &p.poses))
-        }
-        "simulate_laparoscope" => {
-            let p: LaparoscopeParams = common::parse_value(params, kind)?;
-            let distances = p.distances_mm.as_ref().map_or(0, Vec::len) as u64;
-            Some(laparoscope(
-                p.poses,
-                p.collars.len() as u64,
-                p.models.len() as u64,
-                p.obscured.len() as u64,
-                distances,
-            ))
-        }
-        "simulate_visibility" => {
-            let p: VisibilityParams = common::parse_value(params, kind)?;
-            let session = common::session(db, p.session).await?;
-            Some(visibility(p.repeats, p.models.len() as u64, session.frame_count as u64))
-        }
-        "validate_estimation" => {
-            let p: EstimationParams = common::parse_value(params, kind)?;
-            let seconds = if p.method == "joint" { JOINT_ESTIMATION_SECONDS } else { ESTIMATION_SECONDS };
-            Some(Estimate::new(seconds, format!("one {} estimation validation at fixed sizes", p.method), &["method"]))
-        }
-        "reproduce_paper" => {
-            let p: ReproduceParams = common::parse_value(params, kind)?;
-            Some(reproduce(p.quick))
-        }
-        "synthesize_session" => {
-            let p: synthesize_session::Params = common::parse_value(params, kind)?;
-            let (_, tool) = common::tool(db, &p.tool).await?;
-            Some(synthesis(p.motion.frames.unwrap_or(0), tool.markers.len() as u64))
-        }
-        _ => None,
-    })
+/// `validate_estimation`: one run at the fixed sizes of its `method`.
+pub fn estimation(method: EstimationMethod) -> Estimate {
+    let seconds = match method {
+        EstimationMethod::Paper => ESTIMATION_SECONDS,
+        EstimationMethod::Joint => JOINT_ESTIMATION_SECONDS,
+    };
+    Estimate::new(seconds, format!("one {method} estimation validation at fixed sizes"), &["method"])
 }
 
 /// `simulate_calibration`: repeats × models × n_poses calibration poses (and
@@ -202,7 +165,7 @@ pub fn reproduce(quick: bool) -> Estimate {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::jobs::kinds::simulations::SyntheticPoses;
+    use crate::jobs::kinds::simulate_calibration::{SyntheticKind, SyntheticPoses};
     use std::time::Instant;
     use trackerr_core::geometry::Vec3;
     use trackerr_core::model::ErrorModel;
@@ -211,7 +174,7 @@ mod tests {
 
     fn sweep(frames: u64) -> PoseSource {
         PoseSource::Synthetic(SyntheticPoses {
-            kind: "pivot".into(),
+            kind: SyntheticKind::Pivot,
             frames,
             frame_rate_hz: DEFAULT_FRAME_RATE_HZ,
             divot: DEFAULT_DIVOT,

@@ -8,8 +8,10 @@
 //! * [`progress`]: the [`Progress`] handle a kind reports through.
 //! * [`budget`]: the compute estimate of a job from its params, refused at
 //!   submission beyond `Config::max_job_seconds` (docs/reliability.md, "Job queue bounds").
+//! * [`registry`]: the [`registry::JobKind`] trait and the one list of kinds,
+//!   from which the dispatch, the kind names and the OpenAPI union come;
 //! * [`kinds`]: one module per job kind: `validate` (before queuing) and `run`
-//!   (params → core call → result JSON). Computation runs on rayon via
+//!   (params → core call → result). Computation runs on rayon via
 //!   [`JobContext::compute`], never on a tokio worker.
 //!
 //! [`start`] spawns the workers; [`Workers::join`] waits for them at shutdown.
@@ -19,6 +21,7 @@ pub mod kinds;
 pub mod metrics;
 pub mod progress;
 pub mod queue;
+pub mod registry;
 pub mod runner;
 
 use crate::services::Error;

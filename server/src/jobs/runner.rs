@@ -18,7 +18,7 @@
 
 use super::metrics;
 use super::progress::{Progress, Stop};
-use super::{Failure, JobContext, kinds};
+use super::{Failure, JobContext, registry};
 use crate::store::{self, Db, jobs::Beat};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -120,7 +120,7 @@ async fn run_one(
     let heartbeat = tokio::spawn(heartbeat(db.clone(), job.id, owner.to_string(), progress.clone(), lost.clone()));
     let ctx = JobContext { db: db.clone(), job_id: job.id, progress: progress.clone() };
     let params: serde_json::Value = serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null);
-    let run = kinds::run(&job.kind, &ctx, params);
+    let run = registry::run(&job.kind, &ctx, params);
     tokio::pin!(run);
     let mut tick = tokio::time::interval(Duration::from_millis(100));
     let mut stopping_since: Option<Instant> = None;

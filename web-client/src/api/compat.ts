@@ -3,7 +3,7 @@
 // (the hand-written types of types.ts). `npm run gen-types` then
 // `npm run build` fails here when the two drift apart.
 import type { components } from './schema';
-import type { ErrorModel, Job, Session, StoredModel } from './types';
+import type { ErrorModel, Job, JobKind, Session, StoredModel } from './types';
 
 type Schemas = components['schemas'];
 type Assert<T extends true> = T;
@@ -13,3 +13,8 @@ export type SessionFits = Assert<Fits<Schemas['Session'], Session>>;
 export type JobFits = Assert<Fits<Schemas['Job'], Job>>;
 export type ModelFits = Assert<Fits<Schemas['ModelRecord'], StoredModel>>;
 export type ErrorModelFits = Assert<Fits<Schemas['ErrorModel'], ErrorModel>>;
+
+// The generated list of kinds (kinds.ts) is exactly the spec's `NewJob` kinds.
+type SpecKind = Schemas['NewJob']['kind'];
+export type KindsFit = Assert<Fits<JobKind, SpecKind>>;
+export type KindsComplete = Assert<Fits<SpecKind, JobKind>>;

@@ -492,6 +492,27 @@ export interface components {
             /** @description Z. */
             z: number[];
         };
+        /**
+         * @description Pearson coefficients of the error along X, Y, Z against one variable
+         *     (`null` where undefined, e.g. a constant variable).
+         */
+        AxisCorrelation: {
+            /**
+             * Format: double
+             * @description corr(e_x, variable).
+             */
+            x?: number | null;
+            /**
+             * Format: double
+             * @description corr(e_y, variable).
+             */
+            y?: number | null;
+            /**
+             * Format: double
+             * @description corr(e_z, variable).
+             */
+            z?: number | null;
+        };
         /** @description Body of `POST /trackers/{tracker}/correct`: one measured frame (docs/method.md §3.8). */
         CorrectRequest: {
             /** @description Measured position per seen marker id, tracker coordinates, mm; at least 3. */
@@ -540,6 +561,21 @@ export interface components {
              */
             warnings: string[];
         };
+        /** @description Correlations of the leave-one-out error with the marker state (paper §6.1). */
+        Correlations: {
+            /** @description Against φ. */
+            phi: components["schemas"]["AxisCorrelation"];
+            /** @description Against its speed. */
+            speed: components["schemas"]["AxisCorrelation"];
+            /** @description Against θ. */
+            theta: components["schemas"]["AxisCorrelation"];
+            /** @description Against the marker's tracker x. */
+            x: components["schemas"]["AxisCorrelation"];
+            /** @description Against the marker's tracker y. */
+            y: components["schemas"]["AxisCorrelation"];
+            /** @description Against the marker's tracker z. */
+            z: components["schemas"]["AxisCorrelation"];
+        };
         /**
          * @description An error model (format of `reference/table3-model.json`): a systematic
          *     part `f(θ, φ)` and/or a random part; either may be `null`.
@@ -555,7 +591,7 @@ export interface components {
             units?: components["schemas"]["ModelUnits"];
         };
         /**
-         * @description Estimation method.
+         * @description How a systematic part is estimated (docs/method.md §3.5–§3.6).
          * @enum {string}
          */
         EstimationMethod: "paper" | "joint";
@@ -565,6 +601,30 @@ export interface components {
             field: string;
             /** @description What is wrong with it. */
             message: string;
+        };
+        /** @description Diagnostics of a `fit_error_model` run. */
+        FitDiagnostics: {
+            /** @description Correlations of the leave-one-out error with θ, φ, x, y, z and speed. */
+            correlations: components["schemas"]["Correlations"];
+            /** @description Frames of the systematic session that took part. */
+            frames_used: number;
+            /**
+             * @description At most 2000 leave-one-out samples, every k-th in (frame, marker)
+             *     order, for the Fig. 7 plot.
+             */
+            loo_samples: components["schemas"]["LooPoint"][];
+            /** @description Method used. */
+            method: components["schemas"]["EstimationMethod"];
+            /** @description Remarks for the user (e.g. on the unobservable constant term). */
+            notes: string[];
+            /** @description The random part's estimate. */
+            random: components["schemas"]["RandomDiagnostics"];
+            /** @description Reference geometry used. */
+            reference: components["schemas"]["ReferenceGeometry"];
+            /** @description RMS of the fit residuals per axis, mm. */
+            residual_rms_mm: components["schemas"]["Xyz"];
+            /** @description Marker samples the systematic function was fitted to. */
+            samples: number;
         };
         /** @description Params of `fit_error_model`. */
         FitErrorModelParams: {
@@ -586,6 +646,25 @@ export interface components {
             systematic_session: number;
             /** @description The tracker that gets the model. */
             tracker: string;
+        };
+        /** @description Result of `fit_error_model`. */
+        FitErrorModelResult: {
+            /** @description Whether it was made the tracker's active model. */
+            activated: boolean;
+            /** @description How well it fits. */
+            diagnostics: components["schemas"]["FitDiagnostics"];
+            /** @description The model JSON (format of `reference/table3-model.json`). */
+            model: Record<string, never>;
+            /**
+             * Format: int64
+             * @description Id of the stored model (`GET /api/v1/models/{id}`).
+             */
+            model_id: number;
+            /**
+             * Format: int64
+             * @description Its version for the tracker (1, 2, …).
+             */
+            version: number;
         };
         /**
          * @description The `json` session document (upload with `format=json`, answer of
@@ -666,6 +745,8 @@ export interface components {
             /** @description Current stage. */
             stage?: string | null;
         };
+        /** @description The result of a succeeded job; the job's `kind` says which alternative it is. */
+        JobResult: components["schemas"]["PivotCalibrationResult"] | components["schemas"]["ReferenceBodyResult"] | components["schemas"]["FitErrorModelResult"] | components["schemas"]["SynthesizeSessionResult"] | components["schemas"]["SimulateCalibrationResult"] | components["schemas"]["SimulateVisibilityResult"] | components["schemas"]["SimulateLaparoscopeResult"] | components["schemas"]["ValidateEstimationResult"] | components["schemas"]["ReproducePaperResult"];
         /**
          * @description Where a job is in its life.
          * @enum {string}
@@ -676,6 +757,21 @@ export interface components {
          * @enum {string}
          */
         LengthUnit: "mm";
+        /** @description One leave-one-out FLE sample, for plotting (paper Fig. 7). */
+        LooPoint: {
+            /** @description `x_m − x_rb,loo`, tracker axes, mm. */
+            error: number[];
+            /**
+             * Format: double
+             * @description φ, degrees.
+             */
+            phi: number;
+            /**
+             * Format: double
+             * @description θ, degrees.
+             */
+            theta: number;
+        };
         /** @description One frame of marker positions. */
         MarkerFrame: {
             /** @description One entry per marker column: `[x, y, z]` in mm, or `null` when the marker was not seen. */
@@ -861,6 +957,47 @@ export interface components {
             /** @description Tool whose geometry registers a marker session (default: the session's). */
             tool?: string | null;
         };
+        /**
+         * @description Result of a pivot calibration (paper §5.2.2 eq. 6–7, docs/method.md §3.3):
+         *     the least-squares solution of `[R_i | −I]·[p; q] = −T_i`.
+         */
+        PivotCalibrationResult: {
+            /**
+             * Format: double
+             * @description RMS over all 3N scalar components of the residual (scikit-surgery's "residual"), mm.
+             */
+            component_rms_mm: number;
+            /**
+             * Format: double
+             * @description Largest over smallest singular value of the stacked 3N×6 system.
+             */
+            condition_number: number;
+            /** @description `q`, the divot (pivot point) in tracker coordinates, mm. */
+            divot: number[];
+            /** @description Number of poses used. */
+            frames_used: number;
+            /**
+             * Format: double
+             * @description Largest `|PTS_i|`, mm.
+             */
+            pts_max_mm: number;
+            /**
+             * Format: double
+             * @description Mean of `|PTS_i|`, mm.
+             */
+            pts_mean_mm: number;
+            /**
+             * Format: double
+             * @description RMS over poses of the pointer tip spread `|PTS_i| = |R_i p + T_i − q|`, mm.
+             */
+            pts_rms_mm: number;
+            /** @description `p`, the tip in the tool frame, mm. */
+            tip: number[];
+            /** @description Tip block of `σ̂² (AᵀA)⁻¹`, `σ̂² = |r|² / (3N − 6)`, mm², row major. */
+            tip_covariance_mm2: number[][];
+            /** @description Human-readable warnings (e.g. poor conditioning); empty when none. */
+            warnings: string[];
+        };
         /** @description `[x, y, z]`: exactly 3 numbers */
         Point3: number[];
         /** @description One polynomial term `θ^theta φ^phi`. */
@@ -951,6 +1088,18 @@ export interface components {
             /** @description A URI naming the kind of problem, e.g. `urn:trackerr:problem:validation`. */
             type: string;
         };
+        /** @description The random-part estimate of a `fit_error_model` run. */
+        RandomDiagnostics: {
+            /** @description Frames of the random session with every marker seen that took part. */
+            frames_used: number;
+            /** @description Per-axis σ of the estimated covariance, mm. */
+            sigma_mm: components["schemas"]["Xyz"];
+            /**
+             * Format: double
+             * @description Largest condition number of the per-marker FRE → FLE systems.
+             */
+            worst_condition: number;
+        };
         /**
          * @description Kind of a random part: only `"normal"`.
          * @enum {string}
@@ -984,8 +1133,35 @@ export interface components {
             /** @description Nominal tool (default: the session's). */
             tool?: string | null;
         };
+        /** @description Result of a reference-body refinement (paper §5.2.1, docs/method.md §3.2). */
+        ReferenceBodyResult: {
+            /** @description Whether the last change fell below the tolerance (otherwise `max_iterations` stopped it). */
+            converged: boolean;
+            /** @description Frames with at least 3 seen markers that took part. */
+            frames_used: number;
+            /**
+             * Format: double
+             * @description Mean over frames of the per-frame RMS FRE against the refined body, mm.
+             */
+            fre_rms_mm: number;
+            /** @description Averaging passes made. */
+            iterations: number;
+            /**
+             * Format: double
+             * @description Largest per-marker change of the last pass, mm.
+             */
+            max_change_mm: number;
+            /**
+             * Format: double
+             * @description Mean over frames of the per-frame RMS FRE against the nominal body, mm.
+             */
+            nominal_fre_rms_mm: number;
+            /** @description The refined tool: the nominal tool with refined marker positions, in the nominal tool frame. */
+            tool: components["schemas"]["ToolSpec"];
+        };
         /**
-         * @description Reference geometry of a fit: the stored tool, or refined from the session.
+         * @description The reference geometry of a fit: the tool as stored, or refined from the
+         *     session first (docs/method.md §3.2).
          * @enum {string}
          */
         ReferenceGeometry: "stored" | "refined";
@@ -999,6 +1175,8 @@ export interface components {
              */
             seed?: number;
         };
+        /** @description Result of `reproduce_paper` (docs/api.md, "Jobs"). */
+        ReproducePaperResult: Record<string, never>;
         /**
          * @description A stored session, as answered by `POST /trackers/{tracker}/sessions`,
          *     `GET /sessions/{id}` and `GET /trackers/{tracker}/sessions`.
@@ -1107,6 +1285,11 @@ export interface components {
             /** @description The pointer (stored tool with a tip). */
             tool: string;
         };
+        /** @description Result of `simulate_calibration`: the statistics of each model's calibrations. */
+        SimulateCalibrationResult: {
+            /** @description One entry per model, in the order of `models` (`trackerr_core::sim::calibration`). */
+            models: Record<string, never>[];
+        };
         /** @description Params of `simulate_laparoscope`. */
         SimulateLaparoscopeParams: {
             /** @description Collar tools (1 to 16), every marker with a normal. */
@@ -1128,6 +1311,8 @@ export interface components {
              */
             seed?: number;
         };
+        /** @description Result of `simulate_laparoscope` (docs/api.md, "Jobs"). */
+        SimulateLaparoscopeResult: Record<string, never>;
         /** @description Params of `simulate_visibility`. */
         SimulateVisibilityParams: {
             correction_model?: components["schemas"]["ModelRef"] | null;
@@ -1151,6 +1336,8 @@ export interface components {
             /** @description Tool (default: the session's), with a tip and a normal on every marker. */
             tool?: string | null;
         };
+        /** @description Result of `simulate_visibility` (docs/api.md, "Jobs"). */
+        SimulateVisibilityResult: Record<string, never>;
         /** @description Min, max, mean and sample standard deviation of one quantity. */
         Stat: {
             /** @description Number of samples. */
@@ -1196,6 +1383,21 @@ export interface components {
              * @description Visibility cone half-angle, degrees (default 70); `null` for none.
              */
             visibility_cone_deg?: number | null;
+        };
+        /** @description Result of `synthesize_session`. */
+        SynthesizeSessionResult: {
+            /** @description Frames stored. */
+            frames: number;
+            /**
+             * Format: double
+             * @description Fraction of (frame, marker) pairs seen (1 for a pose session).
+             */
+            seen_fraction: number;
+            /**
+             * Format: int64
+             * @description Id of the stored session (`GET /api/v1/sessions/{id}`).
+             */
+            session: number;
         };
         /**
          * @description The kinds of synthetic pose pools: only `pivot`.
@@ -1310,6 +1512,26 @@ export interface components {
             systematic_tool: string;
             /** @description The true model, with a systematic and a random part. */
             truth: components["schemas"]["ModelRef"];
+        };
+        /** @description Result of `validate_estimation` (docs/api.md, "Jobs"). */
+        ValidateEstimationResult: Record<string, never>;
+        /** @description Per-axis values. */
+        Xyz: {
+            /**
+             * Format: double
+             * @description Tracker X.
+             */
+            x: number;
+            /**
+             * Format: double
+             * @description Tracker Y.
+             */
+            y: number;
+            /**
+             * Format: double
+             * @description Tracker Z.
+             */
+            z: number;
         };
     };
     responses: never;
@@ -1876,7 +2098,7 @@ export interface operations {
                     [name: string]: unknown;
                 };
                 content: {
-                    "application/json": Record<string, never>;
+                    "application/json": components["schemas"]["JobResult"];
                 };
             };
             /** @description A path parameter does not parse or has the wrong type; `errors` names the field */

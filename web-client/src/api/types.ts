@@ -8,6 +8,9 @@ export type Vec3 = [number, number, number];
 export type Mat3 = [Vec3, Vec3, Vec3];
 
 import type { components } from './schema';
+import { JOB_KINDS } from './kinds';
+
+export { JOB_KINDS };
 type Schemas = components['schemas'];
 
 // From the server's OpenAPI document (regenerate with `npm run gen-types`).
@@ -112,17 +115,6 @@ export interface StoredModel {
   model: ErrorModel;
 }
 
-export const JOB_KINDS = [
-  'pivot_calibration',
-  'reference_body',
-  'fit_error_model',
-  'synthesize_session',
-  'simulate_calibration',
-  'simulate_visibility',
-  'simulate_laparoscope',
-  'validate_estimation',
-  'reproduce_paper',
-] as const;
 export type JobKind = (typeof JOB_KINDS)[number];
 
 export type JobStatus = 'queued' | 'running' | 'succeeded' | 'failed' | 'cancelled';

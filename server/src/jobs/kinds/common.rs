@@ -2,15 +2,11 @@
 //! and models. Each loader answers the domain [`Error`]: a refusal at
 //! validation, a failed job (with the same class and message) at run time.
 
-use super::Validated;
 use crate::jobs::Failure;
 use crate::services::Error;
 use crate::services::models;
 use crate::store::sessions::{LoadedSession, SessionData, SessionRow};
 use crate::store::{Db, StoreError};
-use serde::Serialize;
-use serde::de::DeserializeOwned;
-use serde_json::Value;
 use trackerr_api::model::ModelRef;
 use trackerr_api::session::SessionKind;
 use trackerr_api::tool::ToolSpec;
@@ -26,29 +22,6 @@ pub const MAX_POSES: u64 = 1_000_000;
 pub const MAX_FRAMES: u64 = 10_000_000;
 /// Largest `n_poses`.
 pub const MAX_N_POSES: u64 = 100_000;
-
-/// Parses `params` as `T`: 400 naming the offending field (`params.<path>`)
-/// for wrong types, unknown fields and missing required ones.
-pub fn parse<T: DeserializeOwned>(params: Value) -> Result<T, Error> {
-    crate::services::json::from_json_value(params, "params")
-}
-
-/// Parses stored params when running (they were validated: a failure is a bug).
-pub fn parse_stored<T: DeserializeOwned>(params: Value) -> Result<T, Failure> {
-    serde_json::from_value(params).map_err(|e| Failure::failed("invalid stored params", e.to_string()))
-}
-
-/// Parses params of `kind` that its `validate` already normalised (for
-/// [`crate::jobs::budget`]); a failure is a bug, answered as 500.
-pub fn parse_value<T: DeserializeOwned>(params: &Value, kind: &str) -> Result<T, Error> {
-    serde_json::from_value(params.clone())
-        .map_err(|e| Error::internal(format!("validated {kind} params do not parse: {e}")))
-}
-
-/// The normalised params of `p` (defaults filled in).
-pub fn validated<T: Serialize>(p: &T, seed: Option<u64>) -> Result<Validated, Error> {
-    Ok(Validated { params: serde_json::to_value(p).map_err(Error::internal)?, seed })
-}
 
 /// 422 on `field` unless `lo <= value <= hi`.
 pub fn bound(field: &str, value: u64, lo: u64, hi: u64) -> Result<(), Error> {

@@ -13,15 +13,17 @@
 //! naming this job; a re-run of the job after an interruption finds that
 //! version instead of adding another. Result: [`FitErrorModelResult`].
 
-use super::Validated;
-use super::common::{self, parse, parse_stored, validated};
+use super::common;
+use crate::jobs::registry::JobKind;
 use crate::jobs::{Failure, JobContext};
 use crate::services::Error;
 use crate::store::Db;
+use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
-use serde_json::{Value, json};
+use serde_json::json;
 use trackerr_api::job::{
-    AxisCorrelation, Correlations, FitDiagnostics, FitErrorModelResult, LooPoint, RandomDiagnostics, Xyz,
+    AxisCorrelation, Correlations, EstimationMethod, FitDiagnostics, FitErrorModelResult, LooPoint, RandomDiagnostics,
+    ReferenceGeometry, Xyz,
 };
 use trackerr_api::model::ModelRecord;
 use trackerr_core::Vec3;
@@ -54,58 +56,19 @@ pub struct Params {
     #[schema(minimum = 1)]
     pub systematic_session: i64,
     /// `stored` (the default) or `refined`.
-    #[serde(default = "default_reference")]
-    #[schema(value_type = ReferenceGeometry)]
-    pub reference: String,
+    #[serde(default)]
+    pub reference: ReferenceGeometry,
     /// `paper` (the default) or `joint`.
-    #[serde(default = "default_method")]
-    #[schema(value_type = EstimationMethod)]
-    pub method: String,
+    #[serde(default)]
+    pub method: EstimationMethod,
     /// Make the new model the tracker's active one.
     #[serde(default)]
     pub activate: bool,
 }
 
-/// Reference geometry of a fit: the stored tool, or refined from the session.
-#[allow(dead_code)]
-#[derive(utoipa::ToSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum ReferenceGeometry {
-    /// The session tool's geometry as stored.
-    Stored,
-    /// Refined from the systematic session first.
-    Refined,
-}
-
-/// Estimation method.
-#[allow(dead_code)]
-#[derive(utoipa::ToSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum EstimationMethod {
-    /// Leave-one-out and linear least squares.
-    Paper,
-    /// Body, poses and function estimated together.
-    Joint,
-}
-
-fn default_reference() -> String {
-    "stored".into()
-}
-
-fn default_method() -> String {
-    "paper".into()
-}
-
 /// Checks the params.
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
-    let p: Params = parse(params)?;
+async fn validate(p: Params, db: &Db) -> Result<Params, Error> {
     common::require_tracker(db, &p.tracker).await?;
-    if !matches!(p.reference.as_str(), "stored" | "refined") {
-        return Err(Error::field("reference", "must be \"stored\" or \"refined\""));
-    }
-    if !matches!(p.method.as_str(), "paper" | "joint") {
-        return Err(Error::field("method", "must be \"paper\" or \"joint\""));
-    }
     for (field, id) in [("random_session", p.random_session), ("systematic_session", p.systematic_session)] {
         let session = common::session(db, id).await?;
         common::require_markers(field, &session)?;
@@ -130,7 +93,7 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
             ));
         }
     }
-    validated(&p, None)
+    Ok(p)
 }
 
 fn shares_one_normal(tool: &Tool) -> bool {
@@ -148,14 +111,13 @@ struct Fitted {
 }
 
 /// Fits and stores the model.
-pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
-    let p: Params = parse_stored(params)?;
+async fn run(ctx: &JobContext, p: Params) -> Result<FitErrorModelResult, Failure> {
     ctx.progress.stage("loading", 0.0);
     let random = common::load_session(&ctx.db, p.random_session).await?;
     let systematic = common::load_session(&ctx.db, p.systematic_session).await?;
     let (_, random_tool) = common::tool(&ctx.db, &random.meta.tool).await?;
     let (_, systematic_tool) = common::tool(&ctx.db, &systematic.meta.tool).await?;
-    let (method, reference) = (p.method.clone(), p.reference.clone());
+    let (method, reference) = (p.method, p.reference);
     let (random_id, systematic_id) = (p.random_session, p.systematic_session);
     let fitted = ctx
         .compute(move |progress| {
@@ -168,7 +130,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
             let frames = common::frames_for_tool(systematic.data, &systematic_tool)?;
             let normals: Vec<Vec3> = systematic_tool.markers.iter().map(|m| m.normal.unwrap_or_default()).collect();
             let mut body = systematic_tool.positions();
-            if reference == "refined" {
+            if reference == ReferenceGeometry::Refined {
                 progress.stage("reference body", 0.15);
                 body = refine_reference_body(&body, &frames, ReferenceBodyOptions::default())
                     .map_err(|e| Failure::failed("cannot refine the reference body", e.to_string()))?
@@ -182,7 +144,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
             progress.check()?;
 
             let mut notes = Vec::new();
-            let (systematic_part, residual, n_samples, frames_used) = if method == "joint" {
+            let (systematic_part, residual, n_samples, frames_used) = if method == EstimationMethod::Joint {
                 progress.stage("joint fit", 0.45);
                 let jf = fit_joint(&body, &normals, &frames, &JointOptions::default())
                     .map_err(|e| Failure::failed("cannot fit the systematic part", e.to_string()))?;
@@ -252,7 +214,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
         model: serde_json::to_value(&fitted.model).map_err(|e| Failure::failed("internal error", e.to_string()))?,
         diagnostics: fitted.diagnostics,
     };
-    serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
+    Ok(result)
 }
 
 /// Stores the model once per job: the version an interrupted run of this job
@@ -290,4 +252,22 @@ fn plot_samples(samples: &[loo::LooSample]) -> Vec<LooPoint> {
         .step_by(stride)
         .map(|s| LooPoint { theta: s.theta, phi: s.phi, error: [s.error.x, s.error.y, s.error.z] })
         .collect()
+}
+
+/// The kind `fit_error_model`.
+pub struct FitErrorModel;
+
+#[async_trait]
+impl JobKind for FitErrorModel {
+    const NAME: &'static str = "fit_error_model";
+    type Params = Params;
+    type Output = FitErrorModelResult;
+
+    async fn validate(p: Params, db: &Db) -> Result<Params, Error> {
+        validate(p, db).await
+    }
+
+    async fn run(ctx: &JobContext, p: Params) -> Result<FitErrorModelResult, Failure> {
+        run(ctx, p).await
+    }
 }

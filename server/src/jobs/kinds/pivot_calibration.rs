@@ -4,14 +4,14 @@
 //! the tool's stored geometry, exactly as `trackerr pivot` does. Result: the
 //! `PivotCalibrationResult` of `trackerr pivot --json`.
 
-use super::Validated;
-use super::common::{self, parse, parse_stored, validated};
+use super::common;
+use crate::jobs::registry::JobKind;
 use crate::jobs::{Failure, JobContext};
 use crate::services::Error;
 use crate::store::Db;
 use crate::store::sessions::SessionData;
+use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 use trackerr_api::pivot::PivotCalibrationResult;
 use trackerr_api::session::SessionKind;
 use trackerr_core::pivot::{MIN_POSES, pivot_calibration, register_frames};
@@ -29,57 +29,66 @@ pub struct Params {
     pub tool: Option<String>,
 }
 
-/// Checks the params (docs/api.md, "Jobs").
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
-    let mut p: Params = parse(params)?;
-    let session = common::session(db, p.session).await?;
-    let tool_name = p.tool.clone().unwrap_or_else(|| session.tool.clone());
-    let (_, tool) = common::tool(db, &tool_name).await?;
-    match session.kind {
-        SessionKind::Markers => common::check_marker_ids("tool", &session, &tool)?,
-        SessionKind::Poses if session.frame_count < MIN_POSES => {
-            return Err(Error::field(
-                "session",
-                format!("a pivot calibration needs at least {MIN_POSES} poses; session has {}", session.frame_count),
-            ));
-        }
-        SessionKind::Poses => {}
-    }
-    p.tool = Some(tool_name);
-    validated(&p, None)
-}
+/// The kind `pivot_calibration`.
+pub struct PivotCalibration;
 
-/// Runs the calibration.
-pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
-    let p: Params = parse_stored(params)?;
-    ctx.progress.stage("loading", 0.0);
-    let session = common::load_session(&ctx.db, p.session).await?;
-    let tool_name = p.tool.unwrap_or_else(|| session.meta.tool.clone());
-    let (_, tool) = common::tool(&ctx.db, &tool_name).await?;
-    let result = ctx
-        .compute(move |progress| {
-            progress.check()?;
-            let poses = match session.data {
-                SessionData::Poses(p) => p.poses,
-                data @ SessionData::Markers { .. } => {
-                    progress.stage("registration", 0.1);
-                    let frames = common::frames_for_tool(data, &tool)?;
-                    let (poses, _) = register_frames(&tool.positions(), &frames);
-                    if poses.is_empty() {
-                        return Err(Failure::failed(
-                            "cannot calibrate",
-                            "no frame has 3 or more seen, non-collinear markers of the tool",
-                        ));
+#[async_trait]
+impl JobKind for PivotCalibration {
+    const NAME: &'static str = "pivot_calibration";
+    type Params = Params;
+    type Output = PivotCalibrationResult;
+
+    async fn validate(mut p: Params, db: &Db) -> Result<Params, Error> {
+        let session = common::session(db, p.session).await?;
+        let tool_name = p.tool.clone().unwrap_or_else(|| session.tool.clone());
+        let (_, tool) = common::tool(db, &tool_name).await?;
+        match session.kind {
+            SessionKind::Markers => common::check_marker_ids("tool", &session, &tool)?,
+            SessionKind::Poses if session.frame_count < MIN_POSES => {
+                return Err(Error::field(
+                    "session",
+                    format!(
+                        "a pivot calibration needs at least {MIN_POSES} poses; session has {}",
+                        session.frame_count
+                    ),
+                ));
+            }
+            SessionKind::Poses => {}
+        }
+        p.tool = Some(tool_name);
+        Ok(p)
+    }
+
+    async fn run(ctx: &JobContext, p: Params) -> Result<PivotCalibrationResult, Failure> {
+        ctx.progress.stage("loading", 0.0);
+        let session = common::load_session(&ctx.db, p.session).await?;
+        let tool_name = p.tool.unwrap_or_else(|| session.meta.tool.clone());
+        let (_, tool) = common::tool(&ctx.db, &tool_name).await?;
+        let result = ctx
+            .compute(move |progress| {
+                progress.check()?;
+                let poses = match session.data {
+                    SessionData::Poses(p) => p.poses,
+                    data @ SessionData::Markers { .. } => {
+                        progress.stage("registration", 0.1);
+                        let frames = common::frames_for_tool(data, &tool)?;
+                        let (poses, _) = register_frames(&tool.positions(), &frames);
+                        if poses.is_empty() {
+                            return Err(Failure::failed(
+                                "cannot calibrate",
+                                "no frame has 3 or more seen, non-collinear markers of the tool",
+                            ));
+                        }
+                        poses
                     }
-                    poses
-                }
-            };
-            progress.check()?;
-            progress.stage("calibration", 0.6);
-            let calibration =
-                pivot_calibration(&poses).map_err(|e| Failure::failed("cannot calibrate", e.to_string()))?;
-            Ok(PivotCalibrationResult::from(&calibration))
-        })
-        .await?;
-    serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
+                };
+                progress.check()?;
+                progress.stage("calibration", 0.6);
+                let calibration =
+                    pivot_calibration(&poses).map_err(|e| Failure::failed("cannot calibrate", e.to_string()))?;
+                Ok(PivotCalibrationResult::from(&calibration))
+            })
+            .await?;
+        Ok(result)
+    }
 }

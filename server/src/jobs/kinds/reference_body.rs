@@ -4,13 +4,13 @@
 //! tool name: the refined tool is stored under it). Result: the
 //! `ReferenceBodyResult` (refined tool JSON, named `save_as` when given).
 
-use super::Validated;
-use super::common::{self, parse, parse_stored, validated};
+use super::common::{self};
+use crate::jobs::registry::JobKind;
 use crate::jobs::{Failure, JobContext};
 use crate::services::Error;
 use crate::store::{Db, StoreError};
+use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 use trackerr_api::pivot::ReferenceBodyResult;
 use trackerr_api::tracker::check_name;
 use trackerr_core::reference_body::{
@@ -54,8 +54,7 @@ fn default_iterations() -> usize {
 }
 
 /// Checks the params; 409 when `save_as` is taken.
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
-    let mut p: Params = parse(params)?;
+async fn validate(mut p: Params, db: &Db) -> Result<Params, Error> {
     let session = common::session(db, p.session).await?;
     common::require_markers("session", &session)?;
     let tool_name = p.tool.clone().unwrap_or_else(|| session.tool.clone());
@@ -72,12 +71,11 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
         }
     }
     p.tool = Some(tool_name);
-    validated(&p, None)
+    Ok(p)
 }
 
 /// Refines the body and stores it when asked.
-pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
-    let p: Params = parse_stored(params)?;
+async fn run(ctx: &JobContext, p: Params) -> Result<ReferenceBodyResult, Failure> {
     ctx.progress.stage("loading", 0.0);
     let session = common::load_session(&ctx.db, p.session).await?;
     let tool_name = p.tool.clone().unwrap_or_else(|| session.meta.tool.clone());
@@ -98,7 +96,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
         result.tool.name = name.clone();
         save(ctx, name, &result).await?;
     }
-    serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
+    Ok(result)
 }
 
 /// Stores the refined tool under `name`, once: a re-run of this job after an
@@ -119,4 +117,22 @@ async fn save(ctx: &JobContext, name: &str, result: &ReferenceBodyResult) -> Res
     }
     ctx.db.record_job_output(ctx.job_id, "tool", name).await?;
     Ok(())
+}
+
+/// The kind `reference_body`.
+pub struct ReferenceBody;
+
+#[async_trait]
+impl JobKind for ReferenceBody {
+    const NAME: &'static str = "reference_body";
+    type Params = Params;
+    type Output = ReferenceBodyResult;
+
+    async fn validate(p: Params, db: &Db) -> Result<Params, Error> {
+        validate(p, db).await
+    }
+
+    async fn run(ctx: &JobContext, p: Params) -> Result<ReferenceBodyResult, Failure> {
+        run(ctx, p).await
+    }
 }

@@ -7,14 +7,15 @@
 //! Stores a marker session (format `synthetic`) of the tracker; result
 //! [`SynthesizeSessionResult`].
 
-use super::Validated;
-use super::common::{self, MAX_FRAMES, parse, parse_stored, validated};
+use super::common::{self, MAX_FRAMES};
+use crate::jobs::budget::{self, Estimate};
+use crate::jobs::registry::JobKind;
 use crate::jobs::{Failure, JobContext};
 use crate::services::Error;
 use crate::store::Db;
 use crate::store::sessions::{self, SessionData};
+use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 use trackerr_api::job::{SynthesizeSessionResult, check_point_mm};
 use trackerr_api::model::{ModelRef, Pose};
 use trackerr_core::geometry::{Rigid, Vec3, is_rotation};
@@ -94,8 +95,7 @@ fn default_rate() -> f64 {
 }
 
 /// Checks the params and fills in the defaults.
-pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
-    let mut p: Params = parse(params)?;
+async fn validate(mut p: Params, db: &Db) -> Result<Params, Error> {
     common::require_tracker(db, &p.tracker).await?;
     let (_, tool) = common::tool(db, &p.tool).await?;
     let (_, truth) = common::resolve_model(db, Some(&p.tracker), &p.truth, 0, "truth").await?;
@@ -162,13 +162,11 @@ pub async fn validate(params: Value, db: &Db) -> Result<Validated, Error> {
             format!("tool {:?} has markers without normals, needed for θ, φ and visibility", p.tool),
         ));
     }
-    let seed = p.seed;
-    validated(&p, Some(seed))
+    Ok(p)
 }
 
 /// Synthesizes and stores the session.
-pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
-    let p: Params = parse_stored(params)?;
+async fn run(ctx: &JobContext, p: Params) -> Result<SynthesizeSessionResult, Failure> {
     // A re-run after a crash finds the session its first run stored.
     if let Some(row) = reuse(ctx).await? {
         let result = SynthesizeSessionResult {
@@ -176,7 +174,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
             frames: row.frame_count,
             seen_fraction: row.seen_fraction.unwrap_or(1.0),
         };
-        return serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()));
+        return Ok(result);
     }
     ctx.progress.stage("loading", 0.0);
     let (_, tool) = common::tool(&ctx.db, &p.tool).await?;
@@ -220,8 +218,7 @@ pub async fn run(ctx: &JobContext, params: Value) -> Result<Value, Failure> {
     let seen_fraction = prepared.seen_fraction.unwrap_or(1.0);
     let session = ctx.db.insert_session(prepared).await?;
     ctx.db.record_job_output(ctx.job_id, "session", &session.to_string()).await?;
-    let result = SynthesizeSessionResult { session, frames, seen_fraction };
-    serde_json::to_value(result).map_err(|e| Failure::failed("internal error", e.to_string()))
+    Ok(SynthesizeSessionResult { session, frames, seen_fraction })
 }
 
 /// The session an interrupted run of this job stored, if it still exists.
@@ -230,4 +227,31 @@ async fn reuse(ctx: &JobContext) -> Result<Option<sessions::SessionRow>, Failure
         return Ok(None);
     };
     Ok(ctx.db.session(id).await?)
+}
+
+/// The kind `synthesize_session`.
+pub struct SynthesizeSession;
+
+#[async_trait]
+impl JobKind for SynthesizeSession {
+    const NAME: &'static str = "synthesize_session";
+    type Params = Params;
+    type Output = SynthesizeSessionResult;
+
+    async fn validate(p: Params, db: &Db) -> Result<Params, Error> {
+        validate(p, db).await
+    }
+
+    fn seed(p: &Params) -> Option<u64> {
+        Some(p.seed)
+    }
+
+    async fn estimate(p: &Params, db: &Db) -> Result<Option<Estimate>, Error> {
+        let (_, tool) = common::tool(db, &p.tool).await?;
+        Ok(Some(budget::synthesis(p.motion.frames.unwrap_or(0), tool.markers.len() as u64)))
+    }
+
+    async fn run(ctx: &JobContext, p: Params) -> Result<SynthesizeSessionResult, Failure> {
+        run(ctx, p).await
+    }
 }
