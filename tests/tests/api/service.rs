@@ -1,5 +1,5 @@
-//! Health, problem+json for unknown routes, the OpenAPI document, Swagger UI
-//! and the web client placeholder.
+//! Health, problem+json for unknown routes, the OpenAPI document, Swagger UI,
+//! the web client placeholder and stopping the server.
 
 use trackerr_tests::{expect_problem, spawn_app};
 
@@ -71,4 +71,16 @@ async fn built_client_is_served_with_index_fallback() {
     assert_eq!(app.get("/sessions/7").await.text().await.unwrap(), "<html>client</html>");
     // The API keeps its own 404s.
     expect_problem(app.get("/api/v1/nothing").await, 404).await;
+}
+
+/// The harness's shutdown handle stops the server as SIGTERM does: the
+/// server task ends and the store it used is closed.
+#[tokio::test]
+async fn shutdown_stops_the_server_and_closes_its_store() {
+    let app = spawn_app().await;
+    assert_eq!(app.get("/healthz").await.status(), 200);
+    let store = app.store.clone();
+    store.ping().await.expect("the store answers while the server runs");
+    app.shutdown().await;
+    assert!(store.ping().await.is_err(), "the store is closed after shutdown");
 }

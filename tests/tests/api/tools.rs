@@ -60,6 +60,8 @@ async fn builtins_survive_a_restart_without_duplicates() {
         let app = trackerr_tests::spawn_app_with(|c| c.db_path = db).await;
         let list: Value = app.get("/api/v1/tools").await.json().await.unwrap();
         assert_eq!(list.as_array().unwrap().len(), 4);
+        // Stopped (its database closed) before the next one opens the file.
+        app.shutdown().await;
     }
 }
 

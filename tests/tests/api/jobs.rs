@@ -2,12 +2,14 @@
 //! `trackerr pivot`, server-sent events, cancellation, list filters, the lab
 //! flow of synthesize → fit_error_model (model versions 1 then 2) → a navigation
 //! client polling the model (304), correcting a frame and predicting the tip
-//! error, and `/metrics`.
+//! error, and `/metrics`. Jobs run to their end through
+//! `TestApp::run_pending_jobs`; the test of progress events and cancelling a
+//! running job has a worker.
 
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use trackerr_tests::{TestApp, error_fields, expect_problem, repo_root, spawn_app, spawn_app_with};
+use trackerr_tests::{TestApp, error_fields, expect_problem, long_job, repo_root, spawn_app, spawn_app_with};
 
 const TRACKER: &str = "certus-1";
 
@@ -17,49 +19,10 @@ async fn with_tracker(app: TestApp) -> TestApp {
     app
 }
 
-/// `POST /jobs`, expecting 202; returns the job.
-async fn submit(app: &TestApp, kind: &str, params: Value) -> Value {
-    let r = app.post_json("/api/v1/jobs", &json!({"kind": kind, "params": params})).await;
-    let status = r.status().as_u16();
-    let location = r.headers().get("location").map(|v| v.to_str().unwrap().to_string());
-    let job: Value = r.json().await.unwrap();
-    assert_eq!(status, 202, "{job}");
-    let id = job["id"].as_i64().unwrap();
-    assert_eq!(location.as_deref(), Some(format!("/api/v1/jobs/{id}").as_str()));
-    assert_eq!(job["kind"], kind);
-    assert!(["queued", "running"].contains(&job["status"].as_str().unwrap()), "{job}");
-    job
-}
-
 /// `POST /jobs` expecting a problem with `status`.
 async fn refused(app: &TestApp, kind: &str, params: Value, status: u16) -> Value {
     let r = app.post_json("/api/v1/jobs", &json!({"kind": kind, "params": params})).await;
     expect_problem(r, status).await
-}
-
-/// Polls the job until it is final (or panics after `timeout`).
-async fn wait_final(app: &TestApp, id: i64, timeout: Duration) -> Value {
-    let start = Instant::now();
-    loop {
-        let job: Value = app.get(&format!("/api/v1/jobs/{id}")).await.json().await.unwrap();
-        if ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap()) {
-            return job;
-        }
-        assert!(start.elapsed() < timeout, "job {id} not finished after {timeout:?}: {job}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
-/// Runs a job to success and returns its result.
-async fn run_ok(app: &TestApp, kind: &str, params: Value) -> (Value, Value) {
-    let job = submit(app, kind, params).await;
-    let id = job["id"].as_i64().unwrap();
-    let done = wait_final(app, id, Duration::from_secs(300)).await;
-    assert_eq!(done["status"], "succeeded", "{done}");
-    assert_eq!(done["progress"], 1.0);
-    let r = app.get(&format!("/api/v1/jobs/{id}/result")).await;
-    assert_eq!(r.status(), 200);
-    (done, r.json().await.unwrap())
 }
 
 /// Server-sent events of a job until the stream closes: (event, data) pairs.
@@ -213,7 +176,7 @@ async fn pivot_job_matches_the_command_line() {
     let app = with_tracker(spawn_app().await).await;
     let csv = csv_poses();
     let session = upload_poses(&app, &csv).await;
-    let (job, result) = run_ok(&app, "pivot_calibration", json!({"session": session})).await;
+    let (job, result) = app.run_job("pivot_calibration", json!({"session": session})).await;
     assert_eq!(job["params"], json!({"session": session, "tool": "standard-pointer"}), "defaults are filled in");
 
     let dir = tempfile::tempdir().unwrap();
@@ -269,9 +232,10 @@ async fn failed_jobs_explain_and_have_no_result() {
         csv.push_str(&format!("{j},{j},{c},{},0,10,{s},{c},0,20,0,0,1,30,0,0,0,1\n", -s));
     }
     let session = upload_poses(&app, &csv).await;
-    let job = submit(&app, "pivot_calibration", json!({"session": session})).await;
+    let job = app.submit_job("pivot_calibration", json!({"session": session})).await;
     let id = job["id"].as_i64().unwrap();
-    let done = wait_final(&app, id, Duration::from_secs(30)).await;
+    assert_eq!(app.run_pending_jobs().await, 1);
+    let done = app.job(id).await;
     assert_eq!(done["status"], "failed", "{done}");
     assert_eq!(done["error"]["title"], "cannot calibrate");
     assert!(done["error"]["detail"].as_str().unwrap().contains("degenerate"), "{done}");
@@ -279,20 +243,15 @@ async fn failed_jobs_explain_and_have_no_result() {
     assert!(p["detail"].as_str().unwrap().contains("failed"));
 }
 
-/// A long job: a calibration Monte-Carlo with many repeats.
-fn long_job() -> Value {
-    json!({"tool": "standard-pointer", "models": [{"builtin": "paper-table3"}], "n_poses": 100, "repeats": 1_000_000, "seed": 3})
-}
-
 #[tokio::test]
 async fn events_cancel_and_queue_order() {
     let app = with_tracker(spawn_app_with(|c| c.workers = 1).await).await;
-    let long = submit(&app, "simulate_calibration", long_job()).await;
+    let long = app.submit_job("simulate_calibration", long_job()["params"].clone()).await;
     let long_id = long["id"].as_i64().unwrap();
     assert_eq!(long["params"]["seed"], 3);
     assert_eq!(long["params"]["poses"]["synthetic"]["frames"], 5838, "defaults are filled in");
     // One worker: the second job waits in the queue and is cancelled at once.
-    let queued = submit(&app, "simulate_calibration", long_job()).await;
+    let queued = app.submit_job("simulate_calibration", long_job()["params"].clone()).await;
     let queued_id = queued["id"].as_i64().unwrap();
     let r = app.client.post(app.url(&format!("/api/v1/jobs/{queued_id}/cancel"))).send().await.unwrap();
     assert_eq!(r.status(), 200);
@@ -340,7 +299,14 @@ async fn events_cancel_and_queue_order() {
     // The worker is free again: a small job runs.
     let small = json!({"tool": "standard-pointer", "models": [{"builtin": "paper-table3", "label": "truth"}],
                        "n_poses": 20, "repeats": 16, "seed": 1});
-    let (_, result) = run_ok(&app, "simulate_calibration", small).await;
+    let small = app.submit_job("simulate_calibration", small).await;
+    let small_id = small["id"].as_i64().unwrap();
+    let done = app.wait_final(None, small_id, Duration::from_secs(300)).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["progress"], 1.0);
+    let r = app.get(&format!("/api/v1/jobs/{small_id}/result")).await;
+    assert_eq!(r.status(), 200);
+    let result: Value = r.json().await.unwrap();
     assert_eq!(result["models"][0]["label"], "truth");
     let list: Value = app.get("/api/v1/jobs?status=cancelled").await.json().await.unwrap();
     assert_eq!(list["jobs"].as_array().unwrap().len(), 2);
@@ -351,8 +317,8 @@ async fn events_cancel_and_queue_order() {
 #[tokio::test]
 async fn lab_flow_fits_and_stores_model_versions() {
     let app = with_tracker(spawn_app().await).await;
-    let (_, pointer) = run_ok(&app, "synthesize_session", synth_params("standard-pointer", 5838, 11)).await;
-    let (job, composite) = run_ok(&app, "synthesize_session", synth_params("composite", 5530, 12)).await;
+    let (_, pointer) = app.run_job("synthesize_session", synth_params("standard-pointer", 5838, 11)).await;
+    let (job, composite) = app.run_job("synthesize_session", synth_params("composite", 5530, 12)).await;
     assert_eq!(job["params"]["visibility_cone_deg"], 70.0);
     let (pointer, composite) = (pointer["session"].as_i64().unwrap(), composite["session"].as_i64().unwrap());
     let s: Value = app.get(&format!("/api/v1/sessions/{composite}")).await.json().await.unwrap();
@@ -364,14 +330,14 @@ async fn lab_flow_fits_and_stores_model_versions() {
     // Reference body: a taken `save_as` is refused (409); a new one is stored.
     let p = refused(&app, "reference_body", json!({"session": composite, "save_as": "composite"}), 409).await;
     assert!(p["detail"].as_str().unwrap().contains("composite"));
-    let (_, body) = run_ok(&app, "reference_body", json!({"session": composite, "save_as": "composite-refined"})).await;
+    let (_, body) = app.run_job("reference_body", json!({"session": composite, "save_as": "composite-refined"})).await;
     assert_eq!(body["tool"]["name"], "composite-refined");
     assert!(body["fre_rms_mm"].as_f64().unwrap() < body["nominal_fre_rms_mm"].as_f64().unwrap() + 1e-9);
     let saved: Value = app.get("/api/v1/tools/composite-refined").await.json().await.unwrap();
     assert_eq!(saved, body["tool"]);
 
     let fit = json!({"tracker": TRACKER, "random_session": pointer, "systematic_session": composite});
-    let (job, first) = run_ok(&app, "fit_error_model", fit.clone()).await;
+    let (job, first) = app.run_job("fit_error_model", fit.clone()).await;
     assert_eq!(job["params"]["reference"], "stored");
     assert_eq!(job["params"]["method"], "paper");
     assert_eq!(first["version"], 1);
@@ -405,7 +371,7 @@ async fn lab_flow_fits_and_stores_model_versions() {
     let mut refined = fit;
     refined["reference"] = json!("refined");
     refined["activate"] = json!(true);
-    let (_, second) = run_ok(&app, "fit_error_model", refined).await;
+    let (_, second) = app.run_job("fit_error_model", refined).await;
     assert_eq!(second["version"], 2);
     assert_eq!(second["activated"], true);
     let tracker: Value = app.get(&format!("/api/v1/trackers/{TRACKER}")).await.json().await.unwrap();
@@ -459,8 +425,8 @@ async fn synthesis_is_reproducible() {
     let a = with_tracker(spawn_app().await).await;
     let b = with_tracker(spawn_app().await).await;
     let p = synth_params("standard-pointer", 500, 5);
-    let (_, ra) = run_ok(&a, "synthesize_session", p.clone()).await;
-    let (_, rb) = run_ok(&b, "synthesize_session", p).await;
+    let (_, ra) = a.run_job("synthesize_session", p.clone()).await;
+    let (_, rb) = b.run_job("synthesize_session", p).await;
     assert_eq!(ra, rb);
     let frames = |app: &TestApp, id: i64| {
         let url = app.url(&format!("/api/v1/sessions/{id}/frames"));
@@ -469,7 +435,7 @@ async fn synthesis_is_reproducible() {
     };
     let id = ra["session"].as_i64().unwrap();
     assert_eq!(frames(&a, id).await, frames(&b, id).await);
-    let (_, rc) = run_ok(&a, "synthesize_session", synth_params("standard-pointer", 500, 6)).await;
+    let (_, rc) = a.run_job("synthesize_session", synth_params("standard-pointer", 500, 6)).await;
     assert_ne!(frames(&a, rc["session"].as_i64().unwrap()).await, frames(&a, id).await);
 }
 
@@ -483,19 +449,19 @@ async fn simulations_and_the_joint_fit_run() {
     let t = Instant::now();
     let lap = json!({"collars": ["collar-flat", "collar-bumpy"], "models": models, "poses": 300,
                      "obscured": [0, 3, 6], "distances_mm": [0, 50], "seed": 2});
-    let (job, r) = run_ok(&app, "simulate_laparoscope", lap).await;
+    let (job, r) = app.run_job("simulate_laparoscope", lap).await;
     assert_eq!(r["rows"].as_array().unwrap().len(), 2 * 2 * 3, "{r}");
     assert_eq!(r["rows"][3]["model"], "inline-1", "default labels by position");
     assert!(r["distance_sweep"].is_array());
     assert_eq!(job["params"]["seed"], 2);
     eprintln!("simulate_laparoscope: {:?}", t.elapsed());
 
-    let (_, composite) = run_ok(&app, "synthesize_session", synth_params("composite", 1500, 4)).await;
+    let (_, composite) = app.run_job("synthesize_session", synth_params("composite", 1500, 4)).await;
     let composite = composite["session"].as_i64().unwrap();
     let t = Instant::now();
     let vis =
         json!({"session": composite, "models": models, "correction_model": {"builtin": "paper-table3"}, "seed": 1});
-    let (_, r) = run_ok(&app, "simulate_visibility", vis).await;
+    let (_, r) = app.run_job("simulate_visibility", vis).await;
     let counts = r["visible_counts"].as_array().unwrap();
     assert_eq!(r["measured_e_cal_mm"].as_array().unwrap().len(), counts.len());
     assert_eq!(r["corrected_e_cal_mm"].as_array().unwrap().len(), counts.len());
@@ -505,18 +471,18 @@ async fn simulations_and_the_joint_fit_run() {
     let t = Instant::now();
     let est = json!({"truth": {"builtin": "paper-table3"}, "random_tool": "standard-pointer",
                      "systematic_tool": "composite", "seed": 1});
-    let (_, r) = run_ok(&app, "validate_estimation", est).await;
+    let (_, r) = app.run_job("validate_estimation", est).await;
     for axis in ["x", "y", "z"] {
         assert!(r["random"]["sigma_estimated"][axis].is_number(), "{r}");
         assert!(r["systematic"]["mean_abs_estimated"][axis].is_number(), "{r}");
     }
     eprintln!("validate_estimation: {:?}", t.elapsed());
 
-    let (_, pointer) = run_ok(&app, "synthesize_session", synth_params("standard-pointer", 2000, 3)).await;
+    let (_, pointer) = app.run_job("synthesize_session", synth_params("standard-pointer", 2000, 3)).await;
     let t = Instant::now();
     let fit = json!({"tracker": TRACKER, "random_session": pointer["session"], "systematic_session": composite,
                      "method": "joint"});
-    let (_, r) = run_ok(&app, "fit_error_model", fit).await;
+    let (_, r) = app.run_job("fit_error_model", fit).await;
     assert_eq!(r["diagnostics"]["method"], "joint");
     assert_eq!(r["version"], 1);
     assert!(r["model"]["systematic"]["terms"].as_array().unwrap().len() == 10);
@@ -528,7 +494,7 @@ async fn simulations_and_the_joint_fit_run() {
 async fn reproduce_paper_quick() {
     let app = spawn_app().await;
     let t = Instant::now();
-    let (job, r) = run_ok(&app, "reproduce_paper", json!({"quick": true, "seed": 1})).await;
+    let (job, r) = app.run_job("reproduce_paper", json!({"quick": true, "seed": 1})).await;
     eprintln!("reproduce_paper quick: {:?}", t.elapsed());
     assert_eq!(job["params"], json!({"quick": true, "seed": 1}));
     let ids: Vec<&str> = r["claims"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();

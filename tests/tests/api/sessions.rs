@@ -3,7 +3,7 @@
 #![allow(clippy::excessive_precision)] // decimals that do not round-trip short, on purpose
 
 use serde_json::{Value, json};
-use trackerr_tests::{TestApp, error_fields, expect_problem, read_json, repo_root, spawn_app, spawn_app_with};
+use trackerr_tests::{TestApp, error_fields, expect_problem, n3d, read_json, repo_root, spawn_app, spawn_app_with};
 
 const TRACKER: &str = "certus-1";
 
@@ -64,11 +64,6 @@ async fn frames_of(app: &TestApp, session: &Value) -> Value {
     assert_eq!(r.status(), 200);
     assert!(r.headers()["content-type"].to_str().unwrap().starts_with("application/json"));
     r.json().await.unwrap()
-}
-
-async fn session_count(app: &TestApp) -> usize {
-    let list: Value = app.get(&format!("/api/v1/trackers/{TRACKER}/sessions")).await.json().await.unwrap();
-    list.as_array().unwrap().len()
 }
 
 /// Asserts that `a` and `b` have the same structure and bit-identical numbers
@@ -159,7 +154,7 @@ async fn json_markers_round_trip_exactly() {
     let again = upload_ok(&app, "tool=quad", "application/json", frames.to_string()).await;
     assert_eq!(again["stats"], session["stats"]);
     assert_same(&frames_of(&app, &again).await, &expected, "$");
-    assert_eq!(session_count(&app).await, 2);
+    assert_eq!(app.session_count(TRACKER).await, 2);
 }
 
 #[tokio::test]
@@ -235,7 +230,7 @@ async fn csv_formats() {
         ]}),
         "$",
     );
-    assert_eq!(session_count(&app).await, 3);
+    assert_eq!(app.session_count(TRACKER).await, 3);
 }
 
 #[tokio::test]
@@ -271,25 +266,6 @@ async fn c3d_with_the_probe_tool() {
     let frames = frames_of(&app, &session).await;
     assert_eq!(frames["frames"].as_array().unwrap().len(), 140);
     assert_eq!(frames["markers"], json!(["Probe1", "Probe2", "Probe3", "Probe4", "Probe5", "Probe6"]));
-}
-
-/// An n3d file: header `<B h h I f>` in 256 bytes, then float32 x, y, z per marker per frame.
-fn n3d(frames: &[Vec<Option<[f32; 3]>>], rate: f32) -> Vec<u8> {
-    let markers = frames[0].len();
-    let mut out = vec![0u8; 256];
-    out[0] = 32;
-    out[1..3].copy_from_slice(&(markers as i16).to_le_bytes());
-    out[3..5].copy_from_slice(&3i16.to_le_bytes());
-    out[5..9].copy_from_slice(&(frames.len() as u32).to_le_bytes());
-    out[9..13].copy_from_slice(&rate.to_le_bytes());
-    for f in frames {
-        for p in f {
-            for v in p.unwrap_or([-3.697e28; 3]) {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-    }
-    out
 }
 
 #[tokio::test]
@@ -351,13 +327,13 @@ async fn refused(
     status: u16,
     field: Option<&str>,
 ) {
-    let before = session_count(app).await;
+    let before = app.session_count(TRACKER).await;
     let problem = expect_problem(upload(app, query, content_type, body).await, status).await;
     if let Some(field) = field {
         let fields = error_fields(&problem);
         assert!(fields.iter().any(|f| f == field), "expected field {field:?} in {problem}");
     }
-    assert_eq!(session_count(app).await, before, "something was stored after {problem}");
+    assert_eq!(app.session_count(TRACKER).await, before, "something was stored after {problem}");
 }
 
 const WIDE_HEAD: &str = "frame,time,A_x,A_y,A_z,B_x,B_y,B_z,C_x,C_y,C_z\n";
@@ -457,7 +433,7 @@ async fn validation_failures_store_nothing() {
         Some("frame_rate_hz"),
     )
     .await;
-    assert_eq!(session_count(&app).await, 1);
+    assert_eq!(app.session_count(TRACKER).await, 1);
 }
 
 #[tokio::test]
@@ -470,7 +446,7 @@ async fn bodies_over_the_upload_limit_are_413() {
     assert!(body.len() > 4096);
     refused(&app, "tool=quad&format=csv-wide", "text/csv", body.clone(), 413, Some("body")).await;
     // Without Content-Length (chunked, over raw TCP): the limit holds while reading.
-    let before = session_count(&app).await;
+    let before = app.session_count(TRACKER).await;
     let host = app.address.trim_start_matches("http://");
     let mut request = format!(
         "POST /api/v1/trackers/{TRACKER}/sessions?tool=quad&format=csv-wide HTTP/1.1\r\nHost: {host}\r\n\
@@ -483,7 +459,7 @@ async fn bodies_over_the_upload_limit_are_413() {
     let answer = raw_http(&app, request.as_bytes()).await;
     assert!(answer.starts_with("HTTP/1.1 413"), "{answer}");
     assert!(answer.to_ascii_lowercase().contains("content-type: application/problem+json"), "{answer}");
-    assert_eq!(session_count(&app).await, before);
+    assert_eq!(app.session_count(TRACKER).await, before);
     // Under the limit is fine.
     let small: String = body.lines().take(20).map(|l| format!("{l}\n")).collect();
     upload_ok(&app, "tool=quad&format=csv-wide", "text/csv", small).await;
@@ -507,13 +483,13 @@ async fn delete_then_404() {
     let doc = json!({"kind": "markers", "markers": ["A", "B", "C"], "frames": [{"t": 0, "positions": [[-30, 40, 0], [30, 40, 0], [-20, 0, 0]]}]});
     let session = upload_ok(&app, "tool=quad", "application/json", doc.to_string()).await;
     let id = session["id"].as_i64().unwrap();
-    assert_eq!(session_count(&app).await, 1);
+    assert_eq!(app.session_count(TRACKER).await, 1);
     let r = app.client.delete(app.url(&format!("/api/v1/sessions/{id}"))).send().await.unwrap();
     assert_eq!(r.status(), 204);
     expect_problem(app.get(&format!("/api/v1/sessions/{id}")).await, 404).await;
     expect_problem(app.get(&format!("/api/v1/sessions/{id}/frames")).await, 404).await;
     let r = app.client.delete(app.url(&format!("/api/v1/sessions/{id}"))).send().await.unwrap();
     expect_problem(r, 404).await;
-    assert_eq!(session_count(&app).await, 0);
+    assert_eq!(app.session_count(TRACKER).await, 0);
     expect_problem(app.get("/api/v1/sessions/abc").await, 400).await;
 }

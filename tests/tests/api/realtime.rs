@@ -11,12 +11,7 @@ use trackerr_core::geometry::{Rigid, Vec3, rot_x, rot_y, rot_z};
 use trackerr_core::model::ErrorModel;
 use trackerr_core::prediction::predict_target;
 use trackerr_core::tool::Tool;
-use trackerr_tests::{TestApp, error_fields, expect_problem, read_json, spawn_app};
-
-fn composite() -> Tool {
-    let spec: ToolSpec = serde_json::from_value(read_json("reference/bodies/composite.json")).unwrap();
-    spec.to_core().unwrap()
-}
+use trackerr_tests::{TestApp, composite, error_fields, expect_problem, read_json, spawn_app};
 
 /// A pose facing the camera: normals near +z, the body at about −2200 mm.
 fn facing_pose() -> Rigid {

@@ -5,7 +5,7 @@
 //! problem+json naming the field, and stores nothing.
 
 use serde_json::{Value, json};
-use trackerr_tests::{TestApp, error_fields, expect_problem, spawn_app, spawn_app_with};
+use trackerr_tests::{TestApp, error_fields, expect_problem, n3d, spawn_app, spawn_app_with};
 
 const TRACKER: &str = "lab";
 const WIDE_HEAD: &str = "frame,time,A_x,A_y,A_z,B_x,B_y,B_z,C_x,C_y,C_z\n";
@@ -66,11 +66,6 @@ async fn stored(app: &TestApp, query: &str, content_type: &str, body: impl Into<
     v
 }
 
-async fn session_count(app: &TestApp) -> usize {
-    let list: Value = app.get(&format!("/api/v1/trackers/{TRACKER}/sessions")).await.json().await.unwrap();
-    list.as_array().unwrap().len()
-}
-
 fn wide_rows(frames: usize) -> String {
     let mut s = WIDE_HEAD.to_string();
     for j in 0..frames {
@@ -116,7 +111,7 @@ async fn uploads_over_the_sample_cap_are_413_naming_frames() {
         poses.push_str(&format!("{j},{j},1,0,0,0,0,1,0,0,0,0,1,0,0,0,0,1\n"));
     }
     refused(&app, "tool=abc&format=csv-poses", Some("text/csv"), poses, 413, "frames").await;
-    assert_eq!(session_count(&app).await, 1, "only the upload within the cap is stored");
+    assert_eq!(app.session_count(TRACKER).await, 1, "only the upload within the cap is stored");
 }
 
 #[tokio::test]
@@ -142,7 +137,7 @@ async fn each_format_needs_its_content_type() {
         .await;
     refused(&app, "tool=abc&format=c3d", Some("text/csv"), vec![0u8; 600], 415, "Content-Type").await;
     refused(&app, "tool=abc&format=json", Some("text/csv"), "{}", 415, "Content-Type").await;
-    assert_eq!(session_count(&app).await, 0);
+    assert_eq!(app.session_count(TRACKER).await, 0);
     stored(&app, "tool=abc&format=csv-wide", "text/csv; charset=utf-8", body).await;
     let doc = json!({"kind": "markers", "markers": ["A"], "frames": [{"t": 0.0, "positions": [[1, 2, 3]]}]});
     stored(&app, "tool=abc&format=json", "application/json", doc.to_string()).await;
@@ -164,7 +159,7 @@ async fn json_refuses_unknown_keys_names_paths_and_accepts_a_bom() {
     let mut extra = doc(vec![frame(0.0)]);
     extra["frames"][0]["seen"] = json!(true);
     refused(&app, "tool=abc", json_ct, extra.to_string(), 400, "frames[0].seen").await;
-    assert_eq!(session_count(&app).await, 0);
+    assert_eq!(app.session_count(TRACKER).await, 0);
     let ok = doc(vec![frame(0.0), frame(0.1)]);
     let session = stored(&app, "tool=abc", "application/json", format!("\u{feff}{ok}")).await;
     assert_eq!(session["frames"], 2, "{session}");
@@ -198,7 +193,7 @@ async fn one_frame_order_rule_for_every_format() {
     // csv-long: a later frame at an earlier time.
     let long = "frame,time,marker,x,y,z\n0,0.1,A,1,2,3\n1,0.05,A,1,2,3\n";
     refused(&app, "tool=abc&format=csv-long", csv, long, 422, "row 3, column time").await;
-    assert_eq!(session_count(&app).await, 0);
+    assert_eq!(app.session_count(TRACKER).await, 0);
 }
 
 #[tokio::test]
@@ -215,34 +210,22 @@ async fn quoted_csv_cells_parse() {
     refused(&app, "tool=quoted&format=csv-long", Some("text/csv"), open, 400, "row 2").await;
 }
 
-/// An n3d file of `frames` frames of `markers` markers, all seen.
-fn n3d(markers: usize, frames: usize) -> Vec<u8> {
-    let mut b = vec![0u8; 256];
-    b[0] = 32;
-    b[1..3].copy_from_slice(&(markers as i16).to_le_bytes());
-    b[3..5].copy_from_slice(&3i16.to_le_bytes());
-    b[5..9].copy_from_slice(&(frames as u32).to_le_bytes());
-    b[9..13].copy_from_slice(&100.0f32.to_le_bytes());
-    for _ in 0..frames {
-        for k in 0..markers {
-            for v in [k as f32 * 10.0, (k * k) as f32, 0.0] {
-                b.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-    }
-    b
+/// An n3d file at 100 Hz of `frames` frames of `markers` markers, every marker seen.
+fn n3d_of(markers: usize, frames: usize) -> Vec<u8> {
+    let frame: Vec<Option<[f32; 3]>> = (0..markers).map(|k| Some([k as f32 * 10.0, (k * k) as f32, 0.0])).collect();
+    n3d(&vec![frame; frames], 100.0)
 }
 
 #[tokio::test]
 async fn n3d_columns_and_count_errors_say_what_to_do() {
     let app = setup_with(spawn_app().await).await;
     let bin = Some("application/octet-stream");
-    let p = refused(&app, "tool=abc&format=n3d", bin, n3d(4, 2), 422, "header").await;
+    let p = refused(&app, "tool=abc&format=n3d", bin, n3d_of(4, 2), 422, "header").await;
     assert!(p["detail"].as_str().unwrap().contains("columns="), "{p}");
-    let p = refused(&app, "tool=abc&format=n3d&columns=1,1,1", bin, n3d(4, 2), 422, "columns").await;
+    let p = refused(&app, "tool=abc&format=n3d&columns=1,1,1", bin, n3d_of(4, 2), 422, "columns").await;
     assert!(p["detail"].as_str().unwrap().contains("twice"), "{p}");
-    assert_eq!(session_count(&app).await, 0);
-    let session = stored(&app, "tool=abc&format=n3d&columns=1,2,4", "application/octet-stream", n3d(4, 2)).await;
+    assert_eq!(app.session_count(TRACKER).await, 0);
+    let session = stored(&app, "tool=abc&format=n3d&columns=1,2,4", "application/octet-stream", n3d_of(4, 2)).await;
     assert_eq!(session["ignored_labels"], json!(["#3"]), "{session}");
 }
 
@@ -298,7 +281,7 @@ async fn c3d_errors_list_labels_and_name_the_damaged_byte() {
     damaged[512 + 4 + 2] = 0x07; // the first byte of the first record's name
     let p = refused(&app, "tool=abc&format=c3d", bin, damaged, 400, "parameters").await;
     assert!(p["detail"].as_str().unwrap().contains("parameter section damaged at byte 518"), "{p}");
-    assert_eq!(session_count(&app).await, 0);
+    assert_eq!(app.session_count(TRACKER).await, 0);
     stored(&app, "tool=abc&format=c3d", "application/octet-stream", c3d(&["A", "B", "C"], 3)).await;
 }
 

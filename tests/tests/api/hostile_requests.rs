@@ -8,13 +8,13 @@ use reqwest::Method;
 use serde_json::{Value, json};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use trackerr_api::tool::ToolSpec;
 use trackerr_core::angles::theta_phi_deg;
 use trackerr_core::geometry::{Rigid, Vec3, rot_x, rot_y, rot_z};
 use trackerr_core::model::ErrorModel;
 use trackerr_core::tool::Tool;
-use trackerr_tests::{TestApp, error_fields, expect_problem, read_json, spawn_app, spawn_app_with};
+use trackerr_tests::{TestApp, composite, error_fields, expect_problem, read_json, spawn_app, spawn_app_with};
 
 fn port(app: &TestApp) -> u16 {
     app.address.rsplit(':').next().unwrap().parse().unwrap()
@@ -113,7 +113,7 @@ fn remove_db(path: &Path) {
 async fn a_deleted_database_fails_health_and_writes() {
     let app = spawn_app().await;
     assert_eq!(app.post_json("/api/v1/trackers", &json!({"name": "before"})).await.status(), 201);
-    remove_db(&app.db_path());
+    remove_db(app.db_path());
     let body = expect_problem(app.get("/healthz").await, 503).await;
     let detail = body["detail"].as_str().unwrap();
     assert!(detail.contains("is gone") && detail.contains("trackerr.db"), "{body}");
@@ -129,7 +129,7 @@ async fn a_replaced_database_fails_health_and_writes() {
     let app = spawn_app().await;
     let other = app.dir.path().join("other.db");
     trackerr_server::store::connect(&other).await.unwrap().close().await;
-    remove_db(&app.db_path());
+    remove_db(app.db_path());
     std::fs::rename(&other, app.db_path()).unwrap();
     let body = expect_problem(app.get("/healthz").await, 503).await;
     assert!(body["detail"].as_str().unwrap().contains("replaced"), "{body}");
@@ -217,18 +217,6 @@ async fn upload(app: &TestApp, session: &Value) -> reqwest::Response {
         .unwrap()
 }
 
-async fn wait_job(app: &TestApp, id: i64) -> Value {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let job: Value = app.get(&format!("/api/v1/jobs/{id}")).await.json().await.unwrap();
-        if ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap_or("")) {
-            return job;
-        }
-        assert!(Instant::now() < deadline, "job {id} did not finish: {job}");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-}
-
 async fn synthesize(app: &TestApp, frames: u64) -> i64 {
     let params = json!({"tracker": "disk-1", "tool": "standard-pointer", "truth": {"builtin": "paper-table3"},
         "motion": {"kind": "pivot", "frames": frames}, "seed": 1});
@@ -244,7 +232,6 @@ async fn a_full_file_system_is_507_degraded_health_and_recovers() {
     let app = spawn_app_with(|c| {
         c.db_path = dir.join("trackerr.db");
         c.min_free_disk = 1 << 20;
-        c.workers = 1;
     })
     .await;
     assert_eq!(app.post_json("/api/v1/trackers", &json!({"name": "disk-1"})).await.status(), 201);
@@ -265,7 +252,8 @@ async fn a_full_file_system_is_507_degraded_health_and_recovers() {
     // A job is still accepted (its row is small), but the session it makes
     // does not fit: it fails with the cause.
     let id = synthesize(&app, 60_000).await;
-    let job = wait_job(&app, id).await;
+    assert_eq!(app.run_pending_jobs().await, 1);
+    let job = app.job(id).await;
     assert_eq!(job["status"], "failed", "{job}");
     assert_eq!(job["error"]["title"], "insufficient storage", "{job}");
     assert!(job["error"]["detail"].as_str().unwrap().contains("full"), "{job}");
@@ -278,16 +266,14 @@ async fn a_full_file_system_is_507_degraded_health_and_recovers() {
     assert_eq!(app.get("/healthz").await.status(), 200);
     assert_eq!(upload(&app, &session).await.status(), 201);
     let id = synthesize(&app, 60_000).await;
-    let job = wait_job(&app, id).await;
+    assert_eq!(app.run_pending_jobs().await, 1);
+    let job = app.job(id).await;
     assert_eq!(job["status"], "succeeded", "{job}");
+    // The server closes its database before the file system goes.
+    app.shutdown().await;
 }
 
 // --- /correct plausibility.
-
-fn composite() -> Tool {
-    let spec: ToolSpec = serde_json::from_value(read_json("reference/bodies/composite.json")).unwrap();
-    spec.to_core().unwrap()
-}
 
 /// `R·p + T + f(θ, φ)` per marker of `tool`, plus `noise[i]`.
 fn frame(tool: &Tool, model: &ErrorModel, noise: impl Fn(usize) -> Vec3) -> serde_json::Map<String, Value> {

@@ -56,7 +56,12 @@ async fn integral_numbers_are_integers() {
     let job: Value = r.json().await.unwrap();
     assert_eq!(job["params"]["seed"], 18446744073709551615u64);
     let cancelled = app.client.post(app.url(&format!("/api/v1/jobs/{}/cancel", job["id"]))).send();
-    assert_eq!(cancelled.await.unwrap().status(), 200);
+    let cancelled = cancelled.await.unwrap();
+    assert_eq!(cancelled.status(), 200);
+    // No worker took it: cancelled at once, without running.
+    let cancelled: Value = cancelled.json().await.unwrap();
+    assert_eq!(cancelled["status"], "cancelled", "{cancelled}");
+    assert_eq!(app.run_pending_jobs().await, 0);
 }
 
 #[tokio::test]
@@ -78,13 +83,11 @@ async fn overflowing_statistics_are_refused_and_not_stored() {
     assert_eq!(sessions, json!([]));
 }
 
-/// Stores `model` for tracker `t1` through the store, past the import's
-/// checks (a model stored by an earlier version); its record as JSON.
+/// Stores `model` for tracker `t1` through the server's store, past the
+/// import's checks (a model stored by an earlier version); its record as JSON.
 async fn store_unchecked(app: &TestApp, model: &Value) -> Value {
     let model: trackerr_core::model::ErrorModel = serde_json::from_value(model.clone()).unwrap();
-    let db = trackerr_server::store::connect(&app.db_path()).await.unwrap();
-    let record = db.insert_model("t1", json!({"kind": "import"}), &model, false).await.unwrap();
-    db.close().await;
+    let record = app.store.insert_model("t1", json!({"kind": "import"}), &model, false).await.unwrap();
     serde_json::to_value(record).unwrap()
 }
 

@@ -3,7 +3,6 @@
 //! (docs/reliability.md, "Job queue bounds"), over real HTTP.
 
 use serde_json::{Value, json};
-use std::time::{Duration, Instant};
 use trackerr_tests::{TestApp, error_fields, expect_problem, spawn_app};
 
 const TRACKER: &str = "certus-1";
@@ -17,25 +16,6 @@ async fn refused_fields(app: &TestApp, kind: &str, params: Value) -> Vec<String>
     fields
 }
 
-/// Runs a job to success; its result.
-async fn run_ok(app: &TestApp, kind: &str, params: Value) -> Value {
-    let r = app.post_json("/api/v1/jobs", &json!({"kind": kind, "params": params})).await;
-    let job: Value = r.json().await.unwrap();
-    let id = job["id"].as_i64().unwrap_or_else(|| panic!("not queued: {job}"));
-    let start = Instant::now();
-    loop {
-        let job: Value = app.get(&format!("/api/v1/jobs/{id}")).await.json().await.unwrap();
-        match job["status"].as_str().unwrap() {
-            "succeeded" => break,
-            "failed" | "cancelled" => panic!("{job}"),
-            _ => {}
-        }
-        assert!(start.elapsed() < Duration::from_secs(60), "{job}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    app.get(&format!("/api/v1/jobs/{id}/result")).await.json().await.unwrap()
-}
-
 fn calibration(repeats: u64, models: Value) -> Value {
     json!({"tool": "standard-pointer", "models": models, "n_poses": 20, "repeats": repeats, "seed": 1})
 }
@@ -45,18 +25,18 @@ async fn an_undefined_correlation_is_null_with_its_reason() {
     let app = spawn_app().await;
     let noisy = json!([{"builtin": "paper-table3"}]);
     // One repeat: no correlation over repeats exists (was reported as 0.0).
-    let r = run_ok(&app, "simulate_calibration", calibration(1, noisy.clone())).await;
+    let r = app.run_job("simulate_calibration", calibration(1, noisy.clone())).await.1;
     let m = &r["models"][0];
     assert!(m["corr_pts_ecal"].is_null(), "{m}");
     assert!(m["corr_pts_ecal_undefined"].as_str().unwrap_or_default().contains("fewer than two"), "{m}");
     // A noise-free model: PTS and E_cal are the same in every repeat.
     let exact = json!([{"inline": {"systematic": null, "random": null}, "label": "exact"}]);
-    let r = run_ok(&app, "simulate_calibration", calibration(4, exact)).await;
+    let r = app.run_job("simulate_calibration", calibration(4, exact)).await.1;
     let m = &r["models"][0];
     assert!(m["corr_pts_ecal"].is_null(), "{m}");
     assert!(m["corr_pts_ecal_undefined"].as_str().unwrap_or_default().contains("noise-free model"), "{m}");
     // Enough noisy repeats: a number, and no reason.
-    let r = run_ok(&app, "simulate_calibration", calibration(8, noisy)).await;
+    let r = app.run_job("simulate_calibration", calibration(8, noisy)).await.1;
     let m = &r["models"][0];
     assert!(m["corr_pts_ecal"].as_f64().is_some_and(|c| (-1.0..=1.0).contains(&c)), "{m}");
     assert!(m["corr_pts_ecal_undefined"].is_null(), "{m}");

@@ -9,20 +9,7 @@ use reqwest::Method;
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
 use trackerr_server::http::auth::CACHE_TTL;
-use trackerr_tests::{TestApp, error_fields, expect_problem, spawn_app, spawn_app_with};
-
-/// A job that runs for minutes: a calibration Monte-Carlo with many repeats
-/// (estimated well within the default compute budget).
-fn long_job() -> Value {
-    json!({"kind": "simulate_calibration", "params": {"tool": "standard-pointer",
-           "models": [{"builtin": "paper-table3"}], "n_poses": 100, "repeats": 1_000_000, "seed": 3}})
-}
-
-/// A job that runs in well under a second.
-fn small_job() -> Value {
-    json!({"kind": "simulate_calibration", "params": {"tool": "standard-pointer",
-           "models": [{"builtin": "paper-table3"}], "n_poses": 20, "repeats": 16, "seed": 1}})
-}
+use trackerr_tests::{TestApp, error_fields, expect_problem, long_job, small_job, spawn_app, spawn_app_with};
 
 /// `POST /jobs` with `token` (none: anonymous); the response.
 async fn post_job(app: &TestApp, token: Option<&str>, job: &Value) -> reqwest::Response {
@@ -63,24 +50,6 @@ async fn cancel(app: &TestApp, token: Option<&str>, id: i64) -> Value {
     r.json().await.unwrap()
 }
 
-/// Polls job `id` until it is final, at most `timeout`.
-async fn wait_final(app: &TestApp, token: Option<&str>, id: i64, timeout: Duration) -> Value {
-    let start = Instant::now();
-    let path = format!("/api/v1/jobs/{id}");
-    loop {
-        let request = match token {
-            Some(t) => app.authed(Method::GET, &path, t),
-            None => app.client.get(app.url(&path)),
-        };
-        let job: Value = request.send().await.unwrap().json().await.unwrap();
-        if ["succeeded", "failed", "cancelled"].contains(&job["status"].as_str().unwrap()) {
-            return job;
-        }
-        assert!(start.elapsed() < timeout, "job {id} not final after {timeout:?}: {job}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
 #[tokio::test]
 async fn per_token_and_server_caps_answer_429_with_retry_after() {
     let app = spawn_app_with(|c| {
@@ -114,31 +83,30 @@ async fn per_token_and_server_caps_answer_429_with_retry_after() {
     for id in [a1, a3, b1] {
         cancel(&app, Some(&a), id).await;
     }
-    assert_eq!(wait_final(&app, Some(&a), a1, Duration::from_secs(20)).await["status"], "cancelled");
+    assert_eq!(app.wait_final(Some(&a), a1, Duration::from_secs(20)).await["status"], "cancelled");
     queued(&app, Some(&c), &small_job()).await;
 }
 
 #[tokio::test]
 async fn anonymous_callers_of_an_open_server_share_one_count() {
-    let app = spawn_app_with(|c| {
+    let mut app = spawn_app_with(|c| {
         c.workers = 1;
         c.max_jobs_per_caller = 2;
     })
     .await;
     let first = queued(&app, None, &long_job()).await;
-    // Another client (its own connections) is the same anonymous caller; its
-    // `dir` is only a placeholder, the server's database is `app`'s.
-    let other =
-        TestApp { address: app.address.clone(), client: reqwest::Client::new(), dir: tempfile::tempdir().unwrap() };
-    let second = queued(&other, None, &small_job()).await;
-    let detail = queue_full(&other, None, &small_job()).await;
+    // Another client (its own connections) is the same anonymous caller.
+    let first_client = std::mem::replace(&mut app.client, reqwest::Client::new());
+    let second = queued(&app, None, &small_job()).await;
+    let detail = queue_full(&app, None, &small_job()).await;
     assert!(detail.contains("--max-jobs-per-caller 2"), "{detail}");
+    app.client = first_client;
     queue_full(&app, None, &small_job()).await;
     for id in [first, second] {
         cancel(&app, None, id).await;
     }
     // Until the running job has stopped (it would go on computing after the test).
-    wait_final(&app, None, first, Duration::from_secs(20)).await;
+    app.wait_final(None, first, Duration::from_secs(20)).await;
 }
 
 #[tokio::test]
@@ -165,7 +133,9 @@ async fn jobs_above_the_compute_budget_are_refused_naming_the_params() {
     visible["params"]["n_poses"] = json!(100);
     assert_eq!(error_fields(&expect_problem(post_job(&app, None, &visible).await, 422).await), ["repeats", "n_poses"]);
     let id = queued(&app, None, &small_job()).await;
-    assert_eq!(wait_final(&app, None, id, Duration::from_secs(30)).await["status"], "succeeded");
+    assert_eq!(app.run_pending_jobs().await, 1);
+    let job = app.job(id).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
 }
 
 #[tokio::test]
@@ -178,7 +148,7 @@ async fn a_job_past_its_time_limit_fails_and_frees_its_worker() {
     .await;
     let start = Instant::now();
     let id = queued(&app, None, &long_job()).await;
-    let job = wait_final(&app, None, id, Duration::from_secs(20)).await;
+    let job = app.wait_final(None, id, Duration::from_secs(20)).await;
     assert!(start.elapsed() >= limit);
     assert_eq!(job["status"], "failed", "{job}");
     let detail = job["error"]["detail"].as_str().unwrap_or_default();
@@ -197,7 +167,7 @@ async fn a_job_past_its_time_limit_fails_and_frees_its_worker() {
         assert!(claimed.elapsed() < Duration::from_secs(5), "the worker did not take the next job: {job}");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    wait_final(&app, None, next, Duration::from_secs(20)).await;
+    app.wait_final(None, next, Duration::from_secs(20)).await;
 }
 
 /// Reads `response` (an event stream) until it ends, at most `timeout`;
@@ -250,7 +220,7 @@ async fn an_event_stream_ends_within_the_revocation_window() {
     let again = app.authed(Method::GET, &format!("/api/v1/jobs/{id}/events"), &watcher).send().await.unwrap();
     assert_eq!(again.status(), 401);
     cancel(&app, Some(&admin), id).await;
-    wait_final(&app, Some(&admin), id, Duration::from_secs(20)).await;
+    app.wait_final(Some(&admin), id, Duration::from_secs(20)).await;
 }
 
 #[tokio::test]
@@ -266,5 +236,5 @@ async fn an_anonymous_event_stream_ends_once_the_server_is_no_longer_open() {
     let (_, ended) = read_until_end(&mut stream, Duration::from_secs(10)).await;
     assert!(ended && created.elapsed() <= revocation_bound(), "ended {ended} after {:?}", created.elapsed());
     cancel(&app, Some(&admin), id).await;
-    wait_final(&app, Some(&admin), id, Duration::from_secs(20)).await;
+    app.wait_final(Some(&admin), id, Duration::from_secs(20)).await;
 }

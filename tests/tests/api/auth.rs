@@ -4,7 +4,7 @@ use reqwest::Method;
 use serde_json::{Value, json};
 use std::time::Duration;
 use trackerr_server::http::auth::CACHE_TTL;
-use trackerr_tests::{TestApp, expect_problem, spawn_app};
+use trackerr_tests::{TestApp, expect_problem, small_job, spawn_app};
 
 /// Longer than the token cache: a token change is visible after this.
 fn after_cache() -> Duration {
@@ -14,11 +14,6 @@ fn after_cache() -> Duration {
 fn predict_body() -> Value {
     json!({"tool": "composite", "model": {"builtin": "paper-table3"},
            "pose": {"rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "translation": [0, 0, -2200]}})
-}
-
-fn small_job() -> Value {
-    json!({"kind": "simulate_calibration", "params": {"tool": "standard-pointer",
-           "models": [{"builtin": "paper-table3"}], "n_poses": 20, "repeats": 16, "seed": 1}})
 }
 
 async fn status(app: &TestApp, method: Method, path: &str, token: &str, body: Option<&Value>) -> u16 {
@@ -83,7 +78,7 @@ async fn scopes() {
     assert_eq!(job.status(), 202);
     let job: Value = job.json().await.unwrap();
     let cancel = format!("/api/v1/jobs/{}/cancel", job["id"]);
-    assert!(![401, 403].contains(&status(&app, Method::POST, &cancel, &lab, None).await));
+    assert_eq!(status(&app, Method::POST, &cancel, &lab, None).await, 200, "lab may cancel");
     assert_eq!(status(&app, Method::DELETE, "/api/v1/sessions/999", &lab, None).await, 403);
 
     // admin: everything (an unknown session is the handler's 404).
@@ -102,10 +97,9 @@ async fn revocation_takes_effect_within_the_cache_window_and_use_is_recorded() {
     expect_401(app.authed(Method::GET, "/api/v1/trackers", &gone).send().await.unwrap()).await;
     assert_eq!(status(&app, Method::GET, "/api/v1/trackers", &keep, None).await, 200);
 
+    // Use is recorded in the background.
     tokio::time::sleep(Duration::from_millis(200)).await;
-    let db = trackerr_server::store::connect(&app.db_path()).await.unwrap();
-    let listed = db.tokens().await.unwrap();
-    db.close().await;
+    let listed = app.store.tokens().await.unwrap();
     let gone = listed.iter().find(|t| t.name == "gone").unwrap();
     assert!(gone.revoked_at.is_some() && gone.last_used_at.is_some(), "{gone:?}");
 
