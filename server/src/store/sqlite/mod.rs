@@ -38,8 +38,8 @@ pub(crate) use super::now_rfc3339;
 /// The pool the query modules run on.
 type Db = SqlitePool;
 
-/// The migrations of `migrations/`, embedded at compile time.
-pub static MIGRATOR: Migrator = sqlx::migrate!("../migrations");
+/// The SQLite migrations of `migrations/sqlite/`, embedded at compile time.
+pub static MIGRATOR: Migrator = sqlx::migrate!("../migrations/sqlite");
 
 /// How long a connection waits for a lock before failing with `SQLITE_BUSY`.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
