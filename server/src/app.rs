@@ -69,15 +69,15 @@ impl Application {
         let create = config.create || config.db_path == std::path::Path::new(crate::config::DEFAULT_DB);
         let db = store::open(&config.db_path, create)
             .await
-            .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
+            .map_err(|source| StartupError::Store { path: store::describe(&config.db_path), source })?;
         if !local_addr.ip().is_loopback() {
             let any = db
                 .any_active_token()
                 .await
-                .map_err(|source| StartupError::Store { path: config.db_path.display().to_string(), source })?;
+                .map_err(|source| StartupError::Store { path: store::describe(&config.db_path), source })?;
             if !any {
                 db.close().await;
-                return Err(StartupError::NoToken { addr: local_addr, db: config.db_path.display().to_string() });
+                return Err(StartupError::NoToken { addr: local_addr, db: store::describe(&config.db_path) });
             }
             config.require_token = true;
         }

@@ -70,7 +70,8 @@ struct ReproduceArgs {
 
 #[derive(Debug, Args)]
 struct ServeArgs {
-    /// SQLite database file (created, with its directory, and migrated).
+    /// SQLite database file (created, with its directory, and migrated), or the
+    /// `postgres://user:password@host/database` URL of an existing PostgreSQL database (migrated).
     #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
     db: PathBuf,
     /// Address to listen on; port 0 picks a free port.
@@ -180,7 +181,7 @@ fn positive(text: &str) -> Result<f64, String> {
 /// The database of a `token` command.
 #[derive(Debug, Args)]
 struct TokenDb {
-    /// SQLite database file.
+    /// SQLite database file, or a `postgres://` URL.
     #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
     db: PathBuf,
     /// Create the database if it does not exist (always done for the default path).

@@ -42,7 +42,7 @@ pub fn run(db_path: &Path, create: bool, action: Action) -> Result<String, Strin
         let create = create || db_path == Path::new(crate::config::DEFAULT_DB);
         let db = store::open(db_path, create)
             .await
-            .map_err(|e| format!("cannot open the database {}: {e}", db_path.display()))?;
+            .map_err(|e| format!("cannot open the database {}: {e}", store::describe(db_path)))?;
         let out = execute(&db, action).await;
         db.close().await;
         out

@@ -5,6 +5,7 @@
 //! that opens a fresh, empty database and one that expires a job's lease.
 
 use super::jobs::{Beat, CancelOutcome, Caps, Inserted};
+use super::postgres::testing::TestDb;
 use super::sessions::{NewSession, SessionData};
 use super::tokens::Scope;
 use super::{Db, StoreError};
@@ -28,6 +29,26 @@ pub async fn open_sqlite() -> (TempDir, Db) {
     let db = super::open(&dir.path().join("t.db"), true).await.unwrap();
     with_fixtures(&db).await;
     (dir, db)
+}
+
+/// [`open_sqlite`] for [`suite!`] (a SQLite database is always available).
+async fn some_sqlite() -> Option<(TempDir, Db)> {
+    Some(open_sqlite().await)
+}
+
+/// A fresh PostgreSQL database of the test cluster
+/// ([`postgres::testing`](super::postgres::testing)), opened through
+/// [`super::open`] with its URL; `None` (skipped) without a cluster.
+pub async fn open_postgres() -> Option<(TestDb, Db)> {
+    let t = super::postgres::testing::fresh().await?;
+    let db = super::open(std::path::Path::new(&t.url), false).await.unwrap();
+    with_fixtures(&db).await;
+    Some((t, db))
+}
+
+/// Expires the lease of job `id` in the PostgreSQL database of `t`.
+async fn expire_postgres(t: &TestDb, id: i64) {
+    super::postgres::testing::expire_lease(&t.url, id).await;
 }
 
 /// Expires the lease of job `id` in the SQLite database of `dir`.
@@ -346,6 +367,24 @@ pub async fn concurrent_claims(db: &Db) {
     assert_eq!(unique, ids, "every job was claimed");
 }
 
+/// Concurrent model inserts and activations of one tracker: every insert
+/// gets its own version, 1..=n, none fails.
+pub async fn concurrent_model_versions(db: &Db) {
+    let model = ErrorModel::paper_table3();
+    let inserts = (0..12).map(|i| {
+        let (db, model) = (db.clone(), model.clone());
+        tokio::spawn(async move { db.insert_model("trk", json!({"i": i}), &model, i % 2 == 0).await.unwrap() })
+    });
+    let mut versions = Vec::new();
+    for handle in inserts {
+        versions.push(handle.await.unwrap().version);
+    }
+    versions.sort_unstable();
+    assert_eq!(versions, (1..=12).collect::<Vec<i64>>());
+    let active = db.active_model_id("trk").await.unwrap().expect("an activated model");
+    assert_eq!(db.model(active).await.unwrap().unwrap().tracker, "trk");
+}
+
 pub async fn job_outputs_and_wake_up(db: &Db) {
     let id = submit(db, "k").await;
     assert_eq!(db.job_output(id, "session").await.unwrap(), None);
@@ -377,7 +416,9 @@ pub async fn health(db: &Db) {
 }
 
 /// One test per suite function for a backend: `open` makes a fresh database
-/// (with the fixtures) and returns `(guard, Db)`; `expire(&guard, id)` ends the lease of job `id`.
+/// (with the fixtures) and returns `Some((guard, Db))`, or `None` when the
+/// backend is not available here (the test then passes, having printed why);
+/// `expire(&guard, id)` ends the lease of job `id`.
 macro_rules! suite {
     ($backend:ident, $open:path, $expire:path) => {
         mod $backend {
@@ -387,7 +428,7 @@ macro_rules! suite {
                 ($name:ident) => {
                     #[tokio::test]
                     async fn $name() {
-                        let (_guard, db) = $open().await;
+                        let Some((_guard, db)) = $open().await else { return };
                         super::$name(&db).await;
                         db.close().await;
                     }
@@ -403,12 +444,13 @@ macro_rules! suite {
             case!(job_lease_rules);
             case!(job_cancel);
             case!(concurrent_claims);
+            case!(concurrent_model_versions);
             case!(job_outputs_and_wake_up);
             case!(health);
 
             #[tokio::test]
             async fn job_reaper() {
-                let (guard, db) = $open().await;
+                let Some((guard, db)) = $open().await else { return };
                 super::job_reaper(&db, |id| $expire(&guard, id)).await;
                 db.close().await;
             }
@@ -416,4 +458,5 @@ macro_rules! suite {
     };
 }
 
-suite!(sqlite, open_sqlite, expire_sqlite);
+suite!(sqlite, some_sqlite, expire_sqlite);
+suite!(postgres, open_postgres, expire_postgres);

@@ -2,14 +2,16 @@
 //! trackers, tools, sessions, models and tokens, and a [`JobQueue`] for the
 //! job queue. A backend implements both ([`Backend`]); the rest of the server
 //! holds a [`Db`], a shared handle on one, and never names the database
-//! library. SQLite ([`sqlite`]) is the one backend today; every backend runs
-//! the same conformance suite (`conformance`, in the tests).
+//! library. Two backends: SQLite ([`sqlite`], the default: a file) and
+//! PostgreSQL ([`postgres`], chosen by a `postgres://` URL; see [`open`]);
+//! both run the same conformance suite (`conformance`, in the tests).
 //!
 //! The records stored and returned are in [`jobs`], [`sessions`], [`tokens`]
 //! and [`tools`]; the session frames' blob layout is [`frame_blob`].
 
 pub mod frame_blob;
 pub mod jobs;
+pub mod postgres;
 pub mod sessions;
 pub mod sqlite;
 pub mod tokens;
@@ -204,12 +206,46 @@ pub trait Backend: Store + JobQueue + std::fmt::Debug {
     async fn close(&self);
 }
 
-/// Opens the SQLite database at `path` (see [`sqlite::SqliteStore::open`]).
-pub async fn open(path: &Path, create: bool) -> Result<Db, StoreError> {
-    Ok(Arc::new(sqlite::SqliteStore::open(path, create).await?))
+/// Opens the database that `location` (what `--db` gives) names: a
+/// `postgres://` or `postgresql://` URL is a PostgreSQL database (see
+/// [`postgres::PgStore::open`]; it must exist, `create` does not apply); a
+/// path, or a `sqlite:` URL (`sqlite:data/t.db`, `sqlite:///abs/t.db`), is a
+/// SQLite file (see [`sqlite::SqliteStore::open`]).
+pub async fn open(location: &Path, create: bool) -> Result<Db, StoreError> {
+    let text = location.to_str().unwrap_or_default();
+    if postgres::is_url(text) {
+        return Ok(Arc::new(postgres::PgStore::open(text).await?));
+    }
+    Ok(Arc::new(sqlite::SqliteStore::open(&sqlite_path(location), create).await?))
 }
 
-/// As [`open`], creating the file if missing.
+/// The file a SQLite location names: the path after `sqlite://` or `sqlite:`
+/// (without a `?query`), or `location` itself.
+fn sqlite_path(location: &Path) -> PathBuf {
+    let Some(url) = location.to_str().and_then(|t| t.strip_prefix("sqlite:")) else {
+        return location.to_path_buf();
+    };
+    let path = url.strip_prefix("//").unwrap_or(url);
+    PathBuf::from(path.split_once('?').map_or(path, |(p, _)| p))
+}
+
+/// Where `location` (what `--db` gives) points, for messages: a PostgreSQL
+/// URL without its password, anything else as it is.
+pub fn describe(location: &Path) -> String {
+    let text = location.display().to_string();
+    if !postgres::is_url(&text) {
+        return text;
+    }
+    let Some((scheme, rest)) = text.split_once("://") else { return text };
+    match rest.split_once('@') {
+        Some((user, host)) if user.contains(':') => {
+            format!("{scheme}://{}:***@{host}", user.split_once(':').map_or(user, |(u, _)| u))
+        }
+        _ => text,
+    }
+}
+
+/// As [`open`], creating a SQLite file if missing.
 pub async fn connect(path: &Path) -> Result<Db, StoreError> {
     open(path, true).await
 }
@@ -256,7 +292,8 @@ pub enum StoreError {
     /// The database failed (the backend's error, as text and source).
     #[error("database error: {0}")]
     Database(Box<dyn std::error::Error + Send + Sync>),
-    /// The database's file system is full (SQLite's `SQLITE_FULL`, `ENOSPC`).
+    /// The database's file system is full (SQLite's `SQLITE_FULL`,
+    /// PostgreSQL's `disk_full` (SQLSTATE 53100), `ENOSPC`).
     #[error("database error: {0}")]
     Full(Box<dyn std::error::Error + Send + Sync>),
     /// A migration failed.
@@ -334,6 +371,18 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn locations() {
+        assert_eq!(sqlite_path(Path::new("data/t.db")), Path::new("data/t.db"));
+        assert_eq!(sqlite_path(Path::new("sqlite:data/t.db")), Path::new("data/t.db"));
+        assert_eq!(sqlite_path(Path::new("sqlite:///abs/t.db?mode=rwc")), Path::new("/abs/t.db"));
+        assert!(postgres::is_url("postgres://h/db") && postgres::is_url("postgresql://h/db"));
+        assert!(!postgres::is_url("data/postgres.db"));
+        assert_eq!(describe(Path::new("postgres://u:secret@h/db")), "postgres://u:***@h/db");
+        assert_eq!(describe(Path::new("postgres://u@h/db")), "postgres://u@h/db");
+        assert_eq!(describe(Path::new("data/t.db")), "data/t.db");
+    }
 
     #[test]
     fn timestamps() {

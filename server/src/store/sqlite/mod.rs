@@ -64,12 +64,15 @@ pub(crate) use db_now;
 /// SQLite's primary result code `SQLITE_FULL`.
 const SQLITE_FULL: i64 = 13;
 
+/// The one conversion of sqlx errors, shared by both backends (sqlx has one
+/// error type): a full disk is [`StoreError::Full`] (SQLite's `SQLITE_FULL`,
+/// PostgreSQL's SQLSTATE 53100, or `ENOSPC`), anything else [`StoreError::Database`].
 impl From<sqlx::Error> for StoreError {
     fn from(e: sqlx::Error) -> Self {
         let full = match &e {
-            sqlx::Error::Database(d) => {
+            sqlx::Error::Database(d) => super::postgres::is_disk_full(&e).unwrap_or_else(|| {
                 d.code().and_then(|c| c.parse::<i64>().ok()).is_some_and(|c| c & 0xff == SQLITE_FULL)
-            }
+            }),
             sqlx::Error::Io(io) => io.raw_os_error() == Some(ENOSPC),
             _ => false,
         };

@@ -1,0 +1,196 @@
+//! Queries of the `models` table (versioned error models of a tracker) and
+//! the tracker's active model (docs/api.md, "Error models").
+//!
+//! Versions are allocated as `max(version) + 1` while the transaction holds
+//! the tracker's row `FOR UPDATE`, so concurrent inserts (of any instance)
+//! for one tracker take turns and never collide; activations take the same
+//! lock. An activation notifies [`super::MODELS_CHANNEL`] in its transaction.
+
+use super::{Db, StoreError, ts};
+use sqlx::PgConnection;
+use trackerr_api::model::ModelRecord;
+use trackerr_core::model::ErrorModel;
+
+/// The columns of [`ModelRow`].
+macro_rules! columns {
+    () => {
+        concat!("id, tracker, version, source, json, ", ts!("created_at"))
+    };
+}
+
+/// One row of `models`.
+#[derive(Debug, Clone, sqlx::FromRow)]
+struct ModelRow {
+    id: i64,
+    tracker: String,
+    version: i64,
+    source: String,
+    json: String,
+    created_at: String,
+}
+
+impl ModelRow {
+    fn into_record(self) -> Result<ModelRecord, StoreError> {
+        let model =
+            serde_json::from_str(&self.json).map_err(|e| StoreError::Corrupt(format!("model {}: {e}", self.id)))?;
+        let source = serde_json::from_str(&self.source)
+            .map_err(|e| StoreError::Corrupt(format!("source of model {}: {e}", self.id)))?;
+        Ok(ModelRecord {
+            id: self.id,
+            version: self.version,
+            tracker: self.tracker,
+            created_at: self.created_at,
+            source,
+            model,
+        })
+    }
+}
+
+/// Locks the row of `tracker` until the end of the transaction;
+/// [`StoreError::NotFound`] when there is none.
+async fn lock_tracker(tx: &mut PgConnection, tracker: &str) -> Result<(), StoreError> {
+    let known: Option<(String,)> =
+        sqlx::query_as("SELECT name FROM trackers WHERE name = $1 FOR UPDATE").bind(tracker).fetch_optional(tx).await?;
+    match known {
+        Some(_) => Ok(()),
+        None => Err(StoreError::NotFound { what: "tracker", key: tracker.to_string() }),
+    }
+}
+
+/// Stores `model` (already validated) as the next version of `tracker`'s
+/// models, made as `source` describes; with `activate` (the instance id to
+/// notify with) it also becomes the tracker's active model.
+/// [`StoreError::NotFound`] for an unknown tracker.
+pub(super) async fn insert(
+    db: &Db,
+    tracker: &str,
+    source: serde_json::Value,
+    model: &ErrorModel,
+    activate: Option<&str>,
+) -> Result<ModelRecord, StoreError> {
+    let json =
+        serde_json::to_string(model).map_err(|e| StoreError::Corrupt(format!("model does not serialise: {e}")))?;
+    let source_text = source.to_string();
+    let mut tx = db.begin().await?;
+    lock_tracker(&mut tx, tracker).await?;
+    let row: ModelRow = sqlx::query_as(concat!(
+        "INSERT INTO models (tracker, version, source, json, created_at) \
+         SELECT $1, COALESCE(MAX(version), 0) + 1, $2, $3, now() FROM models WHERE tracker = $1 RETURNING ",
+        columns!()
+    ))
+    .bind(tracker)
+    .bind(&source_text)
+    .bind(&json)
+    .fetch_one(&mut *tx)
+    .await?;
+    if let Some(instance) = activate {
+        sqlx::query("UPDATE trackers SET active_model_id = $1 WHERE name = $2")
+            .bind(row.id)
+            .bind(tracker)
+            .execute(&mut *tx)
+            .await?;
+        super::notify(&mut tx, super::MODELS_CHANNEL, instance).await?;
+    }
+    tx.commit().await?;
+    Ok(ModelRecord {
+        id: row.id,
+        version: row.version,
+        tracker: row.tracker,
+        created_at: row.created_at,
+        source,
+        model: model.clone(),
+    })
+}
+
+/// The model with this id, if any.
+pub(super) async fn get(db: &Db, id: i64) -> Result<Option<ModelRecord>, StoreError> {
+    let row: Option<ModelRow> = sqlx::query_as(concat!("SELECT ", columns!(), " FROM models WHERE id = $1"))
+        .bind(id)
+        .fetch_optional(db)
+        .await?;
+    row.map(ModelRow::into_record).transpose()
+}
+
+/// Every model of `tracker`, by version. [`StoreError::NotFound`] for an unknown tracker.
+pub(super) async fn list_for_tracker(db: &Db, tracker: &str) -> Result<Vec<ModelRecord>, StoreError> {
+    if !super::trackers::exists(db, tracker).await? {
+        return Err(StoreError::NotFound { what: "tracker", key: tracker.to_string() });
+    }
+    let rows: Vec<ModelRow> =
+        sqlx::query_as(concat!("SELECT ", columns!(), " FROM models WHERE tracker = $1 ORDER BY version"))
+            .bind(tracker)
+            .fetch_all(db)
+            .await?;
+    rows.into_iter().map(ModelRow::into_record).collect()
+}
+
+/// Makes model `model_id` the active model of `tracker` and returns it (see
+/// [`crate::store::Store::activate_model`]), notifying with `instance`.
+pub(super) async fn activate(db: &Db, tracker: &str, model_id: i64, instance: &str) -> Result<ModelRecord, StoreError> {
+    let mut tx = db.begin().await?;
+    lock_tracker(&mut tx, tracker).await?;
+    let row: Option<ModelRow> = sqlx::query_as(concat!("SELECT ", columns!(), " FROM models WHERE id = $1"))
+        .bind(model_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    let row = row.ok_or_else(|| StoreError::NotFound { what: "model", key: model_id.to_string() })?;
+    if row.tracker != tracker {
+        return Err(StoreError::Invalid {
+            field: "model_id",
+            message: format!("model {model_id} belongs to tracker {:?}, not {tracker:?}", row.tracker),
+        });
+    }
+    sqlx::query("UPDATE trackers SET active_model_id = $1 WHERE name = $2")
+        .bind(model_id)
+        .bind(tracker)
+        .execute(&mut *tx)
+        .await?;
+    super::notify(&mut tx, super::MODELS_CHANNEL, instance).await?;
+    tx.commit().await?;
+    row.into_record()
+}
+
+/// The active model of `tracker`, `None` when none is active.
+/// [`StoreError::NotFound`] for an unknown tracker.
+pub(super) async fn active(db: &Db, tracker: &str) -> Result<Option<ModelRecord>, StoreError> {
+    /// The tracker joined with its active model (all `NULL` when none).
+    #[derive(sqlx::FromRow)]
+    struct ActiveRow {
+        id: Option<i64>,
+        tracker: Option<String>,
+        version: Option<i64>,
+        source: Option<String>,
+        json: Option<String>,
+        created_at: Option<String>,
+    }
+    let row: Option<ActiveRow> = sqlx::query_as(concat!(
+        "SELECT m.id, m.tracker, m.version, m.source, m.json, ",
+        ts!("m.", "created_at"),
+        " FROM trackers t LEFT JOIN models m ON m.id = t.active_model_id WHERE t.name = $1"
+    ))
+    .bind(tracker)
+    .fetch_optional(db)
+    .await?;
+    let Some(row) = row else {
+        return Err(StoreError::NotFound { what: "tracker", key: tracker.to_string() });
+    };
+    match row {
+        ActiveRow {
+            id: Some(id),
+            tracker: Some(tracker),
+            version: Some(version),
+            source: Some(source),
+            json: Some(json),
+            created_at: Some(created_at),
+        } => Ok(Some(ModelRow { id, tracker, version, source, json, created_at }.into_record()?)),
+        _ => Ok(None),
+    }
+}
+
+/// The id of `tracker`'s active model (`None` when none is active), without
+/// reading the model. [`StoreError::NotFound`] for an unknown tracker.
+pub(super) async fn active_id(db: &Db, tracker: &str) -> Result<Option<i64>, StoreError> {
+    let row: Option<(Option<i64>,)> =
+        sqlx::query_as("SELECT active_model_id FROM trackers WHERE name = $1").bind(tracker).fetch_optional(db).await?;
+    row.map(|(id,)| id).ok_or_else(|| StoreError::NotFound { what: "tracker", key: tracker.to_string() })
+}
