@@ -19,6 +19,7 @@ use trackerr_server::app::{Application, SHUTDOWN_GRACE};
 use trackerr_server::config::Config;
 use trackerr_server::jobs::{SHUTDOWN_WAIT, queue::Instance, runner};
 use trackerr_server::store::Db;
+use trackerr_server::store::postgres::testing::TestDb;
 
 /// A running server. [`TestApp::shutdown`] stops it and waits until it has
 /// stopped; dropping it starts the same shutdown without waiting (and removes
@@ -41,6 +42,8 @@ pub struct TestApp {
     stopping: watch::Receiver<bool>,
     stop: oneshot::Sender<()>,
     server: JoinHandle<std::io::Result<()>>,
+    /// The PostgreSQL database of a [`spawn_postgres_app`] server, dropped last.
+    postgres: Option<TestDb>,
 }
 
 impl TestApp {
@@ -216,7 +219,22 @@ pub async fn spawn_app_with(configure: impl FnOnce(&mut Config)) -> TestApp {
         stopping,
         stop,
         server,
+        postgres: None,
     }
+}
+
+/// Starts a server like [`spawn_app`] on a fresh database of the PostgreSQL
+/// test cluster (`TRACKERR_TEST_POSTGRES_URL`, which `scripts/test` starts
+/// with `scripts/postgres`); `None`, after printing why, when no cluster is
+/// configured, and a panic instead when `TRACKERR_REQUIRE_POSTGRES=1`.
+pub async fn spawn_postgres_app() -> Option<TestApp> {
+    let db = trackerr_server::store::postgres::testing::fresh().await?;
+    let url = db.url.clone();
+    let mut app = spawn_app_with(move |config| config.db_path = url.into()).await;
+    app.postgres = Some(db);
+    let health: Value = app.get("/healthz").await.json().await.expect("/healthz answers JSON");
+    assert_eq!(health["backend"], "postgres", "the server under test runs on PostgreSQL: {health}");
+    Some(app)
 }
 
 /// The repository root (for `reference/` and `testdata/`).

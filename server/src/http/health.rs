@@ -25,6 +25,9 @@ use utoipa_axum::routes;
 pub struct Health {
     /// Always `"ok"`.
     pub status: String,
+    /// The storage backend: `sqlite` or `postgres` (docs/design.md, "Storage").
+    #[schema(example = "sqlite")]
+    pub backend: String,
 }
 
 /// The routes of this module.
@@ -60,7 +63,7 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
         Ok(_) => {}
         Err(e) => tracing::warn!(error = %e, "cannot read the free space of the database's file system"),
     }
-    Ok(Json(Health { status: "ok".into() }))
+    Ok(Json(Health { status: "ok".into(), backend: state.db.name().into() }))
 }
 
 /// Whether `method` on `path` may write to the database: an `/api/v1` route

@@ -202,6 +202,8 @@ pub trait Backend: Store + JobQueue + std::fmt::Debug {
     fn free_bytes(&self) -> Option<std::io::Result<u64>>;
     /// Where the data lives, for messages (a file path).
     fn location(&self) -> PathBuf;
+    /// The backend's name, as `/healthz` reports it: `sqlite` or `postgres`.
+    fn name(&self) -> &'static str;
     /// Closes the connections (waits for those in use).
     async fn close(&self);
 }

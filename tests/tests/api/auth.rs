@@ -55,7 +55,18 @@ async fn without_tokens_the_api_is_open_and_with_one_it_needs_it() {
 
 #[tokio::test]
 async fn scopes() {
-    let app = spawn_app().await;
+    scopes_on(spawn_app().await).await;
+}
+
+/// Token scopes, on PostgreSQL (docs/design.md, "Storage").
+#[tokio::test]
+async fn scopes_on_postgres() {
+    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
+        scopes_on(app).await;
+    }
+}
+
+async fn scopes_on(app: TestApp) {
     let admin = app.create_token("admin", "ops").await;
     let lab = app.create_token("lab", "lab-1").await;
     let reader = app.create_token("reader", "nav").await;

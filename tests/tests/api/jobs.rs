@@ -316,7 +316,19 @@ async fn events_cancel_and_queue_order() {
 /// reference model, fit the tracker's model twice (versions 1 and 2).
 #[tokio::test]
 async fn lab_flow_fits_and_stores_model_versions() {
-    let app = with_tracker(spawn_app().await).await;
+    lab_flow_fits_and_stores_model_versions_on(spawn_app().await).await;
+}
+
+/// The lab flow (synthesize, pivot, refine, fit, activate, versions), on PostgreSQL (docs/design.md, "Storage").
+#[tokio::test]
+async fn lab_flow_fits_and_stores_model_versions_on_postgres() {
+    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
+        lab_flow_fits_and_stores_model_versions_on(app).await;
+    }
+}
+
+async fn lab_flow_fits_and_stores_model_versions_on(app: TestApp) {
+    let app = with_tracker(app).await;
     let (_, pointer) = app.run_job("synthesize_session", synth_params("standard-pointer", 5838, 11)).await;
     let (job, composite) = app.run_job("synthesize_session", synth_params("composite", 5530, 12)).await;
     assert_eq!(job["params"]["visibility_cone_deg"], 70.0);

@@ -278,7 +278,18 @@ async fn correct_without_systematic_part_only_registers() {
 
 #[tokio::test]
 async fn correct_follows_activation_at_once() {
-    let app = spawn_app().await;
+    correct_follows_activation_at_once_on(spawn_app().await).await;
+}
+
+/// `/correct` following an activation at once, on PostgreSQL (docs/design.md, "Storage").
+#[tokio::test]
+async fn correct_follows_activation_at_once_on_postgres() {
+    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
+        correct_follows_activation_at_once_on(app).await;
+    }
+}
+
+async fn correct_follows_activation_at_once_on(app: TestApp) {
     let random_only = serde_json::to_value(ErrorModel::independent(Vec3::new(0.02, 0.03, 0.1))).unwrap();
     let first = tracker_with_active(&app, "cam", &random_only).await;
     let tool = composite();

@@ -10,6 +10,7 @@ async fn healthz_answers_ok() {
     assert_eq!(response.status(), 200);
     let body: serde_json::Value = response.json().await.unwrap();
     assert_eq!(body["status"], "ok");
+    assert_eq!(body["backend"], "sqlite");
     assert!(app.db_path().exists());
 }
 

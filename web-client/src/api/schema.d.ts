@@ -679,6 +679,11 @@ export interface components {
         });
         /** @description Body of a healthy answer. */
         Health: {
+            /**
+             * @description The storage backend: `sqlite` or `postgres` (docs/design.md, "Storage").
+             * @example sqlite
+             */
+            backend: string;
             /** @description Always `"ok"`. */
             status: string;
         };

@@ -441,6 +441,9 @@ impl Backend for PgStore {
     fn check_identity(&self) -> Result<(), StoreError> {
         Ok(())
     }
+    fn name(&self) -> &'static str {
+        "postgres"
+    }
     /// The server's disk is not visible from here: `None` (a full disk still
     /// answers [`StoreError::Full`], SQLSTATE 53100).
     fn free_bytes(&self) -> Option<std::io::Result<u64>> {
@@ -455,5 +458,4 @@ impl Backend for PgStore {
     }
 }
 
-#[cfg(test)]
-pub(crate) mod testing;
+pub mod testing;

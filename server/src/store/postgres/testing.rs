@@ -1,10 +1,10 @@
-//! Throwaway databases for the PostgreSQL tests: the cluster's URL comes
+//! Throwaway databases for the PostgreSQL tests (the backend conformance
+//! suite here, the end-to-end tests of `trackerr-tests`): the cluster's URL comes
 //! from `TRACKERR_TEST_POSTGRES_URL` (`scripts/postgres start` prints one);
 //! every test creates its own database there (`t_<random>`), dropped when
 //! its [`TestDb`] is. Without the variable the tests are skipped, unless
 //! `TRACKERR_REQUIRE_POSTGRES=1` (CI), where they fail.
 
-use super::PgStore;
 use sqlx::{AssertSqlSafe, Connection, PgConnection};
 
 /// The variable naming the test cluster's maintenance database.
@@ -93,6 +93,7 @@ pub async fn expire_lease(url: &str, id: i64) {
 mod tests {
     use super::*;
     use crate::store::jobs::Caps;
+    use crate::store::postgres::PgStore;
     use crate::store::{Backend, JobQueue, Store};
     use std::time::Duration;
     use trackerr_api::tracker::NewTracker;

@@ -349,6 +349,9 @@ impl Backend for SqliteStore {
     fn check_identity(&self) -> Result<(), StoreError> {
         file::check(&self.pool)
     }
+    fn name(&self) -> &'static str {
+        "sqlite"
+    }
     fn free_bytes(&self) -> Option<std::io::Result<u64>> {
         Some(file::free_bytes(&self.pool))
     }
