@@ -13,6 +13,7 @@ pub mod frame_blob;
 pub mod jobs;
 pub mod postgres;
 pub mod sessions;
+mod sql_rows;
 pub mod sqlite;
 pub mod tokens;
 pub mod tools;

@@ -4,9 +4,9 @@
 
 use super::{Db, StoreError, ts};
 use crate::store::sessions::{NewSession, SessionRow};
-use trackerr_api::session::{SessionKind, SessionStats};
+use crate::store::sql_rows::RawSessionRow;
 
-/// The metadata columns, in [`RawRow`] order (a macro: sqlx wants static SQL).
+/// The metadata columns, in [`RawSessionRow`] order (a macro: sqlx wants static SQL).
 macro_rules! columns {
     () => {
         concat!(
@@ -67,60 +67,9 @@ pub(super) async fn insert(db: &Db, new: NewSession) -> Result<i64, StoreError> 
     Ok(id)
 }
 
-/// One row of the metadata columns, as PostgreSQL returns it.
-#[derive(Debug, sqlx::FromRow)]
-struct RawRow {
-    id: i64,
-    tracker: String,
-    tool: String,
-    kind: String,
-    format: String,
-    frame_count: i64,
-    marker_count: i64,
-    frame_rate_hz: Option<f64>,
-    seen_fraction: Option<f64>,
-    sha256: String,
-    marker_ids: String,
-    ignored_labels: String,
-    stats: Option<String>,
-    created_at: String,
-}
-
-impl TryFrom<RawRow> for SessionRow {
-    type Error = StoreError;
-
-    fn try_from(r: RawRow) -> Result<Self, StoreError> {
-        let bad = |what: &str, e: &dyn std::fmt::Display| StoreError::Corrupt(format!("session {}: {what}: {e}", r.id));
-        let kind = SessionKind::parse(&r.kind).ok_or_else(|| bad("kind", &r.kind))?;
-        let marker_ids = serde_json::from_str(&r.marker_ids).map_err(|e| bad("marker_ids", &e))?;
-        let ignored_labels = serde_json::from_str(&r.ignored_labels).map_err(|e| bad("ignored_labels", &e))?;
-        let stats = match &r.stats {
-            Some(s) => serde_json::from_str(s).map_err(|e| bad("stats", &e))?,
-            None => SessionStats::default(),
-        };
-        let count = |v: i64, what: &str| usize::try_from(v).map_err(|e| bad(what, &e));
-        Ok(SessionRow {
-            id: r.id,
-            frame_count: count(r.frame_count, "frame_count")?,
-            marker_count: count(r.marker_count, "marker_count")?,
-            tracker: r.tracker,
-            tool: r.tool,
-            kind,
-            format: r.format,
-            frame_rate_hz: r.frame_rate_hz,
-            seen_fraction: r.seen_fraction,
-            sha256: r.sha256,
-            marker_ids,
-            ignored_labels,
-            stats,
-            created_at: r.created_at,
-        })
-    }
-}
-
 /// The metadata of session `id`, if any.
 pub(super) async fn get(db: &Db, id: i64) -> Result<Option<SessionRow>, StoreError> {
-    let row: Option<RawRow> = sqlx::query_as(concat!("SELECT ", columns!(), " FROM sessions WHERE id = $1"))
+    let row: Option<RawSessionRow> = sqlx::query_as(concat!("SELECT ", columns!(), " FROM sessions WHERE id = $1"))
         .bind(id)
         .fetch_optional(db)
         .await?;
@@ -129,7 +78,7 @@ pub(super) async fn get(db: &Db, id: i64) -> Result<Option<SessionRow>, StoreErr
 
 /// The sessions of `tracker`, oldest first.
 pub(super) async fn list_for_tracker(db: &Db, tracker: &str) -> Result<Vec<SessionRow>, StoreError> {
-    let rows: Vec<RawRow> =
+    let rows: Vec<RawSessionRow> =
         sqlx::query_as(concat!("SELECT ", columns!(), " FROM sessions WHERE tracker = $1 ORDER BY id"))
             .bind(tracker)
             .fetch_all(db)
@@ -148,7 +97,7 @@ pub(super) async fn get_with_blob(db: &Db, id: i64) -> Result<Option<(SessionRow
     #[derive(sqlx::FromRow)]
     struct WithBlob {
         #[sqlx(flatten)]
-        row: RawRow,
+        row: RawSessionRow,
         data: Vec<u8>,
     }
     let row: Option<WithBlob> = sqlx::query_as(concat!("SELECT ", columns!(), ", data FROM sessions WHERE id = $1"))

@@ -36,39 +36,7 @@ macro_rules! lease_end {
     };
 }
 
-impl FromRow<'_, SqliteRow> for JobRow {
-    fn from_row(r: &SqliteRow) -> Result<Self, sqlx::Error> {
-        Ok(Self {
-            id: r.try_get("id")?,
-            kind: r.try_get("kind")?,
-            status: r.try_get("status")?,
-            params: r.try_get("params")?,
-            progress: r.try_get("progress")?,
-            stage: r.try_get("stage")?,
-            result: r.try_get("result")?,
-            error: r.try_get("error")?,
-            seed: r.try_get("seed")?,
-            attempts: r.try_get("attempts")?,
-            lease_owner: r.try_get("lease_owner")?,
-            lease_expires_at: r.try_get("lease_expires_at")?,
-            cancel_requested: r.try_get("cancel_requested")?,
-            created_at: r.try_get("created_at")?,
-            started_at: r.try_get("started_at")?,
-            finished_at: r.try_get("finished_at")?,
-        })
-    }
-}
-
-impl FromRow<'_, SqliteRow> for Claimed {
-    fn from_row(r: &SqliteRow) -> Result<Self, sqlx::Error> {
-        Ok(Self {
-            id: r.try_get("id")?,
-            kind: r.try_get("kind")?,
-            params: r.try_get("params")?,
-            attempts: r.try_get("attempts")?,
-        })
-    }
-}
+crate::store::sql_rows::job_rows!(SqliteRow);
 
 /// Queues a job whose params were checked, submitted by `caller` (see
 /// `http::auth::Caller::key`), unless that would exceed `caps`. Counting and

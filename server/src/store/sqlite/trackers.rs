@@ -1,33 +1,8 @@
 //! Queries of the `trackers` table.
 
 use super::{BEGIN_WRITE, Db, StoreError, is_unique_violation, now_rfc3339};
+use crate::store::sql_rows::TrackerRow;
 use trackerr_api::tracker::{NewTracker, Tracker};
-
-/// One row of `trackers`.
-#[derive(Debug, Clone, sqlx::FromRow)]
-struct TrackerRow {
-    name: String,
-    vendor: Option<String>,
-    model: Option<String>,
-    serial: Option<String>,
-    notes: Option<String>,
-    created_at: String,
-    active_model_id: Option<i64>,
-}
-
-impl From<TrackerRow> for Tracker {
-    fn from(r: TrackerRow) -> Self {
-        Tracker {
-            name: r.name,
-            vendor: r.vendor,
-            model: r.model,
-            serial: r.serial,
-            notes: r.notes,
-            created_at: r.created_at,
-            active_model_id: r.active_model_id,
-        }
-    }
-}
 
 /// Inserts a tracker (already validated); [`StoreError::Conflict`] when the name is taken.
 pub(super) async fn create(db: &Db, new: &NewTracker) -> Result<Tracker, StoreError> {
