@@ -9,11 +9,13 @@
 //!
 //! ```text
 //! cargo build --release -p trackerr-server
-//! cargo run --release -p trackerr-tests --example realtime_bench -- [--requests N] [--server PATH | --in-process]
+//! cargo run --release -p trackerr-tests --example realtime_bench -- [--requests N] [--server PATH | --in-process] [--db URL]
 //! ```
 //!
 //! `--server` defaults to `target/release/trackerr`; without that binary (or
 //! with `--in-process`) the server runs in this process on its own runtime.
+//! `--db` runs it on that (empty) database, e.g. a `postgres://` URL, instead
+//! of a fresh SQLite file.
 
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
@@ -32,11 +34,12 @@ const MAX_REQUESTS: usize = 1_000_000;
 struct Args {
     requests: usize,
     server: Option<PathBuf>,
+    db: Option<String>,
 }
 
 fn parse_args() -> Args {
     let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
-    let mut args = Args { requests: 20_000, server: Some(root.join("target/release/trackerr")) };
+    let mut args = Args { requests: 20_000, server: Some(root.join("target/release/trackerr")), db: None };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -46,6 +49,7 @@ fn parse_args() -> Args {
             }
             "--server" => args.server = Some(PathBuf::from(it.next().expect("--server PATH"))),
             "--in-process" => args.server = None,
+            "--db" => args.db = Some(it.next().expect("--db URL")),
             other => panic!("unknown argument {other:?}"),
         }
     }
@@ -72,7 +76,7 @@ impl Drop for Server {
 }
 
 fn start_server(args: &Args, dir: &std::path::Path) -> (Server, String) {
-    let db = dir.join("bench.db");
+    let db = args.db.as_ref().map_or_else(|| dir.join("bench.db"), PathBuf::from);
     match &args.server {
         Some(bin) => {
             let mut child = Command::new(bin)
@@ -292,6 +296,10 @@ fn main() {
                 Server::Child(_) => format!("release binary {}", args.server.as_ref().unwrap().display()),
                 Server::InProcess(_) => "in-process (same binary as the client)".into(),
             }
+        );
+        println!(
+            "database: {}",
+            args.db.as_deref().map_or("a fresh SQLite file", |u| u.split('?').next().unwrap_or(u))
         );
         println!("requests per endpoint: {n} sequential, one keep-alive connection, after {WARMUP} warm-up requests");
         println!();

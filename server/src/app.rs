@@ -82,7 +82,7 @@ impl Application {
             config.require_token = true;
         }
         let (shutdown_tx, shutdown) = watch::channel(false);
-        let state = AppState { db, config: Arc::new(config), shutdown };
+        let state = AppState { db, config: Arc::new(config), cache: Arc::default(), shutdown };
         Ok(Self { listener, local_addr, state, shutdown_tx })
     }
 
@@ -108,7 +108,8 @@ impl Application {
     pub async fn run_until_stopped(self, shutdown: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
         let Self { listener, state, shutdown_tx, .. } = self;
         let db = state.db.clone();
-        let workers = crate::jobs::start(&state.db, state.config.workers, state.config.job_time_limit, &state.shutdown);
+        let workers = if state.config.role.runs_jobs() { state.config.workers } else { 0 };
+        let workers = crate::jobs::start(&state.db, workers, state.config.job_time_limit, &state.shutdown);
         let limits = http::conn::ConnLimits {
             header_read_timeout: state.config.header_read_timeout,
             max_per_address: state.config.max_connections_per_address.max(1),

@@ -83,6 +83,55 @@ pub const DEFAULT_MAX_JOB_SECONDS: u64 = 3600;
 /// so that a job within its estimate still finishes on a loaded machine.
 pub const DEFAULT_JOB_TIME_LIMIT: std::time::Duration = std::time::Duration::from_secs(2 * DEFAULT_MAX_JOB_SECONDS);
 
+/// What one server process does (`trackerr serve --role`; README, "Scale out").
+/// Several instances may share one PostgreSQL database in any mix of roles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// The HTTP API, the web client and job workers (the default).
+    #[default]
+    All,
+    /// The HTTP API and the web client, no job workers: jobs submitted here
+    /// run on the instances that have workers.
+    Api,
+    /// Job workers only; the HTTP listener serves `/healthz` and `/metrics`.
+    Worker,
+}
+
+impl Role {
+    /// The name `--role` takes and `/healthz` reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::All => "all",
+            Self::Api => "api",
+            Self::Worker => "worker",
+        }
+    }
+
+    /// Whether this instance runs job workers.
+    pub fn runs_jobs(self) -> bool {
+        self != Self::Api
+    }
+
+    /// Whether this instance serves the API and the web client.
+    pub fn serves_api(self) -> bool {
+        self != Self::Worker
+    }
+}
+
+impl std::str::FromStr for Role {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text {
+            "all" => Ok(Self::All),
+            "api" => Ok(Self::Api),
+            "worker" => Ok(Self::Worker),
+            _ => Err(format!("{text:?} is not a role: expected all, api or worker")),
+        }
+    }
+}
+
 /// Everything [`crate::app::Application::build`] needs.
 #[derive(Debug, Clone)]
 pub struct Config {
@@ -90,8 +139,10 @@ pub struct Config {
     pub db_path: PathBuf,
     /// Address to listen on, e.g. `127.0.0.1:8080`; port 0 picks a free port.
     pub bind: String,
-    /// Number of job workers.
+    /// Number of job workers (none when [`Config::role`] is [`Role::Api`]).
     pub workers: usize,
+    /// What this instance does: API, workers or both.
+    pub role: Role,
     /// Directory of the built web client, served at `/` when it holds an `index.html`.
     pub web_dir: PathBuf,
     /// Largest request body accepted outside upload routes, in bytes.
@@ -164,6 +215,7 @@ impl Config {
             db_path: db_path.into(),
             bind: DEFAULT_BIND.to_string(),
             workers: default_workers(),
+            role: Role::All,
             web_dir: PathBuf::from(DEFAULT_WEB_DIR),
             body_limit: DEFAULT_BODY_LIMIT,
             upload_limit: DEFAULT_UPLOAD_LIMIT,

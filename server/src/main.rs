@@ -70,10 +70,12 @@ struct ReproduceArgs {
 
 #[derive(Debug, Args)]
 struct ServeArgs {
-    /// SQLite database file (created, with its directory, and migrated), or the
-    /// `postgres://user:password@host/database` URL of an existing PostgreSQL database (migrated).
-    #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-    db: PathBuf,
+    #[command(flatten)]
+    db: DbArg,
+    /// What this instance does: all (API and job workers), api (no job workers) or worker
+    /// (job workers; the listener serves only /healthz and /metrics).
+    #[arg(long, env = "TRACKERR_ROLE", default_value = "all", value_parser = clap::value_parser!(config::Role))]
+    role: config::Role,
     /// Address to listen on; port 0 picks a free port.
     #[arg(long, env = "TRACKERR_BIND", default_value = config::DEFAULT_BIND)]
     bind: String,
@@ -178,12 +180,41 @@ fn positive(text: &str) -> Result<f64, String> {
     }
 }
 
+/// The database of `serve` and `token`: `--db`, else `TRACKERR_DB`, else
+/// `TRACKERR_DATABASE_URL`, else [`config::DEFAULT_DB`].
+#[derive(Debug, Args)]
+struct DbArg {
+    /// SQLite database file (created, with its directory, and migrated), `sqlite:` URL, or the
+    /// `postgres://user:password@host/database` URL of an existing PostgreSQL database (migrated)
+    /// [env: TRACKERR_DB or TRACKERR_DATABASE_URL] [default: data/trackerr.db]
+    #[arg(long = "db", value_name = "PATH_OR_URL")]
+    db: Option<PathBuf>,
+}
+
+impl DbArg {
+    /// The database to open; an error when the two variables disagree.
+    fn location(&self) -> Result<PathBuf, String> {
+        if let Some(db) = &self.db {
+            return Ok(db.clone());
+        }
+        let var = |name| std::env::var_os(name).filter(|v| !v.is_empty()).map(PathBuf::from);
+        match (var("TRACKERR_DB"), var("TRACKERR_DATABASE_URL")) {
+            (Some(a), Some(b)) if a != b => Err(format!(
+                "TRACKERR_DB ({}) and TRACKERR_DATABASE_URL ({}) name different databases; set one",
+                trackerr_server::store::describe(&a),
+                trackerr_server::store::describe(&b)
+            )),
+            (Some(db), _) | (None, Some(db)) => Ok(db),
+            (None, None) => Ok(PathBuf::from(config::DEFAULT_DB)),
+        }
+    }
+}
+
 /// The database of a `token` command.
 #[derive(Debug, Args)]
 struct TokenDb {
-    /// SQLite database file, or a `postgres://` URL.
-    #[arg(long, env = "TRACKERR_DB", default_value = config::DEFAULT_DB)]
-    db: PathBuf,
+    #[command(flatten)]
+    db: DbArg,
     /// Create the database if it does not exist (always done for the default path).
     #[arg(long, env = "TRACKERR_CREATE")]
     create: bool,
@@ -313,7 +344,15 @@ fn init_tracing() {
 
 fn serve(args: ServeArgs) -> ExitCode {
     init_tracing();
-    let mut config = Config::new(args.db);
+    let db = match args.db.location() {
+        Ok(db) => db,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut config = Config::new(db);
+    config.role = args.role;
     config.bind = args.bind;
     config.web_dir = args.web_dir;
     if let Some(workers) = args.workers {
@@ -418,5 +457,5 @@ fn token(command: TokenCommand) -> ExitCode {
         TokenCommand::List { db } => (db, Action::List),
         TokenCommand::Revoke { name, db } => (db, Action::Revoke { name }),
     };
-    report(run(&db.db, db.create, action))
+    report(db.db.location().and_then(|location| run(&location, db.create, action)))
 }

@@ -14,6 +14,18 @@ fn trackerr(args: &[&str], db: &Path) -> Output {
         .arg(db)
         .arg("--create")
         .env_remove("TRACKERR_DB")
+        .env_remove("TRACKERR_DATABASE_URL")
+        .env_remove("TRACKERR_BIND")
+        .output()
+        .expect("run trackerr")
+}
+
+/// `trackerr` with the database named by `TRACKERR_DATABASE_URL` only.
+fn trackerr_by_url(args: &[&str], url: &str) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_trackerr"))
+        .args(args)
+        .env_remove("TRACKERR_DB")
+        .env("TRACKERR_DATABASE_URL", url)
         .env_remove("TRACKERR_BIND")
         .output()
         .expect("run trackerr")
@@ -27,34 +39,66 @@ fn text(bytes: &[u8]) -> String {
 fn create_list_revoke() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("t.db");
-    let out = trackerr(&["token", "create", "--scope", "lab", "--name", "lab-1"], &db);
+    let token = create_list_revoke_with(|args| trackerr(args, &db));
+    let raw = std::fs::read(&db).unwrap();
+    assert!(!raw.windows(token.len()).any(|w| w == token.as_bytes()), "only the hash is stored");
+}
+
+/// The same commands on PostgreSQL, the database given by `TRACKERR_DATABASE_URL`
+/// (skipped without a test cluster, see `store::postgres::testing`).
+#[test]
+fn create_list_revoke_on_postgres() {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let Some(db) = runtime.block_on(trackerr_server::store::postgres::testing::fresh()) else { return };
+    let token = create_list_revoke_with(|args| trackerr_by_url(args, &db.url));
+    let stored: Vec<String> = runtime.block_on(async {
+        use sqlx::Connection;
+        let mut conn = sqlx::PgConnection::connect(&db.url).await.unwrap();
+        sqlx::query_scalar("SELECT hash FROM tokens").fetch_all(&mut conn).await.unwrap()
+    });
+    assert_eq!(stored.len(), 2);
+    assert!(stored.iter().all(|h| !h.contains(&token[4..])), "only the hash is stored");
+
+    // The two variables must agree.
+    let out = Command::new(env!("CARGO_BIN_EXE_trackerr"))
+        .args(["token", "list"])
+        .env("TRACKERR_DB", "elsewhere.db")
+        .env("TRACKERR_DATABASE_URL", &db.url)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("name different databases"), "{}", text(&out.stderr));
+}
+
+/// create, a refused duplicate and scope, list, revoke through `trackerr`; the lab token.
+fn create_list_revoke_with(trackerr: impl Fn(&[&str]) -> Output) -> String {
+    let out = trackerr(&["token", "create", "--scope", "lab", "--name", "lab-1"]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let token = text(&out.stdout).trim().to_string();
     assert!(token.starts_with("trk_") && token.len() == 68, "{token:?}");
 
-    let again = trackerr(&["token", "create", "--scope", "lab", "--name", "lab-1"], &db);
+    let again = trackerr(&["token", "create", "--scope", "lab", "--name", "lab-1"]);
     assert!(!again.status.success());
     assert!(text(&again.stderr).contains("already exists"), "{}", text(&again.stderr));
-    let bad = trackerr(&["token", "create", "--scope", "root", "--name", "x"], &db);
+    let bad = trackerr(&["token", "create", "--scope", "root", "--name", "x"]);
     assert!(!bad.status.success());
     assert!(text(&bad.stderr).contains("scope"), "{}", text(&bad.stderr));
 
-    let out = trackerr(&["token", "create", "--scope", "reader", "--name", "nav"], &db);
+    let out = trackerr(&["token", "create", "--scope", "reader", "--name", "nav"]);
     assert!(out.status.success());
-    let listed = trackerr(&["token", "list"], &db);
+    let listed = trackerr(&["token", "list"]);
     assert!(listed.status.success());
     let listing = text(&listed.stdout);
     assert!(listing.contains("lab-1") && listing.contains("nav") && listing.contains("reader"), "{listing}");
     assert!(!listing.contains(&token), "the token itself is never listed");
-    let raw = std::fs::read(&db).unwrap();
-    assert!(!raw.windows(token.len()).any(|w| w == token.as_bytes()), "only the hash is stored");
 
-    let revoked = trackerr(&["token", "revoke", "lab-1"], &db);
+    let revoked = trackerr(&["token", "revoke", "lab-1"]);
     assert!(revoked.status.success(), "{}", text(&revoked.stderr));
-    let listing = text(&trackerr(&["token", "list"], &db).stdout);
+    let listing = text(&trackerr(&["token", "list"]).stdout);
     let line = listing.lines().find(|l| l.starts_with("lab-1")).unwrap();
     assert!(!line.trim_end().ends_with('-'), "revocation time shown: {line}");
-    assert!(!trackerr(&["token", "revoke", "lab-1"], &db).status.success());
+    assert!(!trackerr(&["token", "revoke", "lab-1"]).status.success());
+    token
 }
 
 /// The status of a minimal HTTP/1.1 GET.

@@ -228,9 +228,18 @@ pub async fn spawn_app_with(configure: impl FnOnce(&mut Config)) -> TestApp {
 /// with `scripts/postgres`); `None`, after printing why, when no cluster is
 /// configured, and a panic instead when `TRACKERR_REQUIRE_POSTGRES=1`.
 pub async fn spawn_postgres_app() -> Option<TestApp> {
+    spawn_postgres_app_with(|_| {}).await
+}
+
+/// [`spawn_postgres_app`] with a configuration changed by `configure` (as [`spawn_app_with`]).
+pub async fn spawn_postgres_app_with(configure: impl FnOnce(&mut Config)) -> Option<TestApp> {
     let db = trackerr_server::store::postgres::testing::fresh().await?;
     let url = db.url.clone();
-    let mut app = spawn_app_with(move |config| config.db_path = url.into()).await;
+    let mut app = spawn_app_with(move |config| {
+        configure(config);
+        config.db_path = url.into();
+    })
+    .await;
     app.postgres = Some(db);
     let health: Value = app.get("/healthz").await.json().await.expect("/healthz answers JSON");
     assert_eq!(health["backend"], "postgres", "the server under test runs on PostgreSQL: {health}");

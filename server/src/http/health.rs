@@ -28,6 +28,9 @@ pub struct Health {
     /// The storage backend: `sqlite` or `postgres` (docs/design.md, "Storage").
     #[schema(example = "sqlite")]
     pub backend: String,
+    /// What this instance does: `all` (API and workers), `api` or `worker`
+    /// (README, "Scale out").
+    pub role: crate::config::Role,
 }
 
 /// The routes of this module.
@@ -63,7 +66,7 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
         Ok(_) => {}
         Err(e) => tracing::warn!(error = %e, "cannot read the free space of the database's file system"),
     }
-    Ok(Json(Health { status: "ok".into(), backend: state.db.name().into() }))
+    Ok(Json(Health { status: "ok".into(), backend: state.db.name().into(), role: state.config.role }))
 }
 
 /// Whether `method` on `path` may write to the database: an `/api/v1` route

@@ -11,6 +11,7 @@
 
 pub mod auth;
 pub mod body_rate;
+pub mod cache;
 pub mod conn;
 pub mod docs;
 pub mod error;
@@ -55,6 +56,8 @@ pub struct AppState {
     pub db: Db,
     /// The configuration the server started with.
     pub config: Arc<Config>,
+    /// Tools, models and active model ids for the real-time routes and the model poll.
+    pub cache: Arc<cache::Cache>,
     /// Becomes `true` when the server starts shutting down (for long-lived
     /// responses such as event streams, and for job workers).
     pub shutdown: watch::Receiver<bool>,
@@ -78,6 +81,20 @@ pub fn api_routes() -> OpenApiRouter<AppState> {
         .nest(API_BASE, v1)
 }
 
+/// The routes of a `--role worker` instance: `/healthz` and `/metrics`.
+fn worker_routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().merge(health::router()).merge(metrics::router())
+}
+
+/// Every other path of a `--role worker` instance: 404 problem+json saying why.
+async fn not_served_by_worker(OriginalUri(uri): OriginalUri) -> ApiError {
+    ApiError::NotFound(format!(
+        "no route {}: this instance runs with --role worker and serves only /healthz and /metrics; \
+         send API requests to an instance with --role all or api",
+        uri.path()
+    ))
+}
+
 /// The OpenAPI 3.1 document of every route (what `/api/v1/openapi.json` serves).
 pub fn openapi() -> utoipa::openapi::OpenApi {
     let mut openapi = api_routes().into_openapi();
@@ -88,13 +105,18 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 /// The complete application router: API, Swagger UI, web client, body
 /// limit, bearer-token auth, request timeout, slow-body limits, load
 /// shedding, head-size limits, `OPTIONS` answers, problem+json for every
-/// error answer, request tracing.
+/// error answer, request tracing. A `--role worker` instance has only
+/// `/healthz` and `/metrics` behind the same layers.
 ///
 /// Layers run from the last added (outermost) to the first; add a new one
 /// at the place in the list where it should see requests.
 pub fn router(state: AppState) -> Router {
-    let (api, _spec) = api_routes().split_for_parts();
     let config = &state.config;
+    let api = if config.role.serves_api() {
+        api_routes().split_for_parts().0.merge(docs::swagger_ui()).fallback(web::fallback)
+    } else {
+        worker_routes().split_for_parts().0.fallback(not_served_by_worker)
+    };
     let auth = auth::Auth::new(state.db.clone(), config.require_token);
     let permits = limits::Permits::new(config.max_in_flight, config.max_in_flight_realtime);
     let body_rate = body_rate::BodyRate {
@@ -105,8 +127,6 @@ pub fn router(state: AppState) -> Router {
     let head_limits =
         head_limits::HeadLimits { max_uri_bytes: config.max_uri_bytes, max_header_bytes: config.max_header_bytes };
     let app = api
-        .merge(docs::swagger_ui())
-        .fallback(web::fallback)
         .layer(middleware::from_fn_with_state(state.db.clone(), health::guard_writes))
         .layer(middleware::from_fn_with_state(auth, auth::require))
         .layer(middleware::from_fn_with_state(Arc::new(origin::Policy::from_config(config)), origin::check))

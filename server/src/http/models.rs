@@ -2,6 +2,7 @@
 //! activate, and the active model that navigation systems poll (with a strong
 //! `ETag` and `If-None-Match` → 304). Also the builtin models.
 
+use super::cache::CachedModel;
 use super::error::ApiError;
 use super::extract::{ApiJson, ApiPath};
 use super::{API_BASE, AppState};
@@ -9,7 +10,6 @@ use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use sha2::{Digest, Sha256};
 use trackerr_api::model::{ActivateModel, ActiveModelChanged, ErrorModelDoc, ModelRecord, validate_model};
 use trackerr_api::problem::Problem;
 use trackerr_core::model::ErrorModel;
@@ -102,8 +102,8 @@ async fn get_model(
     ApiPath(id): ApiPath<i64>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let record = state.db.model(id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
-    tagged_json(&record, &headers, None)
+    let cached = state.cache.model(&state, id).await?;
+    tagged_json(&cached, &headers, None)
 }
 
 /// Makes one of the tracker's models its active model (what
@@ -160,12 +160,9 @@ async fn get_active_model(
     ApiPath(tracker): ApiPath<String>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let record = state
-        .db
-        .active_model(&tracker)
-        .await?
-        .ok_or_else(|| ApiError::NotFound(format!("tracker {tracker:?} has no active model")))?;
-    tagged_json(&record, &headers, Some("no-cache"))
+    let id = state.cache.active_id(&state, &tracker).await?;
+    let cached = state.cache.model(&state, id).await?;
+    tagged_json(&cached, &headers, Some("no-cache"))
 }
 
 /// A model compiled into the server (e.g. `paper-table3`), usable in model
@@ -185,12 +182,6 @@ async fn get_builtin_model(ApiPath(name): ApiPath<String>) -> Result<Json<&'stat
     crate::services::models::builtin(&name).map(Json).ok_or_else(|| ApiError::not_found("builtin model", &name))
 }
 
-/// The strong entity tag of a body: `"m<id>-<sha256 prefix>"`.
-fn etag(id: i64, body: &[u8]) -> String {
-    let digest = Sha256::digest(body);
-    format!("\"m{id}-{}\"", hex::encode(&digest[..12]))
-}
-
 /// Whether an `If-None-Match` header matches `tag` (weak comparison, RFC 9110 §13.1.2).
 fn none_match(headers: &HeaderMap, tag: &str) -> bool {
     headers
@@ -200,23 +191,22 @@ fn none_match(headers: &HeaderMap, tag: &str) -> bool {
         .any(|v| v.split(',').map(str::trim).any(|t| t == "*" || t.strip_prefix("W/").unwrap_or(t) == tag))
 }
 
-/// `record` as JSON with its `ETag`, or 304 when `If-None-Match` names it.
+/// A model's JSON with its `ETag`, or 304 when `If-None-Match` names it.
 fn tagged_json(
-    record: &ModelRecord,
+    model: &CachedModel,
     headers: &HeaderMap,
     cache_control: Option<&'static str>,
 ) -> Result<Response, ApiError> {
-    let body = serde_json::to_vec(record).map_err(ApiError::internal)?;
-    let tag = etag(record.id, &body);
-    let mut response = if none_match(headers, &tag) {
+    let tag = &model.etag;
+    let mut response = if none_match(headers, tag) {
         StatusCode::NOT_MODIFIED.into_response()
     } else {
-        let mut r = body.into_response();
+        let mut r = model.body.clone().into_response();
         r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
         r
     };
     let h = response.headers_mut();
-    h.insert(header::ETAG, HeaderValue::from_str(&tag).map_err(ApiError::internal)?);
+    h.insert(header::ETAG, HeaderValue::from_str(tag).map_err(ApiError::internal)?);
     if let Some(cc) = cache_control {
         h.insert(header::CACHE_CONTROL, HeaderValue::from_static(cc));
     }

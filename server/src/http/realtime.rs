@@ -2,25 +2,21 @@
 //! of the error at a tool's targets (docs/method.md §6) and correction of one
 //! measured frame with a tracker's model (docs/method.md §3.8).
 //!
-//! Both answer synchronously and are on the hot path of navigation systems,
-//! so parsed tools (by name) and stored models (by id) are cached in memory:
-//! both are immutable once created. The active model id of a tracker is
-//! cached too, and dropped whenever [`Store::activation_generation`](crate::store::Store::activation_generation)
-//! changes (every activation in this process), so an activation takes effect
-//! at once; an entry is also re-read after [`ACTIVE_MAX_AGE`], which bounds
-//! the staleness when another process changes the database.
+//! Both answer synchronously and are on the hot path of navigation systems:
+//! tools, models and each tracker's active model come from the
+//! [`Cache`](super::cache::Cache) of the application state.
 
 use super::AppState;
+use super::cache::CachedTool;
 use super::error::ApiError;
 use super::extract::{ApiJson, ApiPath};
 use crate::services::models::ResolveError;
+use axum::Json;
 use axum::extract::State;
-use axum::{Extension, Json};
-use std::collections::{BTreeMap, HashMap, HashSet};
-use std::sync::{Arc, RwLock};
-use std::time::{Duration, Instant};
+use std::collections::BTreeMap;
+use std::sync::Arc;
 use trackerr_api::model::{
-    CorrectRequest, CorrectResponse, ModelRef, ModelSource, Pose, PredictRequest, PredictResponse, TargetError, ToolRef,
+    CorrectRequest, CorrectResponse, Pose, PredictRequest, PredictResponse, TargetError, ToolRef,
 };
 use trackerr_api::problem::{FieldError, Problem};
 use trackerr_core::correction::{CorrectionError, CorrectionOptions, correct, expected_fre_rms};
@@ -35,125 +31,10 @@ use utoipa_axum::routes;
 
 /// Tolerance of the `pose.rotation` check (orthonormality and determinant).
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
-/// Most entries per cache before it is emptied (tools and models are few).
-const CACHE_CAPACITY: usize = 4096;
-/// Longest time a cached active model id is used without reading the database.
-pub const ACTIVE_MAX_AGE: Duration = Duration::from_secs(1);
 
-/// The routes of this module, relative to `/api/v1`, with their own cache.
+/// The routes of this module, relative to `/api/v1`.
 pub fn router() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(predict))
-        .routes(routes!(correct_frame))
-        .layer(Extension(Arc::new(Cache::default())))
-}
-
-/// A stored tool, parsed and validated once.
-struct CachedTool {
-    tool: Tool,
-    index: HashMap<String, usize>,
-    faulty: HashSet<String>,
-}
-
-impl CachedTool {
-    fn new(tool: Tool, faulty: HashSet<String>) -> Self {
-        let index = tool.markers.iter().enumerate().map(|(i, m)| (m.id.clone(), i)).collect();
-        Self { tool, index, faulty }
-    }
-
-    /// The refusal of a marker id that is not an active marker of the tool.
-    fn unknown(&self, id: &str) -> String {
-        if self.faulty.contains(id) {
-            format!("marker {id:?} is a faulty marker of tool {:?} (never seen)", self.tool.name)
-        } else {
-            format!("tool {:?} has no marker {id:?}", self.tool.name)
-        }
-    }
-}
-
-/// A stored model, parsed once.
-struct CachedModel {
-    tracker: String,
-    model: Arc<ErrorModel>,
-}
-
-/// Parsed tools by name and models by id (both immutable once stored).
-#[derive(Default)]
-struct Cache {
-    tools: RwLock<HashMap<String, Arc<CachedTool>>>,
-    models: RwLock<HashMap<i64, Arc<CachedModel>>>,
-    /// Active model id per tracker, with the activation generation read
-    /// before the database and the time it was read.
-    active: RwLock<HashMap<String, (i64, u64, Instant)>>,
-}
-
-fn insert_bounded<K: std::hash::Hash + Eq, V>(map: &RwLock<HashMap<K, V>>, key: K, value: V) {
-    let mut map = map.write().unwrap_or_else(|e| e.into_inner());
-    if map.len() >= CACHE_CAPACITY {
-        map.clear();
-    }
-    map.insert(key, value);
-}
-
-impl Cache {
-    /// The stored tool `name`; 404 when unknown, 422 when it no longer converts.
-    async fn tool(&self, state: &AppState, name: &str) -> Result<Arc<CachedTool>, ApiError> {
-        if let Some(t) = self.tools.read().unwrap_or_else(|e| e.into_inner()).get(name) {
-            return Ok(t.clone());
-        }
-        let (spec, tool) = crate::services::tools::load(&state.db, name).await?;
-        let faulty = spec.faulty_markers.iter().map(|m| m.id.clone()).collect();
-        let cached = Arc::new(CachedTool::new(tool, faulty));
-        insert_bounded(&self.tools, name.to_string(), cached.clone());
-        Ok(cached)
-    }
-
-    /// The stored model `id`; 404 when unknown.
-    async fn model(&self, state: &AppState, id: i64) -> Result<Arc<CachedModel>, ApiError> {
-        if let Some(m) = self.models.read().unwrap_or_else(|e| e.into_inner()).get(&id) {
-            return Ok(m.clone());
-        }
-        let record = state.db.model(id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
-        let cached = Arc::new(CachedModel { tracker: record.tracker, model: Arc::new(record.model) });
-        insert_bounded(&self.models, id, cached.clone());
-        Ok(cached)
-    }
-
-    /// The id of `tracker`'s active model: 404 for an unknown tracker or
-    /// when none is active.
-    async fn active_id(&self, state: &AppState, tracker: &str) -> Result<i64, ApiError> {
-        let generation = state.db.activation_generation();
-        if let Some(&(id, g, at)) = self.active.read().unwrap_or_else(|e| e.into_inner()).get(tracker)
-            && g == generation
-            && at.elapsed() < ACTIVE_MAX_AGE
-        {
-            return Ok(id);
-        }
-        let read_at = Instant::now();
-        let id = state
-            .db
-            .active_model_id(tracker)
-            .await?
-            .ok_or_else(|| ApiError::NotFound(format!("tracker {tracker:?} has no active model")))?;
-        insert_bounded(&self.active, tracker.to_string(), (id, generation, read_at));
-        Ok(id)
-    }
-
-    /// A model reference resolved like [`crate::services::models::resolve`] (label,
-    /// validation, fields prefixed `model.`), stored models from the cache.
-    async fn resolve(&self, state: &AppState, reference: &ModelRef) -> Result<(String, Arc<ErrorModel>), ApiError> {
-        if let ModelSource::ModelId(id) = reference.source {
-            if let Some(e) = reference.check_label() {
-                return Err(ApiError::field(format!("model.{}", e.field), e.message));
-            }
-            let cached = self.model(state, id).await?;
-            return Ok((reference.label_or_default(0), cached.model.clone()));
-        }
-        let (label, model) = crate::services::models::resolve(&state.db, None, reference, 0)
-            .await
-            .map_err(|e| ApiError::from(e.prefixed("model")))?;
-        Ok((label, Arc::new(model)))
-    }
+    OpenApiRouter::new().routes(routes!(predict)).routes(routes!(correct_frame))
 }
 
 fn finite(v: &[f64]) -> bool {
@@ -184,11 +65,10 @@ fn finite(v: &[f64]) -> bool {
 )]
 async fn predict(
     State(state): State<AppState>,
-    Extension(cache): Extension<Arc<Cache>>,
     ApiJson(req): ApiJson<PredictRequest>,
 ) -> Result<Json<PredictResponse>, ApiError> {
     let tool = match &req.tool {
-        ToolRef::Name(name) => cache.tool(&state, name).await?,
+        ToolRef::Name(name) => state.cache.tool(&state, name).await?,
         ToolRef::Spec(spec) => {
             let tool = spec.to_core().map_err(|errors| {
                 ApiError::Validation(
@@ -198,7 +78,7 @@ async fn predict(
             Arc::new(CachedTool::new(tool, spec.faulty_markers.iter().map(|m| m.id.clone()).collect()))
         }
     };
-    let (label, model) = cache.resolve(&state, &req.model).await?;
+    let (label, model) = state.cache.resolve(&state, &req.model).await?;
 
     let pose = req.pose.to_core();
     let mut errors = Vec::new();
@@ -336,15 +216,14 @@ fn prediction_error(e: PredictionError) -> ApiError {
 )]
 async fn correct_frame(
     State(state): State<AppState>,
-    Extension(cache): Extension<Arc<Cache>>,
     ApiPath(tracker): ApiPath<String>,
     ApiJson(req): ApiJson<CorrectRequest>,
 ) -> Result<Json<CorrectResponse>, ApiError> {
     let model_id = match req.model_id {
         Some(id) => id,
-        None => cache.active_id(&state, &tracker).await?,
+        None => state.cache.active_id(&state, &tracker).await?,
     };
-    let cached = cache.model(&state, model_id).await?;
+    let cached = state.cache.model(&state, model_id).await?;
     if cached.tracker != tracker {
         // A model of this tracker proves that it exists; otherwise tell 404 from 422.
         if !state.db.tracker_exists(&tracker).await? {
@@ -357,7 +236,7 @@ async fn correct_frame(
         .into());
     }
     let model = &cached.model;
-    let tool = cache.tool(&state, &req.tool).await?;
+    let tool = state.cache.tool(&state, &req.tool).await?;
     let n = tool.tool.markers.len();
 
     let mut errors = Vec::new();

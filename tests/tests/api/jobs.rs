@@ -173,7 +173,19 @@ async fn params_are_checked_before_queuing() {
 /// The same numbers as `trackerr pivot --json` on the same file.
 #[tokio::test]
 async fn pivot_job_matches_the_command_line() {
-    let app = with_tracker(spawn_app().await).await;
+    pivot_job_matches_the_command_line_on(spawn_app().await).await;
+}
+
+/// As [`pivot_job_matches_the_command_line`], on PostgreSQL (docs/design.md, "Storage").
+#[tokio::test]
+async fn pivot_job_matches_the_command_line_on_postgres() {
+    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
+        pivot_job_matches_the_command_line_on(app).await;
+    }
+}
+
+async fn pivot_job_matches_the_command_line_on(app: TestApp) {
+    let app = with_tracker(app).await;
     let csv = csv_poses();
     let session = upload_poses(&app, &csv).await;
     let (job, result) = app.run_job("pivot_calibration", json!({"session": session})).await;
@@ -245,7 +257,19 @@ async fn failed_jobs_explain_and_have_no_result() {
 
 #[tokio::test]
 async fn events_cancel_and_queue_order() {
-    let app = with_tracker(spawn_app_with(|c| c.workers = 1).await).await;
+    events_cancel_and_queue_order_on(spawn_app_with(|c| c.workers = 1).await).await;
+}
+
+/// As [`events_cancel_and_queue_order`], on PostgreSQL (docs/design.md, "Storage").
+#[tokio::test]
+async fn events_cancel_and_queue_order_on_postgres() {
+    if let Some(app) = trackerr_tests::spawn_postgres_app_with(|c| c.workers = 1).await {
+        events_cancel_and_queue_order_on(app).await;
+    }
+}
+
+async fn events_cancel_and_queue_order_on(app: TestApp) {
+    let app = with_tracker(app).await;
     let long = app.submit_job("simulate_calibration", long_job()["params"].clone()).await;
     let long_id = long["id"].as_i64().unwrap();
     assert_eq!(long["params"]["seed"], 3);
@@ -455,7 +479,19 @@ async fn synthesis_is_reproducible() {
 /// fit is wired too.
 #[tokio::test]
 async fn simulations_and_the_joint_fit_run() {
-    let app = with_tracker(spawn_app().await).await;
+    simulations_and_the_joint_fit_run_on(spawn_app().await).await;
+}
+
+/// As [`simulations_and_the_joint_fit_run`], on PostgreSQL (docs/design.md, "Storage").
+#[tokio::test]
+async fn simulations_and_the_joint_fit_run_on_postgres() {
+    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
+        simulations_and_the_joint_fit_run_on(app).await;
+    }
+}
+
+async fn simulations_and_the_joint_fit_run_on(app: TestApp) {
+    let app = with_tracker(app).await;
     let models = json!([{"builtin": "paper-table3"}, {"inline": {"systematic": null,
         "random": {"kind": "normal", "covariance": [[0.000576, 0, 0], [0, 0.000529, 0], [0, 0, 0.006561]]}}}]);
     let t = Instant::now();
@@ -504,7 +540,18 @@ async fn simulations_and_the_joint_fit_run() {
 /// `reproduce_paper --quick` through the queue: the claim table of R1–R7.
 #[tokio::test]
 async fn reproduce_paper_quick() {
-    let app = spawn_app().await;
+    reproduce_paper_quick_on(spawn_app().await).await;
+}
+
+/// As [`reproduce_paper_quick`], on PostgreSQL (docs/design.md, "Storage").
+#[tokio::test]
+async fn reproduce_paper_quick_on_postgres() {
+    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
+        reproduce_paper_quick_on(app).await;
+    }
+}
+
+async fn reproduce_paper_quick_on(app: TestApp) {
     let t = Instant::now();
     let (job, r) = app.run_job("reproduce_paper", json!({"quick": true, "seed": 1})).await;
     eprintln!("reproduce_paper quick: {:?}", t.elapsed());

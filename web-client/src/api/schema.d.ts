@@ -684,6 +684,11 @@ export interface components {
              * @example sqlite
              */
             backend: string;
+            /**
+             * @description What this instance does: `all` (API and workers), `api` or `worker`
+             *     (README, "Scale out").
+             */
+            role: components["schemas"]["Role"];
             /** @description Always `"ok"`. */
             status: string;
         };
@@ -1182,6 +1187,12 @@ export interface components {
         };
         /** @description Result of `reproduce_paper` (docs/api.md, "Jobs"). */
         ReproducePaperResult: Record<string, never>;
+        /**
+         * @description What one server process does (`trackerr serve --role`; README, "Scale out").
+         *     Several instances may share one PostgreSQL database in any mix of roles.
+         * @enum {string}
+         */
+        Role: "all" | "api" | "worker";
         /**
          * @description A stored session, as answered by `POST /trackers/{tracker}/sessions`,
          *     `GET /sessions/{id}` and `GET /trackers/{tracker}/sessions`.

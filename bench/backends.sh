@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# SQLite and PostgreSQL side by side, one run, one machine (docs/performance.md,
+# "Backends"): the job queue (queue_bench: no-op claim throughput with one and two
+# instances, submit-to-start latency of an idle worker) and the real-time routes
+# (realtime_bench: /correct, /predict and the model poll served by the release
+# server on each backend). PostgreSQL is a throwaway cluster in a temporary
+# directory (scripts/postgres), on a Unix socket; it is stopped and removed at exit.
+# Usage: bench/backends.sh [REQUESTS]   (per real-time endpoint; default 20000)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+REQUESTS="${1:-20000}"
+
+cargo build --release --locked -p trackerr-server --bin trackerr
+cargo build --release --locked -p trackerr-tests --example queue_bench --example realtime_bench
+
+pg_dir=
+trap '[ -z "$pg_dir" ] || scripts/postgres stop "$pg_dir"' EXIT
+eval "$(scripts/postgres start)"
+pg_dir=$TRACKERR_POSTGRES_DIR
+export TRACKERR_TEST_POSTGRES_URL
+echo "PostgreSQL: $("$(ls -d /usr/lib/postgresql/*/bin | sort -V | tail -n 1)/postgres" --version)"
+
+echo "## Job queue"
+./target/release/examples/queue_bench
+
+db_url() { # a fresh database of the throwaway cluster, for one server
+  local name="bench_$1_$$"
+  psql_bin=$(ls -d /usr/lib/postgresql/*/bin | sort -V | tail -n 1)/psql
+  "$psql_bin" -q "$TRACKERR_TEST_POSTGRES_URL" -c "CREATE DATABASE $name" >/dev/null
+  echo "${TRACKERR_TEST_POSTGRES_URL/\/postgres?//$name?}"
+}
+
+echo "## Real-time routes, SQLite"
+./target/release/examples/realtime_bench --requests "$REQUESTS"
+echo "## Real-time routes, PostgreSQL"
+./target/release/examples/realtime_bench --requests "$REQUESTS" --db "$(db_url realtime)"
