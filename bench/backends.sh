@@ -18,16 +18,15 @@ trap '[ -z "$pg_dir" ] || scripts/postgres stop "$pg_dir"' EXIT
 eval "$(scripts/postgres start)"
 pg_dir=$TRACKERR_POSTGRES_DIR
 export TRACKERR_TEST_POSTGRES_URL
-echo "PostgreSQL: $("$(ls -d /usr/lib/postgresql/*/bin | sort -V | tail -n 1)/postgres" --version)"
+PG_BIN=$(ls -d /usr/lib/postgresql/*/bin | sort -V | tail -n 1)
+echo "PostgreSQL: $("$PG_BIN/postgres" --version)"
 
 echo "## Job queue"
 ./target/release/examples/queue_bench
 
 db_url() { # a fresh database of the throwaway cluster, for one server
-  local name="bench_$1_$$"
-  psql_bin=$(ls -d /usr/lib/postgresql/*/bin | sort -V | tail -n 1)/psql
-  "$psql_bin" -q "$TRACKERR_TEST_POSTGRES_URL" -c "CREATE DATABASE $name" >/dev/null
-  echo "${TRACKERR_TEST_POSTGRES_URL/\/postgres?//$name?}"
+  "$PG_BIN/psql" -q "$TRACKERR_TEST_POSTGRES_URL" -c "CREATE DATABASE bench_$1" >/dev/null
+  echo "$TRACKERR_TEST_POSTGRES_URL" | sed "s#/postgres?#/bench_$1?#"
 }
 
 echo "## Real-time routes, SQLite"

@@ -27,16 +27,18 @@ const CAPS: Caps = Caps { per_caller: i64::MAX, total: i64::MAX };
 struct Args {
     jobs: usize,
     samples: usize,
+    spacing_ms: u64,
 }
 
 fn parse_args() -> Args {
-    let mut args = Args { jobs: 4000, samples: 400 };
+    let mut args = Args { jobs: 4000, samples: 400, spacing_ms: 5 };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         let mut value = || it.next().and_then(|v| v.parse::<usize>().ok()).expect("a count");
         match a.as_str() {
             "--jobs" => args.jobs = value().clamp(1, 1_000_000),
             "--samples" => args.samples = value().clamp(10, 100_000),
+            "--spacing-ms" => args.spacing_ms = value().clamp(1, 1000) as u64,
             other => panic!("unknown argument {other:?}"),
         }
     }
@@ -79,9 +81,10 @@ async fn throughput(instances: &[Db], jobs: usize) -> f64 {
     jobs as f64 / start.elapsed().as_secs_f64()
 }
 
-/// Submit-to-start times of `samples` jobs: submitted through the first
-/// instance, claimed by an idle worker on the last.
-async fn latency(instances: &[Db], samples: usize) -> Vec<Duration> {
+/// Submit-to-start times of `samples` jobs, `spacing` apart: submitted
+/// through the first instance, claimed by an idle worker on the last; and the
+/// times of the `submit` calls alone. Both sorted.
+async fn latency(instances: &[Db], samples: usize, spacing: Duration) -> (Vec<Duration>, Vec<Duration>) {
     let (submitter, worker_db) = (instances[0].clone(), instances[instances.len() - 1].clone());
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(i64, Instant)>();
     let worker = tokio::spawn(async move {
@@ -98,12 +101,15 @@ async fn latency(instances: &[Db], samples: usize) -> Vec<Duration> {
         }
         claimed
     });
+    let mut submits = Vec::with_capacity(samples);
     for _ in 0..samples {
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        tokio::time::sleep(spacing).await;
         let t = Instant::now();
         let id = submit(&submitter).await;
+        submits.push(t.elapsed());
         tx.send((id, t)).unwrap();
     }
+    submits.sort();
     let claimed = worker.await.unwrap();
     let mut submitted = std::collections::HashMap::new();
     while let Ok((id, t)) = rx.try_recv() {
@@ -111,7 +117,7 @@ async fn latency(instances: &[Db], samples: usize) -> Vec<Duration> {
     }
     let mut times: Vec<Duration> = claimed.iter().map(|(id, at)| at.duration_since(submitted[id])).collect();
     times.sort();
-    times
+    (times, submits)
 }
 
 fn pct(sorted: &[Duration], q: f64) -> f64 {
@@ -126,21 +132,24 @@ async fn open(url: &std::path::Path) -> Db {
 #[tokio::main]
 async fn main() {
     let args = parse_args();
+    let spacing = Duration::from_millis(args.spacing_ms);
     let dir = tempfile::tempdir().unwrap();
     println!("machine: {} cores", std::thread::available_parallelism().map_or(1, |n| n.get()));
     println!(
-        "throughput: {} no-op jobs, {CLAIMERS_PER_INSTANCE} claimers per instance; latency: {} jobs 5 ms apart",
-        args.jobs, args.samples
+        "throughput: {} no-op jobs, {CLAIMERS_PER_INSTANCE} claimers per instance; latency: {} jobs {} ms apart",
+        args.jobs, args.samples, args.spacing_ms
     );
     println!();
-    println!("| backend | instances | claim + finish, jobs/s | submit-to-start p50 ms | p99 ms |");
-    println!("|---|---:|---:|---:|---:|");
+    println!(
+        "| backend | instances | claim + finish, jobs/s | submit-to-start p50 ms | p99 ms | submit alone p50 ms |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|");
 
     let file = dir.path().join("queue.db");
     let sqlite = open(&file).await;
     let rate = throughput(std::slice::from_ref(&sqlite), args.jobs).await;
-    let lat = latency(std::slice::from_ref(&sqlite), args.samples).await;
-    println!("| SQLite | 1 | {rate:.0} | {:.2} | {:.2} |", pct(&lat, 0.5), pct(&lat, 0.99));
+    let (lat, sub) = latency(std::slice::from_ref(&sqlite), args.samples, spacing).await;
+    println!("| SQLite | 1 | {rate:.0} | {:.2} | {:.2} | {:.2} |", pct(&lat, 0.5), pct(&lat, 0.99), pct(&sub, 0.5));
     sqlite.close().await;
 
     let Some(pg) = trackerr_server::store::postgres::testing::fresh().await else {
@@ -154,9 +163,14 @@ async fn main() {
             instances.push(open(&url).await);
         }
         let rate = throughput(&instances, args.jobs).await;
-        let lat = latency(&instances, args.samples).await;
+        let (lat, sub) = latency(&instances, args.samples, spacing).await;
         let via = if n == 2 { " (submitted on one, claimed on the other)" } else { "" };
-        println!("| PostgreSQL | {n}{via} | {rate:.0} | {:.2} | {:.2} |", pct(&lat, 0.5), pct(&lat, 0.99));
+        println!(
+            "| PostgreSQL | {n}{via} | {rate:.0} | {:.2} | {:.2} | {:.2} |",
+            pct(&lat, 0.5),
+            pct(&lat, 0.99),
+            pct(&sub, 0.5)
+        );
         for db in instances {
             db.close().await;
         }

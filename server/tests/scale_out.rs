@@ -26,7 +26,12 @@ struct Instance {
 impl Instance {
     /// Starts `trackerr serve` on `db` with `args` and waits for its address.
     fn start(db: &TestDb, args: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_trackerr"))
+        Self::ready(Self::spawn(db, args))
+    }
+
+    /// Starts `trackerr serve` on `db` with `args`.
+    fn spawn(db: &TestDb, args: &[&str]) -> Child {
+        Command::new(env!("CARGO_BIN_EXE_trackerr"))
             .args(["serve", "--bind", "127.0.0.1:0", "--db", &db.url])
             .args(["--max-jobs", "1000", "--max-jobs-per-caller", "1000"])
             .args(args)
@@ -38,7 +43,11 @@ impl Instance {
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
-            .expect("start trackerr");
+            .expect("start trackerr")
+    }
+
+    /// The instance of `child` once it listens (its schema migrated, its builtin tools stored).
+    fn ready(mut child: Child) -> Self {
         let mut line = String::new();
         BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).expect("read stdout");
         let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected line {line:?}"));
@@ -161,8 +170,11 @@ fn synth_params(seed: u64) -> Value {
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn two_hundred_jobs_across_two_instances_run_exactly_once() {
     let Some(db) = fresh().await else { return };
-    let a = Instance::start(&db, &["--workers", "2"]);
-    let b = Instance::start(&db, &["--workers", "2"]);
+    // Both start at once on the empty database: migrations and the builtin
+    // tools are written by whichever comes first, once.
+    let (a, b) = (Instance::spawn(&db, &["--workers", "2"]), Instance::spawn(&db, &["--workers", "2"]));
+    let (a, b) = (Instance::ready(a), Instance::ready(b));
+    assert_eq!(b.get_json("/api/v1/tools/composite").await["name"], "composite");
     a.post("/api/v1/trackers", &json!({"name": "t"}), 201).await;
 
     let (a, b) = (std::sync::Arc::new(a), std::sync::Arc::new(b));

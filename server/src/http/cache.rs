@@ -1,5 +1,5 @@
 //! What the real-time routes and the model poll read on every request,
-//! cached in memory (docs/design.md, "Caches"): parsed tools by name and
+//! cached in memory (docs/design.md, "Storage", caches): parsed tools by name and
 //! stored models by id (both immutable once created; a model keeps its JSON
 //! body and `ETag` too), and the active model id of each tracker.
 //!

@@ -125,8 +125,8 @@ pub(super) async fn list(
 pub(super) async fn claim(db: &Db, owner: &str) -> Result<Option<Claimed>, StoreError> {
     Ok(sqlx::query_as(concat!(
         "WITH next AS (SELECT id FROM jobs \
-           WHERE status = 'queued' \
-              OR (status = 'running' AND lease_expires_at < now() AND NOT cancel_requested AND attempts < $3) \
+           WHERE status IN ('queued', 'running') \
+             AND (status = 'queued' OR (lease_expires_at < now() AND NOT cancel_requested AND attempts < $3)) \
            ORDER BY id LIMIT 1 FOR UPDATE SKIP LOCKED) \
          UPDATE jobs SET status = 'running', lease_owner = $1, lease_expires_at = ",
         lease_end!(2),
