@@ -26,6 +26,31 @@ enum Command {
     /// Create, list or revoke API tokens.
     #[command(subcommand)]
     Token(TokenCommand),
+    /// Write a consistent, checked copy of a (running) SQLite database.
+    Backup(BackupArgs),
+    /// Replace a SQLite database by a checked backup (not while a server holds it).
+    Restore(RestoreArgs),
+}
+
+#[derive(Debug, Args)]
+struct BackupArgs {
+    #[command(flatten)]
+    db: DbArg,
+    /// The backup file to write (replaced atomically when it exists).
+    #[arg(long)]
+    to: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct RestoreArgs {
+    /// The backup file.
+    #[arg(long)]
+    from: PathBuf,
+    #[command(flatten)]
+    db: DbArg,
+    /// Replace an existing database (kept beside it as `<db>.before-restore-<seconds>`).
+    #[arg(long)]
+    replace: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -332,6 +357,12 @@ fn main() -> ExitCode {
         Command::Pivot(args) => pivot(args),
         Command::Reproduce(args) => reproduce(args),
         Command::Token(command) => token(command),
+        Command::Backup(args) => {
+            report(args.db.location().and_then(|db| trackerr_server::cli::backup::backup(&db, &args.to)))
+        }
+        Command::Restore(args) => report(
+            args.db.location().and_then(|db| trackerr_server::cli::backup::restore(&args.from, &db, args.replace)),
+        ),
     }
 }
 

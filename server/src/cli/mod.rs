@@ -1,5 +1,6 @@
 //! Command-line subcommands other than `serve`.
 
+pub mod backup;
 pub mod pivot;
 pub mod reproduce;
 pub mod token;

@@ -222,6 +222,29 @@ pub async fn open(location: &Path, create: bool) -> Result<Db, StoreError> {
     Ok(Arc::new(sqlite::SqliteStore::open(&sqlite_path(location), create).await?))
 }
 
+/// What `trackerr backup` and `restore` say about a PostgreSQL database.
+pub const POSTGRES_BACKUP: &str = "a PostgreSQL database is backed up with PostgreSQL's own tools: \
+     pg_dump --format=custom --file=trackerr.dump URL, and restored with pg_restore --clean --dbname=URL trackerr.dump \
+     (docs/deploy.md, \"Backups\")";
+
+/// `trackerr backup`: a consistent, checked copy of the live SQLite
+/// database at `location` in `to` ([`sqlite::backup::backup`]).
+pub async fn backup(location: &Path, to: &Path) -> Result<sqlite::backup::Copied, StoreError> {
+    if postgres::is_url(location.to_str().unwrap_or_default()) {
+        return Err(StoreError::Unusable(POSTGRES_BACKUP.into()));
+    }
+    sqlite::backup::backup(&sqlite_path(location), to).await
+}
+
+/// `trackerr restore`: the SQLite database at `location` replaced by the
+/// checked backup `from` ([`sqlite::backup::restore`]).
+pub async fn restore(from: &Path, location: &Path, replace: bool) -> Result<sqlite::backup::Copied, StoreError> {
+    if postgres::is_url(location.to_str().unwrap_or_default()) {
+        return Err(StoreError::Unusable(POSTGRES_BACKUP.into()));
+    }
+    sqlite::backup::restore(from, &sqlite_path(location), replace).await
+}
+
 /// The file a SQLite location names: the path after `sqlite://` or `sqlite:`
 /// (without a `?query`), or `location` itself.
 fn sqlite_path(location: &Path) -> PathBuf {
@@ -318,6 +341,26 @@ pub enum StoreError {
     /// a regular file, read-only, not readable; the text says which.
     #[error("{0}")]
     Unusable(String),
+    /// The database's schema is newer than this binary's migrations
+    /// (docs/deploy.md, "Upgrades"): a downgrade, refused.
+    #[error(
+        "its schema is at version {database}, newer than version {binary}, the last this trackerr knows: \
+         it was written by a newer trackerr and a downgrade is refused; run that version again \
+         (or restore a backup taken with this one)"
+    )]
+    Newer {
+        /// The last migration the database records.
+        database: i64,
+        /// The last migration of this binary.
+        binary: i64,
+    },
+}
+
+/// Refuses a database whose last applied migration (`database`) is newer than
+/// the last of `migrator` ([`StoreError::Newer`]): migrations only go forward.
+pub fn check_schema_version(database: i64, migrator: &sqlx::migrate::Migrator) -> Result<(), StoreError> {
+    let binary = migrator.iter().map(|m| m.version).max().unwrap_or(0);
+    if database > binary { Err(StoreError::Newer { database, binary }) } else { Ok(()) }
 }
 
 /// The `title` of a job that failed because the database's file system is full.

@@ -140,6 +140,13 @@ impl PgStore {
         let location = describe(&options);
         let pool = PgPoolOptions::new().max_connections(MAX_CONNECTIONS).connect_with(options).await?;
         if let Err(e) = async {
+            let migrated: bool =
+                sqlx::query_scalar("SELECT to_regclass('_sqlx_migrations') IS NOT NULL").fetch_one(&pool).await?;
+            if migrated {
+                let applied: Option<i64> =
+                    sqlx::query_scalar("SELECT max(version) FROM _sqlx_migrations").fetch_one(&pool).await?;
+                super::check_schema_version(applied.unwrap_or(0), &MIGRATOR)?;
+            }
             MIGRATOR.run(&pool).await?;
             tools::insert_builtins(&pool).await
         }

@@ -7,6 +7,7 @@
 //! The idle-worker wake-up is in-process (a [`Notify`]); workers of other
 //! processes on the same file find new jobs by polling.
 
+pub mod backup;
 mod file;
 mod jobs;
 mod models;
@@ -105,6 +106,8 @@ pub struct SqliteStore {
     pool: SqlitePool,
     queued: Notify,
     activations: AtomicU64,
+    /// The shared lock that keeps a restore from replacing the file while it is open ([`backup::hold`]).
+    _held: std::fs::File,
 }
 
 impl SqliteStore {
@@ -140,19 +143,43 @@ impl SqliteStore {
             .foreign_keys(true)
             .busy_timeout(BUSY_TIMEOUT);
         let pool = SqlitePoolOptions::new().max_connections(8).connect_with(options).await?;
+        let held = match backup::hold(path) {
+            Ok(held) => held,
+            Err(e) => {
+                pool.close().await;
+                return Err(e);
+            }
+        };
         if let Err(e) = integrity_check(&pool).await {
+            pool.close().await;
+            return Err(e);
+        }
+        if let Err(e) = schema_version(&pool).await.and_then(|v| super::check_schema_version(v, &MIGRATOR)) {
             pool.close().await;
             return Err(e);
         }
         MIGRATOR.run(&pool).await?;
         tools::insert_builtins(&pool).await?;
         file::record(&file::path_of(&pool))?;
-        Ok(Self { pool, queued: Notify::new(), activations: AtomicU64::new(0) })
+        Ok(Self { pool, queued: Notify::new(), activations: AtomicU64::new(0), _held: held })
     }
 
     fn activated(&self) {
         self.activations.fetch_add(1, Ordering::AcqRel);
     }
+}
+
+/// The last migration applied to the database (0 for a new one).
+async fn schema_version(db: &Db) -> Result<i64, StoreError> {
+    let exists: Option<(String,)> =
+        sqlx::query_as("SELECT name FROM sqlite_master WHERE type = 'table' AND name = '_sqlx_migrations'")
+            .fetch_optional(db)
+            .await?;
+    if exists.is_none() {
+        return Ok(0);
+    }
+    let version: Option<i64> = sqlx::query_scalar("SELECT max(version) FROM _sqlx_migrations").fetch_one(db).await?;
+    Ok(version.unwrap_or(0))
 }
 
 /// `PRAGMA integrity_check`: [`StoreError::Corrupt`] listing the first
