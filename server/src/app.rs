@@ -33,6 +33,22 @@ pub enum StartupError {
         /// The cause.
         source: StoreError,
     },
+    /// The TLS certificate or key cannot be used.
+    #[error("cannot use the TLS certificate: {0}")]
+    Tls(#[from] crate::http::tls::TlsError),
+    /// Only one of `--tls-cert` and `--tls-key`.
+    #[error("--tls-cert and --tls-key go together: give both, or neither")]
+    TlsHalf,
+    /// A non-loopback address with neither TLS nor a TLS proxy in front.
+    #[error(
+        "refusing to serve plain HTTP on {addr}: tokens and recordings would cross the network in clear; \
+         give --tls-cert and --tls-key, or --behind-proxy ADDRESS when a TLS proxy at ADDRESS forwards to this \
+         server (docs/deploy.md, \"HTTPS\")"
+    )]
+    PlainHttp {
+        /// The bound address.
+        addr: SocketAddr,
+    },
     /// A non-loopback address without any API token.
     #[error(
         "refusing to listen on {addr} without an API token: create one with \
@@ -51,6 +67,7 @@ pub struct Application {
     listener: TcpListener,
     local_addr: SocketAddr,
     state: AppState,
+    tls: Option<Arc<crate::http::tls::Tls>>,
     shutdown_tx: watch::Sender<bool>,
 }
 
@@ -66,6 +83,14 @@ impl Application {
         let local_addr =
             listener.local_addr().map_err(|source| StartupError::Bind { addr: config.bind.clone(), source })?;
         config.local_addr = Some(local_addr);
+        let tls = match (&config.tls_cert, &config.tls_key) {
+            (Some(cert), Some(key)) => Some(crate::http::tls::Tls::load(cert, key)?),
+            (None, None) => None,
+            _ => return Err(StartupError::TlsHalf),
+        };
+        if !local_addr.ip().is_loopback() && tls.is_none() && config.behind_proxy.is_empty() {
+            return Err(StartupError::PlainHttp { addr: local_addr });
+        }
         let create = config.create || config.db_path == std::path::Path::new(crate::config::DEFAULT_DB);
         let db = store::open(&config.db_path, create)
             .await
@@ -83,12 +108,18 @@ impl Application {
         }
         let (shutdown_tx, shutdown) = watch::channel(false);
         let state = AppState { db, config: Arc::new(config), cache: Arc::default(), shutdown };
-        Ok(Self { listener, local_addr, state, shutdown_tx })
+        Ok(Self { listener, local_addr, state, tls, shutdown_tx })
     }
 
     /// The bound port.
     pub fn port(&self) -> u16 {
         self.local_addr.port()
+    }
+
+    /// `https://ADDR` with TLS, else `http://ADDR`.
+    pub fn url(&self) -> String {
+        let scheme = if self.tls.is_some() { "https" } else { "http" };
+        format!("{scheme}://{}", self.local_addr)
     }
 
     /// The bound address (the real port when the configuration asked for 0).
@@ -106,7 +137,10 @@ impl Application {
     /// flags [`AppState::shutdown`], lets open requests finish for at most
     /// [`SHUTDOWN_GRACE`] and closes the database.
     pub async fn run_until_stopped(self, shutdown: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
-        let Self { listener, state, shutdown_tx, .. } = self;
+        let Self { listener, state, tls, shutdown_tx, .. } = self;
+        if let Some(tls) = &tls {
+            tokio::spawn(crate::http::tls::reload_on_sighup(tls.clone(), state.shutdown.clone()));
+        }
         let db = state.db.clone();
         let workers = if state.config.role.runs_jobs() { state.config.workers } else { 0 };
         let workers = crate::jobs::start(&state.db, workers, state.config.job_time_limit, &state.shutdown);
@@ -123,7 +157,7 @@ impl Application {
             let _ = stopping_tx.send(true);
         };
         let server = async move {
-            http::conn::serve(listener, router, limits, graceful).await;
+            http::conn::serve(listener, router, limits, tls, graceful).await;
             Ok(())
         };
         let deadline = async move {

@@ -198,6 +198,16 @@ pub struct Config {
     /// Largest request header section answered, bytes; beyond, 431 problem+json.
     pub max_header_bytes: usize,
     // Job limits (docs/reliability.md, "Job queue bounds").
+    // TLS (docs/reliability.md, "TLS").
+    /// PEM certificate chain of the listener (`--tls-cert`); with [`Config::tls_key`], HTTPS only.
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of [`Config::tls_cert`] (`--tls-key`).
+    pub tls_key: Option<PathBuf>,
+    /// Addresses of the TLS-terminating proxies in front of a plain-HTTP
+    /// listener (`--behind-proxy`): their requests must say they arrived over
+    /// HTTPS (`X-Forwarded-Proto` or `Forwarded`), other peers are refused
+    /// unless on loopback. Allows a non-loopback bind without TLS.
+    pub behind_proxy: Vec<std::net::IpAddr>,
     /// Most queued + running jobs of one caller; beyond, `POST /jobs` is 429.
     pub max_jobs_per_caller: usize,
     /// Most queued + running jobs of all callers; beyond, `POST /jobs` is 429.
@@ -239,6 +249,9 @@ impl Config {
             max_in_flight_realtime: DEFAULT_MAX_IN_FLIGHT_REALTIME,
             max_uri_bytes: DEFAULT_MAX_URI_BYTES,
             max_header_bytes: DEFAULT_MAX_HEADER_BYTES,
+            tls_cert: None,
+            tls_key: None,
+            behind_proxy: Vec::new(),
             max_jobs_per_caller: DEFAULT_MAX_JOBS_PER_CALLER,
             max_jobs: DEFAULT_MAX_JOBS,
             max_job_seconds: DEFAULT_MAX_JOB_SECONDS,

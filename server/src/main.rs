@@ -132,6 +132,16 @@ struct ServeArgs {
     #[arg(long, env = "TRACKERR_CORRECT_WARN_FRE_RATIO", default_value_t = config::DEFAULT_CORRECT_WARN_FRE_RATIO,
           value_parser = positive)]
     correct_warn_fre_ratio: f64,
+    /// PEM certificate chain: serve HTTPS only (TLS 1.2 and 1.3), reloaded on SIGHUP.
+    #[arg(long, env = "TRACKERR_TLS_CERT", value_name = "FILE", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "TRACKERR_TLS_KEY", value_name = "FILE", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Address of a TLS-terminating proxy in front of this plain-HTTP listener (repeatable): its requests
+    /// must say they arrived over HTTPS; other non-loopback peers are refused.
+    #[arg(long = "behind-proxy", env = "TRACKERR_BEHIND_PROXY", value_name = "ADDRESS", value_delimiter = ',')]
+    behind_proxy: Vec<std::net::IpAddr>,
     #[command(flatten)]
     requests: RequestArgs,
     #[command(flatten)]
@@ -392,6 +402,9 @@ fn serve(args: ServeArgs) -> ExitCode {
     args.requests.apply(&mut config);
     args.memory.apply(&mut config);
     config.public_names = args.public_names;
+    config.tls_cert = args.tls_cert;
+    config.tls_key = args.tls_key;
+    config.behind_proxy = args.behind_proxy;
     config.create = args.create;
     config.min_free_disk = args.min_free_disk;
     config.correct_max_fre_mm = args.correct_max_fre_mm;
@@ -414,7 +427,7 @@ fn serve(args: ServeArgs) -> ExitCode {
                 return ExitCode::FAILURE;
             }
         };
-        println!("listening on http://{}", app.local_addr());
+        println!("listening on {}", app.url());
         let _ = std::io::stdout().flush();
         match app.run_until_stopped(shutdown_signal()).await {
             Ok(()) => ExitCode::SUCCESS,

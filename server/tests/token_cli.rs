@@ -113,7 +113,8 @@ fn http_get(addr: &str, path: &str) -> u16 {
 
 fn serve_public(db: &Path) -> std::process::Child {
     Command::new(env!("CARGO_BIN_EXE_trackerr"))
-        .args(["serve", "--create", "--bind", "0.0.0.0:0", "--db"])
+        // Plain HTTP off loopback needs a TLS proxy in front (here a made-up one; loopback peers are local).
+        .args(["serve", "--create", "--bind", "0.0.0.0:0", "--behind-proxy", "10.0.0.2", "--db"])
         .arg(db)
         .env_remove("TRACKERR_DB")
         .env_remove("TRACKERR_BIND")

@@ -281,7 +281,16 @@ impl<S: AsyncWrite + Unpin> AsyncWrite for ProblemIo<S> {
 /// Serves `router` on `listener` until `signal` resolves; then stops
 /// accepting, asks every open connection to finish its request in progress
 /// and close, and resolves once all are closed (the caller bounds that wait).
-pub async fn serve(listener: TcpListener, router: Router, limits: ConnLimits, signal: impl Future<Output = ()>) {
+/// With `tls`, every connection is TLS ([`super::tls`]): its handshake must
+/// complete within the header-read timeout, and a connection that starts
+/// with anything but a TLS handshake is answered 400 problem+json and closed.
+pub async fn serve(
+    listener: TcpListener,
+    router: Router,
+    limits: ConnLimits,
+    tls: Option<Arc<super::tls::Tls>>,
+    signal: impl Future<Output = ()>,
+) {
     let mut builder = http1::Builder::new();
     builder.timer(TokioTimer::new()).header_read_timeout(limits.header_read_timeout);
     let graceful = GracefulShutdown::new();
@@ -314,10 +323,28 @@ pub async fn serve(listener: TcpListener, router: Router, limits: ConnLimits, si
             request.extensions_mut().insert(ConnectInfo(peer));
             request
         });
-        let conn = builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), TowerToHyperService::new(service));
-        let conn = graceful.watch(conn);
+        let service = TowerToHyperService::new(service);
+        let Some(tls) = &tls else {
+            let conn = builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), service);
+            let conn = graceful.watch(conn);
+            tokio::spawn(async move {
+                let _open = metrics::connection_opened();
+                if let Err(e) = conn.await {
+                    if e.is_timeout() {
+                        metrics::header_timeout();
+                    }
+                    tracing::trace!(%peer, "connection ended: {e}");
+                }
+                drop(slot);
+            });
+            continue;
+        };
+        let (acceptor, builder, watcher) = (tls.acceptor(), builder.clone(), graceful.watcher());
+        let handshake_timeout = limits.header_read_timeout;
         tokio::spawn(async move {
             let _open = metrics::connection_opened();
+            let Some(stream) = handshake(stream, &acceptor, handshake_timeout, peer).await else { return };
+            let conn = watcher.watch(builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), service));
             if let Err(e) = conn.await {
                 if e.is_timeout() {
                     metrics::header_timeout();
@@ -329,6 +356,44 @@ pub async fn serve(listener: TcpListener, router: Router, limits: ConnLimits, si
     }
     drop(listener);
     graceful.shutdown().await;
+}
+
+/// The TLS side of a new connection, or `None` (after answering a plain-HTTP
+/// request, or when the handshake fails or takes longer than `timeout`).
+async fn handshake(
+    mut stream: TcpStream,
+    acceptor: &tokio_rustls::TlsAcceptor,
+    timeout: Duration,
+    peer: std::net::SocketAddr,
+) -> Option<tokio_rustls::server::TlsStream<TcpStream>> {
+    let accepted = tokio::time::timeout(timeout, async {
+        let mut first = [0u8; 1];
+        if stream.peek(&mut first).await? == 0 {
+            return Ok(None);
+        }
+        if first[0] != super::tls::HANDSHAKE_RECORD {
+            // Answer, then read what the client sent so the answer is not lost to a reset.
+            stream.write_all(&super::tls::plain_http_answer()).await?;
+            stream.shutdown().await?;
+            let mut sink = [0u8; 4096];
+            while stream.read(&mut sink).await? > 0 {}
+            return Ok(None);
+        }
+        acceptor.accept(stream).await.map(Some)
+    })
+    .await;
+    match accepted {
+        Ok(Ok(stream)) => stream,
+        Ok(Err(e)) => {
+            tracing::debug!(%peer, "TLS handshake failed: {e}");
+            None
+        }
+        Err(_) => {
+            metrics::header_timeout();
+            tracing::debug!(%peer, "TLS handshake timed out");
+            None
+        }
+    }
 }
 
 #[cfg(test)]

@@ -24,8 +24,10 @@ pub mod metrics;
 pub mod models;
 pub mod options;
 pub mod origin;
+pub mod proxy;
 pub mod realtime;
 pub mod sessions;
+pub mod tls;
 pub mod tools;
 pub mod trackers;
 pub mod web;
@@ -103,7 +105,7 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 }
 
 /// The complete application router: API, Swagger UI, web client, body
-/// limit, bearer-token auth, request timeout, slow-body limits, load
+/// limit, bearer-token auth, Host and Origin checks, HTTPS behind a proxy, request timeout, slow-body limits, load
 /// shedding, head-size limits, `OPTIONS` answers, problem+json for every
 /// error answer, request tracing. A `--role worker` instance has only
 /// `/healthz` and `/metrics` behind the same layers.
@@ -130,6 +132,7 @@ pub fn router(state: AppState) -> Router {
         .layer(middleware::from_fn_with_state(state.db.clone(), health::guard_writes))
         .layer(middleware::from_fn_with_state(auth, auth::require))
         .layer(middleware::from_fn_with_state(Arc::new(origin::Policy::from_config(config)), origin::check))
+        .layer(middleware::from_fn_with_state(proxy::Proxies(config.behind_proxy.clone().into()), proxy::require_https))
         .layer(DefaultBodyLimit::max(config.body_limit))
         .layer(middleware::from_fn_with_state(config.request_timeout, limits::timeout))
         .layer(middleware::from_fn_with_state(body_rate, body_rate::enforce))

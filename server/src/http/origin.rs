@@ -32,6 +32,9 @@ pub struct Policy {
     loopback: bool,
     /// Configured names: `(host, Some(port))` or `(host, None)` for any port.
     names: Vec<(String, Option<u16>)>,
+    /// The port a `Host` without one means: 443 when clients use HTTPS (TLS
+    /// or a TLS proxy), else 80.
+    default_port: u16,
 }
 
 impl Policy {
@@ -48,7 +51,13 @@ impl Policy {
             })
             .collect();
         let ip = addr.ip();
-        Self { port: addr.port(), ip: (!ip.is_unspecified()).then_some(ip), loopback: ip.is_loopback(), names }
+        Self {
+            port: addr.port(),
+            ip: (!ip.is_unspecified()).then_some(ip),
+            loopback: ip.is_loopback(),
+            names,
+            default_port: 80,
+        }
     }
 
     /// The policy of the configuration (`local_addr`, else `bind`, else `127.0.0.1:8080`).
@@ -57,7 +66,8 @@ impl Policy {
             .local_addr
             .or_else(|| config.bind.parse().ok())
             .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080)));
-        Self::new(addr, &config.public_names)
+        let https = config.tls_cert.is_some() || !config.behind_proxy.is_empty();
+        Self { default_port: if https { 443 } else { 80 }, ..Self::new(addr, &config.public_names) }
     }
 
     /// Whether `authority` (`host[:port]`, the port defaulting to
@@ -117,7 +127,7 @@ pub async fn check(State(policy): State<Arc<Policy>>, request: Request, next: Ne
     let Some(host) = host else {
         return ApiError::BadRequest("the request has no Host header".into()).into_response();
     };
-    if !policy.accepts(&host, 80) {
+    if !policy.accepts(&host, policy.default_port) {
         return ApiError::Misdirected(format!(
             "this server does not answer for host {host:?}: use its address or a name given with --public-name"
         ))

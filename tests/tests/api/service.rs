@@ -1,5 +1,5 @@
 //! Health, problem+json for unknown routes, the OpenAPI document, Swagger UI,
-//! the web client placeholder and stopping the server.
+//! the web client placeholder, stopping the server, and HTTPS behind a proxy.
 
 use trackerr_tests::{expect_problem, spawn_app};
 
@@ -84,4 +84,20 @@ async fn shutdown_stops_the_server_and_closes_its_store() {
     store.ping().await.expect("the store answers while the server runs");
     app.shutdown().await;
     assert!(store.ping().await.is_err(), "the store is closed after shutdown");
+}
+
+/// Behind a TLS proxy (`--behind-proxy`, docs/reliability.md, "TLS"): the
+/// proxy's requests are served only when they say they arrived over HTTPS.
+#[tokio::test]
+async fn behind_a_proxy_only_forwarded_https_is_served() {
+    let app = trackerr_tests::spawn_app_with(|c| c.behind_proxy = vec!["127.0.0.1".parse().unwrap()]).await;
+    let problem = expect_problem(app.get("/api/v1/trackers").await, 403).await;
+    assert!(problem["detail"].as_str().unwrap().contains("X-Forwarded-Proto"), "{problem}");
+    let plain = app.client.get(app.url("/api/v1/trackers")).header("x-forwarded-proto", "http").send().await.unwrap();
+    expect_problem(plain, 403).await;
+    let https = app.client.get(app.url("/api/v1/trackers")).header("x-forwarded-proto", "https").send().await.unwrap();
+    assert_eq!(https.status(), 200);
+    let forwarded =
+        app.client.get(app.url("/healthz")).header("forwarded", "for=192.0.2.7;proto=https").send().await.unwrap();
+    assert_eq!(forwarded.status(), 200);
 }
