@@ -6,20 +6,18 @@
 //! backup, and a database newer than the binary (which no command opens).
 
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::Output;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+mod common;
+
+use common::Server;
+
 fn trackerr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_trackerr"))
-        .args(args)
-        .env_remove("TRACKERR_DB")
-        .env_remove("TRACKERR_DATABASE_URL")
-        .output()
-        .expect("run trackerr")
+    common::trackerr().args(args).output().expect("run trackerr")
 }
 
 fn text(bytes: &[u8]) -> String {
@@ -30,35 +28,9 @@ fn path(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// A running `trackerr serve` on the SQLite file `db`; killed on drop.
-struct Server {
-    child: Child,
-    base: String,
-}
-
-impl Server {
-    fn start(db: &Path) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_trackerr"))
-            .args(["serve", "--create", "--bind", "127.0.0.1:0", "--workers", "1", "--db", path(db)])
-            .env("RUST_LOG", "warn")
-            .env_remove("TRACKERR_DB")
-            .env_remove("TRACKERR_DATABASE_URL")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start trackerr");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).expect("read stdout");
-        let base = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("{line:?}")).to_string();
-        Self { child, base }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// `trackerr serve` on the SQLite file `db` (created), one worker.
+fn serve(db: &Path) -> Server {
+    Server::start(&["--create", "--bind", "127.0.0.1:0", "--workers", "1", "--db", path(db)])
 }
 
 /// A pose session of `frames` frames, distinct for each `k`: rotations about two axes, csv-poses.
@@ -89,7 +61,7 @@ async fn frames(client: &reqwest::Client, base: &str, id: i64) -> Vec<u8> {
 async fn a_backup_taken_during_uploads_and_jobs_restores_every_acknowledged_session() {
     let dir = tempfile::tempdir().unwrap();
     let (live, backup, restored) = (dir.path().join("live.db"), dir.path().join("b.db"), dir.path().join("r.db"));
-    let server = Server::start(&live);
+    let server = serve(&live);
     let client = reqwest::Client::new();
     let base = server.base.clone();
     let r = client.post(format!("{base}/api/v1/trackers")).json(&json!({"name": "t"})).send().await.unwrap();
@@ -155,7 +127,7 @@ async fn a_backup_taken_during_uploads_and_jobs_restores_every_acknowledged_sess
 
     // The restored database: every session acknowledged before the backup,
     // byte for byte; every session in it, whole.
-    let copy = Server::start(&restored);
+    let copy = serve(&restored);
     for id in &before {
         assert_eq!(frames(&client, &copy.base, *id).await, frames(&client, &base, *id).await, "session {id}");
     }

@@ -11,10 +11,11 @@
 
 use serde_json::{Value, json};
 use sqlx::{Connection, PgConnection, Row};
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 use trackerr_server::store::postgres::testing::{TestDb, fresh};
+
+mod common;
 
 /// One `trackerr serve` process.
 struct Instance {
@@ -31,27 +32,16 @@ impl Instance {
 
     /// Starts `trackerr serve` on `db` with `args`.
     fn spawn(db: &TestDb, args: &[&str]) -> Child {
-        Command::new(env!("CARGO_BIN_EXE_trackerr"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--db", &db.url])
-            .args(["--max-jobs", "1000", "--max-jobs-per-caller", "1000"])
-            .args(args)
-            .env("RUST_LOG", "warn")
-            .env_remove("TRACKERR_DB")
-            .env_remove("TRACKERR_DATABASE_URL")
-            .env_remove("TRACKERR_ROLE")
-            .env_remove("TRACKERR_WORKERS")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start trackerr")
+        let mut all =
+            vec!["--bind", "127.0.0.1:0", "--db", &db.url, "--max-jobs", "1000", "--max-jobs-per-caller", "1000"];
+        all.extend_from_slice(args);
+        common::spawn_serve(&all, "warn", Stdio::inherit())
     }
 
     /// The instance of `child` once it listens (its schema migrated, its builtin tools stored).
     fn ready(mut child: Child) -> Self {
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).expect("read stdout");
-        let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected line {line:?}"));
-        Self { child, base: addr.to_string(), client: reqwest::Client::new() }
+        let base = common::listening(&mut child);
+        Self { child, base, client: reqwest::Client::new() }
     }
 
     fn url(&self, path: &str) -> String {

@@ -5,7 +5,7 @@
 //! and a plain-HTTP listener off loopback refused at start.
 
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair};
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -81,24 +81,15 @@ async fn request(
     (status, String::from_utf8(body).unwrap())
 }
 
-fn trackerr() -> Command {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_trackerr"));
-    command.env_remove("TRACKERR_DB").env_remove("TRACKERR_DATABASE_URL").env_remove("TRACKERR_BIND");
-    command
-}
+mod common;
 
+use common::trackerr;
+
+/// `trackerr serve ARGS` with TLS (info log on a pipe, read at the end); its `host:port`.
 fn serve(args: &[&str]) -> (Child, String) {
-    let mut child = trackerr()
-        .arg("serve")
-        .args(args)
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start trackerr");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).expect("read stdout");
-    let addr = line.trim().strip_prefix("listening on https://").unwrap_or_else(|| panic!("{line:?}")).to_string();
+    let mut child = common::spawn_serve(args, "info", Stdio::piped());
+    let url = common::listening(&mut child);
+    let addr = url.strip_prefix("https://").unwrap_or_else(|| panic!("not HTTPS: {url}")).to_string();
     (child, addr)
 }
 

@@ -42,7 +42,7 @@ pub struct TestApp {
     stopping: watch::Receiver<bool>,
     stop: oneshot::Sender<()>,
     server: JoinHandle<std::io::Result<()>>,
-    /// The PostgreSQL database of a [`spawn_postgres_app`] server, dropped last.
+    /// The PostgreSQL database of a [`spawn_postgres_app_with`] server, dropped last.
     postgres: Option<TestDb>,
 }
 
@@ -223,15 +223,10 @@ pub async fn spawn_app_with(configure: impl FnOnce(&mut Config)) -> TestApp {
     }
 }
 
-/// Starts a server like [`spawn_app`] on a fresh database of the PostgreSQL
+/// Starts a server like [`spawn_app_with`] (configured by `configure`) on a fresh database of the PostgreSQL
 /// test cluster (`TRACKERR_TEST_POSTGRES_URL`, which `scripts/test` starts
 /// with `scripts/postgres`); `None`, after printing why, when no cluster is
 /// configured, and a panic instead when `TRACKERR_REQUIRE_POSTGRES=1`.
-pub async fn spawn_postgres_app() -> Option<TestApp> {
-    spawn_postgres_app_with(|_| {}).await
-}
-
-/// [`spawn_postgres_app`] with a configuration changed by `configure` (as [`spawn_app_with`]).
 pub async fn spawn_postgres_app_with(configure: impl FnOnce(&mut Config)) -> Option<TestApp> {
     let db = trackerr_server::store::postgres::testing::fresh().await?;
     let url = db.url.clone();
@@ -244,6 +239,36 @@ pub async fn spawn_postgres_app_with(configure: impl FnOnce(&mut Config)) -> Opt
     let health: Value = app.get("/healthz").await.json().await.expect("/healthz answers JSON");
     assert_eq!(health["backend"], "postgres", "the server under test runs on PostgreSQL: {health}");
     Some(app)
+}
+
+/// Two tests of one flow, `NAME::sqlite` and `NAME::postgres` (docs/design.md,
+/// "Storage"): the async fn `BODY(app: TestApp)` against a server on a fresh
+/// SQLite file ([`spawn_app_with`]) and on a fresh database of the PostgreSQL
+/// test cluster ([`spawn_postgres_app_with`], skipped without one), both
+/// configured by the optional closure.
+///
+/// `trackerr_tests::on_each_backend!(lab_flow => lab_flow_on);`
+/// `trackerr_tests::on_each_backend!(events => events_on, |c| c.workers = 1);`
+#[macro_export]
+macro_rules! on_each_backend {
+    ($name:ident => $body:ident) => {
+        $crate::on_each_backend!($name => $body, |_| {});
+    };
+    ($name:ident => $body:ident, $configure:expr) => {
+        mod $name {
+            #[tokio::test]
+            async fn sqlite() {
+                super::$body($crate::spawn_app_with($configure).await).await;
+            }
+
+            #[tokio::test]
+            async fn postgres() {
+                if let Some(app) = $crate::spawn_postgres_app_with($configure).await {
+                    super::$body(app).await;
+                }
+            }
+        }
+    };
 }
 
 /// The repository root (for `reference/` and `testdata/`).

@@ -53,18 +53,7 @@ async fn without_tokens_the_api_is_open_and_with_one_it_needs_it() {
     assert_ne!(app.get("/").await.status(), 401);
 }
 
-#[tokio::test]
-async fn scopes() {
-    scopes_on(spawn_app().await).await;
-}
-
-/// Token scopes, on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn scopes_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
-        scopes_on(app).await;
-    }
-}
+trackerr_tests::on_each_backend!(scopes => scopes_on);
 
 async fn scopes_on(app: TestApp) {
     let admin = app.create_token("admin", "ops").await;

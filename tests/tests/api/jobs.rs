@@ -9,7 +9,7 @@
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use trackerr_tests::{TestApp, error_fields, expect_problem, long_job, repo_root, spawn_app, spawn_app_with};
+use trackerr_tests::{TestApp, error_fields, expect_problem, long_job, repo_root, spawn_app};
 
 const TRACKER: &str = "certus-1";
 
@@ -170,19 +170,8 @@ async fn params_are_checked_before_queuing() {
     expect_problem(app.get("/api/v1/jobs/abc").await, 400).await;
 }
 
-/// The same numbers as `trackerr pivot --json` on the same file.
-#[tokio::test]
-async fn pivot_job_matches_the_command_line() {
-    pivot_job_matches_the_command_line_on(spawn_app().await).await;
-}
-
-/// As [`pivot_job_matches_the_command_line`], on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn pivot_job_matches_the_command_line_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
-        pivot_job_matches_the_command_line_on(app).await;
-    }
-}
+// The same numbers as `trackerr pivot --json` on the same file.
+trackerr_tests::on_each_backend!(pivot_job_matches_the_command_line => pivot_job_matches_the_command_line_on);
 
 async fn pivot_job_matches_the_command_line_on(app: TestApp) {
     let app = with_tracker(app).await;
@@ -255,18 +244,7 @@ async fn failed_jobs_explain_and_have_no_result() {
     assert!(p["detail"].as_str().unwrap().contains("failed"));
 }
 
-#[tokio::test]
-async fn events_cancel_and_queue_order() {
-    events_cancel_and_queue_order_on(spawn_app_with(|c| c.workers = 1).await).await;
-}
-
-/// As [`events_cancel_and_queue_order`], on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn events_cancel_and_queue_order_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app_with(|c| c.workers = 1).await {
-        events_cancel_and_queue_order_on(app).await;
-    }
-}
+trackerr_tests::on_each_backend!(events_cancel_and_queue_order => events_cancel_and_queue_order_on, |c| c.workers = 1);
 
 async fn events_cancel_and_queue_order_on(app: TestApp) {
     let app = with_tracker(app).await;
@@ -336,20 +314,9 @@ async fn events_cancel_and_queue_order_on(app: TestApp) {
     assert_eq!(list["jobs"].as_array().unwrap().len(), 2);
 }
 
-/// The lab flow: synthesize a pointer and a composite session with the
-/// reference model, fit the tracker's model twice (versions 1 and 2).
-#[tokio::test]
-async fn lab_flow_fits_and_stores_model_versions() {
-    lab_flow_fits_and_stores_model_versions_on(spawn_app().await).await;
-}
-
-/// The lab flow (synthesize, pivot, refine, fit, activate, versions), on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn lab_flow_fits_and_stores_model_versions_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
-        lab_flow_fits_and_stores_model_versions_on(app).await;
-    }
-}
+// The lab flow: synthesize a pointer and a composite session with the
+// reference model, fit the tracker's model twice (versions 1 and 2).
+trackerr_tests::on_each_backend!(lab_flow_fits_and_stores_model_versions => lab_flow_fits_and_stores_model_versions_on);
 
 async fn lab_flow_fits_and_stores_model_versions_on(app: TestApp) {
     let app = with_tracker(app).await;
@@ -475,20 +442,9 @@ async fn synthesis_is_reproducible() {
     assert_ne!(frames(&a, rc["session"].as_i64().unwrap()).await, frames(&a, id).await);
 }
 
-/// The simulation kinds that core provides run through the queue; the joint
-/// fit is wired too.
-#[tokio::test]
-async fn simulations_and_the_joint_fit_run() {
-    simulations_and_the_joint_fit_run_on(spawn_app().await).await;
-}
-
-/// As [`simulations_and_the_joint_fit_run`], on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn simulations_and_the_joint_fit_run_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
-        simulations_and_the_joint_fit_run_on(app).await;
-    }
-}
+// The simulation kinds that core provides run through the queue; the joint
+// fit is wired too.
+trackerr_tests::on_each_backend!(simulations_and_the_joint_fit_run => simulations_and_the_joint_fit_run_on);
 
 async fn simulations_and_the_joint_fit_run_on(app: TestApp) {
     let app = with_tracker(app).await;
@@ -537,19 +493,8 @@ async fn simulations_and_the_joint_fit_run_on(app: TestApp) {
     eprintln!("fit_error_model joint: {:?}", t.elapsed());
 }
 
-/// `reproduce_paper --quick` through the queue: the claim table of R1–R7.
-#[tokio::test]
-async fn reproduce_paper_quick() {
-    reproduce_paper_quick_on(spawn_app().await).await;
-}
-
-/// As [`reproduce_paper_quick`], on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn reproduce_paper_quick_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
-        reproduce_paper_quick_on(app).await;
-    }
-}
+// `reproduce_paper --quick` through the queue: the claim table of R1–R7.
+trackerr_tests::on_each_backend!(reproduce_paper_quick => reproduce_paper_quick_on);
 
 async fn reproduce_paper_quick_on(app: TestApp) {
     let t = Instant::now();

@@ -43,18 +43,7 @@ async fn get_with_etag(app: &TestApp, path: &str, etag: Option<&str>) -> reqwest
     req.send().await.unwrap()
 }
 
-#[tokio::test]
-async fn import_list_get_activate_and_poll_with_etag() {
-    import_list_get_activate_and_poll_with_etag_on(spawn_app().await).await;
-}
-
-/// The model service (import, list, activate, the ETag poll), on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn import_list_get_activate_and_poll_with_etag_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
-        import_list_get_activate_and_poll_with_etag_on(app).await;
-    }
-}
+trackerr_tests::on_each_backend!(import_list_get_activate_and_poll_with_etag => import_list_get_activate_and_poll_with_etag_on);
 
 async fn import_list_get_activate_and_poll_with_etag_on(app: TestApp) {
     tracker(&app, "certus-1").await;

@@ -276,18 +276,7 @@ async fn correct_without_systematic_part_only_registers() {
     assert!(out["fre_mm"].as_f64().unwrap() > 1e-3, "the systematic error stays in the FRE");
 }
 
-#[tokio::test]
-async fn correct_follows_activation_at_once() {
-    correct_follows_activation_at_once_on(spawn_app().await).await;
-}
-
-/// `/correct` following an activation at once, on PostgreSQL (docs/design.md, "Storage").
-#[tokio::test]
-async fn correct_follows_activation_at_once_on_postgres() {
-    if let Some(app) = trackerr_tests::spawn_postgres_app().await {
-        correct_follows_activation_at_once_on(app).await;
-    }
-}
+trackerr_tests::on_each_backend!(correct_follows_activation_at_once => correct_follows_activation_at_once_on);
 
 async fn correct_follows_activation_at_once_on(app: TestApp) {
     let random_only = serde_json::to_value(ErrorModel::independent(Vec3::new(0.02, 0.03, 0.1))).unwrap();
