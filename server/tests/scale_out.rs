@@ -367,18 +367,14 @@ async fn concurrent_activating_fits_on_two_instances_number_versions_without_gap
     }
     versions.sort_unstable();
     assert_eq!(versions, (1..=n).collect::<Vec<_>>(), "versions 1..{n}, no gap, no duplicate");
-    let stored: Vec<i64> = b
-        .get_json("/api/v1/trackers/t/models")
-        .await
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|m| m["version"].as_i64().unwrap())
-        .collect();
+    let stored = b.get_json("/api/v1/trackers/t/models").await;
+    let stored = stored.as_array().unwrap();
     assert_eq!(stored.len(), n as usize);
+    // Each fit inserts and activates in one transaction under the tracker's
+    // lock, so the last to commit, which is active, holds the highest version.
     let active = b.get_json("/api/v1/trackers/t").await["active_model_id"].as_i64().unwrap();
-    let newest = b.get_json("/api/v1/trackers/t/models").await.as_array().unwrap().iter().any(|m| m["id"] == active);
-    assert!(newest, "the active model is one of the fitted ones");
+    let newest = stored.iter().max_by_key(|m| m["version"].as_i64().unwrap()).unwrap();
+    assert_eq!(newest["id"], active, "the active model is the last version");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]

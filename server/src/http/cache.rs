@@ -10,8 +10,8 @@
 //! (milliseconds). It is also re-read after [`ACTIVE_MAX_AGE`], the bound
 //! when a notification is lost.
 
-use super::AppState;
 use super::error::ApiError;
+use crate::store::Db;
 use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
@@ -82,11 +82,11 @@ fn insert_bounded<K: std::hash::Hash + Eq, V>(map: &RwLock<HashMap<K, V>>, key: 
 
 impl Cache {
     /// The stored tool `name`; 404 when unknown, 422 when it no longer converts.
-    pub async fn tool(&self, state: &AppState, name: &str) -> Result<Arc<CachedTool>, ApiError> {
+    pub async fn tool(&self, db: &Db, name: &str) -> Result<Arc<CachedTool>, ApiError> {
         if let Some(t) = self.tools.read().unwrap_or_else(|e| e.into_inner()).get(name) {
             return Ok(t.clone());
         }
-        let (spec, tool) = crate::services::tools::load(&state.db, name).await?;
+        let (spec, tool) = crate::services::tools::load(db, name).await?;
         let faulty = spec.faulty_markers.iter().map(|m| m.id.clone()).collect();
         let cached = Arc::new(CachedTool::new(tool, faulty));
         insert_bounded(&self.tools, name.to_string(), cached.clone());
@@ -94,11 +94,11 @@ impl Cache {
     }
 
     /// The stored model `id`; 404 when unknown.
-    pub async fn model(&self, state: &AppState, id: i64) -> Result<Arc<CachedModel>, ApiError> {
+    pub async fn model(&self, db: &Db, id: i64) -> Result<Arc<CachedModel>, ApiError> {
         if let Some(m) = self.models.read().unwrap_or_else(|e| e.into_inner()).get(&id) {
             return Ok(m.clone());
         }
-        let record = state.db.model(id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
+        let record = db.model(id).await?.ok_or_else(|| ApiError::not_found("model", &id.to_string()))?;
         let body = serde_json::to_vec(&record).map_err(ApiError::internal)?;
         let etag = etag(id, &body);
         let ModelRecord { tracker, model, .. } = record;
@@ -109,8 +109,8 @@ impl Cache {
 
     /// The id of `tracker`'s active model: 404 for an unknown tracker or
     /// when none is active.
-    pub async fn active_id(&self, state: &AppState, tracker: &str) -> Result<i64, ApiError> {
-        let generation = state.db.activation_generation();
+    pub async fn active_id(&self, db: &Db, tracker: &str) -> Result<i64, ApiError> {
+        let generation = db.activation_generation();
         if let Some(&(id, g, at)) = self.active.read().unwrap_or_else(|e| e.into_inner()).get(tracker)
             && g == generation
             && at.elapsed() < ACTIVE_MAX_AGE
@@ -118,8 +118,7 @@ impl Cache {
             return Ok(id);
         }
         let read_at = Instant::now();
-        let id = state
-            .db
+        let id = db
             .active_model_id(tracker)
             .await?
             .ok_or_else(|| ApiError::NotFound(format!("tracker {tracker:?} has no active model")))?;
@@ -129,15 +128,15 @@ impl Cache {
 
     /// A model reference resolved like [`crate::services::models::resolve`] (label,
     /// validation, fields prefixed `model.`), stored models from the cache.
-    pub async fn resolve(&self, state: &AppState, reference: &ModelRef) -> Result<(String, Arc<ErrorModel>), ApiError> {
+    pub async fn resolve(&self, db: &Db, reference: &ModelRef) -> Result<(String, Arc<ErrorModel>), ApiError> {
         if let ModelSource::ModelId(id) = reference.source {
             if let Some(e) = reference.check_label() {
                 return Err(ApiError::field(format!("model.{}", e.field), e.message));
             }
-            let cached = self.model(state, id).await?;
+            let cached = self.model(db, id).await?;
             return Ok((reference.label_or_default(0), cached.model.clone()));
         }
-        let (label, model) = crate::services::models::resolve(&state.db, None, reference, 0)
+        let (label, model) = crate::services::models::resolve(db, None, reference, 0)
             .await
             .map_err(|e| ApiError::from(e.prefixed("model")))?;
         Ok((label, Arc::new(model)))
@@ -146,7 +145,7 @@ impl Cache {
 
 /// The strong entity tag of a model's body: `"m<id>-<sha256 prefix>"`, the
 /// same on every instance since the body is the stored row.
-pub fn etag(id: i64, body: &[u8]) -> String {
+fn etag(id: i64, body: &[u8]) -> String {
     use sha2::{Digest, Sha256};
     let digest = Sha256::digest(body);
     format!("\"m{id}-{}\"", hex::encode(&digest[..12]))

@@ -324,28 +324,18 @@ pub async fn serve(
             request
         });
         let service = TowerToHyperService::new(service);
-        let Some(tls) = &tls else {
-            let conn = builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), service);
-            let conn = graceful.watch(conn);
-            tokio::spawn(async move {
-                let _open = metrics::connection_opened();
-                if let Err(e) = conn.await {
-                    if e.is_timeout() {
-                        metrics::header_timeout();
-                    }
-                    tracing::trace!(%peer, "connection ended: {e}");
-                }
-                drop(slot);
-            });
-            continue;
-        };
-        let (acceptor, builder, watcher) = (tls.acceptor(), builder.clone(), graceful.watcher());
+        let (acceptor, builder, watcher) = (tls.as_ref().map(|t| t.acceptor()), builder.clone(), graceful.watcher());
         let handshake_timeout = limits.header_read_timeout;
         tokio::spawn(async move {
             let _open = metrics::connection_opened();
-            let Some(stream) = handshake(stream, &acceptor, handshake_timeout, peer).await else { return };
-            let conn = watcher.watch(builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), service));
-            if let Err(e) = conn.await {
+            let ended = match acceptor {
+                None => watcher.watch(builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), service)).await,
+                Some(acceptor) => {
+                    let Some(stream) = handshake(stream, &acceptor, handshake_timeout, peer).await else { return };
+                    watcher.watch(builder.serve_connection(TokioIo::new(ProblemIo::new(stream)), service)).await
+                }
+            };
+            if let Err(e) = ended {
                 if e.is_timeout() {
                     metrics::header_timeout();
                 }

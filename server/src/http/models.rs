@@ -102,7 +102,7 @@ async fn get_model(
     ApiPath(id): ApiPath<i64>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let cached = state.cache.model(&state, id).await?;
+    let cached = state.cache.model(&state.db, id).await?;
     tagged_json(&cached, &headers, None)
 }
 
@@ -160,8 +160,8 @@ async fn get_active_model(
     ApiPath(tracker): ApiPath<String>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let id = state.cache.active_id(&state, &tracker).await?;
-    let cached = state.cache.model(&state, id).await?;
+    let id = state.cache.active_id(&state.db, &tracker).await?;
+    let cached = state.cache.model(&state.db, id).await?;
     tagged_json(&cached, &headers, Some("no-cache"))
 }
 

@@ -68,7 +68,7 @@ async fn predict(
     ApiJson(req): ApiJson<PredictRequest>,
 ) -> Result<Json<PredictResponse>, ApiError> {
     let tool = match &req.tool {
-        ToolRef::Name(name) => state.cache.tool(&state, name).await?,
+        ToolRef::Name(name) => state.cache.tool(&state.db, name).await?,
         ToolRef::Spec(spec) => {
             let tool = spec.to_core().map_err(|errors| {
                 ApiError::Validation(
@@ -78,7 +78,7 @@ async fn predict(
             Arc::new(CachedTool::new(tool, spec.faulty_markers.iter().map(|m| m.id.clone()).collect()))
         }
     };
-    let (label, model) = state.cache.resolve(&state, &req.model).await?;
+    let (label, model) = state.cache.resolve(&state.db, &req.model).await?;
 
     let pose = req.pose.to_core();
     let mut errors = Vec::new();
@@ -221,9 +221,9 @@ async fn correct_frame(
 ) -> Result<Json<CorrectResponse>, ApiError> {
     let model_id = match req.model_id {
         Some(id) => id,
-        None => state.cache.active_id(&state, &tracker).await?,
+        None => state.cache.active_id(&state.db, &tracker).await?,
     };
-    let cached = state.cache.model(&state, model_id).await?;
+    let cached = state.cache.model(&state.db, model_id).await?;
     if cached.tracker != tracker {
         // A model of this tracker proves that it exists; otherwise tell 404 from 422.
         if !state.db.tracker_exists(&tracker).await? {
@@ -236,7 +236,7 @@ async fn correct_frame(
         .into());
     }
     let model = &cached.model;
-    let tool = state.cache.tool(&state, &req.tool).await?;
+    let tool = state.cache.tool(&state.db, &req.tool).await?;
     let n = tool.tool.markers.len();
 
     let mut errors = Vec::new();

@@ -187,7 +187,6 @@ pub async fn models(db: &Db) {
     assert_eq!(second.version, 2);
     assert_ne!(db.activation_generation(), generation);
     assert_eq!(db.active_model_id("trk").await.unwrap(), Some(second.id));
-    assert_eq!(db.active_model("trk").await.unwrap().unwrap().id, second.id);
     let g = db.activation_generation();
     assert_eq!(db.activate_model("trk", first.id).await.unwrap().id, first.id);
     assert_ne!(db.activation_generation(), g);
@@ -207,8 +206,7 @@ pub async fn models(db: &Db) {
     let versions: Vec<i64> = db.models_of("trk").await.unwrap().iter().map(|m| m.version).collect();
     assert_eq!(versions, [1, 2]);
     assert!(matches!(db.models_of("nope").await, Err(StoreError::NotFound { .. })));
-    assert_eq!(db.active_model("other").await.unwrap(), None);
-    assert!(matches!(db.active_model("nope").await, Err(StoreError::NotFound { .. })));
+    assert_eq!(db.active_model_id("other").await.unwrap(), None);
     assert!(matches!(db.active_model_id("nope").await, Err(StoreError::NotFound { .. })));
     assert!(db.model(999_999).await.unwrap().is_none());
 }

@@ -107,10 +107,8 @@ pub trait Store: Send + Sync {
     /// [`StoreError::NotFound`] for an unknown tracker or model,
     /// [`StoreError::Invalid`] on `model_id` for a model of another tracker.
     async fn activate_model(&self, tracker: &str, model_id: i64) -> Result<ModelRecord, StoreError>;
-    /// The active model of `tracker`, `None` when none is active;
+    /// The id of `tracker`'s active model, `None` when none is active;
     /// [`StoreError::NotFound`] for an unknown tracker.
-    async fn active_model(&self, tracker: &str) -> Result<Option<ModelRecord>, StoreError>;
-    /// The id of `tracker`'s active model, without reading the model.
     async fn active_model_id(&self, tracker: &str) -> Result<Option<i64>, StoreError>;
     /// Changes after every activation committed through this handle: a cache
     /// of active model ids that read it *before* reading the store stays
@@ -224,25 +222,27 @@ pub async fn open(location: &Path, create: bool) -> Result<Db, StoreError> {
 
 /// What `trackerr backup` and `restore` say about a PostgreSQL database.
 pub const POSTGRES_BACKUP: &str = "a PostgreSQL database is backed up with PostgreSQL's own tools: \
-     pg_dump --format=custom --file=trackerr.dump URL, and restored with pg_restore --clean --dbname=URL trackerr.dump \
+     pg_dump --format=custom --file=trackerr.dump URL, and restored with pg_restore --clean --if-exists --dbname=URL trackerr.dump \
      (docs/deploy.md, \"Backups\")";
 
 /// `trackerr backup`: a consistent, checked copy of the live SQLite
 /// database at `location` in `to` ([`sqlite::backup::backup`]).
 pub async fn backup(location: &Path, to: &Path) -> Result<sqlite::backup::Copied, StoreError> {
-    if postgres::is_url(location.to_str().unwrap_or_default()) {
-        return Err(StoreError::Unusable(POSTGRES_BACKUP.into()));
-    }
-    sqlite::backup::backup(&sqlite_path(location), to).await
+    sqlite::backup::backup(&sqlite_file(location)?, to).await
 }
 
 /// `trackerr restore`: the SQLite database at `location` replaced by the
 /// checked backup `from` ([`sqlite::backup::restore`]).
 pub async fn restore(from: &Path, location: &Path, replace: bool) -> Result<sqlite::backup::Copied, StoreError> {
+    sqlite::backup::restore(from, &sqlite_file(location)?, replace).await
+}
+
+/// The SQLite file of `location`; for a PostgreSQL URL, what to use instead ([`POSTGRES_BACKUP`]).
+fn sqlite_file(location: &Path) -> Result<PathBuf, StoreError> {
     if postgres::is_url(location.to_str().unwrap_or_default()) {
         return Err(StoreError::Unusable(POSTGRES_BACKUP.into()));
     }
-    sqlite::backup::restore(from, &sqlite_path(location), replace).await
+    Ok(sqlite_path(location))
 }
 
 /// The file a SQLite location names: the path after `sqlite://` or `sqlite:`

@@ -324,9 +324,6 @@ impl Store for PgStore {
         self.shared.activated();
         Ok(record)
     }
-    async fn active_model(&self, tracker: &str) -> Result<Option<ModelRecord>, StoreError> {
-        models::active(&self.pool, tracker).await
-    }
     async fn active_model_id(&self, tracker: &str) -> Result<Option<i64>, StoreError> {
         models::active_id(&self.pool, tracker).await
     }

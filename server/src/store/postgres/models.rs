@@ -150,43 +150,6 @@ pub(super) async fn activate(db: &Db, tracker: &str, model_id: i64, instance: &s
     row.into_record()
 }
 
-/// The active model of `tracker`, `None` when none is active.
-/// [`StoreError::NotFound`] for an unknown tracker.
-pub(super) async fn active(db: &Db, tracker: &str) -> Result<Option<ModelRecord>, StoreError> {
-    /// The tracker joined with its active model (all `NULL` when none).
-    #[derive(sqlx::FromRow)]
-    struct ActiveRow {
-        id: Option<i64>,
-        tracker: Option<String>,
-        version: Option<i64>,
-        source: Option<String>,
-        json: Option<String>,
-        created_at: Option<String>,
-    }
-    let row: Option<ActiveRow> = sqlx::query_as(concat!(
-        "SELECT m.id, m.tracker, m.version, m.source, m.json, ",
-        ts!("m.", "created_at"),
-        " FROM trackers t LEFT JOIN models m ON m.id = t.active_model_id WHERE t.name = $1"
-    ))
-    .bind(tracker)
-    .fetch_optional(db)
-    .await?;
-    let Some(row) = row else {
-        return Err(StoreError::NotFound { what: "tracker", key: tracker.to_string() });
-    };
-    match row {
-        ActiveRow {
-            id: Some(id),
-            tracker: Some(tracker),
-            version: Some(version),
-            source: Some(source),
-            json: Some(json),
-            created_at: Some(created_at),
-        } => Ok(Some(ModelRow { id, tracker, version, source, json, created_at }.into_record()?)),
-        _ => Ok(None),
-    }
-}
-
 /// The id of `tracker`'s active model (`None` when none is active), without
 /// reading the model. [`StoreError::NotFound`] for an unknown tracker.
 pub(super) async fn active_id(db: &Db, tracker: &str) -> Result<Option<i64>, StoreError> {

@@ -14,7 +14,7 @@
 //! refuses. The database it replaces is checkpointed and kept beside it
 //! (`<db>.before-restore-<unix seconds>`), so a restore loses nothing.
 
-use super::{MIGRATOR, integrity_check};
+use super::{MIGRATOR, integrity_check, schema_version};
 use crate::store::StoreError;
 use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions};
 use sqlx::{Connection, SqliteConnection};
@@ -73,9 +73,7 @@ async fn check(path: &Path, known: bool) -> Result<i64, StoreError> {
         if tables.len() != 3 {
             return Err(StoreError::Corrupt("not a trackerr database (no migrations, jobs or sessions table)".into()));
         }
-        let version: Option<i64> =
-            sqlx::query_scalar("SELECT max(version) FROM _sqlx_migrations WHERE success").fetch_one(&pool).await?;
-        let version = version.unwrap_or(0);
+        let version = schema_version(&pool).await?;
         if known {
             crate::store::check_schema_version(version, &MIGRATOR)?;
         }

@@ -262,9 +262,6 @@ impl Store for SqliteStore {
         self.activated();
         Ok(record)
     }
-    async fn active_model(&self, tracker: &str) -> Result<Option<ModelRecord>, StoreError> {
-        models::active(&self.pool, tracker).await
-    }
     async fn active_model_id(&self, tracker: &str) -> Result<Option<i64>, StoreError> {
         models::active_id(&self.pool, tracker).await
     }
