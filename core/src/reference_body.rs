@@ -342,13 +342,21 @@ mod tests {
             prop_assert!(rb.fre_rms_mm <= rb.nominal_fre_rms_mm);
             prop_assert!(rigid_distance(&rb.positions, &truth) < 0.1);
             // No drift: the first pass is put exactly into the nominal frame and
-            // later passes onto the previous body (docs/method.md §3.2), so the
-            // best rigid fit of the refined body onto the nominal moves it by a
-            // small fraction of the later passes' changes (measured ≤ ~0.01 mm
-            // here for 5 mm nominal errors and 0.1 mm noise).
+            // later passes onto the previous body (docs/method.md §3.2). To first
+            // order the best rigid fit onto the nominal moves a body by the
+            // orthogonal projection of its change since the first pass onto the
+            // rigid motions, so its RMS motion is at most the RMS of that change
+            // (typically a fifth of it; 2 % slack for the second order). And it
+            // stays below the noise σ (0.1 mm; ≤ 0.01 mm typically, 0.05 mm in
+            // the tail of 5000 cases).
+            let rms = |v: &[Vec3]| (v.iter().map(Vec3::norm_squared).sum::<f64>() / v.len() as f64).sqrt();
+            let first_pass = refine_reference_body(&nominal, &frames, ReferenceBodyOptions { max_iterations: 1, ..Default::default() }).unwrap();
+            let later_change: Vec<Vec3> = rb.positions.iter().zip(&first_pass.positions).map(|(a, b)| a - b).collect();
             let t = register(&rb.positions, &nominal).unwrap();
-            let moved = rb.positions.iter().map(|p| (t.apply(p) - p).norm()).fold(0.0, f64::max);
-            prop_assert!(moved < 0.05, "refined body moved by {moved} mm against the nominal frame");
+            let motion: Vec<Vec3> = rb.positions.iter().map(|p| t.apply(p) - p).collect();
+            prop_assert!(rms(&motion) <= 1.02 * rms(&later_change) + 1e-9, "moved {} mm RMS for later passes' {} mm", rms(&motion), rms(&later_change));
+            let moved = motion.iter().map(Vec3::norm).fold(0.0, f64::max);
+            prop_assert!(moved < 0.1, "refined body moved by {moved} mm against the nominal frame");
         }
     }
 

@@ -373,13 +373,18 @@ mod tests {
     fn arb_points() -> impl Strategy<Value = Vec<Vec3>> {
         prop::collection::vec((-100.0..100.0f64, -100.0..100.0f64, -100.0..100.0f64), 3..=30)
             .prop_map(|v| v.into_iter().map(|(x, y, z)| Vec3::new(x, y, z)).collect::<Vec<Vec3>>())
-            // Keep only well-spread sets: the smallest in-plane spread at least 1 mm.
+            // Keep only well-spread sets, as tools are: the second principal
+            // scatter at least 1 % of the first (in-plane spread at least a
+            // tenth of the longest), so the rotation's condition number
+            // σ₁/(σ₂ ± σ₃) stays below about 100 and the tolerances below
+            // hold. Arbitrary cross-covariances, thin ones included, are the
+            // matter of `quaternion_path_equals_svd_path_on_any_matrix`.
             .prop_filter("non-degenerate", |pts: &Vec<Vec3>| {
                 let c = crate::geometry::centroid(pts);
                 let s: Mat3 = pts.iter().map(|p| (p - c) * (p - c).transpose()).sum();
                 let mut e: Vec<f64> = s.symmetric_eigenvalues().iter().copied().collect();
                 e.sort_by(f64::total_cmp);
-                e[1] > 1.0
+                e[1] > 1.0 && e[1] > 1e-2 * e[2]
             })
     }
 
@@ -427,12 +432,16 @@ mod tests {
     /// well-conditioned bodies that is 1e-12; for thin sets it is the SVD that
     /// carries the larger residual (1e-13 against 1e-16 for the quaternion path).
     /// The fast result must also be at least as optimal (objective) and as
-    /// accurate (residual) as the SVD one.
+    /// accurate (residual) as the SVD one, up to the quaternion path's own
+    /// error: its eigenvector is `ε / gap` off, and the relative gap of `N` is
+    /// about `2/κ`, so its residual may grow as `κ` (2.7e-14 against the SVD's
+    /// 1.3e-15 for a three-point set with κ = 567).
     fn agrees_with_svd(h: &Mat3, fast: &Mat3, slow: &Mat3) -> bool {
         let (rf, rs) = (optimality_residual(h, fast), optimality_residual(h, slow));
-        let close = (fast - slow).abs().max() <= 1e-12 + 4.0 * rotation_condition(h) * (rf + rs);
+        let kappa = rotation_condition(h);
+        let close = (fast - slow).abs().max() <= 1e-12 + 4.0 * kappa * (rf + rs);
         let as_optimal = (fast * h).trace() >= (slow * h).trace() - 1e-14 * h.norm();
-        let as_accurate = rf <= 10.0 * rs + 1e-14;
+        let as_accurate = rf <= 10.0 * rs + 1e-14 * kappa.max(1.0);
         close && as_optimal && as_accurate
     }
 
@@ -441,13 +450,12 @@ mod tests {
         p.iter().zip(x).map(|(a, b)| (a - pc) * (b - xc).transpose()).sum()
     }
 
-    /// `det(N − λI)` of Horn's matrix, by the Laplace expansion: checks the
-    /// closed-form coefficients of the characteristic polynomial.
-    fn horn_char_poly_direct(h: &Mat3, lambda: f64) -> f64 {
+    /// Horn's matrix `N` of `H`, built directly (not through the closed form).
+    fn horn_matrix(h: &Mat3) -> nalgebra::Matrix4<f64> {
         let s = |r: usize, c: usize| h[(r, c)];
         let (sxx, sxy, sxz, syx, syy, syz, szx, szy, szz) =
             (s(0, 0), s(0, 1), s(0, 2), s(1, 0), s(1, 1), s(1, 2), s(2, 0), s(2, 1), s(2, 2));
-        let n = nalgebra::Matrix4::new(
+        nalgebra::Matrix4::new(
             sxx + syy + szz,
             syz - szy,
             szx - sxz,
@@ -464,8 +472,23 @@ mod tests {
             szx + sxz,
             syz + szy,
             -sxx - syy + szz,
-        );
-        (n - nalgebra::Matrix4::identity() * lambda).determinant()
+        )
+    }
+
+    /// `det(N − λI)` of Horn's matrix, by the Laplace expansion: checks the
+    /// closed-form coefficients of the characteristic polynomial.
+    fn horn_char_poly_direct(h: &Mat3, lambda: f64) -> f64 {
+        (horn_matrix(h) - nalgebra::Matrix4::identity() * lambda).determinant()
+    }
+
+    /// Whether `N`'s spectrum is comfortably (twice) inside what the guard of
+    /// [`quaternion_rotation`] accepts: `|Π_{i>1}(λ₁ − λ_i)| / 4`, the least
+    /// its largest adjugate diagonal can be, at least `8 · QUATERNION_MIN_GAP · λ₁³`.
+    fn well_separated(h: &Mat3) -> bool {
+        let mut l: Vec<f64> = horn_matrix(h).symmetric_eigenvalues().iter().copied().collect();
+        l.sort_by(|a, b| b.total_cmp(a));
+        let product: f64 = l[1..].iter().map(|li| l[0] - li).product();
+        product / 4.0 >= 8.0 * QUATERNION_MIN_GAP * l[0].powi(3)
     }
 
     proptest! {
@@ -487,8 +510,10 @@ mod tests {
             let e0 = 0.5 * pts.iter().zip(&measured).map(|(p, x)| (p - pc).norm_squared() + (x - xc).norm_squared()).sum::<f64>();
             let Ok(slow) = svd_rotation(&h) else { return Ok(()) };
             let fast = quaternion_rotation(&h, e0);
-            // Spread sets always take the quaternion path; only flat thin ones may not.
-            prop_assert!(fast.is_some() || flat);
+            // Whenever N's top eigenvalue is well separated the quaternion
+            // path is taken; thin sets (flat, or spread mostly along one line)
+            // may fall back to the SVD.
+            prop_assert!(fast.is_some() || !well_separated(&h));
             if let Some(fast) = fast {
                 prop_assert!(agrees_with_svd(&h, &fast, &slow), "{fast} vs {slow}");
                 prop_assert!(is_rotation(&fast, 1e-13));
