@@ -154,8 +154,11 @@ impl IntoResponse for UploadError {
 pub fn content_type_of(format: Format) -> &'static str {
     match format {
         Format::Json => "application/json",
-        Format::CsvLong | Format::CsvWide | Format::CsvPoses => "text/csv",
-        Format::C3d | Format::N3d => "application/octet-stream",
+        Format::CsvLong | Format::CsvWide | Format::CsvPoses | Format::NdiCsv | Format::Optitrack | Format::Vicon => {
+            "text/csv"
+        }
+        // A PLUS sequence file is a text header followed by binary image data.
+        Format::C3d | Format::N3d | Format::Plus => "application/octet-stream",
     }
 }
 
@@ -187,9 +190,13 @@ fn resolve_format(format: Option<&str>, headers: &HeaderMap) -> Result<Format, U
         return Ok(f);
     }
     let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    let needs = |media: &str| {
+        let names: Vec<&str> =
+            Format::ALL.into_iter().filter(|f| content_type_of(*f) == media).map(Format::as_str).collect();
+        format!("{media} needs format= one of {}", names.join(", "))
+    };
     Err(unsupported(match media.as_str() {
-        "text/csv" => "text/csv needs format=csv-long, csv-wide or csv-poses".to_string(),
-        "application/octet-stream" => "application/octet-stream needs format=c3d or n3d".to_string(),
+        "text/csv" | "application/octet-stream" => needs(&media),
         "" => "no Content-Type: send application/json, or give format=".to_string(),
         other => format!("unsupported Content-Type {other:?}: send application/json, or give format="),
     }))
@@ -227,10 +234,8 @@ fn prepare_upload(
     tool: &Tool,
     limits: &import::Limits,
 ) -> Result<NewSession, UploadError> {
-    let parsed = match &columns {
-        Some(columns) => import::n3d::parse_columns_with(&bytes, tool, columns, limits)?,
-        None => import::parse_with(format, &bytes, Some(tool), limits)?,
-    };
+    let options = import::Options { columns, ..Default::default() };
+    let parsed = import::parse_with(format, &bytes, Some(tool), &options, limits)?;
     let sha256 = crate::services::sessions::sha256_hex(&bytes);
     drop(bytes);
     let frame_rate_hz = frame_rate_hz.or(parsed.frame_rate_hz());

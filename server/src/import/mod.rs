@@ -45,7 +45,12 @@ pub mod csv_poses;
 pub mod csv_wide;
 pub mod json;
 pub mod n3d;
+pub mod ndi_csv;
+pub mod optitrack;
 pub mod order;
+pub mod plus;
+pub mod rom;
+pub mod vicon;
 
 /// The samples a pose frame counts for in [`Limits::max_samples`]: its 16
 /// numbers are about as many as 6 marker positions of 3.
@@ -107,12 +112,30 @@ pub enum Format {
     C3d,
     /// `n3d`: an NDI Optotrak `.n3d` file.
     N3d,
+    /// `ndi-csv`: an NDI Combined API / NDI Track CSV export.
+    NdiCsv,
+    /// `plus`: a PLUS toolkit sequence file (`.mha`, `.mhd`, `.nrrd`).
+    Plus,
+    /// `optitrack`: an OptiTrack Motive CSV export (format 1.2x).
+    Optitrack,
+    /// `vicon`: a Vicon Nexus trajectories CSV export.
+    Vicon,
 }
 
 impl Format {
     /// Every format, in the order of docs/api.md.
-    pub const ALL: [Format; 6] =
-        [Format::Json, Format::CsvLong, Format::CsvWide, Format::CsvPoses, Format::C3d, Format::N3d];
+    pub const ALL: [Format; 10] = [
+        Format::Json,
+        Format::CsvLong,
+        Format::CsvWide,
+        Format::CsvPoses,
+        Format::C3d,
+        Format::N3d,
+        Format::NdiCsv,
+        Format::Plus,
+        Format::Optitrack,
+        Format::Vicon,
+    ];
 
     /// The `format=` name of this format.
     pub fn as_str(self) -> &'static str {
@@ -123,6 +146,10 @@ impl Format {
             Format::CsvPoses => "csv-poses",
             Format::C3d => "c3d",
             Format::N3d => "n3d",
+            Format::NdiCsv => "ndi-csv",
+            Format::Plus => "plus",
+            Format::Optitrack => "optitrack",
+            Format::Vicon => "vicon",
         }
     }
 
@@ -149,7 +176,8 @@ pub struct UnknownFormat(pub String);
 
 impl fmt::Display for UnknownFormat {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "unknown format {:?}: expected one of json, csv-long, csv-wide, csv-poses, c3d, n3d", self.0)
+        let names: Vec<&str> = Format::ALL.iter().map(|f| f.as_str()).collect();
+        write!(f, "unknown format {:?}: expected one of {}", self.0, names.join(", "))
     }
 }
 
@@ -282,18 +310,35 @@ impl fmt::Display for ImportError {
 
 impl std::error::Error for ImportError {}
 
-/// Parses an upload of `format` within the default [`Limits`]. Marker
-/// formats need the `tool` (columns are mapped onto its marker order); pose
-/// formats ignore it.
-pub fn parse(format: Format, bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
-    parse_with(format, bytes, tool, &Limits::default())
+/// The per-format parameters of an upload (docs/api.md, "Sessions"); each
+/// format reads the ones it knows and the caller refuses the others.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Options {
+    /// `n3d` and `ndi-csv`: the file's marker numbers (0-based here) of the
+    /// tool's markers, in tool order.
+    pub columns: Option<Vec<usize>>,
+    /// `ndi-csv`: which tool of a multi-tool file.
+    pub ndi_tool: Option<String>,
+    /// `plus`: the transform name, e.g. `StylusToTracker`.
+    pub transform: Option<String>,
+    /// `plus`: the reference the pose is taken relative to, e.g. `Reference`
+    /// (`inv(ReferenceToTracker) · StylusToTracker`).
+    pub relative_to: Option<String>,
 }
 
-/// [`parse`] within `limits`.
+/// Parses an upload of `format` within the default [`Limits`] and with no
+/// per-format [`Options`]. Marker formats need the `tool` (columns are
+/// mapped onto its marker order); pose formats ignore it.
+pub fn parse(format: Format, bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
+    parse_with(format, bytes, tool, &Options::default(), &Limits::default())
+}
+
+/// [`parse`] with `options` within `limits`.
 pub fn parse_with(
     format: Format,
     bytes: &[u8],
     tool: Option<&Tool>,
+    options: &Options,
     limits: &Limits,
 ) -> Result<ParsedSession, ImportError> {
     match format {
@@ -302,8 +347,66 @@ pub fn parse_with(
         Format::CsvLong => csv_long::parse_with(bytes, require_tool(tool)?, limits),
         Format::CsvWide => csv_wide::parse_with(bytes, require_tool(tool)?, limits),
         Format::C3d => c3d::parse_with(bytes, require_tool(tool)?, limits),
-        Format::N3d => n3d::parse_with(bytes, require_tool(tool)?, limits),
+        Format::N3d => match &options.columns {
+            Some(columns) => n3d::parse_columns_with(bytes, require_tool(tool)?, columns, limits),
+            None => n3d::parse_with(bytes, require_tool(tool)?, limits),
+        },
+        Format::NdiCsv => ndi_csv::parse_with(bytes, tool, options, limits),
+        Format::Plus => plus::parse_with(bytes, options, limits),
+        Format::Optitrack => optitrack::parse_with(bytes, require_tool(tool)?, limits),
+        Format::Vicon => vicon::parse_with(bytes, require_tool(tool)?, limits),
     }
+}
+
+/// How many labels or ids an error message lists before "and N more".
+const LISTED: usize = 24;
+
+/// `items` quoted and comma separated, at most [`LISTED`] of them.
+pub(crate) fn listing<'a>(items: impl ExactSizeIterator<Item = &'a str>) -> String {
+    let total = items.len();
+    let mut out: Vec<String> = items.take(LISTED).map(|s| format!("{s:?}")).collect();
+    if total > LISTED {
+        out.push(format!("and {} more", total - LISTED));
+    }
+    if out.is_empty() { "none".to_string() } else { out.join(", ") }
+}
+
+/// Labels matched to the tool's marker ids (C3D, OptiTrack, Vicon): for each
+/// tool marker the index of its label, and the labels that match none (to
+/// list as `ignored_labels`). A label naming a marker twice, or no label
+/// matching any marker, is 422 naming `field` (the second listing the labels
+/// found and the ids wanted).
+pub(crate) fn match_labels(
+    labels: &[String],
+    tool: &Tool,
+    field: &str,
+) -> Result<(Vec<Option<usize>>, Vec<String>), ImportError> {
+    let mut columns: Vec<Option<usize>> = vec![None; tool.markers.len()];
+    let mut ignored = Vec::new();
+    for (k, label) in labels.iter().enumerate() {
+        match tool.index_of(label) {
+            Some(i) if columns[i].is_some() => {
+                return Err(ImportError::unusable(
+                    field,
+                    format!("label {label:?} names points {} and {}", columns[i].unwrap_or(0) + 1, k + 1),
+                ));
+            }
+            Some(i) => columns[i] = Some(k),
+            None => ignored.push(label.clone()),
+        }
+    }
+    if columns.iter().all(Option::is_none) {
+        return Err(ImportError::unusable(
+            field,
+            format!(
+                "no label matches a marker id of tool {:?}: labels found: {}; marker ids wanted: {}",
+                tool.name,
+                listing(labels.iter().map(String::as_str)),
+                listing(tool.markers.iter().map(|m| m.id.as_str())),
+            ),
+        ));
+    }
+    Ok((columns, ignored))
 }
 
 /// The tool, or the 422 of a marker format uploaded without one.
@@ -372,7 +475,7 @@ mod tests {
 
     #[test]
     fn marker_formats_need_a_tool() {
-        for f in [Format::CsvLong, Format::CsvWide, Format::C3d, Format::N3d] {
+        for f in [Format::CsvLong, Format::CsvWide, Format::C3d, Format::N3d, Format::Optitrack, Format::Vicon] {
             let e = parse(f, b"x", None).unwrap_err();
             assert_eq!((e.kind, e.field.as_str()), (ImportErrorKind::Unusable, "tool"));
         }

@@ -39,19 +39,6 @@ use trackerr_core::Vec3;
 use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
-/// How many labels or ids an error message lists before "and N more".
-const LISTED: usize = 24;
-
-/// `items` quoted and comma separated, at most [`LISTED`] of them.
-fn listing<'a>(items: impl ExactSizeIterator<Item = &'a str>) -> String {
-    let total = items.len();
-    let mut out: Vec<String> = items.take(LISTED).map(|s| format!("{s:?}")).collect();
-    if total > LISTED {
-        out.push(format!("and {} more", total - LISTED));
-    }
-    if out.is_empty() { "none".to_string() } else { out.join(", ") }
-}
-
 /// Parses a C3D file against `tool` within the default [`Limits`].
 pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
     parse_with(bytes, tool, &Limits::default())
@@ -63,31 +50,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     let c3d = C3dPoints::new(bytes)?;
     let n = tool.markers.len();
     // columns[i]: the C3D point of tool marker i.
-    let mut columns: Vec<Option<usize>> = vec![None; n];
-    let mut ignored_labels = Vec::new();
-    for (k, label) in c3d.labels.iter().enumerate() {
-        match tool.index_of(label) {
-            Some(i) if columns[i].is_some() => {
-                return Err(ImportError::unusable(
-                    "POINT:LABELS",
-                    format!("label {label:?} names points {} and {}", columns[i].unwrap_or(0) + 1, k + 1),
-                ));
-            }
-            Some(i) => columns[i] = Some(k),
-            None => ignored_labels.push(label.clone()),
-        }
-    }
-    if columns.iter().all(Option::is_none) {
-        return Err(ImportError::unusable(
-            "POINT:LABELS",
-            format!(
-                "no point label matches a marker id of tool {:?}: labels found: {}; marker ids wanted: {}",
-                tool.name,
-                listing(c3d.labels.iter().map(String::as_str)),
-                listing(tool.markers.iter().map(|m| m.id.as_str())),
-            ),
-        ));
-    }
+    let (columns, ignored_labels) = super::match_labels(&c3d.labels, tool, "POINT:LABELS")?;
     limits.check_samples(c3d.frames, n)?;
     let mut frames = MarkerFrames::new(n);
     frames.times.reserve(c3d.frames);
