@@ -234,7 +234,7 @@ fn prepare_upload(
     tool: &Tool,
     limits: &import::Limits,
 ) -> Result<NewSession, UploadError> {
-    let options = import::Options { columns, ..Default::default() };
+    let options = import::Options { columns, frame_rate_hz, ..Default::default() };
     let parsed = import::parse_with(format, &bytes, Some(tool), &options, limits)?;
     let sha256 = crate::services::sessions::sha256_hex(&bytes);
     drop(bytes);

@@ -58,7 +58,7 @@ pub fn parse_with(bytes: &[u8], limits: &Limits) -> Result<ParsedSession, Import
     if frames.poses.is_empty() {
         return Err(ImportError::unusable("frames", "no usable frame: the file has no pose row"));
     }
-    Ok(ParsedSession::Poses { frame_rate_hz: None, frames, last_rows })
+    Ok(ParsedSession::Poses { frame_rate_hz: None, frames, last_rows, tracker_rms_mm: Vec::new() })
 }
 
 /// A rigid transform from a row-major homogeneous 4×4 matrix, checked: a

@@ -79,6 +79,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     }
     check_usable(&frames)?;
     Ok(ParsedSession::Markers {
+        tracker_rms_mm: Vec::new(),
         frame_rate_hz: None,
         frames,
         marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),

@@ -239,6 +239,7 @@ fn markers(doc: Doc, tool: &Tool) -> Result<ParsedSession, ImportError> {
     }
     check_usable(&frames)?;
     Ok(ParsedSession::Markers {
+        tracker_rms_mm: Vec::new(),
         frame_rate_hz: doc.frame_rate_hz,
         frames,
         marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
@@ -271,7 +272,7 @@ fn poses(doc: Doc) -> Result<ParsedSession, ImportError> {
     if frames.poses.is_empty() {
         return Err(ImportError::unusable("frames", "no usable frame: the document has no pose"));
     }
-    Ok(ParsedSession::Poses { frame_rate_hz: doc.frame_rate_hz, frames, last_rows })
+    Ok(ParsedSession::Poses { frame_rate_hz: doc.frame_rate_hz, frames, last_rows, tracker_rms_mm: Vec::new() })
 }
 
 #[cfg(test)]

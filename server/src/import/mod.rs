@@ -213,8 +213,12 @@ pub enum ParsedSession {
         /// The tool's marker ids, in column order.
         marker_ids: Vec<String>,
         /// Labels of the file that match no tool marker and were skipped
-        /// (C3D and N3D only; CSV and JSON refuse unknown ids).
+        /// (labelled binary and motion-capture formats; csv-long, csv-wide
+        /// and JSON refuse unknown ids).
         ignored_labels: Vec<String>,
+        /// Per frame, the RMS fit error the tracker itself reported, mm
+        /// (NDI CSV `Error`); empty for formats without one.
+        tracker_rms_mm: Vec<f64>,
     },
     /// Tool poses (tool-to-tracker).
     Poses {
@@ -225,6 +229,9 @@ pub enum ParsedSession {
         /// The last row of each uploaded 4×4 matrix as given (`0 0 0 1`
         /// within the tolerance), so that a stored session keeps all 16 values.
         last_rows: Vec<[f64; 4]>,
+        /// Per frame, the RMS fit error the tracker itself reported, mm
+        /// (NDI CSV `Error`); empty for formats without one.
+        tracker_rms_mm: Vec<f64>,
     },
 }
 
@@ -312,7 +319,7 @@ impl std::error::Error for ImportError {}
 
 /// The per-format parameters of an upload (docs/api.md, "Sessions"); each
 /// format reads the ones it knows and the caller refuses the others.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Options {
     /// `n3d` and `ndi-csv`: the file's marker numbers (0-based here) of the
     /// tool's markers, in tool order.
@@ -324,6 +331,9 @@ pub struct Options {
     /// `plus`: the reference the pose is taken relative to, e.g. `Reference`
     /// (`inv(ReferenceToTracker) · StylusToTracker`).
     pub relative_to: Option<String>,
+    /// The frame rate given with the upload, Hz: formats whose times come
+    /// from frame counters (`ndi-csv`) use it for the times.
+    pub frame_rate_hz: Option<f64>,
 }
 
 /// Parses an upload of `format` within the default [`Limits`] and with no

@@ -167,6 +167,7 @@ pub fn parse_columns_with(
     check_usable(&frames)?;
     let ignored_labels = (0..h.markers).filter(|k| !columns.contains(k)).map(|k| format!("#{}", k + 1)).collect();
     Ok(ParsedSession::Markers {
+        tracker_rms_mm: Vec::new(),
         frame_rate_hz: Some(h.frequency_hz),
         frames,
         marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),

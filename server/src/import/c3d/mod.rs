@@ -62,6 +62,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     }
     check_usable(&frames)?;
     Ok(ParsedSession::Markers {
+        tracker_rms_mm: Vec::new(),
         frame_rate_hz: Some(c3d.frame_rate_hz),
         frames,
         marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
@@ -130,7 +131,7 @@ pub(crate) mod tests {
             "m",
             &[vec![Some([1.5, 2.0, 3.0]), Some([1.0; 3]), None], vec![None, None, Some([0.5, 0.25, -1.0])]],
         );
-        let ParsedSession::Markers { frame_rate_hz, frames, marker_ids, ignored_labels } =
+        let ParsedSession::Markers { frame_rate_hz, frames, marker_ids, ignored_labels, .. } =
             parse(&b, &tool(&["A", "B", "C"])).unwrap()
         else {
             panic!()
