@@ -229,6 +229,10 @@ pub struct SynthesizeSessionResult {
     pub frames: usize,
     /// Fraction of (frame, marker) pairs seen (1 for a pose session).
     pub seen_fraction: f64,
+    /// The visibility cone half-angle applied, degrees: the smaller of the
+    /// requested `visibility_cone_deg` and the tool's `max_marker_angle_deg`;
+    /// `null` when every marker was seen.
+    pub visibility_cone_deg: Option<f64>,
 }
 
 /// Per-axis values.

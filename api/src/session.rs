@@ -98,6 +98,10 @@ pub struct SessionStats {
     pub phi: Option<Stat>,
     /// Marker speed between consecutive frames, mm/s.
     pub speed: Option<Stat>,
+    /// The RMS fit error the tracker itself reported for each frame, mm (NDI CSV `Error`);
+    /// absent for formats without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracker_rms: Option<Stat>,
 }
 
 /// Min, max, mean and sample standard deviation of one quantity.
@@ -130,6 +134,7 @@ impl From<trackerr_core::session_stats::SessionStats> for SessionStats {
             theta: s.theta.map(Stat::from),
             phi: s.phi.map(Stat::from),
             speed: s.speed.map(Stat::from),
+            tracker_rms: None,
         }
     }
 }

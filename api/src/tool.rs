@@ -43,6 +43,32 @@ pub struct ToolSpec {
     #[serde(default, deserialize_with = "null_as_default", skip_serializing_if = "BTreeMap::is_empty")]
     #[schema(schema_with = tool_targets)]
     pub targets: BTreeMap<String, [f64; 3]>,
+    /// Largest angle, degrees, between a marker's normal and its line of sight
+    /// at which the tracker still sees the marker (an NDI `.rom` file's
+    /// maximum marker angle); in (0, 180]. Where the tool is simulated and has
+    /// normals, a marker beyond it is not seen (docs/method.md §5).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0, maximum = 180, example = 90)]
+    pub max_marker_angle_deg: Option<f64>,
+    /// What the NDI `.rom` file the tool was imported from says besides the
+    /// geometry, kept as read.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ndi: Option<NdiToolInfo>,
+}
+
+/// The metadata of an NDI `.rom` tool definition (docs/api.md, "Tools").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct NdiToolInfo {
+    /// Fewest markers the tracker needs to report the tool.
+    pub min_markers: u32,
+    /// Largest 3-D fit error the tracker accepts for the tool, mm.
+    pub max_error_mm: f64,
+    /// Manufacturer, as written in the file.
+    pub manufacturer: String,
+    /// Part number, as written in the file.
+    pub part_number: String,
+    /// Marker type code of the file (41: passive sphere).
+    pub marker_type: u32,
 }
 
 /// One marker (IRED) of a tool.
@@ -142,6 +168,16 @@ impl ToolSpec {
         {
             errors.push(FieldError::new("tip", "must be finite numbers"));
         }
+        if let Some(angle) = self.max_marker_angle_deg
+            && !(angle > 0.0 && angle <= 180.0)
+        {
+            errors.push(FieldError::new("max_marker_angle_deg", format!("must be in (0, 180] degrees, got {angle}")));
+        }
+        if let Some(ndi) = &self.ndi
+            && !(ndi.max_error_mm.is_finite() && ndi.max_error_mm >= 0.0)
+        {
+            errors.push(FieldError::new("ndi.max_error_mm", "must be a finite number, at least 0"));
+        }
         for (name, target) in &self.targets {
             if name.is_empty() {
                 errors.push(FieldError::new("targets", "target names must not be empty"));
@@ -192,6 +228,8 @@ impl ToolSpec {
             faulty_markers: Vec::new(),
             tip: tool.tip.as_ref().map(arr),
             targets: tool.targets.iter().map(|(k, v)| (k.clone(), arr(v))).collect(),
+            max_marker_angle_deg: None,
+            ndi: None,
         }
     }
 }
@@ -213,6 +251,21 @@ mod tests {
             faulty_markers: vec![],
             tip: None,
             targets: BTreeMap::new(),
+            max_marker_angle_deg: None,
+            ndi: None,
+        }
+    }
+
+    #[test]
+    fn max_marker_angle_is_in_0_180() {
+        let ok = vec![m("a", [0.0, 0.0, 0.0], None), m("b", [1.0, 0.0, 0.0], None), m("c", [0.0, 1.0, 0.0], None)];
+        for (angle, valid) in [(90.0, true), (180.0, true), (0.0, false), (181.0, false), (f64::NAN, false)] {
+            let s = ToolSpec { max_marker_angle_deg: Some(angle), ..spec(ok.clone()) };
+            let errors = s.validate();
+            assert_eq!(errors.is_empty(), valid, "{angle}: {errors:?}");
+            if !valid {
+                assert_eq!(errors[0].field, "max_marker_angle_deg");
+            }
         }
     }
 

@@ -349,12 +349,28 @@ impl JobLimitArgs {
 struct PivotArgs {
     /// The session file.
     file: PathBuf,
-    /// Its format (json, csv-long, csv-wide, csv-poses, c3d, n3d); guessed from the extension when absent.
+    /// Its format (json, csv-long, csv-wide, csv-poses, c3d, n3d, ndi-csv, plus, optitrack, vicon);
+    /// guessed from the extension (and a CSV file's first line) when absent.
     #[arg(long)]
     format: Option<String>,
-    /// Tool JSON, needed for marker sessions.
+    /// The tool: its JSON, or an NDI `.rom` file; needed for marker sessions.
     #[arg(long)]
     tool: Option<PathBuf>,
+    /// n3d and ndi-csv: the file's marker numbers (1-based) of the tool's markers, in tool order.
+    #[arg(long, value_delimiter = ',')]
+    columns: Option<Vec<usize>>,
+    /// ndi-csv: which tool of a multi-tool file.
+    #[arg(long)]
+    ndi_tool: Option<String>,
+    /// plus: the transform to import, e.g. StylusToTracker.
+    #[arg(long)]
+    transform: Option<String>,
+    /// plus: take the transform relative to this one, e.g. Reference.
+    #[arg(long)]
+    relative_to: Option<String>,
+    /// Frame rate, Hz (ndi-csv: the rate of its frame counter, 60 by default).
+    #[arg(long)]
+    frame_rate_hz: Option<f64>,
     /// Print the `pivot_calibration` job result as JSON.
     #[arg(long)]
     json: bool,
@@ -468,7 +484,25 @@ async fn shutdown_signal() {
 }
 
 fn pivot(args: PivotArgs) -> ExitCode {
-    report(trackerr_server::cli::pivot::run(&args.file, args.format.as_deref(), args.tool.as_deref(), args.json))
+    if let Some(columns) = &args.columns
+        && columns.contains(&0)
+    {
+        return report(Err("--columns: marker numbers start at 1".into()));
+    }
+    let input = trackerr_server::cli::pivot::PivotInput {
+        file: &args.file,
+        format: args.format.as_deref(),
+        tool: args.tool.as_deref(),
+        options: trackerr_server::import::Options {
+            columns: args.columns.map(|c| c.iter().map(|k| k - 1).collect()),
+            ndi_tool: args.ndi_tool,
+            transform: args.transform,
+            relative_to: args.relative_to,
+            frame_rate_hz: args.frame_rate_hz,
+        },
+        json: args.json,
+    };
+    report(trackerr_server::cli::pivot::run(&input))
 }
 
 /// Prints a subcommand's output (ending in a newline) and exits 0, or prints

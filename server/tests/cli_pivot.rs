@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use trackerr_server::cli::pivot::PivotInput;
 
 /// The peers print three decimals: rounding (5e-4) plus 1e-3 of numerical
 /// disagreement between implementations (see core/tests/pivot_sksurgery.rs).
@@ -134,15 +135,17 @@ fn run_in_process_and_human_summary() {
     let dir = tempfile::tempdir().expect("tempdir");
     let path = write_csv_poses(dir.path(), "subset.csv", &read_poses(&subset_names()));
     // Format guessed from the extension (.csv without a tool: csv-poses).
-    let text = trackerr_server::cli::pivot::run(&path, None, None, true).expect("calibrates");
+    let text =
+        trackerr_server::cli::pivot::run(&PivotInput { json: true, ..PivotInput::new(&path) }).expect("calibrates");
     let json: serde_json::Value = serde_json::from_str(&text).expect("JSON");
     check_result(&json, 57, SUBSET_RESIDUAL, SUBSET_TIP, SUBSET_DIVOT);
-    let human = trackerr_server::cli::pivot::run(&path, None, None, false).expect("calibrates");
+    let human = trackerr_server::cli::pivot::run(&PivotInput::new(&path)).expect("calibrates");
     assert!(human.contains("394.634") && human.contains("residual") && human.contains("1.761"), "{human}");
     let one = write_csv_poses(dir.path(), "one.csv", &read_poses(&subset_names()[..1]));
-    let err = trackerr_server::cli::pivot::run(&one, None, None, false).unwrap_err();
+    let err = trackerr_server::cli::pivot::run(&PivotInput::new(&one)).unwrap_err();
     assert!(err.contains("at least 3 poses"), "{err}");
-    let err = trackerr_server::cli::pivot::run(&path, Some("xml"), None, false).unwrap_err();
+    let err =
+        trackerr_server::cli::pivot::run(&PivotInput { format: Some("xml"), ..PivotInput::new(&path) }).unwrap_err();
     assert!(err.contains("unknown format"), "{err}");
 }
 
@@ -177,10 +180,13 @@ fn run_in_process_on_a_marker_session() {
     }
     let path = dir.path().join("markers.csv");
     std::fs::write(&path, text).expect("write");
-    let out = trackerr_server::cli::pivot::run(&path, None, Some(&tool_path), true).expect("calibrates");
+    let out =
+        trackerr_server::cli::pivot::run(&PivotInput { tool: Some(&tool_path), json: true, ..PivotInput::new(&path) })
+            .expect("calibrates");
     let json: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     check_result(&json, 57, SUBSET_RESIDUAL, SUBSET_TIP, SUBSET_DIVOT);
-    let err = trackerr_server::cli::pivot::run(&path, Some("csv-long"), None, false).unwrap_err();
+    let err = trackerr_server::cli::pivot::run(&PivotInput { format: Some("csv-long"), ..PivotInput::new(&path) })
+        .unwrap_err();
     assert!(err.contains("tool"), "{err}");
 }
 
@@ -189,13 +195,9 @@ fn run_in_process_on_a_marker_session() {
 #[test]
 fn run_in_process_warns_on_a_probe_held_still() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/optotrak-probe");
-    let out = trackerr_server::cli::pivot::run(
-        &dir.join("probing_olecrane.c3d"),
-        None,
-        Some(&dir.join("probe-tool.json")),
-        true,
-    )
-    .expect("calibrates");
+    let (file, tool) = (dir.join("probing_olecrane.c3d"), dir.join("probe-tool.json"));
+    let out = trackerr_server::cli::pivot::run(&PivotInput { tool: Some(&tool), json: true, ..PivotInput::new(&file) })
+        .expect("calibrates");
     let json: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     assert_eq!(json["frames_used"].as_u64(), Some(140));
     assert!(json["condition_number"].as_f64().expect("cond") > 100.0);

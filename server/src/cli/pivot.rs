@@ -1,5 +1,6 @@
-//! `trackerr pivot FILE [--format F] [--tool TOOL.json] [--json]` (docs/api.md,
-//! "Command line"): pivot calibration (docs/method.md §3.3) of one session file.
+//! `trackerr pivot FILE [--format F] [--tool TOOL.json|TOOL.rom] [--json]` and
+//! each format's options (docs/api.md, "Command line"): pivot calibration
+//! (docs/method.md §3.3) of one session file in any upload format.
 //!
 //! Pose sessions are calibrated directly; marker sessions need the tool, whose
 //! geometry is registered onto every frame with at least three seen markers
@@ -15,23 +16,47 @@ use trackerr_core::geometry::Rigid;
 use trackerr_core::pivot::{PivotCalibration, pivot_calibration, register_frames};
 use trackerr_core::tool::Tool;
 
-/// Runs the pivot calibration of `file` and returns what to print: a
-/// human-readable summary, or with `json` the `pivot_calibration` job result
-/// (pretty JSON). `format` defaults to one guessed from the extension;
-/// `tool` is the tool JSON of `reference/bodies/*.json`, required for marker
-/// sessions. Every failure is a message for the user (exit non-zero).
-pub fn run(file: &Path, format: Option<&str>, tool: Option<&Path>, json: bool) -> Result<String, String> {
-    let tool = tool.map(load_tool).transpose()?;
+/// What `trackerr pivot` was asked to do.
+#[derive(Debug, Clone)]
+pub struct PivotInput<'a> {
+    /// The session file.
+    pub file: &'a Path,
+    /// Its format; guessed from the extension and content when absent.
+    pub format: Option<&'a str>,
+    /// The tool: its JSON (`reference/bodies/*.json`) or an NDI `.rom` file;
+    /// required for marker sessions.
+    pub tool: Option<&'a Path>,
+    /// The per-format options (`--columns`, `--ndi-tool`, `--transform`,
+    /// `--relative-to`, `--frame-rate-hz`).
+    pub options: import::Options,
+    /// Print the `pivot_calibration` job result as JSON.
+    pub json: bool,
+}
+
+impl<'a> PivotInput<'a> {
+    /// The file alone: format guessed, no tool, no options, a summary.
+    pub fn new(file: &'a Path) -> Self {
+        Self { file, format: None, tool: None, options: import::Options::default(), json: false }
+    }
+}
+
+/// Runs the pivot calibration of the input's file and returns what to print:
+/// a human-readable summary, or with `json` the `pivot_calibration` job result
+/// (pretty JSON). Every failure is a message for the user (exit non-zero).
+pub fn run(input: &PivotInput<'_>) -> Result<String, String> {
+    let file = input.file;
+    let tool = input.tool.map(load_tool).transpose()?;
     let bytes = std::fs::read(file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
-    let format = match format {
+    let format = match input.format {
         Some(name) => Format::from_str(name).map_err(|e| e.to_string())?,
         None => guess_format(file, &bytes, tool.is_some())?,
     };
-    let parsed = import::parse(format, &bytes, tool.as_ref()).map_err(|e| format!("{}: {e}", file.display()))?;
+    let parsed = import::parse_with(format, &bytes, tool.as_ref(), &input.options, &import::Limits::default())
+        .map_err(|e| format!("{}: {e}", file.display()))?;
     let session = poses_of(parsed, tool.as_ref()).map_err(|e| format!("{}: {e}", file.display()))?;
     let calibration =
         pivot_calibration(&session.poses).map_err(|e| format!("cannot calibrate {}: {e}", file.display()))?;
-    if json {
+    if input.json {
         serde_json::to_string_pretty(&PivotCalibrationResult::from(&calibration))
             .map_err(|e| format!("cannot encode the result: {e}"))
     } else {
@@ -39,18 +64,38 @@ pub fn run(file: &Path, format: Option<&str>, tool: Option<&Path>, json: bool) -
     }
 }
 
-/// Reads and validates a tool JSON file (docs/api.md, "Tools").
+/// Reads and validates a tool file: an NDI `.rom` definition (by its
+/// extension) or tool JSON (docs/api.md, "Tools").
 fn load_tool(path: &Path) -> Result<Tool, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read tool {}: {e}", path.display()))?;
-    let spec: ToolSpec =
-        serde_json::from_slice(&bytes).map_err(|e| format!("tool {} is not valid tool JSON: {e}", path.display()))?;
+    let is_rom = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("rom"));
+    let spec: ToolSpec = if is_rom {
+        let rom = import::rom::parse(&bytes).map_err(|e| format!("tool {} is refused: {e}", path.display()))?;
+        crate::services::tools::spec_from_rom(&rom_tool_name(path), &rom)
+    } else {
+        serde_json::from_slice(&bytes).map_err(|e| format!("tool {} is not valid tool JSON: {e}", path.display()))?
+    };
     spec.to_core().map_err(|errors| {
         let reasons: Vec<String> = errors.iter().map(ToString::to_string).collect();
         format!("tool {} is refused: {}", path.display(), reasons.join("; "))
     })
 }
 
-/// The format implied by the file name: `.json`, `.c3d`, `.n3d`; `.csv` is
+/// A tool name for a `.rom` file: its stem, characters outside
+/// `[A-Za-z0-9._-]` replaced by `-`, at most 64 of them.
+fn rom_tool_name(path: &Path) -> String {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let name: String = stem
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '-' })
+        .take(64)
+        .collect();
+    if name.is_empty() { "rom".to_string() } else { name }
+}
+
+/// The format implied by the file name: `.json`, `.c3d`, `.n3d`, `.mha`,
+/// `.mhd` and `.nrrd` (PLUS); `.csv` by its first line (NDI `#Tools`,
+/// OptiTrack `Format Version`, Vicon `Trajectories` or `Devices`), else
 /// `csv-poses` without a tool, and with a tool the layout its header names
 /// (`frame,time,marker,…` long, `…,m00,…` poses, otherwise wide).
 fn guess_format(file: &Path, bytes: &[u8], has_tool: bool) -> Result<Format, String> {
@@ -59,12 +104,34 @@ fn guess_format(file: &Path, bytes: &[u8], has_tool: bool) -> Result<Format, Str
         Some("json") => Ok(Format::Json),
         Some("c3d") => Ok(Format::C3d),
         Some("n3d") => Ok(Format::N3d),
-        Some("csv") if !has_tool => Ok(Format::CsvPoses),
-        Some("csv") => Ok(csv_layout(bytes)),
-        _ => Err(format!(
-            "cannot tell the format of {} from its extension; pass --format (json, csv-long, csv-wide, csv-poses, c3d, n3d)",
-            file.display()
-        )),
+        Some("mha" | "mhd" | "nrrd") => Ok(Format::Plus),
+        Some("csv") => {
+            Ok(csv_vendor(bytes).unwrap_or_else(|| if has_tool { csv_layout(bytes) } else { Format::CsvPoses }))
+        }
+        _ => {
+            let names: Vec<&str> = Format::ALL.iter().map(|f| f.as_str()).collect();
+            Err(format!(
+                "cannot tell the format of {} from its extension; pass --format ({})",
+                file.display(),
+                names.join(", ")
+            ))
+        }
+    }
+}
+
+/// The vendor CSV export a first line names, if any.
+fn csv_vendor(bytes: &[u8]) -> Option<Format> {
+    let text = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]);
+    let first = text.lines().next().unwrap_or("").trim_start_matches('\u{feff}').trim_start_matches('"');
+    let starts = |prefix: &str| first.get(..prefix.len()).is_some_and(|p| p.eq_ignore_ascii_case(prefix));
+    if starts("#Tools") {
+        Some(Format::NdiCsv)
+    } else if starts("Format Version") {
+        Some(Format::Optitrack)
+    } else if starts("Trajectories") || starts("Devices") {
+        Some(Format::Vicon)
+    } else {
+        None
     }
 }
 
@@ -103,7 +170,7 @@ fn poses_of(parsed: ParsedSession, tool: Option<&Tool>) -> Result<Session, Strin
             Ok(Session { frames: frames.poses.len(), poses: frames.poses, markers: false })
         }
         ParsedSession::Markers { frames, .. } => {
-            let tool = tool.ok_or("a marker session needs the tool: pass --tool TOOL.json")?;
+            let tool = tool.ok_or("a marker session needs the tool: pass --tool TOOL.json (or TOOL.rom)")?;
             let (poses, _) = register_frames(&tool.positions(), &frames);
             if poses.is_empty() {
                 return Err("no frame has 3 or more seen, non-collinear markers of the tool".into());

@@ -62,18 +62,31 @@ pub struct UploadParams {
     /// Name of the tool that was tracked.
     #[param(required = true, pattern = "^[A-Za-z0-9._-]{1,64}$", example = "standard-pointer")]
     pub tool: Option<String>,
-    /// `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
-    /// (`application/json` → `json`; `text/csv` and `application/octet-stream` need it). The
-    /// Content-Type must be the format's: `application/json`, `text/csv` or `application/octet-stream`.
+    /// `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d`, `n3d`, `ndi-csv`, `plus`, `optitrack` or
+    /// `vicon`; default from the Content-Type (`application/json` → `json`; `text/csv` and
+    /// `application/octet-stream` need it). The Content-Type must be the format's: `application/json`,
+    /// `text/csv` (csv-*, ndi-csv, optitrack, vicon) or `application/octet-stream` (c3d, n3d, plus).
     #[param(value_type = Option<crate::import::Format>, inline)]
     pub format: Option<String>,
-    /// Frame rate in Hz, overriding the one the file states.
+    /// Frame rate in Hz, overriding the one the file states (for `ndi-csv`, also the rate of its frame
+    /// counter, which gives the times; 60 Hz by default).
     #[param(value_type = Option<f64>, exclusive_minimum = 0)]
     pub frame_rate_hz: Option<String>,
-    /// `n3d` only (the format has no labels): the file's marker numbers (1-based, comma separated) of the
-    /// tool's markers, in tool order, e.g. `1,2,3,4,5,6`; default: file marker k is tool marker k.
+    /// `n3d` and `ndi-csv` only (their markers have no labels): the file's marker numbers (1-based,
+    /// comma separated) of the tool's markers, in tool order, e.g. `1,2,3,4,5,6`; default: file marker
+    /// k is tool marker k.
     #[param(pattern = "^[1-9][0-9]*(,[1-9][0-9]*)*$")]
     pub columns: Option<String>,
+    /// `ndi-csv` only: which tool of a multi-tool file (the 422 lists the tools found).
+    #[param(min_length = 1, max_length = 256)]
+    pub ndi_tool: Option<String>,
+    /// `plus` only: the transform to import, e.g. `StylusToTracker` (the 422 lists the names found).
+    #[param(min_length = 1, max_length = 256, example = "StylusToTracker")]
+    pub transform: Option<String>,
+    /// `plus` only: take the transform relative to this one's tool, e.g. `Reference` gives
+    /// `inv(ReferenceToTracker) · StylusToTracker` per frame.
+    #[param(min_length = 1, max_length = 256, example = "Reference")]
+    pub relative_to: Option<String>,
 }
 
 /// The 0-based n3d columns of a `columns=` value: 400 unless it is marker
@@ -228,17 +241,16 @@ fn prepare_upload(
     tracker: String,
     tool_name: String,
     format: Format,
-    frame_rate_hz: Option<f64>,
-    columns: Option<Vec<usize>>,
+    options: &import::Options,
     bytes: Vec<u8>,
     tool: &Tool,
     limits: &import::Limits,
 ) -> Result<NewSession, UploadError> {
-    let options = import::Options { columns, frame_rate_hz, ..Default::default() };
-    let parsed = import::parse_with(format, &bytes, Some(tool), &options, limits)?;
+    let parsed = import::parse_with(format, &bytes, Some(tool), options, limits)?;
     let sha256 = crate::services::sessions::sha256_hex(&bytes);
     drop(bytes);
-    let frame_rate_hz = frame_rate_hz.or(parsed.frame_rate_hz());
+    let frame_rate_hz = options.frame_rate_hz.or(parsed.frame_rate_hz());
+    let tracker_rms = trackerr_core::session_stats::stat(parsed.tracker_rms_mm().iter().copied());
     let (data, ignored_labels, blob) = match parsed {
         ParsedSession::Markers { frames, marker_ids, ignored_labels, .. } => {
             let blob = frame_blob::encode_markers(&frames);
@@ -259,8 +271,9 @@ fn prepare_upload(
             (SessionData::Poses(frames), Vec::new(), blob)
         }
     };
-    let stats = crate::services::sessions::compute_stats(tool, &data)
+    let mut stats = crate::services::sessions::compute_stats(tool, &data)
         .map_err(|e| UploadError::field(StatusCode::UNPROCESSABLE_ENTITY, "frames", e.to_string()))?;
+    stats.tracker_rms = tracker_rms.map(Into::into);
     let (kind, frame_count) = (data.kind(), data.len());
     let (marker_count, seen_fraction, marker_ids) = match data {
         SessionData::Markers { marker_ids, frames } => (frames.n_markers, Some(frames.seen_fraction()), marker_ids),
@@ -350,13 +363,32 @@ async fn upload_session(
         }
     };
     let columns = params.columns.as_deref().map(parse_columns).transpose()?;
-    if columns.is_some() && format != Format::N3d {
-        return Err(UploadError::field(StatusCode::UNPROCESSABLE_ENTITY, "columns", "columns= applies to n3d only"));
-    }
+    let only = |field: &str, given: bool, formats: &[Format]| {
+        if given && !formats.contains(&format) {
+            let names: Vec<&str> = formats.iter().map(|f| f.as_str()).collect();
+            return Err(UploadError::field(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                field,
+                format!("{field}= applies to {} only", names.join(" and ")),
+            ));
+        }
+        Ok(())
+    };
+    only("columns", columns.is_some(), &[Format::N3d, Format::NdiCsv])?;
+    only("ndi_tool", params.ndi_tool.is_some(), &[Format::NdiCsv])?;
+    only("transform", params.transform.is_some(), &[Format::Plus])?;
+    only("relative_to", params.relative_to.is_some(), &[Format::Plus])?;
+    let options = import::Options {
+        columns,
+        ndi_tool: params.ndi_tool.clone(),
+        transform: params.transform.clone(),
+        relative_to: params.relative_to.clone(),
+        frame_rate_hz,
+    };
     let bytes = read_body(body, &headers, state.config.upload_limit).await?;
     let limits = state.config.import_limits();
     let new = tokio::task::spawn_blocking(move || {
-        prepare_upload(tracker, tool_name, format, frame_rate_hz, columns, bytes, &tool, &limits)
+        prepare_upload(tracker, tool_name, format, &options, bytes, &tool, &limits)
     })
     .await
     .map_err(ApiError::internal)??;

@@ -3,13 +3,16 @@
 //! are read-only.
 
 use super::error::ApiError;
-use super::extract::{ApiPath, RawJson};
+use super::extract::{ApiPath, ApiQuery, from_json_text, is_json_content_type};
 use super::{API_BASE, AppState};
+use axum::body::Bytes;
 use axum::extract::State;
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use trackerr_api::problem::Problem;
+use serde::Deserialize;
+use trackerr_api::problem::{FieldError, Problem};
 use trackerr_api::tool::ToolSpec;
+use utoipa::IntoParams;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -30,39 +33,121 @@ impl IntoResponse for JsonText {
     }
 }
 
-/// Registers a tool. Validation: name, units (`mm`), at least 3 non-collinear
+/// Query of `POST /tools`.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct CreateToolParams {
+    /// `json` (the default: the body is the tool JSON) or `rom` (the body is an NDI `.rom` tool
+    /// definition, sent as `application/octet-stream`, and `name=` names the tool).
+    #[param(pattern = "^(json|rom)$")]
+    pub format: Option<String>,
+    /// `format=rom` only: the name of the new tool.
+    #[param(pattern = "^[A-Za-z0-9._-]{1,64}$", example = "ndi-8700340")]
+    pub name: Option<String>,
+}
+
+/// The tool format of `POST /tools`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ToolFormat {
+    Json,
+    Rom,
+}
+
+/// The format of `format=`, and the Content-Type it needs (415 otherwise).
+fn tool_format(params: &CreateToolParams, headers: &HeaderMap) -> Result<ToolFormat, ApiError> {
+    let format = match params.format.as_deref().map(str::trim) {
+        None => ToolFormat::Json,
+        Some(f) if f.eq_ignore_ascii_case("json") => ToolFormat::Json,
+        Some(f) if f.eq_ignore_ascii_case("rom") => ToolFormat::Rom,
+        Some(other) => {
+            return Err(ApiError::UnsupportedMediaType(format!("unknown tool format {other:?}: expected json or rom")));
+        }
+    };
+    let content_type = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
+    let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    match format {
+        ToolFormat::Json if !is_json_content_type(headers) => Err(ApiError::UnsupportedMediaType(
+            "expected a request with `Content-Type: application/json` (or format=rom with application/octet-stream)"
+                .into(),
+        )),
+        ToolFormat::Rom if media != "application/octet-stream" => Err(ApiError::UnsupportedMediaType(format!(
+            "format=rom must be sent as Content-Type: application/octet-stream, got {media:?}"
+        ))),
+        ToolFormat::Json if params.name.is_some() => Err(ApiError::Validation(vec![FieldError::new(
+            "name",
+            "name= applies to format=rom; JSON tools carry their name",
+        )])),
+        f => Ok(f),
+    }
+}
+
+/// The tool JSON of the body: as given for `json`, or built from the `.rom`
+/// file (services/tools.rs, [`crate::services::tools::spec_from_rom`]).
+fn tool_body(format: ToolFormat, params: &CreateToolParams, body: &[u8]) -> Result<(ToolSpec, String), ApiError> {
+    match format {
+        ToolFormat::Json => {
+            let text = std::str::from_utf8(body).map_err(|e| ApiError::malformed("body", format!("not UTF-8: {e}")))?;
+            Ok((from_json_text(text)?, text.trim().to_string()))
+        }
+        ToolFormat::Rom => {
+            let Some(name) = params.name.as_deref() else {
+                return Err(ApiError::malformed("name", "format=rom needs name=NAME for the new tool"));
+            };
+            let rom = crate::import::rom::parse(body).map_err(ApiError::from)?;
+            let spec = crate::services::tools::spec_from_rom(name, &rom);
+            let text = serde_json::to_string(&spec).map_err(ApiError::internal)?;
+            Ok((spec, text))
+        }
+    }
+}
+
+/// Registers a tool, from its JSON or from an NDI `.rom` file (`format=rom`,
+/// docs/api.md "Tools"). Validation: name, units (`mm`), at least 3 non-collinear
 /// markers and at most `--max-tool-markers` (256 by default, `markers` and
 /// `faulty_markers` together), unique ids across both, finite numbers, unit
-/// normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
+/// normals (within 1e-3), a maximum marker angle in (0, 180]; each failure
+/// names its field, e.g. `markers[2].normal`, or for a `.rom` file the byte
+/// offset, e.g. `byte 4`.
 #[utoipa::path(
     post,
     path = "/tools",
     tag = "tools",
     operation_id = "create_tool",
-    request_body(content = ToolSpec, example = json!({
-        "name": "example-probe", "units": "mm", "tip": [0.0, -100.0, 0.0],
-        "markers": [
-            {"id": "A", "position": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0]},
-            {"id": "B", "position": [50.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0]},
-            {"id": "C", "position": [0.0, 40.0, 0.0], "normal": [0.0, 0.0, 1.0]}
-        ]
-    })),
+    params(CreateToolParams),
+    request_body(content(
+        (ToolSpec = "application/json", example = json!({
+            "name": "example-probe", "units": "mm", "tip": [0.0, -100.0, 0.0],
+            "markers": [
+                {"id": "A", "position": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0]},
+                {"id": "B", "position": [50.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0]},
+                {"id": "C", "position": [0.0, 40.0, 0.0], "normal": [0.0, 0.0, 1.0]}
+            ]
+        })),
+        (Vec<u8> = "application/octet-stream"),
+    ), description = "The tool JSON, or an NDI `.rom` tool definition (with `format=rom&name=NAME`)"),
     responses(
         (status = 201, description = "Created; the body is the tool JSON as stored", body = ToolSpec,
             headers(("Location" = String, description = "URL of the new tool"))),
-        (status = 400, description = "The body does not parse", body = Problem, content_type = "application/problem+json"),
+        (status = 400, description = "The body does not parse, or format=rom without name=", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The name is taken or belongs to a builtin body", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid tool, or more markers than `--max-tool-markers` (256 by default); `errors` names the field", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not JSON (or, with format=rom, not application/octet-stream), or an unknown format", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid tool or `.rom` file (bad magic, size or checksum, 3 to 20 markers, unit normals, collinear markers), or more markers than `--max-tool-markers` (256 by default); `errors` names the field or byte offset", body = Problem, content_type = "application/problem+json"),
     )
 )]
-async fn create_tool(State(state): State<AppState>, body: RawJson<ToolSpec>) -> Result<impl IntoResponse, ApiError> {
-    check_marker_count(&body.value, state.config.max_tool_markers)?;
-    let errors = body.value.validate();
+async fn create_tool(
+    State(state): State<AppState>,
+    ApiQuery(params): ApiQuery<CreateToolParams>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<impl IntoResponse, ApiError> {
+    let format = tool_format(&params, &headers)?;
+    let (spec, text) = tool_body(format, &params, &body)?;
+    check_marker_count(&spec, state.config.max_tool_markers)?;
+    let errors = spec.validate();
     if !errors.is_empty() {
         return Err(ApiError::Validation(errors));
     }
-    let tool = state.db.create_tool(&body.value.name, &body.text).await?;
+    let tool = state.db.create_tool(&spec.name, &text).await?;
     let location = format!("{API_BASE}/tools/{}", tool.name);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], JsonText(tool.json)))
 }

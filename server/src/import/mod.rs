@@ -249,6 +249,15 @@ impl ParsedSession {
         self.len() == 0
     }
 
+    /// Per frame, the RMS error the tracker reported (empty for most formats).
+    pub fn tracker_rms_mm(&self) -> &[f64] {
+        match self {
+            ParsedSession::Markers { tracker_rms_mm, .. } | ParsedSession::Poses { tracker_rms_mm, .. } => {
+                tracker_rms_mm
+            }
+        }
+    }
+
     /// The frame rate stated by the file, if any.
     pub fn frame_rate_hz(&self) -> Option<f64> {
         match self {

@@ -120,3 +120,16 @@ impl From<StoreError> for Error {
         }
     }
 }
+
+impl From<crate::import::ImportError> for Error {
+    /// An importer's error, by its kind: 400 and 422 naming its field, 413, 415.
+    fn from(e: crate::import::ImportError) -> Self {
+        use crate::import::ImportErrorKind;
+        match e.kind {
+            ImportErrorKind::Malformed => Self::Malformed(vec![FieldError::new(e.field, e.message)]),
+            ImportErrorKind::Unusable => Self::Validation(vec![FieldError::new(e.field, e.message)]),
+            ImportErrorKind::TooLarge => Self::PayloadTooLarge(e.to_string()),
+            ImportErrorKind::UnsupportedFormat => Self::UnsupportedMediaType(e.to_string()),
+        }
+    }
+}

@@ -1,8 +1,9 @@
 //! Stored tools as geometry (docs/api.md, "Tools"; docs/method.md §2).
 
 use super::Error;
+use crate::import::rom::RomTool;
 use crate::store::Db;
-use trackerr_api::tool::ToolSpec;
+use trackerr_api::tool::{MarkerSpec, NdiToolInfo, ToolSpec};
 use trackerr_core::tool::Tool;
 
 /// The stored tool `name`, parsed and converted to the core's [`Tool`]:
@@ -19,4 +20,39 @@ pub async fn load(db: &Db, name: &str) -> Result<(ToolSpec, Tool), Error> {
         ))
     })?;
     Ok((spec, tool))
+}
+
+/// The tool JSON of an NDI `.rom` file (docs/api.md, "Tools"): markers `M1`,
+/// `M2`, … in file order with the file's positions and normals (none when the
+/// file gives none), its maximum marker angle, and the rest of its metadata
+/// under `ndi`.
+pub fn spec_from_rom(name: &str, rom: &RomTool) -> ToolSpec {
+    let markers = rom
+        .positions
+        .iter()
+        .enumerate()
+        .map(|(k, p)| MarkerSpec {
+            id: format!("M{}", k + 1),
+            position: [p.x, p.y, p.z],
+            normal: rom.normals.as_ref().map(|n| [n[k].x, n[k].y, n[k].z]),
+        })
+        .collect();
+    let m = &rom.metadata;
+    ToolSpec {
+        name: name.to_string(),
+        description: Some(format!("imported from an NDI .rom file ({} {})", m.manufacturer, m.part_number)),
+        units: Some("mm".into()),
+        markers,
+        faulty_markers: Vec::new(),
+        tip: None,
+        targets: Default::default(),
+        max_marker_angle_deg: Some(m.max_marker_angle_deg),
+        ndi: Some(NdiToolInfo {
+            min_markers: m.min_markers,
+            max_error_mm: m.max_error_mm,
+            manufacturer: m.manufacturer.clone(),
+            part_number: m.part_number.clone(),
+            marker_type: m.marker_type,
+        }),
+    }
 }

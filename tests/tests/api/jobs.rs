@@ -9,6 +9,7 @@
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use trackerr_server::cli::pivot::PivotInput;
 use trackerr_tests::{TestApp, error_fields, expect_problem, long_job, repo_root, spawn_app};
 
 const TRACKER: &str = "certus-1";
@@ -183,7 +184,12 @@ async fn pivot_job_matches_the_command_line_on(app: TestApp) {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("poses.csv");
     std::fs::write(&file, &csv).unwrap();
-    let cli = trackerr_server::cli::pivot::run(&file, Some("csv-poses"), None, true).unwrap();
+    let cli = trackerr_server::cli::pivot::run(&PivotInput {
+        format: Some("csv-poses"),
+        json: true,
+        ..PivotInput::new(&file)
+    })
+    .unwrap();
     let cli: Value = serde_json::from_str(&cli).unwrap();
     assert_eq!(result, cli);
     assert_eq!(result["frames_used"], pose_files().len());

@@ -18,11 +18,13 @@ use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
 use trackerr_api::job::{SynthesizeSessionResult, check_point_mm};
 use trackerr_api::model::{ModelRef, Pose};
+use trackerr_api::tool::ToolSpec;
 use trackerr_core::geometry::{Rigid, Vec3, is_rotation};
 use trackerr_core::synth::{
     COMPOSITE_SWEEP_FRAMES, DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, DEFAULT_VISIBILITY_CONE_DEG, POINTER_SWEEP_FRAMES,
     at_frame_rate, laparoscope_poses, pivot_sweep, static_poses, synthesize_markers,
 };
+use trackerr_core::tool::Tool;
 
 /// Most (frame, marker) samples one synthesized session may hold (memory:
 /// about 25 bytes each while it is built).
@@ -165,22 +167,36 @@ async fn validate(mut p: Params, db: &Db) -> Result<Params, Error> {
     Ok(p)
 }
 
+/// The visibility cone applied: the smaller of the requested one and the
+/// tool's maximum marker angle (an NDI `.rom` tool's), which needs normals to
+/// apply (a tool without them has every marker seen unless a cone was
+/// requested, which validation refuses).
+fn effective_cone(requested: Option<f64>, spec: &ToolSpec, tool: &Tool) -> Option<f64> {
+    let tool_limit = spec.max_marker_angle_deg.filter(|_| tool.has_normals());
+    match (requested, tool_limit) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    }
+}
+
 /// Synthesizes and stores the session.
 async fn run(ctx: &JobContext, p: Params) -> Result<SynthesizeSessionResult, Failure> {
     // A re-run after a crash finds the session its first run stored.
     if let Some(row) = reuse(ctx).await? {
+        let (spec, tool) = common::tool(&ctx.db, &p.tool).await?;
         let result = SynthesizeSessionResult {
             session: row.id,
             frames: row.frame_count,
             seen_fraction: row.seen_fraction.unwrap_or(1.0),
+            visibility_cone_deg: effective_cone(p.visibility_cone_deg, &spec, &tool),
         };
         return Ok(result);
     }
     ctx.progress.stage("loading", 0.0);
-    let (_, tool) = common::tool(&ctx.db, &p.tool).await?;
+    let (spec, tool) = common::tool(&ctx.db, &p.tool).await?;
     let (_, truth) = common::resolve_model(&ctx.db, Some(&p.tracker), &p.truth, 0, "").await?;
     let motion = p.motion.clone();
-    let (cone, seed) = (p.visibility_cone_deg, p.seed);
+    let (cone, seed) = (effective_cone(p.visibility_cone_deg, &spec, &tool), p.seed);
     let (tracker, tool_name) = (p.tracker.clone(), p.tool.clone());
     let prepared = ctx
         .compute(move |progress| {
@@ -218,7 +234,7 @@ async fn run(ctx: &JobContext, p: Params) -> Result<SynthesizeSessionResult, Fai
     let seen_fraction = prepared.seen_fraction.unwrap_or(1.0);
     let session = ctx.db.insert_session(prepared).await?;
     ctx.db.record_job_output(ctx.job_id, "session", &session.to_string()).await?;
-    Ok(SynthesizeSessionResult { session, frames, seen_fraction })
+    Ok(SynthesizeSessionResult { session, frames, seen_fraction, visibility_cone_deg: cone })
 }
 
 /// The session an interrupted run of this job stored, if it still exists.
