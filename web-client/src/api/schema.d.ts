@@ -240,10 +240,13 @@ export interface paths {
         get: operations["list_tools"];
         put?: never;
         /**
-         * Registers a tool. Validation: name, units (`mm`), at least 3 non-collinear
+         * Registers a tool, from its JSON or from an NDI `.rom` file (`format=rom`,
+         *     docs/api.md "Tools"). Validation: name, units (`mm`), at least 3 non-collinear
          *     markers and at most `--max-tool-markers` (256 by default, `markers` and
          *     `faulty_markers` together), unique ids across both, finite numbers, unit
-         *     normals (within 1e-3); each failure names its field, e.g. `markers[2].normal`.
+         *     normals (within 1e-3), a maximum marker angle in (0, 180]; each failure
+         *     names its field, e.g. `markers[2].normal`, or for a `.rom` file the byte
+         *     offset, e.g. `byte 4`.
          */
         post: operations["create_tool"];
         delete?: never;
@@ -903,6 +906,28 @@ export interface components {
          * @enum {string}
          */
         MotionKind: "pivot" | "laparoscope" | "static";
+        /** @description The metadata of an NDI `.rom` tool definition (docs/api.md, "Tools"). */
+        NdiToolInfo: {
+            /** @description Manufacturer, as written in the file. */
+            manufacturer: string;
+            /**
+             * Format: int32
+             * @description Marker type code of the file (41: passive sphere).
+             */
+            marker_type: number;
+            /**
+             * Format: double
+             * @description Largest 3-D fit error the tracker accepts for the tool, mm.
+             */
+            max_error_mm: number;
+            /**
+             * Format: int32
+             * @description Fewest markers the tracker needs to report the tool.
+             */
+            min_markers: number;
+            /** @description Part number, as written in the file. */
+            part_number: string;
+        };
         /** @description Body of `POST /api/v1/jobs`: `kind` and its `params` (docs/api.md, "Jobs"); `params` defaults to `{}`. */
         NewJob: {
             /** @enum {string} */
@@ -1268,6 +1293,7 @@ export interface components {
             phi?: components["schemas"]["Stat"] | null;
             speed?: components["schemas"]["Stat"] | null;
             theta?: components["schemas"]["Stat"] | null;
+            tracker_rms?: components["schemas"]["Stat"] | null;
             x?: components["schemas"]["Stat"] | null;
             y?: components["schemas"]["Stat"] | null;
             z?: components["schemas"]["Stat"] | null;
@@ -1414,6 +1440,13 @@ export interface components {
              * @description Id of the stored session (`GET /api/v1/sessions/{id}`).
              */
             session: number;
+            /**
+             * Format: double
+             * @description The visibility cone half-angle applied, degrees: the smaller of the
+             *     requested `visibility_cone_deg` and the tool's `max_marker_angle_deg`;
+             *     `null` when every marker was seen.
+             */
+            visibility_cone_deg?: number | null;
         };
         /**
          * @description The kinds of synthetic pose pools: only `pivot`.
@@ -1479,10 +1512,20 @@ export interface components {
              */
             markers: components["schemas"]["MarkerSpec"][];
             /**
+             * Format: double
+             * @description Largest angle, degrees, between a marker's normal and its line of sight
+             *     at which the tracker still sees the marker (an NDI `.rom` file's
+             *     maximum marker angle); in (0, 180]. Where the tool is simulated and has
+             *     normals, a marker beyond it is not seen (docs/method.md §5).
+             * @example 90
+             */
+            max_marker_angle_deg?: number | null;
+            /**
              * @description Unique name, `[A-Za-z0-9._-]{1,64}`.
              * @example standard-pointer
              */
             name: string;
+            ndi?: components["schemas"]["NdiToolInfo"] | null;
             /** @description Named targets in the tool frame (lens, target, trocar…), mm; names not empty. */
             targets?: {
                 [key: string]: components["schemas"]["Point3"];
@@ -2970,11 +3013,23 @@ export interface operations {
     };
     create_tool: {
         parameters: {
-            query?: never;
+            query?: {
+                /**
+                 * @description `json` (the default: the body is the tool JSON) or `rom` (the body is an NDI `.rom` tool
+                 *     definition, sent as `application/octet-stream`, and `name=` names the tool).
+                 */
+                format?: string;
+                /**
+                 * @description `format=rom` only: the name of the new tool.
+                 * @example ndi-8700340
+                 */
+                name?: string;
+            };
             header?: never;
             path?: never;
             cookie?: never;
         };
+        /** @description The tool JSON, or an NDI `.rom` tool definition (with `format=rom&name=NAME`) */
         requestBody: {
             content: {
                 /**
@@ -3030,6 +3085,7 @@ export interface operations {
                  *     }
                  */
                 "application/json": components["schemas"]["ToolSpec"];
+                "application/octet-stream": number[];
             };
         };
         responses: {
@@ -3044,7 +3100,7 @@ export interface operations {
                     "application/json": components["schemas"]["ToolSpec"];
                 };
             };
-            /** @description The body does not parse */
+            /** @description The body does not parse, or format=rom without name= */
             400: {
                 headers: {
                     [name: string]: unknown;
@@ -3109,7 +3165,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Not JSON */
+            /** @description Not JSON (or, with format=rom, not application/octet-stream), or an unknown format */
             415: {
                 headers: {
                     [name: string]: unknown;
@@ -3127,7 +3183,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description Invalid tool, or more markers than `--max-tool-markers` (256 by default); `errors` names the field */
+            /** @description Invalid tool or `.rom` file (bad magic, size or checksum, 3 to 20 markers, unit normals, collinear markers), or more markers than `--max-tool-markers` (256 by default); `errors` names the field or byte offset */
             422: {
                 headers: {
                     [name: string]: unknown;
@@ -4333,18 +4389,36 @@ export interface operations {
                  */
                 tool: string;
                 /**
-                 * @description `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d` or `n3d`; default from the Content-Type
-                 *     (`application/json` → `json`; `text/csv` and `application/octet-stream` need it). The
-                 *     Content-Type must be the format's: `application/json`, `text/csv` or `application/octet-stream`.
+                 * @description `json`, `csv-long`, `csv-wide`, `csv-poses`, `c3d`, `n3d`, `ndi-csv`, `plus`, `optitrack` or
+                 *     `vicon`; default from the Content-Type (`application/json` → `json`; `text/csv` and
+                 *     `application/octet-stream` need it). The Content-Type must be the format's: `application/json`,
+                 *     `text/csv` (csv-*, ndi-csv, optitrack, vicon) or `application/octet-stream` (c3d, n3d, plus).
                  */
-                format?: "json" | "csv-long" | "csv-wide" | "csv-poses" | "c3d" | "n3d";
-                /** @description Frame rate in Hz, overriding the one the file states. */
+                format?: "json" | "csv-long" | "csv-wide" | "csv-poses" | "c3d" | "n3d" | "ndi-csv" | "plus" | "optitrack" | "vicon";
+                /**
+                 * @description Frame rate in Hz, overriding the one the file states (for `ndi-csv`, also the rate of its frame
+                 *     counter, which gives the times; 60 Hz by default).
+                 */
                 frame_rate_hz?: number;
                 /**
-                 * @description `n3d` only (the format has no labels): the file's marker numbers (1-based, comma separated) of the
-                 *     tool's markers, in tool order, e.g. `1,2,3,4,5,6`; default: file marker k is tool marker k.
+                 * @description `n3d` and `ndi-csv` only (their markers have no labels): the file's marker numbers (1-based,
+                 *     comma separated) of the tool's markers, in tool order, e.g. `1,2,3,4,5,6`; default: file marker
+                 *     k is tool marker k.
                  */
                 columns?: string;
+                /** @description `ndi-csv` only: which tool of a multi-tool file (the 422 lists the tools found). */
+                ndi_tool?: string;
+                /**
+                 * @description `plus` only: the transform to import, e.g. `StylusToTracker` (the 422 lists the names found).
+                 * @example StylusToTracker
+                 */
+                transform?: string;
+                /**
+                 * @description `plus` only: take the transform relative to this one's tool, e.g. `Reference` gives
+                 *     `inv(ReferenceToTracker) · StylusToTracker` per frame.
+                 * @example Reference
+                 */
+                relative_to?: string;
             };
             header?: never;
             path: {
