@@ -9,6 +9,8 @@
 //! limits, caps counting running jobs) sets `workers` in its configuration and
 //! follows the jobs over HTTP ([`TestApp::wait_final`]).
 
+pub mod formats;
+
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};

@@ -56,3 +56,36 @@ describe('mapFieldErrors', () => {
     expect(mapFieldErrors(q, ['name'])).toEqual({ byField: {}, general: ['Conflict: tracker certus-1 exists'] });
   });
 });
+
+describe('upload and .rom field errors', () => {
+  const fields = ['file', 'tool', 'format', 'columns', 'ndi_tool', 'transform', 'relative_to', 'frame_rate_hz'];
+  it('puts the per-format parameters at their inputs and the rest at the file', () => {
+    const p = parseProblem(
+      422,
+      'application/problem+json',
+      JSON.stringify({
+        title: 'Unprocessable Content',
+        status: 422,
+        detail: 'the session cannot be read',
+        errors: [
+          { field: 'transform', message: 'no transform StylusToTracker; the file has ProbeToTracker, ReferenceToTracker' },
+          { field: 'ndi_tool', message: 'the file has Port 1, Port 2' },
+          { field: 'row 4', message: 'ragged' },
+        ],
+      }),
+    );
+    const m = mapFieldErrors(p, fields, { body: 'file' }, 'file');
+    expect(m.byField.transform).toEqual(['no transform StylusToTracker; the file has ProbeToTracker, ReferenceToTracker']);
+    expect(m.byField.ndi_tool).toEqual(['the file has Port 1, Port 2']);
+    expect(m.byField.file).toEqual(['row 4: ragged']);
+  });
+  it('puts .rom byte offsets at the file and the name at the name', () => {
+    const p = parseProblem(
+      422,
+      'application/problem+json',
+      JSON.stringify({ title: 'x', status: 422, detail: 'd', errors: [{ field: 'byte 4', message: 'bad magic' }, { field: 'name', message: 'taken' }, { field: 'markers', message: 'collinear' }] }),
+    );
+    const m = mapFieldErrors(p, ['file', 'name'], { body: 'file' }, 'file');
+    expect(m.byField).toEqual({ file: ['byte 4: bad magic', 'markers: collinear'], name: ['taken'] });
+  });
+});

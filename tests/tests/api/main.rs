@@ -7,6 +7,7 @@
 //! `cargo test -p trackerr-tests jobs::`.
 
 mod auth;
+mod formats;
 mod fuzz_findings;
 mod hostile_requests;
 mod hostile_uploads;

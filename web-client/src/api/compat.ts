@@ -3,7 +3,7 @@
 // (the hand-written types of types.ts). `npm run gen-types` then
 // `npm run build` fails here when the two drift apart.
 import type { components } from './schema';
-import type { ErrorModel, Job, JobKind, Session, StoredModel } from './types';
+import type { ErrorModel, Job, JobKind, Session, StoredModel, Tool } from './types';
 
 type Schemas = components['schemas'];
 type Assert<T extends true> = T;
@@ -13,6 +13,9 @@ export type SessionFits = Assert<Fits<Schemas['Session'], Session>>;
 export type JobFits = Assert<Fits<Schemas['Job'], Job>>;
 export type ModelFits = Assert<Fits<Schemas['ModelRecord'], StoredModel>>;
 export type ErrorModelFits = Assert<Fits<Schemas['ErrorModel'], ErrorModel>>;
+// The tool metadata the tool page shows (a `.rom` file's maximum marker angle and NDI fields).
+type ToolMeta = 'max_marker_angle_deg' | 'ndi';
+export type ToolMetaFits = Assert<Fits<Pick<Schemas['ToolSpec'], ToolMeta>, Pick<Tool, ToolMeta>>>;
 
 // The generated list of kinds (kinds.ts) is exactly the spec's `NewJob` kinds.
 type SpecKind = Schemas['NewJob']['kind'];

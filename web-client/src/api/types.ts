@@ -18,6 +18,8 @@ export type FieldError = Schemas['FieldError'];
 export type Problem = Schemas['Problem'];
 export type Tracker = Schemas['Tracker'];
 export type NewTracker = Schemas['NewTracker'];
+/** The metadata of an NDI `.rom` tool definition. */
+export type NdiToolInfo = Schemas['NdiToolInfo'];
 
 // Hand-written below: tuples where the spec says number[], and the routes
 // the spec does not have yet (sessions, models, jobs and their results).
@@ -37,6 +39,10 @@ export interface Tool {
   tip?: Vec3 | null;
   targets?: Record<string, Vec3>;
   builtin?: boolean;
+  /** Largest angle between a marker's normal and its line of sight at which the marker is seen, degrees. */
+  max_marker_angle_deg?: number | null;
+  /** Set for tools made from an NDI `.rom` file. */
+  ndi?: NdiToolInfo | null;
 }
 
 export interface Stat {
@@ -47,7 +53,8 @@ export interface Stat {
   count?: number;
 }
 
-export const STAT_KEYS = ['x', 'y', 'z', 'theta', 'phi', 'speed'] as const;
+/** The session statistics of the paper's Tables 1 and 2, then the tracker's own per-frame RMS error (NDI CSV). */
+export const STAT_KEYS = ['x', 'y', 'z', 'theta', 'phi', 'speed', 'tracker_rms'] as const;
 export type StatKey = (typeof STAT_KEYS)[number];
 
 export interface Session {
