@@ -4,7 +4,10 @@
 //! `frame_rate_hz` (30), `divot` (pivot only, default (−235, −140, −2206)),
 //! `pose` (static only, `{"rotation", "translation"}`, default identity at the
 //! divot)}, `visibility_cone_deg` (70; `null`: every marker seen), `seed` (0).
-//! Stores a marker session (format `synthetic`) of the tracker; result
+//! A tool with normals and a `max_marker_angle_deg` (an NDI `.rom` tool's)
+//! also hides every marker seen beyond that angle: the cone applied is the
+//! smaller of the two, and the result says which it was. Stores a marker
+//! session (format `synthetic`) of the tracker; result
 //! [`SynthesizeSessionResult`].
 
 use super::common::{self, MAX_FRAMES};
