@@ -69,6 +69,8 @@ pub struct NdiToolInfo {
     pub part_number: String,
     /// Marker type code of the file (41: passive sphere).
     pub marker_type: u32,
+    /// Tool type code of the file (1: reference, 2: pointer, as public parsers read it).
+    pub tool_type: u32,
 }
 
 /// One marker (IRED) of a tool.

@@ -53,6 +53,7 @@ pub fn spec_from_rom(name: &str, rom: &RomTool) -> ToolSpec {
             manufacturer: m.manufacturer.clone(),
             part_number: m.part_number.clone(),
             marker_type: m.marker_type,
+            tool_type: m.tool_type,
         }),
     }
 }

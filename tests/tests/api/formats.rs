@@ -195,23 +195,38 @@ async fn rom_tools_over_http() {
     expect_problem(r, 409).await;
 }
 
-/// A `.rom` tool's maximum marker angle hides markers in a synthesized
-/// session: the NDI reference (normals along +x) swept by the pointer's
-/// motion is seen less often with its 90° limit than with none.
+/// A tool's maximum marker angle (here the NDI reference 8700302's geometry,
+/// normals along +z, given a tip and a 30° limit) hides markers in a
+/// synthesized pivot sweep that the same tool without the limit shows.
 #[tokio::test]
-async fn rom_maximum_marker_angle_hides_markers_in_synthesis() {
+async fn maximum_marker_angle_hides_markers_in_synthesis() {
     let app = spawn_app().await;
     assert_eq!(app.post_json("/api/v1/trackers", &json!({"name": TRACKER})).await.status(), 201);
     let rom = std::fs::read(repo_root().join("testdata/ndi-rom/8700302.rom")).expect("rom");
-    assert_eq!(post_rom(&app, "format=rom&name=ndi-302", "application/octet-stream", rom).await.status(), 201);
-    let motion = json!({"kind": "laparoscope", "frames": 300});
-    let params = |cone: Value| json!({"tracker": TRACKER, "tool": "ndi-302", "truth": {"builtin": "paper-table3"}, "motion": motion, "visibility_cone_deg": cone, "seed": 3});
-    let (_, wide) = app.run_job("synthesize_session", params(json!(180.0))).await;
-    assert_eq!(wide["visibility_cone_deg"], 90.0, "the tool's limit is the smaller: {wide}");
-    let (_, none) = app.run_job("synthesize_session", params(Value::Null)).await;
-    assert_eq!(none["visibility_cone_deg"], 90.0, "the tool's limit applies without a requested cone: {none}");
-    let (_, narrow) = app.run_job("synthesize_session", params(json!(30.0))).await;
-    assert_eq!(narrow["visibility_cone_deg"], 30.0);
+    let r = post_rom(&app, "format=rom&name=ndi-302", "application/octet-stream", rom).await;
+    let mut tool: Value = r.json().await.expect("json");
+    assert_eq!(tool["max_marker_angle_deg"], 90.0);
+    tool["tip"] = json!([-60.0, 0.0, -120.0]);
+    tool["name"] = json!("limited");
+    tool["max_marker_angle_deg"] = json!(30.0);
+    assert_eq!(app.post_json("/api/v1/tools", &tool).await.status(), 201);
+    tool["name"] = json!("unlimited");
+    tool.as_object_mut().expect("object").remove("max_marker_angle_deg");
+    assert_eq!(app.post_json("/api/v1/tools", &tool).await.status(), 201);
+    let params = |tool: &str, cone: Value| {
+        json!({"tracker": TRACKER, "tool": tool, "truth": {"builtin": "paper-table3"},
+               "motion": {"kind": "pivot", "frames": 600}, "visibility_cone_deg": cone, "seed": 3})
+    };
+    let (_, unlimited) = app.run_job("synthesize_session", params("unlimited", json!(70.0))).await;
+    assert_eq!(unlimited["visibility_cone_deg"], 70.0);
+    let (_, limited) = app.run_job("synthesize_session", params("limited", json!(70.0))).await;
+    assert_eq!(limited["visibility_cone_deg"], 30.0, "the tool's limit is the smaller: {limited}");
+    let (_, no_cone) = app.run_job("synthesize_session", params("limited", Value::Null)).await;
+    assert_eq!(no_cone["visibility_cone_deg"], 30.0, "the tool's limit applies without a requested cone");
+    let (_, narrower) = app.run_job("synthesize_session", params("limited", json!(20.0))).await;
+    assert_eq!(narrower["visibility_cone_deg"], 20.0);
     let seen = |r: &Value| r["seen_fraction"].as_f64().expect("seen");
-    assert!(seen(&narrow) < seen(&wide), "{narrow} against {wide}");
+    assert_eq!(seen(&limited), seen(&no_cone), "same cone, same seed");
+    assert!(seen(&narrower) < seen(&limited) && seen(&limited) < seen(&unlimited), "{narrower} {limited} {unlimited}");
+    assert!(seen(&limited) > 0.0);
 }
