@@ -192,7 +192,7 @@ pub fn vicon(rec: &PivotRecording, rate_hz: f64) -> String {
 
 /// An OptiTrack Motive CSV (format 1.23, millimetres): the settings line, a
 /// blank line, the Type, Name, ID, Parent and Rotation/Position rows, the
-/// column names and the data, with a rigid body's pose columns before the
+/// column names and the data (row names in the second cell, as Motive writes them), with a rigid body's pose columns before the
 /// labelled markers `pointer:A`…; hidden markers are empty cells.
 pub fn optitrack(rec: &PivotRecording, rate_hz: f64) -> String {
     let n = rec.ids.len();
@@ -204,14 +204,14 @@ pub fn optitrack(rec: &PivotRecording, rate_hz: f64) -> String {
     );
     let _ = writeln!(
         s,
-        ",,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body{}",
+        ",Type,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body{}",
         ",Marker,Marker,Marker".repeat(n)
     );
     let markers: String = rec.ids.iter().map(|id| format!(",pointer:{id},pointer:{id},pointer:{id}")).collect();
-    let _ = writeln!(s, ",,pointer,pointer,pointer,pointer,pointer,pointer,pointer{markers}");
+    let _ = writeln!(s, ",Name,pointer,pointer,pointer,pointer,pointer,pointer,pointer{markers}");
     let ids: String = (0..n).map(|k| format!(",{k},{k},{k}")).collect();
-    let _ = writeln!(s, ",,1,1,1,1,1,1,1{ids}");
-    let _ = writeln!(s, "Parent,,,,,,,,{}", ",pointer,pointer,pointer".repeat(n));
+    let _ = writeln!(s, ",ID,1,1,1,1,1,1,1{ids}");
+    let _ = writeln!(s, ",Parent,,,,,,,{}", ",pointer,pointer,pointer".repeat(n));
     let _ = writeln!(
         s,
         ",,Rotation,Rotation,Rotation,Rotation,Position,Position,Position{}",
