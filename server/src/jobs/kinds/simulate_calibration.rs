@@ -20,7 +20,7 @@ use utoipa::{PartialSchema, ToSchema};
 use trackerr_api::job::check_point_mm;
 use trackerr_api::model::ModelRef;
 use trackerr_api::session::SessionKind;
-use trackerr_core::geometry::{Rigid, Vec3};
+use trackerr_core::geometry::{Rigid, Vec3, nearest_rotation};
 use trackerr_core::pivot::register_frames;
 use trackerr_core::sim::calibration;
 use trackerr_core::synth::{DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, POINTER_SWEEP_FRAMES, pivot_sweep};
@@ -244,7 +244,14 @@ impl JobKind for SimulateCalibration {
                             .poses
                     }
                     (PoseSource::Session(_), Some(session)) => match session.data {
-                        SessionData::Poses(frames) => frames.poses,
+                        // The poses are the simulation's ground truth: exact
+                        // rotations (recorded blocks may be orthonormal only
+                        // within the importers' tolerance, docs/api.md "Sessions").
+                        SessionData::Poses(frames) => frames
+                            .poses
+                            .into_iter()
+                            .map(|p| Rigid { rotation: nearest_rotation(&p.rotation), ..p })
+                            .collect(),
                         data => register_frames(&tool.positions(), &common::frames_for_tool(data, &tool)?).0,
                     },
                     (PoseSource::Session(id), None) => {
