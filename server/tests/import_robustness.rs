@@ -1,6 +1,7 @@
 //! Robustness of every importer: random bytes and mutated valid files (bit
 //! flips, truncation, byte insertions, overwritten header words) of the
-//! conformance recordings and of small valid CSV/JSON inputs, fed to every
+//! conformance recordings (C3D, n3d, PLUS) and of small valid CSV/JSON
+//! inputs (the CSV layouts, NDI CSV, OptiTrack, Vicon), fed to every
 //! format. `parse` must return `Ok` or a clean `Err`, never panic (proptest
 //! reports a panic as a failure), and every `Ok` must be self-consistent.
 
@@ -10,7 +11,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 use trackerr_core::Vec3;
 use trackerr_core::tool::{Marker, Tool};
-use trackerr_server::import::{Format, ParsedSession, parse};
+use trackerr_server::import::{Format, ImportError, Limits, Options, ParsedSession, parse_with};
 
 fn data(rel: &str) -> Vec<u8> {
     std::fs::read(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../testdata").join(rel)).unwrap()
@@ -40,6 +41,32 @@ fn seeds() -> &'static [(Format, Vec<u8>)] {
             (
                 Format::Json,
                 text(r#"{"kind":"poses","frames":[{"t":0,"matrix":[[1,0,0,1],[0,1,0,2],[0,0,1,3],[0,0,0,1]]}]}"#),
+            ),
+            (Format::Plus, data("plus-sequences/SyntheticTrackerBuffer20.igs.mha")),
+            (
+                Format::NdiCsv,
+                text(
+                    "#Tools,ToolInfo,Frame#,PortHandle,Face#,TransformStatus,Q0,Qx,Qy,Qz,Tx,Ty,Tz,Error,Markers\r\n\
+                     1,8700340 s/n:34801403,10,Port:1,0,OK,1,0,0,0,1,2,3,0.1,0\r\n\
+                     1,8700340 s/n:34801403,11,Port:1,0,Missing,,,,,,,,,0\r\n\
+                     1,8700340 s/n:34801403,12,Port:1,0,OK,0.7071067811865476,0.7071067811865476,0,0,1,2,3,0.2,0\r\n",
+                ),
+            ),
+            (
+                Format::Optitrack,
+                text(
+                    "Format Version,1.23,Take Name,t,Capture Frame Rate,120,Export Frame Rate,120,Length Units,Millimeters\n\n\
+                     ,Type,Marker,Marker,Marker,Marker,Marker,Marker\n,Name,s:A,s:A,s:A,s:B,s:B,s:B\n,ID,1,1,1,2,2,2\n\
+                     ,,Position,Position,Position,Position,Position,Position\nFrame,Time (Seconds),X,Y,Z,X,Y,Z\n\
+                     0,0.000,1,2,3,,,\n1,0.008,1.5,2.5,3.5,4,5,6\n",
+                ),
+            ),
+            (
+                Format::Vicon,
+                text(
+                    "Trajectories\n100\n,,s:A,,,s:B,,\nFrame,Sub Frame,X,Y,Z,X,Y,Z\n,,mm,mm,mm,mm,mm,mm\n\
+                     1,0,1,2,3,,,\n2,0,1.5,2.5,3.5,4,5,6\n",
+                ),
             ),
         ]
     })
@@ -85,11 +112,18 @@ fn tool_for(format: Format) -> &'static Tool {
     if format == Format::N3d { tool41() } else { tool() }
 }
 
+/// Parses as `format`, with the PLUS seed's transform named (a PLUS file
+/// without `transform=` stops at the first check).
+fn parse_as(format: Format, bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedSession, ImportError> {
+    let options = Options { transform: (format == Format::Plus).then(|| "ToolToTracker".into()), ..Options::default() };
+    parse_with(format, bytes, tool, &options, &Limits::default())
+}
+
 /// Parses with every format; checks the invariants of every success.
 fn parse_all(bytes: &[u8]) {
     for f in Format::ALL {
         for t in [Some(tool()), Some(tool41()), None] {
-            if let Ok(s) = parse(f, bytes, t) {
+            if let Ok(s) = parse_as(f, bytes, t) {
                 check(&s);
             }
         }
@@ -114,7 +148,9 @@ fn check(s: &ParsedSession) {
             assert!(!frames.poses.is_empty());
             assert_eq!(frames.times.len(), frames.poses.len());
             assert_eq!(last_rows.len(), frames.poses.len());
-            assert!(frames.poses.iter().all(|p| trackerr_core::geometry::is_rotation(&p.rotation, 1e-6)));
+            // Within the loosest importer's tolerance (PLUS: real blocks are orthonormal to ~5e-4).
+            let tol = trackerr_server::import::plus::ROTATION_TOLERANCE;
+            assert!(frames.poses.iter().all(|p| trackerr_core::geometry::is_rotation(&p.rotation, tol)));
         }
     }
 }
@@ -184,7 +220,7 @@ proptest! {
 
     #[test]
     fn mutated_files_never_panic(
-        seed in 0usize..10,
+        seed in 0usize..14,
         mutations in proptest::collection::vec(mutation(), 1..6),
     ) {
         let (format, original) = &seeds()[seed];
@@ -193,7 +229,7 @@ proptest! {
             apply(&mut bytes, m);
         }
         // The own format with the tool, the most likely to get deep.
-        if let Ok(s) = parse(*format, &bytes, Some(tool_for(*format))) {
+        if let Ok(s) = parse_as(*format, &bytes, Some(tool_for(*format))) {
             check(&s);
         }
         if bytes.len() < 20_000 {
@@ -204,8 +240,13 @@ proptest! {
 
 #[test]
 fn seeds_parse() {
+    // Every format has a seed, and the mutation test draws from all of them.
+    assert_eq!(seeds().len(), 14);
+    for f in Format::ALL {
+        assert!(seeds().iter().any(|(g, _)| *g == f), "no seed of {f}");
+    }
     for (f, bytes) in seeds() {
-        let s = parse(*f, bytes, Some(tool_for(*f))).unwrap_or_else(|e| panic!("{f}: {e}"));
+        let s = parse_as(*f, bytes, Some(tool_for(*f))).unwrap_or_else(|e| panic!("{f}: {e}"));
         check(&s);
     }
 }

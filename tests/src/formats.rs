@@ -171,7 +171,7 @@ pub fn vicon(rec: &PivotRecording, rate_hz: f64) -> String {
     let mut s =
         String::from("Devices\n1000\n,,Force Plate 1 - Force,,\nFrame,Sub Frame,Fx,Fy,Fz\n,,N,N,N\n1,0,0,0,0\n\n");
     let _ = write!(s, "Trajectories\n{rate_hz}\n,,");
-    let names: Vec<String> = rec.ids.iter().map(|id| format!("pointer:{id},,")).collect();
+    let names: Vec<String> = rec.ids.iter().map(|id| format!("pointer:{id},,,")).collect();
     let _ = writeln!(s, "{}", names.join(""));
     let _ = writeln!(s, "Frame,Sub Frame{}", ",X,Y,Z".repeat(rec.ids.len()));
     let _ = writeln!(s, ",{}", ",mm,mm,mm".repeat(rec.ids.len()));

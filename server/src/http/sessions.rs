@@ -250,7 +250,9 @@ fn prepare_upload(
     let sha256 = crate::services::sessions::sha256_hex(&bytes);
     drop(bytes);
     let frame_rate_hz = options.frame_rate_hz.or(parsed.frame_rate_hz());
-    let tracker_rms = trackerr_core::session_stats::stat(parsed.tracker_rms_mm().iter().copied());
+    // Frames without a pose report no error (NaN): the statistic is over those that do.
+    let tracker_rms =
+        trackerr_core::session_stats::stat(parsed.tracker_rms_mm().iter().copied().filter(|v| v.is_finite()));
     let (data, ignored_labels, blob) = match parsed {
         ParsedSession::Markers { frames, marker_ids, ignored_labels, .. } => {
             let blob = frame_blob::encode_markers(&frames);
