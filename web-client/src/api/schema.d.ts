@@ -927,6 +927,11 @@ export interface components {
             min_markers: number;
             /** @description Part number, as written in the file. */
             part_number: string;
+            /**
+             * Format: int32
+             * @description Tool type code of the file (1: reference, 2: pointer, as public parsers read it).
+             */
+            tool_type: number;
         };
         /** @description Body of `POST /api/v1/jobs`: `kind` and its `params` (docs/api.md, "Jobs"); `params` defaults to `{}`. */
         NewJob: {
