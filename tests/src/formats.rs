@@ -80,7 +80,7 @@ impl PivotRecording {
     /// Whether marker `k` is hidden in frame `j` (one marker in turn, every
     /// fifth frame).
     pub fn hidden(&self, j: usize, k: usize) -> bool {
-        j % 5 == 0 && (j / 5) % self.ids.len() == k
+        j.is_multiple_of(5) && (j / 5) % self.ids.len() == k
     }
 
     /// Marker `k` in the tracker frame at frame `j`, mm.
@@ -246,7 +246,7 @@ pub fn ndi_csv(rec: &PivotRecording, markers: bool) -> String {
     for j in 0..rec.len() {
         let m = &rec.poses[j];
         let q = quaternion(m);
-        let error = if j % 10 == 0 { 0.25 } else { 0.1 };
+        let error = if j.is_multiple_of(10) { 0.25 } else { 0.1 };
         let n = if markers { rec.ids.len() } else { 0 };
         let _ = write!(
             s,
