@@ -220,7 +220,7 @@ struct RandomDoc {
 }
 
 /// A tool: the name of a stored tool, or tool JSON (schema of [`ToolRef`]).
-/// Never built (it only describes the schema), so its variants' sizes do not matter.
+// Never built (it only describes the schema), so its variants' sizes do not matter.
 #[allow(dead_code, clippy::large_enum_variant)]
 #[derive(ToSchema)]
 #[serde(untagged)]
