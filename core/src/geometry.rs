@@ -96,6 +96,45 @@ pub fn nearest_rotation(m: &Mat3) -> Mat3 {
     u * d * v_t
 }
 
+/// The unit quaternion `(w, x, y, z)` of rotation `r` (Hamilton, scalar
+/// first, as NDI trackers and OpenIGTLink report it), `w ≥ 0` when the trace
+/// leads: Shepperd's method, from the largest of `1 + tr R` and
+/// `1 + 2 R_kk − tr R` for numerical stability, then normalised.
+pub fn quaternion_of(r: &Mat3) -> [f64; 4] {
+    let trace = r.trace();
+    let q = if trace > r[(0, 0)].max(r[(1, 1)]).max(r[(2, 2)]) {
+        let s = 2.0 * (1.0 + trace).sqrt();
+        [s / 4.0, (r[(2, 1)] - r[(1, 2)]) / s, (r[(0, 2)] - r[(2, 0)]) / s, (r[(1, 0)] - r[(0, 1)]) / s]
+    } else if r[(0, 0)] >= r[(1, 1)] && r[(0, 0)] >= r[(2, 2)] {
+        let s = 2.0 * (1.0 + r[(0, 0)] - r[(1, 1)] - r[(2, 2)]).sqrt();
+        [(r[(2, 1)] - r[(1, 2)]) / s, s / 4.0, (r[(0, 1)] + r[(1, 0)]) / s, (r[(0, 2)] + r[(2, 0)]) / s]
+    } else if r[(1, 1)] >= r[(2, 2)] {
+        let s = 2.0 * (1.0 + r[(1, 1)] - r[(0, 0)] - r[(2, 2)]).sqrt();
+        [(r[(0, 2)] - r[(2, 0)]) / s, (r[(0, 1)] + r[(1, 0)]) / s, s / 4.0, (r[(1, 2)] + r[(2, 1)]) / s]
+    } else {
+        let s = 2.0 * (1.0 + r[(2, 2)] - r[(0, 0)] - r[(1, 1)]).sqrt();
+        [(r[(1, 0)] - r[(0, 1)]) / s, (r[(0, 2)] + r[(2, 0)]) / s, (r[(1, 2)] + r[(2, 1)]) / s, s / 4.0]
+    };
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    q.map(|v| v / n)
+}
+
+/// The rotation of the unit quaternion `(w, x, y, z)` (Hamilton, scalar
+/// first; the inverse of [`quaternion_of`]). `q` must already be unit length.
+pub fn rotation_of_unit_quaternion([w, x, y, z]: [f64; 4]) -> Mat3 {
+    Mat3::new(
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    )
+}
+
 /// Centroid of a non-empty set of points.
 pub fn centroid(points: &[Vec3]) -> Vec3 {
     let mut c = Vec3::zeros();
@@ -145,5 +184,18 @@ mod tests {
         // A reflection is guarded: the answer is a proper rotation.
         let reflected = r * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, -1.0));
         assert!((nearest_rotation(&reflected).determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn quaternions_round_trip_on_every_branch() {
+        // Rotations whose largest term is the trace, R_xx, R_yy and R_zz in turn.
+        for r in [rot_x(20.0) * rot_z(-35.0), rot_x(170.0), rot_y(170.0), rot_z(170.0), rot_x(90.0) * rot_y(179.0)] {
+            let q = quaternion_of(&r);
+            assert!((q.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-15);
+            assert!((rotation_of_unit_quaternion(q) - r).abs().max() < 1e-15, "{r}");
+        }
+        // 90° about z: (cos 45°, 0, 0, sin 45°).
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((rotation_of_unit_quaternion([h, 0.0, 0.0, h]) - rot_z(90.0)).abs().max() < 1e-15);
     }
 }

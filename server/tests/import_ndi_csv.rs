@@ -14,7 +14,7 @@
 //! calibration at its printed precision.
 
 use std::path::{Path, PathBuf};
-use trackerr_core::geometry::{Mat3, is_rotation};
+use trackerr_core::geometry::{Mat3, is_rotation, quaternion_of, rotation_of_unit_quaternion};
 use trackerr_core::pivot::pivot_calibration;
 use trackerr_server::import::{Format, Limits, Options, ParsedSession, ndi_csv, parse, parse_with};
 
@@ -53,42 +53,9 @@ fn matrices() -> Vec<[f64; 16]> {
         .collect()
 }
 
-/// The unit quaternion (scalar first) nearest a row-major near-rotation
-/// (Shepperd's method on the largest diagonal term, then normalised).
+/// The unit quaternion (scalar first) of a row-major pose's rotation block.
 fn quaternion(m: &[f64; 16]) -> [f64; 4] {
-    let r = |i: usize, j: usize| m[4 * i + j];
-    let trace = r(0, 0) + r(1, 1) + r(2, 2);
-    let q = if trace > r(0, 0).max(r(1, 1)).max(r(2, 2)) {
-        let s = 2.0 * (1.0 + trace).sqrt();
-        [s / 4.0, (r(2, 1) - r(1, 2)) / s, (r(0, 2) - r(2, 0)) / s, (r(1, 0) - r(0, 1)) / s]
-    } else if r(0, 0) >= r(1, 1) && r(0, 0) >= r(2, 2) {
-        let s = 2.0 * (1.0 + r(0, 0) - r(1, 1) - r(2, 2)).sqrt();
-        [(r(2, 1) - r(1, 2)) / s, s / 4.0, (r(0, 1) + r(1, 0)) / s, (r(0, 2) + r(2, 0)) / s]
-    } else if r(1, 1) >= r(2, 2) {
-        let s = 2.0 * (1.0 + r(1, 1) - r(0, 0) - r(2, 2)).sqrt();
-        [(r(0, 2) - r(2, 0)) / s, (r(0, 1) + r(1, 0)) / s, s / 4.0, (r(1, 2) + r(2, 1)) / s]
-    } else {
-        let s = 2.0 * (1.0 + r(2, 2) - r(0, 0) - r(1, 1)).sqrt();
-        [(r(1, 0) - r(0, 1)) / s, (r(0, 2) + r(2, 0)) / s, (r(1, 2) + r(2, 1)) / s, s / 4.0]
-    };
-    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    q.map(|v| v / n)
-}
-
-/// The rotation of a unit quaternion, as any NDI reader computes it.
-fn rotation(q: [f64; 4]) -> Mat3 {
-    let [w, x, y, z] = q;
-    Mat3::new(
-        1.0 - 2.0 * (y * y + z * z),
-        2.0 * (x * y - w * z),
-        2.0 * (x * z + w * y),
-        2.0 * (x * y + w * z),
-        1.0 - 2.0 * (x * x + z * z),
-        2.0 * (y * z - w * x),
-        2.0 * (x * z - w * y),
-        2.0 * (y * z + w * x),
-        1.0 - 2.0 * (x * x + y * y),
-    )
+    quaternion_of(&Mat3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]))
 }
 
 /// One synthesized stylus pose: frame number, quaternion, translation, RMS.
@@ -164,7 +131,7 @@ fn ndi_csv(poses: &[Pose]) -> Vec<u8> {
 fn csv_poses(poses: &[Pose]) -> Vec<u8> {
     let mut s = String::from("frame,time,m00,m01,m02,m03,m10,m11,m12,m13,m20,m21,m22,m23,m30,m31,m32,m33\n");
     for p in poses {
-        let r = rotation(p.q);
+        let r = rotation_of_unit_quaternion(p.q);
         let time = (p.frame - FIRST_FRAME) as f64 / RATE_HZ;
         s.push_str(&format!("{},{time}", p.frame));
         for i in 0..3 {

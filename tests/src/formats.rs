@@ -124,26 +124,11 @@ impl PivotRecording {
     }
 }
 
-/// The unit quaternion `(w, x, y, z)` of a row-major rotation block
-/// (Shepperd's method: the largest of the four squares first).
+/// The unit quaternion `(w, x, y, z)` of a row-major pose's rotation block.
 pub fn quaternion(m: &[f64; 16]) -> [f64; 4] {
-    let r = |i: usize, j: usize| m[4 * i + j];
-    let trace = r(0, 0) + r(1, 1) + r(2, 2);
-    let q = if trace > 0.0 {
-        let s = 2.0 * (1.0 + trace).sqrt();
-        [s / 4.0, (r(2, 1) - r(1, 2)) / s, (r(0, 2) - r(2, 0)) / s, (r(1, 0) - r(0, 1)) / s]
-    } else if r(0, 0) > r(1, 1) && r(0, 0) > r(2, 2) {
-        let s = 2.0 * (1.0 + r(0, 0) - r(1, 1) - r(2, 2)).sqrt();
-        [(r(2, 1) - r(1, 2)) / s, s / 4.0, (r(0, 1) + r(1, 0)) / s, (r(0, 2) + r(2, 0)) / s]
-    } else if r(1, 1) > r(2, 2) {
-        let s = 2.0 * (1.0 + r(1, 1) - r(0, 0) - r(2, 2)).sqrt();
-        [(r(0, 2) - r(2, 0)) / s, (r(0, 1) + r(1, 0)) / s, s / 4.0, (r(1, 2) + r(2, 1)) / s]
-    } else {
-        let s = 2.0 * (1.0 + r(2, 2) - r(0, 0) - r(1, 1)).sqrt();
-        [(r(1, 0) - r(0, 1)) / s, (r(0, 2) + r(2, 0)) / s, (r(1, 2) + r(2, 1)) / s, s / 4.0]
-    };
-    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    q.map(|v| v / n)
+    trackerr_core::geometry::quaternion_of(&trackerr_core::geometry::Mat3::new(
+        m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10],
+    ))
 }
 
 /// A PLUS sequence metafile (`.mha`) of the poses as `StylusToTracker`, with

@@ -459,18 +459,7 @@ pub fn rotation_of_quaternion(q: [f64; 4]) -> Result<Mat3, String> {
             "quaternion Q0 Qx Qy Qz has length {norm}: a rotation needs unit length within {QUATERNION_TOLERANCE}"
         ));
     }
-    let [w, x, y, z] = q.map(|v| v / norm);
-    Ok(Mat3::new(
-        1.0 - 2.0 * (y * y + z * z),
-        2.0 * (x * y - w * z),
-        2.0 * (x * z + w * y),
-        2.0 * (x * y + w * z),
-        1.0 - 2.0 * (x * x + z * z),
-        2.0 * (y * z - w * x),
-        2.0 * (x * z - w * y),
-        2.0 * (y * z + w * x),
-        1.0 - 2.0 * (x * x + y * y),
-    ))
+    Ok(trackerr_core::geometry::rotation_of_unit_quaternion(q.map(|v| v / norm)))
 }
 
 /// One row of the chosen tool, its frame header read.
