@@ -162,23 +162,35 @@ pub fn vicon(rec: &PivotRecording, rate_hz: f64) -> String {
     let _ = writeln!(s, ",{}", ",mm,mm,mm".repeat(rec.ids.len()));
     for j in 0..rec.len() {
         let _ = write!(s, "{},0", j + 1);
-        for k in 0..rec.ids.len() {
-            if rec.hidden(j, k) {
-                s.push_str(",,,");
-            } else {
-                let p = rec.marker(j, k);
-                let _ = write!(s, ",{},{},{}", p[0], p[1], p[2]);
-            }
-        }
+        marker_cells(&mut s, rec, j, "");
         s.push('\n');
     }
     s
 }
 
+/// Frame `j`'s markers as `,x,y,z` cells (each after a `,STATE` cell when
+/// `state` is not empty), a hidden one as empty cells (and state `Missing`).
+fn marker_cells(s: &mut String, rec: &PivotRecording, j: usize, state: &str) {
+    for k in 0..rec.ids.len() {
+        match (rec.hidden(j, k), state.is_empty()) {
+            (true, true) => s.push_str(",,,"),
+            (true, false) => s.push_str(",Missing,,,"),
+            (false, with_state) => {
+                if !with_state {
+                    let _ = write!(s, ",{state}");
+                }
+                let p = rec.marker(j, k);
+                let _ = write!(s, ",{},{},{}", p[0], p[1], p[2]);
+            }
+        }
+    }
+}
+
 /// An OptiTrack Motive CSV (format 1.23, millimetres): the settings line, a
 /// blank line, the Type, Name, ID, Parent and Rotation/Position rows, the
-/// column names and the data (row names in the second cell, as Motive writes them), with a rigid body's pose columns before the
-/// labelled markers `pointer:A`…; hidden markers are empty cells.
+/// column names and the data (row names in the second cell, as Motive
+/// writes them), with a rigid body's pose columns before the labelled
+/// markers `pointer:A`…; hidden markers are empty cells.
 pub fn optitrack(rec: &PivotRecording, rate_hz: f64) -> String {
     let n = rec.ids.len();
     let mut s = format!(
@@ -207,14 +219,7 @@ pub fn optitrack(rec: &PivotRecording, rate_hz: f64) -> String {
         let m = &rec.poses[j];
         let q = quaternion(m);
         let _ = write!(s, "{j},{},{},{},{},{},{},{},{}", rec.times[j], q[1], q[2], q[3], q[0], m[3], m[7], m[11]);
-        for k in 0..n {
-            if rec.hidden(j, k) {
-                s.push_str(",,,");
-            } else {
-                let p = rec.marker(j, k);
-                let _ = write!(s, ",{},{},{}", p[0], p[1], p[2]);
-            }
-        }
+        marker_cells(&mut s, rec, j, "");
         s.push('\n');
     }
     s
@@ -238,13 +243,8 @@ pub fn ndi_csv(rec: &PivotRecording, markers: bool) -> String {
             "1,8700340-34801403,{j},0A,0,OK,{},{},{},{},{},{},{},{error},{n}",
             q[0], q[1], q[2], q[3], m[3], m[7], m[11]
         );
-        for k in 0..n {
-            if rec.hidden(j, k) {
-                s.push_str(",Missing,,,");
-            } else {
-                let p = rec.marker(j, k);
-                let _ = write!(s, ",OK,{},{},{}", p[0], p[1], p[2]);
-            }
+        if markers {
+            marker_cells(&mut s, rec, j, "OK");
         }
         s.push_str("\r\n");
     }
