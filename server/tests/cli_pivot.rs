@@ -149,6 +149,26 @@ fn run_in_process_and_human_summary() {
     assert!(err.contains("unknown format"), "{err}");
 }
 
+/// A `csv-long` marker session of `markers` (id, tool-frame position) moved
+/// by the subset's recorded poses, one marker hidden per frame in turn.
+fn marker_session(dir: &Path, markers: &[(String, [f64; 3])]) -> PathBuf {
+    let poses = read_poses(&subset_names());
+    let mut text = String::from("frame,time,marker,x,y,z\n");
+    for (j, ((_, m), t)) in poses.iter().zip(times(&poses)).enumerate() {
+        for (k, (id, p)) in markers.iter().enumerate() {
+            if (j + k) % markers.len() == 0 {
+                continue; // one marker hidden per frame, in turn
+            }
+            let x: Vec<f64> =
+                (0..3).map(|r| m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3]).collect();
+            text.push_str(&format!("{j},{t},{id},{},{},{}\n", x[0], x[1], x[2]));
+        }
+    }
+    let path = dir.join("markers.csv");
+    std::fs::write(&path, text).expect("write");
+    path
+}
+
 /// A marker session (csv-long) of the standard pointer moved by the recorded
 /// poses: registering the pointer's geometry recovers the poses, so the tip
 /// and divot are scikit-surgery's.
@@ -166,20 +186,7 @@ fn run_in_process_on_a_marker_session() {
             (m["id"].as_str().expect("id").to_string(), [p[0], p[1], p[2]])
         })
         .collect();
-    let poses = read_poses(&subset_names());
-    let mut text = String::from("frame,time,marker,x,y,z\n");
-    for (j, ((_, m), t)) in poses.iter().zip(times(&poses)).enumerate() {
-        for (k, (id, p)) in markers.iter().enumerate() {
-            if (j + k) % 6 == 0 {
-                continue; // one marker hidden per frame, in turn
-            }
-            let x: Vec<f64> =
-                (0..3).map(|r| m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3]).collect();
-            text.push_str(&format!("{j},{t},{id},{},{},{}\n", x[0], x[1], x[2]));
-        }
-    }
-    let path = dir.path().join("markers.csv");
-    std::fs::write(&path, text).expect("write");
+    let path = marker_session(dir.path(), &markers);
     let out =
         trackerr_server::cli::pivot::run(&PivotInput { tool: Some(&tool_path), json: true, ..PivotInput::new(&path) })
             .expect("calibrates");
@@ -188,6 +195,31 @@ fn run_in_process_on_a_marker_session() {
     let err = trackerr_server::cli::pivot::run(&PivotInput { format: Some("csv-long"), ..PivotInput::new(&path) })
         .unwrap_err();
     assert!(err.contains("tool"), "{err}");
+}
+
+/// The same with the tool given as an NDI `.rom` file (the passive stylus
+/// 8700340, markers `M1`–`M4`), through the real binary.
+#[test]
+fn a_rom_tool_reads_a_marker_session() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rom = Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/ndi-rom/8700340.rom");
+    let parsed = trackerr_server::import::rom::parse(&std::fs::read(&rom).expect("rom")).expect("valid rom");
+    let markers: Vec<(String, [f64; 3])> =
+        parsed.positions.iter().enumerate().map(|(k, p)| (format!("M{}", k + 1), [p.x, p.y, p.z])).collect();
+    let path = marker_session(dir.path(), &markers);
+    let out = trackerr(&["pivot", path.to_str().expect("utf-8"), "--tool", rom.to_str().expect("utf-8"), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    check_result(&json, 57, SUBSET_RESIDUAL, SUBSET_TIP, SUBSET_DIVOT);
+    // A damaged .rom file is refused with its reason.
+    let mut bytes = std::fs::read(&rom).expect("rom");
+    bytes[0] = b'X';
+    let bad = dir.path().join("bad.rom");
+    std::fs::write(&bad, bytes).expect("write");
+    let out = trackerr(&["pivot", path.to_str().expect("utf-8"), "--tool", bad.to_str().expect("utf-8")]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("bad.rom") && stderr.contains("byte 0"), "{stderr}");
 }
 
 /// A real Optotrak recording (C3D, metres) of a probe held still on a
