@@ -251,6 +251,31 @@ try {
     return `2-marker tool refused ("${refused.slice(0, 60)}"), ${name} stored and plotted`;
   });
 
+  // The mock has no .rom reader: this one needs the real server.
+  if (mode === 'real') await step('Tools: an NDI .rom file (a damaged one first) becomes a tool with its NDI metadata', async () => {
+    const rom = fs.readFileSync(path.resolve(here, '..', '..', 'testdata', 'ndi-rom', '8700340.rom'));
+    const damaged = Buffer.from(rom);
+    damaged[100] ^= 0x40; // the checksum no longer matches
+    const name = `${tracker}-stylus`;
+    await page.getByTestId('tool-rom-open').click();
+    await page.getByTestId('tool-rom-file').setInputFiles({ name: '8700340.rom', mimeType: 'application/octet-stream', buffer: damaged });
+    check((await page.getByTestId('tool-rom-name').inputValue()) === '8700340', 'the name should default to the file stem');
+    await page.getByTestId('tool-rom-name').fill(name);
+    await page.getByTestId('tool-rom-upload').click();
+    await page.waitForFunction(() => document.querySelector('[data-testid="tool-rom-form"] [data-field-error="file"]').textContent.trim());
+    const refused = (await page.locator('[data-testid="tool-rom-form"] [data-field-error="file"]').textContent()).trim();
+    check(/checksum/i.test(refused), `a damaged .rom should be refused at the file field for its checksum: "${refused}"`);
+    await page.getByTestId('tool-rom-file').setInputFiles({ name: '8700340.rom', mimeType: 'application/octet-stream', buffer: rom });
+    await page.getByTestId('tool-rom-upload').click();
+    await page.waitForURL((u) => u.hash === `#/tools/${name}`);
+    const meta = await page.getByTestId('tool-meta').textContent();
+    check(meta.includes('90') && meta.includes('NDI') && meta.includes('8700340'), `the tool should show its .rom metadata: "${meta}"`);
+    const traces = await plotted('plot-tool');
+    check(traces.find((t) => t.name === 'markers')?.n === 4, `expected the stylus's 4 markers plotted: ${JSON.stringify(traces)}`);
+    await shot('tools-rom');
+    return `damaged file refused ("${refused.slice(0, 60)}"), ${name} stored with its NDI metadata and plotted`;
+  });
+
   const uploaded = await step('Sessions: upload a 30-pose csv-poses session', async () => {
     await page.goto(`${base}/#/sessions?tracker=${tracker}`);
     await answerTokenDialog();
