@@ -112,13 +112,13 @@ fn shared_files_parse_as_source_md_says() {
         }
         let m = &t.metadata;
         assert_eq!(m.max_marker_angle_deg, e.max_angle_deg, "{}", e.name);
-        assert_eq!(m.min_markers, e.min_markers, "{}", e.name);
+        assert_eq!(m.ndi.min_markers, e.min_markers, "{}", e.name);
         // 0.75 and 2.0 are exact in f32.
-        assert_eq!(m.max_error_mm, e.max_error_mm, "{}", e.name);
-        assert_eq!(m.manufacturer, e.manufacturer, "{}", e.name);
-        assert_eq!(m.part_number, e.part_number, "{}", e.name);
-        assert_eq!(m.marker_type, MARKER_TYPE_PASSIVE_SPHERE, "{}", e.name);
-        assert_eq!(m.tool_type, e.tool_type, "{}", e.name);
+        assert_eq!(m.ndi.max_error_mm, e.max_error_mm, "{}", e.name);
+        assert_eq!(m.ndi.manufacturer, e.manufacturer, "{}", e.name);
+        assert_eq!(m.ndi.part_number, e.part_number, "{}", e.name);
+        assert_eq!(m.ndi.marker_type, MARKER_TYPE_PASSIVE_SPHERE, "{}", e.name);
+        assert_eq!(m.ndi.tool_type, e.tool_type, "{}", e.name);
     }
 }
 

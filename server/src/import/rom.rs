@@ -66,6 +66,7 @@
 //! otherwise usable; NDI writes plain ASCII, which decodes unchanged.
 
 use super::ImportError;
+use trackerr_api::tool::NdiToolInfo;
 use trackerr_core::Vec3;
 pub use trackerr_core::tool::NORMAL_TOLERANCE;
 use trackerr_core::tool::is_collinear;
@@ -102,27 +103,16 @@ pub struct RomMetadata {
     /// Largest angle, degrees, between a marker's normal and the line of
     /// sight at which the marker is still seen (byte 24; at most 180).
     pub max_marker_angle_deg: f64,
-    /// Fewest markers the tracker needs to report the tool (byte 32; from 3
-    /// to the marker count).
-    pub min_markers: u32,
-    /// Largest 3-D error the tracker accepts for the tool, mm (byte 36;
-    /// finite, not negative).
-    pub max_error_mm: f64,
-    /// Manufacturer, NUL padding removed (bytes 580–591; see the module doc,
-    /// "Strings").
-    pub manufacturer: String,
-    /// Part number, NUL padding removed (bytes 592–611).
-    pub part_number: String,
-    /// Marker type code (byte 655; [`MARKER_TYPE_PASSIVE_SPHERE`] is a
-    /// passive sphere; public parsers also list 49 passive disc, 57 Radix
-    /// lens).
-    pub marker_type: u32,
-    /// Tool type code (byte 15) as public parsers name it: 0 unknown,
-    /// 1 reference, 2 pointer, 3 button box, 4 user defined, 5 microscope…
-    /// The shared files agree (the NDI stylus 8700340 gives 2, the NDI
-    /// reference 8700339 gives 1); kept as a hint, e.g. that the tool has a
-    /// tip to calibrate, and not checked.
-    pub tool_type: u32,
+    /// The rest, as kept with the tool: minimum markers (byte 32; from 3 to
+    /// the marker count), maximum 3-D error (byte 36; finite, not negative),
+    /// manufacturer and part number (bytes 580–611, NUL padding removed; see
+    /// the module doc, "Strings"), marker type (byte 655;
+    /// [`MARKER_TYPE_PASSIVE_SPHERE`] is a passive sphere; public parsers
+    /// also list 49 passive disc, 57 Radix lens) and tool type (byte 15: 0
+    /// unknown, 1 reference, 2 pointer, 3 button box, 4 user defined, 5
+    /// microscope…, as public parsers name it; the shared files agree, and it
+    /// is kept as a hint, not checked).
+    pub ndi: NdiToolInfo,
 }
 
 /// A parsed, validated `.rom` file.
@@ -242,12 +232,14 @@ pub fn parse(bytes: &[u8]) -> Result<RomTool, ImportError> {
         normals,
         metadata: RomMetadata {
             max_marker_angle_deg: f64::from(angle),
-            min_markers: min as u32,
-            max_error_mm: max_error,
-            manufacturer: text(b, MANUFACTURER),
-            part_number: text(b, PART_NUMBER),
-            marker_type: u32::from(b[MARKER_TYPE]),
-            tool_type: u32::from(b[TOOL_TYPE]),
+            ndi: NdiToolInfo {
+                min_markers: min as u32,
+                max_error_mm: max_error,
+                manufacturer: text(b, MANUFACTURER),
+                part_number: text(b, PART_NUMBER),
+                marker_type: u32::from(b[MARKER_TYPE]),
+                tool_type: u32::from(b[TOOL_TYPE]),
+            },
         },
     })
 }
@@ -377,23 +369,23 @@ mod tests {
         let m = &t.metadata;
         let mut b = vec![0u8; LEN];
         b[..3].copy_from_slice(MAGIC);
-        b[TOOL_TYPE] = m.tool_type as u8;
+        b[TOOL_TYPE] = m.ndi.tool_type as u8;
         b[MAX_ANGLE] = m.max_marker_angle_deg as u8;
         b[COUNT] = t.positions.len() as u8;
-        b[MIN_COUNT] = m.min_markers as u8;
-        put_f32(&mut b, MAX_ERROR, m.max_error_mm);
+        b[MIN_COUNT] = m.ndi.min_markers as u8;
+        put_f32(&mut b, MAX_ERROR, m.ndi.max_error_mm);
         for (k, p) in t.positions.iter().enumerate() {
             put_vec3(&mut b, POSITIONS + 12 * k, p);
         }
         for (k, n) in t.normals.iter().flatten().enumerate() {
             put_vec3(&mut b, NORMALS + 12 * k, n);
         }
-        for ((offset, len), s) in [(MANUFACTURER, &m.manufacturer), (PART_NUMBER, &m.part_number)] {
+        for ((offset, len), s) in [(MANUFACTURER, &m.ndi.manufacturer), (PART_NUMBER, &m.ndi.part_number)] {
             let s = s.as_bytes();
             assert!(s.len() <= len, "{s:?} does not fit in {len} bytes");
             b[offset..offset + s.len()].copy_from_slice(s);
         }
-        b[MARKER_TYPE] = m.marker_type as u8;
+        b[MARKER_TYPE] = m.ndi.marker_type as u8;
         seal(&mut b);
         b
     }
@@ -410,12 +402,14 @@ mod tests {
             normals: Some(vec![Vec3::new(1.0, 0.0, 0.0); 4]),
             metadata: RomMetadata {
                 max_marker_angle_deg: 90.0,
-                min_markers: 3,
-                max_error_mm: 0.75,
-                manufacturer: "ACME".into(),
-                part_number: "X-1".into(),
-                marker_type: 41,
-                tool_type: 2,
+                ndi: NdiToolInfo {
+                    min_markers: 3,
+                    max_error_mm: 0.75,
+                    manufacturer: "ACME".into(),
+                    part_number: "X-1".into(),
+                    marker_type: 41,
+                    tool_type: 2,
+                },
             },
         }
     }
@@ -455,9 +449,9 @@ mod tests {
         assert_eq!(t.positions[3], Vec3::new(0.0, -25.0, 135.0));
         assert_eq!(t.normals.as_deref(), Some(&[Vec3::new(1.0, 0.0, 0.0); 4][..]));
         let m = &t.metadata;
-        assert_eq!((m.max_marker_angle_deg, m.min_markers, m.max_error_mm), (90.0, 4, 0.75));
-        assert_eq!((m.manufacturer.as_str(), m.part_number.as_str()), ("NDI", "8700340"));
-        assert_eq!((m.marker_type, m.tool_type), (MARKER_TYPE_PASSIVE_SPHERE, 2));
+        assert_eq!((m.max_marker_angle_deg, m.ndi.min_markers, m.ndi.max_error_mm), (90.0, 4, 0.75));
+        assert_eq!((m.ndi.manufacturer.as_str(), m.ndi.part_number.as_str()), ("NDI", "8700340"));
+        assert_eq!((m.ndi.marker_type, m.ndi.tool_type), (MARKER_TYPE_PASSIVE_SPHERE, 2));
     }
 
     #[test]
@@ -575,11 +569,11 @@ mod tests {
             b[592..598].copy_from_slice(b"\xff12\x0734");
         });
         let m = parse(&b).unwrap().metadata;
-        assert_eq!(m.manufacturer, "Müller");
-        assert_eq!(m.part_number, "\u{FFFD}12\u{FFFD}34");
+        assert_eq!(m.ndi.manufacturer, "Müller");
+        assert_eq!(m.ndi.part_number, "\u{FFFD}12\u{FFFD}34");
         let full = crafted(|b| b[592..612].copy_from_slice(b"ABCDEFGHIJKLMNOPQRST"));
-        assert_eq!(parse(&full).unwrap().metadata.part_number, "ABCDEFGHIJKLMNOPQRST");
-        assert_eq!(parse(&crafted(|b| b[580..592].fill(0))).unwrap().metadata.manufacturer, "");
+        assert_eq!(parse(&full).unwrap().metadata.ndi.part_number, "ABCDEFGHIJKLMNOPQRST");
+        assert_eq!(parse(&crafted(|b| b[580..592].fill(0))).unwrap().metadata.ndi.manufacturer, "");
     }
 
     /// What every accepted file satisfies.
@@ -594,9 +588,9 @@ mod tests {
         }
         let m = &t.metadata;
         prop_assert!(m.max_marker_angle_deg <= 180.0);
-        prop_assert!((MIN_MARKERS as u32..=n as u32).contains(&m.min_markers));
-        prop_assert!(m.max_error_mm.is_finite() && m.max_error_mm >= 0.0);
-        prop_assert!(m.manufacturer.chars().count() <= 12 && m.part_number.chars().count() <= 20);
+        prop_assert!((MIN_MARKERS as u32..=n as u32).contains(&m.ndi.min_markers));
+        prop_assert!(m.ndi.max_error_mm.is_finite() && m.ndi.max_error_mm >= 0.0);
+        prop_assert!(m.ndi.manufacturer.chars().count() <= 12 && m.ndi.part_number.chars().count() <= 20);
         Ok(())
     }
 
@@ -662,12 +656,14 @@ mod tests {
                 normals,
                 metadata: RomMetadata {
                     max_marker_angle_deg: f64::from(angle),
-                    min_markers: min,
-                    max_error_mm: f64::from(error),
-                    manufacturer,
-                    part_number,
-                    marker_type: u32::from(marker),
-                    tool_type: u32::from(kind),
+                    ndi: NdiToolInfo {
+                        min_markers: min,
+                        max_error_mm: f64::from(error),
+                        manufacturer,
+                        part_number,
+                        marker_type: u32::from(marker),
+                        tool_type: u32::from(kind),
+                    },
                 },
             })
     }
@@ -708,7 +704,7 @@ mod tests {
             if let Ok(t) = parse(&b) {
                 consistent(&t)?;
                 // Strings with replaced bytes may not fit their field again.
-                if t.metadata.manufacturer.len() <= MANUFACTURER.1 && t.metadata.part_number.len() <= PART_NUMBER.1 {
+                if t.metadata.ndi.manufacturer.len() <= MANUFACTURER.1 && t.metadata.ndi.part_number.len() <= PART_NUMBER.1 {
                     prop_assert_eq!(parse(&write(&t)).unwrap(), t);
                 }
             }

@@ -3,7 +3,7 @@
 use super::Error;
 use crate::import::rom::RomTool;
 use crate::store::Db;
-use trackerr_api::tool::{MarkerSpec, NdiToolInfo, ToolSpec};
+use trackerr_api::tool::{MarkerSpec, ToolSpec};
 use trackerr_core::tool::Tool;
 
 /// The stored tool `name`, parsed and converted to the core's [`Tool`]:
@@ -40,20 +40,13 @@ pub fn spec_from_rom(name: &str, rom: &RomTool) -> ToolSpec {
     let m = &rom.metadata;
     ToolSpec {
         name: name.to_string(),
-        description: Some(format!("imported from an NDI .rom file ({} {})", m.manufacturer, m.part_number)),
+        description: Some(format!("imported from an NDI .rom file ({} {})", m.ndi.manufacturer, m.ndi.part_number)),
         units: Some("mm".into()),
         markers,
         faulty_markers: Vec::new(),
         tip: None,
         targets: Default::default(),
         max_marker_angle_deg: Some(m.max_marker_angle_deg),
-        ndi: Some(NdiToolInfo {
-            min_markers: m.min_markers,
-            max_error_mm: m.max_error_mm,
-            manufacturer: m.manufacturer.clone(),
-            part_number: m.part_number.clone(),
-            marker_type: m.marker_type,
-            tool_type: m.tool_type,
-        }),
+        ndi: Some(m.ndi.clone()),
     }
 }
