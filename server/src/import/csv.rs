@@ -6,8 +6,9 @@
 //! naming the row). Cells, quoted or not, are trimmed of ASCII white space.
 //! A leading UTF-8 byte-order mark is skipped.
 
-use super::ImportError;
+use super::{ImportError, Limits};
 use std::borrow::Cow;
+use trackerr_core::frames::MarkerFrames;
 
 /// Non-blank lines of a body with their 1-based line numbers; `\r\n` and `\n`
 /// endings, a leading UTF-8 byte-order mark is skipped.
@@ -40,6 +41,18 @@ impl<'a> Iterator for Lines<'a> {
         }
         None
     }
+}
+
+/// An empty grid of `n` markers with room reserved for the frames a body of
+/// rows at least `width` cells wide can hold (a row has a comma per cell),
+/// never beyond what `limits` allow.
+pub(crate) fn marker_grid(bytes: &[u8], width: usize, n: usize, limits: &Limits) -> MarkerFrames {
+    let capacity = limits.reserve_frames(bytes.len() / width.max(1) + 1, n).min(line_estimate(bytes));
+    let mut frames = MarkerFrames::new(n);
+    frames.times.reserve(capacity);
+    frames.positions.reserve(capacity * n);
+    frames.seen.reserve(capacity * n);
+    frames
 }
 
 /// An upper bound of the number of lines, for reserving capacity.

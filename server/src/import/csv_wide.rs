@@ -10,7 +10,6 @@ use super::csv;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
-use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
 /// One marker's three columns.
@@ -34,12 +33,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     let triples = columns(&names[2..], tool)?;
     let width = names.len();
     let n = tool.markers.len();
-    let mut frames = MarkerFrames::new(n);
-    // A row has at least a comma per column, so the body bounds the frames.
-    let capacity = limits.reserve_frames(bytes.len() / width.max(1) + 1, n).min(csv::line_estimate(bytes));
-    frames.times.reserve(capacity);
-    frames.positions.reserve(capacity * n);
-    frames.seen.reserve(capacity * n);
+    let mut frames = csv::marker_grid(bytes, width, n, limits);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut cells = Vec::with_capacity(width);

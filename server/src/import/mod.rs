@@ -377,6 +377,39 @@ pub fn parse_with(
     }
 }
 
+/// Checks `columns=` (0-based file marker numbers of the tool's markers, in
+/// tool order) against a tool of `tool_markers` markers and a file of
+/// `file_markers`: one per tool marker, each in the file, none twice; else
+/// 422 naming `columns` (n3d and NDI CSV, whose markers have no labels).
+pub(crate) fn check_columns(columns: &[usize], tool: &Tool, file_markers: usize) -> Result<(), ImportError> {
+    if columns.len() != tool.markers.len() || columns.iter().any(|c| *c >= file_markers) {
+        return Err(ImportError::unusable(
+            "columns",
+            format!(
+                "one file marker number per tool marker ({} for tool {:?}), each from 1 to the file's {file_markers} \
+                 markers",
+                tool.markers.len(),
+                tool.name
+            ),
+        ));
+    }
+    for (i, c) in columns.iter().enumerate() {
+        if let Some(first) = columns[..i].iter().position(|d| d == c) {
+            return Err(ImportError::unusable(
+                "columns",
+                format!(
+                    "file marker {} is given twice (for tool markers {} and {}): each file marker may be one tool \
+                     marker only",
+                    c + 1,
+                    first + 1,
+                    i + 1
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// How many labels or ids an error message lists before "and N more".
 const LISTED: usize = 24;
 

@@ -120,31 +120,7 @@ pub fn parse_columns_with(
     limits: &Limits,
 ) -> Result<ParsedSession, ImportError> {
     let h = header(bytes)?;
-    if columns.len() != tool.markers.len() || columns.iter().any(|c| *c >= h.markers) {
-        return Err(ImportError::unusable(
-            "columns",
-            format!(
-                "one n3d marker number per tool marker ({} for tool {:?}), each from 1 to the file's {} markers",
-                tool.markers.len(),
-                tool.name,
-                h.markers
-            ),
-        ));
-    }
-    for (i, c) in columns.iter().enumerate() {
-        if let Some(first) = columns[..i].iter().position(|d| d == c) {
-            return Err(ImportError::unusable(
-                "columns",
-                format!(
-                    "file marker {} is given twice (for tool markers {} and {}): each n3d marker may be one tool \
-                     marker only",
-                    c + 1,
-                    first + 1,
-                    i + 1
-                ),
-            ));
-        }
-    }
+    super::check_columns(columns, tool, h.markers)?;
     let n = tool.markers.len();
     limits.check_samples(h.frames, n)?;
     let mut frames = MarkerFrames::new(n);

@@ -400,29 +400,7 @@ fn columns(given: Option<&[usize]>, tool: &Tool, count: usize, row: usize) -> Re
         }
         return Ok((0..n).collect());
     };
-    if columns.len() != n || columns.iter().any(|c| *c >= count) {
-        return Err(ImportError::unusable(
-            "columns",
-            format!(
-                "one file marker number per tool marker ({n} for tool {:?}), each from 1 to the file's {count} markers",
-                tool.name
-            ),
-        ));
-    }
-    for (i, c) in columns.iter().enumerate() {
-        if let Some(first) = columns[..i].iter().position(|d| d == c) {
-            return Err(ImportError::unusable(
-                "columns",
-                format!(
-                    "file marker {} is given twice (for tool markers {} and {}): each file marker may be one tool \
-                     marker only",
-                    c + 1,
-                    first + 1,
-                    i + 1
-                ),
-            ));
-        }
-    }
+    super::check_columns(columns, tool, count)?;
     Ok(columns.to_vec())
 }
 

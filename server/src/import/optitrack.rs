@@ -76,7 +76,6 @@ use super::csv;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, ParsedSession, check_usable, match_labels};
 use trackerr_core::Vec3;
-use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
 /// Parses an OptiTrack Motive CSV export against `tool` within the default
@@ -98,12 +97,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     let picked: Vec<Option<[usize; 3]>> = columns.iter().map(|c| c.map(|k| triples[k].columns)).collect();
     let width = header.width;
     let n = tool.markers.len();
-    let mut frames = MarkerFrames::new(n);
-    // A row has at least a comma per column, so the body bounds the frames.
-    let capacity = limits.reserve_frames(bytes.len() / width.max(1) + 1, n).min(csv::line_estimate(bytes));
-    frames.times.reserve(capacity);
-    frames.positions.reserve(capacity * n);
-    frames.seen.reserve(capacity * n);
+    let mut frames = csv::marker_grid(bytes, width, n, limits);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut cells = Vec::with_capacity(width);

@@ -61,7 +61,6 @@ use super::optitrack::{length_scale, match_names, positive_rate, read_xyz};
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
-use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
 /// Parses a Vicon Nexus CSV export against `tool` within the default
@@ -128,12 +127,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
         });
     }
     let n = tool.markers.len();
-    let mut frames = MarkerFrames::new(n);
-    // A row has at least a comma per column, so the body bounds the frames.
-    let capacity = limits.reserve_frames(bytes.len() / width.max(1) + 1, n).min(csv::line_estimate(bytes));
-    frames.times.reserve(capacity);
-    frames.positions.reserve(capacity * n);
-    frames.seen.reserve(capacity * n);
+    let mut frames = csv::marker_grid(bytes, width, n, limits);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut first_frame = None;
