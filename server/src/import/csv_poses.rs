@@ -65,15 +65,19 @@ pub fn parse_with(bytes: &[u8], limits: &Limits) -> Result<ParsedSession, Import
 /// proper rotation within [`ROTATION_TOLERANCE`] and last row `0 0 0 1`
 /// within [`LAST_ROW_TOLERANCE`]. The entries are kept as given.
 pub fn pose_from_row_major(m: &[f64; 16]) -> Result<Rigid, String> {
+    pose_from_row_major_within(m, ROTATION_TOLERANCE)
+}
+
+/// [`pose_from_row_major`] with the rotation block checked within
+/// `tolerance` (PLUS recordings are orthonormal only to about 5e-4).
+pub fn pose_from_row_major_within(m: &[f64; 16], tolerance: f64) -> Result<Rigid, String> {
     let last = [m[12], m[13], m[14], m[15] - 1.0];
     if last.iter().any(|v| v.abs() > LAST_ROW_TOLERANCE) {
         return Err(format!("last matrix row must be 0 0 0 1, got {} {} {} {}", m[12], m[13], m[14], m[15]));
     }
     let rotation = Mat3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]);
-    if !is_rotation(&rotation, ROTATION_TOLERANCE) {
-        return Err(format!(
-            "the 3×3 block is not a rotation (orthonormal with determinant +1 within {ROTATION_TOLERANCE})"
-        ));
+    if !is_rotation(&rotation, tolerance) {
+        return Err(format!("the 3×3 block is not a rotation (orthonormal with determinant +1 within {tolerance})"));
     }
     Ok(Rigid { rotation, translation: Vec3::new(m[3], m[7], m[11]) })
 }

@@ -131,9 +131,9 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use nalgebra::Matrix4;
 use trackerr_core::frames::PoseFrames;
-use trackerr_core::geometry::{Mat3, Rigid, Vec3, is_rotation};
+use trackerr_core::geometry::Rigid;
 
-use super::csv_poses::LAST_ROW_TOLERANCE;
+use super::csv_poses::pose_from_row_major_within;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, Options, POSE_SAMPLES, ParsedSession, listing};
 
@@ -560,12 +560,12 @@ fn assemble(
             continue;
         }
         let matrix_key = key(&format!("{transform}Transform"));
-        let m = recorded(frame.matrix, &matrix_key)?;
-        let m = match reference {
-            None => m,
+        let (m, pose) = recorded(frame.matrix, &matrix_key)?;
+        let (m, pose) = match reference {
+            None => (m, pose),
             Some(reference) => {
                 let reference_key = key(&format!("{reference}Transform"));
-                let r = recorded(frame.reference, &reference_key)?;
+                let (r, _) = recorded(frame.reference, &reference_key)?;
                 let relative = relative(&r, &m)
                     .ok_or_else(|| ImportError::unusable(reference_key.as_str(), "the matrix is not invertible"))?;
                 if !relative.iter().all(|v| v.is_finite()) {
@@ -574,20 +574,15 @@ fn assemble(
                         format!("inv({reference}) · {transform} is not finite"),
                     ));
                 }
-                if !is_rotation(&rotation_block(&relative), ROTATION_TOLERANCE) {
-                    return Err(ImportError::unusable(
-                        matrix_key,
-                        format!(
-                            "relative to {reference}, the 3×3 block of inv({reference}) · {transform} is not a \
-                             rotation (orthonormal with determinant +1 within {ROTATION_TOLERANCE})"
-                        ),
-                    ));
-                }
-                relative
+                let pose = pose_from_row_major_within(&relative, ROTATION_TOLERANCE).map_err(|why| {
+                    let why = format!("relative to {reference}, inv({reference}) · {transform}: {why}");
+                    ImportError::unusable(matrix_key.as_str(), why)
+                })?;
+                (relative, pose)
             }
         };
         poses.times.push(t);
-        poses.poses.push(Rigid { rotation: rotation_block(&m), translation: Vec3::new(m[3], m[7], m[11]) });
+        poses.poses.push(pose);
         last_rows.push([m[12], m[13], m[14], m[15]]);
     }
     if poses.poses.is_empty() {
@@ -600,33 +595,18 @@ fn assemble(
     Ok(ParsedSession::Poses { frame_rate_hz: None, frames: poses, last_rows, tracker_rms_mm: Vec::new() })
 }
 
-/// A seen frame's recorded matrix, checked: present, finite, last row
-/// `0 0 0 1`, rotation block within [`ROTATION_TOLERANCE`]; 422 naming `key`.
-fn recorded(matrix: Slot<[f64; 16]>, key: &str) -> Result<[f64; 16], ImportError> {
+/// A seen frame's recorded matrix and its pose, checked: present, finite,
+/// last row `0 0 0 1`, rotation block within [`ROTATION_TOLERANCE`]; 422
+/// naming `key`.
+fn recorded(matrix: Slot<[f64; 16]>, key: &str) -> Result<([f64; 16], Rigid), ImportError> {
     let Some((m, _)) = matrix else {
         return Err(ImportError::unusable(key, "missing in a frame whose status is OK"));
     };
     if !m.iter().all(|v| v.is_finite()) {
         return Err(ImportError::unusable(key, "a number is not finite"));
     }
-    if [m[12], m[13], m[14], m[15] - 1.0].iter().any(|v| v.abs() > LAST_ROW_TOLERANCE) {
-        return Err(ImportError::unusable(
-            key,
-            format!("last matrix row must be 0 0 0 1, got {} {} {} {}", m[12], m[13], m[14], m[15]),
-        ));
-    }
-    if !is_rotation(&rotation_block(&m), ROTATION_TOLERANCE) {
-        return Err(ImportError::unusable(
-            key,
-            format!("the 3×3 block is not a rotation (orthonormal with determinant +1 within {ROTATION_TOLERANCE})"),
-        ));
-    }
-    Ok(m)
-}
-
-/// The 3×3 block of a row-major 4×4.
-fn rotation_block(m: &[f64; 16]) -> Mat3 {
-    Mat3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10])
+    let pose = pose_from_row_major_within(&m, ROTATION_TOLERANCE).map_err(|why| ImportError::unusable(key, why))?;
+    Ok((m, pose))
 }
 
 /// `inv(reference) · matrix`, row-major, with the general inverse of the
@@ -646,6 +626,7 @@ mod tests {
     use super::*;
     use crate::import::ImportErrorKind;
     use proptest::prelude::*;
+    use trackerr_core::geometry::{Mat3, Vec3, is_rotation};
 
     const SYNTHETIC: &[u8] = include_bytes!("../../../testdata/plus-sequences/SyntheticTrackerBuffer20.igs.mha");
 
@@ -826,11 +807,20 @@ mod tests {
         // inv(Ref) = [I/s | −t/s]: the translation (100, 50, 200)/s.
         let expected = Vec3::new(100.0, 50.0, 200.0) / s;
         assert!((frames.poses[0].translation - expected).abs().max() < 1e-12, "{}", frames.poses[0].translation);
-        assert!((frames.poses[0].rotation - rotation_block(&stylus) / s).abs().max() < 1e-15);
+        assert!(
+            (frames.poses[0].rotation - pose_from_row_major_within(&stylus, 1.0).unwrap().rotation / s).abs().max()
+                < 1e-15
+        );
         // The transpose would be off by (s − 1/s) · 229 mm ≈ 0.14 mm.
-        let by_transpose = Rigid { rotation: rotation_block(&reference), translation: Vec3::new(300.0, -150.0, 400.0) }
-            .inverse()
-            .compose(&Rigid { rotation: rotation_block(&stylus), translation: Vec3::new(400.0, -100.0, 600.0) });
+        let by_transpose = Rigid {
+            rotation: pose_from_row_major_within(&reference, 1.0).unwrap().rotation,
+            translation: Vec3::new(300.0, -150.0, 400.0),
+        }
+        .inverse()
+        .compose(&Rigid {
+            rotation: pose_from_row_major_within(&stylus, 1.0).unwrap().rotation,
+            translation: Vec3::new(400.0, -100.0, 600.0),
+        });
         assert!((by_transpose.translation - expected).norm() > 0.1);
     }
 
