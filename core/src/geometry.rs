@@ -79,23 +79,6 @@ pub fn is_rotation(m: &Mat3, tol: f64) -> bool {
     e.iter().all(|v| v.abs() <= tol) && (m.determinant() - 1.0).abs() <= tol
 }
 
-/// The proper rotation nearest to `m` in the Frobenius norm: the orthogonal
-/// polar factor `U·diag(1, 1, det(U Vᵀ))·Vᵀ` of `m = U Σ Vᵀ` (the
-/// reflection guard of docs/method.md §3.1). For rotation blocks a tracker
-/// recorded orthonormal only approximately (PLUS sequences: |RᵀR − I| up to
-/// 5e-4), where a computation takes a pose as ground truth. A non-finite `m`
-/// comes back as given.
-pub fn nearest_rotation(m: &Mat3) -> Mat3 {
-    if !m.iter().all(|v| v.is_finite()) {
-        return *m;
-    }
-    let svd = m.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else { return *m };
-    let mut d = Mat3::identity();
-    d[(2, 2)] = (u * v_t).determinant().signum();
-    u * d * v_t
-}
-
 /// The unit quaternion `(w, x, y, z)` of rotation `r` (Hamilton, scalar
 /// first, as NDI trackers and OpenIGTLink report it), `w ≥ 0` when the trace
 /// leads: Shepperd's method, from the largest of `1 + tr R` and
@@ -167,23 +150,6 @@ mod tests {
         assert!(is_rotation(&t.rotation, 1e-12));
         let v = Vec3::new(0.3, 0.4, 0.5);
         assert!((skew(&v) * Vec3::x() - v.cross(&Vec3::x())).norm() < 1e-15);
-    }
-
-    #[test]
-    fn nearest_rotation_projects_and_keeps_rotations() {
-        let r = rot_x(20.0) * rot_z(-35.0);
-        assert!((nearest_rotation(&r) - r).abs().max() < 1e-15);
-        // A recorded block 5e-4 off orthonormal (a PLUS recording's size):
-        // the projection is a rotation, moves it by about that much, and is
-        // closer to it than the rotation it was made from.
-        let skewed = r * (Mat3::identity() + Mat3::new(5e-4, 1e-4, 0.0, 1e-4, -3e-4, 2e-4, 0.0, 2e-4, 1e-4));
-        let q = nearest_rotation(&skewed);
-        assert!(is_rotation(&q, 1e-14));
-        assert!((q - skewed).norm() <= (r - skewed).norm() + 1e-15);
-        assert!((q - skewed).abs().max() < 1e-3);
-        // A reflection is guarded: the answer is a proper rotation.
-        let reflected = r * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, -1.0));
-        assert!((nearest_rotation(&reflected).determinant() - 1.0).abs() < 1e-12);
     }
 
     #[test]

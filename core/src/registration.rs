@@ -130,6 +130,16 @@ impl CrossCovariance {
     }
 }
 
+/// The proper rotation nearest to `m` in the Frobenius norm, the one
+/// maximising `tr(R mᵀ)`: [`rotation_near`] of `H = mᵀ` (the
+/// reflection-guarded polar factor `U·diag(1, 1, det(U Vᵀ))·Vᵀ` of
+/// `m = U Σ Vᵀ`, docs/method.md §3.1). For rotation blocks a tracker recorded
+/// orthonormal only approximately (PLUS sequences: |RᵀR − I| up to 5e-4),
+/// where a computation takes a pose as ground truth.
+pub fn nearest_rotation(m: &Mat3) -> Result<Mat3, RegistrationError> {
+    rotation_near(&m.transpose(), &Mat3::identity())
+}
+
 /// The registration rotation of docs/method.md §3.1 from a centred
 /// cross-covariance `H = Σ (p_i − p̄)(x_i − x̄)ᵀ` that the caller built itself
 /// (the R5 Monte-Carlo assembles it from precomputed parts): the rotation
@@ -600,6 +610,23 @@ mod tests {
         let line: Vec<Vec3> = (0..5).map(|i| Vec3::new(i as f64, 2.0 * i as f64, -(i as f64))).collect();
         let h = centred_cross_covariance(&line, &line);
         assert!(quaternion_rotation(&h, f64::INFINITY).is_none());
+    }
+
+    #[test]
+    fn nearest_rotation_projects_and_keeps_rotations() {
+        let r = rot_x(20.0) * rot_z(-35.0);
+        assert!((nearest_rotation(&r).unwrap() - r).abs().max() < 1e-15);
+        // A recorded block 5e-4 off orthonormal (a PLUS recording's size):
+        // the projection is a rotation, moves it by about that much, and is
+        // closer to it than the rotation it was made from.
+        let skewed = r * (Mat3::identity() + Mat3::new(5e-4, 1e-4, 0.0, 1e-4, -3e-4, 2e-4, 0.0, 2e-4, 1e-4));
+        let q = nearest_rotation(&skewed).unwrap();
+        assert!(is_rotation(&q, 1e-14));
+        assert!((q - skewed).norm() <= (r - skewed).norm() + 1e-15);
+        assert!((q - skewed).abs().max() < 1e-3);
+        // A reflection is guarded: the answer is a proper rotation.
+        let reflected = r * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, -1.0));
+        assert!((nearest_rotation(&reflected).unwrap().determinant() - 1.0).abs() < 1e-12);
     }
 
     #[test]

@@ -104,28 +104,18 @@
 //!
 //! # Where an exact rotation is needed
 //!
-//! The session keeps the recorded, approximately orthonormal matrices. These
-//! downstream computations assume `RᵀR = I` and should use the nearest
-//! rotation instead:
-//!
-//! * `Rigid::inverse` (`Rᵀ`) and `Rigid::compose` applied to stored poses
-//!   (any later re-referencing): error ≈ ε·|x|;
-//! * the calibration simulation (`simulate_calibration`), which takes a
-//!   session's poses as ground truth, places the tool's markers and normals
-//!   with them and seeds `rotation_near` with them;
-//! * the statistics of pose sessions (`markers_of_poses`): marker positions
-//!   placed with a sheared `R` (≤ ε/2·|p|);
-//! * first-order TRE predictions (`FirstOrder::with_visible(…, &pose.rotation)`,
-//!   covariances rotated as `R Σ Rᵀ`), normal angles θ/φ of `pose.rotate(n)`,
-//!   `correction::pose_change` (angle of `R_b R_aᵀ`);
-//! * the pivot calibration's tip covariance and condition number (their
-//!   derivation uses `R_iᵀR_i = I`; `pivot_tip`'s closed form relies on it);
-//!   the least-squares tip itself may use the recorded matrices.
-//!
-//! Orthonormalise by the nearest rotation in the Frobenius norm, the
-//! orthogonal polar factor: `R = U Σ Vᵀ` (SVD), `R* = U diag(1, 1,
-//! det(U Vᵀ)) Vᵀ`; equivalently `trackerr_core::registration::rotation_near(
-//! &Rᵀ, &I)` (it maximises `tr(R* Rᵀ)`). Keep the translation as recorded.
+//! The session keeps the recorded, approximately orthonormal matrices.
+//! `simulate_calibration`, which takes a session's poses as ground truth
+//! (placing the tool's markers and normals with them), uses each one's
+//! nearest rotation in the Frobenius norm,
+//! `trackerr_core::registration::nearest_rotation` (the polar factor
+//! `U diag(1, 1, det(U Vᵀ)) Vᵀ` of `R = U Σ Vᵀ`; the translation as
+//! recorded). Everything else uses the recorded matrices, as PLUS and
+//! scikit-surgery do, and so inherits an error of at most about the
+//! tolerance: pivot calibration (its least-squares tip is exact for them;
+//! its tip covariance and condition number assume `R_iᵀR_i = I`, off by
+//! ≈ ε relative), the pose session's statistics (markers placed with a
+//! sheared `R`, ≤ ε/2·|p|), and any later `Rigid::inverse` (`Rᵀ`, ≈ ε·|x|).
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -973,7 +963,7 @@ mod tests {
         assert_eq!(parse_with(SYNTHETIC, &options("ToolToTracker", None), &limits).unwrap().len(), 20);
     }
 
-    /// The recipe of the module docs: `rotation_near(&Rᵀ, &I)` is the nearest
+    /// The recipe of the module docs: `nearest_rotation` is the nearest
     /// rotation to an approximately orthonormal block.
     #[test]
     fn nearest_rotation_recipe() {
@@ -989,7 +979,7 @@ mod tests {
             0.0542060719254538,
         );
         assert!(is_rotation(&r, ROTATION_TOLERANCE) && !is_rotation(&r, 1e-6));
-        let exact = trackerr_core::registration::rotation_near(&r.transpose(), &Mat3::identity()).unwrap();
+        let exact = trackerr_core::registration::nearest_rotation(&r).unwrap();
         assert!(is_rotation(&exact, 1e-12));
         assert!((exact - r).abs().max() < ROTATION_TOLERANCE);
         let svd = r.svd(true, true);

@@ -20,8 +20,9 @@ use utoipa::{PartialSchema, ToSchema};
 use trackerr_api::job::check_point_mm;
 use trackerr_api::model::ModelRef;
 use trackerr_api::session::SessionKind;
-use trackerr_core::geometry::{Rigid, Vec3, nearest_rotation};
+use trackerr_core::geometry::{Rigid, Vec3};
 use trackerr_core::pivot::register_frames;
+use trackerr_core::registration::{RegistrationError, nearest_rotation};
 use trackerr_core::sim::calibration;
 use trackerr_core::synth::{DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, POINTER_SWEEP_FRAMES, pivot_sweep};
 
@@ -250,8 +251,9 @@ impl JobKind for SimulateCalibration {
                         SessionData::Poses(frames) => frames
                             .poses
                             .into_iter()
-                            .map(|p| Rigid { rotation: nearest_rotation(&p.rotation), ..p })
-                            .collect(),
+                            .map(|p| Ok(Rigid { rotation: nearest_rotation(&p.rotation)?, ..p }))
+                            .collect::<Result<_, RegistrationError>>()
+                            .map_err(|e| Failure::failed("cannot use the poses", e.to_string()))?,
                         data => register_frames(&tool.positions(), &common::frames_for_tool(data, &tool)?).0,
                     },
                     (PoseSource::Session(id), None) => {
