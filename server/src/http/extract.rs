@@ -32,12 +32,16 @@ pub struct RawJson<T> {
     pub text: String,
 }
 
+/// The media type of the request's `Content-Type`, lower case, parameters
+/// such as `; charset=utf-8` dropped (empty when there is none).
+pub fn media_type(headers: &HeaderMap) -> String {
+    let value = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
+    value.split(';').next().unwrap_or("").trim().to_ascii_lowercase()
+}
+
 /// Whether `headers` declare a JSON body (`application/json` or `application/*+json`).
 pub fn is_json_content_type(headers: &HeaderMap) -> bool {
-    let Some(value) = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()) else {
-        return false;
-    };
-    let essence = value.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    let essence = media_type(headers);
     essence == "application/json" || (essence.starts_with("application/") && essence.ends_with("+json"))
 }
 

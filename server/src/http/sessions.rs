@@ -184,9 +184,9 @@ pub fn content_type_of(format: Format) -> &'static str {
 fn resolve_format(format: Option<&str>, headers: &HeaderMap) -> Result<Format, UploadError> {
     let unsupported = |m: String| UploadError::field(StatusCode::UNSUPPORTED_MEDIA_TYPE, "format", m);
     let content_type = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
+    let media = super::extract::media_type(headers);
     if let Some(f) = format {
         let format = f.parse::<Format>().map_err(|e| unsupported(e.to_string()))?;
-        let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
         let wanted = content_type_of(format);
         let ok = media == wanted || (format == Format::Json && super::extract::is_json_content_type(headers));
         if !ok {
@@ -202,7 +202,6 @@ fn resolve_format(format: Option<&str>, headers: &HeaderMap) -> Result<Format, U
     if let Some(f) = Format::from_content_type(content_type) {
         return Ok(f);
     }
-    let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
     let needs = |media: &str| {
         let names: Vec<&str> =
             Format::ALL.into_iter().filter(|f| content_type_of(*f) == media).map(Format::as_str).collect();

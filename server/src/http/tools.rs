@@ -3,7 +3,7 @@
 //! are read-only.
 
 use super::error::ApiError;
-use super::extract::{ApiPath, ApiQuery, from_json_text, is_json_content_type};
+use super::extract::{ApiPath, ApiQuery, from_json_text, is_json_content_type, media_type};
 use super::{API_BASE, AppState};
 use axum::body::Bytes;
 use axum::extract::State;
@@ -63,8 +63,7 @@ fn tool_format(params: &CreateToolParams, headers: &HeaderMap) -> Result<ToolFor
             return Err(ApiError::UnsupportedMediaType(format!("unknown tool format {other:?}: expected json or rom")));
         }
     };
-    let content_type = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
-    let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    let media = media_type(headers);
     match format {
         ToolFormat::Json if !is_json_content_type(headers) => Err(ApiError::UnsupportedMediaType(
             "expected a request with `Content-Type: application/json` (or format=rom with application/octet-stream)"
