@@ -4,57 +4,215 @@
 use crate::tool::ToolSpec;
 use serde::{Deserialize, Serialize};
 use trackerr_core::geometry::{Mat3, Vec3};
-use trackerr_core::pivot::PivotCalibration;
+use trackerr_core::pivot::iterative::IterativeOptions;
+use trackerr_core::pivot::motion::{MIN_SWING_DEG, Motion};
+use trackerr_core::pivot::ransac::RansacOptions;
+use trackerr_core::pivot::{PivotFit, PivotMethod};
 use trackerr_core::reference_body::ReferenceBody;
 use trackerr_core::tool::Tool;
 use utoipa::ToSchema;
 
-/// Result of a pivot calibration (paper §5.2.2 eq. 6–7, docs/method.md §3.3):
-/// the least-squares solution of `[R_i | −I]·[p; q] = −T_i`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
-pub struct PivotCalibrationResult {
-    /// `p`, the tip in the tool frame, mm.
-    pub tip: [f64; 3],
-    /// `q`, the divot (pivot point) in tracker coordinates, mm.
-    pub divot: [f64; 3],
-    /// RMS over poses of the pointer tip spread `|PTS_i| = |R_i p + T_i − q|`, mm.
-    pub pts_rms_mm: f64,
-    /// Mean of `|PTS_i|`, mm.
-    pub pts_mean_mm: f64,
-    /// Largest `|PTS_i|`, mm.
-    pub pts_max_mm: f64,
-    /// RMS over all 3N scalar components of the residual (scikit-surgery's "residual"), mm.
-    pub component_rms_mm: f64,
-    /// Largest over smallest singular value of the stacked 3N×6 system.
-    pub condition_number: f64,
-    /// Tip block of `σ̂² (AᵀA)⁻¹`, `σ̂² = |r|² / (3N − 6)`, mm², row major.
-    pub tip_covariance_mm2: [[f64; 3]; 3],
-    /// Number of poses used.
-    pub frames_used: usize,
-    /// Human-readable warnings (e.g. poor conditioning); empty when none.
-    pub warnings: Vec<String>,
+/// A pivot calibration method (docs/method.md §3.3, "Methods").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PivotMethodName {
+    /// The algebraic two-step least squares of paper eq. 7 over all poses.
+    #[default]
+    Algebraic,
+    /// A least-squares sphere through the tool origins, then the tip in the tool frame.
+    Sphere,
+    /// RANSAC over 3-pose algebraic fits (scikit-surgerycalibration's defaults).
+    Ransac,
+    /// Iterative rejection of poses beyond `k·σ` (PLUS's).
+    Iterative,
 }
 
-impl From<&PivotCalibration> for PivotCalibrationResult {
-    fn from(c: &PivotCalibration) -> Self {
-        Self {
-            tip: vec3(&c.tip),
-            divot: vec3(&c.divot),
-            pts_rms_mm: c.pts_rms_mm,
-            pts_mean_mm: c.pts_mean_mm,
-            pts_max_mm: c.pts_max_mm,
-            component_rms_mm: c.component_rms_mm,
-            condition_number: c.condition_number,
-            tip_covariance_mm2: mat3(&c.tip_covariance_mm2),
-            frames_used: c.frames_used,
-            warnings: c.warnings.iter().map(ToString::to_string).collect(),
+/// RANSAC settings (docs/method.md §3.3, "Methods"); every field defaults to
+/// scikit-surgerycalibration's value.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct RansacSettings {
+    /// Models tried (3 random poses each).
+    #[schema(minimum = 1, maximum = 100000)]
+    pub iterations: u32,
+    /// A pose is an inlier when its tip lies closer than this to the model's divot, mm.
+    #[schema(exclusive_minimum = 0.0)]
+    pub threshold_mm: f64,
+    /// A model counts only when its inlier fraction exceeds this.
+    #[schema(minimum = 0.0, exclusive_maximum = 1.0)]
+    pub consensus: f64,
+    /// Seed of the pose sampler (ChaCha8): same seed, same result.
+    pub seed: u64,
+    /// Stop at the first model that reaches consensus.
+    pub early_exit: bool,
+}
+
+impl Default for RansacSettings {
+    fn default() -> Self {
+        Self::from(&RansacOptions::default())
+    }
+}
+
+/// Settings of the iterative rejection (docs/method.md §3.3, "Methods"); the
+/// defaults are PLUS's `k` and a cap of 100 solves.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct IterativeSettings {
+    /// Poses with a residual component `k·σ` or more from the mean are dropped.
+    #[schema(exclusive_minimum = 0.0)]
+    pub k_sigma: f64,
+    /// At most this many solves.
+    #[schema(minimum = 1, maximum = 10000)]
+    pub max_iterations: u32,
+}
+
+impl Default for IterativeSettings {
+    fn default() -> Self {
+        Self::from(&IterativeOptions::default())
+    }
+}
+
+impl RansacSettings {
+    /// The core options.
+    pub fn to_core(&self) -> RansacOptions {
+        RansacOptions {
+            iterations: self.iterations as usize,
+            threshold_mm: self.threshold_mm,
+            consensus: self.consensus,
+            seed: self.seed,
+            early_exit: self.early_exit,
         }
     }
 }
 
-impl From<PivotCalibration> for PivotCalibrationResult {
-    fn from(c: PivotCalibration) -> Self {
-        Self::from(&c)
+impl IterativeSettings {
+    /// The core options.
+    pub fn to_core(&self) -> IterativeOptions {
+        IterativeOptions { k_sigma: self.k_sigma, max_iterations: self.max_iterations as usize }
+    }
+}
+
+/// How much the tool turned (docs/method.md §3.3, "Motion check").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PivotMotion {
+    /// RMS rotation about the mean orientation along the principal axes of the
+    /// rotation vectors, descending, degrees (for a pivot: two swings across
+    /// the shaft, then the spin about it).
+    pub rotation_spread_deg: [f64; 3],
+    /// The second of those, which the check compares with `min_swing_deg`, degrees.
+    pub swing_deg: f64,
+    /// The threshold, degrees.
+    pub min_swing_deg: f64,
+    /// Numerical rank of the 3N×6 system of paper eq. 7 (6 when the tip is determined).
+    pub rank: usize,
+}
+
+impl From<&Motion> for PivotMotion {
+    fn from(m: &Motion) -> Self {
+        Self { rotation_spread_deg: m.rotation_spread_deg, swing_deg: m.swing_deg(), min_swing_deg: MIN_SWING_DEG, rank: m.rank }
+    }
+}
+
+/// Result of a pivot calibration (paper §5.2.2 eq. 6–7, docs/method.md §3.3)
+/// by any method: the tip and divot, every pose's residual, the poses the
+/// final fit used and left out, and its conditioning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PivotCalibrationResult {
+    /// The method used.
+    pub method: PivotMethodName,
+    /// The RANSAC settings used (method `ransac` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ransac: Option<RansacSettings>,
+    /// The rejection settings used (method `iterative` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub iterative: Option<IterativeSettings>,
+    /// `p`, the tip in the tool frame, mm.
+    pub tip: [f64; 3],
+    /// `q`, the divot (pivot point) in tracker coordinates, mm.
+    pub divot: [f64; 3],
+    /// RMS over the inlier poses of the pointer tip spread `|PTS_i| = |R_i p + T_i − q|`, mm.
+    pub pts_rms_mm: f64,
+    /// Mean of `|PTS_i|` over the inliers, mm.
+    pub pts_mean_mm: f64,
+    /// Largest `|PTS_i|` over the inliers, mm.
+    pub pts_max_mm: f64,
+    /// RMS over the inliers' 3N scalar components of the residual (scikit-surgery's "residual"), mm.
+    pub component_rms_mm: f64,
+    /// Condition number of the final solve: the stacked 3N×6 system of eq. 7,
+    /// or for `sphere` the N×4 Jacobian of the sphere fit.
+    pub condition_number: f64,
+    /// Tip covariance from the residuals, mm², row major: `σ̂² (AᵀA)⁻¹`,
+    /// `σ̂² = |r|² / (3N − 6)`, of the final algebraic solve, or for `sphere`
+    /// the sphere fit's first-order propagation.
+    pub tip_covariance_mm2: [[f64; 3]; 3],
+    /// Number of poses the final fit used (the inliers).
+    pub frames_used: usize,
+    /// `|PTS_i|` of every pose in pose order, outliers included, mm.
+    pub residuals_mm: Vec<f64>,
+    /// Poses (indices into `residuals_mm`) that the final fit used.
+    pub inliers: Vec<usize>,
+    /// Poses it left out (empty for `algebraic` and `sphere`).
+    pub outliers: Vec<usize>,
+    /// For a marker session, the session frame each pose was registered from
+    /// (frames with fewer than 3 seen markers give no pose); absent for a pose session.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_frames: Option<Vec<usize>>,
+    /// Iterations: RANSAC models tried, rejection solves, Gauss–Newton steps of the sphere fit, 1 for `algebraic`.
+    pub iterations: usize,
+    /// How much the tool turned.
+    pub motion: PivotMotion,
+    /// Human-readable warnings (poor conditioning, suspected outliers, iteration cap); empty when none.
+    pub warnings: Vec<String>,
+}
+
+impl PivotCalibrationResult {
+    /// The wire result of a calibration `fit` by `method` of poses that moved as `motion`.
+    pub fn new(method: &PivotMethod, fit: &PivotFit, motion: &Motion) -> Self {
+        let (name, ransac, iterative) = match method {
+            PivotMethod::Algebraic => (PivotMethodName::Algebraic, None, None),
+            PivotMethod::Sphere => (PivotMethodName::Sphere, None, None),
+            PivotMethod::Ransac(o) => (PivotMethodName::Ransac, Some(RansacSettings::from(o)), None),
+            PivotMethod::Iterative(o) => (PivotMethodName::Iterative, None, Some(IterativeSettings::from(o))),
+        };
+        Self {
+            method: name,
+            ransac,
+            iterative,
+            tip: vec3(&fit.tip),
+            divot: vec3(&fit.divot),
+            pts_rms_mm: fit.pts_rms_mm,
+            pts_mean_mm: fit.pts_mean_mm,
+            pts_max_mm: fit.pts_max_mm,
+            component_rms_mm: fit.component_rms_mm,
+            condition_number: fit.condition_number,
+            tip_covariance_mm2: mat3(&fit.tip_covariance_mm2),
+            frames_used: fit.inliers.len(),
+            residuals_mm: fit.residuals_mm.clone(),
+            inliers: fit.inliers.clone(),
+            outliers: fit.outliers.clone(),
+            pose_frames: None,
+            iterations: fit.iterations,
+            motion: PivotMotion::from(motion),
+            warnings: fit.warnings.iter().map(ToString::to_string).collect(),
+        }
+    }
+}
+
+impl From<&RansacOptions> for RansacSettings {
+    fn from(o: &RansacOptions) -> Self {
+        Self {
+            iterations: o.iterations as u32,
+            threshold_mm: o.threshold_mm,
+            consensus: o.consensus,
+            seed: o.seed,
+            early_exit: o.early_exit,
+        }
+    }
+}
+
+impl From<&IterativeOptions> for IterativeSettings {
+    fn from(o: &IterativeOptions) -> Self {
+        Self { k_sigma: o.k_sigma, max_iterations: o.max_iterations as u32 }
     }
 }
 
@@ -122,7 +280,7 @@ fn mat3(m: &Mat3) -> [[f64; 3]; 3] {
 mod tests {
     use super::*;
     use trackerr_core::geometry::{Rigid, rot_x, rot_y};
-    use trackerr_core::pivot::pivot_calibration;
+    use trackerr_core::pivot::{calibrate, motion::motion_of};
 
     #[test]
     fn pivot_result_has_the_api_fields() {
@@ -134,8 +292,8 @@ mod tests {
                 Rigid { rotation: r, translation: Vec3::new(-235.0, -140.0, -2206.0) - r * tip + wobble }
             })
             .collect();
-        let cal = pivot_calibration(&poses).unwrap();
-        let wire = PivotCalibrationResult::from(&cal);
+        let cal = calibrate(&poses, &PivotMethod::Algebraic).unwrap();
+        let wire = PivotCalibrationResult::new(&PivotMethod::Algebraic, &cal, &motion_of(&poses).unwrap());
         let json = serde_json::to_value(&wire).unwrap();
         for key in [
             "tip",
@@ -148,6 +306,12 @@ mod tests {
             "tip_covariance_mm2",
             "frames_used",
             "warnings",
+            "method",
+            "residuals_mm",
+            "inliers",
+            "outliers",
+            "iterations",
+            "motion",
         ] {
             assert!(json.get(key).is_some(), "missing {key}");
         }
@@ -155,6 +319,9 @@ mod tests {
         assert_eq!(wire.tip_covariance_mm2[0][1], cal.tip_covariance_mm2[(0, 1)]);
         // ±3° swings: poorly conditioned, and the warning is on the wire as text.
         assert!(wire.warnings[0].contains("poorly conditioned"), "{:?}", wire.warnings);
+        assert_eq!((wire.residuals_mm.len(), wire.inliers.len(), wire.outliers.len()), (30, 30, 0));
+        assert_eq!(json["method"], "algebraic");
+        assert!(json.get("ransac").is_none());
         let back: PivotCalibrationResult = serde_json::from_value(json).unwrap();
         assert_eq!(back, wire);
     }

@@ -21,6 +21,14 @@
 //!   problem with the same optimum — and only `p`, `q`, the PTS RMS and the
 //!   condition number are returned.
 
+pub mod fit;
+pub mod iterative;
+pub mod motion;
+pub mod ransac;
+pub mod sphere;
+
+pub use fit::{PivotFit, PivotMethod, calibrate};
+
 use crate::frames::MarkerFrames;
 use crate::geometry::{Mat3, Rigid, Vec3, is_rotation};
 use crate::registration::register_pairs;
@@ -91,6 +99,26 @@ pub enum PivotError {
         /// Unit direction (tracker coordinates) along which tip and divot can slide together.
         axis: [f64; 3],
     },
+    /// RANSAC found no model whose inliers exceed the consensus fraction
+    /// ([`ransac::pivot_calibration_ransac`]).
+    #[error(
+        "RANSAC found no consensus: in {iterations} iterations no 3-pose model had more than {consensus} of the poses \
+         within {threshold_mm} mm (best {best_fraction:.3}); raise threshold_mm or lower consensus, or record again"
+    )]
+    NoConsensus {
+        /// Iterations tried.
+        iterations: usize,
+        /// Consensus fraction asked for.
+        consensus: f64,
+        /// Inlier threshold, mm.
+        threshold_mm: f64,
+        /// Largest inlier fraction any model reached.
+        best_fraction: f64,
+    },
+    /// Outlier rejection would leave fewer than [`MIN_POSES`] poses
+    /// ([`iterative::pivot_calibration_iterative`]).
+    #[error("outlier rejection left {0} poses, fewer than the {MIN_POSES} a pivot calibration needs")]
+    TooFewInliers(usize),
 }
 
 /// A condition the calibration succeeded under but the user should know about.
@@ -109,6 +137,26 @@ pub enum PivotWarning {
         /// The RMS swing `2/cond` (degrees) that this condition number corresponds to.
         swing_deg: f64,
     },
+    /// Some poses lie far from the others' tip ([`fit::suspected_outliers`]):
+    /// a least squares over all poses is pulled towards them.
+    #[error(
+        "{count} pose(s) have a tip spread beyond {threshold_mm:.3} mm ({factor} × the median |PTS|), e.g. pose(s) \
+         {examples:?}: possible outliers that pull the algebraic fit; try method ransac or iterative"
+    )]
+    SuspectedOutliers {
+        /// How many poses exceed the threshold.
+        count: usize,
+        /// The threshold, mm.
+        threshold_mm: f64,
+        /// The threshold as a multiple of the median |PTS|.
+        factor: f64,
+        /// The first few such poses (indices in pose order).
+        examples: Vec<usize>,
+    },
+    /// The iterative rejection stopped at its iteration cap with poses still
+    /// beyond `k·σ` ([`iterative::pivot_calibration_iterative`]).
+    #[error("outlier rejection stopped at its cap of {0} iterations with poses still beyond k·σ")]
+    IterationCap(usize),
 }
 
 /// Result of a pivot calibration (docs/method.md §3.3; the `pivot_calibration`

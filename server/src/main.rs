@@ -371,9 +371,82 @@ struct PivotArgs {
     /// Frame rate, Hz (ndi-csv: the rate of its frame counter, 60 by default).
     #[arg(long)]
     frame_rate_hz: Option<f64>,
+    /// The method: algebraic (default), sphere, ransac or iterative (docs/method.md §3.3).
+    #[arg(long, default_value = "algebraic", value_parser = ["algebraic", "sphere", "ransac", "iterative"])]
+    method: String,
+    /// ransac: models tried (default 10).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    iterations: Option<u32>,
+    /// ransac: inlier threshold, mm (default 4).
+    #[arg(long)]
+    threshold_mm: Option<f64>,
+    /// ransac: consensus fraction (default 0.25).
+    #[arg(long)]
+    consensus: Option<f64>,
+    /// ransac: seed of the pose sampler (default 0).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// ransac: stop at the first model that reaches consensus.
+    #[arg(long)]
+    early_exit: bool,
+    /// iterative: drop poses k·σ or more from the mean residual (default 3).
+    #[arg(long)]
+    k_sigma: Option<f64>,
+    /// iterative: at most this many solves (default 100).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    max_iterations: Option<u32>,
     /// Print the `pivot_calibration` job result as JSON.
     #[arg(long)]
     json: bool,
+}
+
+impl PivotArgs {
+    /// The method with its settings; settings of another method are refused.
+    fn method(&self) -> Result<trackerr_core::pivot::PivotMethod, String> {
+        use trackerr_core::pivot::{PivotMethod, iterative::IterativeOptions, ransac::RansacOptions};
+        let ransac_flags = self.iterations.is_some()
+            || self.threshold_mm.is_some()
+            || self.consensus.is_some()
+            || self.seed.is_some()
+            || self.early_exit;
+        let iterative_flags = self.k_sigma.is_some() || self.max_iterations.is_some();
+        if ransac_flags && self.method != "ransac" {
+            return Err("--iterations, --threshold-mm, --consensus, --seed and --early-exit need --method ransac".into());
+        }
+        if iterative_flags && self.method != "iterative" {
+            return Err("--k-sigma and --max-iterations need --method iterative".into());
+        }
+        let positive = |name: &str, v: Option<f64>| match v {
+            Some(x) if !(x.is_finite() && x > 0.0) => Err(format!("{name} must be a positive number")),
+            _ => Ok(()),
+        };
+        positive("--threshold-mm", self.threshold_mm)?;
+        positive("--k-sigma", self.k_sigma)?;
+        if self.consensus.is_some_and(|c| !(0.0..1.0).contains(&c)) {
+            return Err("--consensus must be a fraction in [0, 1)".into());
+        }
+        Ok(match self.method.as_str() {
+            "sphere" => PivotMethod::Sphere,
+            "ransac" => {
+                let d = RansacOptions::default();
+                PivotMethod::Ransac(RansacOptions {
+                    iterations: self.iterations.map_or(d.iterations, |n| n as usize),
+                    threshold_mm: self.threshold_mm.unwrap_or(d.threshold_mm),
+                    consensus: self.consensus.unwrap_or(d.consensus),
+                    seed: self.seed.unwrap_or(d.seed),
+                    early_exit: self.early_exit,
+                })
+            }
+            "iterative" => {
+                let d = IterativeOptions::default();
+                PivotMethod::Iterative(IterativeOptions {
+                    k_sigma: self.k_sigma.unwrap_or(d.k_sigma),
+                    max_iterations: self.max_iterations.map_or(d.max_iterations, |n| n as usize),
+                })
+            }
+            _ => PivotMethod::Algebraic,
+        })
+    }
 }
 
 fn main() -> ExitCode {
@@ -489,6 +562,10 @@ fn pivot(args: PivotArgs) -> ExitCode {
     {
         return report(Err("--columns: marker numbers start at 1".into()));
     }
+    let method = match args.method() {
+        Ok(m) => m,
+        Err(e) => return report(Err(e)),
+    };
     let input = trackerr_server::cli::pivot::PivotInput {
         file: &args.file,
         format: args.format.as_deref(),
@@ -500,6 +577,7 @@ fn pivot(args: PivotArgs) -> ExitCode {
             relative_to: args.relative_to,
             frame_rate_hz: args.frame_rate_hz,
         },
+        method,
         json: args.json,
     };
     report(trackerr_server::cli::pivot::run(&input))

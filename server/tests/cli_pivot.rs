@@ -223,16 +223,13 @@ fn a_rom_tool_reads_a_marker_session() {
 }
 
 /// A real Optotrak recording (C3D, metres) of a probe held still on a
-/// landmark: it calibrates, but the tiny rotation is flagged.
+/// landmark: the motion check refuses it (docs/method.md §3.3, "Motion
+/// check") with the figures and what to do, and returns no tip.
 #[test]
-fn run_in_process_warns_on_a_probe_held_still() {
+fn run_in_process_refuses_a_probe_held_still() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/optotrak-probe");
     let (file, tool) = (dir.join("probing_olecrane.c3d"), dir.join("probe-tool.json"));
-    let out = trackerr_server::cli::pivot::run(&PivotInput { tool: Some(&tool), json: true, ..PivotInput::new(&file) })
-        .expect("calibrates");
-    let json: serde_json::Value = serde_json::from_str(&out).expect("JSON");
-    assert_eq!(json["frames_used"].as_u64(), Some(140));
-    assert!(json["condition_number"].as_f64().expect("cond") > 100.0);
-    let warnings = json["warnings"].as_array().expect("warnings");
-    assert!(warnings.iter().any(|w| w.as_str().is_some_and(|w| w.contains("poorly conditioned"))), "{warnings:?}");
+    let err = trackerr_server::cli::pivot::run(&PivotInput { tool: Some(&tool), json: true, ..PivotInput::new(&file) })
+        .expect_err("refused");
+    assert!(err.contains("turned too little") && err.contains("rank") && err.contains("Record again"), "{err}");
 }

@@ -13,7 +13,8 @@ use std::str::FromStr;
 use trackerr_api::pivot::PivotCalibrationResult;
 use trackerr_api::tool::ToolSpec;
 use trackerr_core::geometry::Rigid;
-use trackerr_core::pivot::{PivotCalibration, pivot_calibration, register_frames};
+use trackerr_core::pivot::motion::{MIN_SWING_DEG, Motion, check_motion, motion_of};
+use trackerr_core::pivot::{PivotFit, PivotMethod, calibrate, register_frames};
 use trackerr_core::tool::Tool;
 
 /// What `trackerr pivot` was asked to do.
@@ -29,14 +30,23 @@ pub struct PivotInput<'a> {
     /// The per-format options (`--columns`, `--ndi-tool`, `--transform`,
     /// `--relative-to`, `--frame-rate-hz`).
     pub options: import::Options,
+    /// The calibration method, with its settings.
+    pub method: PivotMethod,
     /// Print the `pivot_calibration` job result as JSON.
     pub json: bool,
 }
 
 impl<'a> PivotInput<'a> {
-    /// The file alone: format guessed, no tool, no options, a summary.
+    /// The file alone: format guessed, no tool, no options, `algebraic`, a summary.
     pub fn new(file: &'a Path) -> Self {
-        Self { file, format: None, tool: None, options: import::Options::default(), json: false }
+        Self {
+            file,
+            format: None,
+            tool: None,
+            options: import::Options::default(),
+            method: PivotMethod::Algebraic,
+            json: false,
+        }
     }
 }
 
@@ -45,28 +55,44 @@ impl<'a> PivotInput<'a> {
 /// (pretty JSON). Every failure is a message for the user (exit non-zero).
 pub fn run(input: &PivotInput<'_>) -> Result<String, String> {
     let file = input.file;
-    let tool = input.tool.map(load_tool).transpose()?;
+    let (format, session) = read_session(file, input.format, input.tool, &input.options)?;
+    let cannot = |e: &dyn std::fmt::Display| format!("cannot calibrate {}: {e}", file.display());
+    let motion = motion_of(&session.poses).map_err(|e| cannot(&e))?;
+    check_motion(&motion, MIN_SWING_DEG).map_err(|e| cannot(&e))?;
+    let fit = calibrate(&session.poses, &input.method).map_err(|e| cannot(&e))?;
+    if input.json {
+        let mut result = PivotCalibrationResult::new(&input.method, &fit, &motion);
+        result.pose_frames = session.pose_frames;
+        serde_json::to_string_pretty(&result).map_err(|e| format!("cannot encode the result: {e}"))
+    } else {
+        Ok(summary(file, format, &session, &input.method, &fit, &motion))
+    }
+}
+
+/// Reads a session file in any upload format (guessed from the file when
+/// `format` is absent) and gives its poses: as recorded, or registered from
+/// the markers with the tool (`tool`, required for marker sessions).
+pub(crate) fn read_session(
+    file: &Path,
+    format: Option<&str>,
+    tool: Option<&Path>,
+    options: &import::Options,
+) -> Result<(Format, Session), String> {
+    let tool = tool.map(load_tool).transpose()?;
     let bytes = std::fs::read(file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
-    let format = match input.format {
+    let format = match format {
         Some(name) => Format::from_str(name).map_err(|e| e.to_string())?,
         None => guess_format(file, &bytes, tool.is_some())?,
     };
-    let parsed = import::parse_with(format, &bytes, tool.as_ref(), &input.options, &import::Limits::default())
+    let parsed = import::parse_with(format, &bytes, tool.as_ref(), options, &import::Limits::default())
         .map_err(|e| format!("{}: {e}", file.display()))?;
     let session = poses_of(parsed, tool.as_ref()).map_err(|e| format!("{}: {e}", file.display()))?;
-    let calibration =
-        pivot_calibration(&session.poses).map_err(|e| format!("cannot calibrate {}: {e}", file.display()))?;
-    if input.json {
-        serde_json::to_string_pretty(&PivotCalibrationResult::from(&calibration))
-            .map_err(|e| format!("cannot encode the result: {e}"))
-    } else {
-        Ok(summary(file, format, &session, &calibration))
-    }
+    Ok((format, session))
 }
 
 /// Reads and validates a tool file: an NDI `.rom` definition (by its
 /// extension) or tool JSON (docs/api.md, "Tools").
-fn load_tool(path: &Path) -> Result<Tool, String> {
+pub(crate) fn load_tool(path: &Path) -> Result<Tool, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read tool {}: {e}", path.display()))?;
     let is_rom = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("rom"));
     let spec: ToolSpec = if is_rom {
@@ -156,10 +182,13 @@ fn csv_layout(bytes: &[u8]) -> Format {
 }
 
 /// The poses to calibrate and where they came from.
-struct Session {
-    poses: Vec<Rigid>,
-    frames: usize,
-    markers: bool,
+pub(crate) struct Session {
+    /// Tool-to-tracker poses.
+    pub poses: Vec<Rigid>,
+    /// Frames in the file.
+    pub frames: usize,
+    /// For a marker session, the frame each pose was registered from.
+    pub pose_frames: Option<Vec<usize>>,
 }
 
 /// Poses of a parsed session: as given, or registered from the markers of
@@ -167,28 +196,32 @@ struct Session {
 fn poses_of(parsed: ParsedSession, tool: Option<&Tool>) -> Result<Session, String> {
     match parsed {
         ParsedSession::Poses { frames, .. } => {
-            Ok(Session { frames: frames.poses.len(), poses: frames.poses, markers: false })
+            Ok(Session { frames: frames.poses.len(), poses: frames.poses, pose_frames: None })
         }
         ParsedSession::Markers { frames, .. } => {
             let tool = tool.ok_or("a marker session needs the tool: pass --tool TOOL.json (or TOOL.rom)")?;
-            let (poses, _) = register_frames(&tool.positions(), &frames);
+            let (poses, used) = register_frames(&tool.positions(), &frames);
             if poses.is_empty() {
                 return Err("no frame has 3 or more seen, non-collinear markers of the tool".into());
             }
-            Ok(Session { poses, frames: frames.len(), markers: true })
+            Ok(Session { poses, frames: frames.len(), pose_frames: Some(used) })
         }
     }
 }
 
 /// The human-readable report.
-fn summary(file: &Path, format: Format, session: &Session, c: &PivotCalibration) -> String {
+fn summary(file: &Path, format: Format, session: &Session, method: &PivotMethod, c: &PivotFit, m: &Motion) -> String {
     let mut s = String::new();
     let v = |x: &[f64]| format!("({:.3}, {:.3}, {:.3})", x[0], x[1], x[2]);
-    let _ = writeln!(s, "pivot calibration of {} ({format})", file.display());
-    if session.markers {
-        let _ = writeln!(s, "  {:<17}{} of {} frames (≥ 3 markers seen)", "poses", c.frames_used, session.frames);
+    let _ = writeln!(s, "pivot calibration of {} ({format}), method {}", file.display(), method.name());
+    let poses = session.poses.len();
+    if session.pose_frames.is_some() {
+        let _ = writeln!(s, "  {:<17}{poses} of {} frames (≥ 3 markers seen)", "poses", session.frames);
     } else {
-        let _ = writeln!(s, "  {:<17}{}", "poses", c.frames_used);
+        let _ = writeln!(s, "  {:<17}{poses}", "poses");
+    }
+    if !c.outliers.is_empty() {
+        let _ = writeln!(s, "  {:<17}{} used, {} left out as outliers", "inliers", c.inliers.len(), c.outliers.len());
     }
     let sd = c.tip_covariance_mm2.diagonal().map(f64::sqrt);
     let _ = writeln!(s, "  {:<17}{} mm, sd {} mm", "tip (tool)", v(c.tip.as_slice()), v(sd.as_slice()));
@@ -197,6 +230,8 @@ fn summary(file: &Path, format: Format, session: &Session, c: &PivotCalibration)
         writeln!(s, "  {:<17}rms {:.3}, mean {:.3}, max {:.3} mm", "PTS", c.pts_rms_mm, c.pts_mean_mm, c.pts_max_mm);
     let _ = writeln!(s, "  {:<17}{:.3} mm (RMS over the 3N components)", "residual", c.component_rms_mm);
     let _ = writeln!(s, "  {:<17}{:.2}", "condition number", c.condition_number);
+    let r = m.rotation_spread_deg;
+    let _ = writeln!(s, "  {:<17}{:.1}°, {:.1}°, {:.1}° RMS (rank {})", "rotation", r[0], r[1], r[2], m.rank);
     for w in &c.warnings {
         let _ = writeln!(s, "warning: {w}");
     }

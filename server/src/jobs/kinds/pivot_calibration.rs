@@ -1,8 +1,10 @@
 //! `pivot_calibration` (docs/method.md §3.3): params `session`, `tool`?
-//! (default: the session's tool). A pose session is calibrated directly; a
-//! marker session is first registered frame by frame (≥ 3 seen markers) with
-//! the tool's stored geometry, exactly as `trackerr pivot` does. Result: the
-//! `PivotCalibrationResult` of `trackerr pivot --json`.
+//! (default: the session's tool), `method` (`algebraic` by default, `sphere`,
+//! `ransac`, `iterative`) with `ransac` or `iterative` settings. A pose session
+//! is calibrated directly; a marker session is first registered frame by frame
+//! (≥ 3 seen markers) with the tool's geometry, exactly as `trackerr pivot`
+//! does. The motion check runs at submission (422 naming the figures). Result:
+//! the `PivotCalibrationResult` of `trackerr pivot --json`.
 
 use super::common;
 use crate::jobs::registry::JobKind;
@@ -12,9 +14,12 @@ use crate::store::Db;
 use crate::store::sessions::SessionData;
 use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
-use trackerr_api::pivot::PivotCalibrationResult;
+use trackerr_api::pivot::{IterativeSettings, PivotCalibrationResult, PivotMethodName, RansacSettings};
 use trackerr_api::session::SessionKind;
-use trackerr_core::pivot::{MIN_POSES, pivot_calibration, register_frames};
+use trackerr_core::geometry::Rigid;
+use trackerr_core::pivot::motion::{MIN_SWING_DEG, check_motion, motion_of};
+use trackerr_core::pivot::{MIN_POSES, PivotMethod, calibrate, register_frames};
+use trackerr_core::tool::Tool;
 
 /// Params of `pivot_calibration`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -27,6 +32,57 @@ pub struct Params {
     /// Tool whose geometry registers a marker session (default: the session's).
     #[serde(default)]
     pub tool: Option<String>,
+    /// The calibration method (docs/method.md §3.3, "Methods").
+    #[serde(default)]
+    pub method: PivotMethodName,
+    /// RANSAC settings (method `ransac` only; defaults: 10 iterations, 4 mm, 0.25, seed 0).
+    #[serde(default)]
+    pub ransac: Option<RansacSettings>,
+    /// Rejection settings (method `iterative` only; defaults: k = 3, 100 solves).
+    #[serde(default)]
+    pub iterative: Option<IterativeSettings>,
+}
+
+impl Params {
+    /// The core method, with the settings (or their defaults) of the one chosen.
+    fn method(&self) -> PivotMethod {
+        match self.method {
+            PivotMethodName::Algebraic => PivotMethod::Algebraic,
+            PivotMethodName::Sphere => PivotMethod::Sphere,
+            PivotMethodName::Ransac => PivotMethod::Ransac(self.ransac.unwrap_or_default().to_core()),
+            PivotMethodName::Iterative => PivotMethod::Iterative(self.iterative.unwrap_or_default().to_core()),
+        }
+    }
+
+    /// 422 for settings of another method and for settings out of range.
+    fn check_settings(&self) -> Result<(), Error> {
+        if self.ransac.is_some() && self.method != PivotMethodName::Ransac {
+            return Err(Error::field("ransac", "RANSAC settings apply to method \"ransac\" only"));
+        }
+        if self.iterative.is_some() && self.method != PivotMethodName::Iterative {
+            return Err(Error::field("iterative", "rejection settings apply to method \"iterative\" only"));
+        }
+        if let Some(r) = &self.ransac {
+            if !(1..=100_000).contains(&r.iterations) {
+                return Err(Error::field("ransac.iterations", "must be between 1 and 100000"));
+            }
+            if !(r.threshold_mm.is_finite() && r.threshold_mm > 0.0) {
+                return Err(Error::field("ransac.threshold_mm", "must be a positive number of millimetres"));
+            }
+            if !(0.0..1.0).contains(&r.consensus) {
+                return Err(Error::field("ransac.consensus", "must be a fraction in [0, 1)"));
+            }
+        }
+        if let Some(i) = &self.iterative {
+            if !(i.k_sigma.is_finite() && i.k_sigma > 0.0) {
+                return Err(Error::field("iterative.k_sigma", "must be a positive number"));
+            }
+            if !(1..=10_000).contains(&i.max_iterations) {
+                return Err(Error::field("iterative.max_iterations", "must be between 1 and 10000"));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The kind `pivot_calibration`.
@@ -39,6 +95,7 @@ impl JobKind for PivotCalibration {
     type Output = PivotCalibrationResult;
 
     async fn validate(mut p: Params, db: &Db) -> Result<Params, Error> {
+        p.check_settings()?;
         let session = common::session(db, p.session).await?;
         let tool_name = p.tool.clone().unwrap_or_else(|| session.tool.clone());
         let (_, tool) = common::tool(db, &tool_name).await?;
@@ -55,6 +112,15 @@ impl JobKind for PivotCalibration {
             }
             SessionKind::Poses => {}
         }
+        // The motion check (docs/method.md §3.3) at submission: a recording
+        // that cannot determine the tip is refused before a job exists.
+        let data = common::load_session(db, p.session).await?.data;
+        let (poses, _) = pivot_poses(data, &tool).map_err(|f| match f {
+            Failure::Failed(e) => Error::field("session", e.detail),
+            Failure::Stopped(_) => Error::field("session", "stopped"),
+        })?;
+        let motion = motion_of(&poses).map_err(|e| Error::field("session", e.to_string()))?;
+        check_motion(&motion, MIN_SWING_DEG).map_err(|e| Error::field("session", e.to_string()))?;
         p.tool = Some(tool_name);
         Ok(p)
     }
@@ -62,33 +128,45 @@ impl JobKind for PivotCalibration {
     async fn run(ctx: &JobContext, p: Params) -> Result<PivotCalibrationResult, Failure> {
         ctx.progress.stage("loading", 0.0);
         let session = common::load_session(&ctx.db, p.session).await?;
-        let tool_name = p.tool.unwrap_or_else(|| session.meta.tool.clone());
+        let tool_name = p.tool.clone().unwrap_or_else(|| session.meta.tool.clone());
         let (_, tool) = common::tool(&ctx.db, &tool_name).await?;
+        let method = p.method();
         let result = ctx
             .compute(move |progress| {
                 progress.check()?;
-                let poses = match session.data {
-                    SessionData::Poses(p) => p.poses,
-                    data @ SessionData::Markers { .. } => {
-                        progress.stage("registration", 0.1);
-                        let frames = common::frames_for_tool(data, &tool)?;
-                        let (poses, _) = register_frames(&tool.positions(), &frames);
-                        if poses.is_empty() {
-                            return Err(Failure::failed(
-                                "cannot calibrate",
-                                "no frame has 3 or more seen, non-collinear markers of the tool",
-                            ));
-                        }
-                        poses
-                    }
-                };
+                progress.stage("registration", 0.1);
+                let (poses, pose_frames) = pivot_poses(session.data, &tool)?;
                 progress.check()?;
                 progress.stage("calibration", 0.6);
-                let calibration =
-                    pivot_calibration(&poses).map_err(|e| Failure::failed("cannot calibrate", e.to_string()))?;
-                Ok(PivotCalibrationResult::from(&calibration))
+                let cannot = |e: &dyn std::fmt::Display| Failure::failed("cannot calibrate", e.to_string());
+                let motion = motion_of(&poses).map_err(|e| cannot(&e))?;
+                check_motion(&motion, MIN_SWING_DEG).map_err(|e| cannot(&e))?;
+                let fit = calibrate(&poses, &method).map_err(|e| cannot(&e))?;
+                let mut result = PivotCalibrationResult::new(&method, &fit, &motion);
+                result.pose_frames = pose_frames;
+                Ok(result)
             })
             .await?;
         Ok(result)
+    }
+}
+
+/// The poses of a session for a pivot calibration, and for a marker session
+/// the frame each came from: a pose session's poses as stored, a marker
+/// session's frames registered to `tool` (docs/method.md §3.1).
+pub fn pivot_poses(data: SessionData, tool: &Tool) -> Result<(Vec<Rigid>, Option<Vec<usize>>), Failure> {
+    match data {
+        SessionData::Poses(p) => Ok((p.poses, None)),
+        data @ SessionData::Markers { .. } => {
+            let frames = common::frames_for_tool(data, tool)?;
+            let (poses, used) = register_frames(&tool.positions(), &frames);
+            if poses.is_empty() {
+                return Err(Failure::failed(
+                    "cannot calibrate",
+                    "no frame has 3 or more seen, non-collinear markers of the tool",
+                ));
+            }
+            Ok((poses, Some(used)))
+        }
     }
 }
