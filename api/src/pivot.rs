@@ -109,7 +109,12 @@ pub struct PivotMotion {
 
 impl From<&Motion> for PivotMotion {
     fn from(m: &Motion) -> Self {
-        Self { rotation_spread_deg: m.rotation_spread_deg, swing_deg: m.swing_deg(), min_swing_deg: MIN_SWING_DEG, rank: m.rank }
+        Self {
+            rotation_spread_deg: m.rotation_spread_deg,
+            swing_deg: m.swing_deg(),
+            min_swing_deg: MIN_SWING_DEG,
+            rank: m.rank,
+        }
     }
 }
 
@@ -161,6 +166,15 @@ pub struct PivotCalibrationResult {
     pub iterations: usize,
     /// How much the tool turned.
     pub motion: PivotMotion,
+    /// The calibration error that the session's tracker's active model
+    /// predicts for these very poses (docs/method.md §3.7); absent when the
+    /// tracker has no active model or the prediction is not possible, with
+    /// the reason in `predicted_error_unavailable`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predicted_error: Option<PredictedCalibrationError>,
+    /// Why there is no `predicted_error`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predicted_error_unavailable: Option<String>,
     /// Human-readable warnings (poor conditioning, suspected outliers, iteration cap); empty when none.
     pub warnings: Vec<String>,
 }
@@ -193,9 +207,57 @@ impl PivotCalibrationResult {
             pose_frames: None,
             iterations: fit.iterations,
             motion: PivotMotion::from(motion),
+            predicted_error: None,
+            predicted_error_unavailable: None,
             warnings: fit.warnings.iter().map(ToString::to_string).collect(),
         }
     }
+}
+
+/// The error of a calibration's tip that a tracker's two-component model
+/// predicts for the calibration's own poses (docs/method.md §3.7; paper §8.1,
+/// Fig. 13): the bias from the systematic part and the covariance from the
+/// random part, propagated to first order through registration and the
+/// least squares of eq. 7, with a seeded Monte-Carlo of the same when asked.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PredictedCalibrationError {
+    /// The tracker whose model made the prediction.
+    pub tracker: String,
+    /// The model's id (its active model at the time of the run).
+    pub model_id: i64,
+    /// Expected tip error `E[p̂ − p]` (tool frame), mm.
+    pub bias_mm: [f64; 3],
+    /// Tip error covariance (tool frame), mm², row major.
+    pub covariance_mm2: [[f64; 3]; 3],
+    /// RMS tip error `sqrt(|bias|² + tr C)`, mm.
+    pub rms_mm: f64,
+    /// The RMS tip error the residuals suggest, `sqrt(tr tip_covariance_mm2)`, mm.
+    pub residual_rms_mm: f64,
+    /// `rms_mm / residual_rms_mm`: how many times the residuals understate
+    /// the predicted error (below 1: they overstate it).
+    pub understatement: f64,
+    /// The comparison in words.
+    pub summary: String,
+    /// The Monte-Carlo estimate of the same figures (when `predict_samples` was given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub monte_carlo: Option<MonteCarloCalibrationError>,
+}
+
+/// A seeded Monte-Carlo estimate of a calibration's tip error under a model
+/// (docs/method.md §3.7): every sample perturbs every seen marker of every
+/// pose with the model, registers, calibrates and compares with the noise-free tip.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MonteCarloCalibrationError {
+    /// Samples drawn.
+    pub samples: usize,
+    /// The seed: same seed, same figures.
+    pub seed: u64,
+    /// Mean tip error (tool frame), mm.
+    pub bias_mm: [f64; 3],
+    /// Covariance of the tip error (tool frame), mm², row major.
+    pub covariance_mm2: [[f64; 3]; 3],
+    /// RMS tip error, mm.
+    pub rms_mm: f64,
 }
 
 impl From<&RansacOptions> for RansacSettings {

@@ -411,7 +411,9 @@ impl PivotArgs {
             || self.early_exit;
         let iterative_flags = self.k_sigma.is_some() || self.max_iterations.is_some();
         if ransac_flags && self.method != "ransac" {
-            return Err("--iterations, --threshold-mm, --consensus, --seed and --early-exit need --method ransac".into());
+            return Err(
+                "--iterations, --threshold-mm, --consensus, --seed and --early-exit need --method ransac".into()
+            );
         }
         if iterative_flags && self.method != "iterative" {
             return Err("--k-sigma and --max-iterations need --method iterative".into());

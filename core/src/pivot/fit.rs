@@ -4,8 +4,8 @@
 //! it left out (outliers), and the conditioning of the final solve.
 
 use super::{
-    PivotCalibration, PivotError, PivotWarning, iterative, iterative::IterativeOptions, pivot_calibration,
-    ransac, ransac::RansacOptions, sphere,
+    PivotCalibration, PivotError, PivotWarning, iterative, iterative::IterativeOptions, pivot_calibration, ransac,
+    ransac::RansacOptions, sphere,
 };
 use crate::geometry::{Mat3, Rigid, Vec3};
 

@@ -87,8 +87,8 @@ fn within_k_sigma(poses: &[Rigid], tip: &crate::geometry::Vec3, divot: &crate::g
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pivot::fit::residuals;
     use crate::geometry::{Vec3, rot_x, rot_y, rot_z};
+    use crate::pivot::fit::residuals;
 
     #[test]
     fn drops_gross_outliers_and_stops() {
@@ -114,8 +114,8 @@ mod tests {
         assert!(expected.iter().all(|i| fit.outliers.contains(i)), "{:?}", fit.outliers);
         assert!(fit.iterations >= 2 && fit.iterations < 100);
         assert_eq!(residuals(&poses, &fit.tip, &fit.divot), fit.residuals_mm);
-        let capped = pivot_calibration_iterative(&poses, &IterativeOptions { max_iterations: 1, ..Default::default() })
-            .unwrap();
+        let capped =
+            pivot_calibration_iterative(&poses, &IterativeOptions { max_iterations: 1, ..Default::default() }).unwrap();
         assert!(capped.outliers.is_empty());
         assert!(matches!(capped.warnings.last(), Some(PivotWarning::IterationCap(1))), "{:?}", capped.warnings);
     }

@@ -695,6 +695,24 @@ export interface components {
             /** @description Always `"ok"`. */
             status: string;
         };
+        /**
+         * @description Settings of the iterative rejection (docs/method.md §3.3, "Methods"); the
+         *     defaults are PLUS's `k` and a cap of 100 solves.
+         */
+        IterativeSettings: {
+            /**
+             * Format: double
+             * @description Poses with a residual component `k·σ` or more from the mean are dropped.
+             * @default 3
+             */
+            k_sigma: number;
+            /**
+             * Format: int32
+             * @description At most this many solves.
+             * @default 100
+             */
+            max_iterations: number;
+        };
         /** @description A job, as `GET /api/v1/jobs/{id}` answers. */
         Job: {
             /** @description When it was submitted, RFC 3339 UTC. */
@@ -884,6 +902,29 @@ export interface components {
             /** @description `mm`. */
             length: components["schemas"]["LengthUnit"];
         };
+        /**
+         * @description A seeded Monte-Carlo estimate of a calibration's tip error under a model
+         *     (docs/method.md §3.7): every sample perturbs every seen marker of every
+         *     pose with the model, registers, calibrates and compares with the noise-free tip.
+         */
+        MonteCarloCalibrationError: {
+            /** @description Mean tip error (tool frame), mm. */
+            bias_mm: number[];
+            /** @description Covariance of the tip error (tool frame), mm², row major. */
+            covariance_mm2: number[][];
+            /**
+             * Format: double
+             * @description RMS tip error, mm.
+             */
+            rms_mm: number;
+            /** @description Samples drawn. */
+            samples: number;
+            /**
+             * Format: int64
+             * @description The seed: same seed, same figures.
+             */
+            seed: number;
+        };
         /** @description Simulated motion. */
         Motion: {
             divot?: components["schemas"]["Point3"] | null;
@@ -989,6 +1030,10 @@ export interface components {
         };
         /** @description Params of `pivot_calibration`. */
         PivotCalibrationParams: {
+            iterative?: components["schemas"]["IterativeSettings"] | null;
+            /** @description The calibration method (docs/method.md §3.3, "Methods"). */
+            method?: components["schemas"]["PivotMethodName"];
+            ransac?: components["schemas"]["RansacSettings"] | null;
             /**
              * Format: int64
              * @description Session id (a pose session of at least 3 poses, or a marker session).
@@ -998,45 +1043,99 @@ export interface components {
             tool?: string | null;
         };
         /**
-         * @description Result of a pivot calibration (paper §5.2.2 eq. 6–7, docs/method.md §3.3):
-         *     the least-squares solution of `[R_i | −I]·[p; q] = −T_i`.
+         * @description Result of a pivot calibration (paper §5.2.2 eq. 6–7, docs/method.md §3.3)
+         *     by any method: the tip and divot, every pose's residual, the poses the
+         *     final fit used and left out, and its conditioning.
          */
         PivotCalibrationResult: {
             /**
              * Format: double
-             * @description RMS over all 3N scalar components of the residual (scikit-surgery's "residual"), mm.
+             * @description RMS over the inliers' 3N scalar components of the residual (scikit-surgery's "residual"), mm.
              */
             component_rms_mm: number;
             /**
              * Format: double
-             * @description Largest over smallest singular value of the stacked 3N×6 system.
+             * @description Condition number of the final solve: the stacked 3N×6 system of eq. 7,
+             *     or for `sphere` the N×4 Jacobian of the sphere fit.
              */
             condition_number: number;
             /** @description `q`, the divot (pivot point) in tracker coordinates, mm. */
             divot: number[];
-            /** @description Number of poses used. */
+            /** @description Number of poses the final fit used (the inliers). */
             frames_used: number;
+            /** @description Poses (indices into `residuals_mm`) that the final fit used. */
+            inliers: number[];
+            /** @description Iterations: RANSAC models tried, rejection solves, Gauss–Newton steps of the sphere fit, 1 for `algebraic`. */
+            iterations: number;
+            iterative?: components["schemas"]["IterativeSettings"] | null;
+            /** @description The method used. */
+            method: components["schemas"]["PivotMethodName"];
+            /** @description How much the tool turned. */
+            motion: components["schemas"]["PivotMotion"];
+            /** @description Poses it left out (empty for `algebraic` and `sphere`). */
+            outliers: number[];
+            /**
+             * @description For a marker session, the session frame each pose was registered from
+             *     (frames with fewer than 3 seen markers give no pose); absent for a pose session.
+             */
+            pose_frames?: number[] | null;
+            predicted_error?: components["schemas"]["PredictedCalibrationError"] | null;
+            /** @description Why there is no `predicted_error`. */
+            predicted_error_unavailable?: string | null;
             /**
              * Format: double
-             * @description Largest `|PTS_i|`, mm.
+             * @description Largest `|PTS_i|` over the inliers, mm.
              */
             pts_max_mm: number;
             /**
              * Format: double
-             * @description Mean of `|PTS_i|`, mm.
+             * @description Mean of `|PTS_i|` over the inliers, mm.
              */
             pts_mean_mm: number;
             /**
              * Format: double
-             * @description RMS over poses of the pointer tip spread `|PTS_i| = |R_i p + T_i − q|`, mm.
+             * @description RMS over the inlier poses of the pointer tip spread `|PTS_i| = |R_i p + T_i − q|`, mm.
              */
             pts_rms_mm: number;
+            ransac?: components["schemas"]["RansacSettings"] | null;
+            /** @description `|PTS_i|` of every pose in pose order, outliers included, mm. */
+            residuals_mm: number[];
             /** @description `p`, the tip in the tool frame, mm. */
             tip: number[];
-            /** @description Tip block of `σ̂² (AᵀA)⁻¹`, `σ̂² = |r|² / (3N − 6)`, mm², row major. */
+            /**
+             * @description Tip covariance from the residuals, mm², row major: `σ̂² (AᵀA)⁻¹`,
+             *     `σ̂² = |r|² / (3N − 6)`, of the final algebraic solve, or for `sphere`
+             *     the sphere fit's first-order propagation.
+             */
             tip_covariance_mm2: number[][];
-            /** @description Human-readable warnings (e.g. poor conditioning); empty when none. */
+            /** @description Human-readable warnings (poor conditioning, suspected outliers, iteration cap); empty when none. */
             warnings: string[];
+        };
+        /**
+         * @description A pivot calibration method (docs/method.md §3.3, "Methods").
+         * @enum {string}
+         */
+        PivotMethodName: "algebraic" | "sphere" | "ransac" | "iterative";
+        /** @description How much the tool turned (docs/method.md §3.3, "Motion check"). */
+        PivotMotion: {
+            /**
+             * Format: double
+             * @description The threshold, degrees.
+             */
+            min_swing_deg: number;
+            /** @description Numerical rank of the 3N×6 system of paper eq. 7 (6 when the tip is determined). */
+            rank: number;
+            /**
+             * @description RMS rotation about the mean orientation along the principal axes of the
+             *     rotation vectors, descending, degrees (for a pivot: two swings across
+             *     the shaft, then the spin about it).
+             */
+            rotation_spread_deg: number[];
+            /**
+             * Format: double
+             * @description The second of those, which the check compares with `min_swing_deg`, degrees.
+             */
+            swing_deg: number;
         };
         /** @description `[x, y, z]`: exactly 3 numbers */
         Point3: number[];
@@ -1112,6 +1211,45 @@ export interface components {
             /** @description Ids of the markers registered. */
             visible: string[];
         };
+        /**
+         * @description The error of a calibration's tip that a tracker's two-component model
+         *     predicts for the calibration's own poses (docs/method.md §3.7; paper §8.1,
+         *     Fig. 13): the bias from the systematic part and the covariance from the
+         *     random part, propagated to first order through registration and the
+         *     least squares of eq. 7, with a seeded Monte-Carlo of the same when asked.
+         */
+        PredictedCalibrationError: {
+            /** @description Expected tip error `E[p̂ − p]` (tool frame), mm. */
+            bias_mm: number[];
+            /** @description Tip error covariance (tool frame), mm², row major. */
+            covariance_mm2: number[][];
+            /**
+             * Format: int64
+             * @description The model's id (its active model at the time of the run).
+             */
+            model_id: number;
+            monte_carlo?: components["schemas"]["MonteCarloCalibrationError"] | null;
+            /**
+             * Format: double
+             * @description The RMS tip error the residuals suggest, `sqrt(tr tip_covariance_mm2)`, mm.
+             */
+            residual_rms_mm: number;
+            /**
+             * Format: double
+             * @description RMS tip error `sqrt(|bias|² + tr C)`, mm.
+             */
+            rms_mm: number;
+            /** @description The comparison in words. */
+            summary: string;
+            /** @description The tracker whose model made the prediction. */
+            tracker: string;
+            /**
+             * Format: double
+             * @description `rms_mm / residual_rms_mm`: how many times the residuals understate
+             *     the predicted error (below 1: they overstate it).
+             */
+            understatement: number;
+        };
         /** @description One RFC 9457 problem document. */
         Problem: {
             /** @description Explanation specific to this occurrence. */
@@ -1154,6 +1292,41 @@ export interface components {
         };
         /** @description `[min, max]`: exactly 2 numbers */
         Range2: number[];
+        /**
+         * @description RANSAC settings (docs/method.md §3.3, "Methods"); every field defaults to
+         *     scikit-surgerycalibration's value.
+         */
+        RansacSettings: {
+            /**
+             * Format: double
+             * @description A model counts only when its inlier fraction exceeds this.
+             * @default 0.25
+             */
+            consensus: number;
+            /**
+             * @description Stop at the first model that reaches consensus.
+             * @default false
+             */
+            early_exit: boolean;
+            /**
+             * Format: int32
+             * @description Models tried (3 random poses each).
+             * @default 10
+             */
+            iterations: number;
+            /**
+             * Format: int64
+             * @description Seed of the pose sampler (ChaCha8): same seed, same result.
+             * @default 0
+             */
+            seed: number;
+            /**
+             * Format: double
+             * @description A pose is an inlier when its tip lies closer than this to the model's divot, mm.
+             * @default 4
+             */
+            threshold_mm: number;
+        };
         /** @description Params of `reference_body`. */
         ReferenceBodyParams: {
             /** @description Stop after this many passes (default 20). */
