@@ -9,8 +9,8 @@
 //! Gauss–Newton, started from the algebraic fit `|T|² = 2 T·c + k` (linear in
 //! `c` and `k = r² − |c|²`); each step is a Givens QR of the N×4 Jacobian.
 
-use super::fit::{PivotFit, residuals};
-use super::{PivotError, PtsSummary, StreamingQr, conditioning_warnings, jacobi_svd, refused};
+use super::fit::{PivotFit, residuals, suspected_outliers};
+use super::{PivotError, PtsSummary, StreamingQr, jacobi_svd, refused};
 use super::{unit_axis, validate};
 use crate::geometry::{Mat3, Rigid, Vec3};
 use nalgebra::{Matrix4, Vector4};
@@ -24,7 +24,11 @@ pub const MAX_STEPS: usize = 100;
 /// tip and divot. The condition number is that of the sphere fit's N×4
 /// Jacobian at the optimum (refused above
 /// [`REFUSE_CONDITION`](super::REFUSE_CONDITION), e.g. when the
-/// origins lie on one circle); the tip covariance propagates isotropic
+/// origins lie on one circle). That number grows as `1/δ²` for origins on a
+/// cap of half-angle `δ` (centre and radius trade along the cap's axis), so it
+/// is not on the scale of eq. 7's and gives no conditioning warning: the
+/// motion check guards the swing. Warns of suspected outliers as the
+/// algebraic fit does. The tip covariance propagates isotropic
 /// translation noise, estimated from the radial residuals
 /// (`σ̂² = Σ ρ_i² / (N − 4)`), through the fit to first order.
 pub fn pivot_calibration_sphere(poses: &[Rigid]) -> Result<PivotFit, PivotError> {
@@ -70,6 +74,7 @@ pub fn pivot_calibration_sphere(poses: &[Rigid]) -> Result<PivotFit, PivotError>
     let divot = centre + origin;
     let pts: Vec<Vec3> = poses.iter().map(|pose| pose.apply(&tip) - divot).collect();
     let summary = PtsSummary::of(&pts);
+    let residuals_mm = residuals(poses, &tip, &divot);
     // First-order covariance: dc = −Σ K_i u_iᵀ dT_i with K_i the centre rows
     // of (JᵀJ)⁻¹ J_iᵀ, dp = R̃ dc − Σ R_iᵀ dT_i / N, Cov dT_i = σ̂² I.
     let radial_sq: f64 = t.iter().map(|ti| ((ti - centre).norm() - radius).powi(2)).sum();
@@ -88,7 +93,6 @@ pub fn pivot_calibration_sphere(poses: &[Rigid]) -> Result<PivotFit, PivotError>
     Ok(PivotFit {
         tip,
         divot,
-        residuals_mm: residuals(poses, &tip, &divot),
         inliers: (0..n).collect(),
         outliers: Vec::new(),
         pts_rms_mm: summary.rms,
@@ -98,7 +102,8 @@ pub fn pivot_calibration_sphere(poses: &[Rigid]) -> Result<PivotFit, PivotError>
         condition_number,
         tip_covariance_mm2,
         iterations: steps,
-        warnings: conditioning_warnings(condition_number),
+        warnings: suspected_outliers(&residuals_mm).into_iter().collect(),
+        residuals_mm,
     })
 }
 

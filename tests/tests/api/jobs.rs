@@ -179,7 +179,11 @@ async fn pivot_job_matches_the_command_line_on(app: TestApp) {
     let csv = csv_poses();
     let session = upload_poses(&app, &csv).await;
     let (job, result) = app.run_job("pivot_calibration", json!({"session": session})).await;
-    assert_eq!(job["params"], json!({"session": session, "tool": "standard-pointer"}), "defaults are filled in");
+    assert_eq!(
+        job["params"],
+        json!({"session": session, "tool": "standard-pointer", "method": "algebraic"}),
+        "defaults are filled in"
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("poses.csv");

@@ -14,6 +14,7 @@ mod hostile_uploads;
 mod job_limits;
 mod jobs;
 mod models;
+mod pivot_methods;
 mod realtime;
 mod service;
 mod sessions;

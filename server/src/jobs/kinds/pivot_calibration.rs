@@ -36,10 +36,10 @@ pub struct Params {
     #[serde(default)]
     pub method: PivotMethodName,
     /// RANSAC settings (method `ransac` only; defaults: 10 iterations, 4 mm, 0.25, seed 0).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ransac: Option<RansacSettings>,
     /// Rejection settings (method `iterative` only; defaults: k = 3, 100 solves).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub iterative: Option<IterativeSettings>,
 }
 

@@ -1,0 +1,181 @@
+//! The pivot calibration methods and the motion check over HTTP
+//! (docs/method.md §3.3, "Methods" and "Motion check"): each method's job
+//! result equals `trackerr pivot --method …` on the same file, RANSAC and the
+//! iterative rejection flag injected outliers that the algebraic fit only
+//! warns about, settings of another method and out-of-range settings are
+//! refused with the field at fault, and a tool held still is refused at
+//! submission with the figures, before any job exists.
+
+use serde_json::{Value, json};
+use trackerr_core::pivot::PivotMethod;
+use trackerr_core::pivot::iterative::IterativeOptions;
+use trackerr_core::pivot::ransac::RansacOptions;
+use trackerr_server::cli::pivot::PivotInput;
+use trackerr_tests::formats::PivotRecording;
+use trackerr_tests::{TestApp, error_fields, expect_problem, spawn_app};
+
+const TRACKER: &str = "lab-polaris";
+const TOOL: &str = "pivot-tool";
+
+/// Every 10th pose's translation shifted by 15–30 mm: the injected outliers.
+fn with_outliers(rec: &mut PivotRecording) -> Vec<usize> {
+    let mut injected = Vec::new();
+    for (j, pose) in rec.poses.iter_mut().enumerate() {
+        // ±0.05 mm of deterministic wobble, so that the residuals have a spread.
+        let t = j as f64;
+        pose[3] += 0.05 * (1.7 * t).sin();
+        pose[7] += 0.05 * (2.3 * t).cos();
+        pose[11] += 0.05 * (3.1 * t).sin();
+        if j % 10 == 4 {
+            pose[3] += 15.0 + (j % 16) as f64;
+            pose[11] -= 10.0;
+            injected.push(j);
+        }
+    }
+    injected
+}
+
+async fn upload(app: &TestApp, body: &Value) -> i64 {
+    let r = app
+        .client
+        .post(app.url(&format!("/api/v1/trackers/{TRACKER}/sessions?tool={TOOL}")))
+        .header("content-type", "application/json")
+        .body(body.to_string())
+        .send()
+        .await
+        .expect("upload");
+    let status = r.status();
+    let session: Value = r.json().await.expect("json");
+    assert_eq!(status, 201, "{session}");
+    session["id"].as_i64().expect("id")
+}
+
+async fn setup(rec: &PivotRecording) -> TestApp {
+    let app = spawn_app().await;
+    assert_eq!(app.post_json("/api/v1/trackers", &json!({"name": TRACKER})).await.status(), 201);
+    assert_eq!(app.post_json("/api/v1/tools", &rec.tool_json(TOOL)).await.status(), 201);
+    app
+}
+
+#[tokio::test]
+async fn each_method_over_http_equals_the_command_line() {
+    let mut rec = PivotRecording::synthesize(200);
+    let injected = with_outliers(&mut rec);
+    let app = setup(&rec).await;
+    let session = upload(&app, &rec.json_poses()).await;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("poses.json");
+    std::fs::write(&file, rec.json_poses().to_string()).expect("write");
+    let ransac = RansacOptions { seed: 7, ..RansacOptions::default() };
+    let iterative = IterativeOptions { k_sigma: 3.0, max_iterations: 50 };
+    for (params, method) in [
+        (json!({"method": "algebraic"}), PivotMethod::Algebraic),
+        (json!({"method": "sphere"}), PivotMethod::Sphere),
+        (json!({"method": "ransac", "ransac": {"seed": 7}}), PivotMethod::Ransac(ransac)),
+        (json!({"method": "iterative", "iterative": {"max_iterations": 50}}), PivotMethod::Iterative(iterative)),
+    ] {
+        let mut params = params;
+        params["session"] = json!(session);
+        let (_, result) = app.run_job("pivot_calibration", params.clone()).await;
+        let cli = trackerr_server::cli::pivot::run(&PivotInput {
+            method: method.clone(),
+            json: true,
+            ..PivotInput::new(&file)
+        })
+        .expect("cli");
+        let cli: Value = serde_json::from_str(&cli).expect("json");
+        assert_eq!(result, cli, "{params}: the job and the command line agree");
+        let n = rec.len();
+        assert_eq!(result["residuals_mm"].as_array().expect("residuals").len(), n, "{params}");
+        let (inliers, outliers) = (result["inliers"].as_array().unwrap(), result["outliers"].as_array().unwrap());
+        assert_eq!(inliers.len() + outliers.len(), n);
+        assert_eq!(result["frames_used"], inliers.len());
+        assert_eq!(result["motion"]["rank"], 6);
+        assert!(result["motion"]["swing_deg"].as_f64().unwrap() > 2.0);
+        let outliers: Vec<usize> = outliers.iter().map(|v| v.as_u64().unwrap() as usize).collect();
+        let tip_error = (0..3).map(|k| (result["tip"][k].as_f64().unwrap() - rec.tip[k]).abs()).fold(0.0, f64::max);
+        match method.name() {
+            "ransac" | "iterative" => {
+                assert!(injected.iter().all(|i| outliers.contains(i)), "{params}: {outliers:?}");
+                assert!(tip_error < 0.1, "{params}: tip {}", result["tip"]);
+                assert_eq!(result["method"], method.name());
+            }
+            "sphere" => assert!(outliers.is_empty()),
+            _ => {
+                assert!(outliers.is_empty());
+                let warnings = result["warnings"].as_array().unwrap();
+                assert!(
+                    warnings.iter().any(|w| w.as_str().unwrap().contains("possible outliers")),
+                    "{params}: {warnings:?}"
+                );
+            }
+        }
+    }
+    assert_eq!(
+        result_settings(&app, session).await,
+        json!({"iterations": 10, "threshold_mm": 4.0, "consensus": 0.25, "seed": 0, "early_exit": false})
+    );
+}
+
+/// The RANSAC settings a job echoes when none are given: the defaults.
+async fn result_settings(app: &TestApp, session: i64) -> Value {
+    let (_, result) = app.run_job("pivot_calibration", json!({"session": session, "method": "ransac"})).await;
+    result["ransac"].clone()
+}
+
+#[tokio::test]
+async fn settings_and_still_tools_are_refused_before_queuing() {
+    let rec = PivotRecording::synthesize(60);
+    let app = setup(&rec).await;
+    let session = upload(&app, &rec.json_poses()).await;
+    let refused = |params: Value, status: u16| {
+        let app = &app;
+        async move {
+            let r = app.post_json("/api/v1/jobs", &json!({"kind": "pivot_calibration", "params": params})).await;
+            expect_problem(r, status).await
+        }
+    };
+    for (params, field) in [
+        (json!({"session": session, "ransac": {"seed": 1}}), "ransac"),
+        (json!({"session": session, "method": "sphere", "iterative": {}}), "iterative"),
+        (json!({"session": session, "method": "ransac", "ransac": {"consensus": 1.5}}), "ransac.consensus"),
+        (json!({"session": session, "method": "ransac", "ransac": {"threshold_mm": 0.0}}), "ransac.threshold_mm"),
+        (json!({"session": session, "method": "ransac", "ransac": {"iterations": 0}}), "ransac.iterations"),
+        (json!({"session": session, "method": "iterative", "iterative": {"k_sigma": -1.0}}), "iterative.k_sigma"),
+    ] {
+        let problem = refused(params.clone(), 422).await;
+        assert_eq!(error_fields(&problem), [field], "{params}: {problem}");
+    }
+    refused(json!({"session": session, "method": "lsq"}), 400).await;
+    refused(json!({"session": session, "method": "ransac", "ransac": {"seeds": 1}}), 400).await;
+
+    // A tool held still: the same pose with ±0.3° of tremor. Refused with the
+    // figures, and no job was queued.
+    let mut still = PivotRecording::synthesize(60);
+    let first = still.poses[0];
+    for (j, pose) in still.poses.iter_mut().enumerate() {
+        let a = (0.3f64 * (j as f64).sin()).to_radians();
+        let (c, s) = (a.cos(), a.sin());
+        // first pose's rotation times a tiny rotation about x, tip kept on the divot.
+        let r: Vec<[f64; 3]> = (0..3)
+            .map(|i| {
+                [
+                    first[4 * i],
+                    first[4 * i + 1] * c + first[4 * i + 2] * s,
+                    -first[4 * i + 1] * s + first[4 * i + 2] * c,
+                ]
+            })
+            .collect();
+        for i in 0..3 {
+            pose[4 * i..4 * i + 3].copy_from_slice(&r[i]);
+            pose[4 * i + 3] = still.divot[i] - (0..3).map(|k| r[i][k] * still.tip[k]).sum::<f64>();
+        }
+    }
+    let held = upload(&app, &still.json_poses()).await;
+    let problem = refused(json!({"session": held}), 422).await;
+    assert_eq!(error_fields(&problem), ["session"], "{problem}");
+    let text = problem.to_string();
+    assert!(text.contains("turned too little") && text.contains("Record again"), "{problem}");
+    let jobs: Value = app.get("/api/v1/jobs").await.json().await.expect("json");
+    assert_eq!(jobs["jobs"].as_array().expect("jobs").len(), 0, "nothing was queued: {jobs}");
+}
