@@ -4,6 +4,7 @@
 //! result is reproducible from its seed.
 
 pub mod angles;
+pub mod calibration_error;
 pub mod correction;
 pub mod correlation;
 pub mod first_order;
