@@ -7,7 +7,8 @@
 //
 // Prints `listening on http://ADDR` once ready (as the real server does).
 // With --token, every API call needs `Authorization: Bearer SECRET`.
-// Pivot calibrations of pose sessions are really solved (least squares);
+// Pivot calibrations of pose sessions are really solved (least squares, with
+// RANSAC or iterative rejection when asked; the predicted error is canned);
 // the other job kinds answer plausible, fixed results.
 import http from 'node:http';
 import fs from 'node:fs';
@@ -133,39 +134,167 @@ function solve(A, b) {
   }
   return M.map((r, i) => r[n] / r[i]);
 }
-function pivot(frames) {
+/** The eq. 7 least squares of the poses `use`: tip (tool frame), divot (tracker frame). */
+function pivotSolve(poses, use) {
   const AtA = Array.from({ length: 6 }, () => Array(6).fill(0));
   const Atb = Array(6).fill(0);
-  for (const f of frames.frames) {
+  for (const i of use) {
+    const m = poses[i].matrix;
     for (let r = 0; r < 3; r++) {
-      const row = [f.matrix[r][0], f.matrix[r][1], f.matrix[r][2], r === 0 ? -1 : 0, r === 1 ? -1 : 0, r === 2 ? -1 : 0];
-      const rhs = -f.matrix[r][3];
-      for (let i = 0; i < 6; i++) {
-        Atb[i] += row[i] * rhs;
-        for (let j = 0; j < 6; j++) AtA[i][j] += row[i] * row[j];
+      const row = [m[r][0], m[r][1], m[r][2], r === 0 ? -1 : 0, r === 1 ? -1 : 0, r === 2 ? -1 : 0];
+      const rhs = -m[r][3];
+      for (let k = 0; k < 6; k++) {
+        Atb[k] += row[k] * rhs;
+        for (let j = 0; j < 6; j++) AtA[k][j] += row[k] * row[j];
       }
     }
   }
   const x = solve(AtA, Atb);
-  const tip = x.slice(0, 3);
-  const divot = x.slice(3);
-  const pts = frames.frames.map((f) =>
-    Math.hypot(...[0, 1, 2].map((r) => f.matrix[r][0] * tip[0] + f.matrix[r][1] * tip[1] + f.matrix[r][2] * tip[2] + f.matrix[r][3] - divot[r])),
-  );
-  const rms = Math.sqrt(pts.reduce((a, b) => a + b * b, 0) / pts.length);
+  return { tip: x.slice(0, 3), divot: x.slice(3) };
+}
+const residualsOf = (poses, { tip, divot }) =>
+  poses.map((f) => Math.hypot(...[0, 1, 2].map((r) => f.matrix[r][0] * tip[0] + f.matrix[r][1] * tip[1] + f.matrix[r][2] * tip[2] + f.matrix[r][3] - divot[r])));
+const rmsOf = (v) => Math.sqrt(v.reduce((a, b) => a + b * b, 0) / Math.max(1, v.length));
+const RANSAC_DEFAULTS = { iterations: 10, threshold_mm: 4, consensus: 0.25, seed: 0, early_exit: false };
+const ITERATIVE_DEFAULTS = { k_sigma: 3, max_iterations: 100 };
+
+/** Eigenvalues of a symmetric 3×3, descending (the trigonometric closed form). */
+function eig3(A) {
+  const p1 = A[0][1] ** 2 + A[0][2] ** 2 + A[1][2] ** 2;
+  const q = (A[0][0] + A[1][1] + A[2][2]) / 3;
+  if (p1 < 1e-30) return [A[0][0], A[1][1], A[2][2]].sort((a, b) => b - a);
+  const p = Math.sqrt(((A[0][0] - q) ** 2 + (A[1][1] - q) ** 2 + (A[2][2] - q) ** 2 + 2 * p1) / 6);
+  const B = A.map((r, i) => r.map((v, j) => (v - (i === j ? q : 0)) / p));
+  const det = B[0][0] * (B[1][1] * B[2][2] - B[1][2] * B[2][1]) - B[0][1] * (B[1][0] * B[2][2] - B[1][2] * B[2][0]) + B[0][2] * (B[1][0] * B[2][1] - B[1][1] * B[2][0]);
+  const phi = Math.acos(Math.min(1, Math.max(-1, det / 2))) / 3;
+  const e1 = q + 2 * p * Math.cos(phi);
+  const e3 = q + 2 * p * Math.cos(phi + (2 * Math.PI) / 3);
+  return [e1, 3 * q - e1 - e3, e3];
+}
+
+/** RMS rotation about the first pose along the principal axes of the rotation vectors (small-angle), degrees. */
+function motionOf(poses) {
+  const R0 = poses[0].matrix;
+  const vs = poses.map((f) => {
+    // R0ᵀ R_i as a rotation vector.
+    const M = [0, 1, 2].map((i) => [0, 1, 2].map((j) => R0[0][i] * f.matrix[0][j] + R0[1][i] * f.matrix[1][j] + R0[2][i] * f.matrix[2][j]));
+    const angle = Math.acos(Math.min(1, Math.max(-1, (M[0][0] + M[1][1] + M[2][2] - 1) / 2)));
+    const s = angle < 1e-9 ? 0.5 : angle / (2 * Math.sin(angle));
+    return [(M[2][1] - M[1][2]) * s, (M[0][2] - M[2][0]) * s, (M[1][0] - M[0][1]) * s];
+  });
+  const mean = [0, 1, 2].map((k) => vs.reduce((a, v) => a + v[k], 0) / vs.length);
+  const C = [0, 1, 2].map((i) => [0, 1, 2].map((j) => vs.reduce((a, v) => a + (v[i] - mean[i]) * (v[j] - mean[j]), 0) / vs.length));
+  const spread = eig3(C).map((l) => (Math.sqrt(Math.max(0, l)) * 180) / Math.PI);
+  return { rotation_spread_deg: spread, swing_deg: spread[1], min_swing_deg: 5, rank: spread[1] >= 0.01 ? 6 : 5 };
+}
+
+/**
+ * A pivot calibration of a pose session by `params.method` (mock versions:
+ * `sphere` is solved as `algebraic`; RANSAC and the iterative rejection
+ * follow the server's rules in outline), with the result fields of
+ * PivotCalibrationResult.
+ */
+function pivot(frames, params = {}, meta = {}) {
+  const poses = frames.frames;
+  const all = poses.map((_, i) => i);
+  const method = params.method ?? 'algebraic';
+  let use = all;
+  let iterations = 1;
+  let fit = pivotSolve(poses, all);
+  const warnings = [];
+  if (method === 'ransac') {
+    const s = { ...RANSAC_DEFAULTS, ...(params.ransac ?? {}) };
+    let seed = (s.seed % 2147483646) + 1;
+    const rnd = () => (seed = (seed * 16807) % 2147483647) / 2147483647;
+    let best = null;
+    iterations = 0;
+    for (let k = 0; k < s.iterations; k++) {
+      iterations++;
+      const pick = new Set();
+      while (pick.size < 3) pick.add(Math.floor(rnd() * poses.length));
+      let model;
+      try {
+        model = pivotSolve(poses, [...pick]);
+      } catch {
+        continue;
+      }
+      const inl = residualsOf(poses, model).flatMap((d, i) => (d < s.threshold_mm ? [i] : []));
+      if (inl.length / poses.length > s.consensus && (!best || inl.length > best.length)) best = inl;
+      if (best && s.early_exit) break;
+    }
+    if (!best) throw new Error('RANSAC found no model with consensus: raise threshold_mm or iterations');
+    use = best;
+    fit = pivotSolve(poses, use);
+  } else if (method === 'iterative') {
+    const s = { ...ITERATIVE_DEFAULTS, ...(params.iterative ?? {}) };
+    iterations = 0;
+    for (let k = 0; k < s.max_iterations; k++) {
+      iterations++;
+      fit = pivotSolve(poses, use);
+      const d = residualsOf(poses, fit);
+      const mean = use.reduce((a, i) => a + d[i], 0) / use.length;
+      const sd = Math.sqrt(use.reduce((a, i) => a + (d[i] - mean) ** 2, 0) / use.length);
+      const next = all.filter((i) => d[i] - mean < s.k_sigma * sd || sd === 0);
+      if (next.length === use.length || next.length < 3) break;
+      use = next;
+      if (k === s.max_iterations - 1) warnings.push(`stopped at the iteration cap (${s.max_iterations} solves)`);
+    }
+    fit = pivotSolve(poses, use);
+  }
+  const residuals = residualsOf(poses, fit);
+  const inSet = new Set(use);
+  const outliers = all.filter((i) => !inSet.has(i));
+  const pts = use.map((i) => residuals[i]);
+  const rms = rmsOf(pts);
   const s2 = (rms * rms * pts.length) / Math.max(1, 3 * pts.length - 6);
-  return {
-    tip,
-    divot,
+  const cov = [0, 1, 2].map((i) => [0, 1, 2].map((j) => (i === j ? s2 * 0.05 : 0)));
+  if (outliers.length) warnings.push(`${outliers.length} of ${poses.length} poses left out as outliers`);
+  const result = {
+    method,
+    ...(method === 'ransac' ? { ransac: { ...RANSAC_DEFAULTS, ...(params.ransac ?? {}) } } : {}),
+    ...(method === 'iterative' ? { iterative: { ...ITERATIVE_DEFAULTS, ...(params.iterative ?? {}) } } : {}),
+    tip: fit.tip,
+    divot: fit.divot,
+    residuals_mm: residuals,
+    inliers: use,
+    outliers,
+    iterations,
+    motion: motionOf(poses),
     pts_rms_mm: rms,
     pts_mean_mm: pts.reduce((a, b) => a + b, 0) / pts.length,
     pts_max_mm: Math.max(...pts),
     component_rms_mm: rms / Math.sqrt(3),
     condition_number: 42.0,
-    tip_covariance_mm2: [0, 1, 2].map((i) => [0, 1, 2].map((j) => (i === j ? s2 * 0.05 : 0))),
-    frames_used: pts.length,
-    warnings: [],
+    tip_covariance_mm2: cov,
+    frames_used: use.length,
+    warnings,
   };
+  // The predicted error: canned figures from the tracker's active model, as the server's shape.
+  const tracker = trackers.get(String(meta.tracker));
+  const model = tracker?.active_model_id != null ? models.get(tracker.active_model_id) : null;
+  if (!model) {
+    result.predicted_error_unavailable = `tracker ${meta.tracker ?? '?'} has no active error model`;
+  } else {
+    const residualRms = Math.sqrt(cov[0][0] + cov[1][1] + cov[2][2]);
+    const c = model.model?.random?.covariance ?? [[1e-3, 0, 0], [0, 1e-3, 0], [0, 0, 1e-2]];
+    const pcov = c.map((row) => row.map((v) => (v * 40) / use.length));
+    const bias = [0.01, -0.02, 0.05];
+    const prms = Math.sqrt(bias.reduce((a, b) => a + b * b, 0) + pcov[0][0] + pcov[1][1] + pcov[2][2]);
+    result.predicted_error = {
+      tracker: tracker.name,
+      model_id: model.id,
+      bias_mm: bias,
+      covariance_mm2: pcov,
+      rms_mm: prms,
+      residual_rms_mm: residualRms,
+      understatement: prms / residualRms,
+      summary: `The model predicts an RMS tip error of ${prms.toFixed(3)} mm; the residuals suggest ${residualRms.toFixed(3)} mm (${(prms / residualRms).toFixed(1)}× less).`,
+      ...(params.predict_samples
+        ? { monte_carlo: { samples: params.predict_samples, seed: params.predict_seed ?? 0, bias_mm: bias.map((b) => b * 1.02), covariance_mm2: pcov.map((r) => r.map((v) => v * 1.05)), rms_mm: prms * 1.03 } }
+        : {}),
+    };
+  }
+  return result;
 }
 
 // ---------- canned results ----------
@@ -299,7 +428,7 @@ function startJob(kind, params) {
       try {
         if (kind === 'pivot_calibration') {
           const s = sessions.get(Number(params.session));
-          j.result = pivot(s.frames);
+          j.result = pivot(s.frames, params, s.meta);
         } else if (kind === 'fit_error_model') j.result = fitResult(j);
         else j.result = CANNED[kind](j);
         finish(j, 'succeeded');
@@ -319,6 +448,15 @@ function checkParams(kind, p) {
     if (!Number.isInteger(p.session)) errors.push({ field: 'params.session', message: 'a session id is required' });
     else if (!sessions.has(p.session)) return { status: 404, detail: `no session ${p.session}` };
     else if (kind === 'pivot_calibration' && sessions.get(p.session).frames.kind !== 'poses') errors.push({ field: 'params.session', message: 'the mock calibrates pose sessions only' });
+  }
+  if (kind === 'pivot_calibration') {
+    const known = ['session', 'tool', 'method', 'ransac', 'iterative', 'predict_samples', 'predict_seed'];
+    for (const k of Object.keys(p)) if (!known.includes(k)) errors.push({ field: `params.${k}`, message: 'unknown field' });
+    const method = p.method ?? 'algebraic';
+    if (!['algebraic', 'sphere', 'ransac', 'iterative'].includes(method)) errors.push({ field: 'params.method', message: 'one of algebraic, sphere, ransac, iterative' });
+    for (const k of ['ransac', 'iterative']) if (p[k] != null && method !== k) errors.push({ field: `params.${k}`, message: `settings of method ${k}, but the method is ${method}` });
+    if (p.predict_samples != null && !(Number.isInteger(p.predict_samples) && p.predict_samples >= 1)) errors.push({ field: 'params.predict_samples', message: 'an integer ≥ 1' });
+    if (p.predict_seed != null && !Number.isInteger(p.predict_seed)) errors.push({ field: 'params.predict_seed', message: 'an integer' });
   }
   if (kind === 'fit_error_model' && !trackers.has(String(p.tracker))) errors.push({ field: 'params.tracker', message: `no tracker ${p.tracker}` });
   for (const k of ['repeats', 'poses']) if (typeof p[k] === 'number' && p[k] > 1_000_000) errors.push({ field: `params.${k}`, message: 'at most 1,000,000' });

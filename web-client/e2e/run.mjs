@@ -157,6 +157,53 @@ async function waitJobRow(id, timeout = JOB_TIMEOUT, onRunning = null) {
   }
 }
 
+/**
+ * Checks the pivot result view against the job's result: the per-pose
+ * residual plot (inliers and outliers, x = pose or session frame, the PTS RMS
+ * line), the summary counts, and the predicted error or the reason it is missing.
+ */
+async function checkPivotView(result) {
+  const traces = await plotted('plot-pivot-residuals');
+  check(traces.length === 2, `expected an inliers and an outliers trace, got ${JSON.stringify(traces)}`);
+  const drawn = await page.getByTestId('plot-pivot-residuals').evaluate((gd) => ({
+    data: gd.data.map((t) => ({ name: t.name, x: [...t.x], y: [...t.y], pose: [...t.customdata], symbol: t.marker?.symbol })),
+    line: (gd.layout.shapes ?? []).find((sh) => sh.type === 'line' && sh.y0 === sh.y1)?.y0,
+  }));
+  const [inl, out] = drawn.data;
+  const n = result.residuals_mm.length;
+  check(inl.pose.length + out.pose.length === n, `drawn ${inl.pose.length} + ${out.pose.length} poses, the result has ${n} residuals`);
+  check(inl.pose.length === result.inliers.length && out.pose.length === result.outliers.length, `drawn ${inl.pose.length} inliers / ${out.pose.length} outliers, the result ${result.inliers.length} / ${result.outliers.length}`);
+  check(out.symbol === 'x', `outliers should be drawn as crosses, got ${out.symbol}`);
+  for (const t of [inl, out]) {
+    t.pose.forEach((i, k) => {
+      check(Math.abs(t.y[k] - result.residuals_mm[i]) < 1e-12, `pose ${i}: drawn ${t.y[k]}, residuals_mm ${result.residuals_mm[i]}`);
+      const x = result.pose_frames?.length === n ? result.pose_frames[i] : i;
+      check(t.x[k] === x, `pose ${i} drawn at x = ${t.x[k]}, expected ${x}`);
+    });
+  }
+  const rms = Math.sqrt(inl.y.reduce((a, v) => a + v * v, 0) / inl.y.length);
+  check(Math.abs(rms / result.pts_rms_mm - 1) < 1e-3, `RMS of the drawn inliers ${rms} differs from the result's pts_rms_mm ${result.pts_rms_mm}`);
+  check(drawn.line != null && Math.abs(drawn.line - result.pts_rms_mm) < 1e-12, `the PTS RMS line is at ${drawn.line}, pts_rms_mm ${result.pts_rms_mm}`);
+  const count = (id) => page.getByTestId(id).textContent().then(Number);
+  check((await count('pivot-outliers')) === result.outliers.length, `the summary's outliers count differs from the result's ${result.outliers.length}`);
+  check((await count('pivot-inliers')) === result.inliers.length, `the summary's inliers count differs from the result's ${result.inliers.length}`);
+  check((await page.getByTestId('pivot-method').textContent()).startsWith(result.method), `the summary should name the method ${result.method}`);
+  let predicted;
+  if (result.predicted_error) {
+    const summary = await page.getByTestId('pivot-predicted-summary').textContent();
+    check(summary === result.predicted_error.summary, `the predicted error's summary should be shown: ${summary}`);
+    const factor = await page.getByTestId('pivot-understatement').textContent();
+    check(factor.includes('×'), `the understatement factor should be shown: ${factor}`);
+    if (result.predicted_error.monte_carlo) await page.getByTestId('pivot-monte-carlo').waitFor({ timeout: 5_000 });
+    predicted = `predicted RMS ${result.predicted_error.rms_mm.toFixed(4)} mm, understated ${factor}`;
+  } else {
+    const why = await page.getByTestId('pivot-predicted-unavailable').textContent();
+    check(!result.predicted_error_unavailable || why.includes(result.predicted_error_unavailable), `the reason should be shown: ${why}`);
+    predicted = `no prediction: "${why.slice(0, 60)}"`;
+  }
+  return `${n} poses (${result.outliers.length} outliers), RMS ${rms.toFixed(4)} mm = pts_rms_mm; ${predicted}`;
+}
+
 // ---------- the run ----------
 const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'trackerr-e2e-'));
 let context;
@@ -352,17 +399,51 @@ try {
     }));
 
   if (succeeded)
-    await step('Results: the PTS histogram of the pivot calibration', async () => {
+    await step('Results: the per-pose residuals of the pivot calibration', async () => {
       await page.getByTestId(`result-${jobId}`).click();
       await page.waitForURL((u) => u.hash === `#/results/${jobId}`);
-      const traces = await plotted('plot-pts');
-      check(traces[0].type === 'histogram' && traces[0].n === 30, `expected a histogram of 30 frames, got ${JSON.stringify(traces)}`);
-      const rms = await page.getByTestId('plot-pts').evaluate((gd) => Math.sqrt(gd.data[0].x.reduce((a, v) => a + v * v, 0) / gd.data[0].x.length));
-      const server = (await apiCall('GET', `/jobs/${jobId}/result`)).json.pts_rms_mm;
-      check(Math.abs(rms / server - 1) < 1e-3, `RMS of the drawn PTS ${rms} differs from the result's pts_rms_mm ${server}`);
+      const result = (await apiCall('GET', `/jobs/${jobId}/result`)).json;
+      check(result.residuals_mm?.length === 30, `expected 30 residuals (one per pose), got ${result.residuals_mm?.length}`);
+      const note = await checkPivotView(result);
       await plotted('plot-tip').catch(() => null);
       await shot('results-pivot');
-      return `histogram of ${traces[0].n} frames, RMS ${rms.toFixed(4)} mm = pts_rms_mm`;
+      return note;
+    });
+
+  if (succeeded)
+    await step('Jobs: a RANSAC pivot calibration set up in the form (only its settings sent)', async () => {
+      await page.goto(`${base}/#/jobs?kind=pivot_calibration&session=${sessionId}`);
+      await page.getByTestId('pivot-options').waitFor();
+      const params = async () => JSON.parse(await page.getByTestId('job-params').inputValue());
+      await page.getByTestId('pivot-method').selectOption('iterative');
+      await page.getByTestId('iterative-k-sigma').fill('2.5');
+      await page.getByTestId('iterative-k-sigma').dispatchEvent('change');
+      let p = await params();
+      check(p.method === 'iterative' && p.iterative?.k_sigma === 2.5 && !('ransac' in p), `iterative settings expected: ${JSON.stringify(p)}`);
+      await page.getByTestId('pivot-method').selectOption('ransac');
+      await page.getByTestId('ransac-threshold').fill('3');
+      await page.getByTestId('ransac-threshold').dispatchEvent('change');
+      await page.getByTestId('predict-samples').fill('50');
+      await page.getByTestId('predict-samples').dispatchEvent('change');
+      p = await params();
+      check(p.method === 'ransac' && p.ransac?.threshold_mm === 3 && !('iterative' in p) && p.predict_samples === 50, `ransac settings expected: ${JSON.stringify(p)}`);
+      // predict_samples is new on the server: leave it out of the run.
+      await page.getByTestId('predict-samples').fill('');
+      await page.getByTestId('predict-samples').dispatchEvent('change');
+      p = await params();
+      check(!('predict_samples' in p) && p.session === sessionId, `predict_samples should be gone: ${JSON.stringify(p)}`);
+      const [resp] = await Promise.all([page.waitForResponse((r) => r.url().endsWith('/api/v1/jobs') && r.request().method() === 'POST'), page.getByTestId('job-start').click()]);
+      check(resp.status() === 202, `POST /jobs answered ${resp.status()}: ${(await resp.text()).slice(0, 300)}`);
+      const id = (await resp.json()).id;
+      const { status } = await waitJobRow(id);
+      check(status === 'succeeded', `the RANSAC job ended ${status}: ${await page.getByTestId(`job-${id}`).textContent()}`);
+      await page.getByTestId(`result-${id}`).click();
+      await page.waitForURL((u) => u.hash === `#/results/${id}`);
+      const result = (await apiCall('GET', `/jobs/${id}/result`)).json;
+      check(result.method === 'ransac' && result.ransac?.threshold_mm === 3, `the result should be of RANSAC with a 3 mm threshold: ${JSON.stringify({ method: result.method, ransac: result.ransac })}`);
+      const note = await checkPivotView(result);
+      await shot('results-pivot-ransac');
+      return `job #${id}: ${note}`;
     });
 
   // The other result views, with jobs started through the API (skip with E2E_EXTRAS=0).
@@ -400,18 +481,17 @@ try {
     );
     // The mock's sessions from synthesize_session hold no frames: this one needs the real server.
     if (mode === 'real') await step(
-      'Results: PTS histogram of a marker session (each frame registered in the browser)',
+      'Results: per-pose residuals of a marker session pivot (x = the session frame of each pose)',
       async () => {
         check(pointer, 'needs the synthesized pointer session');
         const id = await runJob('pivot_calibration', { session: pointer });
         await waitResult(id);
         const result = (await apiCall('GET', `/jobs/${id}/result`)).json;
-        const [hist] = await plotted('plot-pts');
-        check(hist.n === result.frames_used, `histogram of ${hist.n} frames, the calibration used ${result.frames_used}`);
-        const rms = await page.getByTestId('plot-pts').evaluate((gd) => Math.sqrt(gd.data[0].x.reduce((a, v) => a + v * v, 0) / gd.data[0].x.length));
-        check(Math.abs(rms / result.pts_rms_mm - 1) < 1e-3, `RMS of the drawn PTS ${rms} differs from the server's ${result.pts_rms_mm}`);
+        check(result.inliers.length === result.frames_used, `${result.inliers.length} inliers, the calibration used ${result.frames_used} frames`);
+        check(result.pose_frames?.length === result.residuals_mm.length, 'a marker session result should name the session frame of each pose');
+        const note = await checkPivotView(result);
         await shot('results-pivot-markers');
-        return `${hist.n} frames, RMS ${rms.toFixed(4)} mm = server's ${result.pts_rms_mm.toFixed(4)}`;
+        return note;
       },
       opt,
     );
@@ -451,6 +531,24 @@ try {
         const model = JSON.parse(fs.readFileSync(await download.path(), 'utf8'));
         check(model.systematic?.terms?.length === 10, 'the downloaded model JSON should have 10 named terms');
         return `${terms.join(' ')}; downloaded ${download.suggestedFilename()}`;
+      },
+      opt,
+    );
+    await step(
+      "Results: a pivot with outlier rejection, and the tracker's active model predicting its error",
+      async () => {
+        // The mock calibrates pose sessions only, the server predicts from marker sessions.
+        const session = mode === 'mock' ? sessionId : pointer;
+        check(session, 'needs a session of the tracker');
+        const params = { session, method: 'iterative', iterative: { k_sigma: 1.5, max_iterations: 20 }, ...(mode === 'mock' ? { predict_samples: 200, predict_seed: 1 } : {}) };
+        const id = await runJob('pivot_calibration', params);
+        await waitResult(id);
+        const result = (await apiCall('GET', `/jobs/${id}/result`)).json;
+        check(result.outliers?.length > 0, `k = 1.5 should leave poses out: ${JSON.stringify(result.outliers)}`);
+        check(result.predicted_error, `the tracker has an active model now: ${result.predicted_error_unavailable}`);
+        const note = await checkPivotView(result);
+        await shot('results-pivot-predicted');
+        return note;
       },
       opt,
     );

@@ -1,6 +1,6 @@
 import { describe, expect, it } from 'vitest';
 import { JOB_KINDS } from '../src/api/types';
-import { defaultParams, KIND_HELP } from '../src/lib/jobs';
+import { applyPivotOptions, defaultParams, ITERATIVE_DEFAULTS, KIND_HELP, PIVOT_METHODS, RANSAC_DEFAULTS, readPivotOptions } from '../src/lib/jobs';
 import { parseHash, href } from '../src/router';
 import spec from '../../docs/openapi.json';
 
@@ -27,6 +27,40 @@ describe('job parameter templates', () => {
     for (const k of ['synthesize_session', 'simulate_calibration', 'simulate_visibility', 'simulate_laparoscope', 'validate_estimation', 'reproduce_paper'] as const) {
       expect(defaultParams(k)).toHaveProperty('seed');
     }
+  });
+});
+
+describe('pivot_calibration options', () => {
+  it('offers the methods of the OpenAPI document, with its default settings', () => {
+    expect([...PIVOT_METHODS]).toEqual(spec.components.schemas.PivotMethodName.enum);
+    const props = (name: 'RansacSettings' | 'IterativeSettings') =>
+      Object.fromEntries(Object.entries(spec.components.schemas[name].properties).map(([k, v]) => [k, (v as { default?: unknown }).default]));
+    expect(RANSAC_DEFAULTS).toEqual(props('RansacSettings'));
+    expect(ITERATIVE_DEFAULTS).toEqual(props('IterativeSettings'));
+  });
+  it('reads the options from the params, defaults where they say nothing', () => {
+    expect(readPivotOptions({ session: 3 })).toEqual({ method: 'algebraic', ransac: RANSAC_DEFAULTS, iterative: ITERATIVE_DEFAULTS, predict_samples: null, predict_seed: null });
+    const o = readPivotOptions({ session: 3, method: 'ransac', ransac: { threshold_mm: 1.5 }, predict_samples: 200, predict_seed: 9 });
+    expect(o).toMatchObject({ method: 'ransac', ransac: { ...RANSAC_DEFAULTS, threshold_mm: 1.5 }, predict_samples: 200, predict_seed: 9 });
+    expect(readPivotOptions({ method: 'nonsense' }).method).toBe('algebraic');
+  });
+  it("writes only the chosen method's settings, keeping the other params", () => {
+    const base = readPivotOptions({});
+    const p = { session: 3, tool: 'ptr', ransac: { iterations: 50 }, iterative: { k_sigma: 2 } };
+    expect(applyPivotOptions(p, { ...base, method: 'iterative', iterative: { k_sigma: 2.5, max_iterations: 10 } })).toEqual({
+      session: 3,
+      tool: 'ptr',
+      method: 'iterative',
+      iterative: { k_sigma: 2.5, max_iterations: 10 },
+    });
+    const ransac = applyPivotOptions(p, { ...base, method: 'ransac', ransac: { ...RANSAC_DEFAULTS, seed: 4, early_exit: true } });
+    expect(ransac).toEqual({ session: 3, tool: 'ptr', method: 'ransac', ransac: { ...RANSAC_DEFAULTS, seed: 4, early_exit: true } });
+    expect(applyPivotOptions(p, { ...base, method: 'sphere' })).toEqual({ session: 3, tool: 'ptr', method: 'sphere' });
+  });
+  it('sends predict_samples when set, and predict_seed only with it', () => {
+    const base = readPivotOptions({});
+    expect(applyPivotOptions({ session: 1 }, { ...base, predict_samples: 500, predict_seed: 7 })).toEqual({ session: 1, method: 'algebraic', predict_samples: 500, predict_seed: 7 });
+    expect(applyPivotOptions({ session: 1, predict_samples: 5, predict_seed: 7 }, { ...base, predict_seed: 7 })).toEqual({ session: 1, method: 'algebraic' });
   });
 });
 

@@ -1,7 +1,7 @@
 import { describe, expect, it } from 'vitest';
 import table3 from '../../reference/table3-model.json';
 import type { Mat3, Systematic } from '../src/api/types';
-import { binnedMeans, covarianceEllipse, evalSystematic, linspace, poseTipSpread, sigmas, subsample, termName } from '../src/lib/model';
+import { binnedMeans, covarianceEllipse, evalSystematic, linspace, sigmas, subsample, termName } from '../src/lib/model';
 
 const sys = table3.systematic as Systematic;
 
@@ -51,29 +51,6 @@ describe('covariance ellipses', () => {
       const d2 = (1 * x * x - 2 * 1.5 * x * y + 4 * y * y) / det;
       expect(d2).toBeCloseTo(1, 9);
     });
-  });
-});
-
-describe('poseTipSpread', () => {
-  it('is zero for poses pivoting exactly about the divot', () => {
-    const tip: [number, number, number] = [0, 0, -100];
-    const q: [number, number, number] = [10, 20, -2000];
-    const frames = [0, 0.3, 0.6].map((a, i) => {
-      const R = [
-        [1, 0, 0],
-        [0, Math.cos(a), -Math.sin(a)],
-        [0, Math.sin(a), Math.cos(a)],
-      ];
-      const T = R.map((r, k) => q[k] - (r[0] * tip[0] + r[1] * tip[1] + r[2] * tip[2]));
-      return { t: i / 30, matrix: [[...R[0], T[0]], [...R[1], T[1]], [...R[2], T[2]], [0, 0, 0, 1]] };
-    });
-    const pts = poseTipSpread({ kind: 'poses', frames }, tip, q);
-    expect(pts).toHaveLength(3);
-    pts.forEach((p) => expect(p).toBeLessThan(1e-9));
-    expect(poseTipSpread({ kind: 'poses', frames }, tip, [10, 20, -1999])[0]).toBeCloseTo(1, 9);
-  });
-  it('is empty for marker sessions', () => {
-    expect(poseTipSpread({ kind: 'markers', markers: [], frames: [] }, [0, 0, 0], [0, 0, 0])).toEqual([]);
   });
 });
 

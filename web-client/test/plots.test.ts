@@ -10,7 +10,7 @@ import {
   laparoscopeFigure,
   looFigure,
   parseDistanceSweep,
-  ptsHistogramFigure,
+  pivotResidualsFigure,
   randomEllipseFigure,
   systematicHeatmapFigure,
   toolFigure,
@@ -42,11 +42,41 @@ describe('toolFigure', () => {
   });
 });
 
-describe('ptsHistogramFigure', () => {
-  it('is a histogram of the values with the RMS marked', () => {
-    const f = ptsHistogramFigure([0.1, 0.2, 0.3], 0.21);
-    expect(f.data[0]).toMatchObject({ type: 'histogram', x: [0.1, 0.2, 0.3] });
-    expect((f.layout.shapes as any[])[0].x0).toBe(0.21);
+describe('pivotResidualsFigure', () => {
+  const r = { residuals_mm: [0.1, 0.2, 5, 0.3, 7], inliers: [0, 1, 3], outliers: [4, 2], pts_rms_mm: 0.216, method: 'ransac' as const };
+  it('draws inliers and outliers (red crosses) as two traces against the pose index', () => {
+    const f = pivotResidualsFigure(r);
+    expect(f.data).toHaveLength(2);
+    const [inl, out] = f.data as Record<string, any>[];
+    expect(inl).toMatchObject({ type: 'scatter', mode: 'markers', name: 'inliers (3)', x: [0, 1, 3], y: [0.1, 0.2, 0.3], customdata: [0, 1, 3] });
+    expect(out).toMatchObject({ name: 'outliers (2)', x: [2, 4], y: [5, 7], customdata: [2, 4] });
+    expect(out.marker).toMatchObject({ symbol: 'x', color: '#d62728' });
+    expect((f.layout.xaxis as any).title.text).toBe('pose');
+    expect((f.layout.title as any).text).toContain('5 poses, 2 outliers (ransac)');
+  });
+  it('marks the PTS RMS with a horizontal line across the plot', () => {
+    const [line] = pivotResidualsFigure(r).layout.shapes as any[];
+    expect(line).toMatchObject({ type: 'line', xref: 'paper', x0: 0, x1: 1, y0: 0.216, y1: 0.216 });
+  });
+  it('puts each pose at its session frame when the result has pose_frames', () => {
+    const f = pivotResidualsFigure({ ...r, pose_frames: [10, 11, 13, 20, 21] });
+    expect(f.data[0].x).toEqual([10, 11, 20]);
+    expect(f.data[1].x).toEqual([13, 21]);
+    expect(f.data[1].customdata).toEqual([2, 4]);
+    expect((f.layout.xaxis as any).title.text).toBe('session frame');
+    // pose_frames that do not match the residuals are ignored.
+    expect(pivotResidualsFigure({ ...r, pose_frames: [1, 2] }).data[0].x).toEqual([0, 1, 3]);
+  });
+  it('keeps an empty outliers trace when every pose is an inlier, and counts unlisted poses as inliers', () => {
+    const f = pivotResidualsFigure({ residuals_mm: [0.1, 0.2, 0.3], inliers: [0, 1], outliers: [], pts_rms_mm: 0.2 });
+    expect(f.data.map((t) => t.name)).toEqual(['inliers (3)', 'outliers (0)']);
+    expect(f.data[1].x).toEqual([]);
+  });
+  it('switches to WebGL for many poses, and draws no line without an RMS', () => {
+    const many = Array.from({ length: 2500 }, (_, i) => i * 1e-4);
+    const f = pivotResidualsFigure({ residuals_mm: many, inliers: many.map((_, i) => i), outliers: [], pts_rms_mm: Number.NaN });
+    expect(f.data[0].type).toBe('scattergl');
+    expect(f.layout.shapes).toEqual([]);
   });
 });
 

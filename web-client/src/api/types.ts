@@ -1,8 +1,8 @@
 // Wire types of docs/api.md that the client relies on. Routes and request bodies
 // are also generated from the server's OpenAPI document into schema.d.ts
-// (`npm run gen-types`); job results are free-form JSON there, so their shapes
-// live here, every field the paper's figures need optional where docs/api.md
-// leaves it open.
+// (`npm run gen-types`); most job results are free-form JSON there, so their
+// shapes live here, every field the paper's figures need optional where
+// docs/api.md leaves it open (pivot_calibration's comes from the spec).
 
 export type Vec3 = [number, number, number];
 export type Mat3 = [Vec3, Vec3, Vec3];
@@ -142,20 +142,25 @@ export interface Job {
 
 // ---- job results (docs/api.md, Jobs table) ----
 
-export interface PivotResult {
-  tip: Vec3;
-  divot: Vec3;
-  pts_rms_mm: number;
-  pts_mean_mm?: number;
-  pts_max_mm?: number;
-  component_rms_mm?: number;
-  condition_number?: number;
-  tip_covariance_mm2?: Mat3;
-  frames_used?: number;
-  warnings?: string[];
-  /** Per-frame |PTS| when the server provides it (not in docs/api.md yet). */
-  pts_mm?: number[];
-}
+/**
+ * Result of `pivot_calibration`, as the OpenAPI document describes it: the tip
+ * and divot, every pose's residual (`residuals_mm`, outliers included), the
+ * inliers and outliers, the motion check, and the error the tracker's model
+ * predicts (or why not).
+ */
+export type PivotResult = Schemas['PivotCalibrationResult'];
+export type PivotMethod = Schemas['PivotMethodName'];
+export type RansacSettings = Schemas['RansacSettings'];
+export type IterativeSettings = Schemas['IterativeSettings'];
+export type PivotMotion = Schemas['PivotMotion'];
+export type PredictedCalibrationError = Schemas['PredictedCalibrationError'];
+export type MonteCarloCalibrationError = Schemas['MonteCarloCalibrationError'];
+/**
+ * Params of `pivot_calibration`; `predict_samples` (Monte-Carlo samples of the
+ * predicted error, ≥ 1) and `predict_seed` are being added to the server and
+ * may not be in the generated document yet.
+ */
+export type PivotParams = Schemas['PivotCalibrationParams'] & { predict_samples?: number | null; predict_seed?: number | null };
 
 export interface LooSample {
   theta: number;

@@ -1,6 +1,6 @@
 // Parameters prefilled per job kind (docs/api.md, Jobs), from what the user was
 // looking at: a tracker, a session, a tool.
-import type { JobKind } from '../api/types';
+import type { IterativeSettings, JobKind, PivotMethod, PivotParams, RansacSettings } from '../api/types';
 
 export interface JobContext {
   tracker?: string;
@@ -84,3 +84,58 @@ export const KIND_HELP: Record<JobKind, string> = {
   validate_estimation: 'Check that the estimation recovers a known model (Table 4).',
   reproduce_paper: "Run the paper's experiments R1–R7 and print the claim table.",
 };
+
+// ---- pivot_calibration: the method, its settings and the predicted-error Monte-Carlo ----
+
+export const PIVOT_METHODS: readonly PivotMethod[] = ['algebraic', 'sphere', 'ransac', 'iterative'];
+
+export const PIVOT_METHOD_HELP: Record<PivotMethod, string> = {
+  algebraic: 'Least squares of every pose (paper eq. 7); no outlier rejection.',
+  sphere: 'Sphere fit of the marker positions (Gauss–Newton); no outlier rejection.',
+  ransac: 'RANSAC over 3-pose models (scikit-surgerycalibration), then a fit of the consensus set.',
+  iterative: "Repeated fits dropping poses k·σ or more from the mean (PLUS's rejection).",
+};
+
+/** The server's defaults (RansacSettings, IterativeSettings in the OpenAPI document). */
+export const RANSAC_DEFAULTS: RansacSettings = { iterations: 10, threshold_mm: 4, consensus: 0.25, seed: 0, early_exit: false };
+export const ITERATIVE_DEFAULTS: IterativeSettings = { k_sigma: 3, max_iterations: 100 };
+
+/** What the pivot form edits of the params; the rest (session, tool, …) is left as it is. */
+export interface PivotOptions {
+  method: PivotMethod;
+  ransac: RansacSettings;
+  iterative: IterativeSettings;
+  /** Monte-Carlo samples of the predicted calibration error; none when null. */
+  predict_samples: number | null;
+  predict_seed: number | null;
+}
+
+const isObj = (v: unknown): v is Record<string, unknown> => !!v && typeof v === 'object' && !Array.isArray(v);
+const num = (v: unknown): number | null => (typeof v === 'number' && Number.isFinite(v) ? v : null);
+
+/** The pivot options the params hold, defaults where they say nothing. */
+export function readPivotOptions(params: Record<string, unknown>): PivotOptions {
+  const method = PIVOT_METHODS.includes(params.method as PivotMethod) ? (params.method as PivotMethod) : 'algebraic';
+  return {
+    method,
+    ransac: { ...RANSAC_DEFAULTS, ...(isObj(params.ransac) ? (params.ransac as Partial<RansacSettings>) : {}) },
+    iterative: { ...ITERATIVE_DEFAULTS, ...(isObj(params.iterative) ? (params.iterative as Partial<IterativeSettings>) : {}) },
+    predict_samples: num(params.predict_samples),
+    predict_seed: num(params.predict_seed),
+  };
+}
+
+/**
+ * The params with the pivot options written in: `method`, the settings object
+ * of that method only (the server refuses another method's settings with 422),
+ * and `predict_samples` / `predict_seed` when set. Other keys are kept.
+ */
+export function applyPivotOptions(params: Record<string, unknown>, o: PivotOptions): PivotParams & Record<string, unknown> {
+  const { method: _m, ransac: _r, iterative: _i, predict_samples: _s, predict_seed: _d, ...rest } = params;
+  const out: Record<string, unknown> = { ...rest, method: o.method };
+  if (o.method === 'ransac') out.ransac = { ...o.ransac };
+  if (o.method === 'iterative') out.iterative = { ...o.iterative };
+  if (o.predict_samples != null) out.predict_samples = o.predict_samples;
+  if (o.predict_samples != null && o.predict_seed != null) out.predict_seed = o.predict_seed;
+  return out as PivotParams & Record<string, unknown>;
+}

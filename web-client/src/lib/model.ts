@@ -1,8 +1,7 @@
 // The error model's mathematics the client needs for drawing: named terms,
 // evaluation of the systematic function f(θ, φ) (docs/method.md §3.6, §4),
-// σ ellipses of the random part (Fig. 6) and the pointer tip spread of a
-// pivot calibration (§3.3).
-import type { PolyTerm, SessionFrames, Systematic, Vec3 } from '../api/types';
+// and σ ellipses of the random part (Fig. 6).
+import type { PolyTerm, Systematic, Vec3 } from '../api/types';
 
 const SUP: Record<string, string> = { '2': '²', '3': '³', '4': '⁴', '5': '⁵' };
 
@@ -64,27 +63,6 @@ export function covarianceEllipse(cov: readonly (readonly number[])[], i: number
     y.push(u * sa + v * ca);
   }
   return { x, y };
-}
-
-/**
- * Pointer tip spread of a pose session (docs/method.md §3.3):
- * |R_i p + T_i − q| per frame, for tip p (tool frame) and divot q.
- * Returns [] for marker sessions (those need a registration per frame).
- */
-export function poseTipSpread(frames: SessionFrames, tip: Vec3, divot: Vec3): number[] {
-  if (frames.kind !== 'poses') return [];
-  const out: number[] = [];
-  for (const f of frames.frames) {
-    const m = f.matrix;
-    if (!m || m.length < 3) continue;
-    let s = 0;
-    for (let r = 0; r < 3; r++) {
-      const v = m[r][0] * tip[0] + m[r][1] * tip[1] + m[r][2] * tip[2] + m[r][3] - divot[r];
-      s += v * v;
-    }
-    out.push(Math.sqrt(s));
-  }
-  return out;
 }
 
 /** Evenly picks at most `max` items (keeps figures responsive for big sample sets). */

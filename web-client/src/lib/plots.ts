@@ -5,6 +5,7 @@ import type {
   CalibrationResult,
   LaparoscopeRow,
   LooSample,
+  PivotResult,
   Systematic,
   Tool,
   Vec3,
@@ -100,18 +101,57 @@ function unit(v: Vec3): Vec3 {
   return [v[0] / n, v[1] / n, v[2] / n];
 }
 
-/** Histogram of the pointer tip spread |PTS| of a pivot calibration. */
-export function ptsHistogramFigure(pts: readonly number[], rms?: number): Figure {
-  const data: Trace[] = [{ type: 'histogram', name: '|PTS|', x: pts.slice(), marker: { color: '#1f77b4' } }];
-  const shapes = rms != null ? [{ type: 'line', xref: 'x', yref: 'paper', x0: rms, x1: rms, y0: 0, y1: 1, line: { dash: 'dash', color: '#d62728' } }] : [];
+/** What `pivotResidualsFigure` reads of a pivot calibration result. */
+export type PivotResiduals = Pick<PivotResult, 'residuals_mm' | 'inliers' | 'outliers' | 'pts_rms_mm'> & Partial<Pick<PivotResult, 'pose_frames' | 'method'>>;
+
+/** Above this many poses the residuals are drawn with WebGL. */
+const GL_POINTS = 2000;
+
+/**
+ * The pointer tip spread |PTS_i| of every pose of a pivot calibration (the
+ * result's `residuals_mm`, in pose order): inliers and outliers (red crosses)
+ * as two traces, against the pose index, or the session frame of each pose
+ * (`pose_frames`, marker sessions); a dashed line at the inliers' PTS RMS.
+ * Poses in neither list count as inliers.
+ */
+export function pivotResidualsFigure(r: PivotResiduals): Figure {
+  const res = r.residuals_mm ?? [];
+  const frames = r.pose_frames?.length === res.length ? r.pose_frames : null;
+  const xOf = (i: number) => (frames ? frames[i] : i);
+  const out = new Set((r.outliers ?? []).filter((i) => i >= 0 && i < res.length));
+  const outliers = [...out].sort((a, b) => a - b);
+  const inliers = res.map((_, i) => i).filter((i) => !out.has(i));
+  const type = res.length > GL_POINTS ? 'scattergl' : 'scatter';
+  const hover = `${frames ? 'frame %{x}, ' : ''}pose %{customdata}: %{y:.4f} mm<extra>%{fullData.name}</extra>`;
+  const series = (name: string, idx: number[], marker: Record<string, unknown>): Trace => ({
+    type,
+    mode: 'markers',
+    name: `${name} (${idx.length})`,
+    x: idx.map(xOf),
+    y: idx.map((i) => res[i]),
+    customdata: idx,
+    hovertemplate: hover,
+    marker,
+  });
+  const data: Trace[] = [
+    series('inliers', inliers, { size: 5, color: '#1f77b4' }),
+    series('outliers', outliers, { size: 8, color: '#d62728', symbol: 'x', line: { width: 1, color: '#d62728' } }),
+  ];
+  const rms = r.pts_rms_mm;
+  const hasRms = rms != null && Number.isFinite(rms);
   return {
     data,
-    layout: base(`Pointer tip spread, ${pts.length} frames${rms != null ? ` (RMS ${rms.toFixed(3)} mm, dashed)` : ''}`, {
-      xaxis: { title: { text: '|PTS| (mm)' } },
-      yaxis: { title: { text: 'frames' } },
-      shapes,
-      bargap: 0.05,
-    }),
+    layout: base(
+      `Residual |PTS_i| of every pose: ${res.length} poses, ${outliers.length} outlier${outliers.length === 1 ? '' : 's'}${r.method ? ` (${r.method})` : ''}`,
+      {
+        xaxis: { title: { text: frames ? 'session frame' : 'pose' } },
+        yaxis: { title: { text: '|PTS_i| (mm)' }, rangemode: 'tozero' },
+        shapes: hasRms ? [{ type: 'line', xref: 'paper', yref: 'y', x0: 0, x1: 1, y0: rms, y1: rms, line: { dash: 'dash', color: '#555', width: 1.5 } }] : [],
+        annotations: hasRms
+          ? [{ xref: 'paper', yref: 'y', x: 1, y: rms, xanchor: 'right', yanchor: 'bottom', showarrow: false, text: `PTS RMS (inliers) ${rms.toFixed(3)} mm`, font: { size: 11, color: '#555' } }]
+          : [],
+      },
+    ),
   };
 }
 

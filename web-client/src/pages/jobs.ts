@@ -1,10 +1,23 @@
-// Jobs: start any kind with a JSON params editor, list, live progress, cancel.
-import type { Job, JobKind, Session, Tracker } from '../api/types';
+// Jobs: start any kind with a JSON params editor (for pivot_calibration also
+// form controls for the method, its settings and the predicted-error
+// Monte-Carlo, written into the JSON), list, live progress, cancel.
+import type { Job, JobKind, PivotMethod, Session, Tracker } from '../api/types';
 import { JOB_KINDS } from '../api/types';
 import { api } from '../api/client';
 import type { Route } from '../router';
 import { go, href } from '../router';
-import { defaultParams, KIND_HELP, type JobContext } from '../lib/jobs';
+import {
+  applyPivotOptions,
+  defaultParams,
+  ITERATIVE_DEFAULTS,
+  KIND_HELP,
+  PIVOT_METHOD_HELP,
+  PIVOT_METHODS,
+  RANSAC_DEFAULTS,
+  readPivotOptions,
+  type JobContext,
+  type PivotOptions,
+} from '../lib/jobs';
 import { isFinal } from '../lib/sse';
 import { add, clearFormErrors, empty, errorBox, field, h, progressBar, showFormError, when } from '../ui/dom';
 import { watchJob } from './watch';
@@ -124,18 +137,23 @@ function startForm(initial: JobKind, ctx: JobContext, onStarted: (job: Job) => v
   const kind = h('select', { 'data-testid': 'job-kind' }, JOB_KINDS.map((k) => h('option', { value: k, selected: k === initial }, k)));
   const help = h('p', { class: 'hint' });
   const params = h('textarea', { rows: 16, spellcheck: 'false', class: 'code', 'data-testid': 'job-params' });
+  const pivot = pivotOptionsForm(params);
   const fill = () => {
     const k = kind.value as JobKind;
     params.value = JSON.stringify(defaultParams(k, ctx), null, 2);
     help.textContent = KIND_HELP[k];
+    pivot.box.hidden = k !== 'pivot_calibration';
+    pivot.sync();
   };
   kind.addEventListener('change', fill);
+  params.addEventListener('input', () => pivot.sync());
   fill();
   const form = h(
     'form',
     { 'data-testid': 'job-form' },
     field('Kind', 'kind', kind),
     help,
+    pivot.box,
     field('Parameters (JSON)', 'params', params),
     h('div', { class: 'form-error', 'data-form-error': '', role: 'alert' }),
     h('button', { type: 'submit', 'data-testid': 'job-start' }, 'Start job'),
@@ -153,10 +171,132 @@ function startForm(initial: JobKind, ctx: JobContext, onStarted: (job: Job) => v
     try {
       onStarted(await api.post<Job>('/jobs', { kind: kind.value, params: p }));
     } catch (e) {
-      // `params.session`, `session`, … all belong to the editor.
-      showFormError(form, e, ['kind', 'params'], {}, 'params');
+      // `params.ransac.threshold_mm` → the RANSAC settings, `params.session`, … → the editor.
+      const fields = kind.value === 'pivot_calibration' ? ['kind', ...PIVOT_FIELDS] : ['kind'];
+      showFormError(form, e, fields, {}, 'params');
     }
   });
   return form;
 }
 
+/** The pivot form's error slots: `params.<name>…` errors of the server land there. */
+const PIVOT_FIELDS = ['method', 'ransac', 'iterative', 'predict_samples', 'predict_seed'];
+
+/**
+ * The pivot_calibration options as form controls over the JSON editor: the
+ * method, its settings (only the chosen method's are written), and the
+ * Monte-Carlo samples of the predicted error. Every change rewrites the
+ * editor's JSON; `sync` reads the editor back into the controls.
+ */
+function pivotOptionsForm(params: HTMLTextAreaElement): { box: HTMLElement; sync: () => void } {
+  const method = h('select', { 'data-testid': 'pivot-method' }, PIVOT_METHODS.map((m) => h('option', { value: m }, m)));
+  const methodHelp = h('small', { class: 'hint' });
+  const numInput = (testid: string, attrs: Record<string, unknown>) => h('input', { type: 'number', 'data-testid': testid, ...attrs });
+  const r = {
+    iterations: numInput('ransac-iterations', { min: 1, step: 1 }),
+    threshold_mm: numInput('ransac-threshold', { min: 0, step: 'any' }),
+    consensus: numInput('ransac-consensus', { min: 0, max: 1, step: 'any' }),
+    seed: numInput('ransac-seed', { min: 0, step: 1 }),
+    early_exit: h('input', { type: 'checkbox', 'data-testid': 'ransac-early-exit' }),
+  };
+  const it = {
+    k_sigma: numInput('iterative-k-sigma', { min: 0, step: 'any' }),
+    max_iterations: numInput('iterative-max-iterations', { min: 1, step: 1 }),
+  };
+  const samples = numInput('predict-samples', { min: 1, step: 1, placeholder: 'none' });
+  const seed = numInput('predict-seed', { step: 1, placeholder: 'server default' });
+  const sub = (label: string, control: HTMLElement) => h('label', { class: 'inline' }, label, ' ', control);
+  const slot = (name: string) => h('div', { class: 'field-error', 'data-field-error': name, role: 'alert' });
+  const ransacBox = h(
+    'fieldset',
+    { name: 'ransac', 'data-testid': 'pivot-ransac' },
+    h('legend', {}, 'RANSAC settings'),
+    sub('models tried', r.iterations),
+    sub('inlier threshold (mm)', r.threshold_mm),
+    sub('consensus (inlier fraction)', r.consensus),
+    sub('seed', r.seed),
+    sub('stop at the first consensus', r.early_exit),
+    slot('ransac'),
+  );
+  const iterativeBox = h(
+    'fieldset',
+    { name: 'iterative', 'data-testid': 'pivot-iterative' },
+    h('legend', {}, 'Iterative rejection settings'),
+    sub('k (σ)', it.k_sigma),
+    sub('at most solves', it.max_iterations),
+    slot('iterative'),
+  );
+  const box = h(
+    'fieldset',
+    { class: 'pivot-options', 'data-testid': 'pivot-options' },
+    h('legend', {}, 'Pivot calibration options'),
+    field('Method', 'method', method, undefined),
+    methodHelp,
+    ransacBox,
+    iterativeBox,
+    field('Monte-Carlo samples of the predicted error (optional)', 'predict_samples', samples, "With the tracker's active model: also estimate the predicted calibration error by simulation."),
+    field('Monte-Carlo seed (optional)', 'predict_seed', seed),
+  );
+  const val = (el: HTMLInputElement, def: number) => (el.value.trim() === '' || !Number.isFinite(el.valueAsNumber) ? def : el.valueAsNumber);
+  const opt = (el: HTMLInputElement) => (el.value.trim() === '' || !Number.isFinite(el.valueAsNumber) ? null : el.valueAsNumber);
+  const parse = (): Record<string, unknown> | null => {
+    try {
+      const v = JSON.parse(params.value) as unknown;
+      return v && typeof v === 'object' && !Array.isArray(v) ? (v as Record<string, unknown>) : null;
+    } catch {
+      return null;
+    }
+  };
+  const show = (m: PivotMethod) => {
+    ransacBox.hidden = m !== 'ransac';
+    iterativeBox.hidden = m !== 'iterative';
+    methodHelp.textContent = PIVOT_METHOD_HELP[m];
+  };
+  /** Controls → the editor's JSON. */
+  const write = () => {
+    const p = parse();
+    const errorSlot = params.closest('form')?.querySelector('[data-field-error="params"]');
+    if (!p) {
+      if (errorSlot) errorSlot.textContent = 'The parameters are not a JSON object: fix them to apply the options.';
+      return;
+    }
+    if (errorSlot) errorSlot.textContent = '';
+    const m = method.value as PivotMethod;
+    show(m);
+    const o: PivotOptions = {
+      method: m,
+      ransac: {
+        iterations: val(r.iterations, RANSAC_DEFAULTS.iterations),
+        threshold_mm: val(r.threshold_mm, RANSAC_DEFAULTS.threshold_mm),
+        consensus: val(r.consensus, RANSAC_DEFAULTS.consensus),
+        seed: val(r.seed, RANSAC_DEFAULTS.seed),
+        early_exit: r.early_exit.checked,
+      },
+      iterative: { k_sigma: val(it.k_sigma, ITERATIVE_DEFAULTS.k_sigma), max_iterations: val(it.max_iterations, ITERATIVE_DEFAULTS.max_iterations) },
+      predict_samples: opt(samples),
+      predict_seed: opt(seed),
+    };
+    seed.disabled = o.predict_samples == null;
+    params.value = JSON.stringify(applyPivotOptions(p, o), null, 2);
+  };
+  /** The editor's JSON → controls (when it parses). */
+  const sync = () => {
+    const p = parse();
+    if (!p) return;
+    const o = readPivotOptions(p);
+    method.value = o.method;
+    r.iterations.value = String(o.ransac.iterations);
+    r.threshold_mm.value = String(o.ransac.threshold_mm);
+    r.consensus.value = String(o.ransac.consensus);
+    r.seed.value = String(o.ransac.seed);
+    r.early_exit.checked = !!o.ransac.early_exit;
+    it.k_sigma.value = String(o.iterative.k_sigma);
+    it.max_iterations.value = String(o.iterative.max_iterations);
+    samples.value = o.predict_samples == null ? '' : String(o.predict_samples);
+    seed.value = o.predict_seed == null ? '' : String(o.predict_seed);
+    seed.disabled = o.predict_samples == null;
+    show(o.method);
+  };
+  for (const el of [method, ...Object.values(r), ...Object.values(it), samples, seed]) el.addEventListener('change', write);
+  return { box, sync };
+}

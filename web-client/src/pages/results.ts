@@ -8,8 +8,8 @@ import type {
   PivotResult,
   ReproduceResult,
   Session,
-  SessionFrames,
   Tool,
+  Vec3,
   VisibilityResult,
 } from '../api/types';
 import { looSamples } from '../api/types';
@@ -23,13 +23,11 @@ import {
   laparoscopeFigure,
   looFigure,
   parseDistanceSweep,
-  ptsHistogramFigure,
+  pivotResidualsFigure,
   randomEllipseFigure,
   toolFigure,
   visibilityFigure,
 } from '../lib/plots';
-import { poseTipSpread } from '../lib/model';
-import { markerTipSpread } from '../lib/registration';
 import { isFinal } from '../lib/sse';
 import { add, empty, errorBox, fmt, h, plot, progressBar, table, when } from '../ui/dom';
 import { modelView } from './models';
@@ -128,34 +126,139 @@ function keyValues(o: Record<string, unknown>, keys?: string[]): HTMLElement {
 }
 
 async function pivotView(box: HTMLElement, job: Job, r: PivotResult): Promise<void> {
+  const residuals = r.residuals_mm ?? [];
+  const outliers = r.outliers ?? [];
+  const inliers = r.inliers ?? [];
+  const m = r.motion;
+  const frameOf = (i: number) => (r.pose_frames?.length === residuals.length ? r.pose_frames[i] : undefined);
+  const poseList = (idx: readonly number[], max = 12) =>
+    idx.length ? ` (pose${idx.length === 1 ? '' : 's'} ${idx.slice(0, max).map((i) => (frameOf(i) != null ? `${i} = frame ${frameOf(i)}` : String(i))).join(', ')}${idx.length > max ? ', …' : ''})` : '';
+  const summary = table(
+    ['', 'value'],
+    [
+      ['method', h('span', { 'data-testid': 'pivot-method' }, methodText(r))],
+      ['tip p (tool frame, mm)', h('span', { 'data-testid': 'pivot-tip' }, fmt(r.tip))],
+      ['divot q (tracker frame, mm)', fmt(r.divot)],
+      ['PTS RMS over the inliers (mm)', h('span', { 'data-testid': 'pivot-pts-rms' }, fmt(r.pts_rms_mm))],
+      ['PTS mean / max over the inliers (mm)', `${fmt(r.pts_mean_mm)} / ${fmt(r.pts_max_mm)}`],
+      ['residual: RMS of the 3N components (mm)', fmt(r.component_rms_mm)],
+      ['condition number', fmt(r.condition_number)],
+      ['poses', h('span', { 'data-testid': 'pivot-poses' }, String(residuals.length))],
+      ['inliers (used by the final fit)', [h('span', { 'data-testid': 'pivot-inliers' }, String(inliers.length)), r.frames_used != null && r.frames_used !== inliers.length ? ` (frames used: ${r.frames_used})` : '']],
+      ['outliers (left out)', [h('span', { 'data-testid': 'pivot-outliers', class: outliers.length ? 'bad' : undefined }, String(outliers.length)), poseList(outliers)]],
+      ['iterations', fmt(r.iterations)],
+      ...(m
+        ? [
+            ['rotation spread (°): two swings, the spin', fmt(m.rotation_spread_deg, 3)],
+            ['swing (°)', [h('span', { 'data-testid': 'pivot-swing', class: m.swing_deg >= m.min_swing_deg ? 'ok' : 'bad' }, fmt(m.swing_deg, 3)), ` (at least ${fmt(m.min_swing_deg, 3)})`]],
+            ['rank of the eq. 7 system', `${m.rank} of 6`],
+          ]
+        : []),
+    ],
+    { class: 'kv', 'data-testid': 'pivot-summary' },
+  );
   add(
     box,
     h('h3', {}, 'Pivot calibration'),
-    keyValues(r as unknown as Record<string, unknown>, ['tip', 'divot', 'pts_rms_mm', 'pts_mean_mm', 'pts_max_mm', 'component_rms_mm', 'condition_number', 'frames_used']),
-    r.tip_covariance_mm2 ? h('div', {}, h('h4', {}, 'Tip covariance (mm²)'), matrix(r.tip_covariance_mm2)) : null,
-    r.warnings?.length ? h('ul', { class: 'warnings' }, r.warnings.map((w) => h('li', {}, w))) : null,
+    h(
+      'div',
+      { class: 'columns pivot-columns' },
+      h(
+        'section',
+        { class: 'card', 'data-testid': 'pivot-pts' },
+        h('h4', {}, 'Calibration and pointer tip spread (PTS)'),
+        summary,
+        r.tip_covariance_mm2?.length
+          ? h('div', {}, h('h4', {}, 'Tip covariance from the residuals (tool frame, mm²)'), matrix(r.tip_covariance_mm2, { 'data-testid': 'pivot-tip-covariance' }))
+          : null,
+      ),
+      predictedCard(r),
+    ),
+    r.warnings?.length ? h('div', {}, h('h4', {}, 'Warnings'), h('ul', { class: 'warnings', 'data-testid': 'pivot-warnings' }, r.warnings.map((w) => h('li', {}, w)))) : null,
+    h('h4', {}, 'Residual of every pose'),
+    residuals.length ? plot(pivotResidualsFigure(r), 'plot-pivot-residuals') : empty('The result has no per-pose residuals.', 'pivot-no-residuals'),
+    h(
+      'p',
+      { class: 'hint' },
+      `|PTS_i| = |R_i p + T_i − q| of every pose, from the result, against the ${r.pose_frames?.length ? 'session frame each pose was registered from' : 'pose index'}; `,
+      'outliers (red ×) were left out of the final fit; dashed: the PTS RMS over the inliers.',
+    ),
   );
-  // Per-frame PTS: from the result when the server sends it, else recomputed from the session's frames.
+  // The calibrated tip drawn in the tool's geometry (the session's tool, or the one the job named).
   const sid = Number(job.params.session);
   const session = Number.isFinite(sid) ? await api.getOrNull<Session>(`/sessions/${sid}`).catch(() => null) : null;
   const toolName = (job.params.tool as string | undefined) ?? session?.tool;
   const tool = toolName ? await api.getOrNull<Tool>(`/tools/${encodeURIComponent(toolName)}`).catch(() => null) : null;
-  let pts = r.pts_mm;
-  let source = 'from the result';
-  if (!pts?.length && session) {
-    const frames = await api.getOrNull<SessionFrames>(`/sessions/${sid}/frames`).catch(() => null);
-    if (frames?.kind === 'poses') pts = poseTipSpread(frames, r.tip, r.divot);
-    else if (frames?.kind === 'markers' && tool) pts = markerTipSpread(frames, tool, r.tip, r.divot);
-    source = frames?.kind === 'markers' ? 'recomputed here: each frame registered to the tool' : 'recomputed here from the session poses';
-  }
-  add(box, h('h4', {}, 'Pointer tip spread'));
-  if (pts?.length) add(box, plot(ptsHistogramFigure(pts, r.pts_rms_mm), 'plot-pts'), h('p', { class: 'hint' }, `Per-frame |PTS| ${source}.`));
-  else add(box, empty('Per-frame PTS are not available (no session frames): see the summary above.'));
-  if (tool) add(box, h('h4', {}, 'Calibrated tip in the tool frame'), plot(toolFigure({ ...tool, name: `${tool.name} with the calibrated tip`, tip: r.tip }), 'plot-tip', 460));
+  if (tool) add(box, h('h4', {}, 'Calibrated tip in the tool frame'), plot(toolFigure({ ...tool, name: `${tool.name} with the calibrated tip`, tip: r.tip as Vec3 }), 'plot-tip', 460));
 }
 
-function matrix(m: Mat3 | number[][]): HTMLElement {
-  return table(['', 'X', 'Y', 'Z'], m.map((row, i) => ['XYZ'[i], ...row.map((v) => fmt(v))]), { class: 'matrix' });
+/** The method and the settings it ran with. */
+function methodText(r: PivotResult): string {
+  if (r.method === 'ransac' && r.ransac) {
+    const s = r.ransac;
+    return `ransac: ${s.iterations} models tried, inlier threshold ${fmt(s.threshold_mm)} mm, consensus ${fmt(s.consensus)}, seed ${s.seed}, ${s.early_exit ? 'early exit' : 'no early exit'}`;
+  }
+  if (r.method === 'iterative' && r.iterative) return `iterative: k = ${fmt(r.iterative.k_sigma)} σ, at most ${r.iterative.max_iterations} solves`;
+  return r.method ?? '—';
+}
+
+/** The calibration error the tracker's active model predicts for these poses, or why there is none. */
+function predictedCard(r: PivotResult): HTMLElement {
+  const card = h('section', { class: 'card predicted', 'data-testid': 'pivot-predicted' }, h('h4', {}, 'Predicted calibration error (error model)'));
+  const p = r.predicted_error;
+  if (!p) {
+    add(
+      card,
+      h(
+        'p',
+        { class: 'empty', 'data-testid': 'pivot-predicted-unavailable' },
+        r.predicted_error_unavailable ? `Not predicted: ${r.predicted_error_unavailable}` : 'The result carries no predicted calibration error.',
+      ),
+    );
+    return card;
+  }
+  const u = p.understatement;
+  const factor =
+    u == null || !Number.isFinite(u) ? '—' : u >= 1 ? `the residuals understate the predicted error ${fmt(u, 3)}×` : `the residuals overstate the predicted error (×${fmt(u, 3)})`;
+  const mc = p.monte_carlo;
+  add(
+    card,
+    h('p', { class: 'hint' }, 'Tracker ', h('a', { href: href('trackers', [p.tracker]) }, p.tracker), `, its active model #${p.model_id}: first-order propagation of the model through registration and eq. 7 (tool frame).`),
+    h('p', { 'data-testid': 'pivot-predicted-summary' }, p.summary),
+    table(
+      ['', 'value'],
+      [
+        ['predicted RMS tip error (mm)', h('span', { 'data-testid': 'pivot-predicted-rms' }, fmt(p.rms_mm))],
+        ['RMS tip error the residuals suggest, √tr C (mm)', fmt(p.residual_rms_mm)],
+        ['understatement: predicted / residual', [h('span', { class: 'factor', 'data-testid': 'pivot-understatement' }, u != null && Number.isFinite(u) ? `${fmt(u, 3)}×` : '—'), h('br', {}), h('small', { class: 'hint' }, factor)]],
+        ['predicted bias (mm)', fmt(p.bias_mm)],
+      ],
+      { class: 'kv' },
+    ),
+    h('h4', {}, 'Predicted tip error covariance (tool frame, mm²)'),
+    matrix(p.covariance_mm2, { 'data-testid': 'pivot-predicted-covariance' }),
+    mc
+      ? h(
+          'div',
+          { 'data-testid': 'pivot-monte-carlo' },
+          h('h4', {}, `Monte-Carlo: ${mc.samples} samples, seed ${mc.seed}`),
+          table(
+            ['', 'value'],
+            [
+              ['RMS tip error (mm)', h('span', { 'data-testid': 'pivot-monte-carlo-rms' }, fmt(mc.rms_mm))],
+              ['bias (mm)', fmt(mc.bias_mm)],
+            ],
+            { class: 'kv' },
+          ),
+          h('details', {}, h('summary', {}, 'Covariance (tool frame, mm²)'), matrix(mc.covariance_mm2)),
+        )
+      : null,
+  );
+  return card;
+}
+
+function matrix(m: Mat3 | number[][], attrs: Record<string, unknown> = {}): HTMLElement {
+  return table(['', 'X', 'Y', 'Z'], m.map((row, i) => ['XYZ'[i], ...row.map((v) => fmt(v))]), { class: 'matrix', ...attrs });
 }
 
 const PAPER_RANDOM: Mat3 = [
