@@ -167,7 +167,7 @@ pub struct PivotCalibrationResult {
     /// How much the tool turned.
     pub motion: PivotMotion,
     /// The calibration error that the session's tracker's active model
-    /// predicts for these very poses (docs/method.md §3.7); absent when the
+    /// predicts for these very poses (docs/method.md §3.9); absent when the
     /// tracker has no active model or the prediction is not possible, with
     /// the reason in `predicted_error_unavailable`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -215,7 +215,7 @@ impl PivotCalibrationResult {
 }
 
 /// The error of a calibration's tip that a tracker's two-component model
-/// predicts for the calibration's own poses (docs/method.md §3.7; paper §8.1,
+/// predicts for the calibration's own poses (docs/method.md §3.9; paper §8.1,
 /// Fig. 13): the bias from the systematic part and the covariance from the
 /// random part, propagated to first order through registration and the
 /// least squares of eq. 7, with a seeded Monte-Carlo of the same when asked.
@@ -244,7 +244,7 @@ pub struct PredictedCalibrationError {
 }
 
 /// A seeded Monte-Carlo estimate of a calibration's tip error under a model
-/// (docs/method.md §3.7): every sample perturbs every seen marker of every
+/// (docs/method.md §3.9): every sample perturbs every seen marker of every
 /// pose with the model, registers, calibrates and compares with the noise-free tip.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct MonteCarloCalibrationError {

@@ -23,7 +23,8 @@
 //!
 //! `pivot_calibration`, `reference_body` and `fit_error_model` work on one
 //! stored session, whose size the upload limit bounds; they have no estimate
-//! and only the wall-clock limit applies.
+//! and only the wall-clock limit applies, except the Monte-Carlo that
+//! `pivot_calibration`'s `predict_samples` asks for.
 
 use super::kinds::simulate_calibration::PoseSource;
 use crate::services::Error;
@@ -106,6 +107,16 @@ pub fn calibration(repeats: u64, models: u64, n_poses: u64, poses: &PoseSource) 
         (units + sweep) * CALIBRATION_POSE_SECONDS,
         format!("repeats × models × n_poses = {repeats} × {models} × {n_poses} calibration poses"),
         &["repeats", "n_poses"],
+    )
+}
+
+/// `pivot_calibration` with `predict_samples`: samples × poses Monte-Carlo
+/// calibration poses (docs/method.md §3.9), at the cost of a simulated one.
+pub fn predicted_calibration(samples: u64, poses: u64) -> Estimate {
+    Estimate::new(
+        samples as f64 * poses as f64 * CALIBRATION_POSE_SECONDS,
+        format!("predict_samples × poses = {samples} × {poses} calibration poses"),
+        &["predict_samples"],
     )
 }
 

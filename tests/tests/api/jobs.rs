@@ -195,6 +195,10 @@ async fn pivot_job_matches_the_command_line_on(app: TestApp) {
     })
     .unwrap();
     let cli: Value = serde_json::from_str(&cli).unwrap();
+    // The job also says why it predicts no calibration error (no active model).
+    let mut result = result;
+    let reason = result.as_object_mut().unwrap().remove("predicted_error_unavailable").unwrap();
+    assert!(reason.as_str().unwrap().contains("no active model"), "{reason}");
     assert_eq!(result, cli);
     assert_eq!(result["frames_used"], pose_files().len());
     let tip = result["tip"].as_array().unwrap();

@@ -12,20 +12,28 @@ use trackerr_core::pivot::iterative::IterativeOptions;
 use trackerr_core::pivot::ransac::RansacOptions;
 use trackerr_server::cli::pivot::PivotInput;
 use trackerr_tests::formats::PivotRecording;
-use trackerr_tests::{TestApp, error_fields, expect_problem, spawn_app};
+use trackerr_tests::{TestApp, error_fields, expect_problem, read_json, spawn_app};
 
 const TRACKER: &str = "lab-polaris";
 const TOOL: &str = "pivot-tool";
 
-/// Every 10th pose's translation shifted by 15–30 mm: the injected outliers.
-fn with_outliers(rec: &mut PivotRecording) -> Vec<usize> {
-    let mut injected = Vec::new();
+/// ±0.05 mm of deterministic wobble on every translation, so that the
+/// residuals have a spread.
+fn wobble(rec: &mut PivotRecording) {
     for (j, pose) in rec.poses.iter_mut().enumerate() {
-        // ±0.05 mm of deterministic wobble, so that the residuals have a spread.
         let t = j as f64;
         pose[3] += 0.05 * (1.7 * t).sin();
         pose[7] += 0.05 * (2.3 * t).cos();
         pose[11] += 0.05 * (3.1 * t).sin();
+    }
+}
+
+/// The wobble, and every 10th pose's translation shifted by 15–30 mm: the
+/// injected outliers.
+fn with_outliers(rec: &mut PivotRecording) -> Vec<usize> {
+    wobble(rec);
+    let mut injected = Vec::new();
+    for (j, pose) in rec.poses.iter_mut().enumerate() {
         if j % 10 == 4 {
             pose[3] += 15.0 + (j % 16) as f64;
             pose[11] -= 10.0;
@@ -36,9 +44,13 @@ fn with_outliers(rec: &mut PivotRecording) -> Vec<usize> {
 }
 
 async fn upload(app: &TestApp, body: &Value) -> i64 {
+    upload_for(app, TOOL, body).await
+}
+
+async fn upload_for(app: &TestApp, tool: &str, body: &Value) -> i64 {
     let r = app
         .client
-        .post(app.url(&format!("/api/v1/trackers/{TRACKER}/sessions?tool={TOOL}")))
+        .post(app.url(&format!("/api/v1/trackers/{TRACKER}/sessions?tool={tool}")))
         .header("content-type", "application/json")
         .body(body.to_string())
         .send()
@@ -76,7 +88,8 @@ async fn each_method_over_http_equals_the_command_line() {
     ] {
         let mut params = params;
         params["session"] = json!(session);
-        let (_, result) = app.run_job("pivot_calibration", params.clone()).await;
+        let (_, mut result) = app.run_job("pivot_calibration", params.clone()).await;
+        result.as_object_mut().unwrap().remove("predicted_error_unavailable").expect("no model: a reason");
         let cli = trackerr_server::cli::pivot::run(&PivotInput {
             method: method.clone(),
             json: true,
@@ -178,4 +191,79 @@ async fn settings_and_still_tools_are_refused_before_queuing() {
     assert!(text.contains("turned too little") && text.contains("Record again"), "{problem}");
     let jobs: Value = app.get("/api/v1/jobs").await.json().await.expect("json");
     assert_eq!(jobs["jobs"].as_array().expect("jobs").len(), 0, "nothing was queued: {jobs}");
+}
+
+/// With the tracker's active model, the result carries the calibration error
+/// the model predicts for the fit's poses (docs/method.md §3.9): first order
+/// always, the seeded Monte-Carlo on request, reproducible from its seed, and
+/// in agreement with the first order; the comparison with the residuals says
+/// by how much they understate it. Without an active model, or for the sphere
+/// fit, the result says why there is none.
+#[tokio::test]
+async fn the_active_model_predicts_the_calibration_error() {
+    // The poses of the 4-marker recording, calibrated as the standard pointer
+    // (docs/method.md §5): its 6 markers span 120 mm, so registration noise
+    // stays small against the tip distance and the first order holds to a
+    // few percent. (With the 4-marker tool's 60 mm span the Monte-Carlo bias
+    // is a third below the first order's: the second-order term of §3.9.)
+    let mut rec = PivotRecording::synthesize(60);
+    wobble(&mut rec);
+    let app = setup(&rec).await;
+    let session = upload_for(&app, "standard-pointer", &rec.json_poses()).await;
+    let (_, before) = app.run_job("pivot_calibration", json!({"session": session})).await;
+    assert!(before["predicted_error"].is_null());
+    assert!(before["predicted_error_unavailable"].as_str().unwrap().contains("no active model"), "{before}");
+
+    let r =
+        app.post_json(&format!("/api/v1/trackers/{TRACKER}/models"), &read_json("reference/table3-model.json")).await;
+    assert_eq!(r.status(), 201);
+    let model: Value = r.json().await.expect("json");
+    let r = app
+        .client
+        .put(app.url(&format!("/api/v1/trackers/{TRACKER}/active-model")))
+        .json(&json!({"model_id": model["id"]}))
+        .send()
+        .await
+        .expect("activate");
+    assert_eq!(r.status(), 200);
+
+    let params = json!({"session": session, "predict_samples": 4000, "predict_seed": 3});
+    let (_, result) = app.run_job("pivot_calibration", params.clone()).await;
+    let predicted = &result["predicted_error"];
+    assert_eq!(predicted["model_id"], model["id"], "{result}");
+    assert_eq!(predicted["tracker"], TRACKER);
+    let rms = predicted["rms_mm"].as_f64().unwrap();
+    let mc = &predicted["monte_carlo"];
+    assert_eq!((mc["samples"].as_u64(), mc["seed"].as_u64()), (Some(4000), Some(3)));
+    let mc_rms = mc["rms_mm"].as_f64().unwrap();
+    // The covariances agree within the Monte-Carlo's sampling error (the
+    // relative standard error of a trace from 4000 samples is at most
+    // sqrt(2/4000) ≈ 2.2 %; 5 % allows it), the RMS within 15 %: on this
+    // narrow cone the first order misses a second-order bias of about a
+    // quarter along the weak axes (docs/method.md §3.9, measured there).
+    let trace = |c: &Value| (0..3).map(|k| c[k][k].as_f64().unwrap()).sum::<f64>();
+    let (c1, c2) = (trace(&predicted["covariance_mm2"]), trace(&mc["covariance_mm2"]));
+    assert!((c1 - c2).abs() < 0.05 * c1, "covariance traces {c1} vs {c2}: {predicted:#}");
+    assert!((mc_rms - rms).abs() < 0.15 * rms, "first order {rms} vs Monte-Carlo {mc_rms}: {predicted:#}");
+    assert!(predicted["summary"].as_str().unwrap().contains("Monte-Carlo"), "{predicted}");
+    let residual = predicted["residual_rms_mm"].as_f64().unwrap();
+    assert!(
+        (residual - (0..3).map(|k| result["tip_covariance_mm2"][k][k].as_f64().unwrap()).sum::<f64>().sqrt()).abs()
+            < 1e-12
+    );
+    assert!((predicted["understatement"].as_f64().unwrap() - rms / residual).abs() < 1e-9 * rms / residual);
+    assert!(rms > residual, "a 0.05 mm wobble hides the model's error: {result}");
+    assert!(predicted["summary"].as_str().unwrap().contains("understate"), "{predicted}");
+    let (_, again) = app.run_job("pivot_calibration", params).await;
+    assert_eq!(again["predicted_error"], result["predicted_error"], "same seed, same figures");
+
+    let (_, sphere) = app.run_job("pivot_calibration", json!({"session": session, "method": "sphere"})).await;
+    assert!(sphere["predicted_error_unavailable"].as_str().unwrap().contains("sphere"), "{sphere}");
+    let r = app
+        .post_json(
+            "/api/v1/jobs",
+            &json!({"kind": "pivot_calibration", "params": {"session": session, "predict_seed": 1}}),
+        )
+        .await;
+    assert_eq!(error_fields(&expect_problem(r, 422).await), ["predict_seed"]);
 }

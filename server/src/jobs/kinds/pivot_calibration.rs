@@ -3,10 +3,14 @@
 //! `ransac`, `iterative`) with `ransac` or `iterative` settings. A pose session
 //! is calibrated directly; a marker session is first registered frame by frame
 //! (≥ 3 seen markers) with the tool's geometry, exactly as `trackerr pivot`
-//! does. The motion check runs at submission (422 naming the figures). Result:
-//! the `PivotCalibrationResult` of `trackerr pivot --json`.
+//! does. The motion check runs at submission (422 naming the figures). When the
+//! session's tracker has an active model, the result adds the calibration
+//! error that model predicts for the fit's poses (docs/method.md §3.9), and
+//! with `predict_samples` its seeded Monte-Carlo. Result: the
+//! `PivotCalibrationResult` of `trackerr pivot --json` plus the prediction.
 
 use super::common;
+use crate::jobs::budget::{self, Estimate};
 use crate::jobs::registry::JobKind;
 use crate::jobs::{Failure, JobContext};
 use crate::services::Error;
@@ -14,11 +18,16 @@ use crate::store::Db;
 use crate::store::sessions::SessionData;
 use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
-use trackerr_api::pivot::{IterativeSettings, PivotCalibrationResult, PivotMethodName, RansacSettings};
+use trackerr_api::pivot::{
+    IterativeSettings, MonteCarloCalibrationError, PivotCalibrationResult, PivotMethodName, PredictedCalibrationError,
+    RansacSettings,
+};
 use trackerr_api::session::SessionKind;
+use trackerr_core::calibration_error::{monte_carlo_calibration_error, predict_calibration_error};
 use trackerr_core::geometry::Rigid;
+use trackerr_core::model::ErrorModel;
 use trackerr_core::pivot::motion::{MIN_SWING_DEG, check_motion, motion_of};
-use trackerr_core::pivot::{MIN_POSES, PivotMethod, calibrate, register_frames};
+use trackerr_core::pivot::{MIN_POSES, PivotFit, PivotMethod, calibrate, register_frames};
 use trackerr_core::tool::Tool;
 
 /// Params of `pivot_calibration`.
@@ -41,6 +50,14 @@ pub struct Params {
     /// Rejection settings (method `iterative` only; defaults: k = 3, 100 solves).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub iterative: Option<IterativeSettings>,
+    /// Also estimate the predicted calibration error by a Monte-Carlo of this
+    /// many samples (docs/method.md §3.9); the first-order prediction is always made.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 2, maximum = 1000000)]
+    pub predict_samples: Option<u32>,
+    /// Seed of that Monte-Carlo (default 0): same seed, same figures.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predict_seed: Option<u64>,
 }
 
 impl Params {
@@ -61,6 +78,12 @@ impl Params {
         }
         if self.iterative.is_some() && self.method != PivotMethodName::Iterative {
             return Err(Error::field("iterative", "rejection settings apply to method \"iterative\" only"));
+        }
+        if self.predict_seed.is_some() && self.predict_samples.is_none() {
+            return Err(Error::field("predict_seed", "applies to the Monte-Carlo of predict_samples only"));
+        }
+        if self.predict_samples.is_some_and(|n| !(2..=1_000_000).contains(&n)) {
+            return Err(Error::field("predict_samples", "must be between 2 and 1000000"));
         }
         if let Some(r) = &self.ransac {
             if !(1..=100_000).contains(&r.iterations) {
@@ -94,6 +117,12 @@ impl JobKind for PivotCalibration {
     type Params = Params;
     type Output = PivotCalibrationResult;
 
+    async fn estimate(p: &Params, db: &Db) -> Result<Option<Estimate>, Error> {
+        let Some(samples) = p.predict_samples else { return Ok(None) };
+        let session = common::session(db, p.session).await?;
+        Ok(Some(budget::predicted_calibration(samples.into(), session.frame_count as u64)))
+    }
+
     async fn validate(mut p: Params, db: &Db) -> Result<Params, Error> {
         p.check_settings()?;
         let session = common::session(db, p.session).await?;
@@ -115,7 +144,7 @@ impl JobKind for PivotCalibration {
         // The motion check (docs/method.md §3.3) at submission: a recording
         // that cannot determine the tip is refused before a job exists.
         let data = common::load_session(db, p.session).await?.data;
-        let (poses, _) = pivot_poses(data, &tool).map_err(|f| match f {
+        let SessionPoses { poses, .. } = pivot_poses(data, &tool).map_err(|f| match f {
             Failure::Failed(e) => Error::field("session", e.detail),
             Failure::Stopped(_) => Error::field("session", "stopped"),
         })?;
@@ -130,20 +159,34 @@ impl JobKind for PivotCalibration {
         let session = common::load_session(&ctx.db, p.session).await?;
         let tool_name = p.tool.clone().unwrap_or_else(|| session.meta.tool.clone());
         let (_, tool) = common::tool(&ctx.db, &tool_name).await?;
+        let tracker = session.meta.tracker.clone();
+        // The model as it is when the run starts: an activation later applies to later runs.
+        let model = match ctx.db.active_model_id(&tracker).await? {
+            Some(id) => ctx.db.model(id).await?.map(|record| (id, record.model)),
+            None => None,
+        };
         let method = p.method();
         let result = ctx
             .compute(move |progress| {
                 progress.check()?;
                 progress.stage("registration", 0.1);
-                let (poses, pose_frames) = pivot_poses(session.data, &tool)?;
+                let SessionPoses { poses, pose_frames, visible } = pivot_poses(session.data, &tool)?;
                 progress.check()?;
-                progress.stage("calibration", 0.6);
+                progress.stage("calibration", 0.5);
                 let cannot = |e: &dyn std::fmt::Display| Failure::failed("cannot calibrate", e.to_string());
                 let motion = motion_of(&poses).map_err(|e| cannot(&e))?;
                 check_motion(&motion, MIN_SWING_DEG).map_err(|e| cannot(&e))?;
                 let fit = calibrate(&poses, &method).map_err(|e| cannot(&e))?;
                 let mut result = PivotCalibrationResult::new(&method, &fit, &motion);
                 result.pose_frames = pose_frames;
+                progress.check()?;
+                progress.stage("prediction", 0.7);
+                let used = Used { poses: &poses, visible: visible.as_deref(), inliers: &fit.inliers };
+                match predicted(&tracker, model.as_ref(), &tool, &method, &fit, used, p.predict_samples, p.predict_seed)
+                {
+                    Ok(prediction) => result.predicted_error = Some(prediction),
+                    Err(reason) => result.predicted_error_unavailable = Some(reason),
+                }
                 Ok(result)
             })
             .await?;
@@ -151,12 +194,126 @@ impl JobKind for PivotCalibration {
     }
 }
 
-/// The poses of a session for a pivot calibration, and for a marker session
-/// the frame each came from: a pose session's poses as stored, a marker
-/// session's frames registered to `tool` (docs/method.md §3.1).
-pub fn pivot_poses(data: SessionData, tool: &Tool) -> Result<(Vec<Rigid>, Option<Vec<usize>>), Failure> {
+/// The poses a fit used, with their visibility masks.
+struct Used<'a> {
+    poses: &'a [Rigid],
+    visible: Option<&'a [Vec<bool>]>,
+    inliers: &'a [usize],
+}
+
+/// The calibration error that the tracker's model predicts for the fit's
+/// poses (docs/method.md §3.9), compared with what the residuals suggest;
+/// the reason in words when there is none.
+#[allow(clippy::too_many_arguments)]
+fn predicted(
+    tracker: &str,
+    model: Option<&(i64, ErrorModel)>,
+    tool: &Tool,
+    method: &PivotMethod,
+    fit: &PivotFit,
+    used: Used<'_>,
+    samples: Option<u32>,
+    seed: Option<u64>,
+) -> Result<PredictedCalibrationError, String> {
+    let Some((model_id, model)) = model else {
+        return Err(format!("tracker {tracker:?} has no active model to predict the calibration error with"));
+    };
+    if matches!(method, PivotMethod::Sphere) {
+        return Err("the prediction propagates through the least squares of eq. 7; the sphere fit is another \
+                    estimator: calibrate with method algebraic, ransac or iterative for it"
+            .into());
+    }
+    let poses: Vec<Rigid> = used.inliers.iter().map(|&i| used.poses[i]).collect();
+    let visible: Option<Vec<Vec<bool>>> = used.visible.map(|v| used.inliers.iter().map(|&i| v[i].clone()).collect());
+    let first = predict_calibration_error(tool, &poses, visible.as_deref(), model).map_err(|e| e.to_string())?;
+    let monte_carlo = samples
+        .map(|n| {
+            let seed = seed.unwrap_or(0);
+            monte_carlo_calibration_error(tool, &poses, visible.as_deref(), model, n as usize, seed)
+                .map(|mc| MonteCarloCalibrationError {
+                    samples: mc.samples,
+                    seed: mc.seed,
+                    bias_mm: [mc.bias_mm.x, mc.bias_mm.y, mc.bias_mm.z],
+                    covariance_mm2: rows(&mc.covariance_mm2),
+                    rms_mm: mc.rms_mm,
+                })
+                .map_err(|e| e.to_string())
+        })
+        .transpose()?;
+    let residual_rms_mm = fit.tip_covariance_mm2.trace().max(0.0).sqrt();
+    let understatement = first.rms_mm / residual_rms_mm;
+    Ok(PredictedCalibrationError {
+        tracker: tracker.to_string(),
+        model_id: *model_id,
+        bias_mm: [first.bias_mm.x, first.bias_mm.y, first.bias_mm.z],
+        covariance_mm2: rows(&first.covariance_mm2),
+        rms_mm: first.rms_mm,
+        residual_rms_mm,
+        understatement,
+        summary: comparison(
+            tracker,
+            fit.pts_rms_mm,
+            residual_rms_mm,
+            first.rms_mm,
+            first.bias_mm.norm(),
+            monte_carlo.as_ref(),
+        ),
+        monte_carlo,
+    })
+}
+
+/// The prediction against the residuals, in words (docs/method.md §3.9).
+fn comparison(
+    tracker: &str,
+    pts_rms: f64,
+    residual_rms: f64,
+    predicted_rms: f64,
+    bias: f64,
+    monte_carlo: Option<&MonteCarloCalibrationError>,
+) -> String {
+    let head = format!(
+        "The residuals (PTS RMS {pts_rms:.3} mm) suggest a tip error of {residual_rms:.3} mm RMS; the model of tracker \
+         {tracker:?} predicts {predicted_rms:.3} mm RMS for these poses ({bias:.3} mm of it a systematic bias that no \
+         residual shows)"
+    );
+    let ratio = predicted_rms / residual_rms;
+    let verdict = if !ratio.is_finite() {
+        format!("{head}.")
+    } else if ratio >= 1.0 {
+        format!("{head}: the residuals understate the calibration error {ratio:.1}-fold.")
+    } else {
+        format!("{head}: the residuals overstate it {:.1}-fold.", 1.0 / ratio)
+    };
+    match monte_carlo {
+        Some(mc) => format!(
+            "{verdict} The Monte-Carlo of {} samples gives {:.3} mm RMS (it includes the second-order terms that the \
+             first order omits).",
+            mc.samples, mc.rms_mm
+        ),
+        None => verdict,
+    }
+}
+
+fn rows(m: &trackerr_core::geometry::Mat3) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|r| [0, 1, 2].map(|c| m[(r, c)]))
+}
+
+/// A session's poses for a pivot calibration.
+pub struct SessionPoses {
+    /// Tool-to-tracker poses.
+    pub poses: Vec<Rigid>,
+    /// For a marker session, the frame each pose came from.
+    pub pose_frames: Option<Vec<usize>>,
+    /// For a marker session, the tool markers seen in each pose's frame (tool order).
+    pub visible: Option<Vec<Vec<bool>>>,
+}
+
+/// The poses of a session for a pivot calibration: a pose session's poses as
+/// stored, a marker session's frames registered to `tool` (docs/method.md
+/// §3.1), with the frame and seen markers of each pose.
+pub fn pivot_poses(data: SessionData, tool: &Tool) -> Result<SessionPoses, Failure> {
     match data {
-        SessionData::Poses(p) => Ok((p.poses, None)),
+        SessionData::Poses(p) => Ok(SessionPoses { poses: p.poses, pose_frames: None, visible: None }),
         data @ SessionData::Markers { .. } => {
             let frames = common::frames_for_tool(data, tool)?;
             let (poses, used) = register_frames(&tool.positions(), &frames);
@@ -166,7 +323,8 @@ pub fn pivot_poses(data: SessionData, tool: &Tool) -> Result<(Vec<Rigid>, Option
                     "no frame has 3 or more seen, non-collinear markers of the tool",
                 ));
             }
-            Ok((poses, Some(used)))
+            let visible = used.iter().map(|&j| frames.frame(j).1.to_vec()).collect();
+            Ok(SessionPoses { poses, pose_frames: Some(used), visible: Some(visible) })
         }
     }
 }
