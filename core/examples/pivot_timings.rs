@@ -1,0 +1,70 @@
+//! Timings of the pivot calibration methods (docs/method.md §3.3, "Methods")
+//! on scikit-surgery's recording (`testdata/pivot-sksurgery`): all 1151 poses
+//! and the first 100, each method the best of `RUNS` single-threaded calls
+//! (default 15), the motion check too. Prints one JSON object (seconds);
+//! `bench/pivot.sh` puts it next to scikit-surgerycalibration's figures from
+//! the same run (docs/performance.md, "Pivot calibration methods").
+//!
+//! `cargo run --release -p trackerr-core --example pivot_timings [RUNS]`
+
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use trackerr_core::geometry::{Mat3, Rigid, Vec3};
+use trackerr_core::pivot::iterative::IterativeOptions;
+use trackerr_core::pivot::motion::motion_of;
+use trackerr_core::pivot::ransac::RansacOptions;
+use trackerr_core::pivot::{PivotMethod, calibrate};
+
+fn poses() -> Vec<Rigid> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/pivot-sksurgery/poses");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("testdata/pivot-sksurgery/poses")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "txt"))
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .map(|f| {
+            let v: Vec<f64> =
+                std::fs::read_to_string(f).expect("pose").split_whitespace().map(|t| t.parse().expect("number")).collect();
+            Rigid { rotation: Mat3::from_fn(|r, c| v[4 * r + c]), translation: Vec3::new(v[3], v[7], v[11]) }
+        })
+        .collect()
+}
+
+fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
+    (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn main() {
+    let runs: usize = std::env::args().nth(1).map_or(15, |a| a.parse().expect("RUNS"));
+    let all = poses();
+    let methods = [
+        ("algebraic_s", PivotMethod::Algebraic),
+        ("sphere_fit_s", PivotMethod::Sphere),
+        ("ransac_seed0_s", PivotMethod::Ransac(RansacOptions::default())),
+        ("iterative_s", PivotMethod::Iterative(IterativeOptions::default())),
+    ];
+    let mut out = serde_json::Map::new();
+    for (label, set) in [("all_1151", &all[..]), ("first_100", &all[..100])] {
+        let mut row = serde_json::Map::new();
+        for (name, method) in &methods {
+            let t = best_of(runs, || {
+                black_box(calibrate(black_box(set), method).expect("calibrates"));
+            });
+            row.insert(name.to_string(), t.into());
+        }
+        row.insert("motion_check_s".into(), best_of(runs, || drop(black_box(motion_of(set)))).into());
+        out.insert(label.into(), row.into());
+    }
+    out.insert("runs".into(), runs.into());
+    println!("{}", serde_json::to_string_pretty(&out).expect("JSON"));
+}
