@@ -540,11 +540,16 @@ try {
         // The mock calibrates pose sessions only, the server predicts from marker sessions.
         const session = mode === 'mock' ? sessionId : pointer;
         check(session, 'needs a session of the tracker');
-        const params = { session, method: 'iterative', iterative: { k_sigma: 1.5, max_iterations: 20 }, ...(mode === 'mock' ? { predict_samples: 200, predict_seed: 1 } : {}) };
+        // The server: one rejection pass at 2σ, then the cap (clean data keep
+        // peeling at a k this low under PLUS's rule, so the cap is what stops
+        // it). The mock's simpler per-pose rule needs a lower k to drop any.
+        const iterative = mode === 'mock' ? { k_sigma: 1.5, max_iterations: 20 } : { k_sigma: 2, max_iterations: 2 };
+        const params = { session, method: 'iterative', iterative, predict_samples: 200, predict_seed: 1 };
         const id = await runJob('pivot_calibration', params);
         await waitResult(id);
         const result = (await apiCall('GET', `/jobs/${id}/result`)).json;
-        check(result.outliers?.length > 0, `k = 1.5 should leave poses out: ${JSON.stringify(result.outliers)}`);
+        check(result.outliers?.length > 0, `k = ${iterative.k_sigma} should leave poses out: ${JSON.stringify(result.outliers)}`);
+        check(result.predicted_error?.monte_carlo?.samples === 200, `the Monte-Carlo was asked for: ${JSON.stringify(result.predicted_error)}`);
         check(result.predicted_error, `the tracker has an active model now: ${result.predicted_error_unavailable}`);
         const note = await checkPivotView(result);
         await shot('results-pivot-predicted');
