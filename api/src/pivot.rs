@@ -221,10 +221,14 @@ impl PivotCalibrationResult {
 /// least squares of eq. 7, with a seeded Monte-Carlo of the same when asked.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PredictedCalibrationError {
-    /// The tracker whose model made the prediction.
-    pub tracker: String,
-    /// The model's id (its active model at the time of the run).
-    pub model_id: i64,
+    /// The model that made the prediction, in words (e.g. `model 3 of tracker "certus-1"`).
+    pub model: String,
+    /// The tracker whose active model made the prediction (absent for a model file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracker: Option<String>,
+    /// That model's id, as it was active when the job ran (absent for a model file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_id: Option<i64>,
     /// Expected tip error `E[p̂ − p]` (tool frame), mm.
     pub bias_mm: [f64; 3],
     /// Tip error covariance (tool frame), mm², row major.
@@ -258,6 +262,16 @@ pub struct MonteCarloCalibrationError {
     pub covariance_mm2: [[f64; 3]; 3],
     /// RMS tip error, mm.
     pub rms_mm: f64,
+}
+
+impl PivotCalibrationResult {
+    /// Sets the predicted calibration error, or the reason there is none.
+    pub fn set_prediction(&mut self, prediction: Result<PredictedCalibrationError, String>) {
+        match prediction {
+            Ok(p) => self.predicted_error = Some(p),
+            Err(reason) => self.predicted_error_unavailable = Some(reason),
+        }
+    }
 }
 
 impl From<&RansacOptions> for RansacSettings {

@@ -395,6 +395,15 @@ struct PivotArgs {
     /// iterative: at most this many solves (default 100).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     max_iterations: Option<u32>,
+    /// An error model (JSON) to predict the calibration error with (docs/method.md §3.9); needs --tool.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// With --model: also a Monte-Carlo of this many samples.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(2..=1_000_000))]
+    predict_samples: Option<u32>,
+    /// The Monte-Carlo's seed (default 0).
+    #[arg(long, requires = "predict_samples")]
+    predict_seed: Option<u64>,
     /// Print the `pivot_calibration` job result as JSON.
     #[arg(long)]
     json: bool,
@@ -580,6 +589,8 @@ fn pivot(args: PivotArgs) -> ExitCode {
             frame_rate_hz: args.frame_rate_hz,
         },
         method,
+        model: args.model.as_deref(),
+        predict: args.predict_samples.map(|n| (n as usize, args.predict_seed.unwrap_or(0))),
         json: args.json,
     };
     report(trackerr_server::cli::pivot::run(&input))

@@ -233,3 +233,36 @@ fn run_in_process_refuses_a_probe_held_still() {
         .expect_err("refused");
     assert!(err.contains("turned too little") && err.contains("rank") && err.contains("Record again"), "{err}");
 }
+
+/// The methods through the real binary: `--method ransac` flags outliers of
+/// the noisy recording (its inliers and outliers cover every pose), the
+/// summary says how many were left out, and settings of another method,
+/// `--model` without `--tool` and `--predict-samples` without `--model` are
+/// refused with what to do.
+#[test]
+fn binary_methods_and_their_refusals() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = write_csv_poses(dir.path(), "all.csv", &read_poses(&all_names()));
+    let file = path.to_str().expect("utf-8");
+    let out = trackerr(&["pivot", file, "--method", "ransac", "--seed", "2", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let (inliers, outliers) = (json["inliers"].as_array().unwrap().len(), json["outliers"].as_array().unwrap().len());
+    assert_eq!((inliers + outliers, json["method"].as_str()), (1151, Some("ransac")));
+    assert!(outliers > 0 && json["ransac"]["seed"] == 2, "{json}");
+    let out = trackerr(&["pivot", file, "--method", "iterative"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && text.contains("method iterative") && text.contains("left out"), "{text}");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../reference/table3-model.json");
+    let model = model.to_str().expect("utf-8");
+    for (args, says) in [
+        (vec!["--method", "sphere", "--seed", "1"], "--method ransac"),
+        (vec!["--k-sigma", "2"], "--method iterative"),
+        (vec!["--model", model], "--model needs --tool"),
+        (vec!["--predict-samples", "100"], "need --model"),
+    ] {
+        let out = trackerr(&[&["pivot", file][..], &args].concat());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && stderr.contains(says), "{args:?}: {stderr}");
+    }
+}

@@ -1,18 +1,22 @@
-//! `trackerr pivot FILE [--format F] [--tool TOOL.json|TOOL.rom] [--json]` and
-//! each format's options (docs/api.md, "Command line"): pivot calibration
-//! (docs/method.md §3.3) of one session file in any upload format.
+//! `trackerr pivot FILE [--format F] [--tool TOOL.json|TOOL.rom] [--method M]
+//! [--model MODEL.json] [--json]`, each format's options and each method's
+//! settings (docs/api.md, "Command line"): pivot calibration (docs/method.md
+//! §3.3) of one session file in any upload format, with the calibration
+//! error a model predicts for it (§3.9).
 //!
 //! Pose sessions are calibrated directly; marker sessions need the tool, whose
 //! geometry is registered onto every frame with at least three seen markers
 //! (docs/method.md §3.1) to give the poses.
 
 use crate::import::{self, Format, ParsedSession};
+use crate::services::pivot::{FitPoses, ModelSource, predicted};
 use std::fmt::Write as _;
 use std::path::Path;
 use std::str::FromStr;
 use trackerr_api::pivot::PivotCalibrationResult;
 use trackerr_api::tool::ToolSpec;
 use trackerr_core::geometry::Rigid;
+use trackerr_core::model::ErrorModel;
 use trackerr_core::pivot::motion::{MIN_SWING_DEG, Motion, check_motion, motion_of};
 use trackerr_core::pivot::{PivotFit, PivotMethod, calibrate, register_frames};
 use trackerr_core::tool::Tool;
@@ -32,12 +36,17 @@ pub struct PivotInput<'a> {
     pub options: import::Options,
     /// The calibration method, with its settings.
     pub method: PivotMethod,
+    /// An error model (JSON, as `GET /models/{id}` gives it) to predict the
+    /// calibration error with (docs/method.md §3.9); needs the tool.
+    pub model: Option<&'a Path>,
+    /// With `model`: also a Monte-Carlo of this many samples and this seed.
+    pub predict: Option<(usize, u64)>,
     /// Print the `pivot_calibration` job result as JSON.
     pub json: bool,
 }
 
 impl<'a> PivotInput<'a> {
-    /// The file alone: format guessed, no tool, no options, `algebraic`, a summary.
+    /// The file alone: format guessed, no tool, no options, `algebraic`, no model, a summary.
     pub fn new(file: &'a Path) -> Self {
         Self {
             file,
@@ -45,6 +54,8 @@ impl<'a> PivotInput<'a> {
             tool: None,
             options: import::Options::default(),
             method: PivotMethod::Algebraic,
+            model: None,
+            predict: None,
             json: false,
         }
     }
@@ -55,29 +66,61 @@ impl<'a> PivotInput<'a> {
 /// (pretty JSON). Every failure is a message for the user (exit non-zero).
 pub fn run(input: &PivotInput<'_>) -> Result<String, String> {
     let file = input.file;
-    let (format, session) = read_session(file, input.format, input.tool, &input.options)?;
+    let model = input.model.map(load_model).transpose()?;
+    if model.is_some() && input.tool.is_none() {
+        return Err("--model needs --tool: the prediction propagates the model through the tool's markers".into());
+    }
+    if input.predict.is_some() && model.is_none() {
+        return Err("--predict-samples and --predict-seed need --model".into());
+    }
+    let (format, session, tool) = read_session(file, input.format, input.tool, &input.options)?;
     let cannot = |e: &dyn std::fmt::Display| format!("cannot calibrate {}: {e}", file.display());
     let motion = motion_of(&session.poses).map_err(|e| cannot(&e))?;
     check_motion(&motion, MIN_SWING_DEG).map_err(|e| cannot(&e))?;
     let fit = calibrate(&session.poses, &input.method).map_err(|e| cannot(&e))?;
+    let mut result = PivotCalibrationResult::new(&input.method, &fit, &motion);
+    if let (Some((path, model)), Some(tool)) = (&model, &tool) {
+        let used =
+            FitPoses { poses: &session.poses, visible: session.visible.as_deref(), method: &input.method, fit: &fit };
+        result.set_prediction(predicted(ModelSource::File(path), model, tool, &used, input.predict));
+    }
     if input.json {
-        let mut result = PivotCalibrationResult::new(&input.method, &fit, &motion);
         result.pose_frames = session.pose_frames;
         serde_json::to_string_pretty(&result).map_err(|e| format!("cannot encode the result: {e}"))
     } else {
-        Ok(summary(file, format, &session, &input.method, &fit, &motion))
+        let mut text = summary(file, format, &session, &input.method, &fit, &motion);
+        match (&result.predicted_error, &result.predicted_error_unavailable) {
+            (Some(p), _) => {
+                let _ = writeln!(text, "predicted: {}", p.summary);
+            }
+            (None, Some(reason)) => {
+                let _ = writeln!(text, "no prediction: {reason}");
+            }
+            (None, None) => {}
+        }
+        Ok(text)
     }
+}
+
+/// Reads and validates an error model file (docs/method.md §2 and §4); the
+/// path, as given, labels the prediction.
+fn load_model(path: &Path) -> Result<(String, ErrorModel), String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read model {}: {e}", path.display()))?;
+    let model: ErrorModel =
+        serde_json::from_slice(&bytes).map_err(|e| format!("model {} is not valid model JSON: {e}", path.display()))?;
+    model.validate().map_err(|e| format!("model {} is refused: {e}", path.display()))?;
+    Ok((path.display().to_string(), model))
 }
 
 /// Reads a session file in any upload format (guessed from the file when
 /// `format` is absent) and gives its poses: as recorded, or registered from
-/// the markers with the tool (`tool`, required for marker sessions).
+/// the markers with the tool (`tool`, required for marker sessions); and the tool.
 pub(crate) fn read_session(
     file: &Path,
     format: Option<&str>,
     tool: Option<&Path>,
     options: &import::Options,
-) -> Result<(Format, Session), String> {
+) -> Result<(Format, Session, Option<Tool>), String> {
     let tool = tool.map(load_tool).transpose()?;
     let bytes = std::fs::read(file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
     let format = match format {
@@ -87,7 +130,7 @@ pub(crate) fn read_session(
     let parsed = import::parse_with(format, &bytes, tool.as_ref(), options, &import::Limits::default())
         .map_err(|e| format!("{}: {e}", file.display()))?;
     let session = poses_of(parsed, tool.as_ref()).map_err(|e| format!("{}: {e}", file.display()))?;
-    Ok((format, session))
+    Ok((format, session, tool))
 }
 
 /// Reads and validates a tool file: an NDI `.rom` definition (by its
@@ -189,6 +232,8 @@ pub(crate) struct Session {
     pub frames: usize,
     /// For a marker session, the frame each pose was registered from.
     pub pose_frames: Option<Vec<usize>>,
+    /// For a marker session, the tool markers seen in each pose's frame.
+    pub visible: Option<Vec<Vec<bool>>>,
 }
 
 /// Poses of a parsed session: as given, or registered from the markers of
@@ -196,7 +241,7 @@ pub(crate) struct Session {
 fn poses_of(parsed: ParsedSession, tool: Option<&Tool>) -> Result<Session, String> {
     match parsed {
         ParsedSession::Poses { frames, .. } => {
-            Ok(Session { frames: frames.poses.len(), poses: frames.poses, pose_frames: None })
+            Ok(Session { frames: frames.poses.len(), poses: frames.poses, pose_frames: None, visible: None })
         }
         ParsedSession::Markers { frames, .. } => {
             let tool = tool.ok_or("a marker session needs the tool: pass --tool TOOL.json (or TOOL.rom)")?;
@@ -204,7 +249,8 @@ fn poses_of(parsed: ParsedSession, tool: Option<&Tool>) -> Result<Session, Strin
             if poses.is_empty() {
                 return Err("no frame has 3 or more seen, non-collinear markers of the tool".into());
             }
-            Ok(Session { poses, frames: frames.len(), pose_frames: Some(used) })
+            let visible = used.iter().map(|&j| frames.frame(j).1.to_vec()).collect();
+            Ok(Session { poses, frames: frames.len(), pose_frames: Some(used), visible: Some(visible) })
         }
     }
 }

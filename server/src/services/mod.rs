@@ -6,6 +6,7 @@
 //! * [`error`]: the domain error, [`Error`];
 //! * [`json`]: JSON values to typed params, naming the field at fault;
 //! * [`models`]: the builtin models and the resolution of model references;
+//! * [`pivot`]: the calibration error a model predicts for a pivot calibration;
 //! * [`sessions`]: session statistics and the records a backend stores;
 //! * [`tokens`]: making API tokens;
 //! * [`tools`]: stored tools as geometry.
@@ -13,6 +14,7 @@
 pub mod error;
 pub mod json;
 pub mod models;
+pub mod pivot;
 pub mod sessions;
 pub mod tokens;
 pub mod tools;

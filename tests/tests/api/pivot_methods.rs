@@ -231,6 +231,7 @@ async fn the_active_model_predicts_the_calibration_error() {
     let (_, result) = app.run_job("pivot_calibration", params.clone()).await;
     let predicted = &result["predicted_error"];
     assert_eq!(predicted["model_id"], model["id"], "{result}");
+    assert_eq!(predicted["model"], format!("model {} of tracker \"{TRACKER}\"", model["id"]));
     assert_eq!(predicted["tracker"], TRACKER);
     let rms = predicted["rms_mm"].as_f64().unwrap();
     let mc = &predicted["monte_carlo"];
@@ -256,6 +257,26 @@ async fn the_active_model_predicts_the_calibration_error() {
     assert!(predicted["summary"].as_str().unwrap().contains("understate"), "{predicted}");
     let (_, again) = app.run_job("pivot_calibration", params).await;
     assert_eq!(again["predicted_error"], result["predicted_error"], "same seed, same figures");
+
+    // The command line with the same model file gives the same figures.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("poses.json");
+    std::fs::write(&file, rec.json_poses().to_string()).expect("write");
+    let root = trackerr_tests::repo_root();
+    let (tool, model) = (root.join("reference/bodies/standard-pointer.json"), root.join("reference/table3-model.json"));
+    let input = PivotInput {
+        tool: Some(&tool),
+        model: Some(&model),
+        predict: Some((4000, 3)),
+        json: true,
+        ..PivotInput::new(&file)
+    };
+    let cli: Value = serde_json::from_str(&trackerr_server::cli::pivot::run(&input).expect("cli")).expect("json");
+    for key in ["bias_mm", "covariance_mm2", "rms_mm", "residual_rms_mm", "understatement", "monte_carlo"] {
+        assert_eq!(cli["predicted_error"][key], predicted[key], "{key}");
+    }
+    assert!(cli["predicted_error"]["model"].as_str().unwrap().contains("table3-model.json"));
+    assert!(cli["predicted_error"].get("tracker").is_none());
 
     let (_, sphere) = app.run_job("pivot_calibration", json!({"session": session, "method": "sphere"})).await;
     assert!(sphere["predicted_error_unavailable"].as_str().unwrap().contains("sphere"), "{sphere}");

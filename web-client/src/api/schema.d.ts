@@ -904,7 +904,7 @@ export interface components {
         };
         /**
          * @description A seeded Monte-Carlo estimate of a calibration's tip error under a model
-         *     (docs/method.md §3.7): every sample perturbs every seen marker of every
+         *     (docs/method.md §3.9): every sample perturbs every seen marker of every
          *     pose with the model, registers, calibrates and compares with the noise-free tip.
          */
         MonteCarloCalibrationError: {
@@ -1033,6 +1033,17 @@ export interface components {
             iterative?: components["schemas"]["IterativeSettings"] | null;
             /** @description The calibration method (docs/method.md §3.3, "Methods"). */
             method?: components["schemas"]["PivotMethodName"];
+            /**
+             * Format: int32
+             * @description Also estimate the predicted calibration error by a Monte-Carlo of this
+             *     many samples (docs/method.md §3.9); the first-order prediction is always made.
+             */
+            predict_samples?: number | null;
+            /**
+             * Format: int64
+             * @description Seed of that Monte-Carlo (default 0): same seed, same figures.
+             */
+            predict_seed?: number | null;
             ransac?: components["schemas"]["RansacSettings"] | null;
             /**
              * Format: int64
@@ -1213,7 +1224,7 @@ export interface components {
         };
         /**
          * @description The error of a calibration's tip that a tracker's two-component model
-         *     predicts for the calibration's own poses (docs/method.md §3.7; paper §8.1,
+         *     predicts for the calibration's own poses (docs/method.md §3.9; paper §8.1,
          *     Fig. 13): the bias from the systematic part and the covariance from the
          *     random part, propagated to first order through registration and the
          *     least squares of eq. 7, with a seeded Monte-Carlo of the same when asked.
@@ -1223,11 +1234,13 @@ export interface components {
             bias_mm: number[];
             /** @description Tip error covariance (tool frame), mm², row major. */
             covariance_mm2: number[][];
+            /** @description The model that made the prediction, in words (e.g. `model 3 of tracker "certus-1"`). */
+            model: string;
             /**
              * Format: int64
-             * @description The model's id (its active model at the time of the run).
+             * @description That model's id, as it was active when the job ran (absent for a model file).
              */
-            model_id: number;
+            model_id?: number | null;
             monte_carlo?: components["schemas"]["MonteCarloCalibrationError"] | null;
             /**
              * Format: double
@@ -1241,8 +1254,8 @@ export interface components {
             rms_mm: number;
             /** @description The comparison in words. */
             summary: string;
-            /** @description The tracker whose model made the prediction. */
-            tracker: string;
+            /** @description The tracker whose active model made the prediction (absent for a model file). */
+            tracker?: string | null;
             /**
              * Format: double
              * @description `rms_mm / residual_rms_mm`: how many times the residuals understate

@@ -14,20 +14,16 @@ use crate::jobs::budget::{self, Estimate};
 use crate::jobs::registry::JobKind;
 use crate::jobs::{Failure, JobContext};
 use crate::services::Error;
+use crate::services::pivot::{FitPoses, ModelSource, predicted};
 use crate::store::Db;
 use crate::store::sessions::SessionData;
 use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
-use trackerr_api::pivot::{
-    IterativeSettings, MonteCarloCalibrationError, PivotCalibrationResult, PivotMethodName, PredictedCalibrationError,
-    RansacSettings,
-};
+use trackerr_api::pivot::{IterativeSettings, PivotCalibrationResult, PivotMethodName, RansacSettings};
 use trackerr_api::session::SessionKind;
-use trackerr_core::calibration_error::{monte_carlo_calibration_error, predict_calibration_error};
 use trackerr_core::geometry::Rigid;
-use trackerr_core::model::ErrorModel;
 use trackerr_core::pivot::motion::{MIN_SWING_DEG, check_motion, motion_of};
-use trackerr_core::pivot::{MIN_POSES, PivotFit, PivotMethod, calibrate, register_frames};
+use trackerr_core::pivot::{MIN_POSES, PivotMethod, calibrate, register_frames};
 use trackerr_core::tool::Tool;
 
 /// Params of `pivot_calibration`.
@@ -181,121 +177,20 @@ impl JobKind for PivotCalibration {
                 result.pose_frames = pose_frames;
                 progress.check()?;
                 progress.stage("prediction", 0.7);
-                let used = Used { poses: &poses, visible: visible.as_deref(), inliers: &fit.inliers };
-                match predicted(&tracker, model.as_ref(), &tool, &method, &fit, used, p.predict_samples, p.predict_seed)
-                {
-                    Ok(prediction) => result.predicted_error = Some(prediction),
-                    Err(reason) => result.predicted_error_unavailable = Some(reason),
-                }
+                let Some((model_id, model)) = &model else {
+                    result.predicted_error_unavailable =
+                        Some(format!("tracker {tracker:?} has no active model to predict the calibration error with"));
+                    return Ok(result);
+                };
+                let source = ModelSource::Tracker { tracker: &tracker, model_id: *model_id };
+                let used = FitPoses { poses: &poses, visible: visible.as_deref(), method: &method, fit: &fit };
+                let monte_carlo = p.predict_samples.map(|n| (n as usize, p.predict_seed.unwrap_or(0)));
+                result.set_prediction(predicted(source, model, &tool, &used, monte_carlo));
                 Ok(result)
             })
             .await?;
         Ok(result)
     }
-}
-
-/// The poses a fit used, with their visibility masks.
-struct Used<'a> {
-    poses: &'a [Rigid],
-    visible: Option<&'a [Vec<bool>]>,
-    inliers: &'a [usize],
-}
-
-/// The calibration error that the tracker's model predicts for the fit's
-/// poses (docs/method.md §3.9), compared with what the residuals suggest;
-/// the reason in words when there is none.
-#[allow(clippy::too_many_arguments)]
-fn predicted(
-    tracker: &str,
-    model: Option<&(i64, ErrorModel)>,
-    tool: &Tool,
-    method: &PivotMethod,
-    fit: &PivotFit,
-    used: Used<'_>,
-    samples: Option<u32>,
-    seed: Option<u64>,
-) -> Result<PredictedCalibrationError, String> {
-    let Some((model_id, model)) = model else {
-        return Err(format!("tracker {tracker:?} has no active model to predict the calibration error with"));
-    };
-    if matches!(method, PivotMethod::Sphere) {
-        return Err("the prediction propagates through the least squares of eq. 7; the sphere fit is another \
-                    estimator: calibrate with method algebraic, ransac or iterative for it"
-            .into());
-    }
-    let poses: Vec<Rigid> = used.inliers.iter().map(|&i| used.poses[i]).collect();
-    let visible: Option<Vec<Vec<bool>>> = used.visible.map(|v| used.inliers.iter().map(|&i| v[i].clone()).collect());
-    let first = predict_calibration_error(tool, &poses, visible.as_deref(), model).map_err(|e| e.to_string())?;
-    let monte_carlo = samples
-        .map(|n| {
-            let seed = seed.unwrap_or(0);
-            monte_carlo_calibration_error(tool, &poses, visible.as_deref(), model, n as usize, seed)
-                .map(|mc| MonteCarloCalibrationError {
-                    samples: mc.samples,
-                    seed: mc.seed,
-                    bias_mm: [mc.bias_mm.x, mc.bias_mm.y, mc.bias_mm.z],
-                    covariance_mm2: rows(&mc.covariance_mm2),
-                    rms_mm: mc.rms_mm,
-                })
-                .map_err(|e| e.to_string())
-        })
-        .transpose()?;
-    let residual_rms_mm = fit.tip_covariance_mm2.trace().max(0.0).sqrt();
-    let understatement = first.rms_mm / residual_rms_mm;
-    Ok(PredictedCalibrationError {
-        tracker: tracker.to_string(),
-        model_id: *model_id,
-        bias_mm: [first.bias_mm.x, first.bias_mm.y, first.bias_mm.z],
-        covariance_mm2: rows(&first.covariance_mm2),
-        rms_mm: first.rms_mm,
-        residual_rms_mm,
-        understatement,
-        summary: comparison(
-            tracker,
-            fit.pts_rms_mm,
-            residual_rms_mm,
-            first.rms_mm,
-            first.bias_mm.norm(),
-            monte_carlo.as_ref(),
-        ),
-        monte_carlo,
-    })
-}
-
-/// The prediction against the residuals, in words (docs/method.md §3.9).
-fn comparison(
-    tracker: &str,
-    pts_rms: f64,
-    residual_rms: f64,
-    predicted_rms: f64,
-    bias: f64,
-    monte_carlo: Option<&MonteCarloCalibrationError>,
-) -> String {
-    let head = format!(
-        "The residuals (PTS RMS {pts_rms:.3} mm) suggest a tip error of {residual_rms:.3} mm RMS; the model of tracker \
-         {tracker:?} predicts {predicted_rms:.3} mm RMS for these poses ({bias:.3} mm of it a systematic bias that no \
-         residual shows)"
-    );
-    let ratio = predicted_rms / residual_rms;
-    let verdict = if !ratio.is_finite() {
-        format!("{head}.")
-    } else if ratio >= 1.0 {
-        format!("{head}: the residuals understate the calibration error {ratio:.1}-fold.")
-    } else {
-        format!("{head}: the residuals overstate it {:.1}-fold.", 1.0 / ratio)
-    };
-    match monte_carlo {
-        Some(mc) => format!(
-            "{verdict} The Monte-Carlo of {} samples gives {:.3} mm RMS (it includes the second-order terms that the \
-             first order omits).",
-            mc.samples, mc.rms_mm
-        ),
-        None => verdict,
-    }
-}
-
-fn rows(m: &trackerr_core::geometry::Mat3) -> [[f64; 3]; 3] {
-    [0, 1, 2].map(|r| [0, 1, 2].map(|c| m[(r, c)]))
 }
 
 /// A session's poses for a pivot calibration.
