@@ -223,7 +223,12 @@ function predictedCard(r: PivotResult): HTMLElement {
   const mc = p.monte_carlo;
   add(
     card,
-    h('p', { class: 'hint' }, 'Tracker ', h('a', { href: href('trackers', [p.tracker]) }, p.tracker), `, its active model #${p.model_id}: first-order propagation of the model through registration and eq. 7 (tool frame).`),
+    h(
+      'p',
+      { class: 'hint' },
+      p.tracker ? ['Tracker ', h('a', { href: href('trackers', [p.tracker]) }, p.tracker), `, its active model #${p.model_id}`] : p.model,
+      ': first-order propagation of the model through registration and eq. 7 (tool frame).',
+    ),
     h('p', { 'data-testid': 'pivot-predicted-summary' }, p.summary),
     table(
       ['', 'value'],
