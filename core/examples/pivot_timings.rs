@@ -27,8 +27,11 @@ fn poses() -> Vec<Rigid> {
     files
         .iter()
         .map(|f| {
-            let v: Vec<f64> =
-                std::fs::read_to_string(f).expect("pose").split_whitespace().map(|t| t.parse().expect("number")).collect();
+            let v: Vec<f64> = std::fs::read_to_string(f)
+                .expect("pose")
+                .split_whitespace()
+                .map(|t| t.parse().expect("number"))
+                .collect();
             Rigid { rotation: Mat3::from_fn(|r, c| v[4 * r + c]), translation: Vec3::new(v[3], v[7], v[11]) }
         })
         .collect()

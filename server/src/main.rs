@@ -20,7 +20,7 @@ enum Command {
     /// Run the HTTP server.
     Serve(Box<ServeArgs>),
     /// Pivot calibration of one session file.
-    Pivot(PivotArgs),
+    Pivot(Box<PivotArgs>),
     /// Run the paper's experiments R1–R7 and print the claim table (docs/method.md §7).
     Reproduce(ReproduceArgs),
     /// Create, list or revoke API tokens.
@@ -567,7 +567,7 @@ async fn shutdown_signal() {
     }
 }
 
-fn pivot(args: PivotArgs) -> ExitCode {
+fn pivot(args: Box<PivotArgs>) -> ExitCode {
     if let Some(columns) = &args.columns
         && columns.contains(&0)
     {
