@@ -110,14 +110,29 @@ pub fn calibration(repeats: u64, models: u64, n_poses: u64, poses: &PoseSource) 
     )
 }
 
-/// `pivot_calibration` with `predict_samples`: samples × poses Monte-Carlo
-/// calibration poses (docs/method.md §3.9), at the cost of a simulated one.
-pub fn predicted_calibration(samples: u64, poses: u64) -> Estimate {
-    Estimate::new(
-        samples as f64 * poses as f64 * CALIBRATION_POSE_SECONDS,
-        format!("predict_samples × poses = {samples} × {poses} calibration poses"),
-        &["predict_samples"],
-    )
+/// Seconds per RANSAC iteration and pose: the inlier test of every pose
+/// against each model, with its share of the refits (`bench/pivot.sh`: 445 µs
+/// for 10 iterations × 1151 poses, about 40 ns, rounded up).
+pub const RANSAC_POSE_SECONDS: f64 = 5.0e-8;
+
+/// `pivot_calibration`'s costs beyond one calibration: `iterations × poses`
+/// RANSAC inlier tests (method `ransac`) and `predict_samples × poses`
+/// Monte-Carlo calibration poses (docs/method.md §3.9), at the cost of a
+/// simulated one; `None` when it asks for neither.
+pub fn pivot(ransac_iterations: Option<u64>, predict_samples: Option<u64>, poses: u64) -> Option<Estimate> {
+    let mut parts = Vec::new();
+    let (mut seconds, mut fields) = (0.0, Vec::new());
+    if let Some(n) = ransac_iterations {
+        seconds += n as f64 * poses as f64 * RANSAC_POSE_SECONDS;
+        parts.push(format!("ransac.iterations × poses = {n} × {poses} inlier tests"));
+        fields.push("ransac.iterations");
+    }
+    if let Some(n) = predict_samples {
+        seconds += n as f64 * poses as f64 * CALIBRATION_POSE_SECONDS;
+        parts.push(format!("predict_samples × poses = {n} × {poses} calibration poses"));
+        fields.push("predict_samples");
+    }
+    (!fields.is_empty()).then(|| Estimate::new(seconds, parts.join(", "), &fields))
 }
 
 /// `simulate_laparoscope`: poses × collars × models × (levels + 1 for a

@@ -288,3 +288,30 @@ async fn the_active_model_predicts_the_calibration_error() {
         .await;
     assert_eq!(error_fields(&expect_problem(r, 422).await), ["predict_seed"]);
 }
+
+/// RANSAC's iterations and the prediction's Monte-Carlo count against the
+/// compute budget (`--max-job-seconds`): over it, 422 naming the parameter.
+#[tokio::test]
+async fn ransac_and_the_monte_carlo_count_against_the_budget() {
+    let rec = PivotRecording::synthesize(300);
+    let app = trackerr_tests::spawn_app_with(|c| c.max_job_seconds = 1).await;
+    assert_eq!(app.post_json("/api/v1/trackers", &json!({"name": TRACKER})).await.status(), 201);
+    assert_eq!(app.post_json("/api/v1/tools", &rec.tool_json(TOOL)).await.status(), 201);
+    let session = upload(&app, &rec.json_poses()).await;
+    for (params, field) in [
+        (json!({"session": session, "method": "ransac", "ransac": {"iterations": 100000}}), "ransac.iterations"),
+        (json!({"session": session, "predict_samples": 1000000}), "predict_samples"),
+    ] {
+        let r = app.post_json("/api/v1/jobs", &json!({"kind": "pivot_calibration", "params": params})).await;
+        let problem = expect_problem(r, 422).await;
+        assert_eq!(error_fields(&problem), [field], "{problem}");
+        assert!(problem.to_string().contains("--max-job-seconds"), "{problem}");
+    }
+    let r = app
+        .post_json(
+            "/api/v1/jobs",
+            &json!({"kind": "pivot_calibration", "params": {"session": session, "method": "ransac"}}),
+        )
+        .await;
+    assert_eq!(r.status(), 202, "ten iterations are within any budget");
+}

@@ -114,9 +114,15 @@ impl JobKind for PivotCalibration {
     type Output = PivotCalibrationResult;
 
     async fn estimate(p: &Params, db: &Db) -> Result<Option<Estimate>, Error> {
-        let Some(samples) = p.predict_samples else { return Ok(None) };
+        let iterations = match p.method {
+            PivotMethodName::Ransac => Some(u64::from(p.ransac.unwrap_or_default().iterations)),
+            _ => None,
+        };
+        if iterations.is_none() && p.predict_samples.is_none() {
+            return Ok(None);
+        }
         let session = common::session(db, p.session).await?;
-        Ok(Some(budget::predicted_calibration(samples.into(), session.frame_count as u64)))
+        Ok(budget::pivot(iterations, p.predict_samples.map(u64::from), session.frame_count as u64))
     }
 
     async fn validate(mut p: Params, db: &Db) -> Result<Params, Error> {
