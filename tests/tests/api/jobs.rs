@@ -239,7 +239,8 @@ async fn pivot_job_matches_the_command_line_on(app: TestApp) {
 #[tokio::test]
 async fn failed_jobs_explain_and_have_no_result() {
     let app = with_tracker(spawn_app().await).await;
-    // Three poses about one axis: degenerate.
+    // Three poses about one axis: degenerate, refused by the motion check
+    // before a job exists (docs/method.md §3.3).
     let mut csv = String::from("frame,time,m00,m01,m02,m03,m10,m11,m12,m13,m20,m21,m22,m23,m30,m31,m32,m33\n");
     for j in 0..3 {
         let a = (j as f64 * 10.0).to_radians();
@@ -247,13 +248,19 @@ async fn failed_jobs_explain_and_have_no_result() {
         csv.push_str(&format!("{j},{j},{c},{},0,10,{s},{c},0,20,0,0,1,30,0,0,0,1\n", -s));
     }
     let session = upload_poses(&app, &csv).await;
-    let job = app.submit_job("pivot_calibration", json!({"session": session})).await;
+    let p = refused(&app, "pivot_calibration", json!({"session": session}), 422).await;
+    assert!(p["detail"].as_str().unwrap().contains("rank 5 of 6"), "{p}");
+    // scikit-surgery's noisy recording asked for a RANSAC consensus of 99 %:
+    // the data can only tell at run time, so the job fails and says why.
+    let session = upload_poses(&app, &csv_poses()).await;
+    let params = json!({"session": session, "method": "ransac", "ransac": {"consensus": 0.99}});
+    let job = app.submit_job("pivot_calibration", params).await;
     let id = job["id"].as_i64().unwrap();
     assert_eq!(app.run_pending_jobs().await, 1);
     let done = app.job(id).await;
     assert_eq!(done["status"], "failed", "{done}");
     assert_eq!(done["error"]["title"], "cannot calibrate");
-    assert!(done["error"]["detail"].as_str().unwrap().contains("degenerate"), "{done}");
+    assert!(done["error"]["detail"].as_str().unwrap().contains("no consensus"), "{done}");
     let p = expect_problem(app.get(&format!("/api/v1/jobs/{id}/result")).await, 409).await;
     assert!(p["detail"].as_str().unwrap().contains("failed"));
 }
