@@ -8,7 +8,8 @@
 // Prints `listening on http://ADDR` once ready (as the real server does).
 // With --token, every API call needs `Authorization: Bearer SECRET`.
 // Pivot calibrations of pose sessions are really solved (least squares, with
-// RANSAC or iterative rejection when asked; the predicted error is canned);
+// RANSAC or iterative rejection when asked; the predicted error is canned),
+// and so are spin calibrations (the shaft axis from the mean rotation);
 // the other job kinds answer plausible, fixed results.
 import http from 'node:http';
 import fs from 'node:fs';
@@ -297,6 +298,77 @@ function pivot(frames, params = {}, meta = {}) {
   return result;
 }
 
+// ---------- spin calibration: the shaft axis of a tool spun about it ----------
+const dot = (u, v) => u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+const cross = (u, v) => [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+const normed = (v) => {
+  const n = Math.hypot(...v);
+  return v.map((x) => x / n);
+};
+const rotOf = (f) => f.matrix.slice(0, 3).map((r) => r.slice(0, 3));
+/** Rᵀ v and R v of a 3×3. */
+const tMul = (R, v) => [0, 1, 2].map((j) => R[0][j] * v[0] + R[1][j] * v[1] + R[2][j] * v[2]);
+const mulV = (R, v) => R.map((r) => dot(r, v));
+const rad2deg = 180 / Math.PI;
+
+/**
+ * The axis as the server defines it: the eigenvector of R̄ᵀR̄ (R̄ the mean
+ * rotation) with the largest eigenvalue, by power iteration (the other two
+ * eigenvalues are cos²-small for any real spin); with a tip, pointing from
+ * the tip towards the tool origin. The rest of the figures follow the
+ * result's definitions in outline.
+ */
+function spin(frames, params, tool) {
+  const poses = frames.frames;
+  if (poses.length < 3) throw new Error('at least 3 poses');
+  const Rs = poses.map(rotOf);
+  const Rm = [0, 1, 2].map((i) => [0, 1, 2].map((j) => Rs.reduce((a, R) => a + R[i][j], 0) / Rs.length));
+  const M = [0, 1, 2].map((i) => [0, 1, 2].map((j) => Rm[0][i] * Rm[0][j] + Rm[1][i] * Rm[1][j] + Rm[2][i] * Rm[2][j]));
+  const ev = eig3(M);
+  if (ev[0] - ev[1] < 1e-9) throw new Error('the poses do not spin about one axis: too little rotation');
+  let a = normed([1, 0.7, 0.3]);
+  for (let k = 0; k < 2000; k++) a = normed(mulV(M, a));
+  const tip = params.tip ?? null;
+  if (tip ? dot(a, tip) > 0 : a[[0, 1, 2].reduce((b, i) => (Math.abs(a[i]) > Math.abs(a[b]) ? i : b), 0)] < 0) a = a.map((x) => -x);
+  const dirs = Rs.map((R) => mulV(R, a));
+  const axisTracker = normed(mulV(Rm, a));
+  const angles = dirs.map((d) => Math.acos(Math.min(1, Math.max(-1, dot(d, axisTracker)))));
+  const wobble = Math.sqrt(angles.reduce((s, x) => s + x * x, 0) / angles.length);
+  const noise = wobble * Math.sqrt(poses.length / Math.max(1, poses.length - 2));
+  const uncertainty = noise / Math.sqrt(poses.length);
+  const cov = [0, 1, 2].map((i) => [0, 1, 2].map((j) => ((uncertainty ** 2) / 2) * ((i === j ? 1 : 0) - a[i] * a[j])));
+  // Spin angle of each pose about the axis, relative to the first pose.
+  const e1 = normed(cross(a, Math.abs(a[0]) < 0.9 ? [1, 0, 0] : [0, 1, 0]));
+  const spins = Rs.map((R) => {
+    const u = tMul(Rs[0], mulV(R, e1)); // R₀ᵀ R_i e1, in the tool frame
+    return Math.atan2(dot(cross(e1, u), a), dot(e1, u));
+  });
+  const mean = spins.reduce((s, x) => s + x, 0) / spins.length;
+  const spinRms = Math.sqrt(spins.reduce((s, x) => s + (x - mean) ** 2, 0) / spins.length);
+  const result = {
+    axis: a,
+    axis_tracker: axisTracker,
+    axis_covariance_rad2: cov,
+    uncertainty_deg: uncertainty * rad2deg,
+    noise_deg: noise * rad2deg,
+    spin_rms_deg: spinRms * rad2deg,
+    spin_range_deg: (Math.max(...spins) - Math.min(...spins)) * rad2deg,
+    wobble_deg: wobble * rad2deg,
+    frames_used: poses.length,
+  };
+  if (tip) {
+    const x = normed(cross(Math.abs(a[0]) < 0.9 ? [1, 0, 0] : [0, 1, 0], a));
+    const y = cross(a, x);
+    result.tip = tip;
+    result.tip_frame = [[x[0], y[0], a[0], tip[0]], [x[1], y[1], a[1], tip[1]], [x[2], y[2], a[2], tip[2]], [0, 0, 0, 1]];
+    if (tool) {
+      const { builtin: _b, ...spec } = structuredClone(tool);
+      result.tool = { ...spec, tip, shaft_axis: a };
+    }
+  }
+  return result;
+}
+
 // ---------- canned results ----------
 function evalF(sys, theta, phi) {
   return ['x', 'y', 'z'].map((a) => sys.terms.reduce((s, t, i) => s + sys.coefficients[a][i] * theta ** t.theta * phi ** t.phi, 0));
@@ -429,6 +501,10 @@ function startJob(kind, params) {
         if (kind === 'pivot_calibration') {
           const s = sessions.get(Number(params.session));
           j.result = pivot(s.frames, params, s.meta);
+        } else if (kind === 'spin_calibration') {
+          const s = sessions.get(Number(params.session));
+          const tip = params.pivot_job != null ? jobs.get(params.pivot_job).result.tip : params.tip;
+          j.result = spin(s.frames, { tip }, tools.get(params.tool ?? s.meta.tool));
         } else if (kind === 'fit_error_model') j.result = fitResult(j);
         else j.result = CANNED[kind](j);
         finish(j, 'succeeded');
@@ -441,13 +517,24 @@ function startJob(kind, params) {
   }, 100);
   return j;
 }
-const KINDS = ['pivot_calibration', 'reference_body', 'fit_error_model', 'synthesize_session', 'simulate_calibration', 'simulate_visibility', 'simulate_laparoscope', 'validate_estimation', 'reproduce_paper'];
+const KINDS = ['pivot_calibration', 'spin_calibration', 'reference_body', 'fit_error_model', 'synthesize_session', 'simulate_calibration', 'simulate_visibility', 'simulate_laparoscope', 'validate_estimation', 'reproduce_paper'];
 function checkParams(kind, p) {
   const errors = [];
-  if (['pivot_calibration', 'reference_body', 'simulate_visibility'].includes(kind)) {
+  if (['pivot_calibration', 'spin_calibration', 'reference_body', 'simulate_visibility'].includes(kind)) {
     if (!Number.isInteger(p.session)) errors.push({ field: 'params.session', message: 'a session id is required' });
     else if (!sessions.has(p.session)) return { status: 404, detail: `no session ${p.session}` };
-    else if (kind === 'pivot_calibration' && sessions.get(p.session).frames.kind !== 'poses') errors.push({ field: 'params.session', message: 'the mock calibrates pose sessions only' });
+    else if (kind.endsWith('_calibration') && sessions.get(p.session).frames.kind !== 'poses') errors.push({ field: 'params.session', message: 'the mock calibrates pose sessions only' });
+  }
+  if (kind === 'spin_calibration') {
+    const known = ['session', 'tool', 'tip', 'pivot_job'];
+    for (const k of Object.keys(p)) if (!known.includes(k)) errors.push({ field: `params.${k}`, message: 'unknown field' });
+    if (p.tool != null && !tools.has(p.tool)) errors.push({ field: 'params.tool', message: `no tool ${p.tool}` });
+    if (p.tip != null && p.pivot_job != null) errors.push({ field: 'params.tip', message: 'at most one of tip and pivot_job' }, { field: 'params.pivot_job', message: 'at most one of tip and pivot_job' });
+    else if (p.tip != null && !(Array.isArray(p.tip) && p.tip.length === 3 && p.tip.every(Number.isFinite))) errors.push({ field: 'params.tip', message: 'three finite numbers, mm' });
+    else if (p.pivot_job != null) {
+      const pj = jobs.get(p.pivot_job);
+      if (!pj || pj.kind !== 'pivot_calibration' || pj.status !== 'succeeded') errors.push({ field: 'params.pivot_job', message: `job ${p.pivot_job} is not a succeeded pivot_calibration job` });
+    }
   }
   if (kind === 'pivot_calibration') {
     const known = ['session', 'tool', 'method', 'ransac', 'iterative', 'predict_samples', 'predict_seed'];

@@ -76,6 +76,44 @@ function csvPoses() {
   return rows.join('\n') + '\n';
 }
 
+// ---------- a spin recording: a tool spun about its own shaft, its tip fixed ----------
+const normalize = (v) => {
+  const n = Math.hypot(...v);
+  return v.map((x) => x / n);
+};
+/** Rodrigues: the rotation by `angle` (rad) about the unit `axis`. */
+function rot(axis, angle) {
+  const [x, y, z] = axis;
+  const c = Math.cos(angle);
+  const s = Math.sin(angle);
+  const C = 1 - c;
+  return [
+    [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+    [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+    [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
+  ];
+}
+const mat3 = (A, B) => A.map((r) => [0, 1, 2].map((j) => r[0] * B[0][j] + r[1] * B[1][j] + r[2] * B[2][j]));
+/**
+ * A `json` pose session of a tool spun about its shaft `a` (tool frame, unit)
+ * through ±`halfRangeDeg`, its tip `p` (tool frame) held at `q` (tracker
+ * frame): R_i = R_0 · Rot(a, θ_i), T_i = q − R_i p. A 1e-7 rad wobble about
+ * a perpendicular, alternating in sign, keeps the residual noise above zero
+ * without moving the axis (second order: ~1e-14).
+ */
+function spinRecording(a, p, q, { halfRangeDeg = 60, poses = 41 } = {}) {
+  const rad = Math.PI / 180;
+  const R0 = mat3(rot([1, 0, 0], 20 * rad), rot([0, 1, 0], -15 * rad));
+  const b = normalize([a[1], -a[0], 0].some((x) => x) ? [a[1], -a[0], 0] : [1, 0, 0]);
+  const frames = Array.from({ length: poses }, (_, i) => {
+    const theta = (-halfRangeDeg + (2 * halfRangeDeg * i) / (poses - 1)) * rad;
+    const R = mat3(mat3(R0, rot(a, theta)), rot(b, (i % 2 ? 1 : -1) * 1e-7));
+    const T = [0, 1, 2].map((k) => q[k] - (R[k][0] * p[0] + R[k][1] * p[1] + R[k][2] * p[2]));
+    return { t: i / 30, matrix: [[...R[0], T[0]], [...R[1], T[1]], [...R[2], T[2]], [0, 0, 0, 1]] };
+  });
+  return { kind: 'poses', frame_rate_hz: 30, frames };
+}
+
 // ---------- the server ----------
 let mock = null;
 let base = process.env.TRACKERR_URL?.replace(/\/$/, '');
@@ -445,6 +483,87 @@ try {
       await shot('results-pivot-ransac');
       return `job #${id}: ${note}`;
     });
+
+  // Optional against a real server: spin_calibration is being added there.
+  if (uploaded)
+    await step(
+      'Results: spin calibration — axis and stored tool',
+      async () => {
+        const a = normalize([0.1, 1, -0.05]); // the shaft, tool frame: from the tip towards the origin
+        const tip = [0, -130, 0]; // standard-pointer's tip
+        const up = await apiCall('POST', `/trackers/${tracker}/sessions?tool=standard-pointer&format=json`, spinRecording(a, tip, [-235, -140, -2206]));
+        check(up.status === 201, `the spin recording was refused (${up.status}): ${up.json?.detail ?? JSON.stringify(up.json)}`);
+        const spinSession = up.json.id;
+        // The form: only one of pivot_job and tip is written.
+        await page.goto(`${base}/#/jobs?kind=spin_calibration&session=${spinSession}`);
+        await page.getByTestId('spin-options').waitFor();
+        const params = async () => JSON.parse(await page.getByTestId('job-params').inputValue());
+        let p = await params();
+        check(p.session === spinSession && !('tip' in p) && !('pivot_job' in p), `the spin form should start with the session and no tip: ${JSON.stringify(p)}`);
+        let picked = 'no pivot job to pick';
+        if (succeeded && jobId != null) {
+          await page.locator(`[data-testid="spin-pivot-job"] option[value="${jobId}"]`).waitFor({ state: 'attached' });
+          await page.getByTestId('spin-tip-source').selectOption('pivot_job');
+          p = await params();
+          check(Number.isInteger(p.pivot_job) && !('tip' in p), `a pivot job and no tip expected: ${JSON.stringify(p)}`);
+          await page.getByTestId('spin-pivot-job').selectOption(String(jobId));
+          p = await params();
+          check(p.pivot_job === jobId, `pivot_job ${jobId} expected: ${JSON.stringify(p)}`);
+          picked = `pivot job #${jobId} offered`;
+        }
+        await page.getByTestId('spin-tip-source').selectOption('tip');
+        for (const [k, axis] of ['x', 'y', 'z'].entries()) {
+          await page.getByTestId(`spin-tip-${axis}`).fill(String(tip[k]));
+          await page.getByTestId(`spin-tip-${axis}`).dispatchEvent('change');
+        }
+        p = await params();
+        check(JSON.stringify(p.tip) === JSON.stringify(tip) && !('pivot_job' in p), `the tip and no pivot job expected: ${JSON.stringify(p)}`);
+        const [resp] = await Promise.all([page.waitForResponse((r) => r.url().endsWith('/api/v1/jobs') && r.request().method() === 'POST'), page.getByTestId('job-start').click()]);
+        check(resp.status() === 202, `POST /jobs answered ${resp.status()}: ${(await resp.text()).slice(0, 300)}`);
+        const id = (await resp.json()).id;
+        const { status } = await waitJobRow(id);
+        check(status === 'succeeded', `the spin job ended ${status}: ${await page.getByTestId(`job-${id}`).textContent()}`);
+        await page.getByTestId(`result-${id}`).click();
+        await page.waitForURL((u) => u.hash === `#/results/${id}`);
+        // The axis shown, and drawn, is the one the poses were spun about.
+        const shown = JSON.parse(await page.getByTestId('spin-axis').getAttribute('data-value'));
+        const off = (v) => Math.max(...v.map((x, i) => Math.abs(x - a[i])));
+        check(off(shown) < 1e-6, `the view's axis ${JSON.stringify(shown)} differs from the spin axis ${JSON.stringify(a)} by ${off(shown)}`);
+        await page.getByTestId('spin-summary').waitFor();
+        const unc = await page.getByTestId('spin-uncertainty').textContent();
+        check(unc.endsWith('°'), `the uncertainty should be shown in degrees: "${unc}"`);
+        await plotted('plot-spin-axis');
+        const line = await page.getByTestId('plot-spin-axis').evaluate((gd) => {
+          const t = gd.data.find((d) => d.name === 'shaft axis');
+          return t && { x: [...t.x], y: [...t.y], z: [...t.z] };
+        });
+        check(line, 'the plot should draw the shaft axis');
+        const d = normalize([line.x[1] - line.x[0], line.y[1] - line.y[0], line.z[1] - line.z[0]]);
+        check(off(d) < 1e-6 && Math.hypot(line.x[0] - tip[0], line.y[0] - tip[1], line.z[0] - tip[2]) < 1e-6, `the drawn axis ${JSON.stringify(line)} should start at the tip along ${JSON.stringify(a)}`);
+        await shot('results-spin');
+        // Store the tool: prefilled name, then a free one (201), the same again (409), a bad one (422).
+        await page.getByTestId('spin-store-tool').click();
+        const prefilled = await page.getByTestId('spin-store-name').inputValue();
+        check(prefilled === 'standard-pointer-tip', `the name should be prefilled <tool>-tip: "${prefilled}"`);
+        const store = async (name) => {
+          await page.getByTestId('spin-store-name').fill(name);
+          const [r] = await Promise.all([page.waitForResponse((x) => x.url().endsWith('/api/v1/tools') && x.request().method() === 'POST'), page.getByTestId('spin-store-submit').click()]);
+          await page.waitForFunction((st) => document.querySelector('[data-testid="spin-store-result"]')?.dataset.status === st, String(r.status()));
+          return { status: r.status(), text: (await page.getByTestId('spin-store-result').textContent()).trim() };
+        };
+        const name = `${tracker}-tip`;
+        const created = await store(name);
+        check(created.status === 201 && created.text.includes(name), `storing ${name}: ${created.status} "${created.text}"`);
+        const stored = (await apiCall('GET', `/tools/${name}`)).json;
+        check(stored && off(stored.shaft_axis) < 1e-6 && JSON.stringify(stored.tip.map((x) => Math.round(x * 1e6) / 1e6)) === JSON.stringify(tip), `the stored tool should carry the tip and the shaft axis: ${JSON.stringify({ tip: stored?.tip, shaft_axis: stored?.shaft_axis })}`);
+        const taken = await store(name);
+        check(taken.status === 409 && /taken|exists/i.test(taken.text), `storing ${name} again: ${taken.status} "${taken.text}"`);
+        const bad = await store('bad name!');
+        check(bad.status === 422 && bad.text.includes('name'), `a bad name: ${bad.status} "${bad.text}"`);
+        return `session #${spinSession}, job #${id} (${picked}): axis within ${off(shown).toExponential(1)} of a, uncertainty ${unc}; tool ${name} stored (201), again 409, "bad name!" 422: "${bad.text.slice(0, 60)}"`;
+      },
+      { optional: mode === 'real' },
+    );
 
   // The other result views, with jobs started through the API (skip with E2E_EXTRAS=0).
   // Optional against a real server (kinds may not be implemented yet): reported, not fatal.

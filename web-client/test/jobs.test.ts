@@ -1,6 +1,17 @@
 import { describe, expect, it } from 'vitest';
-import { JOB_KINDS } from '../src/api/types';
-import { applyPivotOptions, defaultParams, ITERATIVE_DEFAULTS, KIND_HELP, PIVOT_METHODS, RANSAC_DEFAULTS, readPivotOptions } from '../src/lib/jobs';
+import { CLIENT_JOB_KINDS, JOB_KINDS, PENDING_JOB_KINDS } from '../src/api/types';
+import {
+  applyPivotOptions,
+  applySpinOptions,
+  defaultParams,
+  ITERATIVE_DEFAULTS,
+  KIND_HELP,
+  orderPivotJobs,
+  PIVOT_METHODS,
+  RANSAC_DEFAULTS,
+  readPivotOptions,
+  readSpinOptions,
+} from '../src/lib/jobs';
 import { parseHash, href } from '../src/router';
 import spec from '../../docs/openapi.json';
 
@@ -9,11 +20,16 @@ describe('job kinds', () => {
     const inSpec = spec.components.schemas.NewJob.oneOf.map((b) => b.properties.kind.enum[0]);
     expect([...JOB_KINDS]).toEqual(inSpec);
   });
+  it('are offered with the pending ones (spin_calibration) once each, whether or not the document has them yet', () => {
+    expect(CLIENT_JOB_KINDS.slice(0, JOB_KINDS.length)).toEqual([...JOB_KINDS]);
+    for (const k of PENDING_JOB_KINDS) expect(CLIENT_JOB_KINDS.filter((x) => x === k)).toHaveLength(1);
+    expect(new Set(CLIENT_JOB_KINDS).size).toBe(CLIENT_JOB_KINDS.length);
+  });
 });
 
 describe('job parameter templates', () => {
   it('has a template and help for every kind of docs/api.md', () => {
-    for (const k of JOB_KINDS) {
+    for (const k of CLIENT_JOB_KINDS) {
       expect(defaultParams(k)).toBeTypeOf('object');
       expect(KIND_HELP[k]).toBeTruthy();
     }
@@ -61,6 +77,31 @@ describe('pivot_calibration options', () => {
     const base = readPivotOptions({});
     expect(applyPivotOptions({ session: 1 }, { ...base, predict_samples: 500, predict_seed: 7 })).toEqual({ session: 1, method: 'algebraic', predict_samples: 500, predict_seed: 7 });
     expect(applyPivotOptions({ session: 1, predict_samples: 5, predict_seed: 7 }, { ...base, predict_seed: 7 })).toEqual({ session: 1, method: 'algebraic' });
+  });
+});
+
+describe('spin_calibration tip', () => {
+  it('prefills the session and tool, no tip', () => {
+    expect(defaultParams('spin_calibration', { session: 4, tool: 'ptr' })).toEqual({ session: 4, tool: 'ptr' });
+  });
+  it('reads the source from the params: a pivot job first, then a tip, else none', () => {
+    expect(readSpinOptions({ session: 1 })).toEqual({ source: 'none', pivot_job: null, tip: [0, 0, 0] });
+    expect(readSpinOptions({ session: 1, tip: [1, -130, 2] })).toEqual({ source: 'tip', pivot_job: null, tip: [1, -130, 2] });
+    expect(readSpinOptions({ session: 1, pivot_job: 7 })).toMatchObject({ source: 'pivot_job', pivot_job: 7 });
+    expect(readSpinOptions({ tip: [1, 2], pivot_job: 'x' }).source).toBe('none');
+  });
+  it('writes only one of tip and pivot_job, keeping the other params', () => {
+    const p = { session: 3, tool: 'ptr', tip: [0, 1, 2], pivot_job: 9 };
+    expect(applySpinOptions(p, { source: 'none', pivot_job: 9, tip: [0, 1, 2] })).toEqual({ session: 3, tool: 'ptr' });
+    expect(applySpinOptions(p, { source: 'pivot_job', pivot_job: 5, tip: [0, 1, 2] })).toEqual({ session: 3, tool: 'ptr', pivot_job: 5 });
+    expect(applySpinOptions(p, { source: 'tip', pivot_job: 5, tip: [4, -130, 0] })).toEqual({ session: 3, tool: 'ptr', tip: [4, -130, 0] });
+    // A pivot job not chosen yet sends neither.
+    expect(applySpinOptions(p, { source: 'pivot_job', pivot_job: null, tip: [0, 0, 0] })).toEqual({ session: 3, tool: 'ptr' });
+  });
+  it("offers the session's pivot jobs first, newest first", () => {
+    const jobs = [1, 2, 3, 4].map((id) => ({ id, params: { session: id % 2 ? 10 : 20 } }));
+    expect(orderPivotJobs(jobs, 10).map((j) => j.id)).toEqual([3, 1, 4, 2]);
+    expect(orderPivotJobs(jobs).map((j) => j.id)).toEqual([4, 3, 2, 1]);
   });
 });
 

@@ -1,6 +1,7 @@
 import { describe, expect, it } from 'vitest';
 import table3 from '../../reference/table3-model.json';
 import composite from '../../reference/bodies/composite.json';
+import pointer from '../../reference/bodies/standard-pointer.json';
 import type { Mat3, Systematic, Tool } from '../src/api/types';
 import {
   calibrationFigure,
@@ -12,6 +13,7 @@ import {
   parseDistanceSweep,
   pivotResidualsFigure,
   randomEllipseFigure,
+  spinAxisFigure,
   systematicHeatmapFigure,
   toolFigure,
   visibilityFigure,
@@ -39,6 +41,39 @@ describe('toolFigure', () => {
   it('handles a tool without normals, faulty markers or tip', () => {
     const f = toolFigure({ name: 't', markers: [{ id: 'A', position: [0, 0, 0] }, { id: 'B', position: [1, 0, 0] }, { id: 'C', position: [0, 1, 0] }] });
     expect(f.data).toHaveLength(1);
+  });
+});
+
+describe('spinAxisFigure', () => {
+  const tool = pointer as unknown as Tool;
+  const a: [number, number, number] = [0.1 / Math.hypot(0.1, 1, 0.05), 1 / Math.hypot(0.1, 1, 0.05), -0.05 / Math.hypot(0.1, 1, 0.05)];
+  const axisOf = (f: ReturnType<typeof spinAxisFigure>) => f.data.find((t) => t.name === 'shaft axis') as Record<string, any>;
+  it('draws the tool with the tip and the shaft axis as a line from the tip along the axis', () => {
+    const f = spinAxisFigure(tool, { axis: a, tip: [0, -131, 0.5], uncertainty_deg: 0.012 });
+    expect(f.data[0]).toMatchObject({ type: 'scatter3d', name: 'markers' });
+    const tip = f.data.find((t) => t.name === 'tip / targets') as Record<string, any>;
+    expect([tip.x[0], tip.y[0], tip.z[0]]).toEqual([0, -131, 0.5]);
+    const line = axisOf(f);
+    expect(line.type).toBe('scatter3d');
+    expect([line.x[0], line.y[0], line.z[0]]).toEqual([0, -131, 0.5]);
+    const d = [line.x[1] - line.x[0], line.y[1] - line.y[0], line.z[1] - line.z[0]];
+    const len = Math.hypot(d[0], d[1], d[2]);
+    d.forEach((v, i) => expect(v / len).toBeCloseTo(a[i], 12));
+    // Across the markers' extent along the axis (the pointer's markers are ~130 mm from the tip).
+    expect(len).toBeGreaterThan(120);
+    expect((f.layout.title as any).text).toContain('0.012°');
+  });
+  it('normalises the axis, and falls back to the tool tip, then the tool origin', () => {
+    const scaled = axisOf(spinAxisFigure(tool, { axis: [0, 2, 0] }));
+    expect([scaled.x[0], scaled.y[0], scaled.z[0]]).toEqual(tool.tip);
+    expect(scaled.x[1] - scaled.x[0]).toBeCloseTo(0, 12);
+    const bare = { name: 'b', markers: [{ id: 'A', position: [0, 0, 10] as [number, number, number] }, { id: 'B', position: [5, 0, 0] as [number, number, number] }, { id: 'C', position: [0, 5, 0] as [number, number, number] }] };
+    const f = spinAxisFigure(bare, { axis: [0, 0, 1] }, 20);
+    const line = axisOf(f);
+    expect([line.x[0], line.y[0], line.z[0]]).toEqual([0, 0, 0]);
+    expect(line.z[1]).toBe(20); // at least minLength
+    expect(line.text[0]).toBe('origin');
+    expect(f.data.some((t) => t.name === 'tip / targets')).toBe(false);
   });
 });
 

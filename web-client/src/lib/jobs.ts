@@ -1,6 +1,6 @@
 // Parameters prefilled per job kind (docs/api.md, Jobs), from what the user was
 // looking at: a tracker, a session, a tool.
-import type { IterativeSettings, JobKind, PivotMethod, PivotParams, RansacSettings } from '../api/types';
+import type { ClientJobKind, IterativeSettings, PivotMethod, PivotParams, RansacSettings, SpinCalibrationParams, Vec3 } from '../api/types';
 
 export interface JobContext {
   tracker?: string;
@@ -20,11 +20,12 @@ const diag = (s: [number, number, number]) => [
 const INDEPENDENT_MODEL_3 = { systematic: null, random: { kind: 'normal', covariance: diag([0.024, 0.023, 0.081]) } };
 const PAPER = { builtin: 'paper-table3', label: 'two-component (paper Table 3)' };
 
-export function defaultParams(kind: JobKind, ctx: JobContext = {}): Record<string, unknown> {
+export function defaultParams(kind: ClientJobKind, ctx: JobContext = {}): Record<string, unknown> {
   const session = ctx.session ?? 1;
   const tracker = ctx.tracker ?? 'my-tracker';
   switch (kind) {
     case 'pivot_calibration':
+    case 'spin_calibration':
       return { session, ...(ctx.tool ? { tool: ctx.tool } : {}) };
     case 'reference_body':
       return { session, tolerance_mm: 0.001, max_iterations: 20 };
@@ -73,8 +74,9 @@ export function defaultParams(kind: JobKind, ctx: JobContext = {}): Record<strin
   }
 }
 
-export const KIND_HELP: Record<JobKind, string> = {
+export const KIND_HELP: Record<ClientJobKind, string> = {
   pivot_calibration: 'Pivot calibration of a session (§5.2.2): tip, divot, pointer tip spread.',
+  spin_calibration: 'Shaft axis of a tool spun about its shaft (tip fixed): the axis, its uncertainty, and the tool with its tip and axis to store.',
   reference_body: 'Refine a tool geometry from a session (§5.2.1).',
   fit_error_model: 'Fit the two-component error model of a tracker (§5.3–5.5); optionally activate it.',
   synthesize_session: 'Simulate a session of a tool on a tracker with a known error model.',
@@ -138,4 +140,52 @@ export function applyPivotOptions(params: Record<string, unknown>, o: PivotOptio
   if (o.predict_samples != null) out.predict_samples = o.predict_samples;
   if (o.predict_samples != null && o.predict_seed != null) out.predict_seed = o.predict_seed;
   return out as PivotParams & Record<string, unknown>;
+}
+
+// ---- spin_calibration: the tip, none, from a pivot job, or given ----
+
+/** Where the spin calibration's tip comes from: none, a pivot_calibration job's result, or given (tool frame, mm). */
+export type SpinTipSource = 'none' | 'pivot_job' | 'tip';
+export const SPIN_TIP_SOURCES: readonly SpinTipSource[] = ['none', 'pivot_job', 'tip'];
+export const SPIN_TIP_SOURCE_LABEL: Record<SpinTipSource, string> = {
+  none: 'none (the axis only)',
+  pivot_job: 'from a pivot calibration job',
+  tip: 'given (tool frame, mm)',
+};
+
+/** What the spin form edits of the params; the rest (session, tool, …) is left as it is. */
+export interface SpinOptions {
+  source: SpinTipSource;
+  /** The pivot_calibration job, when the source is `pivot_job` (none chosen yet: null, and nothing is sent). */
+  pivot_job: number | null;
+  /** The given tip, when the source is `tip`. */
+  tip: Vec3;
+}
+
+const isVec3 = (v: unknown): v is Vec3 => Array.isArray(v) && v.length === 3 && v.every((x) => typeof x === 'number' && Number.isFinite(x));
+
+/** The spin options the params hold: a `pivot_job` id first, else a `tip`, else none. */
+export function readSpinOptions(params: Record<string, unknown>): SpinOptions {
+  const job = Number.isInteger(params.pivot_job) ? (params.pivot_job as number) : null;
+  const tip: Vec3 = isVec3(params.tip) ? [...params.tip] : [0, 0, 0];
+  const source: SpinTipSource = job != null ? 'pivot_job' : isVec3(params.tip) ? 'tip' : 'none';
+  return { source, pivot_job: job, tip };
+}
+
+/**
+ * The params with the spin options written in: only one of `tip` and
+ * `pivot_job` (the server refuses both), none for `none`. Other keys are kept.
+ */
+export function applySpinOptions(params: Record<string, unknown>, o: SpinOptions): SpinCalibrationParams & Record<string, unknown> {
+  const { tip: _t, pivot_job: _j, ...rest } = params;
+  const out: Record<string, unknown> = { ...rest };
+  if (o.source === 'pivot_job' && o.pivot_job != null) out.pivot_job = o.pivot_job;
+  if (o.source === 'tip') out.tip = [...o.tip];
+  return out as SpinCalibrationParams & Record<string, unknown>;
+}
+
+/** The pivot_calibration jobs to offer for a spin's tip: the session's newest first, then the others, newest first. */
+export function orderPivotJobs<J extends { id: number; params: Record<string, unknown> }>(jobs: readonly J[], session?: unknown): J[] {
+  const same = (j: J) => session != null && j.params.session === session;
+  return jobs.slice().sort((a, b) => Number(same(b)) - Number(same(a)) || b.id - a.id);
 }

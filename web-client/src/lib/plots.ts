@@ -6,6 +6,7 @@ import type {
   LaparoscopeRow,
   LooSample,
   PivotResult,
+  SpinCalibrationResult,
   Systematic,
   Tool,
   Vec3,
@@ -95,6 +96,43 @@ export function toolFigure(tool: Tool, normalLength = 15): Figure {
     }),
   };
 }
+
+/** What `spinAxisFigure` reads of a spin calibration result. */
+export type SpinAxis = Pick<SpinCalibrationResult, 'axis'> & Partial<Pick<SpinCalibrationResult, 'tip' | 'uncertainty_deg'>>;
+
+/**
+ * The tool of a spin calibration (its markers, the tip) with the shaft axis
+ * as a line: from the tip (the result's, else the tool's, else the tool
+ * origin) along `axis`, across the markers' extent along the axis (at least
+ * `minLength` mm); the line's first point is the tip, its second the end
+ * along `axis`.
+ */
+export function spinAxisFigure(tool: Tool, r: SpinAxis, minLength = 50): Figure {
+  const tip = (r.tip ?? tool.tip ?? null) as Vec3 | null;
+  const fig = toolFigure({ ...tool, tip });
+  const a = unit(r.axis);
+  const start: Vec3 = tip ?? [0, 0, 0];
+  const along = (tool.markers ?? []).map((m) => (m.position[0] - start[0]) * a[0] + (m.position[1] - start[1]) * a[1] + (m.position[2] - start[2]) * a[2]);
+  const length = Math.max(minLength, ...along);
+  const end: Vec3 = [start[0] + a[0] * length, start[1] + a[1] * length, start[2] + a[2] * length];
+  fig.data.push({
+    type: 'scatter3d',
+    mode: 'lines+markers',
+    name: 'shaft axis',
+    x: [start[0], end[0]],
+    y: [start[1], end[1]],
+    z: [start[2], end[2]],
+    text: [tip ? 'tip' : 'origin', 'axis'],
+    hovertemplate: '%{text}: (%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra>shaft axis</extra>',
+    line: { color: '#9467bd', width: 6 },
+    marker: { size: [3, 6], color: '#9467bd', symbol: ['circle', 'diamond'] },
+  });
+  const unc = r.uncertainty_deg != null && Number.isFinite(r.uncertainty_deg) ? `, ± ${fmtDeg(r.uncertainty_deg)}° (RMS)` : '';
+  fig.layout.title = { text: `${tool.name}: shaft axis [${a.map((v) => v.toFixed(4)).join(', ')}]${unc}`, font: { size: 14 } };
+  return fig;
+}
+
+const fmtDeg = (v: number) => (Math.abs(v) < 1e-3 && v !== 0 ? v.toExponential(2) : Number(v.toPrecision(3)).toString());
 
 function unit(v: Vec3): Vec3 {
   const n = Math.hypot(v[0], v[1], v[2]) || 1;

@@ -1,22 +1,30 @@
 // Jobs: start any kind with a JSON params editor (for pivot_calibration also
 // form controls for the method, its settings and the predicted-error
-// Monte-Carlo, written into the JSON), list, live progress, cancel.
-import type { Job, JobKind, PivotMethod, Session, Tracker } from '../api/types';
-import { JOB_KINDS } from '../api/types';
+// Monte-Carlo, for spin_calibration for where the tip comes from, written
+// into the JSON), list, live progress, cancel.
+import type { ClientJobKind, Job, PivotMethod, Session, Tracker } from '../api/types';
+import { CLIENT_JOB_KINDS } from '../api/types';
 import { api } from '../api/client';
 import type { Route } from '../router';
 import { go, href } from '../router';
 import {
   applyPivotOptions,
+  applySpinOptions,
   defaultParams,
   ITERATIVE_DEFAULTS,
   KIND_HELP,
   PIVOT_METHOD_HELP,
   PIVOT_METHODS,
   RANSAC_DEFAULTS,
+  orderPivotJobs,
   readPivotOptions,
+  readSpinOptions,
+  SPIN_TIP_SOURCE_LABEL,
+  SPIN_TIP_SOURCES,
   type JobContext,
   type PivotOptions,
+  type SpinOptions,
+  type SpinTipSource,
 } from '../lib/jobs';
 import { isFinal } from '../lib/sse';
 import { add, clearFormErrors, empty, errorBox, field, h, progressBar, showFormError, when } from '../ui/dom';
@@ -30,7 +38,7 @@ export async function renderJobs(root: HTMLElement, route: Route): Promise<() =>
     return cleanup;
   }
   const ctx = await context(route);
-  const initialKind = (JOB_KINDS as readonly string[]).includes(route.query.get('kind') ?? '') ? (route.query.get('kind') as JobKind) : 'pivot_calibration';
+  const initialKind = (CLIENT_JOB_KINDS as readonly string[]).includes(route.query.get('kind') ?? '') ? (route.query.get('kind') as ClientJobKind) : 'pivot_calibration';
   const listBody = h('tbody', {});
   const list = h('table', { 'data-testid': 'job-list' }, h('thead', {}, h('tr', {}, ['id', 'kind', 'status', 'progress', 'stage', 'created', ''].map((x) => h('th', {}, x)))), listBody);
   const filter = h(
@@ -43,7 +51,7 @@ export async function renderJobs(root: HTMLElement, route: Route): Promise<() =>
     'select',
     { 'data-testid': 'job-kind-filter', onchange: () => void load() },
     h('option', { value: '' }, 'all kinds'),
-    JOB_KINDS.map((k) => h('option', { value: k }, k)),
+    CLIENT_JOB_KINDS.map((k) => h('option', { value: k }, k)),
   );
   const listBox = h('div', {}, list);
   add(
@@ -133,20 +141,27 @@ async function context(route: Route): Promise<JobContext> {
   return ctx;
 }
 
-function startForm(initial: JobKind, ctx: JobContext, onStarted: (job: Job) => void): HTMLFormElement {
-  const kind = h('select', { 'data-testid': 'job-kind' }, JOB_KINDS.map((k) => h('option', { value: k, selected: k === initial }, k)));
+function startForm(initial: ClientJobKind, ctx: JobContext, onStarted: (job: Job) => void): HTMLFormElement {
+  const kind = h('select', { 'data-testid': 'job-kind' }, CLIENT_JOB_KINDS.map((k) => h('option', { value: k, selected: k === initial }, k)));
   const help = h('p', { class: 'hint' });
   const params = h('textarea', { rows: 16, spellcheck: 'false', class: 'code', 'data-testid': 'job-params' });
   const pivot = pivotOptionsForm(params);
+  const spin = spinOptionsForm(params);
   const fill = () => {
-    const k = kind.value as JobKind;
+    const k = kind.value as ClientJobKind;
     params.value = JSON.stringify(defaultParams(k, ctx), null, 2);
-    help.textContent = KIND_HELP[k];
+    help.textContent = KIND_HELP[k] ?? '';
     pivot.box.hidden = k !== 'pivot_calibration';
+    spin.box.hidden = k !== 'spin_calibration';
     pivot.sync();
+    spin.sync();
+    if (k === 'spin_calibration') void spin.load();
   };
   kind.addEventListener('change', fill);
-  params.addEventListener('input', () => pivot.sync());
+  params.addEventListener('input', () => {
+    pivot.sync();
+    spin.sync();
+  });
   fill();
   const form = h(
     'form',
@@ -154,6 +169,7 @@ function startForm(initial: JobKind, ctx: JobContext, onStarted: (job: Job) => v
     field('Kind', 'kind', kind),
     help,
     pivot.box,
+    spin.box,
     field('Parameters (JSON)', 'params', params),
     h('div', { class: 'form-error', 'data-form-error': '', role: 'alert' }),
     h('button', { type: 'submit', 'data-testid': 'job-start' }, 'Start job'),
@@ -172,7 +188,7 @@ function startForm(initial: JobKind, ctx: JobContext, onStarted: (job: Job) => v
       onStarted(await api.post<Job>('/jobs', { kind: kind.value, params: p }));
     } catch (e) {
       // `params.ransac.threshold_mm` → the RANSAC settings, `params.session`, … → the editor.
-      const fields = kind.value === 'pivot_calibration' ? ['kind', ...PIVOT_FIELDS] : ['kind'];
+      const fields = kind.value === 'pivot_calibration' ? ['kind', ...PIVOT_FIELDS] : kind.value === 'spin_calibration' ? ['kind', ...SPIN_FIELDS] : ['kind'];
       showFormError(form, e, fields, {}, 'params');
     }
   });
@@ -181,6 +197,118 @@ function startForm(initial: JobKind, ctx: JobContext, onStarted: (job: Job) => v
 
 /** The pivot form's error slots: `params.<name>…` errors of the server land there. */
 const PIVOT_FIELDS = ['method', 'ransac', 'iterative', 'predict_samples', 'predict_seed'];
+/** The spin form's error slots. */
+const SPIN_FIELDS = ['tip', 'pivot_job'];
+
+/** The params editor's JSON as an object, or null when it is not one. */
+function parseParams(params: HTMLTextAreaElement): Record<string, unknown> | null {
+  try {
+    const v = JSON.parse(params.value) as unknown;
+    return v && typeof v === 'object' && !Array.isArray(v) ? (v as Record<string, unknown>) : null;
+  } catch {
+    return null;
+  }
+}
+
+/**
+ * The spin_calibration tip as form controls over the JSON editor: none, a
+ * succeeded pivot_calibration job (whose result's tip the server uses), or
+ * three numbers. Only one of `pivot_job` and `tip` is written. `load` fetches
+ * the pivot jobs to offer; `sync` reads the editor back into the controls.
+ */
+function spinOptionsForm(params: HTMLTextAreaElement): { box: HTMLElement; sync: () => void; load: () => Promise<void> } {
+  const source = h('select', { 'data-testid': 'spin-tip-source' }, SPIN_TIP_SOURCES.map((s) => h('option', { value: s }, SPIN_TIP_SOURCE_LABEL[s])));
+  const job = h('select', { 'data-testid': 'spin-pivot-job' });
+  const jobNote = h('small', { class: 'hint', 'data-testid': 'spin-pivot-job-note' });
+  const coord = (axis: string) => h('input', { type: 'number', step: 'any', 'data-testid': `spin-tip-${axis}`, 'aria-label': `tip ${axis} (mm)` });
+  const tip = [coord('x'), coord('y'), coord('z')] as const;
+  const slot = (name: string) => h('div', { class: 'field-error', 'data-field-error': name, role: 'alert' });
+  const jobBox = h('div', { 'data-testid': 'spin-pivot-job-box' }, h('label', { class: 'inline' }, 'pivot calibration job ', job), ' ', jobNote, slot('pivot_job'));
+  const tipBox = h(
+    'div',
+    { 'data-testid': 'spin-tip-box' },
+    h('label', { class: 'inline' }, 'x ', tip[0]),
+    ' ',
+    h('label', { class: 'inline' }, 'y ', tip[1]),
+    ' ',
+    h('label', { class: 'inline' }, 'z ', tip[2]),
+    ' mm',
+    slot('tip'),
+  );
+  const box = h(
+    'fieldset',
+    { class: 'spin-options', 'data-testid': 'spin-options' },
+    h('legend', {}, 'Spin calibration: the tip'),
+    field('Tip', 'tip_source', source, 'With a tip the axis points from the tip towards the tool origin, and the result holds the tip frame and the tool to store.'),
+    jobBox,
+    tipBox,
+  );
+  /** The pivot jobs offered, as loaded. */
+  let jobs: Job[] = [];
+  let session: unknown;
+  const option = (j: Pick<Job, 'id' | 'params' | 'finished_at'>, known = true) =>
+    h(
+      'option',
+      { value: j.id },
+      known
+        ? `#${j.id}: session ${j.params.session ?? '?'}${j.params.method ? `, ${j.params.method}` : ''}${j.finished_at ? `, ${j.finished_at.slice(0, 16).replace('T', ' ')}` : ''}`
+        : `#${j.id} (not a succeeded pivot calibration here)`,
+    );
+  /** The options: the loaded jobs, and the editor's pivot_job if it is not among them. */
+  const fillJobs = (wanted: number | null) => {
+    const ordered = orderPivotJobs(jobs, session);
+    const extra = wanted != null && !ordered.some((j) => j.id === wanted) ? [option({ id: wanted, params: {}, finished_at: null }, false)] : [];
+    job.replaceChildren(...extra, ...ordered.map((j) => option(j)));
+    if (wanted != null) job.value = String(wanted);
+    jobNote.textContent = ordered.length ? '' : 'No succeeded pivot_calibration job yet: run one first, or give the tip.';
+  };
+  const show = (s: SpinTipSource) => {
+    jobBox.hidden = s !== 'pivot_job';
+    tipBox.hidden = s !== 'tip';
+  };
+  const num = (el: HTMLInputElement) => (el.value.trim() === '' || !Number.isFinite(el.valueAsNumber) ? 0 : el.valueAsNumber);
+  /** Controls → the editor's JSON. */
+  const write = () => {
+    const p = parseParams(params);
+    const errorSlot = params.closest('form')?.querySelector('[data-field-error="params"]');
+    if (!p) {
+      if (errorSlot) errorSlot.textContent = 'The parameters are not a JSON object: fix them to apply the options.';
+      return;
+    }
+    if (errorSlot) errorSlot.textContent = '';
+    const s = source.value as SpinTipSource;
+    show(s);
+    if (s === 'pivot_job' && !job.value && jobs.length) job.value = String(orderPivotJobs(jobs, p.session)[0].id);
+    const o: SpinOptions = { source: s, pivot_job: job.value ? Number(job.value) : null, tip: [num(tip[0]), num(tip[1]), num(tip[2])] };
+    params.value = JSON.stringify(applySpinOptions(p, o), null, 2);
+  };
+  /** The editor's JSON → controls (when it parses). */
+  const sync = () => {
+    const p = parseParams(params);
+    if (!p) return;
+    const o = readSpinOptions(p);
+    session = p.session;
+    source.value = o.source;
+    fillJobs(o.pivot_job);
+    if (o.source === 'tip') o.tip.forEach((v, i) => (tip[i].value = String(v)));
+    show(o.source);
+  };
+  const load = async () => {
+    jobNote.textContent = 'loading the pivot calibration jobs…';
+    try {
+      const all = await api.list<Job>('/jobs?kind=pivot_calibration&status=succeeded', true);
+      jobs = all.filter((j) => j.kind === 'pivot_calibration' && j.status === 'succeeded');
+    } catch (e) {
+      jobs = [];
+      jobNote.replaceChildren(errorBox(e));
+      return;
+    }
+    const p = parseParams(params);
+    fillJobs(p ? readSpinOptions(p).pivot_job : null);
+  };
+  for (const el of [source, job, ...tip]) el.addEventListener('change', write);
+  return { box, sync, load };
+}
 
 /**
  * The pivot_calibration options as form controls over the JSON editor: the
@@ -239,14 +367,7 @@ function pivotOptionsForm(params: HTMLTextAreaElement): { box: HTMLElement; sync
   );
   const val = (el: HTMLInputElement, def: number) => (el.value.trim() === '' || !Number.isFinite(el.valueAsNumber) ? def : el.valueAsNumber);
   const opt = (el: HTMLInputElement) => (el.value.trim() === '' || !Number.isFinite(el.valueAsNumber) ? null : el.valueAsNumber);
-  const parse = (): Record<string, unknown> | null => {
-    try {
-      const v = JSON.parse(params.value) as unknown;
-      return v && typeof v === 'object' && !Array.isArray(v) ? (v as Record<string, unknown>) : null;
-    } catch {
-      return null;
-    }
-  };
+  const parse = () => parseParams(params);
   const show = (m: PivotMethod) => {
     ransacBox.hidden = m !== 'ransac';
     iterativeBox.hidden = m !== 'iterative';

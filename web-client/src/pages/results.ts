@@ -8,12 +8,13 @@ import type {
   PivotResult,
   ReproduceResult,
   Session,
+  SpinCalibrationResult,
   Tool,
   Vec3,
   VisibilityResult,
 } from '../api/types';
 import { looSamples } from '../api/types';
-import { api, downloadJson } from '../api/client';
+import { api, ApiError, downloadJson } from '../api/client';
 import type { Route } from '../router';
 import { href } from '../router';
 import {
@@ -25,6 +26,7 @@ import {
   parseDistanceSweep,
   pivotResidualsFigure,
   randomEllipseFigure,
+  spinAxisFigure,
   toolFigure,
   visibilityFigure,
 } from '../lib/plots';
@@ -96,6 +98,8 @@ export async function renderResult(box: HTMLElement, job: Job, result: unknown):
   switch (job.kind) {
     case 'pivot_calibration':
       return pivotView(box, job, result as PivotResult);
+    case 'spin_calibration':
+      return spinView(box, job, result as SpinCalibrationResult);
     case 'fit_error_model':
       return fitView(box, job, result as FitResult);
     case 'simulate_visibility':
@@ -185,11 +189,121 @@ async function pivotView(box: HTMLElement, job: Job, r: PivotResult): Promise<vo
     ),
   );
   // The calibrated tip drawn in the tool's geometry (the session's tool, or the one the job named).
+  const tool = await jobTool(job);
+  if (tool) add(box, h('h4', {}, 'Calibrated tip in the tool frame'), plot(toolFigure({ ...tool, name: `${tool.name} with the calibrated tip`, tip: r.tip as Vec3 }), 'plot-tip', 460));
+}
+
+/** The tool a job ran with: the one it named, else its session's (null when neither is found). */
+async function jobTool(job: Job): Promise<Tool | null> {
   const sid = Number(job.params.session);
   const session = Number.isFinite(sid) ? await api.getOrNull<Session>(`/sessions/${sid}`).catch(() => null) : null;
   const toolName = (job.params.tool as string | undefined) ?? session?.tool;
-  const tool = toolName ? await api.getOrNull<Tool>(`/tools/${encodeURIComponent(toolName)}`).catch(() => null) : null;
-  if (tool) add(box, h('h4', {}, 'Calibrated tip in the tool frame'), plot(toolFigure({ ...tool, name: `${tool.name} with the calibrated tip`, tip: r.tip as Vec3 }), 'plot-tip', 460));
+  return toolName ? await api.getOrNull<Tool>(`/tools/${encodeURIComponent(toolName)}`).catch(() => null) : null;
+}
+
+const deg = (v: number | null | undefined) => (v == null ? '—' : `${fmt(v)}°`);
+/** A unit vector with 6 decimals, the full values in `data-value`. */
+const vector = (v: readonly number[] | null | undefined, testid?: string) =>
+  h('span', { 'data-testid': testid, 'data-value': v ? JSON.stringify(v) : undefined }, v ? `[${v.map((x) => x.toFixed(6)).join(', ')}]` : '—');
+
+async function spinView(box: HTMLElement, job: Job, r: SpinCalibrationResult): Promise<void> {
+  const tipSource = job.params.pivot_job != null ? ` (from pivot calibration job #${job.params.pivot_job})` : job.params.tip != null ? ' (given)' : '';
+  const summary = table(
+    ['', 'value'],
+    [
+      ['shaft axis (tool frame, unit)', vector(r.axis, 'spin-axis')],
+      ['shaft direction (tracker frame, unit)', vector(r.axis_tracker, 'spin-axis-tracker')],
+      ['uncertainty of the axis, RMS', h('span', { 'data-testid': 'spin-uncertainty' }, deg(r.uncertainty_deg))],
+      ['per-pose angular noise (residuals)', deg(r.noise_deg)],
+      ['spin about the shaft: RMS / range', [h('span', { 'data-testid': 'spin-rms' }, deg(r.spin_rms_deg)), ' / ', h('span', { 'data-testid': 'spin-range' }, deg(r.spin_range_deg))]],
+      ['wobble: RMS angle of each pose’s shaft to the mean', h('span', { 'data-testid': 'spin-wobble' }, deg(r.wobble_deg))],
+      ['frames used', h('span', { 'data-testid': 'spin-frames' }, fmt(r.frames_used))],
+      ['tip (tool frame, mm)', [h('span', { 'data-testid': 'spin-tip' }, r.tip ? fmt(r.tip) : 'none'), tipSource]],
+    ],
+    { class: 'kv', 'data-testid': 'spin-summary' },
+  );
+  add(
+    box,
+    h('h3', {}, 'Spin calibration: the shaft axis'),
+    h(
+      'div',
+      { class: 'columns' },
+      h(
+        'section',
+        { class: 'card' },
+        summary,
+        r.tip ? h('p', { class: 'hint' }, 'The axis points from the tip towards the tool origin.') : null,
+      ),
+      h(
+        'section',
+        { class: 'card' },
+        h('h4', {}, 'Axis covariance (tool frame, rad², rank 2)'),
+        r.axis_covariance_rad2?.length ? matrix(r.axis_covariance_rad2, { 'data-testid': 'spin-axis-covariance' }) : empty('The result has no covariance.'),
+        r.tip_frame?.length
+          ? h(
+              'div',
+              {},
+              h('h4', {}, 'Tip frame → tool coordinates (origin at the tip, z along the axis)'),
+              table(['tool', 'tip x', 'tip y', 'tip z (axis)', 'tip origin (mm)'], r.tip_frame.map((row, i) => [['x', 'y', 'z', ''][i] ?? '', ...row.map((v) => fmt(v, 6))]), { class: 'matrix', 'data-testid': 'spin-tip-frame' }),
+            )
+          : null,
+      ),
+    ),
+  );
+  if (r.tool) add(box, storeToolForm(r.tool));
+  const tool = r.tool?.markers?.length ? r.tool : await jobTool(job);
+  if (tool) add(box, h('h4', {}, 'The shaft axis in the tool frame'), plot(spinAxisFigure(tool, r), 'plot-spin-axis', 480));
+  else add(box, empty('No tool to draw the axis in.', 'spin-no-tool'));
+}
+
+/** "Store as a tool…": asks for a name, POSTs the result's tool under it and shows the 201, 409 or 422. */
+function storeToolForm(tool: Tool): HTMLElement {
+  const name = h('input', { type: 'text', value: `${tool.name}-tip`, maxlength: 64, spellcheck: 'false', autocomplete: 'off', 'data-testid': 'spin-store-name', 'aria-label': 'tool name' });
+  const outcome = h('div', { 'data-testid': 'spin-store-result', role: 'status' });
+  const submit = h('button', { type: 'submit', 'data-testid': 'spin-store-submit' }, 'Store');
+  const form = h('form', { class: 'row', 'data-testid': 'spin-store-form', hidden: true }, h('label', { class: 'inline' }, 'Tool name ', name), ' ', submit);
+  const open = h('button', { type: 'button', 'data-testid': 'spin-store-tool', onclick: () => {
+    form.hidden = false;
+    name.focus();
+    name.select();
+  } }, 'Store as a tool…');
+  form.addEventListener('submit', async (ev) => {
+    ev.preventDefault();
+    const wanted = name.value.trim();
+    submit.disabled = true;
+    outcome.replaceChildren();
+    delete outcome.dataset.status;
+    try {
+      const { builtin: _b, ...body } = tool; // a copy of a canonical tool is not canonical
+      const stored = await api.post<Tool>('/tools', { ...body, name: wanted });
+      const n = stored?.name ?? wanted;
+      outcome.dataset.status = '201';
+      outcome.replaceChildren(h('p', { class: 'ok' }, 'Stored as tool ', h('a', { href: href('tools', [n]), 'data-testid': 'spin-stored-tool' }, n), '.'));
+    } catch (e) {
+      const p = e instanceof ApiError ? e.problem : null;
+      outcome.dataset.status = String(p?.status ?? 0);
+      const lines =
+        p?.errors?.length
+          ? p.errors.map((x) => (x.field ? `${x.field}: ${x.message}` : x.message))
+          : [p?.status === 409 ? `A tool named ${wanted} exists: choose another name.` : p ? (p.detail ? `${p.title}: ${p.detail}` : p.title) : String(e)];
+      outcome.replaceChildren(
+        h('p', { class: 'error', role: 'alert' }, p?.status === 409 ? 'Not stored: the name is taken. ' : 'Not stored. ', p?.detail && p.errors?.length ? p.detail : ''),
+        h('ul', { class: 'errors' }, lines.map((l) => h('li', {}, l))),
+      );
+      if (p?.status === 409 || p?.errors?.some((x) => x.field === 'name')) name.setAttribute('aria-invalid', 'true');
+    } finally {
+      submit.disabled = false;
+    }
+  });
+  name.addEventListener('input', () => name.removeAttribute('aria-invalid'));
+  return h(
+    'section',
+    { class: 'card', 'data-testid': 'spin-store' },
+    h('h4', {}, 'The tool with its tip and shaft axis'),
+    h('div', { class: 'row' }, open, ' ', h('button', { type: 'button', onclick: () => downloadJson(`${tool.name}-tip.json`, tool) }, 'Download tool JSON')),
+    form,
+    outcome,
+  );
 }
 
 /** The method and the settings it ran with. */
