@@ -421,11 +421,9 @@ mod tests {
     use crate::model::{AxisCoefficients, Systematic};
     use crate::sim::reproduce::canonical_body;
     use crate::synth::{DEFAULT_DIVOT, POINTER_SWEEP_FRAMES, is_visible, pivot_sweep};
-    use crate::tool::Marker;
     use proptest::prelude::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-    use std::collections::BTreeMap;
     use std::time::Instant;
 
     /// `(x, y, z)` with `d` decimals, for the printed figures.
@@ -460,28 +458,6 @@ mod tests {
             m.random = None;
         }
         m
-    }
-
-    /// A 5-marker tool with normals tilted 10–45° in different directions,
-    /// so that the systematic errors of a frame differ (not a translation).
-    fn asymmetric_tool() -> Tool {
-        let spec = [
-            ((0.0, 0.0, 0.0), (12.0, 0.0)),
-            ((52.0, 8.0, 4.0), (-20.0, 25.0)),
-            ((18.0, 47.0, -6.0), (0.0, -40.0)),
-            ((-27.0, 31.0, 9.0), (35.0, 20.0)),
-            ((-14.0, -29.0, 2.0), (-10.0, -30.0)),
-        ];
-        let markers = spec
-            .iter()
-            .enumerate()
-            .map(|(i, &((x, y, z), (a, b)))| Marker {
-                id: format!("m{i}"),
-                position: Vec3::new(x, y, z),
-                normal: Some(rot_x(a) * rot_y(b) * Vec3::z()),
-            })
-            .collect();
-        Tool::new("asymmetric", markers, None, BTreeMap::new()).unwrap()
     }
 
     /// Relative standard error of a covariance trace estimated from `n`
@@ -616,7 +592,9 @@ mod tests {
         // f / marker spread ~ 1e-5. The poses are moved off the pivot by up to
         // 1.5 mm per axis, so the residual term R_iᵀ[ρ_i]× ω_i (docs/method.md
         // §3.9) matters: measured, 3.2e-5 relative with it, 4.5e-3 without.
-        let tool = asymmetric_tool();
+        // The bumpy collar: its IREDs face different ways, so the systematic
+        // errors of a frame differ (not a translation).
+        let tool = canonical_body("collar-bumpy").unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let poses: Vec<Rigid> = sweep_poses(&Vec3::new(10.0, -140.0, 20.0), 3000, 40, 3)
             .into_iter()
