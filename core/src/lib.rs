@@ -19,6 +19,7 @@ pub mod reference_body;
 pub mod registration;
 pub mod session_stats;
 pub mod sim;
+pub mod spin;
 pub mod synth;
 pub mod systematic_fit;
 pub mod tool;
