@@ -7,5 +7,6 @@ pub mod model;
 pub mod pivot;
 pub mod problem;
 pub mod session;
+pub mod spin;
 pub mod tool;
 pub mod tracker;

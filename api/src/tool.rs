@@ -39,6 +39,12 @@ pub struct ToolSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Point3>)]
     pub tip: Option<[f64; 3]>,
+    /// Unit direction of the pointer's shaft in the tool frame, from the tip
+    /// towards the tool origin, as a spin calibration gives it
+    /// (docs/method.md §3.3.1); unit length within 1e-3.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Point3>)]
+    pub shaft_axis: Option<[f64; 3]>,
     /// Named targets in the tool frame (lens, target, trocar…), mm; names not empty.
     #[serde(default, deserialize_with = "null_as_default", skip_serializing_if = "BTreeMap::is_empty")]
     #[schema(schema_with = tool_targets)]
@@ -170,6 +176,17 @@ impl ToolSpec {
         {
             errors.push(FieldError::new("tip", "must be finite numbers"));
         }
+        if let Some(axis) = &self.shaft_axis {
+            let length = axis.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !finite(axis) {
+                errors.push(FieldError::new("shaft_axis", "must be finite numbers"));
+            } else if (length - 1.0).abs() > NORMAL_TOLERANCE {
+                errors.push(FieldError::new(
+                    "shaft_axis",
+                    format!("must be a unit vector (length 1 within {NORMAL_TOLERANCE}), has length {length}"),
+                ));
+            }
+        }
         if let Some(angle) = self.max_marker_angle_deg
             && !(angle > 0.0 && angle <= 180.0)
         {
@@ -229,6 +246,7 @@ impl ToolSpec {
                 .collect(),
             faulty_markers: Vec::new(),
             tip: tool.tip.as_ref().map(arr),
+            shaft_axis: None,
             targets: tool.targets.iter().map(|(k, v)| (k.clone(), arr(v))).collect(),
             max_marker_angle_deg: None,
             ndi: None,
@@ -252,6 +270,7 @@ mod tests {
             markers,
             faulty_markers: vec![],
             tip: None,
+            shaft_axis: None,
             targets: BTreeMap::new(),
             max_marker_angle_deg: None,
             ndi: None,
@@ -288,6 +307,32 @@ mod tests {
         units.name = "bad name".into();
         let fields: Vec<_> = units.validate().into_iter().map(|e| e.field).collect();
         assert_eq!(fields, ["name", "units"]);
+    }
+
+    #[test]
+    fn shaft_axis_is_a_finite_unit_vector() {
+        let ok = vec![m("a", [0.0, 0.0, 0.0], None), m("b", [1.0, 0.0, 0.0], None), m("c", [0.0, 1.0, 0.0], None)];
+        for (axis, valid) in [
+            ([0.0, 0.6, -0.8], true),
+            ([0.0, 0.0, 1.0005], true),
+            ([0.0, 0.0, 1.01], false),
+            ([0.0, 0.0, 0.0], false),
+            ([f64::NAN, 0.0, 1.0], false),
+        ] {
+            let s = ToolSpec { shaft_axis: Some(axis), ..spec(ok.clone()) };
+            let errors = s.validate();
+            assert_eq!(errors.is_empty(), valid, "{axis:?}: {errors:?}");
+            if !valid {
+                assert_eq!(errors[0].field, "shaft_axis");
+            }
+        }
+        // Optional on the wire, and absent when not set.
+        let json = serde_json::to_value(spec(ok.clone())).unwrap();
+        assert!(json.get("shaft_axis").is_none(), "{json}");
+        let back: ToolSpec = serde_json::from_value(serde_json::json!({"name": "t", "markers": json["markers"],
+            "shaft_axis": [1.0, 0.0, 0.0]}))
+        .unwrap();
+        assert_eq!(back.shaft_axis, Some([1.0, 0.0, 0.0]));
     }
 
     #[test]

@@ -45,6 +45,7 @@ pub fn spec_from_rom(name: &str, rom: &RomTool) -> ToolSpec {
         markers,
         faulty_markers: Vec::new(),
         tip: None,
+        shaft_axis: None,
         targets: Default::default(),
         max_marker_angle_deg: Some(m.max_marker_angle_deg),
         ndi: Some(m.ndi.clone()),
