@@ -13,7 +13,7 @@
 use super::budget::Estimate;
 use super::kinds::{
     fit_error_model, pivot_calibration, reference_body, reproduce_paper, simulate_calibration, simulate_laparoscope,
-    simulate_visibility, synthesize_session, validate_estimation,
+    simulate_visibility, spin_calibration, synthesize_session, validate_estimation,
 };
 use super::{Failure, JobContext};
 use crate::services::Error;
@@ -164,6 +164,7 @@ impl<K: JobKind> AnyKind for Registered<K> {
 /// Every job kind, in the order they are documented.
 pub static REGISTRY: &[&dyn AnyKind] = &[
     &Registered::<pivot_calibration::PivotCalibration>::NEW,
+    &Registered::<spin_calibration::SpinCalibration>::NEW,
     &Registered::<reference_body::ReferenceBody>::NEW,
     &Registered::<fit_error_model::FitErrorModel>::NEW,
     &Registered::<synthesize_session::SynthesizeSession>::NEW,

@@ -13,5 +13,6 @@ pub mod simulate_calibration;
 pub mod simulate_laparoscope;
 pub mod simulate_visibility;
 pub mod simulation;
+pub mod spin_calibration;
 pub mod synthesize_session;
 pub mod validate_estimation;
