@@ -21,6 +21,8 @@ enum Command {
     Serve(Box<ServeArgs>),
     /// Pivot calibration of one session file.
     Pivot(PivotArgs),
+    /// Spin calibration (shaft axis, tool-tip frame) of one session file.
+    Spin(SpinArgs),
     /// Run the paper's experiments R1–R7 and print the claim table (docs/method.md §7).
     Reproduce(ReproduceArgs),
     /// Create, list or revoke API tokens.
@@ -376,11 +378,53 @@ struct PivotArgs {
     json: bool,
 }
 
+#[derive(Debug, Args)]
+struct SpinArgs {
+    /// The session file: the tool spun about its shaft with its tip in a divot.
+    file: PathBuf,
+    /// Its format (json, csv-long, csv-wide, csv-poses, c3d, n3d, ndi-csv, plus, optitrack, vicon);
+    /// taken from the extension when that is a format's name (json, c3d, n3d).
+    #[arg(long)]
+    format: Option<String>,
+    /// The tool: its JSON, or an NDI `.rom` file; needed for marker sessions and --tool-out.
+    #[arg(long)]
+    tool: Option<PathBuf>,
+    /// The tip in the tool frame, mm, as X,Y,Z (e.g. from `trackerr pivot`).
+    #[arg(long, value_parser = trackerr_server::cli::spin::parse_point, allow_hyphen_values = true,
+          conflicts_with = "pivot_json")]
+    tip: Option<[f64; 3]>,
+    /// The `trackerr pivot --json` output (or a pivot_calibration job result) whose tip is used.
+    #[arg(long)]
+    pivot_json: Option<PathBuf>,
+    /// n3d and ndi-csv: the file's marker numbers (1-based) of the tool's markers, in tool order.
+    #[arg(long, value_delimiter = ',')]
+    columns: Option<Vec<usize>>,
+    /// ndi-csv: which tool of a multi-tool file.
+    #[arg(long)]
+    ndi_tool: Option<String>,
+    /// plus: the transform to import, e.g. StylusToTracker.
+    #[arg(long)]
+    transform: Option<String>,
+    /// plus: take the transform relative to this one, e.g. Reference.
+    #[arg(long)]
+    relative_to: Option<String>,
+    /// Frame rate, Hz (ndi-csv: the rate of its frame counter, 60 by default).
+    #[arg(long)]
+    frame_rate_hz: Option<f64>,
+    /// Print the `spin_calibration` job result as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Write the tool JSON with the tip and the shaft axis set to this file (needs --tool and a tip).
+    #[arg(long)]
+    tool_out: Option<PathBuf>,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Serve(args) => serve(*args),
         Command::Pivot(args) => pivot(args),
+        Command::Spin(args) => spin(args),
         Command::Reproduce(args) => reproduce(args),
         Command::Token(command) => token(command),
         Command::Backup(args) => {
@@ -503,6 +547,31 @@ fn pivot(args: PivotArgs) -> ExitCode {
         json: args.json,
     };
     report(trackerr_server::cli::pivot::run(&input))
+}
+
+fn spin(args: SpinArgs) -> ExitCode {
+    if let Some(columns) = &args.columns
+        && columns.contains(&0)
+    {
+        return report(Err("--columns: marker numbers start at 1".into()));
+    }
+    let input = trackerr_server::cli::spin::SpinInput {
+        file: &args.file,
+        format: args.format.as_deref(),
+        tool: args.tool.as_deref(),
+        tip: args.tip,
+        pivot_json: args.pivot_json.as_deref(),
+        options: trackerr_server::import::Options {
+            columns: args.columns.map(|c| c.iter().map(|k| k - 1).collect()),
+            ndi_tool: args.ndi_tool,
+            transform: args.transform,
+            relative_to: args.relative_to,
+            frame_rate_hz: args.frame_rate_hz,
+        },
+        json: args.json,
+        tool_out: args.tool_out.as_deref(),
+    };
+    report(trackerr_server::cli::spin::run(&input))
 }
 
 /// Prints a subcommand's output (ending in a newline) and exits 0, or prints

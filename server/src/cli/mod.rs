@@ -3,4 +3,5 @@
 pub mod backup;
 pub mod pivot;
 pub mod reproduce;
+pub mod spin;
 pub mod token;
