@@ -18,6 +18,7 @@ mod realtime;
 mod service;
 mod sessions;
 mod slow_clients;
+mod spin;
 mod tools;
 mod trackers;
 mod undefined_statistics;
