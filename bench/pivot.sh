@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The pivot calibration methods (docs/method.md §3.3, "Methods") against
+# The pivot calibration methods (docs/method.md §3.3.1) against
 # scikit-surgerycalibration's same methods, same poses, one run
 # (docs/performance.md, "Pivot calibration methods"): scikit-surgery's
 # recording (testdata/pivot-sksurgery), all 1151 poses and the first 100.

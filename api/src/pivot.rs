@@ -12,7 +12,7 @@ use trackerr_core::reference_body::ReferenceBody;
 use trackerr_core::tool::Tool;
 use utoipa::ToSchema;
 
-/// A pivot calibration method (docs/method.md §3.3, "Methods").
+/// A pivot calibration method (docs/method.md §3.3.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PivotMethodName {
@@ -27,7 +27,7 @@ pub enum PivotMethodName {
     Iterative,
 }
 
-/// RANSAC settings (docs/method.md §3.3, "Methods"); every field defaults to
+/// RANSAC settings (docs/method.md §3.3.1); every field defaults to
 /// scikit-surgerycalibration's value.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -53,7 +53,7 @@ impl Default for RansacSettings {
     }
 }
 
-/// Settings of the iterative rejection (docs/method.md §3.3, "Methods"); the
+/// Settings of the iterative rejection (docs/method.md §3.3.1); the
 /// defaults are PLUS's `k` and a cap of 100 solves.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -92,7 +92,7 @@ impl IterativeSettings {
     }
 }
 
-/// How much the tool turned (docs/method.md §3.3, "Motion check").
+/// How much the tool turned (docs/method.md §3.3.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PivotMotion {
     /// RMS rotation about the mean orientation along the principal axes of the

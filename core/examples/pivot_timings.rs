@@ -1,4 +1,4 @@
-//! Timings of the pivot calibration methods (docs/method.md §3.3, "Methods")
+//! Timings of the pivot calibration methods (docs/method.md §3.3.1)
 //! on scikit-surgery's recording (`testdata/pivot-sksurgery`): all 1151 poses
 //! and the first 100, each method the best of `RUNS` single-threaded calls
 //! (default 15), the motion check too. Prints one JSON object (seconds);

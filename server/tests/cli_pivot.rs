@@ -223,8 +223,8 @@ fn a_rom_tool_reads_a_marker_session() {
 }
 
 /// A real Optotrak recording (C3D, metres) of a probe held still on a
-/// landmark: the motion check refuses it (docs/method.md §3.3, "Motion
-/// check") with the figures and what to do, and returns no tip.
+/// landmark: the motion check refuses it (docs/method.md §3.3.2)
+/// with the figures and what to do, and returns no tip.
 #[test]
 fn run_in_process_refuses_a_probe_held_still() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/optotrak-probe");

@@ -1,5 +1,5 @@
-//! One result for every pivot calibration method (docs/method.md §3.3,
-//! "Methods"): the tip and divot, the per-pose residuals of *every* pose in
+//! One result for every pivot calibration method (docs/method.md §3.3.1):
+//! the tip and divot, the per-pose residuals of *every* pose in
 //! pose order against them, which poses the final fit used (inliers) and which
 //! it left out (outliers), and the conditioning of the final solve.
 
@@ -9,7 +9,7 @@ use super::{
 };
 use crate::geometry::{Mat3, Rigid, Vec3};
 
-/// How to calibrate (docs/method.md §3.3, "Methods").
+/// How to calibrate (docs/method.md §3.3.1).
 #[derive(Debug, Clone, PartialEq)]
 pub enum PivotMethod {
     /// The algebraic two-step least squares of paper eq. 7 over all poses
@@ -36,7 +36,7 @@ impl PivotMethod {
     }
 }
 
-/// The result of [`calibrate`] (docs/method.md §3.3, "Methods").
+/// The result of [`calibrate`] (docs/method.md §3.3.1).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PivotFit {
     /// `p`, the tip in the tool frame, mm.

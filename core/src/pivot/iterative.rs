@@ -1,5 +1,5 @@
-//! Pivot calibration with iterative outlier rejection (docs/method.md §3.3,
-//! "Methods"), after PLUS (`vtkPlusPivotCalibrationAlgo` through
+//! Pivot calibration with iterative outlier rejection (docs/method.md §3.3.1),
+//! after PLUS (`vtkPlusPivotCalibrationAlgo` through
 //! `PlusMath::LSQRMinimize`): solve paper eq. 7, compute every scalar residual
 //! of `A x − b`, drop what lies `k·σ` or more from their mean (σ their
 //! population standard deviation), and solve again until nothing is dropped.
@@ -34,7 +34,7 @@ impl Default for IterativeOptions {
 }
 
 /// Pivot calibration with PLUS's iterative `k·σ` rejection (docs/method.md
-/// §3.3, "Methods"; paper eq. 7 for each solve). Stops when a pass drops no
+/// §3.3.1; paper eq. 7 for each solve). Stops when a pass drops no
 /// pose, when the residuals' standard deviation is below [`SIGMA_FLOOR_MM`]
 /// (exact data: the rest is rounding), or after `max_iterations` solves (with a warning).
 /// Errors: [`PivotError::TooFewInliers`] when rejection would leave fewer than

@@ -1,5 +1,5 @@
-//! The motion check before a pivot calibration (docs/method.md §3.3, "Motion
-//! check"): how much the tool turned, and the rank of the system of paper
+//! The motion check before a pivot calibration (docs/method.md §3.3.2):
+//! how much the tool turned, and the rank of the system of paper
 //! eq. 7. A tool that was not pivoted about two axes leaves the tip along the
 //! remaining one to the noise; the check refuses such a recording with figures
 //! the user can act on, before any tip is computed.
@@ -26,7 +26,7 @@ pub const MIN_SWING_DEG: f64 = 2.0;
 /// zero for [`Motion::rank`]: exact single-axis motion gives about 1e-15.
 pub const RANK_TOLERANCE: f64 = 1e-9;
 
-/// How the tool moved over a recording (docs/method.md §3.3, "Motion check").
+/// How the tool moved over a recording (docs/method.md §3.3.2).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Motion {
     /// RMS rotation angle (degrees) of the poses about the mean orientation,
@@ -48,7 +48,7 @@ impl Motion {
     }
 }
 
-/// Why a recording cannot be pivot-calibrated (docs/method.md §3.3, "Motion check").
+/// Why a recording cannot be pivot-calibrated (docs/method.md §3.3.2).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error(
     "the tool turned too little to calibrate: RMS rotation {:.2}° and {:.2}° about its two most-rotated axes \
@@ -65,7 +65,7 @@ pub struct InsufficientMotion {
     pub min_swing_deg: f64,
 }
 
-/// Measures the motion of a recording (docs/method.md §3.3, "Motion check"):
+/// Measures the motion of a recording (docs/method.md §3.3.2):
 /// the rotation vectors `ω_i = log(R̄ᵀ R_i)` about the chordal mean
 /// orientation `R̄` (the rotation nearest `Σ R_i`), the square roots of the
 /// eigenvalues of `mean ω_i ω_iᵀ`, and the rank of eq. 7's matrix from the

@@ -1,4 +1,4 @@
-//! RANSAC pivot calibration (docs/method.md §3.3, "Methods"), as
+//! RANSAC pivot calibration (docs/method.md §3.3.1), as
 //! scikit-surgerycalibration's `pivot_calibration_with_ransac` does it
 //! (Fischler & Bolles 1981): fit the algebraic system of paper eq. 7 to three
 //! random poses, count the poses whose tip lies within a threshold of that
@@ -33,7 +33,7 @@ impl Default for RansacOptions {
     }
 }
 
-/// RANSAC pivot calibration (docs/method.md §3.3, "Methods"; paper eq. 7 for
+/// RANSAC pivot calibration (docs/method.md §3.3.1; paper eq. 7 for
 /// each model). Each iteration draws 3 distinct poses (ChaCha8 seeded with
 /// `options.seed`), solves eq. 7 for them (skipping degenerate triples), and
 /// takes as inliers the poses within `threshold_mm`; the best model is the

@@ -1,4 +1,4 @@
-//! Pivot calibration by sphere fitting (docs/method.md §3.3, "Methods"), as
+//! Pivot calibration by sphere fitting (docs/method.md §3.3.1), as
 //! scikit-surgerycalibration's `pivot_calibration_sphere_fit` does it: while
 //! the tip rests in the divot `q`, the tool origin `T_i` stays at the tip's
 //! distance `r = |p|` from it, so `q` is the centre of the least-squares
@@ -18,7 +18,7 @@ use nalgebra::{Matrix4, Vector4};
 /// Gauss–Newton steps at most; the fit converges in a handful.
 pub const MAX_STEPS: usize = 100;
 
-/// Sphere-fit pivot calibration (docs/method.md §3.3, "Methods"): the divot is
+/// Sphere-fit pivot calibration (docs/method.md §3.3.1): the divot is
 /// the centre of the least-squares sphere through the tool origins, the tip
 /// the mean of `R_iᵀ (q − T_i)`; residuals are the PTS of paper eq. 9 for that
 /// tip and divot. The condition number is that of the sphere fit's N×4

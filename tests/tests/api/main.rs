@@ -19,6 +19,7 @@ mod realtime;
 mod service;
 mod sessions;
 mod slow_clients;
+mod spin;
 mod tools;
 mod trackers;
 mod undefined_statistics;

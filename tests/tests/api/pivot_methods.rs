@@ -1,5 +1,5 @@
 //! The pivot calibration methods and the motion check over HTTP
-//! (docs/method.md §3.3, "Methods" and "Motion check"): each method's job
+//! (docs/method.md §3.3.1 and §3.3.2): each method's job
 //! result equals `trackerr pivot --method …` on the same file, RANSAC and the
 //! iterative rejection flag injected outliers that the algebraic fit only
 //! warns about, settings of another method and out-of-range settings are

@@ -2,6 +2,7 @@
 // document: one entry per job kind of the server's registry. Do not edit.
 export const JOB_KINDS = [
   'pivot_calibration',
+  'spin_calibration',
   'reference_body',
   'fit_error_model',
   'synthesize_session',

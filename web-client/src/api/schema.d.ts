@@ -696,7 +696,7 @@ export interface components {
             status: string;
         };
         /**
-         * @description Settings of the iterative rejection (docs/method.md §3.3, "Methods"); the
+         * @description Settings of the iterative rejection (docs/method.md §3.3.1); the
          *     defaults are PLUS's `k` and a cap of 100 solves.
          */
         IterativeSettings: {
@@ -777,7 +777,7 @@ export interface components {
             stage?: string | null;
         };
         /** @description The result of a succeeded job; the job's `kind` says which alternative it is. */
-        JobResult: components["schemas"]["PivotCalibrationResult"] | components["schemas"]["ReferenceBodyResult"] | components["schemas"]["FitErrorModelResult"] | components["schemas"]["SynthesizeSessionResult"] | components["schemas"]["SimulateCalibrationResult"] | components["schemas"]["SimulateVisibilityResult"] | components["schemas"]["SimulateLaparoscopeResult"] | components["schemas"]["ValidateEstimationResult"] | components["schemas"]["ReproducePaperResult"];
+        JobResult: components["schemas"]["PivotCalibrationResult"] | components["schemas"]["SpinCalibrationResult"] | components["schemas"]["ReferenceBodyResult"] | components["schemas"]["FitErrorModelResult"] | components["schemas"]["SynthesizeSessionResult"] | components["schemas"]["SimulateCalibrationResult"] | components["schemas"]["SimulateVisibilityResult"] | components["schemas"]["SimulateLaparoscopeResult"] | components["schemas"]["ValidateEstimationResult"] | components["schemas"]["ReproducePaperResult"];
         /**
          * @description Where a job is in its life.
          * @enum {string}
@@ -981,6 +981,10 @@ export interface components {
             params: components["schemas"]["PivotCalibrationParams"];
         } | {
             /** @enum {string} */
+            kind: "spin_calibration";
+            params: components["schemas"]["SpinCalibrationParams"];
+        } | {
+            /** @enum {string} */
             kind: "reference_body";
             params: components["schemas"]["ReferenceBodyParams"];
         } | {
@@ -1031,7 +1035,7 @@ export interface components {
         /** @description Params of `pivot_calibration`. */
         PivotCalibrationParams: {
             iterative?: components["schemas"]["IterativeSettings"] | null;
-            /** @description The calibration method (docs/method.md §3.3, "Methods"). */
+            /** @description The calibration method (docs/method.md §3.3.1). */
             method?: components["schemas"]["PivotMethodName"];
             /**
              * Format: int32
@@ -1123,11 +1127,11 @@ export interface components {
             warnings: string[];
         };
         /**
-         * @description A pivot calibration method (docs/method.md §3.3, "Methods").
+         * @description A pivot calibration method (docs/method.md §3.3.1).
          * @enum {string}
          */
         PivotMethodName: "algebraic" | "sphere" | "ransac" | "iterative";
-        /** @description How much the tool turned (docs/method.md §3.3, "Motion check"). */
+        /** @description How much the tool turned (docs/method.md §3.3.2). */
         PivotMotion: {
             /**
              * Format: double
@@ -1306,7 +1310,7 @@ export interface components {
         /** @description `[min, max]`: exactly 2 numbers */
         Range2: number[];
         /**
-         * @description RANSAC settings (docs/method.md §3.3, "Methods"); every field defaults to
+         * @description RANSAC settings (docs/method.md §3.3.1); every field defaults to
          *     scikit-surgerycalibration's value.
          */
         RansacSettings: {
@@ -1571,6 +1575,72 @@ export interface components {
         };
         /** @description Result of `simulate_visibility` (docs/api.md, "Jobs"). */
         SimulateVisibilityResult: Record<string, never>;
+        /** @description Params of `spin_calibration`. */
+        SpinCalibrationParams: {
+            /**
+             * Format: int64
+             * @description Id of a succeeded `pivot_calibration` job whose `tip` is used. Not with `tip`.
+             */
+            pivot_job?: number | null;
+            /**
+             * Format: int64
+             * @description Session id (a pose session of at least 3 poses, or a marker session)
+             *     of the tool spun about its shaft with its tip in a divot.
+             */
+            session: number;
+            tip?: components["schemas"]["Point3"] | null;
+            /**
+             * @description Tool whose geometry registers a marker session, and which the result
+             *     returns with tip and shaft axis (default: the session's).
+             */
+            tool?: string | null;
+        };
+        /**
+         * @description Result of a spin calibration (docs/method.md §3.3.3): the shaft axis of a
+         *     tool spun about its shaft with its tip in a divot, and with a tip the
+         *     tool-tip frame.
+         */
+        SpinCalibrationResult: {
+            /**
+             * @description `a`, the unit shaft axis in the tool frame: with a tip, from the tip
+             *     towards the tool origin; without, its largest-magnitude component positive.
+             */
+            axis: number[];
+            /** @description Covariance of `axis`, tool frame, rad², row major (rank 2: nothing along the axis). */
+            axis_covariance_rad2: number[][];
+            /** @description `d`, the unit shaft direction in tracker coordinates (the mean of `R_i a`, normalised). */
+            axis_tracker: number[];
+            /** @description Number of poses used. */
+            frames_used: number;
+            /**
+             * Format: double
+             * @description Per-pose angular noise estimated from the residuals (per tangent component), degrees.
+             */
+            noise_deg: number;
+            /**
+             * Format: double
+             * @description Smallest arc holding every pose's spin angle, degrees (under 360).
+             */
+            spin_range_deg: number;
+            /**
+             * Format: double
+             * @description RMS spin angle about the axis, relative to the circular mean, degrees.
+             */
+            spin_rms_deg: number;
+            tip?: components["schemas"]["Point3"] | null;
+            tip_frame?: components["schemas"]["Matrix4"] | null;
+            tool?: components["schemas"]["ToolSpec"] | null;
+            /**
+             * Format: double
+             * @description RMS angle between the estimated and the true axis, `sqrt(trace)` of the covariance, degrees.
+             */
+            uncertainty_deg: number;
+            /**
+             * Format: double
+             * @description RMS angle between each pose's shaft direction `R_i a` and `axis_tracker`, degrees.
+             */
+            wobble_deg: number;
+        };
         /** @description Min, max, mean and sample standard deviation of one quantity. */
         Stat: {
             /** @description Number of samples. */
@@ -1717,6 +1787,7 @@ export interface components {
              */
             name: string;
             ndi?: components["schemas"]["NdiToolInfo"] | null;
+            shaft_axis?: components["schemas"]["Point3"] | null;
             /** @description Named targets in the tool frame (lens, target, trocar…), mm; names not empty. */
             targets?: {
                 [key: string]: components["schemas"]["Point3"];
@@ -1796,7 +1867,7 @@ export interface operations {
         parameters: {
             query?: {
                 status?: "queued" | "running" | "succeeded" | "failed" | "cancelled" | "";
-                kind?: "pivot_calibration" | "reference_body" | "fit_error_model" | "synthesize_session" | "simulate_calibration" | "simulate_visibility" | "simulate_laparoscope" | "validate_estimation" | "reproduce_paper" | "";
+                kind?: "pivot_calibration" | "spin_calibration" | "reference_body" | "fit_error_model" | "synthesize_session" | "simulate_calibration" | "simulate_visibility" | "simulate_laparoscope" | "validate_estimation" | "reproduce_paper" | "";
                 /** @description At most this many (default 100, at most 1000), newest first. */
                 limit?: number;
             };

@@ -37,7 +37,7 @@ pub struct Params {
     /// Tool whose geometry registers a marker session (default: the session's).
     #[serde(default)]
     pub tool: Option<String>,
-    /// The calibration method (docs/method.md §3.3, "Methods").
+    /// The calibration method (docs/method.md §3.3.1).
     #[serde(default)]
     pub method: PivotMethodName,
     /// RANSAC settings (method `ransac` only; defaults: 10 iterations, 4 mm, 0.25, seed 0).
