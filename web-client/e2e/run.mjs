@@ -484,7 +484,6 @@ try {
       return `job #${id}: ${note}`;
     });
 
-  // Optional against a real server: spin_calibration is being added there.
   if (uploaded)
     await step(
       'Results: spin calibration — axis and stored tool',
@@ -562,7 +561,6 @@ try {
         check(bad.status === 422 && bad.text.includes('name'), `a bad name: ${bad.status} "${bad.text}"`);
         return `session #${spinSession}, job #${id} (${picked}): axis within ${off(shown).toExponential(1)} of a, uncertainty ${unc}; tool ${name} stored (201), again 409, "bad name!" 422: "${bad.text.slice(0, 60)}"`;
       },
-      { optional: mode === 'real' },
     );
 
   // The other result views, with jobs started through the API (skip with E2E_EXTRAS=0).

@@ -1,5 +1,5 @@
 import { describe, expect, it } from 'vitest';
-import { CLIENT_JOB_KINDS, JOB_KINDS, PENDING_JOB_KINDS } from '../src/api/types';
+import { JOB_KINDS } from '../src/api/types';
 import {
   applyPivotOptions,
   applySpinOptions,
@@ -20,16 +20,11 @@ describe('job kinds', () => {
     const inSpec = spec.components.schemas.NewJob.oneOf.map((b) => b.properties.kind.enum[0]);
     expect([...JOB_KINDS]).toEqual(inSpec);
   });
-  it('are offered with the pending ones (spin_calibration) once each, whether or not the document has them yet', () => {
-    expect(CLIENT_JOB_KINDS.slice(0, JOB_KINDS.length)).toEqual([...JOB_KINDS]);
-    for (const k of PENDING_JOB_KINDS) expect(CLIENT_JOB_KINDS.filter((x) => x === k)).toHaveLength(1);
-    expect(new Set(CLIENT_JOB_KINDS).size).toBe(CLIENT_JOB_KINDS.length);
-  });
 });
 
 describe('job parameter templates', () => {
   it('has a template and help for every kind of docs/api.md', () => {
-    for (const k of CLIENT_JOB_KINDS) {
+    for (const k of JOB_KINDS) {
       expect(defaultParams(k)).toBeTypeOf('object');
       expect(KIND_HELP[k]).toBeTruthy();
     }

@@ -126,20 +126,6 @@ export interface StoredModel {
 
 export type JobKind = (typeof JOB_KINDS)[number];
 
-/**
- * Kinds the client already handles that the generated list (kinds.ts) may not
- * have yet: the server is adding them. Once `npm run gen-types` lists one in
- * JOB_KINDS, it is there once in CLIENT_JOB_KINDS all the same.
- */
-export const PENDING_JOB_KINDS = ['spin_calibration'] as const;
-/** A kind the client offers: the server's (JOB_KINDS), or one of PENDING_JOB_KINDS. */
-export type ClientJobKind = JobKind | (typeof PENDING_JOB_KINDS)[number];
-/** Every kind the client offers: the generated ones in their order, then the pending ones not among them. */
-export const CLIENT_JOB_KINDS: readonly ClientJobKind[] = [
-  ...JOB_KINDS,
-  ...PENDING_JOB_KINDS.filter((k) => !(JOB_KINDS as readonly string[]).includes(k)),
-];
-
 export type JobStatus = 'queued' | 'running' | 'succeeded' | 'failed' | 'cancelled';
 export const FINAL_STATUSES: readonly JobStatus[] = ['succeeded', 'failed', 'cancelled'];
 
@@ -171,57 +157,11 @@ export type IterativeSettings = Schemas['IterativeSettings'];
 export type PivotMotion = Schemas['PivotMotion'];
 export type PredictedCalibrationError = Schemas['PredictedCalibrationError'];
 export type MonteCarloCalibrationError = Schemas['MonteCarloCalibrationError'];
-/**
- * Params of `pivot_calibration`; `predict_samples` (Monte-Carlo samples of the
- * predicted error, ≥ 1) and `predict_seed` are being added to the server and
- * may not be in the generated document yet.
- */
-export type PivotParams = Schemas['PivotCalibrationParams'] & { predict_samples?: number | null; predict_seed?: number | null };
+/** Params of `pivot_calibration`. */
+export type PivotParams = Schemas['PivotCalibrationParams'];
 
-// ---- spin_calibration (being added to the server) ----
-// Typed here until the OpenAPI document has it; then each alias below becomes
-// `Schemas['SpinCalibrationResult']` / `Schemas['SpinCalibrationParams']`
-// (one line each) and the Local* interfaces can go.
-
-/** Params of `spin_calibration`: at most one of `tip` and `pivot_job`. */
-export interface LocalSpinCalibrationParams {
-  session: number;
-  /** Default: the session's tool. */
-  tool?: string | null;
-  /** The tip in the tool frame, mm. */
-  tip?: Vec3 | null;
-  /** A succeeded `pivot_calibration` job whose result's `tip` is used. */
-  pivot_job?: number | null;
-}
-
-/** Result of `spin_calibration`: the shaft axis of a tool spun about its shaft. */
-export interface LocalSpinCalibrationResult {
-  /** The unit shaft axis in the tool frame (with a tip: from the tip towards the tool origin). */
-  axis: Vec3;
-  /** The shaft direction in tracker coordinates. */
-  axis_tracker: Vec3;
-  /** 3×3, rad², rank 2 (nothing along the axis). */
-  axis_covariance_rad2: number[][];
-  /** RMS angular uncertainty of the axis, degrees. */
-  uncertainty_deg: number;
-  /** Per-pose angular noise from the residuals, degrees. */
-  noise_deg: number;
-  /** How much the tool was spun about its shaft, degrees. */
-  spin_rms_deg: number;
-  spin_range_deg: number;
-  /** RMS angle between each pose's shaft direction and the mean one, degrees. */
-  wobble_deg: number;
-  frames_used: number;
-  /** The tip used (tool frame, mm), given or from the pivot job. */
-  tip?: Vec3 | null;
-  /** 4×4 row-major transform tip frame → tool coordinates: origin at the tip, z along `axis`. */
-  tip_frame?: number[][] | null;
-  /** The tool with `tip` and `shaft_axis`, ready for `POST /api/v1/tools`. */
-  tool?: Tool | null;
-}
-
-export type SpinCalibrationParams = LocalSpinCalibrationParams;
-export type SpinCalibrationResult = LocalSpinCalibrationResult;
+export type SpinCalibrationParams = Schemas['SpinCalibrationParams'];
+export type SpinCalibrationResult = Schemas['SpinCalibrationResult'];
 
 export interface LooSample {
   theta: number;

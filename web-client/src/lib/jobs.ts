@@ -1,6 +1,6 @@
 // Parameters prefilled per job kind (docs/api.md, Jobs), from what the user was
 // looking at: a tracker, a session, a tool.
-import type { ClientJobKind, IterativeSettings, PivotMethod, PivotParams, RansacSettings, SpinCalibrationParams, Vec3 } from '../api/types';
+import type { JobKind, IterativeSettings, PivotMethod, PivotParams, RansacSettings, SpinCalibrationParams, Vec3 } from '../api/types';
 
 export interface JobContext {
   tracker?: string;
@@ -20,7 +20,7 @@ const diag = (s: [number, number, number]) => [
 const INDEPENDENT_MODEL_3 = { systematic: null, random: { kind: 'normal', covariance: diag([0.024, 0.023, 0.081]) } };
 const PAPER = { builtin: 'paper-table3', label: 'two-component (paper Table 3)' };
 
-export function defaultParams(kind: ClientJobKind, ctx: JobContext = {}): Record<string, unknown> {
+export function defaultParams(kind: JobKind, ctx: JobContext = {}): Record<string, unknown> {
   const session = ctx.session ?? 1;
   const tracker = ctx.tracker ?? 'my-tracker';
   switch (kind) {
@@ -74,7 +74,7 @@ export function defaultParams(kind: ClientJobKind, ctx: JobContext = {}): Record
   }
 }
 
-export const KIND_HELP: Record<ClientJobKind, string> = {
+export const KIND_HELP: Record<JobKind, string> = {
   pivot_calibration: 'Pivot calibration of a session (§5.2.2): tip, divot, pointer tip spread.',
   spin_calibration: 'Shaft axis of a tool spun about its shaft (tip fixed): the axis, its uncertainty, and the tool with its tip and axis to store.',
   reference_body: 'Refine a tool geometry from a session (§5.2.1).',

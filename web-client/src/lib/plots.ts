@@ -110,7 +110,7 @@ export type SpinAxis = Pick<SpinCalibrationResult, 'axis'> & Partial<Pick<SpinCa
 export function spinAxisFigure(tool: Tool, r: SpinAxis, minLength = 50): Figure {
   const tip = (r.tip ?? tool.tip ?? null) as Vec3 | null;
   const fig = toolFigure({ ...tool, tip });
-  const a = unit(r.axis);
+  const a = unit(r.axis as Vec3);
   const start: Vec3 = tip ?? [0, 0, 0];
   const along = (tool.markers ?? []).map((m) => (m.position[0] - start[0]) * a[0] + (m.position[1] - start[1]) * a[1] + (m.position[2] - start[2]) * a[2]);
   const length = Math.max(minLength, ...along);

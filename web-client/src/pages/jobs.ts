@@ -2,8 +2,8 @@
 // form controls for the method, its settings and the predicted-error
 // Monte-Carlo, for spin_calibration for where the tip comes from, written
 // into the JSON), list, live progress, cancel.
-import type { ClientJobKind, Job, PivotMethod, Session, Tracker } from '../api/types';
-import { CLIENT_JOB_KINDS } from '../api/types';
+import type { JobKind, Job, PivotMethod, Session, Tracker } from '../api/types';
+import { JOB_KINDS } from '../api/types';
 import { api } from '../api/client';
 import type { Route } from '../router';
 import { go, href } from '../router';
@@ -38,7 +38,7 @@ export async function renderJobs(root: HTMLElement, route: Route): Promise<() =>
     return cleanup;
   }
   const ctx = await context(route);
-  const initialKind = (CLIENT_JOB_KINDS as readonly string[]).includes(route.query.get('kind') ?? '') ? (route.query.get('kind') as ClientJobKind) : 'pivot_calibration';
+  const initialKind = (JOB_KINDS as readonly string[]).includes(route.query.get('kind') ?? '') ? (route.query.get('kind') as JobKind) : 'pivot_calibration';
   const listBody = h('tbody', {});
   const list = h('table', { 'data-testid': 'job-list' }, h('thead', {}, h('tr', {}, ['id', 'kind', 'status', 'progress', 'stage', 'created', ''].map((x) => h('th', {}, x)))), listBody);
   const filter = h(
@@ -51,7 +51,7 @@ export async function renderJobs(root: HTMLElement, route: Route): Promise<() =>
     'select',
     { 'data-testid': 'job-kind-filter', onchange: () => void load() },
     h('option', { value: '' }, 'all kinds'),
-    CLIENT_JOB_KINDS.map((k) => h('option', { value: k }, k)),
+    JOB_KINDS.map((k) => h('option', { value: k }, k)),
   );
   const listBox = h('div', {}, list);
   add(
@@ -141,14 +141,14 @@ async function context(route: Route): Promise<JobContext> {
   return ctx;
 }
 
-function startForm(initial: ClientJobKind, ctx: JobContext, onStarted: (job: Job) => void): HTMLFormElement {
-  const kind = h('select', { 'data-testid': 'job-kind' }, CLIENT_JOB_KINDS.map((k) => h('option', { value: k, selected: k === initial }, k)));
+function startForm(initial: JobKind, ctx: JobContext, onStarted: (job: Job) => void): HTMLFormElement {
+  const kind = h('select', { 'data-testid': 'job-kind' }, JOB_KINDS.map((k) => h('option', { value: k, selected: k === initial }, k)));
   const help = h('p', { class: 'hint' });
   const params = h('textarea', { rows: 16, spellcheck: 'false', class: 'code', 'data-testid': 'job-params' });
   const pivot = pivotOptionsForm(params);
   const spin = spinOptionsForm(params);
   const fill = () => {
-    const k = kind.value as ClientJobKind;
+    const k = kind.value as JobKind;
     params.value = JSON.stringify(defaultParams(k, ctx), null, 2);
     help.textContent = KIND_HELP[k] ?? '';
     pivot.box.hidden = k !== 'pivot_calibration';

@@ -250,8 +250,10 @@ async function spinView(box: HTMLElement, job: Job, r: SpinCalibrationResult): P
       ),
     ),
   );
-  if (r.tool) add(box, storeToolForm(r.tool));
-  const tool = r.tool?.markers?.length ? r.tool : await jobTool(job);
+  // The result's tool is a ToolSpec as GET /tools returns it.
+  const stored = (r.tool ?? null) as Tool | null;
+  if (stored) add(box, storeToolForm(stored));
+  const tool = stored?.markers?.length ? stored : await jobTool(job);
   if (tool) add(box, h('h4', {}, 'The shaft axis in the tool frame'), plot(spinAxisFigure(tool, r), 'plot-spin-axis', 480));
   else add(box, empty('No tool to draw the axis in.', 'spin-no-tool'));
 }
