@@ -467,7 +467,7 @@ struct SpinArgs {
     /// The session file: the tool spun about its shaft with its tip in a divot.
     file: PathBuf,
     /// Its format (json, csv-long, csv-wide, csv-poses, c3d, n3d, ndi-csv, plus, optitrack, vicon);
-    /// taken from the extension when that is a format's name (json, c3d, n3d).
+    /// guessed from the extension (and a CSV file's first line) when absent, as for `pivot`.
     #[arg(long)]
     format: Option<String>,
     /// The tool: its JSON, or an NDI `.rom` file; needed for marker sessions and --tool-out.

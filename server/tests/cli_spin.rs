@@ -174,9 +174,9 @@ fn binary_refuses_a_pivot_recording() {
     assert!(!out.status.success(), "a pivot recording is not a spin");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("looks like a pivot recording") && stderr.contains("wobbled by"), "{stderr}");
-    // Without --format a .csv file is not guessed.
+    // Without --format the CSV layout is guessed from its header, as for `pivot`.
     let out = trackerr(&["spin", file.to_str().unwrap()]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--format"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("looks like a pivot recording"));
 }
 
 /// The pointer's markers moved by the spin poses (csv-long), one marker

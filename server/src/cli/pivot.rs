@@ -79,7 +79,7 @@ pub fn run(input: &PivotInput<'_>) -> Result<String, String> {
     check_motion(&motion, MIN_SWING_DEG).map_err(|e| cannot(&e))?;
     let fit = calibrate(&session.poses, &input.method).map_err(|e| cannot(&e))?;
     let mut result = PivotCalibrationResult::new(&input.method, &fit, &motion);
-    if let (Some((path, model)), Some(tool)) = (&model, &tool) {
+    if let (Some((path, model)), Some((_, tool))) = (&model, &tool) {
         let used =
             FitPoses { poses: &session.poses, visible: session.visible.as_deref(), method: &input.method, fit: &fit };
         result.set_prediction(predicted(ModelSource::File(path), model, tool, &used, input.predict));
@@ -120,22 +120,24 @@ pub(crate) fn read_session(
     format: Option<&str>,
     tool: Option<&Path>,
     options: &import::Options,
-) -> Result<(Format, Session, Option<Tool>), String> {
-    let tool = tool.map(load_tool).transpose()?;
+) -> Result<(Format, Session, Option<(ToolSpec, Tool)>), String> {
+    let spec = tool.map(load_tool).transpose()?;
+    let tool = spec.as_ref().map(|(_, tool)| tool);
     let bytes = std::fs::read(file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
     let format = match format {
         Some(name) => Format::from_str(name).map_err(|e| e.to_string())?,
         None => guess_format(file, &bytes, tool.is_some())?,
     };
-    let parsed = import::parse_with(format, &bytes, tool.as_ref(), options, &import::Limits::default())
+    let parsed = import::parse_with(format, &bytes, tool, options, &import::Limits::default())
         .map_err(|e| format!("{}: {e}", file.display()))?;
-    let session = poses_of(parsed, tool.as_ref()).map_err(|e| format!("{}: {e}", file.display()))?;
-    Ok((format, session, tool))
+    let session = poses_of(parsed, tool).map_err(|e| format!("{}: {e}", file.display()))?;
+    Ok((format, session, spec))
 }
 
 /// Reads and validates a tool file: an NDI `.rom` definition (by its
-/// extension) or tool JSON (docs/api.md, "Tools").
-pub(crate) fn load_tool(path: &Path) -> Result<Tool, String> {
+/// extension) or tool JSON (docs/api.md, "Tools"); the tool as written and
+/// its geometry.
+pub(crate) fn load_tool(path: &Path) -> Result<(ToolSpec, Tool), String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read tool {}: {e}", path.display()))?;
     let is_rom = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("rom"));
     let spec: ToolSpec = if is_rom {
@@ -144,10 +146,11 @@ pub(crate) fn load_tool(path: &Path) -> Result<Tool, String> {
     } else {
         serde_json::from_slice(&bytes).map_err(|e| format!("tool {} is not valid tool JSON: {e}", path.display()))?
     };
-    spec.to_core().map_err(|errors| {
+    let tool = spec.to_core().map_err(|errors| {
         let reasons: Vec<String> = errors.iter().map(ToString::to_string).collect();
         format!("tool {} is refused: {}", path.display(), reasons.join("; "))
-    })
+    })?;
+    Ok((spec, tool))
 }
 
 /// A tool name for a `.rom` file: its stem, characters outside

@@ -10,17 +10,13 @@
 //! result), orients the axis and gives the tool-tip frame; with the tool it
 //! also gives the calibrated tool, which `--tool-out` writes.
 
-use crate::import::{self, Format, ParsedSession};
+use super::pivot::read_session;
+use crate::import::{self, Format};
 use std::fmt::Write as _;
 use std::path::Path;
-use std::str::FromStr;
 use trackerr_api::spin::SpinCalibrationResult;
-use trackerr_api::tool::ToolSpec;
 use trackerr_core::Vec3;
-use trackerr_core::geometry::Rigid;
-use trackerr_core::pivot::register_frames;
 use trackerr_core::spin::spin_calibration;
-use trackerr_core::tool::Tool;
 
 /// What `trackerr spin` was asked to do.
 #[derive(Debug, Clone)]
@@ -91,16 +87,8 @@ pub fn run(input: &SpinInput<'_>) -> Result<String, String> {
     if input.tool_out.is_some() && (input.tool.is_none() || tip.is_none()) {
         return Err("--tool-out needs the tool (--tool) and the tip (--tip or --pivot-json)".into());
     }
-    let spec = input.tool.map(read_tool).transpose()?;
-    let tool = spec.as_ref().map(|(_, tool)| tool);
-    let bytes = std::fs::read(file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
-    let format = match input.format {
-        Some(name) => Format::from_str(name).map_err(|e| e.to_string())?,
-        None => format_of_extension(file)?,
-    };
-    let parsed = import::parse_with(format, &bytes, tool, &input.options, &import::Limits::default())
-        .map_err(|e| format!("{}: {e}", file.display()))?;
-    let (poses, frames, markers) = poses_of(parsed, tool).map_err(|e| format!("{}: {e}", file.display()))?;
+    let (format, session, spec) = read_session(file, input.format, input.tool, &input.options)?;
+    let (poses, frames, markers) = (session.poses, session.frames, session.pose_frames.is_some());
     let calibration = spin_calibration(&poses, tip.map(Vec3::from))
         .map_err(|e| format!("cannot calibrate {}: {e}", file.display()))?;
     let result = SpinCalibrationResult::new(&calibration, spec.as_ref().map(|(s, _)| s));
@@ -121,17 +109,6 @@ pub fn run(input: &SpinInput<'_>) -> Result<String, String> {
     }
 }
 
-/// The format named by the file's extension (`.json`, `.c3d`, `.n3d`).
-// `trackerr pivot` guesses more (CSV layouts, PLUS files); its guess is
-// private to cli/pivot.rs, so this asks for --format instead.
-fn format_of_extension(file: &Path) -> Result<Format, String> {
-    let ext = file.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    ext.and_then(|e| Format::from_str(&e).ok()).ok_or_else(|| {
-        let names: Vec<&str> = Format::ALL.iter().map(|f| f.as_str()).collect();
-        format!("cannot tell the format of {} from its extension; pass --format ({})", file.display(), names.join(", "))
-    })
-}
-
 /// The `tip` of a pivot calibration result file.
 fn pivot_tip(path: &Path) -> Result<[f64; 3], String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -141,44 +118,6 @@ fn pivot_tip(path: &Path) -> Result<[f64; 3], String> {
         .ok()
         .filter(|tip| tip.iter().all(|v| v.is_finite()))
         .ok_or_else(|| format!("{} has no \"tip\" of 3 numbers (the output of trackerr pivot --json)", path.display()))
-}
-
-/// Reads and validates a tool file: an NDI `.rom` definition (by its
-/// extension; named after the file when that is a valid name, else `rom`)
-/// or tool JSON (docs/api.md, "Tools").
-fn read_tool(path: &Path) -> Result<(ToolSpec, Tool), String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("cannot read tool {}: {e}", path.display()))?;
-    let is_rom = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("rom"));
-    let spec: ToolSpec = if is_rom {
-        let rom = import::rom::parse(&bytes).map_err(|e| format!("tool {} is refused: {e}", path.display()))?;
-        let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-        let name = if trackerr_api::tracker::check_name("name", &stem).is_none() { stem } else { "rom".into() };
-        crate::services::tools::spec_from_rom(&name, &rom)
-    } else {
-        serde_json::from_slice(&bytes).map_err(|e| format!("tool {} is not valid tool JSON: {e}", path.display()))?
-    };
-    let tool = spec.to_core().map_err(|errors| {
-        let reasons: Vec<String> = errors.iter().map(ToString::to_string).collect();
-        format!("tool {} is refused: {}", path.display(), reasons.join("; "))
-    })?;
-    Ok((spec, tool))
-}
-
-/// Poses of a parsed session — as given, or registered from the markers of
-/// every frame with at least three seen markers (docs/method.md §3.1) — with
-/// the number of frames and whether they were markers.
-fn poses_of(parsed: ParsedSession, tool: Option<&Tool>) -> Result<(Vec<Rigid>, usize, bool), String> {
-    match parsed {
-        ParsedSession::Poses { frames, .. } => Ok((frames.poses.clone(), frames.poses.len(), false)),
-        ParsedSession::Markers { frames, .. } => {
-            let tool = tool.ok_or("a marker session needs the tool: pass --tool TOOL.json (or TOOL.rom)")?;
-            let (poses, _) = register_frames(&tool.positions(), &frames);
-            if poses.is_empty() {
-                return Err("no frame has 3 or more seen, non-collinear markers of the tool".into());
-            }
-            Ok((poses, frames.len(), true))
-        }
-    }
 }
 
 /// The human-readable report.
@@ -211,13 +150,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn points_and_extensions() {
+    fn points() {
         assert_eq!(parse_point("1, -2.5,3e2"), Ok([1.0, -2.5, 300.0]));
         assert!(parse_point("1,2").unwrap_err().contains("3 numbers"));
         assert!(parse_point("1,2,x").unwrap_err().contains("not a number"));
         assert!(parse_point("1,2,inf").unwrap_err().contains("finite"));
-        assert_eq!(format_of_extension(Path::new("a.JSON")), Ok(Format::Json));
-        assert_eq!(format_of_extension(Path::new("a.n3d")), Ok(Format::N3d));
-        assert!(format_of_extension(Path::new("a.csv")).unwrap_err().contains("--format"));
     }
 }
