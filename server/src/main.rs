@@ -347,17 +347,9 @@ impl JobLimitArgs {
     }
 }
 
+/// The per-format options of a session file (docs/api.md, "Sessions"), as the upload takes them.
 #[derive(Debug, Args)]
-struct PivotArgs {
-    /// The session file.
-    file: PathBuf,
-    /// Its format (json, csv-long, csv-wide, csv-poses, c3d, n3d, ndi-csv, plus, optitrack, vicon);
-    /// guessed from the extension (and a CSV file's first line) when absent.
-    #[arg(long)]
-    format: Option<String>,
-    /// The tool: its JSON, or an NDI `.rom` file; needed for marker sessions.
-    #[arg(long)]
-    tool: Option<PathBuf>,
+struct ImportArgs {
     /// n3d and ndi-csv: the file's marker numbers (1-based) of the tool's markers, in tool order.
     #[arg(long, value_delimiter = ',')]
     columns: Option<Vec<usize>>,
@@ -373,6 +365,37 @@ struct PivotArgs {
     /// Frame rate, Hz (ndi-csv: the rate of its frame counter, 60 by default).
     #[arg(long)]
     frame_rate_hz: Option<f64>,
+}
+
+impl ImportArgs {
+    /// The importer's options (`--columns` made 0-based), or why not.
+    fn options(self) -> Result<trackerr_server::import::Options, String> {
+        if self.columns.as_ref().is_some_and(|c| c.contains(&0)) {
+            return Err("--columns: marker numbers start at 1".into());
+        }
+        Ok(trackerr_server::import::Options {
+            columns: self.columns.map(|c| c.iter().map(|k| k - 1).collect()),
+            ndi_tool: self.ndi_tool,
+            transform: self.transform,
+            relative_to: self.relative_to,
+            frame_rate_hz: self.frame_rate_hz,
+        })
+    }
+}
+
+#[derive(Debug, Args)]
+struct PivotArgs {
+    /// The session file.
+    file: PathBuf,
+    /// Its format (json, csv-long, csv-wide, csv-poses, c3d, n3d, ndi-csv, plus, optitrack, vicon);
+    /// guessed from the extension (and a CSV file's first line) when absent.
+    #[arg(long)]
+    format: Option<String>,
+    /// The tool: its JSON, or an NDI `.rom` file; needed for marker sessions.
+    #[arg(long)]
+    tool: Option<PathBuf>,
+    #[command(flatten)]
+    import: ImportArgs,
     /// The method: algebraic (default), sphere, ransac or iterative (docs/method.md §3.3).
     #[arg(long, default_value = "algebraic", value_parser = ["algebraic", "sphere", "ransac", "iterative"])]
     method: String,
@@ -480,21 +503,8 @@ struct SpinArgs {
     /// The `trackerr pivot --json` output (or a pivot_calibration job result) whose tip is used.
     #[arg(long)]
     pivot_json: Option<PathBuf>,
-    /// n3d and ndi-csv: the file's marker numbers (1-based) of the tool's markers, in tool order.
-    #[arg(long, value_delimiter = ',')]
-    columns: Option<Vec<usize>>,
-    /// ndi-csv: which tool of a multi-tool file.
-    #[arg(long)]
-    ndi_tool: Option<String>,
-    /// plus: the transform to import, e.g. StylusToTracker.
-    #[arg(long)]
-    transform: Option<String>,
-    /// plus: take the transform relative to this one, e.g. Reference.
-    #[arg(long)]
-    relative_to: Option<String>,
-    /// Frame rate, Hz (ndi-csv: the rate of its frame counter, 60 by default).
-    #[arg(long)]
-    frame_rate_hz: Option<f64>,
+    #[command(flatten)]
+    import: ImportArgs,
     /// Print the `spin_calibration` job result as JSON.
     #[arg(long)]
     json: bool,
@@ -612,26 +622,16 @@ async fn shutdown_signal() {
 }
 
 fn pivot(args: Box<PivotArgs>) -> ExitCode {
-    if let Some(columns) = &args.columns
-        && columns.contains(&0)
-    {
-        return report(Err("--columns: marker numbers start at 1".into()));
-    }
-    let method = match args.method() {
-        Ok(m) => m,
+    let args = *args;
+    let (method, options) = match args.method().and_then(|m| Ok((m, args.import.options()?))) {
+        Ok(both) => both,
         Err(e) => return report(Err(e)),
     };
     let input = trackerr_server::cli::pivot::PivotInput {
         file: &args.file,
         format: args.format.as_deref(),
         tool: args.tool.as_deref(),
-        options: trackerr_server::import::Options {
-            columns: args.columns.map(|c| c.iter().map(|k| k - 1).collect()),
-            ndi_tool: args.ndi_tool,
-            transform: args.transform,
-            relative_to: args.relative_to,
-            frame_rate_hz: args.frame_rate_hz,
-        },
+        options,
         method,
         model: args.model.as_deref(),
         predict: args.predict_samples.map(|n| (n as usize, args.predict_seed.unwrap_or(0))),
@@ -641,24 +641,17 @@ fn pivot(args: Box<PivotArgs>) -> ExitCode {
 }
 
 fn spin(args: SpinArgs) -> ExitCode {
-    if let Some(columns) = &args.columns
-        && columns.contains(&0)
-    {
-        return report(Err("--columns: marker numbers start at 1".into()));
-    }
+    let options = match args.import.options() {
+        Ok(options) => options,
+        Err(e) => return report(Err(e)),
+    };
     let input = trackerr_server::cli::spin::SpinInput {
         file: &args.file,
         format: args.format.as_deref(),
         tool: args.tool.as_deref(),
         tip: args.tip,
         pivot_json: args.pivot_json.as_deref(),
-        options: trackerr_server::import::Options {
-            columns: args.columns.map(|c| c.iter().map(|k| k - 1).collect()),
-            ndi_tool: args.ndi_tool,
-            transform: args.transform,
-            relative_to: args.relative_to,
-            frame_rate_hz: args.frame_rate_hz,
-        },
+        options,
         json: args.json,
         tool_out: args.tool_out.as_deref(),
     };

@@ -73,7 +73,7 @@ pub fn run(input: &PivotInput<'_>) -> Result<String, String> {
     if input.predict.is_some() && model.is_none() {
         return Err("--predict-samples and --predict-seed need --model".into());
     }
-    let (format, session, tool) = read_session(file, input.format, input.tool, &input.options)?;
+    let SessionFile { format, session, tool } = read_session(file, input.format, input.tool, &input.options)?;
     let cannot = |e: &dyn std::fmt::Display| format!("cannot calibrate {}: {e}", file.display());
     let motion = motion_of(&session.poses).map_err(|e| cannot(&e))?;
     check_motion(&motion, MIN_SWING_DEG).map_err(|e| cannot(&e))?;
@@ -120,7 +120,7 @@ pub(crate) fn read_session(
     format: Option<&str>,
     tool: Option<&Path>,
     options: &import::Options,
-) -> Result<(Format, Session, Option<(ToolSpec, Tool)>), String> {
+) -> Result<SessionFile, String> {
     let spec = tool.map(load_tool).transpose()?;
     let tool = spec.as_ref().map(|(_, tool)| tool);
     let bytes = std::fs::read(file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
@@ -131,7 +131,7 @@ pub(crate) fn read_session(
     let parsed = import::parse_with(format, &bytes, tool, options, &import::Limits::default())
         .map_err(|e| format!("{}: {e}", file.display()))?;
     let session = poses_of(parsed, tool).map_err(|e| format!("{}: {e}", file.display()))?;
-    Ok((format, session, spec))
+    Ok(SessionFile { format, session, tool: spec })
 }
 
 /// Reads and validates a tool file: an NDI `.rom` definition (by its
@@ -225,6 +225,16 @@ fn csv_layout(bytes: &[u8]) -> Format {
     } else {
         Format::CsvWide
     }
+}
+
+/// A session file as read: its format, its poses, and the tool given.
+pub(crate) struct SessionFile {
+    /// The format (given or guessed).
+    pub format: Format,
+    /// The poses.
+    pub session: Session,
+    /// The tool as written and its geometry, when given.
+    pub tool: Option<(ToolSpec, Tool)>,
 }
 
 /// The poses to calibrate and where they came from.

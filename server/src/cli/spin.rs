@@ -10,7 +10,7 @@
 //! result), orients the axis and gives the tool-tip frame; with the tool it
 //! also gives the calibrated tool, which `--tool-out` writes.
 
-use super::pivot::read_session;
+use super::pivot::{SessionFile, read_session};
 use crate::import::{self, Format};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -87,7 +87,7 @@ pub fn run(input: &SpinInput<'_>) -> Result<String, String> {
     if input.tool_out.is_some() && (input.tool.is_none() || tip.is_none()) {
         return Err("--tool-out needs the tool (--tool) and the tip (--tip or --pivot-json)".into());
     }
-    let (format, session, spec) = read_session(file, input.format, input.tool, &input.options)?;
+    let SessionFile { format, session, tool: spec } = read_session(file, input.format, input.tool, &input.options)?;
     let (poses, frames, markers) = (session.poses, session.frames, session.pose_frames.is_some());
     let calibration = spin_calibration(&poses, tip.map(Vec3::from))
         .map_err(|e| format!("cannot calibrate {}: {e}", file.display()))?;
