@@ -135,10 +135,15 @@ async fn spin_job_recovers_the_axis_and_refuses_what_is_not_a_spin() {
     assert!(p["errors"][0]["message"].as_str().unwrap().contains("not a pivot_calibration job"), "{p}");
     let p = refused(&app, json!({"session": spin, "pivot_job": pivot_id, "tip": [0, 0, 1]}), 422).await;
     assert_eq!(error_fields(&p), ["pivot_job"]);
-    let failed = app.submit_job("pivot_calibration", json!({"session": spin})).await;
+    // A spin is a degenerate pivot: refused at submission, so the failed
+    // pivot job is RANSAC asked for a consensus the noisy recording cannot reach.
+    let p = app.post_json("/api/v1/jobs", &json!({"kind": "pivot_calibration", "params": {"session": spin}})).await;
+    expect_problem(p, 422).await;
+    let params = json!({"session": pivot, "method": "ransac", "ransac": {"consensus": 0.99}});
+    let failed = app.submit_job("pivot_calibration", params).await;
     assert_eq!(app.run_pending_jobs().await, 1);
     let failed_id = failed["id"].as_i64().unwrap();
-    assert_eq!(app.job(failed_id).await["status"], "failed", "a spin is a degenerate pivot");
+    assert_eq!(app.job(failed_id).await["status"], "failed");
     let p = refused(&app, json!({"session": spin, "pivot_job": failed_id}), 422).await;
     assert_eq!(error_fields(&p), ["pivot_job"]);
     assert!(p["errors"][0]["message"].as_str().unwrap().contains("failed"), "{p}");

@@ -11,7 +11,9 @@ use trackerr_api::model::ModelRef;
 use trackerr_api::session::SessionKind;
 use trackerr_api::tool::ToolSpec;
 use trackerr_core::frames::MarkerFrames;
+use trackerr_core::geometry::Rigid;
 use trackerr_core::model::ErrorModel;
+use trackerr_core::pivot::register_frames;
 use trackerr_core::tool::Tool;
 
 /// Largest `repeats` (docs/api.md, "Jobs").
@@ -131,4 +133,35 @@ pub fn frames_for_tool(data: SessionData, tool: &Tool) -> Result<MarkerFrames, F
         out.push(frames.times[j], row);
     }
     Ok(out)
+}
+
+/// A session's poses for a pivot or spin calibration.
+pub struct SessionPoses {
+    /// Tool-to-tracker poses.
+    pub poses: Vec<Rigid>,
+    /// For a marker session, the frame each pose came from.
+    pub pose_frames: Option<Vec<usize>>,
+    /// For a marker session, the tool markers seen in each pose's frame (tool order).
+    pub visible: Option<Vec<Vec<bool>>>,
+}
+
+/// The poses of a session for a pivot or spin calibration: a pose session's poses as
+/// stored, a marker session's frames registered to `tool` (docs/method.md
+/// §3.1), with the frame and seen markers of each pose.
+pub fn session_poses(data: SessionData, tool: &Tool) -> Result<SessionPoses, Failure> {
+    match data {
+        SessionData::Poses(p) => Ok(SessionPoses { poses: p.poses, pose_frames: None, visible: None }),
+        data @ SessionData::Markers { .. } => {
+            let frames = frames_for_tool(data, tool)?;
+            let (poses, used) = register_frames(&tool.positions(), &frames);
+            if poses.is_empty() {
+                return Err(Failure::failed(
+                    "cannot calibrate",
+                    "no frame has 3 or more seen, non-collinear markers of the tool",
+                ));
+            }
+            let visible = used.iter().map(|&j| frames.frame(j).1.to_vec()).collect();
+            Ok(SessionPoses { poses, pose_frames: Some(used), visible: Some(visible) })
+        }
+    }
 }

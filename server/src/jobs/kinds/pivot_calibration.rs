@@ -16,15 +16,12 @@ use crate::jobs::{Failure, JobContext};
 use crate::services::Error;
 use crate::services::pivot::{FitPoses, ModelSource, predicted};
 use crate::store::Db;
-use crate::store::sessions::SessionData;
 use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
 use trackerr_api::pivot::{IterativeSettings, PivotCalibrationResult, PivotMethodName, RansacSettings};
 use trackerr_api::session::SessionKind;
-use trackerr_core::geometry::Rigid;
 use trackerr_core::pivot::motion::{MIN_SWING_DEG, check_motion, motion_of};
-use trackerr_core::pivot::{MIN_POSES, PivotMethod, calibrate, register_frames};
-use trackerr_core::tool::Tool;
+use trackerr_core::pivot::{MIN_POSES, PivotMethod, calibrate};
 
 /// Params of `pivot_calibration`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -146,7 +143,7 @@ impl JobKind for PivotCalibration {
         // The motion check (docs/method.md §3.3) at submission: a recording
         // that cannot determine the tip is refused before a job exists.
         let data = common::load_session(db, p.session).await?.data;
-        let SessionPoses { poses, .. } = pivot_poses(data, &tool).map_err(|f| match f {
+        let common::SessionPoses { poses, .. } = common::session_poses(data, &tool).map_err(|f| match f {
             Failure::Failed(e) => Error::field("session", e.detail),
             Failure::Stopped(_) => Error::field("session", "stopped"),
         })?;
@@ -172,7 +169,7 @@ impl JobKind for PivotCalibration {
             .compute(move |progress| {
                 progress.check()?;
                 progress.stage("registration", 0.1);
-                let SessionPoses { poses, pose_frames, visible } = pivot_poses(session.data, &tool)?;
+                let common::SessionPoses { poses, pose_frames, visible } = common::session_poses(session.data, &tool)?;
                 progress.check()?;
                 progress.stage("calibration", 0.5);
                 let cannot = |e: &dyn std::fmt::Display| Failure::failed("cannot calibrate", e.to_string());
@@ -196,36 +193,5 @@ impl JobKind for PivotCalibration {
             })
             .await?;
         Ok(result)
-    }
-}
-
-/// A session's poses for a pivot calibration.
-pub struct SessionPoses {
-    /// Tool-to-tracker poses.
-    pub poses: Vec<Rigid>,
-    /// For a marker session, the frame each pose came from.
-    pub pose_frames: Option<Vec<usize>>,
-    /// For a marker session, the tool markers seen in each pose's frame (tool order).
-    pub visible: Option<Vec<Vec<bool>>>,
-}
-
-/// The poses of a session for a pivot calibration: a pose session's poses as
-/// stored, a marker session's frames registered to `tool` (docs/method.md
-/// §3.1), with the frame and seen markers of each pose.
-pub fn pivot_poses(data: SessionData, tool: &Tool) -> Result<SessionPoses, Failure> {
-    match data {
-        SessionData::Poses(p) => Ok(SessionPoses { poses: p.poses, pose_frames: None, visible: None }),
-        data @ SessionData::Markers { .. } => {
-            let frames = common::frames_for_tool(data, tool)?;
-            let (poses, used) = register_frames(&tool.positions(), &frames);
-            if poses.is_empty() {
-                return Err(Failure::failed(
-                    "cannot calibrate",
-                    "no frame has 3 or more seen, non-collinear markers of the tool",
-                ));
-            }
-            let visible = used.iter().map(|&j| frames.frame(j).1.to_vec()).collect();
-            Ok(SessionPoses { poses, pose_frames: Some(used), visible: Some(visible) })
-        }
     }
 }

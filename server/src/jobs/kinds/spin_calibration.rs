@@ -25,7 +25,6 @@ use trackerr_api::job::JobStatus;
 use trackerr_api::session::SessionKind;
 use trackerr_api::spin::SpinCalibrationResult;
 use trackerr_core::Vec3;
-use trackerr_core::pivot::register_frames;
 use trackerr_core::spin::{MIN_POSES, SpinError, spin_calibration};
 
 /// Params of `spin_calibration`.
@@ -117,21 +116,8 @@ impl JobKind for SpinCalibration {
         let result = ctx
             .compute(move |progress| {
                 progress.check()?;
-                let poses = match session.data {
-                    SessionData::Poses(p) => p.poses,
-                    data @ SessionData::Markers { .. } => {
-                        progress.stage("registration", 0.1);
-                        let frames = common::frames_for_tool(data, &tool)?;
-                        let (poses, _) = register_frames(&tool.positions(), &frames);
-                        if poses.is_empty() {
-                            return Err(Failure::failed(
-                                "cannot calibrate",
-                                "no frame has 3 or more seen, non-collinear markers of the tool",
-                            ));
-                        }
-                        poses
-                    }
-                };
+                progress.stage("registration", 0.1);
+                let poses = common::session_poses(session.data, &tool)?.poses;
                 progress.check()?;
                 progress.stage("calibration", 0.6);
                 let calibration = spin_calibration(&poses, tip.map(Vec3::from))
