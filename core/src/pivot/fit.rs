@@ -72,11 +72,16 @@ pub struct PivotFit {
 /// A pose whose `|PTS_i|` exceeds this many times the median `|PTS|` is a
 /// suspected outlier of an all-pose fit ([`PivotWarning::SuspectedOutliers`]).
 ///
-/// Why 3.5: for isotropic normal noise `|PTS_i| = σ χ₃`, whose median is
-/// 1.538 σ, so the threshold is `χ₃ > 5.38`, a chance of about 3·10⁻⁶ per pose
-/// (a false warning on fewer than 1 in 250 clean 1000-pose recordings); the
-/// median is not pulled up by the outliers themselves as the RMS would be.
-pub const SUSPECT_FACTOR: f64 = 3.5;
+/// Why 8: tracker noise is far from isotropic (the paper's σ is 0.11 mm along
+/// the camera's depth against 0.02–0.03 mm across it, Fig. 6), so the worst
+/// case for clean data is one-dimensional, `|PTS_i| = σ|z|` with median
+/// 0.674 σ: the threshold is then `|z| > 5.40`, a chance of 7·10⁻⁸ per pose,
+/// under 1 in 2000 for a 6000-pose recording (7 would be 2.6·10⁻⁶ per pose,
+/// 1.6 % of such recordings; isotropic noise, median 1.538 σ, is far rarer
+/// still). The median, not the RMS, sets the scale, because outliers inflate
+/// the RMS; gross outliers (centimetres against tenths of a millimetre) lie
+/// far beyond either.
+pub const SUSPECT_FACTOR: f64 = 8.0;
 
 /// Calibrates `poses` (tool to tracker) with `method` (docs/method.md §3.3).
 /// Every method's errors are [`PivotError`]s; none returns a tip from a
@@ -160,15 +165,16 @@ pub fn suspected_outliers(residuals_mm: &[f64]) -> Option<PivotWarning> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::Vec3;
 
     #[test]
     fn complement_and_suspects() {
         assert_eq!(complement(5, &[0, 2, 3]), vec![1, 4]);
         let mut r = vec![1.0; 20];
         assert!(suspected_outliers(&r).is_none());
-        r[7] = 3.4;
+        r[7] = 7.9;
         assert!(suspected_outliers(&r).is_none());
-        r[7] = 3.6;
+        r[7] = 8.1;
         r[12] = 40.0;
         match suspected_outliers(&r) {
             Some(PivotWarning::SuspectedOutliers { count, examples, .. }) => {
@@ -177,5 +183,20 @@ mod tests {
             other => panic!("{other:?}"),
         }
         assert!(suspected_outliers(&[0.0; 4]).is_none(), "noise-free data has no suspects");
+    }
+
+    /// Clean noise raises no warning, whether it is one-dimensional (the worst
+    /// case of anisotropic tracker noise) or isotropic: 6000 poses each,
+    /// seeded, where the expected number of false suspects is 4·10⁻⁴.
+    #[test]
+    fn clean_noise_is_not_suspected() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut z = || -> f64 { StandardNormal.sample(&mut rng) };
+        let one_d: Vec<f64> = (0..6000).map(|_| (0.11 * z()).abs()).collect();
+        assert!(suspected_outliers(&one_d).is_none(), "{:?}", suspected_outliers(&one_d));
+        let iso: Vec<f64> = (0..6000).map(|_| Vec3::new(z(), z(), z()).norm() * 0.05).collect();
+        assert!(suspected_outliers(&iso).is_none());
     }
 }
