@@ -8,34 +8,14 @@
 //! `cargo run --release -p trackerr-core --example pivot_timings [RUNS]`
 
 use std::hint::black_box;
-use std::path::{Path, PathBuf};
 use std::time::Instant;
-use trackerr_core::geometry::{Mat3, Rigid, Vec3};
 use trackerr_core::pivot::iterative::IterativeOptions;
 use trackerr_core::pivot::motion::motion_of;
 use trackerr_core::pivot::ransac::RansacOptions;
 use trackerr_core::pivot::{PivotMethod, calibrate};
 
-fn poses() -> Vec<Rigid> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/pivot-sksurgery/poses");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .expect("testdata/pivot-sksurgery/poses")
-        .map(|e| e.expect("entry").path())
-        .filter(|p| p.extension().is_some_and(|e| e == "txt"))
-        .collect();
-    files.sort();
-    files
-        .iter()
-        .map(|f| {
-            let v: Vec<f64> = std::fs::read_to_string(f)
-                .expect("pose")
-                .split_whitespace()
-                .map(|t| t.parse().expect("number"))
-                .collect();
-            Rigid { rotation: Mat3::from_fn(|r, c| v[4 * r + c]), translation: Vec3::new(v[3], v[7], v[11]) }
-        })
-        .collect()
-}
+#[path = "../tests/common/mod.rs"]
+mod common;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
     (0..runs)
@@ -49,7 +29,7 @@ fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
 
 fn main() {
     let runs: usize = std::env::args().nth(1).map_or(15, |a| a.parse().expect("RUNS"));
-    let all = poses();
+    let all = common::sksurgery_poses();
     let methods = [
         ("algebraic_s", PivotMethod::Algebraic),
         ("sphere_fit_s", PivotMethod::Sphere),

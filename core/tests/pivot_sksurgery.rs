@@ -11,8 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use trackerr_core::geometry::{Mat3, Rigid, Vec3};
+use trackerr_core::geometry::{Rigid, Vec3};
 use trackerr_core::pivot::iterative::IterativeOptions;
 use trackerr_core::pivot::ransac::RansacOptions;
 use trackerr_core::pivot::{PivotError, PivotMethod, PivotWarning, calibrate, pivot_calibration, pivot_tip};
@@ -24,29 +23,9 @@ use trackerr_core::pivot::{PivotError, PivotMethod, PivotWarning, calibrate, piv
 /// precision, no tighter claim.
 const TOLERANCE: f64 = 1e-3 + 5e-4;
 
-fn data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/pivot-sksurgery")
-}
+mod common;
 
-/// One 4×4 homogeneous tool-to-tracker matrix, whitespace separated.
-fn read_pose(path: &Path) -> Rigid {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().expect("number")).collect();
-    assert_eq!(v.len(), 16, "{}: expected 16 numbers", path.display());
-    assert_eq!(&v[12..], &[0.0, 0.0, 0.0, 1.0], "{}: last row", path.display());
-    Rigid { rotation: Mat3::from_fn(|r, c| v[4 * r + c]), translation: Vec3::new(v[3], v[7], v[11]) }
-}
-
-/// All poses, sorted by file name (the nanosecond time stamp).
-fn all_poses() -> Vec<Rigid> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(data_dir().join("poses"))
-        .expect("poses dir")
-        .map(|e| e.expect("dir entry").path())
-        .filter(|p| p.extension().is_some_and(|e| e == "txt"))
-        .collect();
-    files.sort();
-    files.iter().map(|f| read_pose(f)).collect()
-}
+use common::{read_pose, sksurgery_dir as data_dir, sksurgery_poses as all_poses};
 
 /// The poses listed in `subset-57.txt`.
 fn subset_poses() -> Vec<Rigid> {

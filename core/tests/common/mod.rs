@@ -1,11 +1,14 @@
 //! Test helper: the canonical bodies of docs/method.md §5, parsed from
-//! `reference/bodies/*.json` (the tool JSON of docs/api.md) into `core::tool::Tool`.
-//! Faulty markers are left out: they are never seen.
+//! `reference/bodies/*.json` (the tool JSON of docs/api.md) into `core::tool::Tool`
+//! (faulty markers are left out: they are never seen), and scikit-surgery's
+//! pivot recording (`testdata/pivot-sksurgery`).
 
 #![allow(dead_code)]
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use trackerr_core::Vec3;
+use trackerr_core::geometry::{Mat3, Rigid};
 use trackerr_core::tool::{Marker, Tool};
 
 fn vec3(v: &serde_json::Value) -> Vec3 {
@@ -40,4 +43,29 @@ pub fn body(name: &str) -> Tool {
 /// Marker normals of a tool (all canonical bodies have them).
 pub fn normals(tool: &Tool) -> Vec<Vec3> {
     tool.markers.iter().map(|m| m.normal.expect("normal")).collect()
+}
+
+/// The directory of scikit-surgery's pivot recording.
+pub fn sksurgery_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/pivot-sksurgery")
+}
+
+/// One 4×4 homogeneous tool-to-tracker matrix, whitespace separated.
+pub fn read_pose(path: &Path) -> Rigid {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().expect("number")).collect();
+    assert_eq!(v.len(), 16, "{}: expected 16 numbers", path.display());
+    assert_eq!(&v[12..], &[0.0, 0.0, 0.0, 1.0], "{}: last row", path.display());
+    Rigid { rotation: Mat3::from_fn(|r, c| v[4 * r + c]), translation: Vec3::new(v[3], v[7], v[11]) }
+}
+
+/// All 1151 poses of the recording, sorted by file name (the nanosecond time stamp).
+pub fn sksurgery_poses() -> Vec<Rigid> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(sksurgery_dir().join("poses"))
+        .expect("poses dir")
+        .map(|e| e.expect("dir entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "txt"))
+        .collect();
+    files.sort();
+    files.iter().map(|f| read_pose(f)).collect()
 }
