@@ -42,6 +42,7 @@ pub struct RansacSettings {
     #[schema(minimum = 0.0, exclusive_maximum = 1.0)]
     pub consensus: f64,
     /// Seed of the pose sampler (ChaCha8): same seed, same result.
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
     /// Stop at the first model that reaches consensus.
     pub early_exit: bool,
@@ -255,6 +256,7 @@ pub struct MonteCarloCalibrationError {
     /// Samples drawn.
     pub samples: usize,
     /// The seed: same seed, same figures.
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub seed: u64,
     /// Mean tip error (tool frame), mm.
     pub bias_mm: [f64; 3],

@@ -920,7 +920,7 @@ export interface components {
             /** @description Samples drawn. */
             samples: number;
             /**
-             * Format: int64
+             * Format: uint64
              * @description The seed: same seed, same figures.
              */
             seed: number;
@@ -1044,7 +1044,7 @@ export interface components {
              */
             predict_samples?: number | null;
             /**
-             * Format: int64
+             * Format: uint64
              * @description Seed of that Monte-Carlo (default 0): same seed, same figures.
              */
             predict_seed?: number | null;
@@ -1332,7 +1332,7 @@ export interface components {
              */
             iterations: number;
             /**
-             * Format: int64
+             * Format: uint64
              * @description Seed of the pose sampler (ChaCha8): same seed, same result.
              * @default 0
              */

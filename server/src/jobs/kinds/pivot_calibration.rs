@@ -50,6 +50,7 @@ pub struct Params {
     pub predict_samples: Option<u32>,
     /// Seed of that Monte-Carlo (default 0): same seed, same figures.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(format = "uint64", maximum = 18_446_744_073_709_551_615_u64)]
     pub predict_seed: Option<u64>,
 }
 
