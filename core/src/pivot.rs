@@ -227,18 +227,7 @@ pub fn pivot_calibration(poses: &[Rigid]) -> Result<PivotCalibration, PivotError
     // Translations relative to the first pose keep the right-hand side small
     // (~100 mm instead of ~2000 mm); the divot is shifted back at the end.
     let origin = poses[0].translation;
-    let mut qr = StreamingQr::<7>::new();
-    for pose in poses {
-        let t = pose.translation - origin;
-        for r in 0..3 {
-            let mut row = [0.0; 7];
-            row[..3].copy_from_slice(&[pose.rotation[(r, 0)], pose.rotation[(r, 1)], pose.rotation[(r, 2)]]);
-            row[3 + r] = -1.0;
-            row[6] = -t[r];
-            qr.absorb(row);
-        }
-    }
-    let (r, c) = qr.split6();
+    let (r, c) = stacked_triangle(poses);
     // The singular values of the triangle are those of the 3N×6 matrix.
     let (s, v) = jacobi_svd(r);
     let order = descending(s.as_slice());
@@ -314,6 +303,26 @@ pub fn pivot_tip(poses: &[Rigid]) -> Result<PivotTip, PivotError> {
     }
     let tip = solve_upper3(&b, &c);
     Ok(PivotTip { tip, divot: r_mean * tip + t_mean, pts_rms_mm: residual.abs() / n.sqrt(), condition_number })
+}
+
+/// The Givens QR of eq. 7's stacked system `[R_i | −I] · [p; q] = −(T_i − T_0)`
+/// (translations relative to the first pose, so the right-hand side stays
+/// small): the 6×6 triangle, whose singular values are the system's, and the
+/// rotated right-hand side.
+fn stacked_triangle(poses: &[Rigid]) -> (Matrix6<f64>, Vector6<f64>) {
+    let origin = poses[0].translation;
+    let mut qr = StreamingQr::<7>::new();
+    for pose in poses {
+        let t = pose.translation - origin;
+        for r in 0..3 {
+            let mut row = [0.0; 7];
+            row[..3].copy_from_slice(&[pose.rotation[(r, 0)], pose.rotation[(r, 1)], pose.rotation[(r, 2)]]);
+            row[3 + r] = -1.0;
+            row[6] = -t[r];
+            qr.absorb(row);
+        }
+    }
+    qr.split6()
 }
 
 /// Registers the tool geometry onto every frame with at least three seen

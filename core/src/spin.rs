@@ -18,11 +18,9 @@ use nalgebra::{Matrix2, Matrix2x3, Matrix3x2};
 /// (docs/method.md §3.3.3).
 pub const MIN_POSES: usize = 3;
 
-/// How far a pose's rotation may be from orthonormal (max entry of `RᵀR − I`,
-/// and `|det R − 1|`) before [`spin_calibration`] refuses it (docs/method.md
-/// §3.3.3). Generous enough for matrices printed with 6 decimals or stored as
-/// `f32`.
-pub const ROTATION_TOLERANCE: f64 = 1e-3;
+/// How far a pose's rotation may be from orthonormal before
+/// [`spin_calibration`] refuses it: the pivot calibration's bound (docs/method.md §3.3.3).
+pub use crate::pivot::ROTATION_TOLERANCE;
 
 /// Smallest spin range, degrees, accepted (docs/method.md §3.3.3): the smallest
 /// arc of the spin circle that holds every pose's spin angle.

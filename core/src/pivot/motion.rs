@@ -4,10 +4,10 @@
 //! remaining one to the noise; the check refuses such a recording with figures
 //! the user can act on, before any tip is computed.
 
-use super::{StreamingQr, descending, jacobi_svd, validate};
+use super::{descending, jacobi_svd, stacked_triangle, validate};
 use crate::geometry::{Rigid, Vec3};
 use crate::registration::nearest_rotation;
-use nalgebra::{Matrix6, Rotation3, SymmetricEigen};
+use nalgebra::{Rotation3, SymmetricEigen};
 
 /// Smallest accepted RMS rotation (degrees) about the second most-rotated
 /// axis ([`Motion::swing_deg`]).
@@ -86,18 +86,7 @@ pub fn motion_of(poses: &[Rigid]) -> Result<Motion, super::PivotError> {
     order.sort_by(|&a, &b| eigen.eigenvalues[b].total_cmp(&eigen.eigenvalues[a]));
     let rotation_spread_deg = order.map(|k| eigen.eigenvalues[k].max(0.0).sqrt().to_degrees());
     let axes = order.map(|k| eigen.eigenvectors.column(k).into_owned());
-    let mut qr = StreamingQr::<7>::new();
-    let origin = poses[0].translation;
-    for pose in poses {
-        for r in 0..3 {
-            let mut row = [0.0; 7];
-            row[..3].copy_from_slice(&[pose.rotation[(r, 0)], pose.rotation[(r, 1)], pose.rotation[(r, 2)]]);
-            row[3 + r] = -1.0;
-            row[6] = origin[r] - pose.translation[r];
-            qr.absorb(row);
-        }
-    }
-    let (s, _) = jacobi_svd(Matrix6::from_fn(|i, j| qr.r[i][j]));
+    let (s, _) = jacobi_svd(stacked_triangle(poses).0);
     let sorted = descending(s.as_slice()).map(|k| s[k]);
     let rank = sorted.iter().filter(|&&v| v > RANK_TOLERANCE * sorted[0]).count();
     Ok(Motion { rotation_spread_deg, axes, rank })

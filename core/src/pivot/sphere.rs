@@ -9,7 +9,7 @@
 //! Gauss–Newton, started from the algebraic fit `|T|² = 2 T·c + k` (linear in
 //! `c` and `k = r² − |c|²`); each step is a Givens QR of the N×4 Jacobian.
 
-use super::fit::{PivotFit, residuals, suspected_outliers};
+use super::fit::{PivotFit, suspected_outliers};
 use super::{PivotError, PtsSummary, StreamingQr, jacobi_svd, refused};
 use super::{unit_axis, validate};
 use crate::geometry::{Mat3, Rigid, Vec3};
@@ -74,7 +74,7 @@ pub fn pivot_calibration_sphere(poses: &[Rigid]) -> Result<PivotFit, PivotError>
     let divot = centre + origin;
     let pts: Vec<Vec3> = poses.iter().map(|pose| pose.apply(&tip) - divot).collect();
     let summary = PtsSummary::of(&pts);
-    let residuals_mm = residuals(poses, &tip, &divot);
+    let residuals_mm: Vec<f64> = pts.iter().map(|e| e.norm()).collect();
     // First-order covariance: dc = −Σ K_i u_iᵀ dT_i with K_i the centre rows
     // of (JᵀJ)⁻¹ J_iᵀ, dp = R̃ dc − Σ R_iᵀ dT_i / N, Cov dT_i = σ̂² I.
     let radial_sq: f64 = t.iter().map(|ti| ((ti - centre).norm() - radius).powi(2)).sum();

@@ -80,6 +80,7 @@ pub fn predicted(
         })
         .transpose()?;
     let residual_rms_mm = used.fit.tip_covariance_mm2.trace().max(0.0).sqrt();
+    let label = source.label();
     let (tracker, model_id) = match source {
         ModelSource::Tracker { tracker, model_id } => (Some(tracker.to_string()), Some(model_id)),
         ModelSource::File(_) => (None, None),
@@ -91,7 +92,7 @@ pub fn predicted(
         bias: first.bias_mm.norm(),
     };
     Ok(PredictedCalibrationError {
-        model: source.label(),
+        model: label.clone(),
         tracker,
         model_id,
         bias_mm: xyz(&first.bias_mm),
@@ -99,7 +100,7 @@ pub fn predicted(
         rms_mm: first.rms_mm,
         residual_rms_mm,
         understatement: first.rms_mm / residual_rms_mm,
-        summary: figures.comparison(&source.label(), monte_carlo.as_ref()),
+        summary: figures.comparison(&label, monte_carlo.as_ref()),
         monte_carlo,
     })
 }
