@@ -88,11 +88,17 @@ impl Domain {
     pub fn contains(&self, theta: f64, phi: f64) -> bool {
         (self.theta[0]..=self.theta[1]).contains(&theta) && (self.phi[0]..=self.phi[1]).contains(&phi)
     }
+
+    /// (θ, φ) clamped into the domain, each angle to its own range
+    /// (docs/method.md §4, "Domain"). A NaN angle stays NaN.
+    pub fn clamp(&self, theta: f64, phi: f64) -> (f64, f64) {
+        (theta.clamp(self.theta[0], self.theta[1]), phi.clamp(self.phi[0], self.phi[1]))
+    }
 }
 
 /// The systematic function `f(θ, φ) = Σ_t c_{k,t} θ^a φ^b` per axis k
-/// (paper eq. 17). Evaluation outside `domain` extrapolates the polynomial;
-/// the domain records where it was fitted.
+/// (paper eq. 17), known only on its `domain`: [`Systematic::eval`] clamps
+/// θ and φ to it (docs/method.md §4, "Domain").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Systematic {
     /// Always `"polynomial"`.
@@ -111,8 +117,23 @@ impl Systematic {
         Self { kind: "polynomial".into(), terms, coefficients, domain }
     }
 
-    /// `f(θ, φ)` in mm, tracker axes (eq. 17).
+    /// `f(θ, φ)` in mm, tracker axes (eq. 17), with θ and φ clamped to the
+    /// domain first (docs/method.md §4, "Domain"): every simulation,
+    /// correction and prediction evaluates f this way.
     pub fn eval(&self, theta: f64, phi: f64) -> Vec3 {
+        let (theta, phi) = self.domain.clamp(theta, phi);
+        self.eval_polynomial(theta, phi)
+    }
+
+    /// Whether evaluating f at (θ, φ) needs the clamp of [`Systematic::eval`].
+    pub fn clamps(&self, theta: f64, phi: f64) -> bool {
+        !self.domain.contains(theta, phi)
+    }
+
+    /// The polynomial of eq. 17 itself, extrapolated outside the domain. Only
+    /// for comparing two functions over a fixed square, as Table 4 does
+    /// (docs/method.md §7, R2); never for a marker's error.
+    pub fn eval_polynomial(&self, theta: f64, phi: f64) -> Vec3 {
         let mut f = Vec3::zeros();
         for (t, term) in self.terms.iter().enumerate() {
             let v = term.eval(theta, phi);
@@ -123,10 +144,11 @@ impl Systematic {
         f
     }
 
-    /// `f(θ, φ)` without its constant term: the part rigid-body data can see
-    /// (docs/method.md §4).
+    /// The polynomial without its constant term: the part rigid-body data
+    /// can see (docs/method.md §4). Like [`Systematic::eval_polynomial`], for
+    /// comparing functions (Table 4), so not clamped.
     pub fn eval_shape(&self, theta: f64, phi: f64) -> Vec3 {
-        let mut f = self.eval(theta, phi);
+        let mut f = self.eval_polynomial(theta, phi);
         for (t, term) in self.terms.iter().enumerate() {
             if term.is_constant() {
                 f -= Vec3::new(self.coefficients.x[t], self.coefficients.y[t], self.coefficients.z[t]);
@@ -372,6 +394,19 @@ mod tests {
         assert!((a.z - 0.1337).abs() < 5e-4, "{a}");
         let sigma = m.random.as_ref().unwrap().sigma();
         assert!((sigma - Vec3::new(0.023, 0.026, 0.110)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn eval_clamps_to_the_domain_and_the_polynomial_does_not() {
+        // docs/method.md §4 "Domain": outside ±60° f is f at the nearest edge.
+        let s = ErrorModel::paper_table3().systematic.unwrap();
+        assert_eq!(s.eval(107.0, -134.0), s.eval(60.0, -60.0));
+        assert_eq!(s.eval(30.0, 90.0), s.eval(30.0, 60.0));
+        assert_eq!(s.eval(20.0, -10.0), s.eval_polynomial(20.0, -10.0));
+        assert!(s.clamps(60.5, 0.0) && s.clamps(0.0, -61.0) && !s.clamps(60.0, -60.0));
+        // The runaway the clamp prevents (the old laparoscope poses' worst IRED).
+        assert!(s.eval_polynomial(107.0, -134.0).norm() > 1.0);
+        assert!(s.eval(107.0, -134.0).norm() < 0.5);
     }
 
     #[test]

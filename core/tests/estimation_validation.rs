@@ -59,7 +59,7 @@ struct Table4 {
 
 impl Table4 {
     fn new(truth: &Systematic, est: &Systematic, shape: bool, half_range: f64) -> Self {
-        let f = |s: &Systematic, t: f64, p: f64| if shape { s.eval_shape(t, p) } else { s.eval(t, p) };
+        let f = |s: &Systematic, t: f64, p: f64| if shape { s.eval_shape(t, p) } else { s.eval_polynomial(t, p) };
         Self {
             truth: table4_mean_abs(|t, p| f(truth, t, p), half_range),
             estimate: table4_mean_abs(|t, p| f(est, t, p), half_range),

@@ -190,7 +190,7 @@ impl Table4 {
     /// term of both is dropped (docs/method.md §4). `None` when the truth's
     /// mean |f| is zero on an axis (no percentage can be formed).
     pub fn of(truth: &Systematic, estimate: &Systematic, shape: bool, half_range_deg: f64) -> Option<Self> {
-        let f = |s: &Systematic, t: f64, p: f64| if shape { s.eval_shape(t, p) } else { s.eval(t, p) };
+        let f = |s: &Systematic, t: f64, p: f64| if shape { s.eval_shape(t, p) } else { s.eval_polynomial(t, p) };
         let t = table4_mean_abs(|a, b| f(truth, a, b), half_range_deg);
         let e = table4_mean_abs(|a, b| f(estimate, a, b), half_range_deg);
         let d = table4_mean_abs(|a, b| f(estimate, a, b) - f(truth, a, b), half_range_deg);
