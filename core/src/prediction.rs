@@ -121,6 +121,27 @@ pub fn systematic_fle(
         .collect()
 }
 
+/// The `visible` tool markers whose θ, φ at `pose` (from `R·n`, docs/method.md
+/// §2) lie outside the domain of `systematic`, so that f was evaluated at the
+/// clamped angles (docs/method.md §4, "Domain"), with their angles in
+/// degrees. Markers without a normal are skipped: they have no angles.
+pub fn clamped_markers(
+    tool: &Tool,
+    pose: &Rigid,
+    visible: &[bool],
+    systematic: &Systematic,
+) -> Vec<(usize, (f64, f64))> {
+    tool.markers
+        .iter()
+        .zip(visible)
+        .enumerate()
+        .filter_map(|(i, (m, v))| {
+            let angles = theta_phi_deg(&pose.rotate(&m.normal.filter(|_| *v)?));
+            systematic.clamps(angles.0, angles.1).then_some((i, angles))
+        })
+        .collect()
+}
+
 /// Fitzpatrick, West & Maurer 1998, paper eq. 1: the RMS TRE at `target`
 /// for independent, homogeneous, isotropic FLE of RMS magnitude `fle_rms`,
 /// `TRE² ≈ FLE²/N · (1 + (1/3) Σ_k d_k²/f_k²)`, with `d_k` the target's and
@@ -195,6 +216,20 @@ mod tests {
 
     fn pose() -> Rigid {
         Rigid { rotation: rot_x(-20.0) * rot_y(10.0), translation: Vec3::new(-235.0, -140.0, -2200.0) }
+    }
+
+    #[test]
+    fn clamped_markers_are_the_visible_ones_outside_the_domain() {
+        // Normals rot_x(10 i)·z at rot_x(−75°): φ = 75, 65, 55, 45, 35°; the domain is ±60°.
+        let t = tool(true);
+        let s = ErrorModel::paper_table3().systematic.unwrap();
+        let p = Rigid { rotation: rot_x(-75.0), translation: Vec3::zeros() };
+        let ids = |v: &[bool]| clamped_markers(&t, &p, v, &s).iter().map(|(i, _)| *i).collect::<Vec<_>>();
+        assert_eq!(ids(&[true; 5]), [0, 1]);
+        assert_eq!(ids(&[true, false, true, true, true]), [0]);
+        let (_, (theta, phi)) = clamped_markers(&t, &p, &[true; 5], &s)[0];
+        assert!(theta.abs() < 1e-9 && (phi - 75.0).abs() < 1e-9, "{theta} {phi}");
+        assert!(clamped_markers(&t, &pose(), &[true; 5], &s).is_empty());
     }
 
     #[test]

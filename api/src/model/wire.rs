@@ -261,6 +261,12 @@ pub struct PredictResponse {
     pub visible: Vec<String>,
     /// The prediction per target name.
     pub targets: BTreeMap<String, TargetError>,
+    /// Visible markers whose θ, φ lie outside the model's `domain`: the
+    /// systematic error was evaluated at the clamped angles
+    /// (docs/method.md §4, "Domain"); empty when none.
+    pub clamped_markers: Vec<String>,
+    /// What the caller should know (the clamp, with each marker's angles); empty when nothing.
+    pub warnings: Vec<String>,
 }
 
 /// Body of `POST /trackers/{tracker}/correct`: one measured frame (docs/method.md §3.8).
@@ -297,8 +303,13 @@ pub struct CorrectResponse {
     /// The RMS FRE the model's random part predicts for this pose and these
     /// markers, mm (docs/method.md §6); `null` for a model without a random part.
     pub expected_fre_mm: Option<f64>,
+    /// Given markers whose θ, φ at the corrected pose lie outside the
+    /// model's `domain`: their correction used the clamped angles
+    /// (docs/method.md §4, "Domain"); empty when none.
+    pub clamped_markers: Vec<String>,
     /// Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
-    /// a correction that did not settle); empty for a plausible frame.
+    /// a correction that did not settle) and which markers needed the
+    /// domain clamp; empty for a plausible frame inside the domain.
     pub warnings: Vec<String>,
 }
 

@@ -23,7 +23,8 @@ use trackerr_core::correction::{CorrectionError, CorrectionOptions, correct, exp
 use trackerr_core::first_order::FirstOrderError;
 use trackerr_core::geometry::{Vec3, is_rotation};
 use trackerr_core::model::ErrorModel;
-use trackerr_core::prediction::{PredictionError, predict_target};
+use trackerr_core::model::Systematic;
+use trackerr_core::prediction::{PredictionError, clamped_markers, predict_target};
 use trackerr_core::registration::{RegistrationError, fre_rms, register_pairs};
 use trackerr_core::tool::Tool;
 use utoipa_axum::router::OpenApiRouter;
@@ -165,7 +166,38 @@ async fn predict(
         out.insert(name.clone(), error);
     }
     let visible_ids = tool.tool.markers.iter().zip(&visible).filter(|(_, v)| **v).map(|(m, _)| m.id.clone()).collect();
-    Ok(Json(PredictResponse { model: label, visible: visible_ids, targets: out }))
+    let (clamped, warnings) = domain_clamp(&tool.tool, &pose, &visible, model.systematic.as_ref());
+    Ok(Json(PredictResponse { model: label, visible: visible_ids, targets: out, clamped_markers: clamped, warnings }))
+}
+
+/// The markers for which f needed the domain clamp (docs/method.md §4,
+/// "Domain") and the warning naming them with their angles.
+fn domain_clamp(
+    tool: &Tool,
+    pose: &trackerr_core::geometry::Rigid,
+    visible: &[bool],
+    systematic: Option<&Systematic>,
+) -> (Vec<String>, Vec<String>) {
+    let Some(s) = systematic else { return (Vec::new(), Vec::new()) };
+    let clamped = clamped_markers(tool, pose, visible, s);
+    if clamped.is_empty() {
+        return (Vec::new(), Vec::new());
+    }
+    let ids = clamped.iter().map(|(i, _)| tool.markers[*i].id.clone()).collect();
+    let listed: Vec<String> = clamped
+        .iter()
+        .map(|(i, (t, p))| format!("{} (θ {t:.1}°, φ {p:.1}°)", tool.markers[*i].id))
+        .collect();
+    let d = &s.domain;
+    let warning = format!(
+        "outside the model's domain (θ {} to {}°, φ {} to {}°), so f was evaluated at the clamped angles: {}",
+        d.theta[0],
+        d.theta[1],
+        d.phi[0],
+        d.phi[1],
+        listed.join(", ")
+    );
+    (ids, vec![warning])
 }
 
 fn prediction_error(e: PredictionError) -> ApiError {
@@ -299,8 +331,10 @@ async fn correct_frame(
             "the correction overflows (not a finite number): the marker positions or the model's values are too large",
         ));
     }
-    let (expected_fre_mm, warnings) =
+    let (expected_fre_mm, mut warnings) =
         plausibility(&tool.tool, &seen, &pose, model, (fre_mm, converged), &state.config)?;
+    let (clamped_markers, clamp_warnings) = domain_clamp(&tool.tool, &pose, &seen, model.systematic.as_ref());
+    warnings.extend(clamp_warnings);
     let corrected =
         given.into_iter().map(|(id, k)| (id.clone(), [corrected[k].x, corrected[k].y, corrected[k].z])).collect();
     Ok(Json(CorrectResponse {
@@ -311,6 +345,7 @@ async fn correct_frame(
         iterations,
         converged,
         expected_fre_mm,
+        clamped_markers,
         warnings,
     }))
 }

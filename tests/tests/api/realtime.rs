@@ -380,3 +380,50 @@ async fn correct_refusals() {
         expect_problem(app.post_json(url, &b).await, 400).await;
     }
 }
+
+/// Ids of the markers whose θ, φ at `pose` lie outside the model's domain
+/// (docs/method.md §4, "Domain"), from the core function.
+fn clamped_ids(tool: &Tool, pose: &Rigid, model: &ErrorModel) -> Vec<String> {
+    let s = model.systematic.as_ref().unwrap();
+    let all = vec![true; tool.markers.len()];
+    trackerr_core::prediction::clamped_markers(tool, pose, &all, s)
+        .into_iter()
+        .map(|(i, _)| tool.markers[i].id.clone())
+        .collect()
+}
+
+#[tokio::test]
+async fn predict_and_correct_name_the_markers_outside_the_domain() {
+    let app = spawn_app().await;
+    tracker_with_active(&app, "certus", &read_json("reference/table3-model.json")).await;
+    let tool = composite();
+    let model = ErrorModel::paper_table3();
+    // Tilted 70° about X: the pointer's IREDs face φ ≈ 70°, beyond the ±60° domain.
+    let tilted = Rigid { rotation: rot_x(-70.0) * rot_z(15.0), translation: Vec3::new(-235.0, -140.0, -2200.0) };
+    let outside = clamped_ids(&tool, &tilted, &model);
+    assert!(outside.len() >= 6 && outside.len() < 22, "{outside:?}");
+    assert!(clamped_ids(&tool, &facing_pose(), &model).len() < outside.len());
+
+    for pose in [facing_pose(), tilted] {
+        let expect = clamped_ids(&tool, &pose, &model);
+        let body = json!({"tool": "composite", "model": {"builtin": "paper-table3"}, "pose": pose_json(&pose)});
+        let out: Value = app.post_json("/api/v1/predict", &body).await.json().await.unwrap();
+        assert_eq!(out["clamped_markers"], json!(expect), "{out}");
+        let warnings = out["warnings"].as_array().unwrap();
+        assert_eq!(warnings.len(), usize::from(!expect.is_empty()), "{warnings:?}");
+        if let Some(w) = warnings.first() {
+            let w = w.as_str().unwrap();
+            assert!(w.contains("outside the model's domain") && expect.iter().all(|id| w.contains(id.as_str())), "{w}");
+        }
+        assert_prediction(&out["targets"]["tip"], &tool, &pose, &[true; 22], &model, &tool.tip.unwrap());
+
+        // The frame the clamped model synthesizes is restored exactly, and the same markers are named.
+        let measured = measured_frame(&tool, &pose, &model);
+        let body = json!({"tool": "composite", "markers": markers_json(&tool, &measured, |_| true)});
+        let out: Value = app.post_json("/api/v1/trackers/certus/correct", &body).await.json().await.unwrap();
+        assert_eq!(out["clamped_markers"], json!(expect), "{out}");
+        assert!(out["fre_mm"].as_f64().unwrap() < 1e-6, "{out}");
+        let clamp_warning = out["warnings"].as_array().unwrap().iter().any(|w| w.as_str().unwrap().contains("domain"));
+        assert_eq!(clamp_warning, !expect.is_empty());
+    }
+}

@@ -532,6 +532,12 @@ export interface components {
         };
         /** @description Answer of `POST /trackers/{tracker}/correct`. */
         CorrectResponse: {
+            /**
+             * @description Given markers whose θ, φ at the corrected pose lie outside the
+             *     model's `domain`: their correction used the clamped angles
+             *     (docs/method.md §4, "Domain"); empty when none.
+             */
+            clamped_markers: string[];
             /** @description Whether the pose settled within the tolerance (always true without a systematic part). */
             converged: boolean;
             /** @description `x_m − f(θ, φ)` per given marker (the measurement itself when the model has no systematic part). */
@@ -560,7 +566,8 @@ export interface components {
             pose: components["schemas"]["Pose"];
             /**
              * @description Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
-             *     a correction that did not settle); empty for a plausible frame.
+             *     a correction that did not settle) and which markers needed the
+             *     domain clamp; empty for a plausible frame inside the domain.
              */
             warnings: string[];
         };
@@ -1217,6 +1224,12 @@ export interface components {
         };
         /** @description Answer of `POST /predict`. */
         PredictResponse: {
+            /**
+             * @description Visible markers whose θ, φ lie outside the model's `domain`: the
+             *     systematic error was evaluated at the clamped angles
+             *     (docs/method.md §4, "Domain"); empty when none.
+             */
+            clamped_markers: string[];
             /** @description The model's label (see model references). */
             model: string;
             /** @description The prediction per target name. */
@@ -1225,6 +1238,8 @@ export interface components {
             };
             /** @description Ids of the markers registered. */
             visible: string[];
+            /** @description What the caller should know (the clamp, with each marker's angles); empty when nothing. */
+            warnings: string[];
         };
         /**
          * @description The error of a calibration's tip that a tracker's two-component model
