@@ -10,7 +10,9 @@
 // Pivot calibrations of pose sessions are really solved (least squares, with
 // RANSAC or iterative rejection when asked; the predicted error is canned),
 // and so are spin calibrations (the shaft axis from the mean rotation);
-// the other job kinds answer plausible, fixed results.
+// the other job kinds answer plausible, fixed results. POST /predict checks
+// its body as the server does and answers a canned prediction whose clamped
+// markers are every visible one once the tool tilts more than 60°.
 import http from 'node:http';
 import fs from 'node:fs';
 import path from 'node:path';
@@ -550,6 +552,71 @@ function checkParams(kind, p) {
   return errors.length ? { status: 422, detail: 'job params cannot run', errors } : null;
 }
 
+// ---------- real time: POST /predict ----------
+/**
+ * A canned prediction with the server's shape and its validation of the
+ * body. The clamp is a fixed rule, to exercise the client's display: once
+ * the tool's z axis tilts more than 60° from the tracker's (acos R₃₃), every
+ * visible marker is listed as clamped, with a warning; the bias grows with
+ * the tilt (held at 60°), the covariance is the model's random part.
+ */
+function predict(b) {
+  if (!b || typeof b !== 'object' || Array.isArray(b)) return { status: 400, detail: 'the body is not a JSON object' };
+  const tool = typeof b.tool === 'string' ? tools.get(b.tool) : b.tool;
+  if (typeof b.tool === 'string' && !tool) return { status: 404, detail: `tool "${b.tool}" not found` };
+  if (!tool?.markers) return { status: 422, detail: 'invalid field tool', errors: [{ field: 'tool', message: 'a stored tool name or a tool' }] };
+  let model;
+  let label;
+  if (b.model?.builtin != null) {
+    if (b.model.builtin !== 'paper-table3') return { status: 404, detail: `builtin model "${b.model.builtin}" not found` };
+    [model, label] = [table3, b.model.label ?? 'paper-table3'];
+  } else if (b.model?.model_id != null) {
+    const stored = models.get(b.model.model_id);
+    if (!stored) return { status: 404, detail: `model "${b.model.model_id}" not found` };
+    [model, label] = [stored.model, b.model.label ?? `model-${stored.id}`];
+  } else if (b.model?.inline) [model, label] = [b.model.inline, b.model.label ?? 'inline-0'];
+  else return { status: 422, detail: 'invalid field model', errors: [{ field: 'model', message: 'one of model_id, builtin, inline' }] };
+  const R = b.pose?.rotation;
+  const T = b.pose?.translation;
+  const finite = (v, n) => Array.isArray(v) && v.length === n && v.every((x) => typeof x === 'number' && Number.isFinite(x));
+  if (!(Array.isArray(R) && R.length === 3 && R.every((r) => finite(r, 3)))) return { status: 400, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'expected 3 rows of 3 numbers' }] };
+  if (!finite(T, 3)) return { status: 400, detail: 'invalid field pose.translation', errors: [{ field: 'pose.translation', message: 'expected an array of length 3' }] };
+  const RRt = R.map((r) => R.map((q) => r[0] * q[0] + r[1] * q[1] + r[2] * q[2]));
+  const det = R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1]) - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0]) + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]);
+  if (RRt.some((r, i) => r.some((v, j) => Math.abs(v - (i === j ? 1 : 0)) > 1e-6)) || Math.abs(det - 1) > 1e-6)
+    return { status: 422, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'must be a proper rotation (orthonormal, determinant +1, within 0.000001)' }] };
+  const ids = tool.markers.map((m) => m.id);
+  let visible = ids;
+  if (b.visible != null) {
+    if (!Array.isArray(b.visible)) return { status: 400, detail: 'invalid field visible', errors: [{ field: 'visible', message: 'expected a list of marker ids' }] };
+    const errors = [];
+    b.visible.forEach((id, i) => {
+      if (!ids.includes(id)) errors.push({ field: `visible[${i}]`, message: `tool "${tool.name}" has no marker "${id}"` });
+      else if (b.visible.indexOf(id) !== i) errors.push({ field: `visible[${i}]`, message: `marker "${id}" is listed twice` });
+    });
+    if (!errors.length && b.visible.length < 3) errors.push({ field: 'visible', message: `at least 3 visible markers are needed, got ${b.visible.length}` });
+    if (errors.length) return { status: 422, detail: `invalid field ${errors[0].field}: ${errors[0].message}`, errors };
+    visible = b.visible;
+  }
+  const targets = b.targets ?? { ...(tool.tip ? { tip: tool.tip } : {}), ...(tool.targets ?? {}) };
+  if (!Object.keys(targets).length) return { status: 422, detail: 'invalid field targets: give at least one target', errors: [{ field: 'targets', message: 'give at least one target' }] };
+  const tilt = (Math.acos(Math.min(1, Math.max(-1, R[2][2]))) * 180) / Math.PI;
+  const clamped = tilt > 60 ? [...visible] : [];
+  const cov = model.random?.covariance ?? [[0, 0, 0], [0, 0, 0], [0, 0, 0]];
+  const k = model.systematic ? Math.min(tilt, 60) / 60 : 0;
+  const out = {};
+  for (const [name, p] of Object.entries(targets)) {
+    const lever = Math.hypot(...p) / 130; // the pointer's tip is 130 mm out
+    const bias = [0.01 * k * lever, 0.2 * k * lever, -0.095 + 0.6 * k];
+    const rms = Math.sqrt(bias.reduce((a, v) => a + v * v, 0) + cov[0][0] + cov[1][1] + cov[2][2]);
+    out[name] = { bias_mm: bias, covariance_mm2: cov, rms_mm: rms };
+  }
+  const warnings = clamped.length
+    ? [`outside the model's domain (θ -60 to 60°, φ -60 to 60°), so f was evaluated at the clamped angles: ${clamped.map((id) => `${id} (tilt ${tilt.toFixed(1)}°)`).join(', ')}`]
+    : [];
+  return { status: 200, body: { model: label, visible, targets: out, clamped_markers: clamped, warnings } };
+}
+
 // ---------- routing ----------
 async function api(req, res, url) {
   const p = url.pathname.replace(/^\/api\/v1/, '');
@@ -645,6 +712,11 @@ async function api(req, res, url) {
   if ((r = m(/^\/tools\/([^/]+)$/)) && method === 'GET') {
     const t = tools.get(decodeURIComponent(r[1]));
     return t ? json(res, 200, t) : problem(res, 404, 'Not Found', `no tool ${r[1]}`);
+  }
+  if (p === '/predict' && method === 'POST') {
+    const out = predict(parseJson(await readBody(req)));
+    if (out.status === 200) return json(res, 200, out.body);
+    return problem(res, out.status, { 400: 'Bad Request', 404: 'Not Found' }[out.status] ?? 'Unprocessable Entity', out.detail, out.errors);
   }
   if (p === '/jobs' && method === 'POST') {
     const b = parseJson(await readBody(req));

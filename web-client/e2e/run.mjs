@@ -303,6 +303,67 @@ try {
     return 'listed, detail shows the empty model state';
   });
 
+  await step('Trackers: Predict error — the pointer tilted to φ ≈ 70° has all six IREDs clamped, at (−20, 10, 15)° none', async () => {
+    await page.goto(`${base}/#/trackers/${tracker}`);
+    await page.getByTestId('predict-panel').waitFor();
+    await page.locator('[data-testid="predict-tool"] option[value="standard-pointer"]').waitFor({ state: 'attached' });
+    await page.getByTestId('predict-tool').selectOption('standard-pointer');
+    // A new tracker has no active model: the builtin is the default, the active option is off.
+    check((await page.getByTestId('predict-model').inputValue()) === 'builtin', 'without an active model the builtin model should be chosen');
+    check(await page.locator('[data-testid="predict-model"] option[value="active"]').isDisabled(), 'the active-model option should be disabled without one');
+    const T = await Promise.all(['x', 'y', 'z'].map((a) => page.getByTestId(`predict-t-${a}`).inputValue().then(Number)));
+    check(JSON.stringify(T) === JSON.stringify([-235, -140, -2200]), `the translation should default to (−235, −140, −2200): ${T}`);
+    const rad = Math.PI / 180;
+    const Rx = (a) => [[1, 0, 0], [0, Math.cos(a), -Math.sin(a)], [0, Math.sin(a), Math.cos(a)]];
+    const Ry = (a) => [[Math.cos(a), 0, Math.sin(a)], [0, 1, 0], [-Math.sin(a), 0, Math.cos(a)]];
+    const Rz = (a) => [[Math.cos(a), -Math.sin(a), 0], [Math.sin(a), Math.cos(a), 0], [0, 0, 1]];
+    const predictAt = async (euler, visible = '') => {
+      for (const [i, a] of ['x', 'y', 'z'].entries()) await page.getByTestId(`predict-euler-${a}`).fill(String(euler[i]));
+      await page.getByTestId('predict-visible').fill(visible);
+      const [resp] = await Promise.all([page.waitForResponse((r) => r.url().endsWith('/api/v1/predict') && r.request().method() === 'POST'), page.getByTestId('predict-submit').click()]);
+      const sent = resp.request().postDataJSON();
+      const R = mat3(mat3(Rx(euler[0] * rad), Ry(euler[1] * rad)), Rz(euler[2] * rad));
+      const off = Math.max(...R.flatMap((r, i) => r.map((v, j) => Math.abs(v - sent.pose.rotation[i][j]))));
+      check(off < 1e-12, `the rotation sent should be Rx·Ry·Rz of (${euler}): off by ${off}: ${JSON.stringify(sent.pose.rotation)}`);
+      check(sent.tool === 'standard-pointer' && sent.model?.builtin === 'paper-table3' && JSON.stringify(sent.pose.translation) === JSON.stringify([-235, -140, -2200]), `the body: ${JSON.stringify(sent)}`);
+      return { status: resp.status(), body: await resp.json().catch(() => null) };
+    };
+    const shown = async () => {
+      const el = page.getByTestId('predict-clamped');
+      await el.waitFor();
+      return { ids: JSON.parse(await el.getAttribute('data-clamped')), text: (await el.textContent()).trim(), warnings: await page.locator('[data-testid="predict-warnings"] li').allTextContents() };
+    };
+    const six = ['P1', 'P2', 'P3', 'P4', 'P5', 'P6'];
+    // Tilted: the IREDs face φ ≈ 70°, outside the ±60° domain.
+    const tilted = await predictAt([-70, 0, 15]);
+    check(tilted.status === 200, `POST /predict answered ${tilted.status}: ${JSON.stringify(tilted.body)}`);
+    check(JSON.stringify([...tilted.body.clamped_markers].sort()) === JSON.stringify(six), `all six IREDs should be clamped at (−70, 0, 15)°: ${JSON.stringify(tilted.body.clamped_markers)}`);
+    let s = await shown();
+    check(JSON.stringify(s.ids) === JSON.stringify(tilted.body.clamped_markers), `the panel lists ${JSON.stringify(s.ids)}, the answer ${JSON.stringify(tilted.body.clamped_markers)}`);
+    check(six.every((id) => s.text.includes(id)), `the clamped ids should be written out: "${s.text}"`);
+    check(tilted.body.warnings.length > 0 && JSON.stringify(s.warnings) === JSON.stringify(tilted.body.warnings), `the warnings should be shown: ${JSON.stringify(s.warnings)} vs ${JSON.stringify(tilted.body.warnings)}`);
+    const tip = tilted.body.targets.tip;
+    check(tip && Number(await page.getByTestId('predict-rms-tip').getAttribute('data-value')) === tip.rms_mm, `the tip's RMS should be shown: ${JSON.stringify(tip)}`);
+    await shot('trackers-predict-clamped');
+    const clampedNote = `(−70, 0, 15)°: ${s.ids.join(' ')} clamped, tip RMS ${tip.rms_mm.toFixed(3)} mm, "${s.warnings[0].slice(0, 50)}…"`;
+    // Inside the domain: none.
+    const inside = await predictAt([-20, 10, 15]);
+    check(inside.status === 200, `POST /predict answered ${inside.status}: ${JSON.stringify(inside.body)}`);
+    check(inside.body.clamped_markers.length === 0, `no marker should be clamped at (−20, 10, 15)°: ${JSON.stringify(inside.body.clamped_markers)}`);
+    s = await shown();
+    check(s.ids.length === 0 && /no marker/i.test(s.text) && s.warnings.length === 0, `the panel should say none was clamped: "${s.text}", warnings ${JSON.stringify(s.warnings)}`);
+    await shot('trackers-predict');
+    // Too few visible markers: the 422's field error at the visible-markers field, and no stale answer.
+    const few = await predictAt([-20, 10, 15], 'P1, P2');
+    check(few.status === 422, `two visible markers should be refused with 422, got ${few.status}`);
+    await page.waitForFunction(() => document.querySelector('[data-testid="predict-form"] [data-field-error="visible"]')?.textContent.trim());
+    const err = (await page.locator('[data-testid="predict-form"] [data-field-error="visible"]').textContent()).trim();
+    check((await page.getByTestId('predict-clamped').count()) === 0, 'the previous answer should be gone after an error');
+    await shot('trackers-predict-refused');
+    await page.getByTestId('predict-visible').fill('');
+    return `${clampedNote}; (−20, 10, 15)°: none, tip RMS ${inside.body.targets.tip.rms_mm.toFixed(3)} mm; "P1, P2" refused at the field: "${err.slice(0, 60)}"`;
+  });
+
   await step('Tools: the canonical composite tool is plotted in 3-D', async () => {
     await page.getByTestId('nav-tools').click();
     await page.getByTestId('tool-composite').click();
@@ -647,7 +708,16 @@ try {
         const [download] = await Promise.all([page.waitForEvent('download'), page.getByTestId('download-model').first().click()]);
         const model = JSON.parse(fs.readFileSync(await download.path(), 'utf8'));
         check(model.systematic?.terms?.length === 10, 'the downloaded model JSON should have 10 named terms');
-        return `${terms.join(' ')}; downloaded ${download.suggestedFilename()}`;
+        // The Predict error panel now defaults to the active model and sends its id.
+        const activeId = (await apiCall('GET', `/trackers/${tracker}`)).json?.active_model_id;
+        check((await page.getByTestId('predict-model').inputValue()) === 'active', 'with an active model the panel should default to it');
+        await page.locator('[data-testid="predict-tool"] option[value="standard-pointer"]').waitFor({ state: 'attached' });
+        await page.getByTestId('predict-tool').selectOption('standard-pointer');
+        const [resp] = await Promise.all([page.waitForResponse((r) => r.url().endsWith('/api/v1/predict') && r.request().method() === 'POST'), page.getByTestId('predict-submit').click()]);
+        const sent = resp.request().postDataJSON();
+        check(resp.status() === 200 && sent.model?.model_id === activeId, `predict with the active model #${activeId}: ${resp.status()}, sent ${JSON.stringify(sent.model)}`);
+        await page.getByTestId('predict-clamped').waitFor();
+        return `${terms.join(' ')}; downloaded ${download.suggestedFilename()}; predicted with the active model #${activeId} (${(await resp.json()).model})`;
       },
       opt,
     );

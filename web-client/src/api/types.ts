@@ -20,6 +20,13 @@ export type Tracker = Schemas['Tracker'];
 export type NewTracker = Schemas['NewTracker'];
 /** The metadata of an NDI `.rom` tool definition. */
 export type NdiToolInfo = Schemas['NdiToolInfo'];
+/** A reference to an error model: `{model_id}`, `{builtin}` or `{inline}`, each with an optional `label`. */
+export type ModelRef = Schemas['ModelRef'];
+/** Real time (docs/method.md §6): the predicted error at a tool's targets for a pose and a model. */
+export type PredictRequest = Schemas['PredictRequest'];
+export type PredictResponse = Schemas['PredictResponse'];
+/** One target's prediction: bias, covariance, expected RMS. */
+export type TargetError = Schemas['TargetError'];
 
 // Hand-written below: tuples where the spec says number[], and the routes
 // the spec does not have yet (sessions, models, jobs and their results).

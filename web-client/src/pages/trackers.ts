@@ -1,10 +1,12 @@
-// Trackers: create, list; per tracker the active model and its version history.
+// Trackers: create, list; per tracker the active model and its version history,
+// and the Predict error panel (realtime.ts).
 import type { StoredModel, Tracker } from '../api/types';
 import { api, ApiError, asList } from '../api/client';
 import type { Route } from '../router';
 import { go, href, rerender } from '../router';
 import { add, clearFormErrors, empty, errorBox, field, fmt, h, showFormError, table, when } from '../ui/dom';
 import { modelView, storedModelSummary } from './models';
+import { predictPanel } from './realtime';
 
 const FIELDS = ['name', 'vendor', 'model', 'serial', 'notes'];
 
@@ -39,7 +41,10 @@ export async function renderTrackers(root: HTMLElement, route: Route): Promise<v
     const detail = h('section', { class: 'card', 'data-testid': 'tracker-detail' });
     add(root, detail);
     if (!t) add(detail, errorBox(`No tracker named ${selected}.`));
-    else await trackerDetail(detail, t);
+    else {
+      add(root, predictPanel(t));
+      await trackerDetail(detail, t);
+    }
   }
 }
 
