@@ -120,9 +120,16 @@ pub fn pivot_sweep(
     Ok(out)
 }
 
+/// Standard deviation of the laparoscope's tilts α and β, degrees
+/// (docs/method.md §5: the ±23° spread of the paper's Table 1).
+pub const LAPAROSCOPE_TILT_SD_DEG: f64 = 23.0;
+/// The tilts are clipped to ±this, degrees (docs/method.md §5).
+pub const LAPAROSCOPE_TILT_LIMIT_DEG: f64 = 60.0;
+
 /// Laparoscope poses of docs/method.md §5: `R = Rx(α)·Ry(β)·Rx(180°)·Rz(γ)`,
-/// α, β ~ U[−60°, 60°], γ ~ U[−180°, 180°), with the collar-frame trocar
-/// [`LAPAROSCOPE_TROCAR_TOOL`] placed at [`LAPAROSCOPE_TROCAR_TRACKER`].
+/// α, β ~ N(0, 23°) clipped to ±60°, γ ~ U[−180°, 180°), with the
+/// collar-frame trocar [`LAPAROSCOPE_TROCAR_TOOL`] placed at
+/// [`LAPAROSCOPE_TROCAR_TRACKER`].
 pub fn laparoscope_poses(n: usize, seed: u64) -> Vec<Rigid> {
     let mut rng = stream_rng(seed, LAPAROSCOPE_STREAM);
     let trocar_tool = Vec3::from(LAPAROSCOPE_TROCAR_TOOL);
@@ -130,8 +137,11 @@ pub fn laparoscope_poses(n: usize, seed: u64) -> Vec<Rigid> {
     let flip = rot_x(180.0);
     (0..n)
         .map(|_| {
-            let alpha = rng.random_range(-60.0..=60.0);
-            let beta = rng.random_range(-60.0..=60.0);
+            let mut tilt = || {
+                let z: f64 = rng.sample(StandardNormal);
+                (LAPAROSCOPE_TILT_SD_DEG * z).clamp(-LAPAROSCOPE_TILT_LIMIT_DEG, LAPAROSCOPE_TILT_LIMIT_DEG)
+            };
+            let (alpha, beta) = (tilt(), tilt());
             let gamma = rng.random_range(-180.0..180.0);
             let rotation = rot_x(alpha) * rot_y(beta) * flip * rot_z(gamma);
             Rigid { rotation, translation: trocar - rotation * trocar_tool }
@@ -366,6 +376,31 @@ mod tests {
         }
         assert_eq!(poses, laparoscope_poses(200, 9));
         assert_ne!(poses, laparoscope_poses(200, 10));
+    }
+
+    #[test]
+    fn laparoscope_tilts_are_normal_23_deg_clipped_at_60() {
+        // R·ẑ = Rx(α)·Ry(β)·(−ẑ) = (−sin β, cos β sin α, −cos β cos α).
+        let poses = laparoscope_poses(6000, 1);
+        let tilts: Vec<(f64, f64)> = poses
+            .iter()
+            .map(|p| {
+                let a = p.rotation * Vec3::z();
+                (a.y.atan2(-a.z).to_degrees(), (-a.x).asin().to_degrees())
+            })
+            .collect();
+        for pick in [|t: &(f64, f64)| t.0, |t: &(f64, f64)| t.1] {
+            let v: Vec<f64> = tilts.iter().map(pick).collect();
+            let n = v.len() as f64;
+            let mean = v.iter().sum::<f64>() / n;
+            let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+            // Clipping at 2.6 σ keeps the SD at 22.8°; its sampling SE is 0.21°, the mean's 0.3°.
+            assert!(mean.abs() < 1.2 && (22.0..23.5).contains(&sd), "mean {mean}, sd {sd}");
+            assert!(v.iter().all(|x| x.abs() <= 60.0 + 1e-9));
+            // P(|N(0, 23)| > 60) = 0.91 %: 54 ± 7 of 6000 sit on the clip.
+            let clipped = v.iter().filter(|x| x.abs() > 60.0 - 1e-9).count();
+            assert!((25..=95).contains(&clipped), "{clipped} clipped");
+        }
     }
 
     #[test]

@@ -11,8 +11,10 @@
 //! `target` (200 mm beyond the lens) is mapped with the estimate. The
 //! projected error is the target error's component perpendicular to the true
 //! scope axis `R·ẑ`; its RMS over poses is reported (Fig. 16). The distance
-//! sweep (R7, Fig. 17) maps points on the axis at the given distances from the
-//! collar centroid, with [`DISTANCE_SWEEP_OBSCURED`] IREDs hidden.
+//! sweep (R7, Fig. 17) maps points at the given distances along the scope
+//! axis from the centroid of the IREDs actually seen (where the error is purely
+//! translational, like the paper's 0 mm point), with
+//! [`DISTANCE_SWEEP_OBSCURED`] IREDs hidden.
 //!
 //! Collars and models share each chunk's random numbers (common random
 //! numbers), so flat and bumpy see the same noise and the same obscured runs;
@@ -57,7 +59,7 @@ pub struct DistanceRow {
     pub collar: String,
     /// Model label.
     pub model: String,
-    /// Distance of the target from the collar centroid along the scope axis, mm.
+    /// Distance of the point along the scope axis from the centroid of the IREDs seen, mm.
     pub distance_mm: f64,
     /// RMS projected error with [`DISTANCE_SWEEP_OBSCURED`] IREDs hidden, mm.
     pub rms_projected_error_mm: f64,
@@ -226,7 +228,8 @@ impl Ring {
     }
 
     /// Hides the run of `k` IREDs in azimuth order starting at a uniformly
-    /// drawn IRED, registers the rest, and returns the estimated pose. `all`
+    /// drawn IRED, registers the rest, and returns the estimated pose and the
+    /// collar-frame centroid of the IREDs seen. `all`
     /// holds every IRED's correspondence; the hidden ones are removed from a
     /// copy (O(k), [`CrossCovariance::remove`]). The registration is the exact
     /// least-squares one ([`CrossCovariance::solve`]).
@@ -236,15 +239,18 @@ impl Ring {
         k: usize,
         b: &Buffers,
         rng: &mut R,
-    ) -> Result<Rigid, SimError> {
+    ) -> Result<(Rigid, Vec3), SimError> {
         let n = self.bodies.len();
         let start = rng.random_range(0..n);
         let mut acc = *all;
+        let mut hidden = Vec3::zeros();
         for t in 0..k {
             let i = self.azimuth_order[(start + t) % n];
             acc.remove(&self.bodies[i], &b.measured[i]);
+            hidden += self.bodies[i];
         }
-        Ok(acc.solve()?)
+        let seen_centroid = (self.centroid * n as f64 - hidden) / (n - k) as f64;
+        Ok((acc.solve()?, seen_centroid))
     }
 
     /// Squared projected error of the tool-frame point `t`: the component of
@@ -279,13 +285,13 @@ impl Ring {
             all.add(p, x);
         }
         for (sum, &k) in level_sums.iter_mut().zip(obscured) {
-            let est = self.register_obscured(&all, k, b, rng)?;
+            let (est, _) = self.register_obscured(&all, k, b, rng)?;
             *sum += Self::projected_sq(truth, &est, &axis, &self.target);
         }
         if !distances.is_empty() {
-            let est = self.register_obscured(&all, DISTANCE_SWEEP_OBSCURED, b, rng)?;
+            let (est, seen) = self.register_obscured(&all, DISTANCE_SWEEP_OBSCURED, b, rng)?;
             for (sum, d) in dist_sums.iter_mut().zip(distances) {
-                *sum += Self::projected_sq(truth, &est, &axis, &(self.centroid + Vec3::z() * *d));
+                *sum += Self::projected_sq(truth, &est, &axis, &(seen + Vec3::z() * *d));
             }
         }
         Ok(())
@@ -332,6 +338,23 @@ mod tests {
         let r = simulate_laparoscope(&[c], &noisy, &poses, &[0, 6], None, 1, None).unwrap();
         assert!(r.rows[1].rms_projected_error_mm > r.rows[0].rms_projected_error_mm);
         assert!(r.distance_sweep.is_none());
+    }
+
+    #[test]
+    fn distance_zero_is_the_seen_centroid_where_the_error_is_translation() {
+        // Isotropic FLE σ, 5 IREDs seen: at their centroid the registration
+        // error is the mean of 5 FLEs, so the projected (2-axis) RMS is
+        // σ·√(2/5) exactly to first order; 6000 poses give it to about 1 %.
+        let c = collar(30.0);
+        let sigma = 0.1;
+        let m = vec![("iso".to_string(), ErrorModel::independent(Vec3::repeat(sigma)))];
+        let poses = laparoscope_poses(6000, 2);
+        let r = simulate_laparoscope(&[c], &m, &poses, &[0], Some(&[0.0, 30.0]), 3, None).unwrap();
+        let sweep = r.distance_sweep.unwrap();
+        let expect = sigma * (2.0f64 / 5.0).sqrt();
+        let at0 = sweep[0].rms_projected_error_mm;
+        assert!((at0 / expect - 1.0).abs() < 0.04, "{at0} vs {expect}");
+        assert!(sweep[1].rms_projected_error_mm > at0 * 1.2, "{sweep:?}");
     }
 
     #[test]

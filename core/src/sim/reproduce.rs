@@ -36,10 +36,19 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 
-/// Independent model 2 of the paper's Table 5 (docs/method.md §5), σ in mm.
-pub const MODEL2_SIGMA: [f64; 3] = [0.029, 0.024, 0.172];
-/// Independent model 3 of the paper's Table 5 (docs/method.md §5), σ in mm.
-pub const MODEL3_SIGMA: [f64; 3] = [0.024, 0.023, 0.081];
+/// Independent model 2 of the paper's Table 5 (docs/method.md §5), σ in mm:
+/// Table 5 lists expected absolute values `⟨|FLE_k|⟩ = σ_k·√(2/π)`
+/// (0.029, 0.024, 0.172), so σ = √(π/2) × those.
+pub const MODEL2_SIGMA: [f64; 3] = [0.0363, 0.0301, 0.2156];
+/// Independent model 3 of the paper's Table 5 (docs/method.md §5), σ in mm:
+/// √(π/2) × Table 5's (0.024, 0.023, 0.081).
+pub const MODEL3_SIGMA: [f64; 3] = [0.0301, 0.0288, 0.1015];
+/// R4's range of visible markers (docs/method.md §7).
+const R4_VISIBLE: (usize, usize) = (3, 12);
+/// R6's bounds on the two-component gap at 6 obscured, mm (docs/method.md §7).
+const R6_GAP_MM: (f64, f64) = (1.0, 4.0);
+/// R7: at 0 mm flat and bumpy within this fraction of flat (docs/method.md §7).
+const R7_ZERO_TOLERANCE: f64 = 0.15;
 
 /// The canonical bodies of docs/method.md §5 (`reference/bodies/*.json`).
 const BODIES: [(&str, &str); 4] = [
@@ -426,15 +435,16 @@ fn r3_r4(v: &VisibilityResult) -> Result<Vec<Claim>, SimError> {
         .corrected_e_cal_mm
         .as_ref()
         .ok_or_else(|| SimError::InvalidParameter { name: "correction_model", reason: "no corrected curve".into() })?;
-    let before = mean_over(&v.visible_counts, &v.measured_e_cal_mm, 3, 8);
-    let after = mean_over(&v.visible_counts, corrected, 3, 8);
+    let (lo, hi) = R4_VISIBLE;
+    let before = mean_over(&v.visible_counts, &v.measured_e_cal_mm, lo, hi);
+    let after = mean_over(&v.visible_counts, corrected, lo, hi);
     let drop = if before > 0.0 { 100.0 * (before - after) / before } else { 0.0 };
     let r4 = Claim {
         id: "R4".into(),
         claim: "correcting for the systematic error lowers E_cal at low visibility".into(),
         paper: "Fig. 12: a marked reduction of E_cal at low IRED visibility after correction".into(),
         measured: format!(
-            "mean E_cal over 3–8 seen: {before:.3} mm measured, {after:.3} mm corrected (−{drop:.1} %); at 3 seen \
+            "mean E_cal over {lo}–{hi} seen: {before:.3} mm measured, {after:.3} mm corrected (−{drop:.1} %); at 3 seen \
              {:.3} → {:.3} mm; correction model fitted from the same session (leave-one-out + fit, refined body); \
              holds when the drop is ≥ 30 %",
             at(&v.measured_e_cal_mm, 3),
@@ -442,8 +452,8 @@ fn r3_r4(v: &VisibilityResult) -> Result<Vec<Claim>, SimError> {
         ),
         holds: drop >= 30.0,
         figures: json!({"visible_counts": v.visible_counts, "measured_e_cal_mm": v.measured_e_cal_mm,
-                        "corrected_e_cal_mm": corrected, "mean_3_to_8_measured_mm": before,
-                        "mean_3_to_8_corrected_mm": after, "drop_percent": drop}),
+                        "corrected_e_cal_mm": corrected, "visible_range": [lo, hi], "mean_measured_mm": before,
+                        "mean_corrected_mm": after, "drop_percent": drop}),
     };
     Ok(vec![r3, r4])
 }
@@ -527,8 +537,9 @@ fn r6_r7(res: &LaparoscopeResult) -> Result<Vec<Claim>, SimError> {
                           "flat_independent": fi, "bumpy_independent": bi}));
     }
     let gap6 = rms("collar-bumpy", "two-component", 6)? - rms("collar-flat", "two-component", 6)?;
-    if gap6 < 1.0 {
-        failures.push(format!("two-component gap at 6 obscured {gap6:.3} mm < 1 mm"));
+    let (gap_lo, gap_hi) = R6_GAP_MM;
+    if !(gap_lo..=gap_hi).contains(&gap6) {
+        failures.push(format!("two-component gap at 6 obscured {gap6:.3} mm outside {gap_lo}–{gap_hi} mm"));
     }
     let (f0, i0) = (rms("collar-flat", "two-component", 0)?, rms("collar-flat", "model-2", 0)?);
     if f0 >= i0 {
@@ -569,6 +580,8 @@ fn r6_r7(res: &LaparoscopeResult) -> Result<Vec<Claim>, SimError> {
     let mut points = Vec::new();
     let mut bad = Vec::new();
     let mut crossing = None;
+    let (f0, b0) = (at("collar-flat", 0.0)?, at("collar-bumpy", 0.0)?);
+    let zero_ok = (f0 - b0).abs() <= R7_ZERO_TOLERANCE * f0;
     for d in (0..=30).map(f64::from) {
         let (f, b) = (at("collar-flat", d)?, at("collar-bumpy", d)?);
         if crossing.is_none() && f < b {
@@ -579,13 +592,19 @@ fn r6_r7(res: &LaparoscopeResult) -> Result<Vec<Claim>, SimError> {
         }
         points.push(json!({"distance_mm": d, "flat": f, "bumpy": b}));
     }
+    let zero = if zero_ok {
+        format!("within {:.0} % of flat", R7_ZERO_TOLERANCE * 100.0)
+    } else {
+        format!("NOT within {:.0} % of flat", R7_ZERO_TOLERANCE * 100.0)
+    };
     let r7 = Claim {
         id: "R7".into(),
         claim: "beyond about 10 mm from the collar the flat collar wins".into(),
         paper: "Fig. 17 (5 IREDs seen): the flat collar has the lower error beyond about 10 mm".into(),
         measured: format!(
-            "5 IREDs seen, two-component: flat/bumpy at 10 mm {:.3}/{:.3} mm, at 30 mm {:.3}/{:.3} mm; flat below \
-             bumpy from {} on; {}",
+            "5 IREDs seen, distances along the scope axis from their centroid, two-component: flat/bumpy at 0 mm \
+             {f0:.3}/{b0:.3} mm ({zero}), at 10 mm {:.3}/{:.3} mm, at 30 mm {:.3}/{:.3} mm; flat below bumpy from \
+             {} on; {}",
             at("collar-flat", 10.0)?,
             at("collar-bumpy", 10.0)?,
             at("collar-flat", 30.0)?,
@@ -597,8 +616,9 @@ fn r6_r7(res: &LaparoscopeResult) -> Result<Vec<Claim>, SimError> {
                 format!("not below at {bad:?} mm")
             }
         ),
-        holds: bad.is_empty(),
-        figures: json!({"points": points, "first_distance_flat_below_mm": crossing, "failing_distances_mm": bad}),
+        holds: bad.is_empty() && zero_ok,
+        figures: json!({"points": points, "first_distance_flat_below_mm": crossing, "failing_distances_mm": bad,
+                        "within_15_percent_at_0": zero_ok}),
     };
     Ok(vec![r6, r7])
 }

@@ -27,7 +27,9 @@ use crate::frames::{MarkerFrames, PoseFrames};
 use crate::geometry::Vec3;
 use crate::joint::{JointError, JointOptions, fit_joint};
 use crate::loo::{LooError, leave_one_out};
-use crate::model::{ErrorModel, Systematic, table4_mean_abs};
+use crate::angles::theta_phi_deg;
+use crate::model::{Domain, ErrorModel, Systematic, table4_mean_abs};
+use crate::registration::register_pairs;
 use crate::random_fle::{RandomFleError, estimate_random_fle};
 use crate::reference_body::{ReferenceBodyError, ReferenceBodyOptions, refine_reference_body};
 use crate::synth::{
@@ -326,14 +328,44 @@ pub(crate) fn normals_of(tool: &Tool) -> Result<Vec<Vec3>, SimError> {
 }
 
 /// The paper's method (docs/method.md §3.5–3.6): leave-one-out samples on the
-/// frames with every marker seen against `reference`, then the linear fit.
+/// frames with every marker seen against `reference`, then the linear fit
+/// on the samples whose θ, φ lie inside `domain` (all of them without one).
+///
+/// In simulation the domain is the truth's: outside it the synthesized
+/// error is the clamped f (docs/method.md §4, "Domain"), which no cubic
+/// follows, and the paper's own fit covered ±60° (docs/reproduction.md).
 pub fn fit_paper_method(
     reference: &[Vec3],
     normals: &[Vec3],
     frames: &MarkerFrames,
+    domain: Option<&Domain>,
 ) -> Result<SystematicFit, SimError> {
-    let samples = leave_one_out(reference, normals, frames, true).map_err(EstimationError::from)?;
+    let mut samples = leave_one_out(reference, normals, frames, true).map_err(EstimationError::from)?;
+    if let Some(d) = domain {
+        samples.retain(|s| d.contains(s.theta, s.phi));
+    }
     Ok(fit_paper(&samples).map_err(EstimationError::from)?)
+}
+
+/// `frames` with every marker sample whose θ, φ (from `R·n`, `R` the frame's
+/// registration onto `reference`) lie outside `domain` marked unseen: the
+/// joint method's counterpart of [`fit_paper_method`]'s domain. Frames that
+/// do not register are left as they are (the fit skips them).
+pub fn within_domain(reference: &[Vec3], normals: &[Vec3], frames: &MarkerFrames, domain: &Domain) -> MarkerFrames {
+    let mut out = frames.clone();
+    let n = frames.n_markers;
+    for j in 0..frames.len() {
+        let (x, seen) = frames.frame(j);
+        let pairs = reference.iter().zip(x).zip(seen).filter(|(_, s)| **s).map(|(pair, _)| pair);
+        let Ok(pose) = register_pairs(pairs) else { continue };
+        for (i, normal) in normals.iter().enumerate() {
+            let (theta, phi) = theta_phi_deg(&pose.rotate(normal));
+            if seen[i] && !domain.contains(theta, phi) {
+                out.seen[j * n + i] = false;
+            }
+        }
+    }
+    out
 }
 
 fn check_progress(progress: Option<Progress<'_>>, fraction: f64) -> Result<(), SimError> {
@@ -412,7 +444,7 @@ pub fn validate_on_sessions(
     let normals = normals_of(systematic_tool)?;
     let h = options.half_range_deg;
     let stored_body = systematic_tool.positions();
-    let stored_fit = fit_paper_method(&stored_body, &normals, composite)?;
+    let stored_fit = fit_paper_method(&stored_body, &normals, composite, Some(&true_f.domain))?;
     let all_seen = (0..composite.len()).filter(|&j| composite.seen_count(j) == composite.n_markers).count();
     let stored = SystematicValidation::new(
         Reference::Stored,
@@ -426,7 +458,7 @@ pub fn validate_on_sessions(
     check_progress(progress, 0.45)?;
     let refined_body = refine_reference_body(&stored_body, composite, ReferenceBodyOptions::default())
         .map_err(EstimationError::from)?;
-    let refined_fit = fit_paper_method(&refined_body.positions, &normals, composite)?;
+    let refined_fit = fit_paper_method(&refined_body.positions, &normals, composite, Some(&true_f.domain))?;
     let refined = SystematicValidation::new(
         Reference::Refined,
         Method::Paper,
@@ -439,8 +471,8 @@ pub fn validate_on_sessions(
     check_progress(progress, 0.6)?;
     let mut variants = vec![stored, refined];
     if options.method == Method::Joint {
-        let fit =
-            fit_joint(&stored_body, &normals, composite, &JointOptions::default()).map_err(EstimationError::from)?;
+        let inside = within_domain(&stored_body, &normals, composite, &true_f.domain);
+        let fit = fit_joint(&stored_body, &normals, &inside, &JointOptions::default()).map_err(EstimationError::from)?;
         let (samples, used) = (fit.samples, fit.frames_used.len());
         variants.push(SystematicValidation::new(
             Reference::Estimated,

@@ -14,9 +14,11 @@
 //!    is moved so that the tip sits exactly on the divot of the measured
 //!    calibration (zero calibration error), the perfect markers are perturbed
 //!    with each model (systematic part from `R·n`, random part per marker),
-//!    the same masks are applied, and `E_cal = |p_c − p_true|` is taken
-//!    against the true tip. With several repeats the curves are the mean
-//!    `E_cal` over repeats; all models share each repeat's random numbers.
+//!    the same masks are applied, and `E_cal = |p_c − p_all|` is taken, as
+//!    for the measured curve, against the curve's own all-marker calibration
+//!    (so every curve is 0 at 22 seen). With several repeats the curves are
+//!    the mean `E_cal` over repeats; all models share each repeat's random
+//!    numbers.
 //! 4. With a correction model, the measured frames are corrected
 //!    (docs/method.md §3.8) at every mask before calibrating, against the
 //!    corrected all-marker calibration (paper Fig. 12).
@@ -419,8 +421,9 @@ pub fn simulate_visibility(
                             .collect()
                     })
                     .collect();
+                // Like the measured curve, against its own all-marker calibration.
                 let (t, _) = tips_per_count(&positions, &sim, &order)?;
-                Ok(t.iter().map(|p| (p - tip).norm()).collect::<Vec<f64>>())
+                Ok(t.iter().map(|p| (p - t[0]).norm()).collect::<Vec<f64>>())
             })
             .collect::<Result<Vec<Vec<f64>>, SimError>>()
     })?;
