@@ -3,7 +3,8 @@
 //! linear fit, docs/method.md §3.5–3.6) with the true geometry and with a
 //! reference body refined from the same session (§3.2, §7 note on R2).
 //!
-//! Sessions: the reference model `paper-table3` (systematic + random) on the
+//! Sessions: the reference model `paper-table3` (systematic + random, its
+//! domain widened so that the truth is the cubic at every seen angle) on the
 //! canonical composite body (22 active markers), pivot sweep of 5530 frames,
 //! 70° visibility cone (docs/method.md §5). The nominal geometry is off by up
 //! to 2 mm per marker. Figure: Table 4's statistic
@@ -25,7 +26,7 @@ use std::time::Instant;
 use trackerr_core::Vec3;
 use trackerr_core::joint::{JointOptions, fit_joint};
 use trackerr_core::loo::leave_one_out;
-use trackerr_core::model::{ErrorModel, Systematic, table4_mean_abs};
+use trackerr_core::model::{Domain, ErrorModel, Systematic, table4_mean_abs};
 use trackerr_core::reference_body::{ReferenceBodyOptions, refine_reference_body};
 use trackerr_core::registration::register;
 use trackerr_core::synth::{
@@ -35,6 +36,18 @@ use trackerr_core::synth::{
 use trackerr_core::systematic_fit::fit_paper;
 
 const SESSIONS: [u64; 6] = [1, 2, 3, 4, 5, 6];
+
+/// The reference model with its domain widened to ±90°. `Systematic::eval`
+/// clamps θ, φ to the domain (±60° in the shipped model), and the 70° cone
+/// lets the sweep reach beyond 60°, where a clamped truth is no longer the
+/// cubic. Widened, the synthesis evaluates the cubic itself at every angle a
+/// seen marker has, so the truth stays in the fitted family, which is what
+/// this test is about (out-of-family truths: `joint_fairness.rs`).
+fn in_family_model() -> ErrorModel {
+    let mut model = ErrorModel::paper_table3();
+    model.systematic.as_mut().unwrap().domain = Domain { theta: [-90.0, 90.0], phi: [-90.0, 90.0] };
+    model
+}
 
 /// Each marker moved by up to `max_mm` in a uniformly random direction.
 fn perturbed(body: &[Vec3], max_mm: f64, seed: u64) -> Vec<Vec3> {
@@ -70,7 +83,7 @@ fn session(seed: u64) -> Figures {
     let tool = common::body("composite");
     let normals = common::normals(&tool);
     let truth_body = tool.positions();
-    let model = ErrorModel::paper_table3();
+    let model = in_family_model();
     let truth = model.systematic.clone().unwrap();
     let tip = tool.tip.unwrap();
     let poses =
