@@ -333,7 +333,7 @@ fn solve_normal(
     let scaled = DMatrix::from_fn(normal.nrows(), normal.ncols(), |r, c| normal[(r, c)] * d[r] * d[c]);
     let eig = scaled.symmetric_eigen();
     let max = eig.eigenvalues.max();
-    if let Some(j) = eig.eigenvalues.iter().position(|v| !(*v > RANK_TOLERANCE * RANK_TOLERANCE * max)) {
+    if let Some(j) = eig.eigenvalues.iter().position(|v| v.is_nan() || *v <= RANK_TOLERANCE * RANK_TOLERANCE * max) {
         let v = eig.eigenvectors.column(j);
         return Err(deficient(v.iamax()));
     }
@@ -585,7 +585,7 @@ mod tests {
         let truth = ErrorModel::paper_table3().systematic.unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let angles = grid();
-        let sigma = |i: usize| if i % 2 == 0 { 0.01 } else { 0.1 };
+        let sigma = |i: usize| if i.is_multiple_of(2) { 0.01 } else { 0.1 };
         let errors: Vec<Vec3> = (0..angles.len())
             .map(|i| {
                 let z = Vec3::from_fn(|_, _| rng.sample::<f64, _>(rand_distr::StandardNormal));
