@@ -10,7 +10,7 @@ use std::hint::black_box;
 use std::time::Duration;
 use trackerr_core::Vec3;
 use trackerr_core::joint::{JointOptions, fit_joint};
-use trackerr_core::model::ErrorModel;
+use trackerr_core::model::{Domain, ErrorModel};
 use trackerr_core::synth::{
     COMPOSITE_SWEEP_FRAMES, DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, DEFAULT_VISIBILITY_CONE_DEG, pivot_sweep,
     synthesize_markers,
@@ -38,8 +38,12 @@ fn bench(c: &mut Criterion) {
         2024,
     )
     .unwrap();
-    let frames =
-        synthesize_markers(&tool, &poses, &ErrorModel::paper_table3(), Some(DEFAULT_VISIBILITY_CONE_DEG), 7).unwrap();
+    // The cubic's domain widened to ±90° so that the sweep's truth is the
+    // cubic at every seen angle, as in tests/joint_estimation.rs: clamped at
+    // ±60° it is outside the fitted family and the fit takes 16 steps, not 9.
+    let mut model = ErrorModel::paper_table3();
+    model.systematic.as_mut().unwrap().domain = Domain { theta: [-90.0, 90.0], phi: [-90.0, 90.0] };
+    let frames = synthesize_markers(&tool, &poses, &model, Some(DEFAULT_VISIBILITY_CONE_DEG), 7).unwrap();
     let options = JointOptions::default();
     let fit = fit_joint(&nominal, &normals, &frames, &options).unwrap();
     eprintln!(
