@@ -28,7 +28,9 @@ pub(super) fn truth_systematic() -> Systematic {
 }
 
 /// Frames of a sweep like docs/method.md §5 (all markers seen), with `f`
-/// and independent noise of σ per axis.
+/// and independent noise of σ per axis. `f` is its polynomial itself, not
+/// clamped to its domain as `Systematic::eval` is: the sweep goes beyond
+/// ±60°, and the tests need the truth inside the fitted family.
 pub(super) fn frames(
     body: &[Vec3],
     normals: &[Vec3],
@@ -53,7 +55,7 @@ pub(super) fn frames(
                 rng.sample::<f64, _>(StandardNormal),
                 rng.sample::<f64, _>(StandardNormal),
             );
-            Some(r * p + tr + f.eval(th, ph) + noise.component_mul(&sigma))
+            Some(r * p + tr + f.eval_polynomial(th, ph) + noise.component_mul(&sigma))
         });
         out.push(t, pos.collect::<Vec<_>>());
     }
