@@ -167,8 +167,8 @@ fn r2_leave_one_out_recovers_the_systematic_function() {
 }
 
 /// Noise-free (systematic part only). (a) The gold-standard FLE of paper
-/// eq. 10, `x_m − x_true` with θ, φ of the true pose, is exactly `f`, so the
-/// fit recovers all ten coefficients, the constant included, to 1e-6
+/// eq. 10, `x_m − x_true` with θ, φ of the true pose, is exactly `f` inside
+/// the domain (docs/method.md §4), so the fit on those samples recovers all ten coefficients, the constant included, to 1e-6
 /// relative — the invariant of synthesizer, angles and fit together.
 /// (b) A constant systematic error is invisible to leave-one-out (docs/method.md
 /// §4): every LOO error vanishes. (c) The leave-one-out fit with the true
@@ -188,8 +188,12 @@ fn noise_free_invariants() {
     for (j, pose) in poses.poses.iter().enumerate() {
         let (xs, seen) = frames.frame(j);
         for (i, m) in tool.markers.iter().enumerate().filter(|(i, _)| seen[*i]) {
-            angles.push(theta_phi_deg(&pose.rotate(&m.normal.unwrap())));
-            errors.push(xs[i] - pose.apply(&m.position));
+            // Beyond the domain the synthesized error is the clamped f, not the cubic.
+            let (theta, phi) = theta_phi_deg(&pose.rotate(&m.normal.unwrap()));
+            if truth.domain.contains(theta, phi) {
+                angles.push((theta, phi));
+                errors.push(xs[i] - pose.apply(&m.position));
+            }
         }
     }
     let gold = trackerr_core::systematic_fit::fit_points(&angles, &errors, &truth.terms, None).unwrap();

@@ -78,3 +78,18 @@ fn has_finite_number(v: &serde_json::Value) -> bool {
         _ => false,
     }
 }
+
+/// Every claim holds on several seeds at quick size, the same test CI runs
+/// (docs/reproduction.md, "Margins over seeds": every claim held on seeds
+/// 0–19 in quick and full runs). Of those, quick seeds 7 and 10 came closest
+/// to R5's correlation limit and seed 10 to R3's ratio, and seed 6 to R2's
+/// refined-body X bound.
+#[test]
+fn quick_reproduction_holds_on_several_seeds() {
+    for seed in [0, 6, 7, 10] {
+        let r = reproduce(true, seed, None).expect("the quick reproduction runs");
+        let failing: Vec<String> =
+            r.claims.iter().filter(|c| !c.holds).map(|c| format!("{}: {}", c.id, c.measured)).collect();
+        assert!(failing.is_empty(), "seed {seed}: claims that do not hold: {failing:#?}");
+    }
+}

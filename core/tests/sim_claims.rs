@@ -13,15 +13,12 @@ use trackerr_core::geometry::Rigid;
 use trackerr_core::model::ErrorModel;
 use trackerr_core::sim::calibration::{CalibrationStats, simulate_calibration};
 use trackerr_core::sim::laparoscope::{LaparoscopeResult, simulate_laparoscope};
+use trackerr_core::sim::reproduce::{MODEL2_SIGMA, MODEL3_SIGMA, Sizes, r5, r6_r7};
 use trackerr_core::synth::{
     DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, LAPAROSCOPE_POSES, POINTER_SWEEP_FRAMES, laparoscope_poses, pivot_sweep,
 };
 use trackerr_core::tool::Tool;
 
-/// Independent model 2 of the paper's Table 5 (docs/method.md §5), mm.
-const MODEL2_SIGMA: [f64; 3] = [0.029, 0.024, 0.172];
-/// Independent model 3 of the paper's Table 5 (docs/method.md §5), mm.
-const MODEL3_SIGMA: [f64; 3] = [0.024, 0.023, 0.081];
 const SEED: u64 = 20_260_613;
 
 fn r5_models() -> Vec<(String, ErrorModel)> {
@@ -86,16 +83,10 @@ fn r5_independent_models_underestimate_calibration_error() {
     );
     let worst_corr = stats.iter().map(|s| s.corr_pts_ecal.map_or(f64::INFINITY, f64::abs)).fold(0.0, f64::max);
     eprintln!("R5 paper: no correlation of PTS and E_cal within a model; measured max |corr| = {worst_corr:.3}");
-    // docs/method.md §7 R5 "holds when".
-    assert!(ratio >= 2.0, "R5: two-component mean E_cal is only {ratio:.2}× model 3's");
-    for s in &stats {
-        let corr = s
-            .corr_pts_ecal
-            .unwrap_or_else(|| panic!("R5: corr undefined for {}: {:?}", s.label, s.corr_pts_ecal_undefined));
-        assert!(corr.abs() < 0.3, "R5: |corr(PTS, E_cal)| = {corr:.3} for {}", s.label);
-        assert_eq!(s.corr_pts_ecal_undefined, None);
-        assert!(s.samples.len() == 1000);
-    }
+    // docs/method.md §7 R5 "holds when", as `trackerr reproduce` applies it.
+    let claim = r5(&stats, &Sizes::new(false));
+    assert!(claim.holds, "R5 does not hold: {}", claim.measured);
+    assert!(stats.iter().all(|s| s.samples.len() == 1000 && s.corr_pts_ecal_undefined.is_none()));
 }
 
 #[test]
@@ -128,22 +119,6 @@ fn r6_r7_flat_collar_beats_bumpy_under_the_two_component_model() {
     }
     let gap6 = rms("collar-bumpy", "two-component", 6) - rms("collar-flat", "two-component", 6);
     eprintln!("R6 paper (Fig. 16): bumpy − flat ~2 mm at 6 obscured (two-component); measured {gap6:.3} mm");
-    let mut failures = Vec::new();
-    for k in 0..=6 {
-        let (f, b) = (rms("collar-flat", "model-2", k), rms("collar-bumpy", "model-2", k));
-        if (f - b).abs() > 0.1 * f {
-            failures.push(format!("independent at {k}: |flat − bumpy| = {:.3} > 10 % of {f:.3}", (f - b).abs()));
-        }
-        if k >= 1 && rms("collar-flat", "two-component", k) >= rms("collar-bumpy", "two-component", k) {
-            failures.push(format!("two-component at {k}: flat not below bumpy"));
-        }
-    }
-    if gap6 < 1.0 {
-        failures.push(format!("two-component gap at 6 = {gap6:.3} mm < 1 mm"));
-    }
-    if rms("collar-flat", "two-component", 0) >= rms("collar-flat", "model-2", 0) {
-        failures.push("flat two-component not below flat independent at 0".into());
-    }
     // R7: 5 IREDs seen.
     let sweep = res.distance_sweep.as_ref().unwrap();
     let at = |collar: &str, d: f64| {
@@ -159,12 +134,10 @@ fn r6_r7_flat_collar_beats_bumpy_under_the_two_component_model() {
     }
     let crossing = (0..=30).map(f64::from).find(|&d| at("collar-flat", d) < at("collar-bumpy", d));
     eprintln!("R7 paper: flat below bumpy beyond <10 mm; measured: flat below bumpy from {crossing:?} mm");
-    for d in (10..=30).map(f64::from) {
-        if at("collar-flat", d) >= at("collar-bumpy", d) {
-            failures.push(format!("R7 at {d} mm: flat not below bumpy"));
-        }
+    // docs/method.md §7 R6 and R7 "holds when", as `trackerr reproduce` applies them.
+    for claim in r6_r7(&res).unwrap() {
+        assert!(claim.holds, "{} does not hold: {}", claim.id, claim.measured);
     }
-    assert!(failures.is_empty(), "R6/R7 do not hold: {failures:#?}");
 }
 
 #[test]

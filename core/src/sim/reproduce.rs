@@ -43,6 +43,11 @@ pub const MODEL2_SIGMA: [f64; 3] = [0.0363, 0.0301, 0.2156];
 /// Independent model 3 of the paper's Table 5 (docs/method.md §5), σ in mm:
 /// √(π/2) × Table 5's (0.024, 0.023, 0.081).
 pub const MODEL3_SIGMA: [f64; 3] = [0.0301, 0.0288, 0.1015];
+/// R5's calibrations per model in a quick run: with 150, max |corr(PTS,
+/// E_cal)| reached 0.264 of its 0.3 limit on one of 20 seeds (its standard
+/// error is 1/√n, 0.08); with 400 it is 0.05, so the limit is 6 of them
+/// (docs/reproduction.md, "Margins over seeds").
+const QUICK_CALIBRATION_REPEATS: usize = 400;
 /// R4's range of visible markers (docs/method.md §7).
 const R4_VISIBLE: (usize, usize) = (3, 12);
 /// R6's bounds on the two-component gap at 6 obscured, mm (docs/method.md §7).
@@ -146,7 +151,7 @@ impl Sizes {
             pointer_frames: POINTER_SWEEP_FRAMES,
             composite_frames: COMPOSITE_SWEEP_FRAMES,
             visibility_repeats: if quick { 2 } else { 10 },
-            calibration_repeats: if quick { 150 } else { 1000 },
+            calibration_repeats: if quick { QUICK_CALIBRATION_REPEATS } else { 1000 },
             calibration_poses: 100,
             laparoscope_poses: if quick { 1500 } else { LAPAROSCOPE_POSES },
             quick_changes: String::new(),
@@ -458,7 +463,10 @@ fn r3_r4(v: &VisibilityResult) -> Result<Vec<Claim>, SimError> {
     Ok(vec![r3, r4])
 }
 
-fn r5(stats: &[super::calibration::CalibrationStats], sizes: &Sizes) -> Claim {
+/// Claim R5 and its "holds when" test (docs/method.md §7) on the statistics
+/// of [`simulate_calibration`] with models labelled `two-component`,
+/// `model-2`, `model-3`, run at `sizes`.
+pub fn r5(stats: &[super::calibration::CalibrationStats], sizes: &Sizes) -> Claim {
     let by = |l: &str| stats.iter().find(|s| s.label == l);
     let (two, m3) = (by("two-component"), by("model-3"));
     let ratio = match (two, m3) {
@@ -513,7 +521,11 @@ fn r5(stats: &[super::calibration::CalibrationStats], sizes: &Sizes) -> Claim {
     }
 }
 
-fn r6_r7(res: &LaparoscopeResult) -> Result<Vec<Claim>, SimError> {
+/// Claims R6 and R7 and their "holds when" tests (docs/method.md §7) on a
+/// [`simulate_laparoscope`] result for `collar-flat` and `collar-bumpy`
+/// under models `two-component` and `model-2`, 0–6 obscured, distances
+/// 0–30 mm.
+pub fn r6_r7(res: &LaparoscopeResult) -> Result<Vec<Claim>, SimError> {
     let missing = |what: String| SimError::InvalidParameter { name: "laparoscope", reason: format!("no row {what}") };
     let rms = |collar: &str, model: &str, k: usize| {
         res.rows
