@@ -461,18 +461,101 @@ const CANNED = {
     random: { sigma_true: { x: 0.023, y: 0.026, z: 0.11 }, sigma_estimated: { x: 0.0228, y: 0.0262, z: 0.109 } },
     systematic: { mean_abs_true: { x: 0.0407, y: 0.0431, z: 0.1337 }, mean_abs_estimated: { x: 0.0399, y: 0.0425, z: 0.131 }, mean_abs_difference: { x: 0.003, y: 0.002, z: 0.006 }, percent: { x: -2.0, y: -1.4, z: -2.0 } },
   }),
-  reproduce_paper: () => ({
-    claims: [
-      { id: 'R1', claim: 'random FLE from the flat pointer FRE recovers the true σ', paper: [0.021, 0.03, 0.12], measured: [0.0229, 0.0261, 0.1093], holds: true },
-      { id: 'R2', claim: 'leave-one-out fitting recovers the systematic function; a refined body underestimates it', paper: '-18.7 %, -23.2 %, -32.6 %', measured: '-2.1 %, -1.5 %, -2.4 % / -19.8 %, -8.0 %, -21.7 %', holds: true },
-      { id: 'R3', claim: 'E_cal with markers masked follows the two-component model', paper: 'Fig. 11', measured: 'RMS diff 0.012 vs ≥ 0.061 mm', holds: true },
-      { id: 'R4', claim: 'correction lowers E_cal at low visibility', paper: 'Fig. 12', measured: '-46 %', holds: true },
-      { id: 'R5', claim: 'independent models underestimate E_cal; PTS does not predict E_cal', paper: '0.1 vs 0.05 mm', measured: '0.104 vs 0.047 mm, |r| ≤ 0.07', holds: true },
-      { id: 'R6', claim: 'flat collar beats bumpy under the two-component model', paper: '~2 mm at 6 obscured', measured: '1.6 mm at 6 obscured', holds: true },
-      { id: 'R7', claim: 'beyond ~10 mm the flat collar wins', paper: 'Fig. 17', measured: 'flat < bumpy from 10 mm', holds: false },
-    ],
-  }),
+  reproduce_paper: () => reproduce(),
 };
+
+/** reproduce_paper: the claim table with each claim's machine-readable figures, in the server's shape (core/src/sim/reproduce.rs). */
+function reproduce() {
+  const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
+  const over = (curve, lo, hi) => mean(counts.flatMap((n, i) => (n >= lo && n <= hi ? [curve[i]] : [])));
+  // R3/R4: E_cal as markers are masked, 22 → 3 seen (0 at 22: the all-22 calibration against itself).
+  const curve = (a, b, p, noise = 0) => counts.map((n) => (n === 22 ? 0 : a + b / n ** p + noise * rand()));
+  const measured = curve(0.02, 2.4, 1.6, 0.01);
+  const corrected = curve(0.01, 0.9, 1.6, 0.004);
+  const models = [
+    ['two-component (truth)', curve(0.02, 2.3, 1.6, 0.008)],
+    ['two-component (fitted)', curve(0.02, 2.2, 1.6, 0.008)],
+    ['independent homogeneous anisotropic (Wiles, composite FRE)', curve(0.01, 0.6, 1.5)],
+    ['independent heterogeneous anisotropic (per marker)', curve(0.01, 0.55, 1.5)],
+    ['independent isotropic (eq. 3, FLE from FRE)', curve(0.01, 0.5, 1.5)],
+  ].map(([label, e_cal_mm]) => ({ label, e_cal_mm, rms_difference_to_measured_mm: Math.sqrt(mean(e_cal_mm.map((e, i) => (e - measured[i]) ** 2))) }));
+  const bestIndependent = Math.min(...models.filter((m) => m.label.startsWith('independent')).map((m) => m.rms_difference_to_measured_mm));
+  const ratio3 = bestIndependent / models[0].rms_difference_to_measured_mm;
+  const [lo, hi] = [3, 12];
+  const before = over(measured, lo, hi);
+  const after = over(corrected, lo, hi);
+  const drop = (100 * (before - after)) / before;
+  // R5: 150 simulated calibrations × 100 poses per model.
+  const stat = (m, sd) => ({ mean: m, median: m * 0.98, sd });
+  const calib = [
+    { label: 'two-component', pts_rms_mm: stat(0.177, 0.011), e_cal_mm: stat(0.104 + 0.01 * rand(), 0.035), corr_pts_ecal: 0.012 },
+    { label: 'model-2', pts_rms_mm: stat(0.256, 0.016), e_cal_mm: stat(0.061, 0.027), corr_pts_ecal: -0.037 },
+    { label: 'model-3', pts_rms_mm: stat(0.125, 0.007), e_cal_mm: stat(0.047, 0.021), corr_pts_ecal: -0.061 },
+  ];
+  const ratio5 = calib[0].e_cal_mm.mean / calib[2].e_cal_mm.mean;
+  const maxCorr = Math.max(...calib.map((m) => Math.abs(m.corr_pts_ecal)));
+  // R6: RMS projected target error against 0–6 obscured IREDs.
+  const rows = Array.from({ length: 7 }, (_, k) => {
+    const independent = 0.67 + 0.05 * k ** 1.4;
+    return { obscured: k, flat_two_component: 0.45 + 0.03 * k ** 1.5, bumpy_two_component: 0.5 + 0.12 * k ** 1.7, flat_independent: independent, bumpy_independent: independent * (1 + 0.01 * rand()) };
+  });
+  const gap6 = rows[6].bumpy_two_component - rows[6].flat_two_component;
+  // R7: 5 IREDs seen, 0–30 mm along the scope axis from their centroid.
+  const points = Array.from({ length: 31 }, (_, d) => ({ distance_mm: d, flat: 0.146 + 0.0004 * d ** 1.5, bumpy: 0.141 + 0.0025 * d ** 1.5 }));
+  const crossing = points.find((p) => p.flat < p.bumpy)?.distance_mm ?? null;
+  const failing = points.filter((p) => p.distance_mm >= 10 && p.flat >= p.bumpy).map((p) => p.distance_mm);
+  const zeroOk = Math.abs(points[0].flat - points[0].bumpy) <= 0.15 * points[0].flat;
+  const f3 = (v) => v.toFixed(3);
+  return {
+    quick: true,
+    seed: 1,
+    sizes: { quick_changes: 'quick: R3 averages 2 simulated repeats per model instead of 10; R5 runs 150 calibrations per model instead of 1000; R6/R7 use 1500 laparoscope poses instead of 6000.' },
+    claims: [
+      { id: 'R1', claim: 'random FLE from the flat pointer FRE recovers the true σ', paper: [0.021, 0.03, 0.12], measured: [0.0229, 0.0261, 0.1093], holds: true, figures: { sigma_true: { x: 0.023, y: 0.026, z: 0.11 }, sigma_estimated: { x: 0.0229, y: 0.0261, z: 0.1093 } } },
+      { id: 'R2', claim: 'leave-one-out fitting recovers the systematic function; a refined body underestimates it', paper: '-18.7 %, -23.2 %, -32.6 %', measured: '-2.1 %, -1.5 %, -2.4 % / -19.8 %, -8.0 %, -21.7 %', holds: true },
+      {
+        id: 'R3',
+        claim: 'E_cal as markers are masked (22 → 3 seen) is followed by the two-component model, not by independent models',
+        paper: 'Fig. 11',
+        measured: `RMS difference to measured ${f3(models[0].rms_difference_to_measured_mm)} mm (two-component) vs ${f3(bestIndependent)} mm (best independent): ${ratio3.toFixed(2)}×`,
+        holds: ratio3 >= 2,
+        figures: { visible_counts: counts, measured_e_cal_mm: measured, models, ratio_best_independent_to_two_component: ratio3, frames_used: 2533, repeats: 2 },
+      },
+      {
+        id: 'R4',
+        claim: 'correcting for the systematic error lowers E_cal at low visibility',
+        paper: 'Fig. 12',
+        measured: `mean E_cal over ${lo}–${hi} seen: ${f3(before)} mm measured, ${f3(after)} mm corrected (−${drop.toFixed(1)} %)`,
+        holds: drop >= 30,
+        figures: { visible_counts: counts, measured_e_cal_mm: measured, corrected_e_cal_mm: corrected, visible_range: [lo, hi], mean_measured_mm: before, mean_corrected_mm: after, drop_percent: drop },
+      },
+      {
+        id: 'R5',
+        claim: 'independent models underestimate E_cal; PTS does not predict E_cal',
+        paper: 'Fig. 13: about 0.1 vs 0.05 mm',
+        measured: `${f3(calib[0].e_cal_mm.mean)} vs ${f3(calib[2].e_cal_mm.mean)} mm (${ratio5.toFixed(2)}×), max |corr| ${f3(maxCorr)}`,
+        holds: ratio5 >= 2 && maxCorr < 0.3,
+        figures: { models: calib, ratio_two_component_to_model3: ratio5, max_abs_corr: maxCorr, repeats: 150, poses: 100 },
+      },
+      {
+        id: 'R6',
+        claim: 'flat collar beats bumpy under the two-component model',
+        paper: 'Fig. 16: ~2 mm at 6 obscured',
+        measured: `gap ${f3(gap6)} mm at 6 obscured`,
+        holds: gap6 > 0,
+        figures: { rows, gap_at_6_mm: gap6, failures: [] },
+      },
+      {
+        id: 'R7',
+        claim: 'beyond about 10 mm from the collar the flat collar wins',
+        paper: 'Fig. 17',
+        measured: `flat below bumpy from ${crossing ?? 'no distance'} mm; at 0 mm ${zeroOk ? 'within' : 'NOT within'} 15 %`,
+        holds: !failing.length && zeroOk,
+        figures: { points, first_distance_flat_below_mm: crossing, failing_distances_mm: failing, within_15_percent_at_0: zeroOk },
+      },
+    ],
+  };
+}
 
 // ---------- jobs ----------
 function publicJob(j) {

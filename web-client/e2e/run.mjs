@@ -172,12 +172,54 @@ async function plotted(testid, timeout = 30_000) {
   await page.waitForFunction((id) => document.querySelector(`[data-testid="${id}"]`)?.getAttribute('data-plotted') === 'true', testid, { timeout });
   const traces = await el.evaluate((gd) =>
     gd.data.map((t) => {
-      const v = (t.type === 'heatmap' ? t.z.flat() : t.x ?? []).filter((x) => x !== null);
+      const v = (t.type === 'heatmap' ? t.z.flat() : t.type === 'bar' ? t.y ?? [] : t.x ?? []).filter((x) => x !== null); // a bar chart's x may be categories
       return { type: t.type, name: t.name, n: v.length, finite: v.filter((x) => typeof x === 'number' && Number.isFinite(x)).length };
     }),
   );
   check(traces.some((t) => t.finite > 0), `${testid} has no finite data: ${JSON.stringify(traces)}`);
   return traces;
+}
+
+/**
+ * Checks the reproduce_paper view's figures against the job's result: each
+ * plot's lines carry the claim's own `figures` (R3: 22 → 3 seen, measured,
+ * R4's corrected and one line per model; R5: a mean per model; R6: four lines
+ * over the obscured IREDs; R7: flat and bumpy over the distances), and the
+ * captions quote R4's drop, R6's gap at 6 and R7's first distance. Tolerates
+ * the older server's R4 keys (mean_<lo>_to_<hi>_*) and R7 without
+ * within_15_percent_at_0.
+ */
+async function checkReproduceView(result) {
+  const figs = Object.fromEntries((result.claims ?? []).map((c) => [c.id, c.figures ?? {}]));
+  const traces = async (testid) =>
+    page.getByTestId(testid).evaluate((gd) => gd.data.map((t) => ({ name: t.name, x: Array.from(t.x ?? []), y: Array.from(t.y ?? []) })));
+  const caption = async (key) => (await page.getByTestId(`caption-reproduce-${key}`).textContent()) ?? '';
+  const r3 = await traces('plot-reproduce-r3');
+  const counts = figs.R3.visible_counts;
+  check(counts?.length === 20 && counts[0] === 22 && counts[19] === 3, `R3 visible_counts should run 22 → 3: ${JSON.stringify(counts)}`);
+  const measured = r3.find((t) => t.name === 'measured');
+  check(JSON.stringify(measured?.x) === JSON.stringify(counts) && JSON.stringify(measured?.y) === JSON.stringify(figs.R3.measured_e_cal_mm), 'R3 plot: the measured line should be the claim\'s measured_e_cal_mm over visible_counts');
+  check(JSON.stringify(r3.find((t) => t.name === 'corrected (R4)')?.y) === JSON.stringify(figs.R4.corrected_e_cal_mm), "R3 plot: the corrected line should be R4's corrected_e_cal_mm");
+  for (const m of figs.R3.models ?? []) check(JSON.stringify(r3.find((t) => t.name === m.label)?.y) === JSON.stringify(m.e_cal_mm), `R3 plot: no line for the model ${m.label}`);
+  const r5 = await traces('plot-reproduce-r5');
+  check(JSON.stringify(r5[0]?.y) === JSON.stringify(figs.R5.models.map((m) => m.e_cal_mm.mean)), 'R5 plot: the mean E_cal per model');
+  check(JSON.stringify(r5[1]?.y) === JSON.stringify(figs.R5.models.map((m) => m.pts_rms_mm.mean)), 'R5 plot: the mean PTS RMS per model');
+  const r6 = await traces('plot-reproduce-r6');
+  check(r6.length === 4 && r6.every((t) => t.x.length === figs.R6.rows.length), `R6 plot: four lines over ${figs.R6.rows.length} obscured counts: ${JSON.stringify(r6.map((t) => [t.name, t.x.length]))}`);
+  const r7 = await traces('plot-reproduce-r7');
+  check(r7.length === 2 && r7.every((t) => t.x.length === figs.R7.points.length && t.x.at(-1) === 30), `R7 plot: flat and bumpy over 0–30 mm: ${JSON.stringify(r7.map((t) => [t.name, t.x.length]))}`);
+  const c3 = await caption('r3');
+  check(c3.includes(`${Number(figs.R4.drop_percent.toPrecision(3))} %`), `R3/R4 caption should quote R4's drop ${figs.R4.drop_percent}: ${c3}`);
+  check(/over \d+–\d+ seen/.test(c3), `R3/R4 caption should name R4's visible range: ${c3}`);
+  const c5 = await caption('r5');
+  check(c5.includes(`${Number(figs.R5.ratio_two_component_to_model3.toPrecision(3))}×`), `R5 caption should quote the ratio: ${c5}`);
+  const c6 = await caption('r6');
+  check(c6.includes(`${Number(figs.R6.gap_at_6_mm.toPrecision(3))} mm`), `R6 caption should quote the gap at 6: ${c6}`);
+  const c7 = await caption('r7');
+  const cross = figs.R7.first_distance_flat_below_mm;
+  check(cross == null || c7.includes(`first at ${cross} mm`), `R7 caption should quote the first distance flat is below: ${c7}`);
+  check(typeof figs.R7.within_15_percent_at_0 !== 'boolean' || c7.includes('within 15 %'), `R7 caption should say whether 0 mm is within 15 %: ${c7}`);
+  return `R3 ${r3.length} lines over ${counts.length} counts, R5 ${r5[0].y.length} models, R6 ${r6.length} lines, R7 ${r7.length} lines; captions checked`;
 }
 
 async function waitJobRow(id, timeout = JOB_TIMEOUT, onRunning = null) {
@@ -679,17 +721,21 @@ try {
       ['simulate_calibration', () => ({ tool: 'standard-pointer', models: [paper, independent], poses: { synthetic: { kind: 'pivot', frames: 2000 } }, n_poses: 100, repeats: 100, seed: 1 }), ['plot-calibration']],
       ['simulate_laparoscope', () => ({ collars: ['collar-flat', 'collar-bumpy'], models: [paper, independent], poses: 1000, obscured: [0, 1, 2, 3, 4, 5, 6], distances_mm: [0, 10, 20, 50, 100, 200], seed: 1 }), ['plot-laparoscope']],
       ['validate_estimation', () => ({ truth: { builtin: 'paper-table3' }, random_tool: 'standard-pointer', systematic_tool: 'composite', seed: 1 }), []],
-      ['reproduce_paper', () => ({ quick: true, seed: 1 }), []],
+      ['reproduce_paper', () => ({ quick: true, seed: 1 }), ['plot-reproduce-r3', 'plot-reproduce-r5', 'plot-reproduce-r6', 'plot-reproduce-r7']],
     ];
     for (const [kind, params, plots] of extras) {
       await step(
         `Results: ${kind} drawn`,
         async () => {
           check(!kind.startsWith('fit') && !kind.endsWith('visibility') || composite, 'needs the synthesized sessions');
-          await waitResult(await runJob(kind, params()));
+          const id = await runJob(kind, params());
+          await waitResult(id);
           const drawn = [];
           for (const p of plots) drawn.push(`${p}: ${(await plotted(p)).length} traces`);
-          if (kind === 'reproduce_paper') await page.getByTestId('claims').waitFor();
+          if (kind === 'reproduce_paper') {
+            await page.getByTestId('claims').waitFor();
+            drawn.push(await checkReproduceView((await apiCall('GET', `/jobs/${id}/result`)).json));
+          }
           await shot(`results-${kind.replace(/_/g, '-')}`);
           return drawn.join(', ') || 'table';
         },

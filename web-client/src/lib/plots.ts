@@ -537,3 +537,194 @@ export function coefficientRows(sys: Systematic): { term: string; x: number; y: 
 function termLabel(t: { theta: number; phi: number } & { name?: string }): string {
   return t.name ?? termName(t);
 }
+
+// ---------- reproduce_paper: the paper's figures from each claim's `figures` ----------
+
+/** One plot of a reproduce_paper result: which claims it draws, the figure, its caption. */
+export interface ReproducePlot {
+  /** `r3` (R3 with R4), `r5`, `r6`, `r7`: the plot's data-testid is `plot-reproduce-<key>`. */
+  key: 'r3' | 'r5' | 'r6' | 'r7';
+  claims: string[];
+  figure: Figure;
+  caption: string;
+}
+
+type Obj = Record<string, unknown>;
+const obj = (v: unknown): Obj | undefined => (v && typeof v === 'object' && !Array.isArray(v) ? (v as Obj) : undefined);
+/** Numbers of an array, a non-number as null (a gap in the line), or undefined when `v` is no array. */
+const numsOrGaps = (v: unknown): (number | null)[] | undefined =>
+  Array.isArray(v) ? v.map((x) => (typeof x === 'number' && Number.isFinite(x) ? x : null)) : undefined;
+const hasFinite = (v: readonly (number | null)[] | undefined) => !!v?.some((x) => x != null);
+const str = (v: unknown): string | undefined => (typeof v === 'string' && v ? v : undefined);
+/** A number for a caption: 3 significant digits (`—` when there is none). */
+const cap = (v: number | undefined, digits = 3) => (v == null ? '—' : Number(v.toPrecision(digits)).toString());
+
+/** The `figures` object of claim `id` (undefined when the claim or its figures are missing). */
+export function claimFigures(claims: readonly { id: string; figures?: unknown }[] | undefined, id: string): Obj | undefined {
+  return obj((claims ?? []).find((c) => c?.id === id)?.figures);
+}
+
+/**
+ * R4's averaging range and means: `visible_range` [lo, hi], `mean_measured_mm`
+ * and `mean_corrected_mm`, or the older `mean_<lo>_to_<hi>_measured_mm` /
+ * `mean_<lo>_to_<hi>_corrected_mm` keys (the range read from their names).
+ */
+export function r4Summary(f: Obj | undefined): { range?: [number, number]; measured?: number; corrected?: number; drop?: number } {
+  if (!f) return {};
+  const vr = numsOrGaps(f.visible_range);
+  let range: [number, number] | undefined = vr?.length === 2 && vr[0] != null && vr[1] != null ? [vr[0], vr[1]] : undefined;
+  let measured = num(f.mean_measured_mm);
+  let corrected = num(f.mean_corrected_mm);
+  for (const [k, v] of Object.entries(f)) {
+    const m = /^mean_(\d+)_to_(\d+)_(measured|corrected)_mm$/.exec(k);
+    if (!m || num(v) == null) continue;
+    range ??= [Number(m[1]), Number(m[2])];
+    if (m[3] === 'measured') measured ??= num(v);
+    else corrected ??= num(v);
+  }
+  return { range, measured, corrected, drop: num(f.drop_percent) };
+}
+
+/**
+ * Figs 11–12 (R3, R4): E_cal against the markers seen (22 → 3), the measured
+ * curve, one line per simulated model, and R4's corrected curve, R4's
+ * averaging range shaded. Null when R3 has no curve to draw.
+ */
+export function reproduceVisibilityPlot(r3: Obj | undefined, r4: Obj | undefined): ReproducePlot | null {
+  const x = numsOrGaps(r3?.visible_counts) ?? numsOrGaps(r4?.visible_counts);
+  if (!x?.length) return null;
+  const models = (Array.isArray(r3?.models) ? r3.models : []).map(obj).filter((m): m is Obj => !!m);
+  const fig = visibilityFigure({
+    visible_counts: x,
+    measured_e_cal_mm: numsOrGaps(r3?.measured_e_cal_mm) ?? numsOrGaps(r4?.measured_e_cal_mm) ?? [],
+    models: models.map((m, i) => ({ label: str(m.label) ?? `model ${i + 1}`, e_cal_mm: numsOrGaps(m.e_cal_mm) ?? [] })),
+  } as unknown as VisibilityResult);
+  const corrected = numsOrGaps(r4?.corrected_e_cal_mm);
+  if (hasFinite(corrected)) {
+    const cx = numsOrGaps(r4?.visible_counts) ?? x;
+    fig.data.splice(1, 0, { type: 'scatter', mode: 'lines+markers', name: 'corrected (R4)', x: cx, y: corrected, line: { color: '#000', dash: 'dash', width: 3 } });
+  }
+  if (!fig.data.some((t) => hasFinite(t.y as (number | null)[]))) return null;
+  const s = r4Summary(r4);
+  if (s.range) {
+    fig.layout.shapes = [{ type: 'rect', xref: 'x', yref: 'paper', x0: s.range[0] - 0.5, x1: s.range[1] + 0.5, y0: 0, y1: 1, fillcolor: '#000', opacity: 0.06, line: { width: 0 }, layer: 'below' }];
+    fig.layout.annotations = [{ xref: 'x', yref: 'paper', x: (s.range[0] + s.range[1]) / 2, y: 1, yanchor: 'bottom', showarrow: false, text: `R4: ${s.range[0]}–${s.range[1]} seen`, font: { size: 11, color: '#555' } }];
+  }
+  const xs = x.filter((v): v is number => v != null);
+  if (xs.length) fig.layout.xaxis = { ...(fig.layout.xaxis as Obj), autorange: false, range: [Math.max(...xs) + 0.5, Math.min(...xs) - 0.5] }; // 22 → 3, left to right
+  fig.layout.title = { text: 'R3/R4: E_cal against markers seen (Figs 11–12)', font: { size: 14 } };
+  fig.layout.height = 480;
+  const parts = [
+    `E_cal of the calibration with the markers masked one by one (${x[0]} → ${x[x.length - 1]} seen): measured, ${models.length} simulated model${models.length === 1 ? '' : 's'}`,
+  ];
+  if (hasFinite(corrected)) parts[0] += ', and the measured poses corrected by the fitted model (R4)';
+  if (s.range || s.measured != null || s.drop != null) {
+    const range = s.range ? ` over ${s.range[0]}–${s.range[1]} seen (shaded)` : '';
+    parts.push(`R4: mean E_cal${range} ${cap(s.measured)} mm measured, ${cap(s.corrected)} mm corrected${s.drop != null ? `, a drop of ${cap(s.drop)} %` : ''}`);
+  }
+  return { key: 'r3', claims: ['R3', 'R4'], figure: fig, caption: parts.join('. ') + '.' };
+}
+
+/** Fig. 13 (R5): mean E_cal and mean PTS RMS (± 1 sd) of the simulated calibrations, grouped per model. */
+export function reproduceCalibrationPlot(r5: Obj | undefined): ReproducePlot | null {
+  const models = (Array.isArray(r5?.models) ? r5.models : []).map(obj).filter((m): m is Obj => !!m);
+  const stat = (m: Obj, k: string, s: 'mean' | 'sd') => num(obj(m[k])?.[s]) ?? null;
+  const labels = models.map((m, i) => str(m.label) ?? `model ${i + 1}`);
+  const bars = (name: string, k: string, color: string): Trace => ({
+    type: 'bar',
+    name,
+    x: labels,
+    y: models.map((m) => stat(m, k, 'mean')),
+    error_y: { type: 'data', array: models.map((m) => stat(m, k, 'sd') ?? 0), visible: true, color: '#333', thickness: 1 },
+    marker: { color },
+    hovertemplate: `%{x}: ${name} %{y:.4f} mm<extra></extra>`,
+  });
+  const data = [bars('mean E_cal', 'e_cal_mm', PALETTE[0]), bars('mean PTS RMS', 'pts_rms_mm', PALETTE[1])];
+  if (!data.some((t) => hasFinite(t.y as (number | null)[]))) return null;
+  const ratio = num(r5?.ratio_two_component_to_model3);
+  const corr = num(r5?.max_abs_corr);
+  const n = num(r5?.repeats);
+  const poses = num(r5?.poses);
+  const caption = [
+    `Mean over ${n != null ? `${n} ` : ''}simulated calibrations${poses != null ? ` of ${poses} poses` : ''} per model, ± 1 sd`,
+    `two-component / model 3 E_cal ratio ${ratio != null ? `${cap(ratio)}×` : '—'}`,
+    `max |corr(PTS, E_cal)| ${corr != null ? cap(corr) : r5 && 'max_abs_corr' in r5 ? 'undefined' : '—'}`,
+  ].join('; ');
+  return {
+    key: 'r5',
+    claims: ['R5'],
+    figure: {
+      data,
+      layout: base('R5: simulated calibrations, E_cal and PTS per model (Fig. 13)', {
+        barmode: 'group',
+        xaxis: { title: { text: 'model' } },
+        yaxis: { title: { text: 'mm' }, rangemode: 'tozero' },
+      }),
+    },
+    caption: caption + '.',
+  };
+}
+
+/** Fig. 16 (R6): RMS projected target error against obscured IREDs, flat and bumpy collar × two-component and independent model. */
+export function reproduceLaparoscopePlot(r6: Obj | undefined): ReproducePlot | null {
+  const rows = (Array.isArray(r6?.rows) ? r6.rows : []).map(obj).filter((r): r is Obj => !!r && num(r.obscured) != null);
+  const series: [string, string, string][] = [
+    ['flat_two_component', 'collar-flat', 'two-component'],
+    ['bumpy_two_component', 'collar-bumpy', 'two-component'],
+    ['flat_independent', 'collar-flat', 'independent'],
+    ['bumpy_independent', 'collar-bumpy', 'independent'],
+  ];
+  const lap: LaparoscopeRow[] = [];
+  for (const [k, collar, model] of series)
+    for (const r of rows) {
+      const y = num(r[k]);
+      if (y != null) lap.push({ collar, model, obscured: num(r.obscured)!, rms_projected_error_mm: y } as LaparoscopeRow);
+    }
+  if (!lap.length) return null;
+  const fig = laparoscopeFigure(lap);
+  fig.layout.title = { text: 'R6: laparoscope, projected target error against obscured IREDs (Fig. 16)', font: { size: 14 } };
+  const gap = num(r6?.gap_at_6_mm);
+  const failures = Array.isArray(r6?.failures) ? r6.failures.filter((f) => typeof f === 'string') : [];
+  // The independent model's two lines may be one (collar orientation makes no difference): say so, the dashed one hides the other.
+  const same = rows.every((r) => num(r.flat_independent) == null || num(r.bumpy_independent) == null || Math.abs((r.flat_independent as number) - (r.bumpy_independent as number)) <= 1e-9 * Math.abs(r.flat_independent as number));
+  const caption = `Dashed: bumpy collar${same ? ' (under the independent model it coincides with the flat one)' : ''}. Two-component gap, bumpy − flat, at 6 obscured IREDs: ${gap != null ? `${cap(gap)} mm` : '—'}${
+    failures.length ? `; fails: ${failures.join('; ')}` : ''
+  }.`;
+  return { key: 'r6', claims: ['R6'], figure: fig, caption };
+}
+
+/** Fig. 17 (R7): RMS projected error of the flat and the bumpy collar against the distance along the scope axis from the centroid of the IREDs seen. */
+export function reproduceDistancePlot(r7: Obj | undefined): ReproducePlot | null {
+  const pts = (Array.isArray(r7?.points) ? r7.points : []).map(obj).filter((p): p is Obj => !!p && num(p.distance_mm) != null);
+  pts.sort((a, b) => (a.distance_mm as number) - (b.distance_mm as number));
+  const series: SweepSeries[] = (['flat', 'bumpy'] as const)
+    .map((k) => {
+      const ps = pts.filter((p) => num(p[k]) != null);
+      return { name: `${k} collar (two-component)`, x: ps.map((p) => p.distance_mm as number), y: ps.map((p) => p[k] as number) };
+    })
+    .filter((s) => s.x.length);
+  if (!series.length) return null;
+  const fig = distanceSweepFigure(series);
+  fig.data.forEach((t) => (t.mode = 'lines+markers'));
+  const cross = num(r7?.first_distance_flat_below_mm);
+  fig.layout.title = { text: 'R7: projected error against distance along the scope axis (Fig. 17)', font: { size: 14 } };
+  fig.layout.xaxis = { title: { text: 'distance from the centroid of the IREDs seen, along the scope axis (mm)' } };
+  if (cross != null) {
+    fig.layout.shapes = [{ type: 'line', xref: 'x', yref: 'paper', x0: cross, x1: cross, y0: 0, y1: 1, line: { dash: 'dot', color: '#555', width: 1.5 } }];
+    fig.layout.annotations = [{ xref: 'x', yref: 'paper', x: cross, y: 1, xanchor: 'left', yanchor: 'bottom', showarrow: false, text: ` flat below bumpy from ${cap(cross)} mm`, font: { size: 11, color: '#555' } }];
+  }
+  const within = r7?.within_15_percent_at_0;
+  const parts = [`Dashed: bumpy collar. Flat below bumpy first at ${cross != null ? `${cap(cross)} mm` : r7 && 'first_distance_flat_below_mm' in r7 ? 'no distance' : '—'}`];
+  if (typeof within === 'boolean') parts.push(`at 0 mm bumpy ${within ? 'is' : 'is NOT'} within 15 % of flat`);
+  const failing = numsOrGaps(r7?.failing_distances_mm)?.filter((d) => d != null);
+  if (failing?.length) parts.push(`not below at ${failing.join(', ')} mm`);
+  return { key: 'r7', claims: ['R7'], figure: fig, caption: parts.join('; ') + '.' };
+}
+
+/** The reproduce_paper result's plots (R3/R4, R5, R6, R7), each skipped when its claim has no figures to draw. */
+export function reproducePlots(claims: readonly { id: string; figures?: unknown }[] | undefined): ReproducePlot[] {
+  const f = (id: string) => claimFigures(claims, id);
+  return [reproduceVisibilityPlot(f('R3'), f('R4')), reproduceCalibrationPlot(f('R5')), reproduceLaparoscopePlot(f('R6')), reproduceDistancePlot(f('R7'))].filter(
+    (p): p is ReproducePlot => p != null,
+  );
+}

@@ -26,6 +26,7 @@ import {
   parseDistanceSweep,
   pivotResidualsFigure,
   randomEllipseFigure,
+  reproducePlots,
   spinAxisFigure,
   toolFigure,
   visibilityFigure,
@@ -485,6 +486,29 @@ function claimsView(box: HTMLElement, r: ReproduceResult): void {
       claims.map((c) => [c.id, c.claim, fmt(c.paper), fmt(c.measured), h('span', { class: c.holds ? 'ok' : 'bad' }, c.holds ? '✓ holds' : '✗ does not hold')]),
       { 'data-testid': 'claims' },
     ),
+  );
+  // The paper's figures, drawn from each claim's computed `figures`; a claim without them has no plot.
+  const plots = reproducePlots(claims);
+  if (plots.length) add(box, h('h3', {}, "The paper's figures, reproduced"));
+  for (const p of plots) {
+    const drawn = p.claims.map((id) => claims.find((c) => c.id === id)).filter((c) => c != null);
+    add(
+      box,
+      h(
+        'figure',
+        { class: 'reproduce-figure', 'data-testid': `figure-reproduce-${p.key}` },
+        plot(p.figure, `plot-reproduce-${p.key}`, (p.figure.layout.height as number | undefined) ?? 420),
+        h(
+          'figcaption',
+          { class: 'hint', 'data-testid': `caption-reproduce-${p.key}` },
+          drawn.map((c) => h('span', { class: c.holds ? 'ok' : 'bad' }, `${c.id} ${c.holds ? '✓' : '✗'} `)),
+          p.caption,
+        ),
+      ),
+    );
+  }
+  add(
+    box,
     claims.some((c) => c.figures != null)
       ? h('details', {}, h('summary', {}, 'The numbers, machine-readable'), h('pre', {}, JSON.stringify(Object.fromEntries(claims.map((c) => [c.id, c.figures])), null, 2)))
       : null,
