@@ -3,6 +3,9 @@
 //! marker's θ, φ from that registration, subtract `f(θ, φ)` from its measured
 //! position, register again; iterate until the pose settles.
 //!
+//! [`correct_pose`] does the same for a tracker that reports only the tool's
+//! pose (docs/method.md §3.8.1).
+//!
 //! [`expected_fre_rms`] is what the random part of the model predicts for
 //! the FRE of a frame (docs/method.md §6), the yardstick of a frame's plausibility.
 
@@ -150,6 +153,81 @@ fn subtract_systematic(tool: &Tool, measured: &[Vec3], seen: &[bool], f: &System
         .collect()
 }
 
+/// A corrected pose (docs/method.md §3.8.1).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseCorrection {
+    /// The pose whose markers, each displaced by `f` at its own θ, φ,
+    /// register onto the reported pose.
+    pub pose: Rigid,
+    /// The tool's markers at `pose`, tracker coordinates, in tool order.
+    pub markers: Vec<Vec3>,
+    /// Largest distance, over the tool's markers, tip and targets, between
+    /// the registration of the displaced markers and the reported pose, mm.
+    pub residual_mm: f64,
+    /// Passes made (each displaces, registers and updates the pose).
+    pub iterations: usize,
+    /// Whether the registration met the reported pose within the tolerance.
+    pub converged: bool,
+}
+
+/// Corrects a reported tool pose for the systematic error `f`
+/// (docs/method.md §3.8.1): a tracker that reports only `P_m` registered
+/// markers that each carried `f(θ_i, φ_i)`; the corrected pose `P_c` is the
+/// one whose displaced markers `P_c p_i + f(θ_i(P_c), φ_i(P_c))` register
+/// onto `P_m`. Fixed point: `P_c ← P_m · P_r⁻¹ · P_c`, `P_r` the
+/// registration of the displaced markers, starting from `P_c = P_m`, until
+/// `P_r` is within `options.tolerance` of `P_m` (mm and rad, as [`correct`]).
+/// `seen` says which markers the tracker registered.
+pub fn correct_pose(
+    tool: &Tool,
+    reported: &Rigid,
+    seen: &[bool],
+    systematic: &Systematic,
+    options: &CorrectionOptions,
+) -> Result<PoseCorrection, CorrectionError> {
+    check_inputs(tool, &vec![Vec3::zeros(); tool.markers.len()], seen, options)?;
+    let positions = tool.positions();
+    let mut points = positions.clone();
+    points.extend(tool.tip);
+    points.extend(tool.targets.values().copied());
+    let residual = |registered: &Rigid| {
+        points.iter().map(|p| (registered.apply(p) - reported.apply(p)).norm()).fold(0.0, f64::max)
+    };
+    let mut pose = *reported;
+    let (mut iterations, mut converged, mut residual_mm) = (0, false, f64::INFINITY);
+    while iterations < options.max_iterations {
+        let exact: Vec<Vec3> = positions.iter().map(|p| pose.apply(p)).collect();
+        let displaced = add_systematic(tool, &exact, seen, systematic, &pose);
+        let registered = register_seen(&positions, &displaced, seen)?;
+        iterations += 1;
+        residual_mm = residual(&registered);
+        let (dt, dr) = pose_change(&registered, reported);
+        if dt < options.tolerance && dr < options.tolerance {
+            converged = true;
+            break;
+        }
+        pose = reported.compose(&registered.inverse()).compose(&pose);
+    }
+    let markers = positions.iter().map(|p| pose.apply(p)).collect();
+    Ok(PoseCorrection { pose, markers, residual_mm, iterations, converged })
+}
+
+/// `x + f(θ, φ)` for the seen markers, θ, φ from `R·n` at `pose`.
+fn add_systematic(tool: &Tool, exact: &[Vec3], seen: &[bool], f: &Systematic, pose: &Rigid) -> Vec<Vec3> {
+    tool.markers
+        .iter()
+        .zip(exact)
+        .zip(seen)
+        .map(|((m, x), s)| match (s, m.normal) {
+            (true, Some(n)) => {
+                let (theta, phi) = theta_phi_deg(&pose.rotate(&n));
+                x + f.eval(theta, phi)
+            }
+            _ => *x,
+        })
+        .collect()
+}
+
 /// The RMS FRE expected at `rotation` for the `seen` markers of `tool` with
 /// independent random FLE of covariance `sigma` (mm², tracker coordinates),
 /// docs/method.md §6: `sqrt((1/N) Σ_k tr Σ_FRE_k)` with
@@ -231,6 +309,32 @@ mod tests {
         assert_eq!(c.corrected[2], measured[2]);
         let (dt, dr) = pose_change(&c.pose, &truth);
         assert!(dt < 1e-8 && dr < 1e-10, "{dt} {dr}");
+    }
+
+    #[test]
+    fn a_reported_pose_is_corrected_to_the_true_one() {
+        // The tracker registered markers carrying f: its pose is off; the
+        // corrected pose is the truth, and its displaced markers register
+        // onto the reported pose.
+        let t = tool(true);
+        let f = ErrorModel::paper_table3().systematic.unwrap();
+        let truth = Rigid {
+            rotation: rot_x(-25.0) * rot_y(15.0) * rot_z(30.0),
+            translation: Vec3::new(-235.0, -140.0, -2200.0),
+        };
+        for seen in [[true; 5], [true, true, false, true, true]] {
+            let exact: Vec<Vec3> = t.positions().iter().map(|p| truth.apply(p)).collect();
+            let measured = add_systematic(&t, &exact, &seen, &f, &truth);
+            let reported = register_seen(&t.positions(), &measured, &seen).unwrap();
+            let (dt, _) = pose_change(&reported, &truth);
+            assert!(dt > 0.01, "the reported pose carries the systematic error ({dt} mm)");
+            let c = correct_pose(&t, &reported, &seen, &f, &CorrectionOptions::default()).unwrap();
+            assert!(c.converged && c.iterations <= 10, "{c:?}");
+            assert!(c.residual_mm < 1e-6, "{}", c.residual_mm);
+            let (dt, dr) = pose_change(&c.pose, &truth);
+            assert!(dt < 1e-6 && dr < 1e-9, "{dt} {dr}");
+            assert!((c.markers[0] - exact[0]).norm() < 1e-6);
+        }
     }
 
     #[test]

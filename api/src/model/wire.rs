@@ -275,9 +275,16 @@ pub struct PredictResponse {
 pub struct CorrectRequest {
     /// A stored tool.
     pub tool: String,
-    /// Measured position per seen marker id, tracker coordinates, mm; at least 3.
-    #[schema(schema_with = measured_markers)]
-    pub markers: BTreeMap<String, [f64; 3]>,
+    /// Measured position per seen marker id, tracker coordinates, mm; at
+    /// least 3. Give either `markers` or `pose`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(schema_with = measured_markers, required = false)]
+    pub markers: Option<BTreeMap<String, [f64; 3]>>,
+    /// The tool's pose as the tracker reported it, instead of `markers`: it is
+    /// corrected as docs/method.md §3.8.1 fixes, with every active marker of
+    /// the tool as seen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<Pose>,
     /// A model of this tracker to use instead of the active one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1)]
@@ -296,6 +303,11 @@ pub struct CorrectResponse {
     pub fre_mm: f64,
     /// The model used.
     pub model_id: i64,
+    /// For a `pose`: the largest distance, over the tool's markers, tip and
+    /// targets, between the registration of the corrected markers displaced
+    /// by f and the reported pose, mm (docs/method.md §3.8.1); absent for `markers`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_residual_mm: Option<f64>,
     /// Correction passes made (0 without a systematic part).
     pub iterations: usize,
     /// Whether the pose settled within the tolerance (always true without a systematic part).

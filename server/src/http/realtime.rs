@@ -19,7 +19,7 @@ use trackerr_api::model::{
     CorrectRequest, CorrectResponse, Pose, PredictRequest, PredictResponse, TargetError, ToolRef,
 };
 use trackerr_api::problem::{FieldError, Problem};
-use trackerr_core::correction::{CorrectionError, CorrectionOptions, correct, expected_fre_rms};
+use trackerr_core::correction::{CorrectionError, CorrectionOptions, correct, correct_pose, expected_fre_rms};
 use trackerr_core::first_order::FirstOrderError;
 use trackerr_core::geometry::{Vec3, is_rotation};
 use trackerr_core::model::ErrorModel;
@@ -82,16 +82,7 @@ async fn predict(
     let (label, model) = state.cache.resolve(&state.db, &req.model).await?;
 
     let pose = req.pose.to_core();
-    let mut errors = Vec::new();
-    if !(finite(req.pose.rotation.as_flattened()) && is_rotation(&pose.rotation, ROTATION_TOLERANCE)) {
-        errors.push(FieldError::new(
-            "pose.rotation",
-            format!("must be a proper rotation (orthonormal, determinant +1, within {ROTATION_TOLERANCE})"),
-        ));
-    }
-    if !finite(&req.pose.translation) {
-        errors.push(FieldError::new("pose.translation", "must be finite numbers"));
-    }
+    let mut errors = pose_errors("pose", &req.pose);
     let n = tool.tool.markers.len();
     let visible: Vec<bool> = match &req.visible {
         None => vec![true; n],
@@ -269,23 +260,45 @@ async fn correct_frame(
     }
     let model = &cached.model;
     let tool = state.cache.tool(&state.db, &req.tool).await?;
-    let n = tool.tool.markers.len();
+    if model.systematic.is_some()
+        && let Some(m) = tool.tool.markers.iter().find(|m| m.normal.is_none())
+    {
+        return Err(ApiError::field(
+            "tool",
+            format!("marker {:?} of tool {:?} has no normal: the correction needs θ, φ", m.id, tool.tool.name),
+        ));
+    }
+    let response = match (&req.markers, &req.pose) {
+        (Some(markers), None) => correct_markers(&state.config, &tool, model, markers)?,
+        (None, Some(pose)) => correct_reported_pose(&state.config, &tool.tool, model, pose)?,
+        (Some(_), Some(_)) => return Err(ApiError::field("pose", "give either `markers` or `pose`, not both")),
+        (None, None) => {
+            return Err(ApiError::field("markers", "give the measured `markers` or the tracker's reported `pose`"));
+        }
+    };
+    Ok(Json(CorrectResponse { model_id, ..response }))
+}
 
+/// `/correct` with measured markers (docs/method.md §3.8); `model_id` is
+/// filled in by the caller.
+fn correct_markers(
+    config: &crate::config::Config,
+    tool: &CachedTool,
+    model: &ErrorModel,
+    markers: &BTreeMap<String, [f64; 3]>,
+) -> Result<CorrectResponse, ApiError> {
+    let n = tool.tool.markers.len();
     let mut errors = Vec::new();
     let mut measured = vec![Vec3::zeros(); n];
     let mut seen = vec![false; n];
-    let mut given = Vec::with_capacity(req.markers.len());
-    for (id, x) in &req.markers {
+    let mut given = Vec::with_capacity(markers.len());
+    for (id, x) in markers {
         match tool.index.get(id) {
             None => errors.push(FieldError::new(format!("markers.{id}"), tool.unknown(id))),
             Some(_) if !finite(x) => errors.push(FieldError::new(format!("markers.{id}"), "must be finite numbers")),
-            Some(_) if x.iter().any(|v| v.abs() > state.config.max_coordinate_mm) => errors.push(FieldError::new(
-                format!("markers.{id}"),
-                format!(
-                    "coordinates must lie within ±{} mm of the tracker's origin (--max-coordinate-mm)",
-                    state.config.max_coordinate_mm
-                ),
-            )),
+            Some(_) if x.iter().any(|v| v.abs() > config.max_coordinate_mm) => {
+                errors.push(FieldError::new(format!("markers.{id}"), coordinate_bound(config)))
+            }
             Some(&k) => {
                 measured[k] = Vec3::from(*x);
                 seen[k] = true;
@@ -295,14 +308,6 @@ async fn correct_frame(
     }
     if errors.is_empty() && given.len() < 3 {
         errors.push(FieldError::new("markers", format!("at least 3 markers are needed, got {}", given.len())));
-    }
-    if model.systematic.is_some()
-        && let Some(m) = tool.tool.markers.iter().find(|m| m.normal.is_none())
-    {
-        errors.push(FieldError::new(
-            "tool",
-            format!("marker {:?} of tool {:?} has no normal: the correction needs θ, φ", m.id, tool.tool.name),
-        ));
     }
     if !errors.is_empty() {
         return Err(ApiError::Validation(errors));
@@ -331,23 +336,102 @@ async fn correct_frame(
             "the correction overflows (not a finite number): the marker positions or the model's values are too large",
         ));
     }
-    let (expected_fre_mm, mut warnings) =
-        plausibility(&tool.tool, &seen, &pose, model, (fre_mm, converged), &state.config)?;
+    let (expected_fre_mm, mut warnings) = plausibility(&tool.tool, &seen, &pose, model, (fre_mm, converged), config)?;
     let (clamped_markers, clamp_warnings) = domain_clamp(&tool.tool, &pose, &seen, model.systematic.as_ref());
     warnings.extend(clamp_warnings);
     let corrected =
         given.into_iter().map(|(id, k)| (id.clone(), [corrected[k].x, corrected[k].y, corrected[k].z])).collect();
-    Ok(Json(CorrectResponse {
+    Ok(CorrectResponse {
         corrected,
         pose: Pose::from_core(&pose),
         fre_mm,
-        model_id,
+        model_id: 0,
+        pose_residual_mm: None,
         iterations,
         converged,
         expected_fre_mm,
         clamped_markers,
         warnings,
-    }))
+    })
+}
+
+/// `/correct` with the tracker's reported pose (docs/method.md §3.8.1):
+/// every active marker of the tool counts as seen; `model_id` is filled in
+/// by the caller.
+fn correct_reported_pose(
+    config: &crate::config::Config,
+    tool: &Tool,
+    model: &ErrorModel,
+    reported: &Pose,
+) -> Result<CorrectResponse, ApiError> {
+    let mut errors = pose_errors("pose", reported);
+    if reported.translation.iter().any(|v| v.abs() > config.max_coordinate_mm) {
+        errors.push(FieldError::new("pose.translation", coordinate_bound(config)));
+    }
+    if !errors.is_empty() {
+        return Err(ApiError::Validation(errors));
+    }
+    let reported = reported.to_core();
+    let seen = vec![true; tool.markers.len()];
+    let (pose, residual, iterations, converged) = match &model.systematic {
+        Some(f) => {
+            let c = correct_pose(tool, &reported, &seen, f, &CorrectionOptions::default()).map_err(correction_error)?;
+            (c.pose, c.residual_mm, c.iterations, c.converged)
+        }
+        None => (reported, 0.0, 0, true),
+    };
+    let positions = tool.positions();
+    let markers: Vec<Vec3> = positions.iter().map(|p| pose.apply(p)).collect();
+    let fre_mm = fre_rms(&positions, &markers, &pose);
+    let numbers = pose.rotation.iter().chain(pose.translation.iter()).chain([&fre_mm, &residual]);
+    if !numbers.copied().all(f64::is_finite) {
+        return Err(ApiError::field(
+            "pose",
+            "the correction overflows (not a finite number): the pose or the model's values are too large",
+        ));
+    }
+    let mut warnings = Vec::new();
+    if !converged {
+        warnings.push("the correction did not settle within its passes: the pose may be off".to_string());
+    }
+    let (clamped_markers, clamp_warnings) = domain_clamp(tool, &pose, &seen, model.systematic.as_ref());
+    warnings.extend(clamp_warnings);
+    let corrected = tool.markers.iter().zip(&markers).map(|(m, x)| (m.id.clone(), [x.x, x.y, x.z])).collect();
+    Ok(CorrectResponse {
+        corrected,
+        pose: Pose::from_core(&pose),
+        fre_mm,
+        model_id: 0,
+        pose_residual_mm: Some(residual),
+        iterations,
+        converged,
+        expected_fre_mm: None,
+        clamped_markers,
+        warnings,
+    })
+}
+
+/// The bound on coordinates (`--max-coordinate-mm`), in words.
+fn coordinate_bound(config: &crate::config::Config) -> String {
+    format!(
+        "coordinates must lie within ±{} mm of the tracker's origin (--max-coordinate-mm)",
+        config.max_coordinate_mm
+    )
+}
+
+/// What is wrong with a pose: a rotation that is not proper, non-finite numbers.
+fn pose_errors(field: &str, pose: &Pose) -> Vec<FieldError> {
+    let mut errors = Vec::new();
+    if !(finite(pose.rotation.as_flattened()) && is_rotation(&pose.to_core().rotation, ROTATION_TOLERANCE)) {
+        errors.push(FieldError::new(
+            format!("{field}.rotation"),
+            format!("must be a proper rotation (orthonormal, determinant +1, within {ROTATION_TOLERANCE})"),
+        ));
+    }
+    if !finite(&pose.translation) {
+        errors.push(FieldError::new(format!("{field}.translation"), "must be finite numbers"));
+    }
+    errors
 }
 
 /// Plausibility of a corrected frame (docs/reliability.md, "/correct

@@ -373,7 +373,6 @@ async fn correct_refusals() {
     expect_problem(app.post_json(url, &json!({"tool": "composite", "markers": all, "model_id": 999})).await, 404).await;
     for b in [
         json!({"tool": "composite", "markers": {"P1": [1, 2]}}),
-        json!({"tool": "composite"}),
         json!({"tool": "composite", "markers": [[1, 2, 3]]}),
         json!({"tool": "composite", "markers": all, "extra": 1}),
     ] {
@@ -426,4 +425,62 @@ async fn predict_and_correct_name_the_markers_outside_the_domain() {
         let clamp_warning = out["warnings"].as_array().unwrap().iter().any(|w| w.as_str().unwrap().contains("domain"));
         assert_eq!(clamp_warning, !expect.is_empty());
     }
+}
+
+#[tokio::test]
+async fn a_reported_pose_is_corrected_as_its_markers_would_be() {
+    // docs/method.md §3.8.1: the tracker reports the registration of markers
+    // that carry f; correcting that pose gives the true pose, the same one
+    // that correcting the markers gives (noise-free frame).
+    let app = spawn_app().await;
+    let model_id = tracker_with_active(&app, "certus", &read_json("reference/table3-model.json")).await;
+    let tool = composite();
+    let model = ErrorModel::paper_table3();
+    let truth = facing_pose();
+    let measured = measured_frame(&tool, &truth, &model);
+    let reported = trackerr_core::registration::register(&tool.positions(), &measured).unwrap();
+    assert!((reported.translation - truth.translation).norm() > 0.01, "the reported pose carries f");
+
+    let url = "/api/v1/trackers/certus/correct";
+    let by_pose: Value =
+        app.post_json(url, &json!({"tool": "composite", "pose": pose_json(&reported)})).await.json().await.unwrap();
+    let by_markers: Value = app
+        .post_json(url, &json!({"tool": "composite", "markers": markers_json(&tool, &measured, |_| true)}))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(by_pose["model_id"], model_id);
+    assert_eq!(by_pose["converged"], true, "{by_pose}");
+    assert!(by_pose["pose_residual_mm"].as_f64().unwrap() < 1e-6, "{by_pose}");
+    assert!(by_markers.get("pose_residual_mm").is_none());
+    assert_eq!(by_pose["expected_fre_mm"], Value::Null);
+    for (served, what) in [(&by_pose, "pose"), (&by_markers, "markers")] {
+        assert!((vec3(&served["pose"]["translation"]) - truth.translation).norm() < 1e-6, "{what}: {served}");
+        for i in 0..3 {
+            for j in 0..3 {
+                let r = served["pose"]["rotation"][i][j].as_f64().unwrap();
+                assert!((r - truth.rotation[(i, j)]).abs() < 1e-8, "{what}");
+            }
+        }
+    }
+    // Every active marker, at the corrected pose.
+    let corrected = by_pose["corrected"].as_object().unwrap();
+    assert_eq!(corrected.len(), 22);
+    for m in &tool.markers {
+        assert!((vec3(&corrected[&m.id]) - truth.apply(&m.position)).norm() < 1e-6, "{}", m.id);
+    }
+    assert_eq!(by_pose["clamped_markers"], json!(clamped_ids(&tool, &truth, &model)));
+
+    // Either markers or pose, and a proper pose.
+    let both = json!({"tool": "composite", "pose": pose_json(&reported),
+                      "markers": markers_json(&tool, &measured, |_| true)});
+    assert_eq!(error_fields(&expect_problem(app.post_json(url, &both).await, 422).await), ["pose"]);
+    let neither = json!({"tool": "composite"});
+    assert_eq!(error_fields(&expect_problem(app.post_json(url, &neither).await, 422).await), ["markers"]);
+    let mut bad = pose_json(&reported);
+    bad["rotation"][0][0] = json!(2.0);
+    bad["translation"][2] = json!(1e12);
+    let p = expect_problem(app.post_json(url, &json!({"tool": "composite", "pose": bad})).await, 422).await;
+    assert_eq!(error_fields(&p), ["pose.rotation", "pose.translation"]);
 }

@@ -519,7 +519,7 @@ export interface components {
         /** @description Body of `POST /trackers/{tracker}/correct`: one measured frame (docs/method.md §3.8). */
         CorrectRequest: {
             /** @description Measured position per seen marker id, tracker coordinates, mm; at least 3. */
-            markers: {
+            markers?: {
                 [key: string]: components["schemas"]["Point3"];
             };
             /**
@@ -527,6 +527,7 @@ export interface components {
              * @description A model of this tracker to use instead of the active one.
              */
             model_id?: number | null;
+            pose?: components["schemas"]["Pose"] | null;
             /** @description A stored tool. */
             tool: string;
         };
@@ -564,6 +565,13 @@ export interface components {
             model_id: number;
             /** @description Registration of the tool onto the corrected markers. */
             pose: components["schemas"]["Pose"];
+            /**
+             * Format: double
+             * @description For a `pose`: the largest distance, over the tool's markers, tip and
+             *     targets, between the registration of the corrected markers displaced
+             *     by f and the reported pose, mm (docs/method.md §3.8.1); absent for `markers`.
+             */
+            pose_residual_mm?: number | null;
             /**
              * @description Why the frame may not be the tool (an FRE far above `expected_fre_mm`,
              *     a correction that did not settle) and which markers needed the
