@@ -314,12 +314,20 @@ async fn correct(app: &TestApp, markers: serde_json::Map<String, Value>) -> reqw
     app.post_json("/api/v1/trackers/cam/correct", &json!({"tool": "composite", "markers": markers})).await
 }
 
+/// The warnings of a `/correct` answer other than the domain clamp's.
+fn fre_warnings(out: &Value) -> Vec<String> {
+    let all = out["warnings"].as_array().unwrap().iter().map(|w| w.as_str().unwrap().to_string());
+    all.filter(|w| !w.starts_with("outside the model's domain")).collect()
+}
+
 #[tokio::test]
 async fn correct_warns_about_an_fre_far_above_the_model() {
     let app = correct_app().await;
     let (tool, model) = (composite(), ErrorModel::paper_table3());
     let plausible: Value = correct(&app, frame(&tool, &model, |_| Vec3::zeros())).await.json().await.unwrap();
-    assert_eq!(plausible["warnings"], json!([]), "{plausible}");
+    // This pose tilts C34 to φ 62.9°: the only warning is the domain clamp's.
+    assert_eq!(plausible["clamped_markers"], json!(["C34"]), "{plausible}");
+    assert_eq!(fre_warnings(&plausible), Vec::<String>::new(), "{plausible}");
     let expected = plausible["expected_fre_mm"].as_f64().unwrap();
     assert!(expected > 0.05 && expected < 0.2, "the table 3 random part predicts about 0.1 mm: {plausible}");
     // 1 mm offsets, ten times the model's FLE: answered, but warned about.
@@ -327,9 +335,9 @@ async fn correct_warns_about_an_fre_far_above_the_model() {
     let r = correct(&app, noisy).await;
     assert_eq!(r.status(), 200);
     let out: Value = r.json().await.unwrap();
-    let warnings = out["warnings"].as_array().unwrap();
+    let warnings = fre_warnings(&out);
     assert_eq!(warnings.len(), 1, "{out}");
-    let w = warnings[0].as_str().unwrap();
+    let w = &warnings[0];
     assert!(w.contains("the model predicts") && w.contains(&format!("{expected:.3} mm")), "{w}");
     assert!(out["fre_mm"].as_f64().unwrap() > 3.0 * expected, "{out}");
 }
