@@ -22,16 +22,16 @@
 
 use super::SimError;
 use super::parallel::{Cancelled, Progress};
+use crate::angles::theta_phi_deg;
 use crate::correction::CorrectionError;
 use crate::frames::{MarkerFrames, PoseFrames};
 use crate::geometry::Vec3;
 use crate::joint::{JointError, JointOptions, fit_joint};
 use crate::loo::{LooError, leave_one_out};
-use crate::angles::theta_phi_deg;
 use crate::model::{Domain, ErrorModel, Systematic, table4_mean_abs};
-use crate::registration::register_pairs;
 use crate::random_fle::{RandomFleError, estimate_random_fle};
 use crate::reference_body::{ReferenceBodyError, ReferenceBodyOptions, refine_reference_body};
+use crate::registration::register_pairs;
 use crate::synth::{
     COMPOSITE_SWEEP_FRAMES, DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, DEFAULT_VISIBILITY_CONE_DEG, POINTER_SWEEP_FRAMES,
     SynthError, pivot_sweep, synthesize_markers,
@@ -472,7 +472,8 @@ pub fn validate_on_sessions(
     let mut variants = vec![stored, refined];
     if options.method == Method::Joint {
         let inside = within_domain(&stored_body, &normals, composite, &true_f.domain);
-        let fit = fit_joint(&stored_body, &normals, &inside, &JointOptions::default()).map_err(EstimationError::from)?;
+        let fit =
+            fit_joint(&stored_body, &normals, &inside, &JointOptions::default()).map_err(EstimationError::from)?;
         let (samples, used) = (fit.samples, fit.frames_used.len());
         variants.push(SystematicValidation::new(
             Reference::Estimated,

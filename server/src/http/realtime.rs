@@ -175,10 +175,8 @@ fn domain_clamp(
         return (Vec::new(), Vec::new());
     }
     let ids = clamped.iter().map(|(i, _)| tool.markers[*i].id.clone()).collect();
-    let listed: Vec<String> = clamped
-        .iter()
-        .map(|(i, (t, p))| format!("{} (θ {t:.1}°, φ {p:.1}°)", tool.markers[*i].id))
-        .collect();
+    let listed: Vec<String> =
+        clamped.iter().map(|(i, (t, p))| format!("{} (θ {t:.1}°, φ {p:.1}°)", tool.markers[*i].id)).collect();
     let d = &s.domain;
     let warning = format!(
         "outside the model's domain (θ {} to {}°, φ {} to {}°), so f was evaluated at the clamped angles: {}",
