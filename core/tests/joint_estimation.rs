@@ -20,8 +20,6 @@
 
 mod common;
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
 use trackerr_core::Vec3;
 use trackerr_core::joint::{JointOptions, fit_joint};
@@ -49,23 +47,6 @@ fn in_family_model() -> ErrorModel {
     model
 }
 
-/// Each marker moved by up to `max_mm` in a uniformly random direction.
-fn perturbed(body: &[Vec3], max_mm: f64, seed: u64) -> Vec<Vec3> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    body.iter()
-        .map(|p| {
-            let d = loop {
-                let v =
-                    Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
-                if v.norm() <= 1.0 && v.norm() > 1e-3 {
-                    break v.normalize();
-                }
-            };
-            p + d * rng.random_range(0.0..=max_mm)
-        })
-        .collect()
-}
-
 /// Table 4 statistic on the shape (constant dropped), θ, φ ∈ ±45°, percent.
 fn percent(est: &Systematic, truth: &Systematic) -> Vec3 {
     let d = table4_mean_abs(|t, p| est.eval_shape(t, p) - truth.eval_shape(t, p), 45.0);
@@ -89,7 +70,7 @@ fn session(seed: u64) -> Figures {
     let poses =
         pivot_sweep(&tip, &Vec3::from(DEFAULT_DIVOT), COMPOSITE_SWEEP_FRAMES, DEFAULT_FRAME_RATE_HZ, seed).unwrap();
     let frames = synthesize_markers(&tool, &poses, &model, Some(DEFAULT_VISIBILITY_CONE_DEG), seed).unwrap();
-    let nominal = perturbed(&truth_body, 2.0, 100 + seed);
+    let nominal = common::perturbed(&truth_body, 2.0, 100 + seed);
 
     // The paper's method handed the true geometry.
     let samples = leave_one_out(&truth_body, &normals, &frames, true).unwrap();

@@ -69,3 +69,22 @@ pub fn sksurgery_poses() -> Vec<Rigid> {
     files.sort();
     files.iter().map(|f| read_pose(f)).collect()
 }
+
+/// Each marker moved by up to `max_mm` in a uniformly random direction: the
+/// nominal geometry of the joint-estimation tests (docs/joint-estimation.md).
+pub fn perturbed(body: &[Vec3], max_mm: f64, seed: u64) -> Vec<Vec3> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    body.iter()
+        .map(|p| {
+            let d = loop {
+                let v =
+                    Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                if v.norm() <= 1.0 && v.norm() > 1e-3 {
+                    break v.normalize();
+                }
+            };
+            p + d * rng.random_range(0.0..=max_mm)
+        })
+        .collect()
+}
