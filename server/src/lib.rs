@@ -5,6 +5,7 @@ pub mod app;
 pub mod cli;
 pub mod config;
 pub mod http;
+pub mod igtl;
 pub mod import;
 pub mod jobs;
 pub mod metrics;
