@@ -122,21 +122,35 @@ def main():
 
 
 def check(directory):
-    """Decodes every *.igtl file of DIRECTORY with pyigtl and prints it."""
+    """Decodes every *.igtl file of DIRECTORY with pyigtl and prints what it read;
+    exits 1 if pyigtl fails on one it should read."""
     files = sorted(pathlib.Path(directory).glob("*.igtl"))
+    failures = 0
     for path in files:
         data = path.read_bytes()
         fields = pyigtl.MessageBase.parse_header(data[:58])
         body = data[58 : 58 + fields["body_size"]]
         msg = pyigtl.MessageBase.create_message(fields["message_type"])
         if msg is None:
-            print(f"{path.name}: pyigtl has no {fields['message_type']} message (not checked)")
+            print(f"{path.name}: not checked (pyigtl has no {fields['message_type']} message)")
             continue
-        crc = struct.unpack("> Q", data[50:58])[0]
-        assert pyigtl.messages.CRC64(body) == crc, f"{path.name}: CRC"
-        msg.unpack(fields, body)
-        print(f"{path.name}: {str(msg)!r}")
-    print(f"pyigtl read {len(files)} files")
+        if fields["message_type"] == "POSITION":
+            print(f"{path.name}: not checked (pyigtl's POSITION is not the protocol's layout)")
+            continue
+        try:
+            assert pyigtl.messages.CRC64(body) == struct.unpack("> Q", data[50:58])[0], "CRC"
+            msg.unpack(fields, body)
+            content = {
+                "TRANSFORM": lambda: msg.matrix.tolist(),
+                "STRING": lambda: msg.string,
+                "POINT": lambda: list(zip(msg.names, msg.positions)),
+            }[fields["message_type"]]()
+            print(f"{path.name}: v{msg.header_version} {msg.device_name!r} id {msg.message_id} {msg.metadata} {content}")
+        except Exception as err:  # report every file, then fail
+            failures += 1
+            print(f"{path.name}: pyigtl failed: {err!r}")
+    print(f"pyigtl read {len(files)} files, {failures} failures")
+    sys.exit(1 if failures else 0)
 
 
 if __name__ == "__main__":
