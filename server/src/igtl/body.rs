@@ -237,7 +237,7 @@ fn parse_elements<T>(
     what: &'static str,
     parse: fn(&mut Reader<'_>) -> Result<T, IgtlError>,
 ) -> Result<Vec<T>, IgtlError> {
-    if bytes.len() % size != 0 {
+    if !bytes.len().is_multiple_of(size) {
         return Err(wrong_size(what, bytes.len(), &format!("a multiple of {size}")));
     }
     let mut r = Reader::new(bytes, what);

@@ -67,8 +67,8 @@ pub enum Decoded {
 pub struct DecodeError {
     /// What was wrong.
     pub error: IgtlError,
-    /// The header, when it could be read.
-    pub header: Option<Header>,
+    /// The header, when it could be read (boxed, to keep the error small).
+    pub header: Option<Box<Header>>,
     /// Bytes to drop to reach the next message, when the framing can still
     /// be trusted (a bad CRC or body); `None` when it cannot (a body over
     /// the bound, an unknown version, an unreadable header), and the
@@ -79,26 +79,28 @@ pub struct DecodeError {
 /// Decodes the message at the front of `buf`. Never panics; reads nothing
 /// beyond the message; allocates no more than the body's bounded size.
 pub fn decode(buf: &[u8], config: &DecoderConfig) -> Result<Decoded, DecodeError> {
-    let fatal = |error, header| DecodeError { error, header, skip: None };
+    let fatal =
+        |error, header: Option<&Header>| DecodeError { error, header: header.cloned().map(Box::new), skip: None };
     if buf.len() < HEADER_SIZE {
         return Ok(Decoded::NeedMore(HEADER_SIZE - buf.len()));
     }
     let header = Header::parse(&buf[..HEADER_SIZE]).map_err(|e| fatal(e, None))?;
     if header.body_size > config.max_body {
         let error = IgtlError::BodyTooLarge { size: header.body_size, limit: config.max_body };
-        return Err(fatal(error, Some(header)));
+        return Err(fatal(error, Some(&header)));
     }
-    check_version(header.version).map_err(|e| fatal(e, Some(header.clone())))?;
+    check_version(header.version).map_err(|e| fatal(e, Some(&header)))?;
     // The bound fits in memory only if it fits in a usize; 2^64 - 1 does not
     // on any target, hence the checked conversion and addition.
     let total = usize::try_from(header.body_size).ok().and_then(|b| b.checked_add(HEADER_SIZE)).ok_or_else(|| {
-        fatal(IgtlError::BodyTooLarge { size: header.body_size, limit: usize::MAX as u64 }, Some(header.clone()))
+        fatal(IgtlError::BodyTooLarge { size: header.body_size, limit: usize::MAX as u64 }, Some(&header))
     })?;
     if buf.len() < total {
         return Ok(Decoded::NeedMore(total - buf.len()));
     }
     let body = &buf[HEADER_SIZE..total];
-    let skippable = |error, header: &Header| DecodeError { error, header: Some(header.clone()), skip: Some(total) };
+    let skippable =
+        |error, header: &Header| DecodeError { error, header: Some(Box::new(header.clone())), skip: Some(total) };
     let actual = crc64(body);
     if actual != header.crc {
         return Err(skippable(IgtlError::BadCrc { expected: header.crc, actual }, &header));
