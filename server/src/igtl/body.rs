@@ -1,6 +1,13 @@
 //! The message contents this codec knows: TRANSFORM, POSITION, POINT, TDATA,
 //! STATUS and STRING, each parsed from and written to its content bytes (the
 //! body without extended header and metadata).
+//!
+//! Where the details come from: TRANSFORM's order, POINT's element and
+//! STRING's layout are checked against pyigtl's `messages.py` and its packed
+//! messages (`testdata/igtl/`). pyigtl has no STATUS or TDATA, and its
+//! POSITION is another layout (152 bytes per element), so those three follow
+//! the OpenIGTLink specification as written here and are checked against no
+//! peer yet.
 
 use super::error::IgtlError;
 use super::wire::{Reader, put_f32s, put_fixed_str};
