@@ -31,8 +31,7 @@ fn main() {
     let normals = common::normals(&tool);
     let model = ErrorModel::paper_table3();
     let clock = Instant::now();
-    let poses =
-        pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), frames, DEFAULT_FRAME_RATE_HZ, 1).unwrap();
+    let poses = pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), frames, DEFAULT_FRAME_RATE_HZ, 1).unwrap();
     let session = synthesize_markers(&tool, &poses, &model, Some(DEFAULT_VISIBILITY_CONE_DEG), 1).unwrap();
     let synthesize_s = clock.elapsed().as_secs_f64();
     let clock = Instant::now();
