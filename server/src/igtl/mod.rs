@@ -13,7 +13,7 @@
 //! bytes it needs, or returns a message and how many bytes it took, or a
 //! [`DecodeError`] that says whether the stream can be resynchronised. It
 //! refuses a body larger than [`DecoderConfig::max_body`] from the header
-//! alone, and panics on no input (a property test feeds it random bytes and
+//! alone, and never panics, whatever the input (a property test feeds it random bytes and
 //! mutated messages). [`encode`] writes every content type, with metadata in
 //! versions 2 and 3.
 //!
