@@ -12,7 +12,9 @@
 // and so are spin calibrations (the shaft axis from the mean rotation);
 // the other job kinds answer plausible, fixed results. POST /predict checks
 // its body as the server does and answers a canned prediction whose clamped
-// markers are every visible one once the tool tilts more than 60°.
+// markers are every visible one once the tool tilts more than 60°;
+// POST /trackers/{t}/correct (a reported pose) answers a plausible correction
+// under the tracker's active model with the same clamping rule.
 import http from 'node:http';
 import fs from 'node:fs';
 import path from 'node:path';
@@ -700,6 +702,84 @@ function predict(b) {
   return { status: 200, body: { model: label, visible, targets: out, clamped_markers: clamped, warnings } };
 }
 
+// ---------- real time: POST /trackers/{tracker}/correct ----------
+/**
+ * A plausible correction of a reported pose (or of measured markers) with the
+ * server's shape and checks: the tracker's active model or `model_id` (404
+ * "no active model" without either), every active marker of the tool seen at
+ * the pose. The systematic error is a fixed f growing with the tilt as
+ * /predict's bias does (held at 60°), and the clamp is /predict's rule: past
+ * a 60° tilt every marker is clamped, with a warning.
+ */
+function correct(trackerName, b) {
+  const t = trackers.get(trackerName);
+  if (!t) return { status: 404, detail: `no tracker ${trackerName}` };
+  if (!b || typeof b !== 'object' || Array.isArray(b)) return { status: 400, detail: 'the body is not a JSON object' };
+  const unknown = Object.keys(b).filter((k) => !['tool', 'pose', 'markers', 'model_id'].includes(k));
+  if (unknown.length) return { status: 400, detail: `unknown field ${unknown[0]}`, errors: [{ field: unknown[0], message: 'unknown field' }] };
+  if (typeof b.tool !== 'string') return { status: 422, detail: 'invalid field tool', errors: [{ field: 'tool', message: 'a stored tool name' }] };
+  const tool = tools.get(b.tool);
+  if (!tool) return { status: 404, detail: `tool "${b.tool}" not found` };
+  if ((b.pose == null) === (b.markers == null)) return { status: 422, detail: 'give exactly one of pose, markers', errors: [{ field: 'pose', message: 'give exactly one of pose, markers' }] };
+  let stored;
+  if (b.model_id != null) {
+    if (!(Number.isInteger(b.model_id) && b.model_id >= 1)) return { status: 422, detail: 'invalid field model_id', errors: [{ field: 'model_id', message: 'an integer ≥ 1' }] };
+    stored = models.get(b.model_id);
+    if (!stored || stored.tracker !== t.name) return { status: 404, detail: `model "${b.model_id}" of tracker "${t.name}" not found` };
+  } else {
+    stored = t.active_model_id != null ? models.get(t.active_model_id) : null;
+    if (!stored) return { status: 404, detail: 'no active model' };
+  }
+  const finite = (v, n) => Array.isArray(v) && v.length === n && v.every((x) => typeof x === 'number' && Number.isFinite(x));
+  const apply = (R, T, p) => [0, 1, 2].map((i) => R[i][0] * p[0] + R[i][1] * p[1] + R[i][2] * p[2] + T[i]);
+  let R;
+  let T;
+  let measured;
+  if (b.pose != null) {
+    R = b.pose.rotation;
+    T = b.pose.translation;
+    if (!(Array.isArray(R) && R.length === 3 && R.every((r) => finite(r, 3)))) return { status: 400, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'expected 3 rows of 3 numbers' }] };
+    if (!finite(T, 3)) return { status: 400, detail: 'invalid field pose.translation', errors: [{ field: 'pose.translation', message: 'expected an array of length 3' }] };
+    const RRt = R.map((r) => R.map((q) => r[0] * q[0] + r[1] * q[1] + r[2] * q[2]));
+    const det = R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1]) - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0]) + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]);
+    if (RRt.some((r, i) => r.some((v, j) => Math.abs(v - (i === j ? 1 : 0)) > 1e-6)) || Math.abs(det - 1) > 1e-6)
+      return { status: 422, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'must be a proper rotation (orthonormal, determinant +1, within 0.000001)' }] };
+    measured = Object.fromEntries(tool.markers.map((m) => [m.id, apply(R, T, m.position)]));
+  } else {
+    // Markers: taken as measured at the tool's canonical pose (the mock does not register).
+    const given = Object.entries(b.markers ?? {});
+    if (given.length < 3) return { status: 422, detail: 'at least 3 markers', errors: [{ field: 'markers', message: `at least 3 markers are needed, got ${given.length}` }] };
+    measured = Object.fromEntries(given);
+    R = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
+    T = [0, 1, 2].map((i) => given.reduce((a, [, p]) => a + p[i], 0) / given.length);
+  }
+  const tilt = (Math.acos(Math.min(1, Math.max(-1, R[2][2]))) * 180) / Math.PI;
+  const ids = Object.keys(measured);
+  const clamped = stored.model.systematic && tilt > 60 ? [...ids] : [];
+  const k = stored.model.systematic ? Math.min(tilt, 60) / 60 : 0;
+  const f = [0.01 * k, 0.2 * k, -0.095 * (stored.model.systematic ? 1 : 0) + 0.6 * k];
+  const corrected = Object.fromEntries(ids.map((id) => [id, measured[id].map((v, i) => v - f[i])]));
+  const warnings = clamped.length
+    ? [`outside the model's domain (θ -60 to 60°, φ -60 to 60°), so f was evaluated at the clamped angles: ${clamped.map((id) => `${id} (tilt ${tilt.toFixed(1)}°)`).join(', ')}`]
+    : [];
+  const sys = !!stored.model.systematic;
+  return {
+    status: 200,
+    body: {
+      corrected,
+      pose: { rotation: R, translation: T.map((v, i) => v - f[i]) },
+      fre_mm: sys ? 0.004 + 0.01 * k : 0,
+      model_id: stored.id,
+      pose_residual_mm: b.pose != null ? (sys ? 0.0008 + 0.002 * k : 0) : null,
+      iterations: sys ? 3 : 0,
+      converged: true,
+      expected_fre_mm: null,
+      clamped_markers: clamped,
+      warnings,
+    },
+  };
+}
+
 // ---------- routing ----------
 async function api(req, res, url) {
   const p = url.pathname.replace(/^\/api\/v1/, '');
@@ -795,6 +875,11 @@ async function api(req, res, url) {
   if ((r = m(/^\/tools\/([^/]+)$/)) && method === 'GET') {
     const t = tools.get(decodeURIComponent(r[1]));
     return t ? json(res, 200, t) : problem(res, 404, 'Not Found', `no tool ${r[1]}`);
+  }
+  if ((r = m(/^\/trackers\/([^/]+)\/correct$/)) && method === 'POST') {
+    const out = correct(decodeURIComponent(r[1]), parseJson(await readBody(req)));
+    if (out.status === 200) return json(res, 200, out.body);
+    return problem(res, out.status, { 400: 'Bad Request', 404: 'Not Found' }[out.status] ?? 'Unprocessable Entity', out.detail, out.errors);
   }
   if (p === '/predict' && method === 'POST') {
     const out = predict(parseJson(await readBody(req)));

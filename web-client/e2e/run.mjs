@@ -94,6 +94,46 @@ function rot(axis, angle) {
   ];
 }
 const mat3 = (A, B) => A.map((r) => [0, 1, 2].map((j) => r[0] * B[0][j] + r[1] * B[1][j] + r[2] * B[2][j]));
+
+// ---------- the Correct a pose panel of the tracker page ----------
+/** Types a reported pose (Euler angles, degrees) into the panel, submits it, and checks the body sent. */
+async function correctAt(euler, T = [-235, -140, -2200]) {
+  await page.locator('[data-testid="correct-tool"] option[value="standard-pointer"]').waitFor({ state: 'attached' });
+  await page.getByTestId('correct-tool').selectOption('standard-pointer');
+  for (const [i, a] of ['x', 'y', 'z'].entries()) await page.getByTestId(`correct-euler-${a}`).fill(String(euler[i]));
+  for (const [i, a] of ['x', 'y', 'z'].entries()) await page.getByTestId(`correct-t-${a}`).fill(String(T[i]));
+  const [resp] = await Promise.all([page.waitForResponse((r) => /\/api\/v1\/trackers\/[^/]+\/correct$/.test(r.url()) && r.request().method() === 'POST'), page.getByTestId('correct-submit').click()]);
+  const sent = resp.request().postDataJSON();
+  const rad = Math.PI / 180;
+  const [cx, sx, cy, sy, cz, sz] = euler.flatMap((a) => [Math.cos(a * rad), Math.sin(a * rad)]);
+  const R = mat3(mat3([[1, 0, 0], [0, cx, -sx], [0, sx, cx]], [[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]]), [[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]]);
+  const off = Math.max(...R.flatMap((r, i) => r.map((v, j) => Math.abs(v - sent.pose.rotation[i][j]))));
+  check(off < 1e-12, `the rotation sent should be Rx·Ry·Rz of (${euler}): off by ${off}: ${JSON.stringify(sent.pose.rotation)}`);
+  check(sent.tool === 'standard-pointer' && JSON.stringify(sent.pose.translation) === JSON.stringify(T) && !('markers' in sent), `the body: ${JSON.stringify(sent)}`);
+  return { status: resp.status(), sent, body: await resp.json().catch(() => null) };
+}
+
+/** Checks the answer shown against the one received: the clamp box, the warnings, ΔT, the residual, the iterations. */
+async function correctShown(body, sent) {
+  const el = page.getByTestId('correct-clamped');
+  await el.waitFor();
+  const ids = JSON.parse(await el.getAttribute('data-clamped'));
+  const text = (await el.textContent()).trim();
+  check(JSON.stringify(ids) === JSON.stringify(body.clamped_markers), `the panel lists ${JSON.stringify(ids)}, the answer ${JSON.stringify(body.clamped_markers)}`);
+  check(ids.length ? ids.every((id) => text.includes(id)) : /no marker/i.test(text), `the clamp box should write out the ids or say none: "${text}"`);
+  const warnings = await page.locator('[data-testid="correct-warnings"] li').allTextContents();
+  check(JSON.stringify(warnings) === JSON.stringify(body.warnings), `the warnings should be shown: ${JSON.stringify(warnings)} vs ${JSON.stringify(body.warnings)}`);
+  const dT = Math.hypot(...body.pose.translation.map((v, i) => v - sent.pose.translation[i]));
+  const shownDT = Number(await page.getByTestId('correct-dt').getAttribute('data-value'));
+  check(Math.abs(shownDT - dT) < 1e-9, `|ΔT| shown ${shownDT}, from the answer ${dT}`);
+  const residual = await page.getByTestId('correct-residual').getAttribute('data-value');
+  check(body.pose_residual_mm == null ? residual === '' : Number(residual) === body.pose_residual_mm, `the pose residual shown ${residual}, answered ${body.pose_residual_mm}`);
+  check((await page.getByTestId('correct-iterations').textContent()) === String(body.iterations), 'the iterations should be shown');
+  check((await page.getByTestId('correct-converged').getAttribute('data-value')) === String(body.converged), 'converged should be shown');
+  const rows = await page.locator('[data-testid="correct-pose-rotation"] tbody tr').count();
+  check(rows === 3, `the corrected rotation should be shown as 3 rows, got ${rows}`);
+  return { ids, dT, warnings };
+}
 /**
  * A `json` pose session of a tool spun about its shaft `a` (tool frame, unit)
  * through ±`halfRangeDeg`, its tip `p` (tool frame) held at `q` (tracker
@@ -405,6 +445,23 @@ try {
     await page.getByTestId('predict-visible').fill('');
     return `${clampedNote}; (−20, 10, 15)°: none, tip RMS ${inside.body.targets.tip.rms_mm.toFixed(3)} mm; "P1, P2" refused at the field: "${err.slice(0, 60)}"`;
   });
+
+  await step(
+    'Trackers: Correct a pose without an active model shows the 404 "no active model"',
+    async () => {
+      await page.goto(`${base}/#/trackers/${tracker}`);
+      await page.getByTestId('correct-panel').waitFor();
+      const r = await correctAt([-20, 10, 15]);
+      check(r.status === 404, `a tracker without an active model should be refused with 404, got ${r.status}: ${JSON.stringify(r.body)}`);
+      await page.waitForFunction(() => document.querySelector('[data-testid="correct-form"] [data-form-error]')?.textContent.trim());
+      const shown = (await page.locator('[data-testid="correct-form"] [data-form-error]').textContent()).trim();
+      check(r.body?.detail && shown.includes(r.body.detail), `the problem's detail "${r.body?.detail}" should be shown: "${shown}"`);
+      check((await page.getByTestId('correct-clamped').count()) === 0, 'no answer should be shown');
+      await shot('trackers-correct-no-model');
+      return `404 shown: "${shown.slice(0, 60)}"`;
+    },
+    { optional: mode === 'real' },
+  );
 
   await step('Tools: the canonical composite tool is plotted in 3-D', async () => {
     await page.getByTestId('nav-tools').click();
@@ -764,6 +821,30 @@ try {
         check(resp.status() === 200 && sent.model?.model_id === activeId, `predict with the active model #${activeId}: ${resp.status()}, sent ${JSON.stringify(sent.model)}`);
         await page.getByTestId('predict-clamped').waitFor();
         return `${terms.join(' ')}; downloaded ${download.suggestedFilename()}; predicted with the active model #${activeId} (${(await resp.json()).model})`;
+      },
+      opt,
+    );
+    await step(
+      "Trackers: Correct a pose under the tracker's active model — at (−70, 0, 15)° P1…P6 clamped, at (−20, 10, 15)° none",
+      async () => {
+        const activeId = (await apiCall('GET', `/trackers/${tracker}`)).json?.active_model_id;
+        check(activeId != null, 'needs the model fit_error_model activated');
+        await page.goto(`${base}/#/trackers/${tracker}`);
+        await page.getByTestId('correct-panel').waitFor();
+        const six = ['P1', 'P2', 'P3', 'P4', 'P5', 'P6'];
+        const tilted = await correctAt([-70, 0, 15]);
+        check(tilted.status === 200, `POST /correct answered ${tilted.status}: ${JSON.stringify(tilted.body)}`);
+        check(tilted.body.model_id === activeId && !('model_id' in tilted.sent), `corrected under the active model #${activeId}: ${tilted.body.model_id}`);
+        check(JSON.stringify([...tilted.body.clamped_markers].sort()) === JSON.stringify(six), `all six IREDs should be clamped at (−70, 0, 15)°: ${JSON.stringify(tilted.body.clamped_markers)}`);
+        const a = await correctShown(tilted.body, tilted.sent);
+        check(a.warnings.length > 0, 'a clamp should come with a warning');
+        await shot('trackers-correct-clamped');
+        const inside = await correctAt([-20, 10, 15]);
+        check(inside.status === 200, `POST /correct answered ${inside.status}: ${JSON.stringify(inside.body)}`);
+        check(inside.body.clamped_markers.length === 0, `no marker should be clamped at (−20, 10, 15)°: ${JSON.stringify(inside.body.clamped_markers)}`);
+        const b = await correctShown(inside.body, inside.sent);
+        await shot('trackers-correct');
+        return `model #${activeId}; (−70, 0, 15)°: ${a.ids.join(' ')} clamped, |ΔT| ${a.dT.toFixed(4)} mm, residual ${tilted.body.pose_residual_mm?.toFixed(4)} mm, ${tilted.body.iterations} iterations; (−20, 10, 15)°: none, |ΔT| ${b.dT.toFixed(4)} mm, converged ${inside.body.converged}`;
       },
       opt,
     );

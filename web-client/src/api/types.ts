@@ -25,6 +25,9 @@ export type ModelRef = Schemas['ModelRef'];
 /** Real time (docs/method.md §6): the predicted error at a tool's targets for a pose and a model. */
 export type PredictRequest = Schemas['PredictRequest'];
 export type PredictResponse = Schemas['PredictResponse'];
+/** Real time (docs/method.md §3.8): one frame, here a reported pose, corrected under a tracker's model. */
+export type CorrectRequest = Schemas['CorrectRequest'];
+export type CorrectResponse = Schemas['CorrectResponse'];
 /** One target's prediction: bias, covariance, expected RMS. */
 export type TargetError = Schemas['TargetError'];
 

@@ -1,12 +1,12 @@
 // Trackers: create, list; per tracker the active model and its version history,
-// and the Predict error panel (realtime.ts).
+// and the Predict error and Correct a pose panels (realtime.ts).
 import type { StoredModel, Tracker } from '../api/types';
 import { api, ApiError, asList } from '../api/client';
 import type { Route } from '../router';
 import { go, href, rerender } from '../router';
 import { add, clearFormErrors, empty, errorBox, field, fmt, h, showFormError, table, when } from '../ui/dom';
 import { modelView, storedModelSummary } from './models';
-import { predictPanel } from './realtime';
+import { correctPanel, predictPanel } from './realtime';
 
 const FIELDS = ['name', 'vendor', 'model', 'serial', 'notes'];
 
@@ -42,7 +42,7 @@ export async function renderTrackers(root: HTMLElement, route: Route): Promise<v
     add(root, detail);
     if (!t) add(detail, errorBox(`No tracker named ${selected}.`));
     else {
-      add(root, predictPanel(t));
+      add(root, predictPanel(t), correctPanel(t));
       await trackerDetail(detail, t);
     }
   }
