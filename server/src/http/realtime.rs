@@ -179,7 +179,7 @@ fn domain_clamp(
         clamped.iter().map(|(i, (t, p))| format!("{} (θ {t:.1}°, φ {p:.1}°)", tool.markers[*i].id)).collect();
     let d = &s.domain;
     let warning = format!(
-        "outside the model's domain (θ {} to {}°, φ {} to {}°), so f was evaluated at the clamped angles: {}",
+        "outside the model's domain (θ {:.1} to {:.1}°, φ {:.1} to {:.1}°), so f was evaluated at the clamped angles: {}",
         d.theta[0],
         d.theta[1],
         d.phi[0],
