@@ -95,7 +95,7 @@ pub fn correct(
     let mut corrected = measured.to_vec();
     let (mut iterations, mut converged) = (0, false);
     while iterations < options.max_iterations {
-        corrected = subtract_systematic(tool, measured, seen, systematic, &pose);
+        corrected = displace(tool, measured, seen, systematic, &pose, -1.0);
         let next = register_seen(&positions, &corrected, seen)?;
         iterations += 1;
         let (dt, dr) = pose_change(&pose, &next);
@@ -137,16 +137,18 @@ fn register_seen(positions: &[Vec3], measured: &[Vec3], seen: &[bool]) -> Result
     register_pairs(positions.iter().zip(measured).zip(seen).filter(|(_, s)| **s).map(|(pair, _)| pair))
 }
 
-/// `x_m − f(θ, φ)` for the seen markers, θ, φ from `R·n` at `pose`.
-fn subtract_systematic(tool: &Tool, measured: &[Vec3], seen: &[bool], f: &Systematic, pose: &Rigid) -> Vec<Vec3> {
+/// `x + sign · f(θ, φ)` for the seen markers, θ, φ from `R·n` at `pose`:
+/// `sign` −1 removes the systematic error from measured markers (§3.8), +1
+/// adds it to exact ones (§3.8.1).
+fn displace(tool: &Tool, x: &[Vec3], seen: &[bool], f: &Systematic, pose: &Rigid, sign: f64) -> Vec<Vec3> {
     tool.markers
         .iter()
-        .zip(measured)
+        .zip(x)
         .zip(seen)
         .map(|((m, x), s)| match (s, m.normal) {
             (true, Some(n)) => {
                 let (theta, phi) = theta_phi_deg(&pose.rotate(&n));
-                x - f.eval(theta, phi)
+                x + sign * f.eval(theta, phi)
             }
             _ => *x,
         })
@@ -159,8 +161,6 @@ pub struct PoseCorrection {
     /// The pose whose markers, each displaced by `f` at its own θ, φ,
     /// register onto the reported pose.
     pub pose: Rigid,
-    /// The tool's markers at `pose`, tracker coordinates, in tool order.
-    pub markers: Vec<Vec3>,
     /// Largest distance, over the tool's markers, tip and targets, between
     /// the registration of the displaced markers and the reported pose, mm.
     pub residual_mm: f64,
@@ -185,8 +185,9 @@ pub fn correct_pose(
     systematic: &Systematic,
     options: &CorrectionOptions,
 ) -> Result<PoseCorrection, CorrectionError> {
-    check_inputs(tool, &vec![Vec3::zeros(); tool.markers.len()], seen, options)?;
     let positions = tool.positions();
+    // The positions stand in for measurements only in the length check.
+    check_inputs(tool, &positions, seen, options)?;
     let mut points = positions.clone();
     points.extend(tool.tip);
     points.extend(tool.targets.values().copied());
@@ -197,7 +198,7 @@ pub fn correct_pose(
     let (mut iterations, mut converged, mut residual_mm) = (0, false, f64::INFINITY);
     while iterations < options.max_iterations {
         let exact: Vec<Vec3> = positions.iter().map(|p| pose.apply(p)).collect();
-        let displaced = add_systematic(tool, &exact, seen, systematic, &pose);
+        let displaced = displace(tool, &exact, seen, systematic, &pose, 1.0);
         let registered = register_seen(&positions, &displaced, seen)?;
         iterations += 1;
         residual_mm = residual(&registered);
@@ -208,24 +209,7 @@ pub fn correct_pose(
         }
         pose = reported.compose(&registered.inverse()).compose(&pose);
     }
-    let markers = positions.iter().map(|p| pose.apply(p)).collect();
-    Ok(PoseCorrection { pose, markers, residual_mm, iterations, converged })
-}
-
-/// `x + f(θ, φ)` for the seen markers, θ, φ from `R·n` at `pose`.
-fn add_systematic(tool: &Tool, exact: &[Vec3], seen: &[bool], f: &Systematic, pose: &Rigid) -> Vec<Vec3> {
-    tool.markers
-        .iter()
-        .zip(exact)
-        .zip(seen)
-        .map(|((m, x), s)| match (s, m.normal) {
-            (true, Some(n)) => {
-                let (theta, phi) = theta_phi_deg(&pose.rotate(&n));
-                x + f.eval(theta, phi)
-            }
-            _ => *x,
-        })
-        .collect()
+    Ok(PoseCorrection { pose, residual_mm, iterations, converged })
 }
 
 /// The RMS FRE expected at `rotation` for the `seen` markers of `tool` with
@@ -324,7 +308,7 @@ mod tests {
         };
         for seen in [[true; 5], [true, true, false, true, true]] {
             let exact: Vec<Vec3> = t.positions().iter().map(|p| truth.apply(p)).collect();
-            let measured = add_systematic(&t, &exact, &seen, &f, &truth);
+            let measured = displace(&t, &exact, &seen, &f, &truth, 1.0);
             let reported = register_seen(&t.positions(), &measured, &seen).unwrap();
             let (dt, _) = pose_change(&reported, &truth);
             assert!(dt > 0.01, "the reported pose carries the systematic error ({dt} mm)");
@@ -333,7 +317,7 @@ mod tests {
             assert!(c.residual_mm < 1e-6, "{}", c.residual_mm);
             let (dt, dr) = pose_change(&c.pose, &truth);
             assert!(dt < 1e-6 && dr < 1e-9, "{dt} {dr}");
-            assert!((c.markers[0] - exact[0]).norm() < 1e-6);
+            assert!((c.pose.apply(&t.positions()[0]) - exact[0]).norm() < 1e-6);
         }
     }
 

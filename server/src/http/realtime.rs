@@ -267,22 +267,21 @@ async fn correct_frame(
         ));
     }
     let response = match (&req.markers, &req.pose) {
-        (Some(markers), None) => correct_markers(&state.config, &tool, model, markers)?,
-        (None, Some(pose)) => correct_reported_pose(&state.config, &tool.tool, model, pose)?,
+        (Some(markers), None) => correct_markers(&state.config, &tool, (model_id, model), markers)?,
+        (None, Some(pose)) => correct_reported_pose(&state.config, &tool.tool, (model_id, model), pose)?,
         (Some(_), Some(_)) => return Err(ApiError::field("pose", "give either `markers` or `pose`, not both")),
         (None, None) => {
             return Err(ApiError::field("markers", "give the measured `markers` or the tracker's reported `pose`"));
         }
     };
-    Ok(Json(CorrectResponse { model_id, ..response }))
+    Ok(Json(response))
 }
 
-/// `/correct` with measured markers (docs/method.md §3.8); `model_id` is
-/// filled in by the caller.
+/// `/correct` with measured markers (docs/method.md §3.8) and the model of that id.
 fn correct_markers(
     config: &crate::config::Config,
     tool: &CachedTool,
-    model: &ErrorModel,
+    (model_id, model): (i64, &ErrorModel),
     markers: &BTreeMap<String, [f64; 3]>,
 ) -> Result<CorrectResponse, ApiError> {
     let n = tool.tool.markers.len();
@@ -343,7 +342,7 @@ fn correct_markers(
         corrected,
         pose: Pose::from_core(&pose),
         fre_mm,
-        model_id: 0,
+        model_id,
         pose_residual_mm: None,
         iterations,
         converged,
@@ -354,12 +353,11 @@ fn correct_markers(
 }
 
 /// `/correct` with the tracker's reported pose (docs/method.md §3.8.1):
-/// every active marker of the tool counts as seen; `model_id` is filled in
-/// by the caller.
+/// every active marker of the tool counts as seen.
 fn correct_reported_pose(
     config: &crate::config::Config,
     tool: &Tool,
-    model: &ErrorModel,
+    (model_id, model): (i64, &ErrorModel),
     reported: &Pose,
 ) -> Result<CorrectResponse, ApiError> {
     let mut errors = pose_errors("pose", reported);
@@ -399,7 +397,7 @@ fn correct_reported_pose(
         corrected,
         pose: Pose::from_core(&pose),
         fre_mm,
-        model_id: 0,
+        model_id,
         pose_residual_mm: Some(residual),
         iterations,
         converged,
