@@ -11,7 +11,7 @@
 
 use crate::angles::theta_phi_deg;
 use crate::first_order::{FirstOrder, FirstOrderError, FleCovariance};
-use crate::geometry::{Mat3, Rigid, Vec3};
+use crate::geometry::{Mat3, Rigid, Vec3, nearest_rotation};
 use crate::model::Systematic;
 use crate::registration::{RegistrationError, fre_rms, register_pairs};
 use crate::tool::Tool;
@@ -188,6 +188,10 @@ pub fn correct_pose(
     let positions = tool.positions();
     // The positions stand in for measurements only in the length check.
     check_inputs(tool, &positions, seen, options)?;
+    // A registration is an exact rotation, so it can only meet a reported
+    // rotation that is one: f32 poses are orthonormal to about 1e-7.
+    let rotation = nearest_rotation(&reported.rotation).ok_or(RegistrationError::NonFinite)?;
+    let reported = &Rigid { rotation, translation: reported.translation };
     let mut points = positions.clone();
     points.extend(tool.tip);
     points.extend(tool.targets.values().copied());

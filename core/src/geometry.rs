@@ -118,6 +118,21 @@ pub fn rotation_of_unit_quaternion([w, x, y, z]: [f64; 4]) -> Mat3 {
     )
 }
 
+/// The proper rotation nearest to `m` in the Frobenius norm: the orthogonal
+/// polar factor `U·diag(1, 1, ±1)·Vᵀ` of `m = U Σ Vᵀ`, the sign making the
+/// determinant +1 (docs/method.md §3.8.1: a pose sent as f32 is orthonormal
+/// only to about 1e-7). `None` for non-finite entries.
+pub fn nearest_rotation(m: &Mat3) -> Option<Mat3> {
+    let svd = m.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let mut d = Mat3::identity();
+    if (u * v_t).determinant() < 0.0 {
+        let smallest = svd.singular_values.imin();
+        d[(smallest, smallest)] = -1.0;
+    }
+    Some(u * d * v_t).filter(|r| r.iter().all(|v| v.is_finite()))
+}
+
 /// Centroid of a non-empty set of points.
 pub fn centroid(points: &[Vec3]) -> Vec3 {
     let mut c = Vec3::zeros();
@@ -130,6 +145,24 @@ pub fn centroid(points: &[Vec3]) -> Vec3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_nearest_rotation_of_an_f32_pose_is_a_rotation_next_to_it() {
+        for (a, b, c) in [(10.0, 20.0, 30.0), (-170.0, 85.0, 3.0), (0.0, 0.0, 0.0), (179.9, -0.1, 90.0)] {
+            let r = rot_x(a) * rot_y(b) * rot_z(c);
+            // Exact rotations are kept (to rounding).
+            assert!((nearest_rotation(&r).unwrap() - r).abs().max() < 1e-15);
+            // f32 rounding (about 6e-8 per entry) is removed, moving no entry by more than it.
+            let rounded = r.map(|v| f64::from(v as f32));
+            let n = nearest_rotation(&rounded).unwrap();
+            assert!(is_rotation(&n, 1e-15), "{a} {b} {c}");
+            assert!((n - rounded).abs().max() < 2e-7, "{a} {b} {c}");
+        }
+        // A reflection is turned into the nearest proper rotation.
+        let reflected = Mat3::from_diagonal(&Vec3::new(1.0, 1.0, -1.0));
+        assert!(is_rotation(&nearest_rotation(&reflected).unwrap(), 1e-15));
+        assert!(nearest_rotation(&Mat3::from_element(f64::NAN)).is_none());
+    }
 
     #[test]
     fn elementary_rotations_are_right_handed() {

@@ -49,6 +49,9 @@ pub enum StartupError {
         /// The bound address.
         addr: SocketAddr,
     },
+    /// The OpenIGTLink service cannot start (its address, device map or allow-list).
+    #[error("OpenIGTLink: {0}")]
+    Igtl(String),
     /// A non-loopback address without any API token.
     #[error(
         "refusing to listen on {addr} without an API token: create one with \
@@ -68,6 +71,7 @@ pub struct Application {
     local_addr: SocketAddr,
     state: AppState,
     tls: Option<Arc<crate::http::tls::Tls>>,
+    igtl: Option<crate::igtl_service::Service>,
     shutdown_tx: watch::Sender<bool>,
 }
 
@@ -106,9 +110,21 @@ impl Application {
             }
             config.require_token = true;
         }
+        let igtl = match config.igtl.clone() {
+            Some(igtl) => Some(crate::igtl_service::Service::bind(igtl).await.map_err(StartupError::Igtl)?),
+            None => None,
+        };
         let (shutdown_tx, shutdown) = watch::channel(false);
         let state = AppState { db, config: Arc::new(config), cache: Arc::default(), shutdown };
-        Ok(Self { listener, local_addr, state, tls, shutdown_tx })
+        if let Some(igtl) = &igtl {
+            igtl.check_tools(&state).await.map_err(StartupError::Igtl)?;
+        }
+        Ok(Self { listener, local_addr, state, tls, igtl, shutdown_tx })
+    }
+
+    /// The OpenIGTLink listener's address and what it accepts, when `--igtl` is on.
+    pub fn igtl(&self) -> Option<(SocketAddr, String)> {
+        self.igtl.as_ref().map(|s| (s.local_addr(), s.describe()))
     }
 
     /// The bound port.
@@ -137,7 +153,10 @@ impl Application {
     /// flags [`AppState::shutdown`], lets open requests finish for at most
     /// [`SHUTDOWN_GRACE`] and closes the database.
     pub async fn run_until_stopped(self, shutdown: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
-        let Self { listener, state, tls, shutdown_tx, .. } = self;
+        let Self { listener, state, tls, igtl, shutdown_tx, .. } = self;
+        if let Some(igtl) = igtl {
+            tokio::spawn(igtl.run(state.clone()));
+        }
         if let Some(tls) = &tls {
             tokio::spawn(crate::http::tls::reload_on_sighup(tls.clone(), state.shutdown.clone()));
         }

@@ -216,6 +216,8 @@ pub struct Config {
     pub max_job_seconds: u64,
     /// Wall-clock time one run of a job may take; beyond, it ends `failed`.
     pub job_time_limit: std::time::Duration,
+    /// The OpenIGTLink service (`--igtl`), off when `None`.
+    pub igtl: Option<crate::igtl_service::IgtlConfig>,
 }
 
 impl Config {
@@ -256,6 +258,7 @@ impl Config {
             max_jobs: DEFAULT_MAX_JOBS,
             max_job_seconds: DEFAULT_MAX_JOB_SECONDS,
             job_time_limit: DEFAULT_JOB_TIME_LIMIT,
+            igtl: None,
         }
     }
 

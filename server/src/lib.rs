@@ -6,6 +6,7 @@ pub mod cli;
 pub mod config;
 pub mod http;
 pub mod igtl;
+pub mod igtl_service;
 pub mod import;
 pub mod jobs;
 pub mod metrics;

@@ -153,6 +153,60 @@ struct ServeArgs {
     /// Job queue bounds and compute budget (docs/reliability.md, "Job queue bounds").
     #[command(flatten)]
     job_limits: JobLimitArgs,
+    #[command(flatten)]
+    igtl: IgtlArgs,
+}
+
+/// The OpenIGTLink service (README, "OpenIGTLink"); off unless --igtl is given.
+#[derive(Debug, Args)]
+struct IgtlArgs {
+    /// Serve OpenIGTLink on this address (e.g. 127.0.0.1:18944): frames in, corrected poses and errors out.
+    #[arg(long, env = "TRACKERR_IGTL", value_name = "ADDRESS")]
+    igtl: Option<String>,
+    /// Relay this OpenIGTLink server (e.g. PLUS at 127.0.0.1:18944) to the --igtl clients, adding the answers.
+    #[arg(long, env = "TRACKERR_IGTL_UPSTREAM", value_name = "HOST:PORT", requires = "igtl")]
+    igtl_upstream: Option<String>,
+    /// Tracker whose active model answers (a frame's metadata `tracker` overrides it).
+    #[arg(long, env = "TRACKERR_IGTL_TRACKER", value_name = "NAME", requires = "igtl")]
+    igtl_tracker: Option<String>,
+    /// DEVICE=TOOL or DEVICE=TOOL,CORR_NAME,ERR_NAME: the stored tool of a device and its reply names; repeatable.
+    #[arg(long = "igtl-map", env = "TRACKERR_IGTL_MAP", value_name = "MAP", requires = "igtl", value_delimiter = ';')]
+    igtl_map: Vec<trackerr_server::igtl_service::devices::DeviceMap>,
+    /// Allow a non-loopback --igtl address (the protocol has no authentication); needs --igtl-allow.
+    #[arg(long, env = "TRACKERR_IGTL_ALLOW_REMOTE", requires = "igtl_allow")]
+    igtl_allow_remote: bool,
+    /// Client address or ADDRESS/PREFIX network a non-loopback --igtl listener accepts; repeatable.
+    #[arg(
+        long = "igtl-allow",
+        env = "TRACKERR_IGTL_ALLOW",
+        value_name = "ADDRESS",
+        value_delimiter = ',',
+        requires = "igtl"
+    )]
+    igtl_allow: Vec<trackerr_server::igtl_service::allow::AllowRule>,
+    /// Send every answer's /predict JSON as a STRING too (else only for frames with metadata json=1).
+    #[arg(long, env = "TRACKERR_IGTL_JSON", requires = "igtl")]
+    igtl_json: bool,
+    /// Refused messages (bad CRC, bad body, unknown type) after which a connection is closed.
+    #[arg(long, env = "TRACKERR_IGTL_MAX_ERRORS", value_name = "N",
+          default_value_t = trackerr_server::igtl_service::DEFAULT_MAX_ERRORS,
+          value_parser = clap::value_parser!(u32).range(1..))]
+    igtl_max_errors: u32,
+}
+
+impl IgtlArgs {
+    /// The service's settings, when --igtl is given.
+    fn config(self) -> Option<trackerr_server::igtl_service::IgtlConfig> {
+        let mut c = trackerr_server::igtl_service::IgtlConfig::new(self.igtl?);
+        c.upstream = self.igtl_upstream;
+        c.tracker = self.igtl_tracker;
+        c.devices = self.igtl_map;
+        c.allow_remote = self.igtl_allow_remote;
+        c.allow = self.igtl_allow;
+        c.json = self.igtl_json;
+        c.max_errors = self.igtl_max_errors;
+        Some(c)
+    }
 }
 
 /// Request bodies, concurrency and the response timeout (docs/reliability.md, "Limits").
@@ -566,6 +620,7 @@ fn serve(args: ServeArgs) -> ExitCode {
     config.correct_warn_fre_ratio = args.correct_warn_fre_ratio;
     args.conn.apply(&mut config);
     args.job_limits.apply(&mut config);
+    config.igtl = args.igtl.config();
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(e) => {
@@ -582,6 +637,12 @@ fn serve(args: ServeArgs) -> ExitCode {
             }
         };
         println!("listening on {}", app.url());
+        if let Some((addr, description)) = app.igtl() {
+            if !addr.ip().is_loopback() {
+                tracing::warn!("{description}");
+            }
+            println!("{description}");
+        }
         let _ = std::io::stdout().flush();
         match app.run_until_stopped(shutdown_signal()).await {
             Ok(()) => ExitCode::SUCCESS,

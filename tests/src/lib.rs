@@ -44,6 +44,8 @@ pub struct TestApp {
     stopping: watch::Receiver<bool>,
     stop: oneshot::Sender<()>,
     server: JoinHandle<std::io::Result<()>>,
+    /// The OpenIGTLink listener's address, when the configuration turned it on.
+    pub igtl: Option<std::net::SocketAddr>,
     /// The PostgreSQL database of a [`spawn_postgres_app_with`] server, dropped last.
     postgres: Option<TestDb>,
 }
@@ -200,6 +202,7 @@ pub async fn spawn_app_with(configure: impl FnOnce(&mut Config)) -> TestApp {
     configure(&mut config);
     let app = Application::build(config).await.expect("the application builds");
     let address = format!("http://{}", app.local_addr());
+    let igtl = app.igtl().map(|(addr, _)| addr);
     let state = app.state();
     let (store, stopping) = (state.db.clone(), state.shutdown.clone());
     let (db_path, workers, job_time_limit) =
@@ -221,6 +224,7 @@ pub async fn spawn_app_with(configure: impl FnOnce(&mut Config)) -> TestApp {
         stopping,
         stop,
         server,
+        igtl,
         postgres: None,
     }
 }

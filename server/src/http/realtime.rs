@@ -68,6 +68,12 @@ async fn predict(
     State(state): State<AppState>,
     ApiJson(req): ApiJson<PredictRequest>,
 ) -> Result<Json<PredictResponse>, ApiError> {
+    predict_response(&state, &req).await.map(Json)
+}
+
+/// What `POST /predict` answers to `req`, for every edge that predicts (the
+/// HTTP route and the OpenIGTLink service, `crate::igtl_service`).
+pub(crate) async fn predict_response(state: &AppState, req: &PredictRequest) -> Result<PredictResponse, ApiError> {
     let tool = match &req.tool {
         ToolRef::Name(name) => state.cache.tool(&state.db, name).await?,
         ToolRef::Spec(spec) => {
@@ -124,16 +130,10 @@ async fn predict(
             }
             t.iter().map(|(k, v)| (k.clone(), Vec3::from(*v))).collect()
         }
-        None => {
-            let mut t: BTreeMap<String, Vec3> = tool.tool.targets.clone();
-            if let Some(tip) = tool.tool.tip {
-                t.entry("tip".to_string()).or_insert(tip);
-            }
-            t
-        }
+        None => default_targets(&tool.tool),
     };
     if targets.is_empty() {
-        let message = match req.targets {
+        let message = match &req.targets {
             Some(_) => "give at least one target",
             None => "the tool has no tip or targets: give `targets`",
         };
@@ -158,7 +158,17 @@ async fn predict(
     }
     let visible_ids = tool.tool.markers.iter().zip(&visible).filter(|(_, v)| **v).map(|(m, _)| m.id.clone()).collect();
     let (clamped, warnings) = domain_clamp(&tool.tool, &pose, &visible, model.systematic.as_ref());
-    Ok(Json(PredictResponse { model: label, visible: visible_ids, targets: out, clamped_markers: clamped, warnings }))
+    Ok(PredictResponse { model: label, visible: visible_ids, targets: out, clamped_markers: clamped, warnings })
+}
+
+/// The targets `/predict` uses when the request names none: the tool's
+/// named targets and its tip (as `tip`, unless a target has that name), in the tool frame.
+pub(crate) fn default_targets(tool: &Tool) -> BTreeMap<String, Vec3> {
+    let mut targets = tool.targets.clone();
+    if let Some(tip) = tool.tip {
+        targets.entry("tip".to_string()).or_insert(tip);
+    }
+    targets
 }
 
 /// The markers for which f needed the domain clamp (docs/method.md §4,
@@ -240,15 +250,25 @@ async fn correct_frame(
     ApiPath(tracker): ApiPath<String>,
     ApiJson(req): ApiJson<CorrectRequest>,
 ) -> Result<Json<CorrectResponse>, ApiError> {
+    correct_response(&state, &tracker, &req).await.map(Json)
+}
+
+/// What `POST /trackers/{tracker}/correct` answers to `req`, for every edge
+/// that corrects (the HTTP route and the OpenIGTLink service, `crate::igtl_service`).
+pub(crate) async fn correct_response(
+    state: &AppState,
+    tracker: &str,
+    req: &CorrectRequest,
+) -> Result<CorrectResponse, ApiError> {
     let model_id = match req.model_id {
         Some(id) => id,
-        None => state.cache.active_id(&state.db, &tracker).await?,
+        None => state.cache.active_id(&state.db, tracker).await?,
     };
     let cached = state.cache.model(&state.db, model_id).await?;
     if cached.tracker != tracker {
         // A model of this tracker proves that it exists; otherwise tell 404 from 422.
-        if !state.db.tracker_exists(&tracker).await? {
-            return Err(ApiError::not_found("tracker", &tracker));
+        if !state.db.tracker_exists(tracker).await? {
+            return Err(ApiError::not_found("tracker", tracker));
         }
         return Err(ResolveError::Invalid {
             field: "model_id".into(),
@@ -274,7 +294,7 @@ async fn correct_frame(
             return Err(ApiError::field("markers", "give the measured `markers` or the tracker's reported `pose`"));
         }
     };
-    Ok(Json(response))
+    Ok(response)
 }
 
 /// `/correct` with measured markers (docs/method.md §3.8) and the model of that id.

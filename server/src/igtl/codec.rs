@@ -70,9 +70,10 @@ pub struct DecodeError {
     /// The header, when it could be read (boxed, to keep the error small).
     pub header: Option<Box<Header>>,
     /// Bytes to drop to reach the next message, when the framing can still
-    /// be trusted (a bad CRC or body); `None` when it cannot (a body over
-    /// the bound, an unknown version, an unreadable header), and the
-    /// connection should be closed.
+    /// be trusted (a bad CRC or body, an unknown version); `None` for a body
+    /// over the bound, which is refused before it is read. It can exceed the
+    /// buffer (an unknown version is refused from its header): the rest is
+    /// dropped as it arrives.
     pub skip: Option<usize>,
 }
 
@@ -89,18 +90,20 @@ pub fn decode(buf: &[u8], config: &DecoderConfig) -> Result<Decoded, DecodeError
         let error = IgtlError::BodyTooLarge { size: header.body_size, limit: config.max_body };
         return Err(fatal(error, Some(&header)));
     }
-    check_version(header.version).map_err(|e| fatal(e, Some(&header)))?;
     // The bound fits in memory only if it fits in a usize; 2^64 - 1 does not
     // on any target, hence the checked conversion and addition.
     let total = usize::try_from(header.body_size).ok().and_then(|b| b.checked_add(HEADER_SIZE)).ok_or_else(|| {
         fatal(IgtlError::BodyTooLarge { size: header.body_size, limit: usize::MAX as u64 }, Some(&header))
     })?;
+    let skippable =
+        |error, header: &Header| DecodeError { error, header: Some(Box::new(header.clone())), skip: Some(total) };
+    // The header's layout is the same in every version, so a message of an
+    // unknown version is framed like any other and can be skipped.
+    check_version(header.version).map_err(|e| skippable(e, &header))?;
     if buf.len() < total {
         return Ok(Decoded::NeedMore(total - buf.len()));
     }
     let body = &buf[HEADER_SIZE..total];
-    let skippable =
-        |error, header: &Header| DecodeError { error, header: Some(Box::new(header.clone())), skip: Some(total) };
     let actual = crc64(body);
     if actual != header.crc {
         return Err(skippable(IgtlError::BadCrc { expected: header.crc, actual }, &header));

@@ -193,6 +193,9 @@ fn unsupported_versions_are_refused() {
         bytes[0..2].copy_from_slice(&version.to_be_bytes());
         let err = decode(&bytes, &DecoderConfig::default()).unwrap_err();
         assert_eq!(err.error, IgtlError::UnsupportedVersion(version));
+        assert_eq!(err.skip, Some(bytes.len()), "framed like any version");
+        let header_only = decode(&bytes[..HEADER_SIZE], &DecoderConfig::default()).unwrap_err();
+        assert_eq!(header_only.skip, Some(bytes.len()), "refused from the header alone");
         let mut m = message(1, samples().remove(0));
         m.version = version;
         assert_eq!(encode(&m), Err(IgtlError::UnsupportedVersion(version)));

@@ -11,6 +11,7 @@ mod formats;
 mod fuzz_findings;
 mod hostile_requests;
 mod hostile_uploads;
+mod igtl;
 mod job_limits;
 mod jobs;
 mod models;

@@ -14,11 +14,11 @@ use trackerr_core::tool::Tool;
 use trackerr_tests::{TestApp, composite, error_fields, expect_problem, read_json, spawn_app};
 
 /// A pose facing the camera: normals near +z, the body at about −2200 mm.
-fn facing_pose() -> Rigid {
+pub(crate) fn facing_pose() -> Rigid {
     Rigid { rotation: rot_x(-20.0) * rot_y(10.0) * rot_z(15.0), translation: Vec3::new(-235.0, -140.0, -2200.0) }
 }
 
-fn pose_json(p: &Rigid) -> Value {
+pub(crate) fn pose_json(p: &Rigid) -> Value {
     let r = p.rotation;
     json!({
         "rotation": (0..3).map(|i| (0..3).map(|j| r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
@@ -178,7 +178,7 @@ async fn predict_refusals() {
 }
 
 /// `x = R·p + T + f(θ, φ)` for each tool marker (noise free), θ, φ from `R·n`.
-fn measured_frame(tool: &Tool, pose: &Rigid, model: &ErrorModel) -> Vec<Vec3> {
+pub(crate) fn measured_frame(tool: &Tool, pose: &Rigid, model: &ErrorModel) -> Vec<Vec3> {
     tool.markers
         .iter()
         .map(|m| {
@@ -188,13 +188,13 @@ fn measured_frame(tool: &Tool, pose: &Rigid, model: &ErrorModel) -> Vec<Vec3> {
         .collect()
 }
 
-fn markers_json(tool: &Tool, x: &[Vec3], keep: impl Fn(&str) -> bool) -> Value {
+pub(crate) fn markers_json(tool: &Tool, x: &[Vec3], keep: impl Fn(&str) -> bool) -> Value {
     let map: BTreeMap<String, [f64; 3]> =
         tool.markers.iter().zip(x).filter(|(m, _)| keep(&m.id)).map(|(m, x)| (m.id.clone(), [x.x, x.y, x.z])).collect();
     serde_json::to_value(map).unwrap()
 }
 
-async fn tracker_with_active(app: &TestApp, name: &str, model: &Value) -> i64 {
+pub(crate) async fn tracker_with_active(app: &TestApp, name: &str, model: &Value) -> i64 {
     assert_eq!(app.post_json("/api/v1/trackers", &json!({"name": name})).await.status(), 201);
     let rec: Value = app.post_json(&format!("/api/v1/trackers/{name}/models"), model).await.json().await.unwrap();
     let id = rec["id"].as_i64().unwrap();
