@@ -96,7 +96,11 @@ impl Answerer {
         let route = match self.devices.route(&message.device_name) {
             Ok(route) => route,
             Err(e) => {
-                return Outcome::Refused(Refusal::new(code::CONFIGURATION_ERROR, "device name too long", e.to_string()));
+                return Outcome::Refused(Refusal::new(
+                    code::CONFIGURATION_ERROR,
+                    "device name too long",
+                    e.to_string(),
+                ));
             }
         };
         if !route.mapped && self.known_not_a_tool(&route.tool) {

@@ -4,7 +4,8 @@
 //! or a STATUS. A message the codec refuses is answered with a STATUS and
 //! counted; after [`Limits::max_errors`] of them the connection is closed
 //! (with a last STATUS saying why), as it is when the framing is lost. A
-//! client that does not read its answers for [`WRITE_TIMEOUT`] is dropped.
+//! client that does not read its answers for [`WRITE_TIMEOUT`], or stops in
+//! the middle of a message for [`Limits::partial_timeout`], is dropped.
 //! Each connection is its own task: none can stall another.
 
 use super::answer::{Answerer, Outcome};
@@ -30,7 +31,13 @@ pub struct Limits {
     /// Refused messages (bad CRC, bad body, unknown type or version, body
     /// over the bound) after which the connection is closed.
     pub max_errors: u32,
+    /// Longest silence in the middle of a message before the connection is
+    /// closed (between messages a client may be silent for ever).
+    pub partial_timeout: Duration,
 }
+
+/// Default [`Limits::partial_timeout`].
+pub const DEFAULT_PARTIAL_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Counts a connection's refused messages and says when to close it.
 pub struct ErrorCount {
@@ -136,7 +143,7 @@ pub async fn serve(stream: TcpStream, answerer: Arc<Answerer>, limits: Limits, m
             return;
         }
         tokio::select! {
-            read = framer.fill(&mut reader) => match read {
+            read = framer.fill_within(&mut reader, limits.partial_timeout) => match read {
                 Ok(true) => {}
                 Ok(false) => return,
                 Err(e) => {

@@ -104,6 +104,29 @@ impl Framer {
         }
     }
 
+    /// Whether part of a message has arrived (or a refused body is still
+    /// being dropped): the peer owes the rest.
+    pub fn partial(&self) -> bool {
+        !self.lost && (self.buf.len() > self.start || self.discard > 0)
+    }
+
+    /// [`Framer::fill`], but a peer that owes the rest of a message
+    /// ([`Framer::partial`]) must send a byte within `patience`; else
+    /// `TimedOut`. Between messages a peer may stay silent.
+    pub async fn fill_within<R: AsyncRead + Unpin>(
+        &mut self,
+        reader: &mut R,
+        patience: std::time::Duration,
+    ) -> std::io::Result<bool> {
+        if !self.partial() {
+            return self.fill(reader).await;
+        }
+        match tokio::time::timeout(patience, self.fill(reader)).await {
+            Ok(read) => read,
+            Err(_) => Err(std::io::Error::new(std::io::ErrorKind::TimedOut, "the rest of a message did not arrive")),
+        }
+    }
+
     /// Reads more bytes; `false` at the end of the stream.
     pub async fn fill<R: AsyncRead + Unpin>(&mut self, reader: &mut R) -> std::io::Result<bool> {
         if self.start > 0 {

@@ -60,6 +60,8 @@ pub struct IgtlConfig {
     pub max_errors: u32,
     /// Clients connected at once; beyond, new ones are closed at once.
     pub max_connections: usize,
+    /// Longest silence in the middle of a message before its connection is closed.
+    pub partial_timeout: std::time::Duration,
     /// The codec's bounds.
     pub decoder: DecoderConfig,
 }
@@ -77,6 +79,7 @@ impl IgtlConfig {
             json: false,
             max_errors: DEFAULT_MAX_ERRORS,
             max_connections: DEFAULT_MAX_CONNECTIONS,
+            partial_timeout: connection::DEFAULT_PARTIAL_TIMEOUT,
             decoder: DecoderConfig::default(),
         }
     }
@@ -142,7 +145,8 @@ impl Service {
         let Service { listener, config, devices, .. } = self;
         let mut shutdown = state.shutdown.clone();
         let answerer = Arc::new(Answerer::new(state.clone(), devices, config.tracker.clone(), config.json));
-        let limits = Limits { decoder: config.decoder, max_errors: config.max_errors };
+        let limits =
+            Limits { decoder: config.decoder, max_errors: config.max_errors, partial_timeout: config.partial_timeout };
         let hub = config.upstream.clone().map(|up| proxy::Hub::start(up, answerer.clone(), limits, shutdown.clone()));
         let slots = Arc::new(Semaphore::new(config.max_connections.max(1)));
         loop {

@@ -68,7 +68,7 @@ impl Hub {
                     }
                     Err(broadcast::error::RecvError::Closed) => return,
                 },
-                read = framer.fill(&mut reader) => {
+                read = framer.fill_within(&mut reader, limits.partial_timeout) => {
                     if !matches!(read, Ok(true)) {
                         return;
                     }
@@ -157,7 +157,7 @@ async fn relay(
     let mut carried = false;
     loop {
         tokio::select! {
-            read = framer.fill(&mut reader) => {
+            read = framer.fill_within(&mut reader, limits.partial_timeout) => {
                 if !matches!(read, Ok(true)) {
                     return carried;
                 }

@@ -395,3 +395,38 @@ async fn the_proxy_relays_upstream_adds_answers_and_reconnects() {
         drop(plus); // the upstream goes away
     }
 }
+
+#[tokio::test]
+async fn a_client_that_stops_mid_message_is_dropped_and_others_are_served() {
+    let app = app_with_igtl(|c| {
+        c.partial_timeout = Duration::from_millis(300);
+        c.max_connections = 2;
+    })
+    .await;
+    tracker_with_active(&app, "certus", &read_json("reference/table3-model.json")).await;
+    let (reported, _) = reported_pose();
+    let good = encode(&message(1, "composite", vec![], Content::Transform(transform(&reported)))).unwrap();
+    let addr = app.igtl.unwrap();
+    // Two connections take both slots: one silent between messages, one stalled mid-message.
+    let mut silent = Peer::connect(addr).await;
+    let mut stalled = Peer::connect(addr).await;
+    stalled.send_raw(&good[..30]).await;
+    assert!(stalled.closed().await, "dropped after the partial timeout");
+    // Its slot is free again (once its task has ended: a client refused for
+    // want of a slot is closed at once, so try a few times).
+    let mut answered = false;
+    for _ in 0..20 {
+        let mut next = Peer::connect(addr).await;
+        let sent = next.stream.write_all(&good).await.is_ok();
+        if let Some((m, _)) = next.recv_raw().await.filter(|_| sent) {
+            assert_eq!(m.device_name, "compositeCorr");
+            answered = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(answered, "a new client gets the freed slot");
+    // The silent client stays and is answered.
+    silent.send_raw(&good).await;
+    assert_eq!(silent.recv().await.device_name, "compositeCorr");
+}
