@@ -10,7 +10,7 @@
 //! the FRE of a frame (docs/method.md §6), the yardstick of a frame's plausibility.
 
 use crate::angles::theta_phi_deg;
-use crate::first_order::{FirstOrder, FirstOrderError, FleCovariance};
+use crate::first_order::{FirstOrder, FirstOrderError};
 use crate::geometry::{Mat3, Rigid, Vec3, nearest_rotation};
 use crate::model::Systematic;
 use crate::registration::{RegistrationError, fre_rms, register_pairs};
@@ -224,9 +224,9 @@ pub fn correct_pose(
 /// it: after [`correct`] the residual is the random part only.
 pub fn expected_fre_rms(tool: &Tool, seen: &[bool], rotation: &Mat3, sigma: &Mat3) -> Result<f64, FirstOrderError> {
     let fo = FirstOrder::with_visible(&tool.positions(), seen, rotation)?;
-    let mut sum = 0.0;
-    for k in 0..fo.n() {
-        sum += fo.fre_covariance(k, FleCovariance::Homogeneous(*sigma))?.trace();
+    let sum = fo.fre_trace_sum(sigma);
+    if !sum.is_finite() {
+        return Err(FirstOrderError::NonFinite);
     }
     Ok((sum / fo.n() as f64).max(0.0).sqrt())
 }

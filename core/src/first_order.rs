@@ -191,6 +191,16 @@ impl FirstOrder {
         (0..self.n()).map(|i| self.fre_map(k, i)).collect()
     }
 
+    /// `Σ_k tr Σ_FRE_k` for FLE of covariance `sigma` at every registered
+    /// marker (docs/method.md §6), in O(N) instead of the O(N²) of summing
+    /// [`FirstOrder::fre_covariance`]: the maps `H_ki = B_ki + δ_ki I` form the
+    /// orthogonal projection onto the rigid motions (symmetric, idempotent),
+    /// so `Σ_k B_kiᵀ B_ki = (I − H)_ii = I − H_ii` and the sum is
+    /// `Σ_i tr(Σ (I − H_ii))`.
+    pub fn fre_trace_sum(&self, sigma: &Mat3) -> f64 {
+        (0..self.n()).map(|i| (sigma * (Mat3::identity() - self.c_from_skew(&skew(&self.r[i]), i))).trace()).sum()
+    }
+
     fn c_from_skew(&self, rt: &Mat3, i: usize) -> Mat3 {
         Mat3::identity() / self.n() as f64 - rt * self.k[i]
     }
@@ -316,6 +326,18 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn the_fre_trace_sum_is_the_sum_of_the_fre_covariance_traces(
+            pts in arb_points(), r in arb_rotation(), sigma in arb_spd(),
+        ) {
+            let fo = FirstOrder::new(&pts, &r).unwrap();
+            let direct: f64 = (0..fo.n())
+                .map(|k| fo.fre_covariance(k, FleCovariance::Homogeneous(sigma)).unwrap().trace())
+                .sum();
+            let fast = fo.fre_trace_sum(&sigma);
+            prop_assert!((fast - direct).abs() <= 1e-10 * direct.abs().max(sigma.trace()), "{fast} vs {direct}");
+        }
+
         #[test]
         fn translation_and_rotation_invariants(pts in arb_points(), r in arb_rotation(), t in arb_vec(200.0)) {
             let fo = FirstOrder::new(&pts, &r).unwrap();

@@ -19,7 +19,9 @@ pub const DEVICE_NAME_SIZE: usize = 20;
 /// reflected, no final xor), the checksum of the body. pyigtl builds the same
 /// function with crcmod (`mkCrcFun(0x142F0E1EBA9EA3693, rev=False,
 /// initCrc=0, xorOut=0)`, crcmod writing the polynomial with its x⁶⁴ term).
-const CRC64: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182);
+/// Sixteen tables (slice-by-16, 32 KiB): a 22-point POINT body is 3 KB,
+/// which one table takes several microseconds over.
+const CRC64: crc::Crc<u64, crc::Table<16>> = crc::Crc::<u64, crc::Table<16>>::new(&crc::CRC_64_ECMA_182);
 
 /// The CRC-64/ECMA-182 of `bytes`.
 pub fn crc64(bytes: &[u8]) -> u64 {
