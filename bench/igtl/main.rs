@@ -7,7 +7,8 @@
 //!    flight), for a 22-marker composite POINT frame and for a TRANSFORM
 //!    frame, each answered with `<device>Corr` and `<device>Err`;
 //! 2. round-trip latency (frame sent → its `Err` read) of 8 connections each
-//!    sending a TRANSFORM at 100 Hz, p50/p99/max;
+//!    sending a TRANSFORM (then a POINT) at 100 Hz, their phases spread over
+//!    the 10 ms period, p50/p99/max;
 //! 3. the proxy (`--igtl-upstream`): an upstream server in this process
 //!    streams a TRANSFORM at 100 Hz to a second trackerr; a client of that
 //!    trackerr times the upstream frame and its `Err` from the moment the
@@ -244,13 +245,16 @@ async fn throughput(addr: &str, frame: &[u8], frames: usize) -> f64 {
 /// Round trips of `connections` clients each sending a frame at `hz` for `seconds`.
 async fn paced(addr: &str, frame: &[u8], connections: usize, hz: u64, seconds: u64) -> Vec<Duration> {
     let mut tasks = Vec::new();
-    for _ in 0..connections {
+    let period = Duration::from_micros(1_000_000 / hz);
+    for c in 0..connections {
         let (addr, frame) = (addr.to_string(), frame.to_vec());
         tasks.push(tokio::spawn(async move {
             let mut stream = TcpStream::connect(addr).await.unwrap();
             stream.set_nodelay(true).unwrap();
             let mut framer = Framer::new(Default::default());
-            let mut tick = tokio::time::interval(Duration::from_micros(1_000_000 / hz));
+            // Independent trackers are not in step: the connections' phases are spread over the period.
+            tokio::time::sleep(period * c as u32 / connections as u32).await;
+            let mut tick = tokio::time::interval(period);
             tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             let mut times = Vec::new();
             let end = Instant::now() + Duration::from_secs(seconds);

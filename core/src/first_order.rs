@@ -336,6 +336,9 @@ mod tests {
                 .sum();
             let fast = fo.fre_trace_sum(&sigma);
             prop_assert!((fast - direct).abs() <= 1e-10 * direct.abs().max(sigma.trace()), "{fast} vs {direct}");
+            // Isotropic FLE: the projection has rank 6 (Fitzpatrick's N <FRE²> = (N − 2) <FLE²>).
+            let iso = fo.fre_trace_sum(&Mat3::identity());
+            prop_assert!((iso - (3 * fo.n() - 6) as f64).abs() < 1e-9, "{iso}");
         }
 
         #[test]
