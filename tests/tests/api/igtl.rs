@@ -430,3 +430,37 @@ async fn a_client_that_stops_mid_message_is_dropped_and_others_are_served() {
     silent.send_raw(&good).await;
     assert_eq!(silent.recv().await.device_name, "compositeCorr");
 }
+
+#[tokio::test]
+async fn a_proxy_client_that_does_not_read_holds_back_neither_upstream_nor_the_others() {
+    let upstream = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let app = app_with_igtl(|c| c.upstream = Some(upstream.local_addr().unwrap().to_string())).await;
+    let (stream, _) = tokio::time::timeout(Duration::from_secs(10), upstream.accept()).await.unwrap().unwrap();
+    let mut plus = stream;
+    let _stuck = Peer::connect(app.igtl.unwrap()).await; // connected, never reads
+    let mut reader = Peer::connect(app.igtl.unwrap()).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    // 5,000 messages of 1 kB (no tool of their name: relayed only), more than
+    // the stuck client's socket buffers and its 1024 queued messages hold.
+    let big = |i: u32| {
+        let bytes = format!("{i:0>1000}").into_bytes();
+        message(1, "Other", vec![], Content::String(StringContent { encoding: 3, bytes }))
+    };
+    let writer = tokio::spawn(async move {
+        for i in 0..5_000 {
+            plus.write_all(&encode(&big(i)).unwrap()).await.unwrap();
+        }
+        plus
+    });
+    // Well within the 5 s after which a client that does not read is dropped:
+    // the stuck client never held the stream back, it only missed messages.
+    let plus = tokio::time::timeout(Duration::from_secs(4), writer).await.expect("upstream is not held back").unwrap();
+    // The reading client gets the last frame (it may miss some if it fell behind too).
+    loop {
+        let m = reader.recv().await;
+        if m == big(4_999) {
+            break;
+        }
+    }
+    drop(plus);
+}
