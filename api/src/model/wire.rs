@@ -305,7 +305,8 @@ pub struct CorrectResponse {
     pub model_id: i64,
     /// For a `pose`: the largest distance, over the tool's markers, tip and
     /// targets, between the registration of the corrected markers displaced
-    /// by f and the reported pose, mm (docs/method.md §3.8.1); absent for `markers`.
+    /// by f and the reported pose (its rotation made exact, the nearest
+    /// rotation), mm (docs/method.md §3.8.1); absent for `markers`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose_residual_mm: Option<f64>,
     /// Correction passes made (0 without a systematic part).

@@ -569,7 +569,8 @@ export interface components {
              * Format: double
              * @description For a `pose`: the largest distance, over the tool's markers, tip and
              *     targets, between the registration of the corrected markers displaced
-             *     by f and the reported pose, mm (docs/method.md §3.8.1); absent for `markers`.
+             *     by f and the reported pose (its rotation made exact, the nearest
+             *     rotation), mm (docs/method.md §3.8.1); absent for `markers`.
              */
             pose_residual_mm?: number | null;
             /**
