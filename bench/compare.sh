@@ -4,6 +4,8 @@
 #   R5: 1000 simulated pivot calibrations × 100 poses (docs/method.md §5);
 #   leave-one-out over a 5530-frame × 22-marker composite session (§3.5).
 # Needs bench/.venv (bench/python/setup.sh). Usage: bench/compare.sh [RUST_RUNS]
+# EXPORT_BENCH_BIN=path runs that build of export_bench_data instead of
+# building the current one (to time a baseline build in the same session).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -11,7 +13,11 @@ cd "$root"
 data="$(mktemp -d)"
 trap 'rm -rf "$data"' EXIT
 echo "machine: $(nproc) CPUs, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), load $(cut -d' ' -f1-3 /proc/loadavg)"
-cargo run --quiet --release -p trackerr-core --example export_bench_data -- "$data" "${1:-15}" > /dev/null
+if [ -n "${EXPORT_BENCH_BIN:-}" ]; then
+  "$EXPORT_BENCH_BIN" "$data" "${1:-15}" > /dev/null
+else
+  cargo run --quiet --release -p trackerr-core --example export_bench_data -- "$data" "${1:-15}" > /dev/null
+fi
 bench/.venv/bin/python bench/python/peers.py "$data" > "$data/python.json"
 bench/.venv/bin/python - "$data/rust_timings.json" "$data/python.json" <<'PY'
 import json, sys

@@ -4,6 +4,7 @@
 //! result is reproducible from its seed.
 
 pub mod angles;
+pub mod batch;
 pub mod calibration_error;
 pub mod correction;
 pub mod correlation;

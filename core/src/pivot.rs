@@ -305,6 +305,55 @@ pub fn pivot_tip(poses: &[Rigid]) -> Result<PivotTip, PivotError> {
     Ok(PivotTip { tip, divot: r_mean * tip + t_mean, pts_rms_mm: residual.abs() / n.sqrt(), condition_number })
 }
 
+/// The tip of [`pivot_tip`] from the normal equations of its reduced system
+/// (docs/method.md §3.3, paper eq. 7 with the divot eliminated): `gram` is
+/// `BᵀB = Σ_i (R_i − R̄)ᵀ(R_i − R̄)`, `rhs` is `Bᵀc = Σ_i (R_i − R̄)ᵀ(T̄ − T_i)`,
+/// summed by the caller over its `n` poses (the R5 Monte-Carlo sums them in
+/// batches, docs/performance.md "Batched kernels"). Returns the tip `p` and
+/// the condition number of the full 3N×6 system, refusing as [`pivot_tip`]
+/// does.
+///
+/// `BᵀB` squares the condition number of `B` (about 4 for a pivot sweep of
+/// ±20°, so 16: a relative error of a few ε in `p`, against one or two for
+/// the Householder QR of [`pivot_tip`]); its eigenvalues, by the Jacobi
+/// iteration, are `σ(B)²`, which gives the condition number of the full
+/// system as in [`pivot_tip`]. `p` by Cholesky, `gram = L Lᵀ`.
+pub(crate) fn tip_from_normal_equations(
+    gram: &Mat3,
+    rhs: &Vec3,
+    r_mean: &Mat3,
+    n: usize,
+) -> Result<(Vec3, f64), PivotError> {
+    if n < MIN_POSES {
+        return Err(PivotError::TooFewPoses(n));
+    }
+    let nf = n as f64;
+    let (s, v) = jacobi_svd(*gram);
+    let k = argmin(s.as_slice());
+    let s_min = s[k].max(0.0).sqrt();
+    let s1 = (1.0 - (s_min * s_min / nf)).max(0.0).sqrt();
+    let condition_number = if s_min > 0.0 { (1.0 + s1) * nf.sqrt() / s_min } else { f64::INFINITY };
+    let degenerate = || PivotError::Degenerate { condition_number, axis: unit_axis(r_mean * v.column(k).into_owned()) };
+    if refused(condition_number) {
+        return Err(degenerate());
+    }
+    let g = |r: usize, c: usize| gram[(r, c)];
+    let l00 = g(0, 0).sqrt();
+    let l10 = g(1, 0) / l00;
+    let l20 = g(2, 0) / l00;
+    let l11 = (g(1, 1) - l10 * l10).sqrt();
+    let l21 = (g(2, 1) - l20 * l10) / l11;
+    let l22 = (g(2, 2) - l20 * l20 - l21 * l21).sqrt();
+    if !(l00 > 0.0 && l11 > 0.0 && l22 > 0.0) {
+        return Err(degenerate());
+    }
+    let y0 = rhs[0] / l00;
+    let y1 = (rhs[1] - l10 * y0) / l11;
+    let y2 = (rhs[2] - l20 * y0 - l21 * y1) / l22;
+    let upper = Mat3::new(l00, l10, l20, 0.0, l11, l21, 0.0, 0.0, l22);
+    Ok((solve_upper3(&upper, &Vec3::new(y0, y1, y2)), condition_number))
+}
+
 /// The Givens QR of eq. 7's stacked system `[R_i | −I] · [p; q] = −(T_i − T_0)`
 /// (translations relative to the first pose, so the right-hand side stays
 /// small): the 6×6 triangle, whose singular values are the system's, and the

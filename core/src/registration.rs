@@ -102,14 +102,20 @@ impl CrossCovariance {
     /// nearly not unique) go to the SVD, which refuses the degenerate ones.
     pub fn solve(&self) -> Result<Rigid, RegistrationError> {
         let (pm, xm, h) = self.centred()?;
-        // E₀ = (Σ|p_i − p̄|² + Σ|x_i − x̄|²) / 2 ≥ λ_max, equal to it less half
-        // the residual sum of squares: the iteration starts almost at the root.
-        let e0 = 0.5 * (self.sum_sq - self.n as f64 * (pm.norm_squared() + xm.norm_squared()));
+        let e0 = self.start_value(&pm, &xm);
         Ok(self.with_rotation(rotation_from(&h, e0)?, &pm, &xm))
     }
 
+    /// `E₀ = (Σ|p_i − p̄|² + Σ|x_i − x̄|²) / 2 ≥ λ_max`, equal to it less half
+    /// the residual sum of squares: the eigenvalue iteration of the solve
+    /// starts almost at the root. `pm`, `xm` from [`Self::centred`].
+    #[inline]
+    pub(crate) fn start_value(&self, pm: &Vec3, xm: &Vec3) -> f64 {
+        0.5 * (self.sum_sq - self.n as f64 * (pm.norm_squared() + xm.norm_squared()))
+    }
+
     /// Centroids (relative to the origins) and the centred cross-covariance `H`.
-    fn centred(&self) -> Result<(Vec3, Vec3, Mat3), RegistrationError> {
+    pub(crate) fn centred(&self) -> Result<(Vec3, Vec3, Mat3), RegistrationError> {
         if self.n < 3 {
             return Err(RegistrationError::TooFewMarkers(self.n));
         }
@@ -124,7 +130,7 @@ impl CrossCovariance {
     }
 
     /// `T = x̄ − R p̄` in absolute coordinates.
-    fn with_rotation(&self, rotation: Mat3, pm: &Vec3, xm: &Vec3) -> Rigid {
+    pub(crate) fn with_rotation(&self, rotation: Mat3, pm: &Vec3, xm: &Vec3) -> Rigid {
         let translation = (xm + self.origin_x) - rotation * (pm + self.origin_p);
         Rigid { rotation, translation }
     }
@@ -155,7 +161,7 @@ pub fn rotation_near(h: &Mat3, guess: &Mat3) -> Result<Mat3, RegistrationError> 
 }
 
 /// [`quaternion_rotation`] from the starting value `start`, else the SVD.
-fn rotation_from(h: &Mat3, start: f64) -> Result<Mat3, RegistrationError> {
+pub(crate) fn rotation_from(h: &Mat3, start: f64) -> Result<Mat3, RegistrationError> {
     match quaternion_rotation(h, start) {
         Some(r) => Ok(r),
         None => svd_rotation(h),
@@ -187,12 +193,12 @@ fn svd_rotation(h: &Mat3) -> Result<Mat3, RegistrationError> {
 /// collinear, or reflected with `σ₂ ≈ σ₃`) the optimum is ill-determined and
 /// the SVD decides. The eigenvector error of the quaternion path is about
 /// `ε / gap`, so this keeps it below 1e-12.
-const QUATERNION_MIN_GAP: f64 = 1e-3;
+pub(crate) const QUATERNION_MIN_GAP: f64 = 1e-3;
 /// Newton iterations on the characteristic polynomial before giving up.
-const QUATERNION_MAX_ITERATIONS: usize = 60;
+pub(crate) const QUATERNION_MAX_ITERATIONS: usize = 60;
 /// Relative Newton step at which `λ₁` is taken as converged: the iteration is
 /// quadratic, so the error left is below `3 (step/λ)² / gap` ≈ 1e-17.
-const QUATERNION_STEP_TOLERANCE: f64 = 1e-10;
+pub(crate) const QUATERNION_STEP_TOLERANCE: f64 = 1e-10;
 
 /// The rotation of [`svd_rotation`] by Horn's quaternion method (Horn 1987),
 /// with the largest eigenvalue found by Newton's method on the characteristic

@@ -21,15 +21,17 @@
 //! not blurred by sampling noise; each model's statistics are still those of
 //! an independent Monte-Carlo run.
 
+#[cfg(test)]
 use super::normal::fill_standard_normal;
+use super::normal::fill_standard_normal_inline;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, Summary, validate_models};
 use crate::angles::theta_phi_deg;
+use crate::batch::{F4, LANES, M3x4, has_avx2, rotation_near_x4};
 use crate::correlation::pearson_checked;
 use crate::geometry::{Mat3, Rigid, Vec3, centroid};
 use crate::model::ErrorModel;
-use crate::pivot::{MIN_POSES, pivot_tip};
-use crate::registration::rotation_near;
+use crate::pivot::{MIN_POSES, tip_from_normal_equations};
 use crate::tool::Tool;
 use rand::Rng;
 use rayon::prelude::*;
@@ -110,7 +112,7 @@ pub fn simulate_calibration(
     let origin = centroid(&bodies);
     let centred: Vec<Vec3> = bodies.iter().map(|p| p - origin).collect();
     let prepared: Vec<Prepared> = models.iter().map(|(_, m)| Prepared::new(tool, &centred, poses, m)).collect();
-    let setup = Setup { centred: &centred, origin, poses, tip, n_poses };
+    let setup = Setup { centred: &centred, origin, poses, tip };
 
     let chunks = run_chunks(repeats, REPEATS_PER_CHUNK, seed, progress, |chunk| {
         let mut scratch = Scratch::new(poses.len(), n_poses, bodies.len());
@@ -185,33 +187,58 @@ fn pts_ecal_correlation(pts: &[f64], e_cal: &[f64]) -> (Option<f64>, Option<Stri
 /// `H = H_j + (Σ p̃_i z_iᵀ) Lᵀ` and `x̄ = b̄_j + L z̄`: docs/method.md §3.1's
 /// sums without forming the measured points.
 struct Prepared {
-    h_base: Vec<Mat3>,
-    mean_base: Vec<Vec3>,
+    /// Per frame of the sweep, one record (three cache lines, fetched together).
+    frames: Vec<FrameBase>,
     factor: Mat3,
+}
+
+/// What a repeat reads of one frame: `H_j` and `R_j` row-major, `b̄_j`.
+#[derive(Clone, Copy)]
+struct FrameBase {
+    h: [f64; 9],
+    rotation: [f64; 9],
+    mean: [f64; 3],
 }
 
 impl Prepared {
     fn new(tool: &Tool, centred: &[Vec3], poses: &[Rigid], model: &ErrorModel) -> Self {
-        let (h_base, mean_base) = poses
+        // Markers that share a normal share f(θ, φ) in every pose (all six
+        // of the standard pointer's do): evaluate it once per distinct normal.
+        let same_normal: Vec<usize> = tool
+            .markers
+            .iter()
+            .enumerate()
+            .map(|(i, m)| tool.markers[..i].iter().position(|o| o.normal == m.normal).unwrap_or(i))
+            .collect();
+        let frames = poses
             .par_iter()
-            .map(|pose| {
+            .map_init(Vec::new, |f: &mut Vec<Vec3>, pose| {
                 // Relative to T_j (so the sums stay small); Σ p̃_i = 0, so
                 // H_j needs no centring of b.
                 let (mut h, mut sum) = (Mat3::zeros(), Vec3::zeros());
-                for (marker, p) in tool.markers.iter().zip(centred) {
+                f.clear();
+                for ((marker, p), &same) in tool.markers.iter().zip(centred).zip(&same_normal) {
                     let mut b = pose.rotate(&marker.position);
                     if let (Some(s), Some(n)) = (&model.systematic, &marker.normal) {
-                        let (theta, phi) = theta_phi_deg(&pose.rotate(n));
-                        b += s.eval(theta, phi);
+                        let fi = if same < f.len() {
+                            f[same]
+                        } else {
+                            let (theta, phi) = theta_phi_deg(&pose.rotate(n));
+                            s.eval(theta, phi)
+                        };
+                        f.push(fi);
+                        b += fi;
                     }
                     h += p * b.transpose();
                     sum += b;
                 }
-                (h, pose.translation + sum / centred.len() as f64)
+                let mean = pose.translation + sum / centred.len() as f64;
+                let row_major = |m: &Mat3| std::array::from_fn(|k| m[(k / 3, k % 3)]);
+                FrameBase { h: row_major(&h), rotation: row_major(&pose.rotation), mean: mean.into() }
             })
-            .unzip();
+            .collect();
         let factor = model.random.as_ref().map_or_else(Mat3::zeros, |r| r.factor());
-        Self { h_base, mean_base, factor }
+        Self { frames, factor }
     }
 }
 
@@ -222,60 +249,247 @@ struct Setup<'a> {
     origin: Vec3,
     poses: &'a [Rigid],
     tip: Vec3,
-    n_poses: usize,
 }
 
 /// Per-chunk buffers, reused across repeats (no allocation per frame).
 struct Scratch {
+    /// Poses per repeat.
+    n_poses: usize,
     perm: Vec<usize>,
     swaps: Vec<usize>,
-    registered: Vec<Rigid>,
-    /// The standard normals of one frame, three per marker.
+    /// The frame drawn for each pose of the repeat.
+    frames: Vec<usize>,
+    /// The registered poses, [`LANES`] per batch: rotations row-major, translations.
+    rotations: Vec<[[F4; 3]; 3]>,
+    translations: Vec<[F4; 3]>,
+    /// The standard normals of one pose, three per marker.
     z: Vec<f64>,
+    /// The standard normals of the repeat in batches: entry `b·3m + e` holds
+    /// normal `e` of poses `4b .. 4b + 4`, one per lane (spare lanes of the
+    /// last batch repeat its last pose).
+    z_lanes: Vec<F4>,
 }
 
 impl Scratch {
     fn new(n_frames: usize, n_poses: usize, n_markers: usize) -> Self {
         Self {
+            n_poses,
             perm: (0..n_frames).collect(),
             swaps: Vec::with_capacity(n_poses),
-            registered: Vec::with_capacity(n_poses),
+            frames: Vec::with_capacity(n_poses),
+            rotations: Vec::with_capacity(n_poses.div_ceil(LANES)),
+            translations: Vec::with_capacity(n_poses.div_ceil(LANES)),
             z: vec![0.0; 3 * n_markers],
+            z_lanes: vec![F4::default(); 3 * n_markers * n_poses.div_ceil(LANES)],
         }
     }
 }
 
 impl Setup<'_> {
     /// One simulated calibration: `[PTS RMS, E_cal]`.
+    ///
+    /// The random numbers are drawn pose by pose as a scalar loop would (the
+    /// frame, then its `3m` normals); then the poses are registered in
+    /// batches of [`LANES`] ([`Self::register_batch`], the same bits as one
+    /// by one) and calibrated from lane-wise sums ([`Self::calibrate`]), in
+    /// 256-bit registers when the CPU has AVX2 (the same bits either way).
     fn repeat<R: Rng>(&self, model: &Prepared, s: &mut Scratch, rng: &mut R) -> Result<[f64; 2], SimError> {
-        let m = self.centred.len() as f64;
-        s.registered.clear();
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            #[target_feature(enable = "avx2")]
+            fn avx2<R: Rng>(
+                setup: &Setup<'_>,
+                model: &Prepared,
+                s: &mut Scratch,
+                rng: &mut R,
+            ) -> Result<[f64; 2], SimError> {
+                setup.repeat_body(model, s, rng)
+            }
+            // SAFETY: the CPU has AVX2 (checked at run time).
+            return unsafe { avx2(self, model, s, rng) };
+        }
+        self.repeat_body(model, s, rng)
+    }
+
+    /// [`Self::repeat`], inlined into the AVX2 and the baseline builds.
+    #[inline(always)]
+    fn repeat_body<R: Rng>(&self, model: &Prepared, s: &mut Scratch, rng: &mut R) -> Result<[f64; 2], SimError> {
+        let per_pose = 3 * self.centred.len();
+        s.frames.clear();
         // Partial Fisher–Yates: positions 0..n_poses of `perm` become a
         // uniform draw without replacement; the swaps are undone afterwards
         // so that `perm` is the identity again for the next repeat.
         s.swaps.clear();
-        for k in 0..self.n_poses {
+        let n_poses = s.n_poses;
+        for k in 0..n_poses {
             let j = rng.random_range(k..self.poses.len());
             s.perm.swap(k, j);
-            let frame = s.perm[k];
-            let (mut pz, mut z_sum) = (Mat3::zeros(), Vec3::zeros());
-            fill_standard_normal(rng, &mut s.z);
-            for (p, z) in self.centred.iter().zip(s.z.chunks_exact(3)) {
-                let z = Vec3::new(z[0], z[1], z[2]);
-                pz += p * z.transpose();
-                z_sum += z;
+            s.frames.push(s.perm[k]);
+            fill_standard_normal_inline(rng, &mut s.z);
+            let (batch, lane) = (k / LANES, k % LANES);
+            let last = k + 1 == n_poses;
+            for (dst, &v) in s.z_lanes[batch * per_pose..(batch + 1) * per_pose].iter_mut().zip(&s.z) {
+                if last {
+                    dst.0[lane..].fill(v);
+                } else {
+                    dst.0[lane] = v;
+                }
             }
-            let h = model.h_base[frame] + pz * model.factor.transpose();
-            let mean = model.mean_base[frame] + model.factor * (z_sum / m);
-            let rotation = rotation_near(&h, &self.poses[frame].rotation)?;
-            s.registered.push(Rigid { rotation, translation: mean - rotation * self.origin });
             s.swaps.push(j);
         }
         for (k, &j) in s.swaps.iter().enumerate().rev() {
             s.perm.swap(k, j);
         }
-        let cal = pivot_tip(&s.registered)?;
-        Ok([cal.pts_rms_mm, (cal.tip - self.tip).norm()])
+        self.register_and_calibrate(model, s)
+    }
+
+    /// Registers the drawn frames of a repeat in batches of [`LANES`]
+    /// ([`Self::register_batch`]), in frame order, then calibrates.
+    #[inline(always)]
+    fn register_and_calibrate(&self, model: &Prepared, s: &mut Scratch) -> Result<[f64; 2], SimError> {
+        let per_pose = 3 * self.centred.len();
+        s.rotations.clear();
+        s.translations.clear();
+        for (frames, z) in s.frames.chunks(LANES).zip(s.z_lanes.chunks(per_pose)) {
+            self.register_batch(model, frames, z, &mut s.rotations, &mut s.translations)?;
+        }
+        self.calibrate(&s.rotations, &s.translations, s.frames.len())
+    }
+
+    /// The fast pivot calibration of [`crate::pivot::pivot_tip`]
+    /// (docs/method.md §3.3, eq. 7 with the divot eliminated) from the
+    /// batched poses, by the normal equations
+    /// ([`crate::pivot::tip_from_normal_equations`]): lane-wise sums of
+    /// `R_i`, `T_i`, then of `(R_i − R̄)ᵀ(R_i − R̄)` and `(R_i − R̄)ᵀ(T̄ − T_i)`,
+    /// then of the squared residuals `|(R_i − R̄) p − (T̄ − T_i)|²` (the PTS of
+    /// eq. 9, each pose's `R_i p + T_i − q` with `q = R̄ p + T̄`). Spare lanes
+    /// of the last batch carry weight 0. Returns `[PTS RMS, E_cal]` (eqs. 8, 9).
+    #[inline(always)]
+    fn calibrate(&self, rotations: &[[[F4; 3]; 3]], translations: &[[F4; 3]], n: usize) -> Result<[f64; 2], SimError> {
+        let weight = |b: usize| F4::from_fn(|k| if b * LANES + k < n { 1.0 } else { 0.0 });
+        let zero = F4::splat(0.0);
+        let (mut sr, mut st) = ([[zero; 3]; 3], [zero; 3]);
+        for (b, (r, t)) in rotations.iter().zip(translations).enumerate() {
+            let w = weight(b);
+            for i in 0..3 {
+                for j in 0..3 {
+                    sr[i][j] = sr[i][j] + w * r[i][j];
+                }
+                st[i] = st[i] + w * t[i];
+            }
+        }
+        let nf = n as f64;
+        let total = |v: F4| ((v.0[0] + v.0[1]) + (v.0[2] + v.0[3])) / nf;
+        let r_mean = sr.map(|row| row.map(total));
+        let t_mean = st.map(total);
+        // (R_i − R̄) and (T̄ − T_i) of a batch, zero in spare lanes.
+        #[inline(always)]
+        fn centred(
+            w: F4,
+            r: &[[F4; 3]; 3],
+            t: &[F4; 3],
+            r_mean: &[[f64; 3]; 3],
+            t_mean: &[f64; 3],
+        ) -> ([[F4; 3]; 3], [F4; 3]) {
+            let zero = F4::splat(0.0);
+            let (mut d, mut c) = ([[zero; 3]; 3], [zero; 3]);
+            for i in 0..3 {
+                for j in 0..3 {
+                    d[i][j] = w * (r[i][j] - r_mean[i][j]);
+                }
+                c[i] = w * (t_mean[i] - t[i]);
+            }
+            (d, c)
+        }
+        let centred = |b: usize| centred(weight(b), &rotations[b], &translations[b], &r_mean, &t_mean);
+        let (mut gram, mut rhs) = ([zero; 6], [zero; 3]);
+        const PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
+        for b in 0..rotations.len() {
+            let (d, c) = centred(b);
+            for (g, &(a, e)) in gram.iter_mut().zip(&PAIRS) {
+                *g = *g + (d[0][a] * d[0][e] + d[1][a] * d[1][e] + d[2][a] * d[2][e]);
+            }
+            for (a, r) in rhs.iter_mut().enumerate() {
+                *r = *r + (d[0][a] * c[0] + d[1][a] * c[1] + d[2][a] * c[2]);
+            }
+        }
+        let sum = |v: F4| (v.0[0] + v.0[1]) + (v.0[2] + v.0[3]);
+        let g = gram.map(sum);
+        let gram = Mat3::new(g[0], g[1], g[2], g[1], g[3], g[4], g[2], g[4], g[5]);
+        let rhs = Vec3::from(rhs.map(sum));
+        let r_mean = Mat3::from_fn(|i, j| r_mean[i][j]);
+        let (tip, _) = tip_from_normal_equations(&gram, &rhs, &r_mean, n)?;
+        let mut sq = zero;
+        for b in 0..rotations.len() {
+            let (d, c) = centred(b);
+            for i in 0..3 {
+                let e = d[i][0] * tip.x + d[i][1] * tip.y + d[i][2] * tip.z - c[i];
+                sq = sq + e * e;
+            }
+        }
+        Ok([(sum(sq) / nf).sqrt(), (tip - self.tip).norm()])
+    }
+
+    /// Registers up to [`LANES`] simulated frames at once (docs/method.md
+    /// §3.1 on the sums of [`Prepared`]), structure of arrays: lane `k` is
+    /// `frames[k]` with the normals `z[k·3m..(k+1)·3m]`; a short batch
+    /// repeats its last frame in the spare lanes and drops their results.
+    /// Every operation is the scalar one, in the scalar order: `Σ p̃_i z_iᵀ`
+    /// and `z̄` marker by marker from zero, `H = H_j + (Σ p̃_i z_iᵀ) Lᵀ`,
+    /// `x̄ = b̄_j + L z̄`, the rotation by [`rotation_near_x4`].
+    #[inline(always)]
+    fn register_batch(
+        &self,
+        model: &Prepared,
+        frames: &[usize],
+        z: &[F4],
+        rotations_out: &mut Vec<[[F4; 3]; 3]>,
+        translations_out: &mut Vec<[F4; 3]>,
+    ) -> Result<(), SimError> {
+        let lane = |k: usize| k.min(frames.len() - 1);
+        let frame = |k: usize| &model.frames[frames[lane(k)]];
+        let base: [&FrameBase; LANES] = [frame(0), frame(1), frame(2), frame(3)];
+        let zero = F4::splat(0.0);
+        let (mut pz, mut z_sum) = ([[zero; 3]; 3], [zero; 3]);
+        for (i, p) in self.centred.iter().enumerate() {
+            let zi = [z[3 * i], z[3 * i + 1], z[3 * i + 2]];
+            for r in 0..3 {
+                for c in 0..3 {
+                    pz[r][c] = pz[r][c] + p[r] * zi[c];
+                }
+            }
+            for c in 0..3 {
+                z_sum[c] = z_sum[c] + zi[c];
+            }
+        }
+        let l = &model.factor;
+        let m = self.centred.len() as f64;
+        let mut h: M3x4 = [[zero; 3]; 3];
+        let mut guess: M3x4 = [[zero; 3]; 3];
+        for r in 0..3 {
+            for c in 0..3 {
+                let noise = pz[r][0] * l[(c, 0)] + pz[r][1] * l[(c, 1)] + pz[r][2] * l[(c, 2)];
+                h[r][c] = F4::from_fn(|k| base[k].h[3 * r + c]) + noise;
+                guess[r][c] = F4::from_fn(|k| base[k].rotation[3 * r + c]);
+            }
+        }
+        let z_mean = [z_sum[0] / m, z_sum[1] / m, z_sum[2] / m];
+        let mut mean = [zero; 3];
+        for (r, v) in mean.iter_mut().enumerate() {
+            *v = F4::from_fn(|k| base[k].mean[r])
+                + (l[(r, 0)] * z_mean[0] + l[(r, 1)] * z_mean[1] + l[(r, 2)] * z_mean[2]);
+        }
+        // Spare lanes repeat the last frame: their rotation is its rotation.
+        let r = rotation_near_x4(&h, &guess)?;
+        // T = x̄ − R p̄ (nalgebra's product order).
+        let o = &self.origin;
+        let mut t = [zero; 3];
+        for (i, v) in t.iter_mut().enumerate() {
+            *v = mean[i] - (r[i][0] * o.x + r[i][1] * o.y + r[i][2] * o.z);
+        }
+        rotations_out.push(r);
+        translations_out.push(t);
+        Ok(())
     }
 }
 
@@ -293,6 +507,91 @@ mod tests {
             .map(|(i, &(x, y))| Marker { id: format!("P{i}"), position: Vec3::new(x, y, 0.0), normal: Some(Vec3::z()) })
             .collect();
         Tool::new("pointer", markers, Some(Vec3::new(0.0, -130.0, 0.0)), BTreeMap::new()).unwrap()
+    }
+
+    /// The repeat as it was before the batches: one frame at a time through
+    /// the scalar [`crate::registration::rotation_near`], then
+    /// [`crate::pivot::pivot_tip`]. Returns the poses and `[PTS RMS, E_cal]`.
+    fn scalar_repeat<R: Rng>(
+        setup: &Setup<'_>,
+        model: &Prepared,
+        s: &mut Scratch,
+        rng: &mut R,
+    ) -> (Vec<Rigid>, [f64; 2]) {
+        let m = setup.centred.len() as f64;
+        let mut registered = Vec::new();
+        s.swaps.clear();
+        let mut z = vec![0.0; 3 * setup.centred.len()];
+        for k in 0..s.n_poses {
+            let j = rng.random_range(k..setup.poses.len());
+            s.perm.swap(k, j);
+            let frame = s.perm[k];
+            let (mut pz, mut z_sum) = (Mat3::zeros(), Vec3::zeros());
+            fill_standard_normal(rng, &mut z);
+            for (p, z) in setup.centred.iter().zip(z.chunks_exact(3)) {
+                let z = Vec3::new(z[0], z[1], z[2]);
+                pz += p * z.transpose();
+                z_sum += z;
+            }
+            let base = &model.frames[frame];
+            let h = Mat3::from_row_slice(&base.h) + pz * model.factor.transpose();
+            let mean = Vec3::from(base.mean) + model.factor * (z_sum / m);
+            let rotation = crate::registration::rotation_near(&h, &setup.poses[frame].rotation).unwrap();
+            registered.push(Rigid { rotation, translation: mean - rotation * setup.origin });
+            s.swaps.push(j);
+        }
+        for (k, &j) in s.swaps.iter().enumerate().rev() {
+            s.perm.swap(k, j);
+        }
+        let cal = crate::pivot::pivot_tip(&registered).unwrap();
+        (registered, [cal.pts_rms_mm, (cal.tip - setup.tip).norm()])
+    }
+
+    #[test]
+    fn batched_repeats_match_the_scalar_ones() {
+        // Pose counts that fill the last batch and that leave 1, 2 or 3
+        // lanes of it spare; the reference model and a correlated one (full L).
+        let tool = pointer();
+        let sweep = pivot_sweep(&tool.tip.unwrap(), &Vec3::from(DEFAULT_DIVOT), 700, 30.0, 2).unwrap().poses;
+        let bodies = tool.positions();
+        let origin = centroid(&bodies);
+        let centred: Vec<Vec3> = bodies.iter().map(|p| p - origin).collect();
+        let correlated = crate::model::RandomPart::normal(Mat3::new(
+            0.0009, 0.0003, -0.0002, 0.0003, 0.0008, 0.0004, -0.0002, 0.0004, 0.0121,
+        ));
+        let models =
+            [ErrorModel::paper_table3(), ErrorModel { random: Some(correlated), ..ErrorModel::paper_table3() }];
+        let setup = Setup { centred: &centred, origin, poses: &sweep, tip: tool.tip.unwrap() };
+        let mut worst = [0.0f64; 2];
+        for model in &models {
+            let prepared = Prepared::new(&tool, &centred, &sweep, model);
+            for n_poses in [3, 5, 6, 7, 100] {
+                let (mut a, mut b) = (Scratch::new(sweep.len(), n_poses, 6), Scratch::new(sweep.len(), n_poses, 6));
+                let (mut ra, mut rb) =
+                    (super::super::parallel::chunk_rng(5, 1), super::super::parallel::chunk_rng(5, 1));
+                for _ in 0..20 {
+                    let batched = setup.repeat(&prepared, &mut a, &mut ra).unwrap();
+                    let (poses, scalar) = scalar_repeat(&setup, &prepared, &mut b, &mut rb);
+                    // The registrations: bit for bit.
+                    for (i, pose) in poses.iter().enumerate() {
+                        let (bt, k) = (i / LANES, i % LANES);
+                        let rot = Mat3::from_fn(|r, c| a.rotations[bt][r][c].0[k]);
+                        let t = Vec3::from_fn(|r, _| a.translations[bt][r].0[k]);
+                        assert_eq!(rot.map(f64::to_bits), pose.rotation.map(f64::to_bits), "pose {i} of {n_poses}");
+                        assert_eq!(t.map(f64::to_bits), pose.translation.map(f64::to_bits), "pose {i} of {n_poses}");
+                    }
+                    // The calibration: normal equations against Householder QR.
+                    // Both are backward stable for the least-squares problem up
+                    // to cond(B)² ε for the normal equations; with cond(B) ≲ 10
+                    // and |p| = 130 mm that is ≲ 3e-12 mm on the tip, so on
+                    // E_cal, and relative on the PTS RMS (≈ 0.2 mm).
+                    for (w, (x, y)) in worst.iter_mut().zip(batched.iter().zip(&scalar)) {
+                        *w = w.max((x - y).abs());
+                    }
+                }
+            }
+        }
+        assert!(worst[0] < 1e-10 && worst[1] < 1e-10, "PTS RMS, E_cal differ by {worst:?} mm");
     }
 
     #[test]

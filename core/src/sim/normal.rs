@@ -48,16 +48,49 @@ static TABLES: LazyLock<Tables> = LazyLock::new(|| {
 });
 
 /// Fills `out` with independent standard normal deviates drawn from `rng`
-/// (the ziggurat of this module). Deterministic: the same generator state
-/// gives the same numbers.
+/// (the ziggurat of this module; the random FLE `z` of docs/method.md §5).
+/// Deterministic: the same generator state gives the same numbers.
+///
+/// Words are taken 32 at a time; within them, four draws at a time are
+/// computed without branches (the layer, `u`, `x = u X[i]` and the test
+/// `|x| < X[i+1]`, which vectorise) and the rare rejected ones are then
+/// resolved in order by the wedge and tail code, which draws further words
+/// from `rng` — the same numbers, in the same order, as one draw at a time.
+#[inline]
 pub fn fill_standard_normal<G: Rng + ?Sized>(rng: &mut G, out: &mut [f64]) {
+    fill_standard_normal_inline(rng, out)
+}
+
+/// [`fill_standard_normal`], always inlined: for kernels compiled for AVX2
+/// (docs/performance.md "Batched kernels"), so that its four-wide part is.
+#[inline(always)]
+pub(crate) fn fill_standard_normal_inline<G: Rng + ?Sized>(rng: &mut G, out: &mut [f64]) {
     let t = &*TABLES;
     let mut words = [0u64; 32];
     for chunk in out.chunks_mut(words.len()) {
         let words = &mut words[..chunk.len()];
         rng.fill(words);
-        for (z, &bits) in chunk.iter_mut().zip(words.iter()) {
-            let (i, u) = split(bits);
+        let mut quads = chunk.chunks_exact_mut(4);
+        let mut bits = words.chunks_exact(4);
+        for (z, w) in (&mut quads).zip(&mut bits) {
+            let mut accept = [false; 4];
+            let mut layer = [0usize; 4];
+            let mut us = [0.0; 4];
+            for k in 0..4 {
+                let (i, u) = split(w[k]);
+                let x = u * t.x[i];
+                (layer[k], us[k], z[k], accept[k]) = (i, u, x, x.abs() < t.x[i + 1]);
+            }
+            if accept != [true; 4] {
+                for k in 0..4 {
+                    if !accept[k] {
+                        z[k] = slow(t, rng, layer[k], us[k], z[k]);
+                    }
+                }
+            }
+        }
+        for (z, &w) in quads.into_remainder().iter_mut().zip(bits.remainder()) {
+            let (i, u) = split(w);
             let x = u * t.x[i];
             *z = if x.abs() < t.x[i + 1] { x } else { slow(t, rng, i, u, x) };
         }
@@ -167,6 +200,41 @@ mod tests {
             d = d.max((i as f64 - j as f64).abs() / n as f64);
         }
         assert!(d < 1.95 * (2.0 / n as f64).sqrt(), "KS distance {d}");
+    }
+
+    /// The reference: one draw at a time, as the sampler was written first.
+    fn one_at_a_time<G: Rng>(rng: &mut G, out: &mut [f64]) {
+        let t = &*TABLES;
+        let mut words = [0u64; 32];
+        for chunk in out.chunks_mut(words.len()) {
+            let words = &mut words[..chunk.len()];
+            rng.fill(words);
+            for (z, &bits) in chunk.iter_mut().zip(words.iter()) {
+                let (i, u) = split(bits);
+                let x = u * t.x[i];
+                *z = if x.abs() < t.x[i + 1] { x } else { slow(t, rng, i, u, x) };
+            }
+        }
+    }
+
+    #[test]
+    fn four_at_a_time_is_one_at_a_time_bit_for_bit() {
+        // Buffer lengths around the 32-word and 4-draw boundaries; 2e5 draws
+        // hold about 2400 rejections (wedges and tails), which must draw
+        // their extra words in the same order.
+        for len in [1, 3, 4, 5, 18, 31, 32, 33, 36, 64, 100] {
+            let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(len as u64), ChaCha8Rng::seed_from_u64(len as u64));
+            let (mut za, mut zb) = (vec![0.0; len], vec![0.0; len]);
+            for _ in 0..200_000 / len {
+                fill_standard_normal(&mut a, &mut za);
+                one_at_a_time(&mut b, &mut zb);
+                assert_eq!(
+                    za.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    zb.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                );
+            }
+            assert_eq!(a.random::<u64>(), b.random::<u64>(), "the generators end in the same state");
+        }
     }
 
     #[test]

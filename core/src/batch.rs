@@ -1,0 +1,518 @@
+//! Registrations in batches of [`LANES`] frames, structure of arrays, for the
+//! Monte-Carlo kernels (docs/method.md §5; docs/performance.md "Batched
+//! kernels").
+//!
+//! [`F4`] holds one quantity of four frames; its operations are element-wise
+//! loops over `[f64; 4]` that LLVM turns into 256-bit vector instructions when
+//! the code is inlined into a function compiled for AVX2 (as
+//! [`rotation_near_x4_avx2`], chosen at run time by [`has_avx2`]) and into pairs of SSE2
+//! instructions otherwise. They use only `+ − × ÷ √` and comparisons, never a
+//! fused multiply-add, so every lane is computed with exactly the roundings
+//! of the scalar code it mirrors: the result does not depend on the
+//! instruction set chosen at run time, nor on which lane a frame lands in.
+//!
+//! [`rotation_near_x4`] is [`crate::registration::rotation_near`]
+//! (docs/method.md §3.1: Horn's quaternion with Theobald's characteristic
+//! polynomial) for four cross-covariances at once, written operation by
+//! operation as the scalar code so that it returns the same bits; lanes the
+//! quaternion path gives up on (an eigen-gap under 1e-3, non-convergence,
+//! non-finite input) are handed to the scalar function, which decides them
+//! by its SVD as before.
+
+// Lane loops index several arrays by the lane `k`; iterators would hide that.
+#![allow(clippy::needless_range_loop)]
+
+use crate::geometry::{Mat3, Rigid, Vec3};
+use crate::registration::{
+    CrossCovariance, QUATERNION_MAX_ITERATIONS, QUATERNION_MIN_GAP, QUATERNION_STEP_TOLERANCE, RegistrationError,
+    rotation_from, rotation_near,
+};
+use std::ops::{Add, Div, Mul, Neg, Sub};
+
+/// Frames per batch: four `f64` fill one 256-bit AVX register.
+pub const LANES: usize = 4;
+
+/// One `f64` quantity of [`LANES`] frames (structure of arrays).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C, align(32))]
+pub struct F4(pub [f64; LANES]);
+
+impl F4 {
+    /// All lanes `v`.
+    #[inline(always)]
+    pub fn splat(v: f64) -> Self {
+        Self([v; LANES])
+    }
+
+    /// Lane-wise `f(lane)`.
+    #[inline(always)]
+    pub fn from_fn(mut f: impl FnMut(usize) -> f64) -> Self {
+        Self([f(0), f(1), f(2), f(3)])
+    }
+
+    /// Lane-wise square root (correctly rounded, as `f64::sqrt`).
+    #[inline(always)]
+    pub fn sqrt(self) -> Self {
+        Self(self.0.map(f64::sqrt))
+    }
+
+    /// Lane-wise `|x|`.
+    #[inline(always)]
+    pub fn abs(self) -> Self {
+        Self(self.0.map(f64::abs))
+    }
+
+    /// Lane-wise `if mask { a } else { b }`.
+    #[inline(always)]
+    pub fn select(mask: [bool; LANES], a: Self, b: Self) -> Self {
+        Self::from_fn(|k| if mask[k] { a.0[k] } else { b.0[k] })
+    }
+}
+
+macro_rules! lane_op {
+    ($trait:ident, $method:ident, $op:tt) => {
+        impl $trait for F4 {
+            type Output = F4;
+            #[inline(always)]
+            fn $method(self, rhs: F4) -> F4 {
+                let (a, b) = (self.0, rhs.0);
+                F4([a[0] $op b[0], a[1] $op b[1], a[2] $op b[2], a[3] $op b[3]])
+            }
+        }
+        impl $trait<f64> for F4 {
+            type Output = F4;
+            #[inline(always)]
+            fn $method(self, rhs: f64) -> F4 {
+                let a = self.0;
+                F4([a[0] $op rhs, a[1] $op rhs, a[2] $op rhs, a[3] $op rhs])
+            }
+        }
+        impl $trait<F4> for f64 {
+            type Output = F4;
+            #[inline(always)]
+            fn $method(self, rhs: F4) -> F4 {
+                let b = rhs.0;
+                F4([self $op b[0], self $op b[1], self $op b[2], self $op b[3]])
+            }
+        }
+    };
+}
+lane_op!(Add, add, +);
+lane_op!(Sub, sub, -);
+lane_op!(Mul, mul, *);
+lane_op!(Div, div, /);
+
+impl Neg for F4 {
+    type Output = F4;
+    #[inline(always)]
+    fn neg(self) -> F4 {
+        F4(self.0.map(|v| -v))
+    }
+}
+
+/// A 3 × 3 matrix of four frames, row-major `m[r][c]` (each entry an [`F4`]).
+pub type M3x4 = [[F4; 3]; 3];
+
+/// Whether the running CPU has AVX2 (checked once; always `false` off x86-64).
+#[inline]
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::sync::OnceLock;
+        static AVX2: OnceLock<bool> = OnceLock::new();
+        *AVX2.get_or_init(|| std::is_x86_feature_detected!("avx2"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// [`rotation_near_x4`] compiled for AVX2 (call only when [`has_avx2`]):
+/// the same bits as the baseline build, in 256-bit registers.
+///
+/// # Safety
+/// The CPU must have AVX2 ([`has_avx2`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub fn rotation_near_x4_avx2(h: &M3x4, guess: &M3x4) -> Result<M3x4, RegistrationError> {
+    rotation_near_x4(h, guess)
+}
+
+/// [`rotation_near`] of four cross-covariances `h` (row-major, lane `k` the
+/// `k`-th frame) from the guesses `guess` (docs/method.md §3.1): the rotation
+/// maximising `tr(R H)`, bit for bit what the scalar function returns for
+/// each lane; the error is that of the first lane (in lane order) for which
+/// the scalar function fails.
+#[inline(always)]
+pub fn rotation_near_x4(h: &M3x4, guess: &M3x4) -> Result<M3x4, RegistrationError> {
+    let mut ok = [true; LANES];
+    for (k, okk) in ok.iter_mut().enumerate() {
+        *okk = h.iter().flatten().all(|v| v.0[k].is_finite());
+    }
+    // tr(guess · h), summed as nalgebra's product and trace do: entry (i, i)
+    // is ((g_i0 h_0i + g_i1 h_1i) + g_i2 h_2i), the trace ((0 + d0) + d1) + d2.
+    let diag = |i: usize| guess[i][0] * h[0][i] + guess[i][1] * h[1][i] + guess[i][2] * h[2][i];
+    let start = diag(0) + diag(1) + diag(2);
+    let mut r = quaternion_x4(h, start, &mut ok);
+    for k in 0..LANES {
+        if !ok[k] {
+            let lane_mat = |m: &M3x4| Mat3::from_fn(|i, j| m[i][j].0[k]);
+            set_lane(&mut r, k, &rotation_near(&lane_mat(h), &lane_mat(guess))?);
+        }
+    }
+    Ok(r)
+}
+
+/// The rotation of [`crate::registration::CrossCovariance::solve`] for four
+/// centred cross-covariances `h` with the starting values `start` of the
+/// eigenvalue iteration (docs/method.md §3.1; `E₀` of the solve): Horn's
+/// quaternion, else the SVD, bit for bit the scalar `rotation_from` of each
+/// lane; the error of the first lane that fails. `h` must be finite (the
+/// solve checks it first).
+#[inline(always)]
+pub fn rotation_from_x4(h: &M3x4, start: F4) -> Result<M3x4, RegistrationError> {
+    let mut ok = [true; LANES];
+    let mut r = quaternion_x4(h, start, &mut ok);
+    for k in 0..LANES {
+        if !ok[k] {
+            let lane_mat = |m: &M3x4| Mat3::from_fn(|i, j| m[i][j].0[k]);
+            set_lane(&mut r, k, &rotation_from(&lane_mat(h), start.0[k])?);
+        }
+    }
+    Ok(r)
+}
+
+/// [`CrossCovariance::solve`] of four sums at once (docs/method.md §3.1): the
+/// least-squares rigid transform of each, bit for bit the scalar solve's,
+/// or the error of the first lane (in lane order) whose solve fails.
+#[inline(always)]
+pub fn solve_x4(accs: &[CrossCovariance; LANES]) -> Result<[Rigid; LANES], RegistrationError> {
+    let zero = F4::splat(0.0);
+    let (mut h, mut start) = ([[zero; 3]; 3], zero);
+    let mut centred = [(Vec3::zeros(), Vec3::zeros()); LANES];
+    let mut failed: [Option<RegistrationError>; LANES] = [None, None, None, None];
+    for k in 0..LANES {
+        match accs[k].centred() {
+            Ok((pm, xm, hk)) => {
+                start.0[k] = accs[k].start_value(&pm, &xm);
+                for (i, row) in h.iter_mut().enumerate() {
+                    for (j, v) in row.iter_mut().enumerate() {
+                        v.0[k] = hk[(i, j)];
+                    }
+                }
+                centred[k] = (pm, xm);
+            }
+            // A finite stand-in; the lane's error is returned below.
+            Err(e) => {
+                failed[k] = Some(e);
+                for i in 0..3 {
+                    h[i][i].0[k] = 1.0;
+                }
+                start.0[k] = 3.0;
+            }
+        }
+    }
+    let mut ok = [true; LANES];
+    let mut r = quaternion_x4(&h, start, &mut ok);
+    let mut out = [Rigid::identity(); LANES];
+    for k in 0..LANES {
+        if let Some(e) = failed[k].take() {
+            return Err(e);
+        }
+        if !ok[k] {
+            let hk = Mat3::from_fn(|i, j| h[i][j].0[k]);
+            set_lane(&mut r, k, &rotation_from(&hk, start.0[k])?);
+        }
+        let rotation = Mat3::from_fn(|i, j| r[i][j].0[k]);
+        out[k] = accs[k].with_rotation(rotation, &centred[k].0, &centred[k].1);
+    }
+    Ok(out)
+}
+
+/// Writes `m` into lane `k` of `r`.
+#[cold]
+#[inline(never)]
+fn set_lane(r: &mut M3x4, k: usize, m: &Mat3) {
+    for (i, row) in r.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            v.0[k] = m[(i, j)];
+        }
+    }
+}
+
+/// Horn's quaternion rotation of the scalar `quaternion_rotation` for four
+/// matrices from `start`, lane by lane the same operations; lanes where
+/// the scalar function returns `None` get `ok[k] = false` (and garbage).
+#[inline(always)]
+fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
+    let (sxx, sxy, sxz) = (h[0][0], h[0][1], h[0][2]);
+    let (syx, syy, syz) = (h[1][0], h[1][1], h[1][2]);
+    let (szx, szy, szz) = (h[2][0], h[2][1], h[2][2]);
+    let mut n = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ];
+    // nalgebra's norm_squared: column by column, each column's dot a + b + c.
+    let col = |c: usize| h[0][c] * h[0][c] + h[1][c] * h[1][c] + h[2][c] * h[2][c];
+    let norm2 = col(0) + col(1) + col(2);
+    // nalgebra's 3 × 3 determinant.
+    let minor_12_23 = syy * szz - szy * syz;
+    let minor_11_23 = syx * szz - szx * syz;
+    let minor_11_22 = syx * szy - szx * syy;
+    let det = sxx * minor_12_23 - sxy * minor_11_23 + sxz * minor_11_22;
+    let (c2, c1, c0) = (-2.0 * norm2, -8.0 * det, det4(&n));
+    let slope = |l: F4| (4.0 * l * l + 2.0 * c2) * l + c1;
+    let upper = (3.0 * norm2).sqrt();
+    let low = (norm2 / 3.0).sqrt();
+    let slope_start = slope(start);
+    let mut usable = [false; LANES];
+    for (k, u) in usable.iter_mut().enumerate() {
+        *u = start.0[k] > low.0[k] && start.0[k] < upper.0[k] && slope_start.0[k] > 0.0;
+    }
+    let mut lambda = F4::select(usable, start, upper);
+    let mut active = [false; LANES];
+    for k in 0..LANES {
+        let l = lambda.0[k];
+        ok[k] &= l > 0.0 && l.is_finite() && c0.0[k].is_finite();
+    }
+    active.copy_from_slice(ok.as_slice());
+    for _ in 0..QUATERNION_MAX_ITERATIONS {
+        if !active.iter().any(|&a| a) {
+            break;
+        }
+        let l2 = lambda * lambda;
+        let p = (l2 + c2) * l2 + c1 * lambda + c0;
+        let dp = slope(lambda);
+        let step = p / dp;
+        let next = lambda - step;
+        for k in 0..LANES {
+            if !active[k] {
+                continue;
+            }
+            if dp.0[k].is_nan() || dp.0[k] <= 0.0 {
+                ok[k] = false;
+                active[k] = false;
+                continue;
+            }
+            lambda.0[k] = next.0[k];
+            if step.0[k].abs() <= QUATERNION_STEP_TOLERANCE * next.0[k] {
+                active[k] = false;
+            }
+        }
+    }
+    // Lanes still iterating after the cap did not converge.
+    for k in 0..LANES {
+        ok[k] &= !active[k];
+    }
+    for (i, row) in n.iter_mut().enumerate() {
+        row[i] = row[i] - lambda;
+    }
+    let adj = cofactors4(&n);
+    let mut q = [F4::default(); 4];
+    let lambda3 = 4.0 * QUATERNION_MIN_GAP * lambda * lambda * lambda;
+    for k in 0..LANES {
+        if !ok[k] {
+            continue;
+        }
+        // Iterator::max_by of |adj_jj| by total_cmp: the last of equal maxima.
+        let mut j = 0;
+        for c in 1..4 {
+            if adj[c][c].0[k].abs().total_cmp(&adj[j][j].0[k].abs()).is_ge() {
+                j = c;
+            }
+        }
+        let d = adj[j][j].0[k].abs();
+        if d.is_nan() || d < lambda3.0[k] {
+            ok[k] = false;
+            continue;
+        }
+        for (c, qc) in q.iter_mut().enumerate() {
+            qc.0[k] = adj[j][c].0[k];
+        }
+    }
+    // `q.iter().map(|v| v * v).sum()`: f64's Sum folds from −0.0, which adds
+    // exactly as 0.0 to a sum of squares.
+    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let [w, x, y, z] = q.map(|v| v / norm);
+    [
+        [w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z],
+    ]
+}
+
+/// The cofactor matrix of four 4 × 4 matrices, the same operations as the
+/// scalar `cofactors4` of [`crate::registration`].
+#[inline(always)]
+fn cofactors4(a: &[[F4; 4]; 4]) -> [[F4; 4]; 4] {
+    let (a0, a1, a2, a3) = (&a[0], &a[1], &a[2], &a[3]);
+    let s = |k: usize, l: usize| a2[k] * a3[l] - a2[l] * a3[k];
+    let t = |k: usize, l: usize| a0[k] * a1[l] - a0[l] * a1[k];
+    let (s01, s02, s03, s12, s13, s23) = (s(0, 1), s(0, 2), s(0, 3), s(1, 2), s(1, 3), s(2, 3));
+    let (t01, t02, t03, t12, t13, t23) = (t(0, 1), t(0, 2), t(0, 3), t(1, 2), t(1, 3), t(2, 3));
+    let lower = |r: &[F4; 4]| {
+        [
+            r[1] * s23 - r[2] * s13 + r[3] * s12,
+            r[0] * s23 - r[2] * s03 + r[3] * s02,
+            r[0] * s13 - r[1] * s03 + r[3] * s01,
+            r[0] * s12 - r[1] * s02 + r[2] * s01,
+        ]
+    };
+    let upper = |r: &[F4; 4]| {
+        [
+            r[1] * t23 - r[2] * t13 + r[3] * t12,
+            r[0] * t23 - r[2] * t03 + r[3] * t02,
+            r[0] * t13 - r[1] * t03 + r[3] * t01,
+            r[0] * t12 - r[1] * t02 + r[2] * t01,
+        ]
+    };
+    let (m0, m1, m2, m3) = (lower(a1), lower(a0), upper(a3), upper(a2));
+    [
+        [m0[0], -m0[1], m0[2], -m0[3]],
+        [-m1[0], m1[1], -m1[2], m1[3]],
+        [m2[0], -m2[1], m2[2], -m2[3]],
+        [-m3[0], m3[1], -m3[2], m3[3]],
+    ]
+}
+
+/// Determinant of four 4 × 4 matrices, the scalar `det4`'s operations.
+#[inline(always)]
+fn det4(a: &[[F4; 4]; 4]) -> F4 {
+    let lo = |c0: usize, c1: usize| a[0][c0] * a[1][c1] - a[0][c1] * a[1][c0];
+    let hi = |c0: usize, c1: usize| a[2][c0] * a[3][c1] - a[2][c1] * a[3][c0];
+    lo(0, 1) * hi(2, 3) - lo(0, 2) * hi(1, 3) + lo(0, 3) * hi(1, 2) + lo(1, 2) * hi(0, 3) - lo(1, 3) * hi(0, 2)
+        + lo(2, 3) * hi(0, 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{rot_x, rot_y, rot_z};
+    use proptest::prelude::*;
+
+    fn pack(ms: &[Mat3; LANES]) -> M3x4 {
+        std::array::from_fn(|r| std::array::from_fn(|c| F4::from_fn(|k| ms[k][(r, c)])))
+    }
+
+    /// The batched rotations as bits, lane by lane.
+    fn batched(hs: &[Mat3; LANES], gs: &[Mat3; LANES], avx2: bool) -> Result<Vec<Vec<u64>>, RegistrationError> {
+        let r = if avx2 && has_avx2() {
+            // SAFETY: the CPU has AVX2.
+            unsafe { rotation_near_x4_avx2(&pack(hs), &pack(gs)) }
+        } else {
+            rotation_near_x4(&pack(hs), &pack(gs))
+        }?;
+        Ok((0..LANES).map(|k| r.iter().flatten().map(|v| v.0[k].to_bits()).collect()).collect())
+    }
+
+    /// The scalar rotations as bits (row-major), or the first lane's error.
+    fn scalar(hs: &[Mat3; LANES], gs: &[Mat3; LANES]) -> Result<Vec<Vec<u64>>, RegistrationError> {
+        (0..LANES)
+            .map(|k| rotation_near(&hs[k], &gs[k]).map(|m| m.transpose().iter().map(|v| v.to_bits()).collect()))
+            .collect()
+    }
+
+    fn arb_rotation() -> impl Strategy<Value = Mat3> {
+        (-180.0..180.0f64, -90.0..90.0f64, -180.0..180.0f64).prop_map(|(a, b, c)| rot_z(a) * rot_y(b) * rot_x(c))
+    }
+
+    /// A cross-covariance of the kinds the simulations meet: a well-spread
+    /// body's `Σ p̃ p̃ᵀ Rᵀ` plus noise, or (`wild`) an arbitrary matrix, of rank
+    /// 2 or with a zero or non-finite entry, which the scalar path sends to
+    /// its SVD or refuses.
+    fn arb_h() -> impl Strategy<Value = (Mat3, Mat3)> {
+        (
+            arb_rotation(),
+            prop::array::uniform9(-1.0..1.0f64),
+            0usize..6,
+            prop::array::uniform3(10.0..3000.0f64),
+            -1e-2..1.0f64,
+        )
+            .prop_map(|(r, m, kind, spread, noise)| {
+                let m = Mat3::from_row_slice(&m);
+                let h = match kind {
+                    // Tool-like: H = S Rᵀ (S the body's scatter) plus noise.
+                    0..=2 => Mat3::from_diagonal(&spread.into()) * r.transpose() + m * noise * spread[0],
+                    3 => m,
+                    4 => {
+                        let mut m = m;
+                        m.set_column(2, &(m.column(0) * 0.5 - m.column(1)));
+                        m
+                    }
+                    _ => {
+                        let mut m = m;
+                        m[(1, 2)] = if noise > 0.5 { f64::NAN } else { 0.0 };
+                        m
+                    }
+                };
+                (h, r)
+            })
+    }
+
+    /// Sums of a registration of `n` points of a 40 mm ring-like body onto
+    /// its image under `(r, t)` plus noise of size `noise` (0: exact;
+    /// `n < 3`, or all points equal: refused).
+    fn arb_acc() -> impl Strategy<Value = CrossCovariance> {
+        (
+            arb_rotation(),
+            prop::array::uniform3(-2500.0..2500.0f64),
+            prop::collection::vec(prop::array::uniform6(-1.0..1.0f64), 0..14),
+            prop_oneof![Just(0.0), 1e-4..1.0f64],
+            any::<bool>(),
+        )
+            .prop_map(|(r, t, pts, noise, coincide)| {
+                let t = Vec3::from(t);
+                let mut acc = CrossCovariance::new(Vec3::zeros(), t);
+                for q in &pts {
+                    let p = if coincide { Vec3::new(1.0, 2.0, 3.0) } else { Vec3::new(q[0], q[1], q[2]) * 40.0 };
+                    acc.add(&p, &(r * p + t + Vec3::new(q[3], q[4], q[5]) * noise));
+                }
+                acc
+            })
+    }
+
+    fn rigid_bits(r: &Rigid) -> Vec<u64> {
+        r.rotation.iter().chain(r.translation.iter()).map(|v| v.to_bits()).collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+        /// Tolerance zero: the batched solve is the scalar solve bit for bit,
+        /// lane by lane, or fails with the first failing lane's error.
+        #[test]
+        fn batched_solve_is_the_scalar_one_bit_for_bit(accs in prop::array::uniform4(arb_acc())) {
+            let expected: Result<Vec<Vec<u64>>, RegistrationError> =
+                accs.iter().map(|a| a.solve().map(|r| rigid_bits(&r))).collect();
+            let got = solve_x4(&accs).map(|r| r.iter().map(rigid_bits).collect::<Vec<_>>());
+            prop_assert_eq!(&got, &expected);
+            #[cfg(target_arch = "x86_64")]
+            if has_avx2() {
+                #[target_feature(enable = "avx2")]
+                fn wide(accs: &[CrossCovariance; LANES]) -> Result<[Rigid; LANES], RegistrationError> {
+                    solve_x4(accs)
+                }
+                // SAFETY: the CPU has AVX2.
+                let wide = unsafe { wide(&accs) }.map(|r| r.iter().map(rigid_bits).collect::<Vec<_>>());
+                prop_assert_eq!(&wide, &expected);
+            }
+        }
+
+        /// Tolerance zero: every lane equals the scalar `rotation_near` bit
+        /// for bit (or gives the same error), with or without AVX2, whatever
+        /// the other lanes hold.
+        #[test]
+        fn batched_rotation_is_the_scalar_one_bit_for_bit(
+            cases in prop::array::uniform4(arb_h()),
+        ) {
+            let hs: [Mat3; LANES] = std::array::from_fn(|k| cases[k].0);
+            let gs: [Mat3; LANES] = std::array::from_fn(|k| cases[k].1);
+            let expected = scalar(&hs, &gs);
+            for avx2 in [false, true] {
+                prop_assert_eq!(&batched(&hs, &gs, avx2), &expected, "avx2 {}", avx2);
+            }
+        }
+    }
+}
