@@ -2,13 +2,16 @@
 //! simulation: the standard pointer (6 IREDs, target ≤ 0.3 µs) and the
 //! composite body (22 active IREDs, target ≤ 0.6 µs), each on noisy
 //! measurements, through the public API `register` and through
-//! `CrossCovariance::solve`.
+//! `CrossCovariance::solve`; and the batched kernels of the Monte-Carlo
+//! (docs/performance.md "Batched kernels"): four solves one by one against
+//! `batch::solve_x4`, and four `rotation_near` against `batch::rotation_near_x4`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use trackerr_core::Vec3;
+use trackerr_core::batch::{F4, M3x4, has_avx2, rotation_near_x4, solve_x4};
 use trackerr_core::geometry::{Rigid, rot_x, rot_y, rot_z};
-use trackerr_core::registration::{CrossCovariance, register};
+use trackerr_core::registration::{CrossCovariance, register, rotation_near};
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -42,7 +45,53 @@ fn bench(c: &mut Criterion) {
         g.bench_function(format!("cross_covariance_solve_{n}_markers"), |b| {
             b.iter(|| acc(black_box(&p), black_box(&x)).solve().unwrap())
         });
+        // Four slightly different frames: the batched kernels against one by one.
+        let accs: [CrossCovariance; 4] = std::array::from_fn(|k| {
+            let x: Vec<Vec3> = x.iter().map(|v| v + Vec3::new(0.01, -0.02, 0.03) * k as f64).collect();
+            acc(&p, &x)
+        });
+        g.bench_function(format!("4_solves_one_by_one_{n}_markers"), |b| {
+            b.iter(|| black_box(&accs).map(|a| a.solve().unwrap()))
+        });
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn solve_avx2(accs: &[CrossCovariance; 4]) -> [Rigid; 4] {
+            solve_x4(accs).unwrap()
+        }
+        g.bench_function(format!("solve_x4_{n}_markers"), |b| {
+            // SAFETY: only with AVX2.
+            b.iter(|| {
+                if has_avx2() { unsafe { solve_avx2(black_box(&accs)) } } else { solve_x4(black_box(&accs)).unwrap() }
+            })
+        });
     }
+    // rotation_near from the true rotation (R5's registration).
+    let hs: [trackerr_core::Mat3; 4] = std::array::from_fn(|k| {
+        let s = trackerr_core::Mat3::from_diagonal(&Vec3::new(1800.0, 1400.0, 30.0 + k as f64));
+        s * truth.rotation.transpose() + trackerr_core::Mat3::from_element(0.7 * k as f64)
+    });
+    let pack = |m: &[trackerr_core::Mat3; 4]| -> M3x4 {
+        std::array::from_fn(|r| std::array::from_fn(|c| F4::from_fn(|k| m[k][(r, c)])))
+    };
+    let (h4, g4) = (pack(&hs), pack(&[truth.rotation; 4]));
+    g.bench_function("4_rotation_near_one_by_one", |b| {
+        b.iter(|| black_box(&hs).map(|h| rotation_near(&h, &truth.rotation).unwrap()))
+    });
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn rotation_avx2(h: &M3x4, g: &M3x4) -> M3x4 {
+        rotation_near_x4(h, g).unwrap()
+    }
+    g.bench_function("rotation_near_x4", |b| {
+        // SAFETY: only with AVX2.
+        b.iter(|| {
+            if has_avx2() {
+                unsafe { rotation_avx2(black_box(&h4), black_box(&g4)) }
+            } else {
+                rotation_near_x4(black_box(&h4), black_box(&g4)).unwrap()
+            }
+        })
+    });
     g.finish();
 }
 

@@ -198,13 +198,29 @@ impl<'m> FleSampler<'m> {
     /// stays aligned whatever the model.
     #[inline]
     pub fn fle<R: Rng + ?Sized>(&self, n: Option<&Vec3>, rng: &mut R) -> Vec3 {
-        let z = Vec3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal));
-        let mut e = self.factor.map_or_else(Vec3::zeros, |l| l * z);
-        if let (Some(s), Some(n)) = (self.systematic, n) {
-            let (theta, phi) = theta_phi_deg(n);
-            e += s.eval(theta, phi);
+        let e = self.random_part(rng);
+        match n.and_then(|n| self.systematic_part(n)) {
+            Some(f) => e + f,
+            None => e,
         }
-        e
+    }
+
+    /// The random part `L z` of [`Self::fle`] (three standard normals drawn
+    /// whatever the model; zero without a random part), docs/method.md §5.
+    #[inline]
+    pub(crate) fn random_part<R: Rng + ?Sized>(&self, rng: &mut R) -> Vec3 {
+        let z = Vec3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal));
+        self.factor.map_or_else(Vec3::zeros, |l| l * z)
+    }
+
+    /// The systematic part `f(θ, φ)` of [`Self::fle`] for the tracker-frame
+    /// normal `n` (docs/method.md §2, §4), `None` without one.
+    #[inline]
+    pub(crate) fn systematic_part(&self, n: &Vec3) -> Option<Vec3> {
+        self.systematic.map(|s| {
+            let (theta, phi) = theta_phi_deg(n);
+            s.eval(theta, phi)
+        })
     }
 }
 

@@ -23,10 +23,13 @@
 
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, validate_models};
+use crate::batch::{LANES, has_avx2, solve_x4};
 use crate::geometry::{Rigid, Vec3, centroid};
 use crate::model::ErrorModel;
 use crate::registration::CrossCovariance;
-use crate::synth::{FleSampler, perturb_frame};
+use crate::synth::FleSampler;
+#[cfg(test)]
+use crate::synth::perturb_frame;
 use crate::tool::Tool;
 use rand::Rng;
 use serde::Serialize;
@@ -125,22 +128,20 @@ pub fn simulate_laparoscope(
         let mut level_sums = vec![0.0; cells * n_levels];
         let mut dist_sums = vec![0.0; cells * n_dist];
         for (c, ring) in rings.iter().enumerate() {
-            let mut buffers = Buffers::new(ring.bodies.len());
+            let mut lanes = Lanes::new(ring.bodies.len(), n_levels);
             for (k, sampler) in samplers.iter().enumerate() {
                 let cell = c * models.len() + k;
                 let mut rng = chunk.rng();
-                for pose in &poses[chunk.items.clone()] {
-                    ring.pose(
-                        pose,
-                        sampler,
-                        obscured,
-                        distances,
-                        &mut buffers,
-                        &mut rng,
-                        &mut level_sums[cell * n_levels..(cell + 1) * n_levels],
-                        &mut dist_sums[cell * n_dist..(cell + 1) * n_dist],
-                    )?;
-                }
+                ring.poses(
+                    &poses[chunk.items.clone()],
+                    sampler,
+                    obscured,
+                    distances,
+                    &mut lanes,
+                    &mut rng,
+                    &mut level_sums[cell * n_levels..(cell + 1) * n_levels],
+                    &mut dist_sums[cell * n_dist..(cell + 1) * n_dist],
+                )?;
             }
         }
         Ok::<_, SimError>((level_sums, dist_sums))
@@ -183,19 +184,45 @@ pub fn simulate_laparoscope(
 struct Ring {
     bodies: Vec<Vec3>,
     normals: Vec<Vec3>,
+    /// For each IRED, the first IRED with the same normal (its f(θ, φ) is the same).
+    same_normal: Vec<usize>,
     /// Marker indices in azimuth order around the collar centroid (about +z).
     azimuth_order: Vec<usize>,
     centroid: Vec3,
     target: Vec3,
 }
 
+/// What [`Ring::poses`] keeps of each of the [`LANES`] poses of a batch: the
+/// truth, the measured IREDs, their sums, and the first hidden IRED of every
+/// level (and of the distance sweep, last).
+struct Lanes {
+    truth: [Rigid; LANES],
+    measured: [Vec<Vec3>; LANES],
+    all: [CrossCovariance; LANES],
+    starts: [Vec<usize>; LANES],
+}
+
+impl Lanes {
+    fn new(n: usize, levels: usize) -> Self {
+        let zero = CrossCovariance::new(Vec3::zeros(), Vec3::zeros());
+        Self {
+            truth: [Rigid::identity(); LANES],
+            measured: std::array::from_fn(|_| vec![Vec3::zeros(); n]),
+            all: [zero; LANES],
+            starts: std::array::from_fn(|_| Vec::with_capacity(levels + 1)),
+        }
+    }
+}
+
 /// Per-chunk buffers, reused across poses (no allocation per pose).
+#[cfg(test)]
 struct Buffers {
     perfect: Vec<Vec3>,
     normals: Vec<Vec3>,
     measured: Vec<Vec3>,
 }
 
+#[cfg(test)]
 impl Buffers {
     fn new(n: usize) -> Self {
         Self { perfect: vec![Vec3::zeros(); n], normals: vec![Vec3::zeros(); n], measured: vec![Vec3::zeros(); n] }
@@ -224,7 +251,148 @@ impl Ring {
         let azimuth = |i: usize| (bodies[i].y - c.y).atan2(bodies[i].x - c.x);
         let mut azimuth_order: Vec<usize> = (0..n).collect();
         azimuth_order.sort_by(|&a, &b| azimuth(a).total_cmp(&azimuth(b)));
-        Ok(Self { bodies, normals, azimuth_order, centroid: c, target })
+        let same_normal = (0..n).map(|i| normals[..i].iter().position(|m| *m == normals[i]).unwrap_or(i)).collect();
+        Ok(Self { bodies, normals, same_normal, azimuth_order, centroid: c, target })
+    }
+
+    /// The poses of a chunk (docs/method.md §5 "Laparoscope"), in batches of
+    /// [`LANES`]: the random numbers of each pose are drawn in pose order
+    /// exactly as [`Self::pose`] draws them (the 3 × 12 normals of the
+    /// perturbation, then the first hidden IRED of every level and of the
+    /// distance sweep), then every level's registrations of the batch are
+    /// solved at once ([`solve_x4`], the scalar solve's bits) and the
+    /// squared projected errors added in pose order: the sums of the
+    /// one-pose-at-a-time loop, bit for bit. In 256-bit registers when the
+    /// CPU has AVX2.
+    #[allow(clippy::too_many_arguments)]
+    fn poses<R: Rng>(
+        &self,
+        poses: &[Rigid],
+        sampler: &FleSampler<'_>,
+        obscured: &[usize],
+        distances: &[f64],
+        lanes: &mut Lanes,
+        rng: &mut R,
+        level_sums: &mut [f64],
+        dist_sums: &mut [f64],
+    ) -> Result<(), SimError> {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            #[target_feature(enable = "avx2")]
+            #[allow(clippy::too_many_arguments)]
+            fn avx2<R: Rng>(
+                ring: &Ring,
+                poses: &[Rigid],
+                sampler: &FleSampler<'_>,
+                obscured: &[usize],
+                distances: &[f64],
+                lanes: &mut Lanes,
+                rng: &mut R,
+                level_sums: &mut [f64],
+                dist_sums: &mut [f64],
+            ) -> Result<(), SimError> {
+                ring.poses_body(poses, sampler, obscured, distances, lanes, rng, level_sums, dist_sums)
+            }
+            // SAFETY: the CPU has AVX2 (checked at run time).
+            return unsafe { avx2(self, poses, sampler, obscured, distances, lanes, rng, level_sums, dist_sums) };
+        }
+        self.poses_body(poses, sampler, obscured, distances, lanes, rng, level_sums, dist_sums)
+    }
+
+    /// [`Self::poses`], inlined into the AVX2 and the baseline builds.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn poses_body<R: Rng>(
+        &self,
+        poses: &[Rigid],
+        sampler: &FleSampler<'_>,
+        obscured: &[usize],
+        distances: &[f64],
+        lanes: &mut Lanes,
+        rng: &mut R,
+        level_sums: &mut [f64],
+        dist_sums: &mut [f64],
+    ) -> Result<(), SimError> {
+        let n = self.bodies.len();
+        let mut f = Vec::with_capacity(n);
+        for batch in poses.chunks(LANES) {
+            for (k, truth) in batch.iter().enumerate() {
+                lanes.truth[k] = *truth;
+                // perturb_frame: x_i = R p_i + T + (L z_i + f(θ_i, φ_i)).
+                f.clear();
+                let measured = &mut lanes.measured[k];
+                for i in 0..n {
+                    let e = sampler.random_part(rng);
+                    let fi = if self.same_normal[i] < i {
+                        f[self.same_normal[i]]
+                    } else {
+                        sampler.systematic_part(&truth.rotate(&self.normals[i]))
+                    };
+                    f.push(fi);
+                    measured[i] = truth.apply(&self.bodies[i]) + fi.map_or(e, |fi| e + fi);
+                }
+                let mut all = CrossCovariance::new(self.centroid, truth.apply(&self.centroid));
+                for (p, x) in self.bodies.iter().zip(measured.iter()) {
+                    all.add(p, x);
+                }
+                lanes.all[k] = all;
+                lanes.starts[k].clear();
+                for _ in 0..obscured.len() + usize::from(!distances.is_empty()) {
+                    lanes.starts[k].push(rng.random_range(0..n));
+                }
+            }
+            // Spare lanes repeat the last pose; their results are dropped.
+            let used = batch.len();
+            for k in used..LANES {
+                lanes.truth[k] = lanes.truth[used - 1];
+                lanes.all[k] = lanes.all[used - 1];
+                let (head, tail) = lanes.starts.split_at_mut(k);
+                tail[0].clone_from(&head[used - 1]);
+                let (head, tail) = lanes.measured.split_at_mut(k);
+                tail[0].clone_from(&head[used - 1]);
+            }
+            let axes: [Vec3; LANES] = [0, 1, 2, 3].map(|k| lanes.truth[k].rotate(&Vec3::z()));
+            for (l, (sum, &hide)) in level_sums.iter_mut().zip(obscured).enumerate() {
+                let (est, _) = self.register_obscured_x4(lanes, l, hide)?;
+                for k in 0..used {
+                    *sum += Self::projected_sq(&lanes.truth[k], &est[k], &axes[k], &self.target);
+                }
+            }
+            if !distances.is_empty() {
+                let (est, seen) = self.register_obscured_x4(lanes, obscured.len(), DISTANCE_SWEEP_OBSCURED)?;
+                for k in 0..used {
+                    for (sum, d) in dist_sums.iter_mut().zip(distances) {
+                        *sum += Self::projected_sq(&lanes.truth[k], &est[k], &axes[k], &(seen[k] + Vec3::z() * *d));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// [`Self::register_obscured`] of the [`LANES`] poses of a batch, with the
+    /// first hidden IRED of draw `draw` of each.
+    #[inline(always)]
+    fn register_obscured_x4(
+        &self,
+        lanes: &Lanes,
+        draw: usize,
+        k: usize,
+    ) -> Result<([Rigid; LANES], [Vec3; LANES]), SimError> {
+        let n = self.bodies.len();
+        let mut accs = lanes.all;
+        let mut seen = [Vec3::zeros(); LANES];
+        for (lane, acc) in accs.iter_mut().enumerate() {
+            let start = lanes.starts[lane][draw];
+            let mut hidden = Vec3::zeros();
+            for t in 0..k {
+                let i = self.azimuth_order[(start + t) % n];
+                acc.remove(&self.bodies[i], &lanes.measured[lane][i]);
+                hidden += self.bodies[i];
+            }
+            seen[lane] = (self.centroid * n as f64 - hidden) / (n - k) as f64;
+        }
+        Ok((solve_x4(&accs)?, seen))
     }
 
     /// Hides the run of `k` IREDs in azimuth order starting at a uniformly
@@ -232,7 +400,9 @@ impl Ring {
     /// collar-frame centroid of the IREDs seen. `all`
     /// holds every IRED's correspondence; the hidden ones are removed from a
     /// copy (O(k), [`CrossCovariance::remove`]). The registration is the exact
-    /// least-squares one ([`CrossCovariance::solve`]).
+    /// least-squares one ([`CrossCovariance::solve`]). The reference of
+    /// [`Self::register_obscured_x4`].
+    #[cfg(test)]
     fn register_obscured<R: Rng>(
         &self,
         all: &CrossCovariance,
@@ -261,7 +431,9 @@ impl Ring {
         (e - axis * axis.dot(&e)).norm_squared()
     }
 
-    /// One pose: perturb, then every obscuration level and the distance sweep.
+    /// One pose: perturb, then every obscuration level and the distance sweep
+    /// (the reference of [`Self::poses`]).
+    #[cfg(test)]
     #[allow(clippy::too_many_arguments)]
     fn pose<R: Rng>(
         &self,
@@ -320,6 +492,39 @@ mod tests {
             .collect();
         let targets = BTreeMap::from([(TARGET_NAME.to_string(), Vec3::new(0.0, 0.0, 380.0))]);
         Tool::new(format!("collar-{tilt}"), markers, None, targets).unwrap()
+    }
+
+    #[test]
+    fn batches_give_the_sums_of_one_pose_at_a_time_bit_for_bit() {
+        // Pose counts that fill the last batch and that leave 1, 2, 3 lanes
+        // spare; levels, the distance sweep, a model with and one without a
+        // systematic part, a collar whose IREDs share a normal and one whose don't.
+        let models = [ErrorModel::paper_table3(), ErrorModel::independent(Vec3::new(0.029, 0.024, 0.172))];
+        for tilt in [0.0, 30.0] {
+            let ring = Ring::new(&collar(tilt), &[0, 3, 6], true).unwrap();
+            for n_poses in [1, 2, 3, 4, 5, 7, 37] {
+                let poses = laparoscope_poses(n_poses, 9);
+                for model in &models {
+                    let sampler = FleSampler::new(model);
+                    let (levels, distances) = ([0, 3, 6], [0.0, 50.0, 200.0]);
+                    let (mut a, mut b) = ((vec![0.0; 3], vec![0.0; 3]), (vec![0.0; 3], vec![0.0; 3]));
+                    let mut rng = crate::sim::parallel::chunk_rng(4, 2);
+                    let mut lanes = Lanes::new(12, 3);
+                    ring.poses(&poses, &sampler, &levels, &distances, &mut lanes, &mut rng, &mut a.0, &mut a.1)
+                        .unwrap();
+                    let after_a: u64 = rng.random();
+                    let mut rng = crate::sim::parallel::chunk_rng(4, 2);
+                    let mut buffers = Buffers::new(12);
+                    for pose in &poses {
+                        ring.pose(pose, &sampler, &levels, &distances, &mut buffers, &mut rng, &mut b.0, &mut b.1)
+                            .unwrap();
+                    }
+                    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!((bits(&a.0), bits(&a.1)), (bits(&b.0), bits(&b.1)), "tilt {tilt}, {n_poses} poses");
+                    assert_eq!(after_a, rng.random::<u64>(), "the same random numbers are drawn");
+                }
+            }
+        }
     }
 
     #[test]
