@@ -32,6 +32,10 @@ for name, r, p, rc, pc in [
     print(f"{name:<44} {r:>10.4f} {p:>11.3f} {p / r:>7.0f}x   {rc:>14.4f} {pc:>10.3f} {pc / rc:>6.0f}x")
 print(f"Rust single-core CPU time: R6 6000 x 2 x 2 x 7 {rust['r6_6000x2x2x7_cpu_1_thread_s'] * 1e3:.1f} ms, "
       f"register 6 markers {rust['register_6_markers_cpu_s'] * 1e9:.0f} ns, 22 markers {rust['register_22_markers_cpu_s'] * 1e9:.0f} ns")
+if "r5_1000x100_fastest_1_thread_s" in rust:
+    r5f = rust["r5_1000x100_fastest_1_thread_s"]
+    print(f"Rust fastest single-thread run: R5 {r5f * 1e3:.2f} ms ({r5f * 1e3:.2f} us per repeat, "
+          f"{py['r5_s'] / r5f:.0f}x the Python run), R6 {rust['r6_6000x2x2x7_fastest_1_thread_s'] * 1e3:.1f} ms")
 print(f"Rust: {rust['threads']} rayon threads, median of {rust['runs']} runs; Python: one run, numpy {py['numpy']}")
 print(f"check: leave-one-out samples Rust {rust['loo_samples']}, Python {py['loo_samples']}; "
       f"R5 mean PTS / E_cal Rust {rust['r5_pts_rms_mean_mm']:.4f} / {rust['r5_e_cal_mean_mm']:.4f} mm, "

@@ -165,6 +165,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             simulate_laparoscope(&collars, &lap_models, &lap, &[0, 1, 2, 3, 4, 5, 6], None, 7, None).unwrap();
         })
     });
+    // Fastest of the runs, wall time on one thread (docs/performance.md
+    // "Batched kernels"): the least disturbed by other work on the machine,
+    // and finer than the CPU time, which some kernels count in 4 ms ticks.
+    let fastest = |f: &mut dyn FnMut()| {
+        f();
+        (0..runs.max(5))
+            .map(|_| {
+                let t0 = Instant::now();
+                f();
+                t0.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let r5_min = one.install(|| {
+        fastest(&mut || {
+            simulate_calibration(&pointer, &sweep.poses, &models, 100, 1000, NOISE_SEED, None).unwrap();
+        })
+    });
+    let r6_min = one.install(|| {
+        fastest(&mut || {
+            simulate_laparoscope(&collars, &lap_models, &lap, &[0, 1, 2, 3, 4, 5, 6], None, 7, None).unwrap();
+        })
+    });
     let truth = Rigid { rotation: rot_x(23.0) * rot_y(-11.0), translation: Vec3::new(-235.0, -140.0, -2100.0) };
     let reg_cpu = |tool: &Tool| {
         let p = tool.positions();
@@ -179,6 +202,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "r5_1000x100_cpu_1_thread_s": r5_cpu,
         "loo_composite_cpu_1_thread_s": loo_cpu,
         "r6_6000x2x2x7_cpu_1_thread_s": r6_cpu,
+        "r5_1000x100_fastest_1_thread_s": r5_min,
+        "r6_6000x2x2x7_fastest_1_thread_s": r6_min,
         "register_6_markers_cpu_s": reg6,
         "register_22_markers_cpu_s": reg22,
         "threads": rayon::current_num_threads(),
