@@ -4,7 +4,8 @@
 //! measurements, through the public API `register` and through
 //! `CrossCovariance::solve`; and the batched kernels of the Monte-Carlo
 //! (docs/performance.md "Batched kernels"): four solves one by one against
-//! `batch::solve_x4`, and four `rotation_near` against `batch::rotation_near_x4`.
+//! `batch::solve_x4`, and four `rotation_near` against `batch::rotation_near_x4`,
+//! each batched kernel also in the baseline (SSE2) build that runs without AVX2.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
@@ -58,6 +59,7 @@ fn bench(c: &mut Criterion) {
         fn solve_avx2(accs: &[CrossCovariance; 4]) -> [Rigid; 4] {
             solve_x4(accs).unwrap()
         }
+        g.bench_function(format!("solve_x4_sse2_{n}_markers"), |b| b.iter(|| solve_x4(black_box(&accs)).unwrap()));
         g.bench_function(format!("solve_x4_{n}_markers"), |b| {
             // SAFETY: only with AVX2.
             b.iter(|| {
@@ -82,6 +84,7 @@ fn bench(c: &mut Criterion) {
     fn rotation_avx2(h: &M3x4, g: &M3x4) -> M3x4 {
         rotation_near_x4(h, g).unwrap()
     }
+    g.bench_function("rotation_near_x4_sse2", |b| b.iter(|| rotation_near_x4(black_box(&h4), black_box(&g4)).unwrap()));
     g.bench_function("rotation_near_x4", |b| {
         // SAFETY: only with AVX2.
         b.iter(|| {
