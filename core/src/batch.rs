@@ -273,12 +273,14 @@ fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
         *u = start.0[k] > low.0[k] && start.0[k] < upper.0[k] && slope_start.0[k] > 0.0;
     }
     let mut lambda = F4::select(usable, start, upper);
-    let mut active = [false; LANES];
     for k in 0..LANES {
         let l = lambda.0[k];
         ok[k] &= l > 0.0 && l.is_finite() && c0.0[k].is_finite();
     }
-    active.copy_from_slice(ok.as_slice());
+    // Newton, branch-free across lanes: a lane stops when its step is below
+    // the tolerance (after taking it, as the scalar loop does) and fails on a
+    // slope that is not positive (`!(dp > 0)`: NaN or ≤ 0).
+    let mut active = *ok;
     for _ in 0..QUATERNION_MAX_ITERATIONS {
         if !active.iter().any(|&a| a) {
             break;
@@ -288,20 +290,16 @@ fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
         let dp = slope(lambda);
         let step = p / dp;
         let next = lambda - step;
+        let mut take = [false; LANES];
         for k in 0..LANES {
-            if !active[k] {
-                continue;
-            }
-            if dp.0[k].is_nan() || dp.0[k] <= 0.0 {
-                ok[k] = false;
-                active[k] = false;
-                continue;
-            }
-            lambda.0[k] = next.0[k];
-            if step.0[k].abs() <= QUATERNION_STEP_TOLERANCE * next.0[k] {
-                active[k] = false;
-            }
+            let good = dp.0[k] > 0.0;
+            ok[k] &= !active[k] || good;
+            take[k] = active[k] && good;
+            // Not `>`: a NaN step keeps the lane iterating, as in the scalar loop.
+            let converged = step.0[k].abs() <= QUATERNION_STEP_TOLERANCE * next.0[k];
+            active[k] = take[k] && !converged;
         }
+        lambda = F4::select(take, next, lambda);
     }
     // Lanes still iterating after the cap did not converge.
     for k in 0..LANES {
@@ -311,27 +309,27 @@ fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
         row[i] = row[i] - lambda;
     }
     let adj = cofactors4(&n);
-    let mut q = [F4::default(); 4];
+    // Iterator::max_by of |adj_jj| by total_cmp (the last of equal maxima):
+    // on non-negative numbers that is `>=`; a NaN would be the maximum, and
+    // the scalar code gives up on it, so any NaN fails the lane.
+    let mut best = adj[0][0].abs();
+    let mut q = adj[0];
+    let mut nan = [false; LANES];
+    for c in 1..4 {
+        let d = adj[c][c].abs();
+        let mut ge = [false; LANES];
+        for k in 0..LANES {
+            ge[k] = d.0[k] >= best.0[k];
+            nan[k] |= d.0[k].is_nan();
+        }
+        best = F4::select(ge, d, best);
+        for (qi, &a) in q.iter_mut().zip(&adj[c]) {
+            *qi = F4::select(ge, a, *qi);
+        }
+    }
     let lambda3 = 4.0 * QUATERNION_MIN_GAP * lambda * lambda * lambda;
     for k in 0..LANES {
-        if !ok[k] {
-            continue;
-        }
-        // Iterator::max_by of |adj_jj| by total_cmp: the last of equal maxima.
-        let mut j = 0;
-        for c in 1..4 {
-            if adj[c][c].0[k].abs().total_cmp(&adj[j][j].0[k].abs()).is_ge() {
-                j = c;
-            }
-        }
-        let d = adj[j][j].0[k].abs();
-        if d.is_nan() || d < lambda3.0[k] {
-            ok[k] = false;
-            continue;
-        }
-        for (c, qc) in q.iter_mut().enumerate() {
-            qc.0[k] = adj[j][c].0[k];
-        }
+        ok[k] &= !(nan[k] || best.0[k].is_nan() || best.0[k] < lambda3.0[k]);
     }
     // `q.iter().map(|v| v * v).sum()`: f64's Sum folds from −0.0, which adds
     // exactly as 0.0 to a sum of squares.
