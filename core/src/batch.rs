@@ -29,10 +29,12 @@ use crate::registration::{
 };
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-/// Frames per batch: four `f64` fill one 256-bit AVX register.
+/// Frames per batch of the batched registrations (docs/method.md §3.1): four
+/// `f64` fill one 256-bit AVX register.
 pub const LANES: usize = 4;
 
-/// One `f64` quantity of [`LANES`] frames (structure of arrays).
+/// One `f64` quantity of [`LANES`] frames (structure of arrays), the operand
+/// of the batched registrations (docs/method.md §3.1) of the simulations (§5).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C, align(32))]
 pub struct F4(pub [f64; LANES]);
@@ -110,10 +112,13 @@ impl Neg for F4 {
     }
 }
 
-/// A 3 × 3 matrix of four frames, row-major `m[r][c]` (each entry an [`F4`]).
+/// A 3 × 3 matrix of four frames, row-major `m[r][c]` (each entry an [`F4`]):
+/// the cross-covariances and rotations of docs/method.md §3.1, batched.
 pub type M3x4 = [[F4; 3]; 3];
 
-/// Whether the running CPU has AVX2 (checked once; always `false` off x86-64).
+/// Whether the running CPU has AVX2 (checked once; always `false` off x86-64):
+/// the run-time choice of the batched kernels' build (docs/method.md §3.1, §5;
+/// both builds give the same bits).
 #[inline]
 pub fn has_avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
