@@ -51,16 +51,21 @@ impl ErrorCount {
         ErrorCount { count: 0, max: max.max(1) }
     }
 
-    /// Counts one error; the closing STATUS when that reaches the limit.
-    pub fn add(&mut self) -> Option<Refusal> {
+    /// Sends `status`, the answer to a refused message, and counts it; when
+    /// that reaches the limit, adds the closing STATUS and says to close.
+    pub fn refuse(&mut self, status: &Message, out: &mut Vec<u8>) -> bool {
+        push(out, status);
         self.count += 1;
-        (self.count >= self.max).then(|| {
-            Refusal::new(
-                code::INVALID,
-                "too many errors",
-                format!("closing the connection after {} refused messages", self.count),
-            )
-        })
+        if self.count < self.max {
+            return false;
+        }
+        let last = Refusal::new(
+            code::INVALID,
+            "too many errors",
+            format!("closing the connection after {} refused messages", self.count),
+        );
+        push(out, &last.to_message(status.version, "", status.timestamp, 0));
+        true
     }
 }
 
@@ -115,21 +120,12 @@ pub async fn serve(stream: TcpStream, answerer: Arc<Answerer>, limits: Limits, m
                         "unknown type",
                         format!("message type {:?} is not one trackerr reads", header.type_name),
                     );
-                    push(&mut out, &refusal.to_message(header.version, &header.device_name, header.timestamp, 0));
-                    if let Some(last) = errors.add() {
-                        push(&mut out, &last.to_message(header.version, "", header.timestamp, 0));
-                        close = true;
-                    }
+                    let status = refusal.to_message(header.version, &header.device_name, header.timestamp, 0);
+                    close = errors.refuse(&status, &mut out);
                 }
                 Event::Refused { error, fatal } => {
                     tracing::debug!(?peer, %error, "OpenIGTLink message refused");
-                    let status = refused_status(&error);
-                    push(&mut out, &status);
-                    if let Some(last) = errors.add() {
-                        push(&mut out, &last.to_message(status.version, "", status.timestamp, 0));
-                        close = true;
-                    }
-                    close |= fatal;
+                    close = errors.refuse(&refused_status(&error), &mut out) || fatal;
                 }
             }
             if close {

@@ -81,13 +81,7 @@ impl Hub {
                                 let _ = self.upstream.try_send(framer.raw(raw).to_vec());
                             }
                             Event::Refused { error, fatal } => {
-                                let status = refused_status(&error);
-                                push(&mut out, &status);
-                                if let Some(last) = errors.add() {
-                                    push(&mut out, &last.to_message(status.version, "", status.timestamp, 0));
-                                    close = true;
-                                }
-                                close |= fatal;
+                                close = errors.refuse(&refused_status(&error), &mut out) || fatal;
                             }
                         }
                         if close {
