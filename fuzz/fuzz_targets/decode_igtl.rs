@@ -1,10 +1,11 @@
 //! Fuzzes `trackerr_server::igtl::decode`, the OpenIGTLink decoder: it must
-//! never panic, what it consumes must lie within the input, and a message it
+//! never panic, what it consumes must lie within the input (a skip only
+//! goes beyond it for an unknown version, refused from its header), and a message it
 //! accepts must encode to bytes that decode and encode again to the same
 //! bytes (compared as bytes, since an f32 NaN is not equal to itself).
 #![no_main]
 
-use trackerr_server::igtl::{DecoderConfig, Decoded, decode, encode};
+use trackerr_server::igtl::{DecoderConfig, Decoded, IgtlError, decode, encode};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     let config = DecoderConfig::default();
@@ -21,6 +22,9 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
                 assert_eq!(encode(&again).ok(), Some(bytes), "the encoding does not round-trip");
             }
         }
-        Err(e) => assert!(e.skip.is_none_or(|s| s <= data.len())),
+        Err(e) => assert!(
+            e.skip.is_none_or(|s| s <= data.len() || matches!(e.error, IgtlError::UnsupportedVersion(_))),
+            "{e:?}"
+        ),
     }
 });
