@@ -645,6 +645,21 @@ function checkParams(kind, p) {
  * visible marker is listed as clamped, with a warning; the bias grows with
  * the tilt (held at 60°), the covariance is the model's random part.
  */
+const finite = (v, n) => Array.isArray(v) && v.length === n && v.every((x) => typeof x === 'number' && Number.isFinite(x));
+
+/** The server's refusal of a pose (shape 400, not a proper rotation 422), or null. */
+function poseProblem(pose) {
+  const R = pose?.rotation;
+  const T = pose?.translation;
+  if (!(Array.isArray(R) && R.length === 3 && R.every((r) => finite(r, 3)))) return { status: 400, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'expected 3 rows of 3 numbers' }] };
+  if (!finite(T, 3)) return { status: 400, detail: 'invalid field pose.translation', errors: [{ field: 'pose.translation', message: 'expected an array of length 3' }] };
+  const RRt = R.map((r) => R.map((q) => r[0] * q[0] + r[1] * q[1] + r[2] * q[2]));
+  const det = R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1]) - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0]) + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]);
+  if (RRt.some((r, i) => r.some((v, j) => Math.abs(v - (i === j ? 1 : 0)) > 1e-6)) || Math.abs(det - 1) > 1e-6)
+    return { status: 422, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'must be a proper rotation (orthonormal, determinant +1, within 0.000001)' }] };
+  return null;
+}
+
 function predict(b) {
   if (!b || typeof b !== 'object' || Array.isArray(b)) return { status: 400, detail: 'the body is not a JSON object' };
   const tool = typeof b.tool === 'string' ? tools.get(b.tool) : b.tool;
@@ -663,13 +678,8 @@ function predict(b) {
   else return { status: 422, detail: 'invalid field model', errors: [{ field: 'model', message: 'one of model_id, builtin, inline' }] };
   const R = b.pose?.rotation;
   const T = b.pose?.translation;
-  const finite = (v, n) => Array.isArray(v) && v.length === n && v.every((x) => typeof x === 'number' && Number.isFinite(x));
-  if (!(Array.isArray(R) && R.length === 3 && R.every((r) => finite(r, 3)))) return { status: 400, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'expected 3 rows of 3 numbers' }] };
-  if (!finite(T, 3)) return { status: 400, detail: 'invalid field pose.translation', errors: [{ field: 'pose.translation', message: 'expected an array of length 3' }] };
-  const RRt = R.map((r) => R.map((q) => r[0] * q[0] + r[1] * q[1] + r[2] * q[2]));
-  const det = R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1]) - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0]) + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]);
-  if (RRt.some((r, i) => r.some((v, j) => Math.abs(v - (i === j ? 1 : 0)) > 1e-6)) || Math.abs(det - 1) > 1e-6)
-    return { status: 422, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'must be a proper rotation (orthonormal, determinant +1, within 0.000001)' }] };
+  const refused = poseProblem(b.pose);
+  if (refused) return refused;
   const ids = tool.markers.map((m) => m.id);
   let visible = ids;
   if (b.visible != null) {
@@ -730,7 +740,6 @@ function correct(trackerName, b) {
     stored = t.active_model_id != null ? models.get(t.active_model_id) : null;
     if (!stored) return { status: 404, detail: 'no active model' };
   }
-  const finite = (v, n) => Array.isArray(v) && v.length === n && v.every((x) => typeof x === 'number' && Number.isFinite(x));
   const apply = (R, T, p) => [0, 1, 2].map((i) => R[i][0] * p[0] + R[i][1] * p[1] + R[i][2] * p[2] + T[i]);
   let R;
   let T;
@@ -738,12 +747,8 @@ function correct(trackerName, b) {
   if (b.pose != null) {
     R = b.pose.rotation;
     T = b.pose.translation;
-    if (!(Array.isArray(R) && R.length === 3 && R.every((r) => finite(r, 3)))) return { status: 400, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'expected 3 rows of 3 numbers' }] };
-    if (!finite(T, 3)) return { status: 400, detail: 'invalid field pose.translation', errors: [{ field: 'pose.translation', message: 'expected an array of length 3' }] };
-    const RRt = R.map((r) => R.map((q) => r[0] * q[0] + r[1] * q[1] + r[2] * q[2]));
-    const det = R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1]) - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0]) + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]);
-    if (RRt.some((r, i) => r.some((v, j) => Math.abs(v - (i === j ? 1 : 0)) > 1e-6)) || Math.abs(det - 1) > 1e-6)
-      return { status: 422, detail: 'invalid field pose.rotation', errors: [{ field: 'pose.rotation', message: 'must be a proper rotation (orthonormal, determinant +1, within 0.000001)' }] };
+    const refused = poseProblem(b.pose);
+    if (refused) return refused;
     measured = Object.fromEntries(tool.markers.map((m) => [m.id, apply(R, T, m.position)]));
   } else {
     // Markers: taken as measured at the tool's canonical pose (the mock does not register).
@@ -768,7 +773,8 @@ function correct(trackerName, b) {
     body: {
       corrected,
       pose: { rotation: R, translation: T.map((v, i) => v - f[i]) },
-      fre_mm: sys ? 0.004 + 0.01 * k : 0,
+      // As the server: a reported pose has no measured markers, so no FRE.
+      fre_mm: sys && b.pose == null ? 0.004 + 0.01 * k : 0,
       model_id: stored.id,
       pose_residual_mm: b.pose != null ? (sys ? 0.0008 + 0.002 * k : 0) : null,
       iterations: sys ? 3 : 0,

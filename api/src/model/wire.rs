@@ -299,7 +299,8 @@ pub struct CorrectResponse {
     pub corrected: BTreeMap<String, [f64; 3]>,
     /// Registration of the tool onto the corrected markers.
     pub pose: Pose,
-    /// RMS FRE of the corrected markers, mm.
+    /// RMS FRE of the corrected markers, mm; 0 for a `pose`, whose markers
+    /// are placed at the corrected pose (nothing measured is registered).
     pub fre_mm: f64,
     /// The model used.
     pub model_id: i64,

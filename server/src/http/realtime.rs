@@ -33,6 +33,9 @@ use utoipa_axum::routes;
 /// Tolerance of the `pose.rotation` check (orthonormality and determinant).
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
 
+/// The warning of a correction that used up its passes (both `/correct` paths).
+const NOT_SETTLED: &str = "the correction did not settle within its passes: the pose may be off";
+
 /// The routes of this module, relative to `/api/v1`.
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(predict)).routes(routes!(correct_frame))
@@ -396,10 +399,11 @@ fn correct_reported_pose(
         }
         None => (reported, 0.0, 0, true),
     };
-    let positions = tool.positions();
-    let markers: Vec<Vec3> = positions.iter().map(|p| pose.apply(p)).collect();
-    let fre_mm = fre_rms(&positions, &markers, &pose);
-    let numbers = pose.rotation.iter().chain(pose.translation.iter()).chain([&fre_mm, &residual]);
+    // The markers are placed at the corrected pose: nothing measured is
+    // registered, so there is no FRE to report but 0.
+    let markers: Vec<Vec3> = tool.positions().iter().map(|p| pose.apply(p)).collect();
+    let fre_mm = 0.0;
+    let numbers = pose.rotation.iter().chain(pose.translation.iter()).chain([&residual]);
     if !numbers.copied().all(f64::is_finite) {
         return Err(ApiError::field(
             "pose",
@@ -408,7 +412,7 @@ fn correct_reported_pose(
     }
     let mut warnings = Vec::new();
     if !converged {
-        warnings.push("the correction did not settle within its passes: the pose may be off".to_string());
+        warnings.push(NOT_SETTLED.to_string());
     }
     let (clamped_markers, clamp_warnings) = domain_clamp(tool, &pose, &seen, model.systematic.as_ref());
     warnings.extend(clamp_warnings);
@@ -496,7 +500,7 @@ fn plausibility(
         ));
     }
     if !converged {
-        warnings.push("the correction did not settle within its passes: the pose may be off".to_string());
+        warnings.push(NOT_SETTLED.to_string());
     }
     Ok((expected, warnings))
 }

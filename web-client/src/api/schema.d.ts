@@ -553,7 +553,8 @@ export interface components {
             expected_fre_mm?: number | null;
             /**
              * Format: double
-             * @description RMS FRE of the corrected markers, mm.
+             * @description RMS FRE of the corrected markers, mm; 0 for a `pose`, whose markers
+             *     are placed at the corrected pose (nothing measured is registered).
              */
             fre_mm: number;
             /** @description Correction passes made (0 without a systematic part). */
