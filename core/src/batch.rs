@@ -235,6 +235,118 @@ pub fn solve_x4(accs: &[CrossCovariance; LANES]) -> Result<[Rigid; LANES], Regis
     Ok(out)
 }
 
+/// The sums of [`CrossCovariance`] for four frames at once (structure of
+/// arrays; docs/method.md §3.1), every lane with the same number of
+/// correspondences: each operation is the scalar one on every lane, so
+/// [`Self::solve`] returns, lane by lane, the bits of
+/// [`CrossCovariance::solve`] of the same additions and removals.
+#[derive(Debug, Clone, Copy)]
+pub struct CrossCovariance4 {
+    origin_p: [F4; 3],
+    origin_x: [F4; 3],
+    n: usize,
+    sum_p: [F4; 3],
+    sum_x: [F4; 3],
+    sum_px: M3x4,
+    sum_sq: F4,
+}
+
+/// `a·a` summed as nalgebra's `norm_squared` (`(a₀² + a₁²) + a₂²`).
+#[inline(always)]
+fn norm2_3(a: &[F4; 3]) -> F4 {
+    a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
+}
+
+impl CrossCovariance4 {
+    /// Empty sums with the given origins (lane `k` the `k`-th frame's).
+    #[inline(always)]
+    pub fn new(origin_p: [F4; 3], origin_x: [F4; 3]) -> Self {
+        let zero = F4::splat(0.0);
+        Self { origin_p, origin_x, n: 0, sum_p: [zero; 3], sum_x: [zero; 3], sum_px: [[zero; 3]; 3], sum_sq: zero }
+    }
+
+    /// [`CrossCovariance::add`] on every lane: `p ↦ x`.
+    #[inline(always)]
+    pub fn add(&mut self, p: &[F4; 3], x: &[F4; 3]) {
+        let a: [F4; 3] = std::array::from_fn(|i| p[i] - self.origin_p[i]);
+        let b: [F4; 3] = std::array::from_fn(|i| x[i] - self.origin_x[i]);
+        self.n += 1;
+        for i in 0..3 {
+            self.sum_p[i] = self.sum_p[i] + a[i];
+            self.sum_x[i] = self.sum_x[i] + b[i];
+            for j in 0..3 {
+                self.sum_px[i][j] = self.sum_px[i][j] + a[i] * b[j];
+            }
+        }
+        self.sum_sq = self.sum_sq + (norm2_3(&a) + norm2_3(&b));
+    }
+
+    /// [`CrossCovariance::remove`] on every lane: `p ↦ x`, previously added.
+    #[inline(always)]
+    pub fn remove(&mut self, p: &[F4; 3], x: &[F4; 3]) {
+        let a: [F4; 3] = std::array::from_fn(|i| p[i] - self.origin_p[i]);
+        let b: [F4; 3] = std::array::from_fn(|i| x[i] - self.origin_x[i]);
+        self.n -= 1;
+        for i in 0..3 {
+            self.sum_p[i] = self.sum_p[i] - a[i];
+            self.sum_x[i] = self.sum_x[i] - b[i];
+            for j in 0..3 {
+                self.sum_px[i][j] = self.sum_px[i][j] - a[i] * b[j];
+            }
+        }
+        self.sum_sq = self.sum_sq - (norm2_3(&a) + norm2_3(&b));
+    }
+
+    /// Lane `k` as a scalar [`CrossCovariance`].
+    pub fn lane(&self, k: usize) -> CrossCovariance {
+        let v = |a: &[F4; 3]| Vec3::new(a[0].0[k], a[1].0[k], a[2].0[k]);
+        CrossCovariance::from_parts(
+            v(&self.origin_p),
+            v(&self.origin_x),
+            self.n,
+            v(&self.sum_p),
+            v(&self.sum_x),
+            Mat3::from_fn(|i, j| self.sum_px[i][j].0[k]),
+            self.sum_sq.0[k],
+        )
+    }
+
+    /// [`CrossCovariance::solve`] of every lane (docs/method.md §3.1): the
+    /// centroids, the centred `H` and `E₀` lane-wise in the scalar order,
+    /// the rotation by [`rotation_from_x4`], `T = x̄ − R p̄`; bit for bit the
+    /// scalar solve of each lane, or the error of the first lane that fails.
+    #[inline(always)]
+    pub fn solve(&self) -> Result<[Rigid; LANES], RegistrationError> {
+        if self.n < 3 {
+            return Err(RegistrationError::TooFewMarkers(self.n));
+        }
+        let nf = self.n as f64;
+        let pm: [F4; 3] = self.sum_p.map(|v| v / nf);
+        let xm: [F4; 3] = self.sum_x.map(|v| v / nf);
+        let mut h = self.sum_px;
+        for i in 0..3 {
+            let npm = nf * pm[i];
+            for j in 0..3 {
+                h[i][j] = h[i][j] - npm * xm[j];
+            }
+        }
+        let finite = (0..LANES).all(|k| h.iter().flatten().all(|v| v.0[k].is_finite()) && self.sum_sq.0[k].is_finite());
+        if !finite {
+            return solve_x4(&std::array::from_fn(|k| self.lane(k)));
+        }
+        let start = 0.5 * (self.sum_sq - nf * (norm2_3(&pm) + norm2_3(&xm)));
+        let r = rotation_from_x4(&h, start)?;
+        // T = (x̄ + o_x) − R (p̄ + o_p), nalgebra's product order.
+        let c: [F4; 3] = std::array::from_fn(|i| pm[i] + self.origin_p[i]);
+        let t: [F4; 3] =
+            std::array::from_fn(|i| (xm[i] + self.origin_x[i]) - (r[i][0] * c[0] + r[i][1] * c[1] + r[i][2] * c[2]));
+        Ok(std::array::from_fn(|k| Rigid {
+            rotation: Mat3::from_fn(|i, j| r[i][j].0[k]),
+            translation: Vec3::new(t[0].0[k], t[1].0[k], t[2].0[k]),
+        }))
+    }
+}
+
 /// Writes `m` into lane `k` of `r`.
 #[cold]
 #[inline(never)]
@@ -479,6 +591,75 @@ mod tests {
 
     fn rigid_bits(r: &Rigid) -> Vec<u64> {
         r.rotation.iter().chain(r.translation.iter()).map(|v| v.to_bits()).collect()
+    }
+
+    /// Solves as bits, lane by lane, or the first failing lane's error.
+    type Bits = Result<Vec<Vec<u64>>, RegistrationError>;
+
+    /// Four lanes of `n` correspondences each (lane `k` its own rotation,
+    /// translation and noise; `nan` puts a NaN into lane 2), added to the
+    /// batched and to four scalar sums, then `hide` removed per lane
+    /// (lane-specific points): the solves, bit for bit.
+    fn batched_sums_case(cases: &[(Mat3, [f64; 3]); LANES], pts: &[[f64; 6]], hide: usize, nan: bool) -> (Bits, Bits) {
+        let lane_x = |k: usize, q: &[f64; 6]| {
+            let p = Vec3::new(q[0], q[1], q[2]) * 40.0;
+            let mut x = cases[k].0 * p + Vec3::from(cases[k].1) + Vec3::new(q[3], q[4], q[5]) * 0.1 * (k as f64 + 1.0);
+            if nan && k == 2 {
+                x.y = f64::NAN;
+            }
+            (p, x)
+        };
+        let split = |v: &[Vec3; LANES]| [0, 1, 2].map(|c| F4::from_fn(|k| v[k][c]));
+        let origin_x: [Vec3; LANES] = std::array::from_fn(|k| Vec3::from(cases[k].1));
+        let mut batched = CrossCovariance4::new([F4::splat(1.0), F4::splat(-2.0), F4::splat(0.5)], split(&origin_x));
+        let mut scalar: [CrossCovariance; LANES] =
+            std::array::from_fn(|k| CrossCovariance::new(Vec3::new(1.0, -2.0, 0.5), origin_x[k]));
+        for q in pts {
+            let (p, x): (Vec<Vec3>, Vec<Vec3>) = (0..LANES).map(|k| lane_x(k, q)).unzip();
+            let (p, x) = (std::array::from_fn(|k| p[k]), std::array::from_fn(|k| x[k]));
+            batched.add(&split(&p), &split(&x));
+            for k in 0..LANES {
+                scalar[k].add(&p[k], &x[k]);
+            }
+        }
+        for t in 0..hide.min(pts.len()) {
+            let (p, x): (Vec<Vec3>, Vec<Vec3>) = (0..LANES).map(|k| lane_x(k, &pts[(t + k) % pts.len()])).unzip();
+            let (p, x) = (std::array::from_fn(|k| p[k]), std::array::from_fn(|k| x[k]));
+            batched.remove(&split(&p), &split(&x));
+            for k in 0..LANES {
+                scalar[k].remove(&p[k], &x[k]);
+            }
+        }
+        let expected = scalar.iter().map(|a| a.solve().map(|r| rigid_bits(&r))).collect();
+        let got = batched.solve().map(|r| r.iter().map(rigid_bits).collect::<Vec<_>>());
+        (got, expected)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(500))]
+        /// Tolerance zero: adding and removing on the batched sums and
+        /// solving is the scalar `CrossCovariance` lane by lane, bit for bit
+        /// (or the first failing lane's error), with or without AVX2.
+        #[test]
+        fn batched_sums_are_the_scalar_ones_bit_for_bit(
+            cases in prop::array::uniform4((arb_rotation(), prop::array::uniform3(-2500.0..2500.0f64))),
+            pts in prop::collection::vec(prop::array::uniform6(-1.0..1.0f64), 0..14),
+            hide in 0usize..8,
+            nan in prop::bool::weighted(0.1),
+        ) {
+            let (got, expected) = batched_sums_case(&cases, &pts, hide, nan);
+            prop_assert_eq!(&got, &expected);
+            #[cfg(target_arch = "x86_64")]
+            if has_avx2() {
+                #[target_feature(enable = "avx2")]
+                fn wide(cases: &[(Mat3, [f64; 3]); LANES], pts: &[[f64; 6]], hide: usize, nan: bool) -> (Bits, Bits) {
+                    batched_sums_case(cases, pts, hide, nan)
+                }
+                // SAFETY: the CPU has AVX2.
+                let (got, _) = unsafe { wide(&cases, &pts, hide, nan) };
+                prop_assert_eq!(&got, &expected);
+            }
+        }
     }
 
     proptest! {

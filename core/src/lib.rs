@@ -5,6 +5,7 @@
 
 pub mod angles;
 pub mod batch;
+pub mod batch_angles;
 pub mod calibration_error;
 pub mod correction;
 pub mod correlation;

@@ -60,6 +60,20 @@ impl CrossCovariance {
         }
     }
 
+    /// The sums as they stand (for the batched sums of [`crate::batch::CrossCovariance4`]).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn from_parts(
+        origin_p: Vec3,
+        origin_x: Vec3,
+        n: usize,
+        sum_p: Vec3,
+        sum_x: Vec3,
+        sum_px: Mat3,
+        sum_sq: f64,
+    ) -> Self {
+        Self { origin_p, origin_x, n, sum_p, sum_x, sum_px, sum_sq }
+    }
+
     /// Add the correspondence `p ↦ x`.
     #[inline]
     pub fn add(&mut self, p: &Vec3, x: &Vec3) {

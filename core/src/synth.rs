@@ -213,6 +213,23 @@ impl<'m> FleSampler<'m> {
         self.factor.map_or_else(Vec3::zeros, |l| l * z)
     }
 
+    /// The random part `L z` for given standard normals `z` (zero without a
+    /// random part): [`Self::random_part`] without the drawing.
+    #[cfg(test)]
+    pub(crate) fn random_part_of(&self, z: &Vec3) -> Vec3 {
+        self.factor.map_or_else(Vec3::zeros, |l| l * z)
+    }
+
+    /// The systematic part `f(θ, φ)`, `None` without one.
+    pub(crate) fn systematic(&self) -> Option<&'m Systematic> {
+        self.systematic
+    }
+
+    /// The factor `L` of the random part (`L Lᵀ = Σ`), `None` without one.
+    pub(crate) fn factor(&self) -> Option<&Mat3> {
+        self.factor.as_ref()
+    }
+
     /// The systematic part `f(θ, φ)` of [`Self::fle`] for the tracker-frame
     /// normal `n` (docs/method.md §2, §4), `None` without one.
     #[inline]

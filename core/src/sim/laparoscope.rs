@@ -20,16 +20,28 @@
 //! numbers), so flat and bumpy see the same noise and the same obscured runs;
 //! the noise of a pose is shared across obscuration levels, which
 //! docs/method.md §5 allows (the RMS does not depend on it).
+//!
+//! θ, φ of each IRED's true normal are computed four poses at a time by
+//! [`crate::batch_angles`] (the definitions of docs/method.md §2, within a few
+//! ulp of the C library's `atan2`).
+//!
+//! Random numbers, per pose: the 3 × 12 standard normals `z` of the
+//! perturbation in one call of the bulk ziggurat
+//! ([`super::normal::fill_standard_normal`], marker by marker, x, y, z), then
+//! the first hidden IRED of every level and of the distance sweep.
 
+#[cfg(test)]
+use super::normal::fill_standard_normal;
+use super::normal::fill_standard_normal_inline;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, validate_models};
-use crate::batch::{LANES, has_avx2, solve_x4};
+use crate::batch::{CrossCovariance4, F4, LANES, has_avx2};
+use crate::batch_angles::{eval_x4, theta_phi_deg_x4};
 use crate::geometry::{Rigid, Vec3, centroid};
 use crate::model::ErrorModel;
+#[cfg(test)]
 use crate::registration::CrossCovariance;
 use crate::synth::FleSampler;
-#[cfg(test)]
-use crate::synth::perturb_frame;
 use crate::tool::Tool;
 use rand::Rng;
 use serde::Serialize;
@@ -188,27 +200,38 @@ struct Ring {
     same_normal: Vec<usize>,
     /// Marker indices in azimuth order around the collar centroid (about +z).
     azimuth_order: Vec<usize>,
+    /// [`Self::azimuth_order`] twice, so that a run starting anywhere needs no modulo.
+    azimuth_twice: Vec<usize>,
+    /// The IREDs in every lane (the tool-frame side of the batched sums).
+    bodies_x4: Vec<[F4; 3]>,
     centroid: Vec3,
     target: Vec3,
 }
 
-/// What [`Ring::poses`] keeps of each of the [`LANES`] poses of a batch: the
-/// truth, the measured IREDs, their sums, and the first hidden IRED of every
-/// level (and of the distance sweep, last).
+/// What [`Ring::poses`] keeps of the [`LANES`] poses of a batch: the truth,
+/// the standard normals of each, the measured IREDs and their sums
+/// (structure of arrays, lane `k` the `k`-th pose), and the first hidden
+/// IRED of every level (and of the distance sweep, last) of each.
 struct Lanes {
     truth: [Rigid; LANES],
-    measured: [Vec<Vec3>; LANES],
-    all: [CrossCovariance; LANES],
+    /// Lane `k`'s `3n` normals at `k·3n..(k+1)·3n`.
+    z: Vec<f64>,
+    /// `f(θ, φ)` of each IRED, lane-wise.
+    f: Vec<[F4; 3]>,
+    measured: Vec<[F4; 3]>,
+    all: CrossCovariance4,
     starts: [Vec<usize>; LANES],
 }
 
 impl Lanes {
     fn new(n: usize, levels: usize) -> Self {
-        let zero = CrossCovariance::new(Vec3::zeros(), Vec3::zeros());
+        let zero = [F4::splat(0.0); 3];
         Self {
             truth: [Rigid::identity(); LANES],
-            measured: std::array::from_fn(|_| vec![Vec3::zeros(); n]),
-            all: [zero; LANES],
+            z: vec![0.0; LANES * 3 * n],
+            f: vec![zero; n],
+            measured: vec![zero; n],
+            all: CrossCovariance4::new(zero, zero),
             starts: std::array::from_fn(|_| Vec::with_capacity(levels + 1)),
         }
     }
@@ -252,16 +275,19 @@ impl Ring {
         let mut azimuth_order: Vec<usize> = (0..n).collect();
         azimuth_order.sort_by(|&a, &b| azimuth(a).total_cmp(&azimuth(b)));
         let same_normal = (0..n).map(|i| normals[..i].iter().position(|m| *m == normals[i]).unwrap_or(i)).collect();
-        Ok(Self { bodies, normals, same_normal, azimuth_order, centroid: c, target })
+        let azimuth_twice = azimuth_order.iter().chain(&azimuth_order).copied().collect();
+        let bodies_x4 = bodies.iter().map(|b| [F4::splat(b.x), F4::splat(b.y), F4::splat(b.z)]).collect();
+        Ok(Self { bodies, normals, same_normal, azimuth_order, azimuth_twice, bodies_x4, centroid: c, target })
     }
 
     /// The poses of a chunk (docs/method.md §5 "Laparoscope"), in batches of
     /// [`LANES`]: the random numbers of each pose are drawn in pose order
     /// exactly as [`Self::pose`] draws them (the 3 × 12 normals of the
     /// perturbation, then the first hidden IRED of every level and of the
-    /// distance sweep), then every level's registrations of the batch are
-    /// solved at once ([`solve_x4`], the scalar solve's bits) and the
-    /// squared projected errors added in pose order: the sums of the
+    /// distance sweep); the perturbation, the sums and every level's
+    /// removals and registration run on the four poses at once
+    /// ([`CrossCovariance4`], the scalar operations lane by lane) and the
+    /// squared projected errors are added in pose order: the sums of the
     /// one-pose-at-a-time loop, bit for bit. In 256-bit registers when the
     /// CPU has AVX2.
     #[allow(clippy::too_many_arguments)]
@@ -314,30 +340,14 @@ impl Ring {
         dist_sums: &mut [f64],
     ) -> Result<(), SimError> {
         let n = self.bodies.len();
-        let mut f = Vec::with_capacity(n);
+        let draws = obscured.len() + usize::from(!distances.is_empty());
+        let zero = F4::splat(0.0);
         for batch in poses.chunks(LANES) {
             for (k, truth) in batch.iter().enumerate() {
                 lanes.truth[k] = *truth;
-                // perturb_frame: x_i = R p_i + T + (L z_i + f(θ_i, φ_i)).
-                f.clear();
-                let measured = &mut lanes.measured[k];
-                for i in 0..n {
-                    let e = sampler.random_part(rng);
-                    let fi = if self.same_normal[i] < i {
-                        f[self.same_normal[i]]
-                    } else {
-                        sampler.systematic_part(&truth.rotate(&self.normals[i]))
-                    };
-                    f.push(fi);
-                    measured[i] = truth.apply(&self.bodies[i]) + fi.map_or(e, |fi| e + fi);
-                }
-                let mut all = CrossCovariance::new(self.centroid, truth.apply(&self.centroid));
-                for (p, x) in self.bodies.iter().zip(measured.iter()) {
-                    all.add(p, x);
-                }
-                lanes.all[k] = all;
+                fill_standard_normal_inline(rng, &mut lanes.z[k * 3 * n..(k + 1) * 3 * n]);
                 lanes.starts[k].clear();
-                for _ in 0..obscured.len() + usize::from(!distances.is_empty()) {
+                for _ in 0..draws {
                     lanes.starts[k].push(rng.random_range(0..n));
                 }
             }
@@ -345,24 +355,66 @@ impl Ring {
             let used = batch.len();
             for k in used..LANES {
                 lanes.truth[k] = lanes.truth[used - 1];
-                lanes.all[k] = lanes.all[used - 1];
+                lanes.z.copy_within((used - 1) * 3 * n..used * 3 * n, k * 3 * n);
                 let (head, tail) = lanes.starts.split_at_mut(k);
                 tail[0].clone_from(&head[used - 1]);
-                let (head, tail) = lanes.measured.split_at_mut(k);
-                tail[0].clone_from(&head[used - 1]);
             }
+            // perturb_frame: x_i = R p_i + T + (L z_i + f(θ_i, φ_i)), θ, φ from R n_i.
+            let rot: [[F4; 3]; 3] =
+                std::array::from_fn(|r| std::array::from_fn(|c| F4::from_fn(|k| lanes.truth[k].rotation[(r, c)])));
+            if let Some(s) = sampler.systematic() {
+                // θ, φ and f of each distinct normal R n_i (nalgebra's product order).
+                for i in 0..n {
+                    let same = self.same_normal[i];
+                    lanes.f[i] = if same < i {
+                        lanes.f[same]
+                    } else {
+                        let m = &self.normals[i];
+                        let normal: [F4; 3] =
+                            std::array::from_fn(|r| rot[r][0] * m.x + rot[r][1] * m.y + rot[r][2] * m.z);
+                        let (theta, phi) = theta_phi_deg_x4(&normal);
+                        eval_x4(s, theta, phi)
+                    };
+                }
+            }
+            let tr: [F4; 3] = std::array::from_fn(|r| F4::from_fn(|k| lanes.truth[k].translation[r]));
+            // R p + T in nalgebra's order: ((R_r0 p_0 + R_r1 p_1) + R_r2 p_2) + T_r.
+            let apply = |p: &Vec3| -> [F4; 3] {
+                std::array::from_fn(|r| rot[r][0] * p.x + rot[r][1] * p.y + rot[r][2] * p.z + tr[r])
+            };
+            let m = 3 * n;
+            for i in 0..n {
+                let perfect = apply(&self.bodies[i]);
+                let z: [F4; 3] = std::array::from_fn(|c| F4::from_fn(|k| lanes.z[k * m + 3 * i + c]));
+                let e: [F4; 3] = match sampler.factor() {
+                    Some(l) => std::array::from_fn(|r| l[(r, 0)] * z[0] + l[(r, 1)] * z[1] + l[(r, 2)] * z[2]),
+                    None => [zero; 3],
+                };
+                let fi = lanes.f[i];
+                lanes.measured[i] = std::array::from_fn(|r| {
+                    if sampler.has_systematic() { perfect[r] + (e[r] + fi[r]) } else { perfect[r] + e[r] }
+                });
+            }
+            let c = &self.centroid;
+            let mut all = CrossCovariance4::new([F4::splat(c.x), F4::splat(c.y), F4::splat(c.z)], apply(c));
+            for (p, x) in self.bodies_x4.iter().zip(&lanes.measured) {
+                all.add(p, x);
+            }
+            lanes.all = all;
             let axes: [Vec3; LANES] = [0, 1, 2, 3].map(|k| lanes.truth[k].rotate(&Vec3::z()));
             for (l, (sum, &hide)) in level_sums.iter_mut().zip(obscured).enumerate() {
-                let (est, _) = self.register_obscured_x4(lanes, l, hide)?;
+                let est = self.register_obscured_x4(lanes, l, hide)?;
                 for k in 0..used {
                     *sum += Self::projected_sq(&lanes.truth[k], &est[k], &axes[k], &self.target);
                 }
             }
             if !distances.is_empty() {
-                let (est, seen) = self.register_obscured_x4(lanes, obscured.len(), DISTANCE_SWEEP_OBSCURED)?;
+                let draw = obscured.len();
+                let est = self.register_obscured_x4(lanes, draw, DISTANCE_SWEEP_OBSCURED)?;
                 for k in 0..used {
+                    let seen = self.seen_centroid(lanes.starts[k][draw], DISTANCE_SWEEP_OBSCURED);
                     for (sum, d) in dist_sums.iter_mut().zip(distances) {
-                        *sum += Self::projected_sq(&lanes.truth[k], &est[k], &axes[k], &(seen[k] + Vec3::z() * *d));
+                        *sum += Self::projected_sq(&lanes.truth[k], &est[k], &axes[k], &(seen + Vec3::z() * *d));
                     }
                 }
             }
@@ -371,28 +423,29 @@ impl Ring {
     }
 
     /// [`Self::register_obscured`] of the [`LANES`] poses of a batch, with the
-    /// first hidden IRED of draw `draw` of each.
+    /// first hidden IRED of draw `draw` of each: the `k` IREDs are removed
+    /// from a copy of the batch's sums, one per lane at a time.
     #[inline(always)]
-    fn register_obscured_x4(
-        &self,
-        lanes: &Lanes,
-        draw: usize,
-        k: usize,
-    ) -> Result<([Rigid; LANES], [Vec3; LANES]), SimError> {
-        let n = self.bodies.len();
-        let mut accs = lanes.all;
-        let mut seen = [Vec3::zeros(); LANES];
-        for (lane, acc) in accs.iter_mut().enumerate() {
-            let start = lanes.starts[lane][draw];
-            let mut hidden = Vec3::zeros();
-            for t in 0..k {
-                let i = self.azimuth_order[(start + t) % n];
-                acc.remove(&self.bodies[i], &lanes.measured[lane][i]);
-                hidden += self.bodies[i];
-            }
-            seen[lane] = (self.centroid * n as f64 - hidden) / (n - k) as f64;
+    fn register_obscured_x4(&self, lanes: &Lanes, draw: usize, k: usize) -> Result<[Rigid; LANES], SimError> {
+        let mut acc = lanes.all;
+        for t in 0..k {
+            let idx: [usize; LANES] = std::array::from_fn(|lane| self.azimuth_twice[lanes.starts[lane][draw] + t]);
+            let p: [F4; 3] = std::array::from_fn(|c| F4::from_fn(|lane| self.bodies[idx[lane]][c]));
+            let x: [F4; 3] = std::array::from_fn(|c| F4::from_fn(|lane| lanes.measured[idx[lane]][c].0[lane]));
+            acc.remove(&p, &x);
         }
-        Ok((solve_x4(&accs)?, seen))
+        Ok(acc.solve()?)
+    }
+
+    /// The collar-frame centroid of the IREDs seen when the run of `k` starting
+    /// at azimuth position `start` is hidden (as [`Self::register_obscured`] computes it).
+    fn seen_centroid(&self, start: usize, k: usize) -> Vec3 {
+        let n = self.bodies.len();
+        let mut hidden = Vec3::zeros();
+        for t in 0..k {
+            hidden += self.bodies[self.azimuth_order[(start + t) % n]];
+        }
+        (self.centroid * n as f64 - hidden) / (n - k) as f64
     }
 
     /// Hides the run of `k` IREDs in azimuth order starting at a uniformly
@@ -446,11 +499,16 @@ impl Ring {
         level_sums: &mut [f64],
         dist_sums: &mut [f64],
     ) -> Result<(), SimError> {
-        for i in 0..self.bodies.len() {
+        let n = self.bodies.len();
+        let mut z = vec![0.0; 3 * n];
+        fill_standard_normal(rng, &mut z);
+        for i in 0..n {
             b.perfect[i] = truth.apply(&self.bodies[i]);
             b.normals[i] = truth.rotate(&self.normals[i]);
+            let e = sampler.random_part_of(&Vec3::new(z[3 * i], z[3 * i + 1], z[3 * i + 2]));
+            let f = sampler.systematic().map(|s| crate::batch_angles::systematic_part_x4_reference(s, &b.normals[i]));
+            b.measured[i] = b.perfect[i] + f.map_or(e, |f| e + f);
         }
-        perturb_frame(sampler, &b.perfect, &b.normals, rng, &mut b.measured);
         let axis = truth.rotate(&Vec3::z());
         let mut all = CrossCovariance::new(self.centroid, truth.apply(&self.centroid));
         for (p, x) in self.bodies.iter().zip(&b.measured) {
