@@ -30,9 +30,7 @@
 //! ([`super::normal::fill_standard_normal`], marker by marker, x, y, z), then
 //! the first hidden IRED of every level and of the distance sweep.
 
-#[cfg(test)]
 use super::normal::fill_standard_normal;
-use super::normal::fill_standard_normal_inline;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, validate_models};
 use crate::batch::{CrossCovariance4, F4, LANES, has_avx2};
@@ -139,18 +137,29 @@ pub fn simulate_laparoscope(
     let chunks = run_chunks(poses.len(), POSES_PER_CHUNK, seed, progress, |chunk| {
         let mut level_sums = vec![0.0; cells * n_levels];
         let mut dist_sums = vec![0.0; cells * n_dist];
+        // Every cell would draw the same numbers from the chunk's stream
+        // (common random numbers): draw them once per IRED count.
+        let mut draws: Vec<Draws> = Vec::new();
+        let starts_per_pose = n_levels + usize::from(n_dist > 0);
         for (c, ring) in rings.iter().enumerate() {
-            let mut lanes = Lanes::new(ring.bodies.len(), n_levels);
+            let n = ring.bodies.len();
+            let d = match draws.iter().position(|d| d.n == n) {
+                Some(i) => i,
+                None => {
+                    draws.push(Draws::new(&mut chunk.rng(), n, chunk.items.len(), starts_per_pose));
+                    draws.len() - 1
+                }
+            };
+            let mut lanes = Lanes::new(n, n_levels);
             for (k, sampler) in samplers.iter().enumerate() {
                 let cell = c * models.len() + k;
-                let mut rng = chunk.rng();
                 ring.poses(
                     &poses[chunk.items.clone()],
                     sampler,
                     obscured,
                     distances,
                     &mut lanes,
-                    &mut rng,
+                    &draws[d],
                     &mut level_sums[cell * n_levels..(cell + 1) * n_levels],
                     &mut dist_sums[cell * n_dist..(cell + 1) * n_dist],
                 )?;
@@ -237,6 +246,33 @@ impl Lanes {
     }
 }
 
+/// The random numbers of a chunk's poses for a collar of `n` IREDs, drawn
+/// once from the chunk's stream in pose order — per pose the `3n` standard
+/// normals of the perturbation, then the first hidden IRED of every level
+/// and of the distance sweep — and shared by every collar of `n` IREDs and
+/// every model (the common random numbers of docs/method.md §5): each of
+/// them would draw exactly these from a fresh copy of the stream.
+struct Draws {
+    n: usize,
+    starts_per_pose: usize,
+    z: Vec<f64>,
+    starts: Vec<usize>,
+}
+
+impl Draws {
+    fn new<R: Rng>(rng: &mut R, n: usize, poses: usize, starts_per_pose: usize) -> Self {
+        let mut z = vec![0.0; poses * 3 * n];
+        let mut starts = Vec::with_capacity(poses * starts_per_pose);
+        for pose in z.chunks_exact_mut(3 * n) {
+            fill_standard_normal(rng, pose);
+            for _ in 0..starts_per_pose {
+                starts.push(rng.random_range(0..n));
+            }
+        }
+        Self { n, starts_per_pose, z, starts }
+    }
+}
+
 /// Per-chunk buffers, reused across poses (no allocation per pose).
 #[cfg(test)]
 struct Buffers {
@@ -281,9 +317,9 @@ impl Ring {
     }
 
     /// The poses of a chunk (docs/method.md §5 "Laparoscope"), in batches of
-    /// [`LANES`]: the random numbers of each pose are drawn in pose order
-    /// exactly as [`Self::pose`] draws them (the 3 × 12 normals of the
-    /// perturbation, then the first hidden IRED of every level and of the
+    /// [`LANES`]: the random numbers of each pose come from `draws`, drawn in
+    /// pose order exactly as [`Self::pose`] draws them (the 3 × 12 normals of
+    /// the perturbation, then the first hidden IRED of every level and of the
     /// distance sweep); the perturbation, the sums and every level's
     /// removals and registration run on the four poses at once
     /// ([`CrossCovariance4`], the scalar operations lane by lane) and the
@@ -291,14 +327,14 @@ impl Ring {
     /// one-pose-at-a-time loop, bit for bit. In 256-bit registers when the
     /// CPU has AVX2.
     #[allow(clippy::too_many_arguments)]
-    fn poses<R: Rng>(
+    fn poses(
         &self,
         poses: &[Rigid],
         sampler: &FleSampler<'_>,
         obscured: &[usize],
         distances: &[f64],
         lanes: &mut Lanes,
-        rng: &mut R,
+        draws: &Draws,
         level_sums: &mut [f64],
         dist_sums: &mut [f64],
     ) -> Result<(), SimError> {
@@ -306,50 +342,50 @@ impl Ring {
         if has_avx2() {
             #[target_feature(enable = "avx2")]
             #[allow(clippy::too_many_arguments)]
-            fn avx2<R: Rng>(
+            fn avx2(
                 ring: &Ring,
                 poses: &[Rigid],
                 sampler: &FleSampler<'_>,
                 obscured: &[usize],
                 distances: &[f64],
                 lanes: &mut Lanes,
-                rng: &mut R,
+                draws: &Draws,
                 level_sums: &mut [f64],
                 dist_sums: &mut [f64],
             ) -> Result<(), SimError> {
-                ring.poses_body(poses, sampler, obscured, distances, lanes, rng, level_sums, dist_sums)
+                ring.poses_body(poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums)
             }
             // SAFETY: the CPU has AVX2 (checked at run time).
-            return unsafe { avx2(self, poses, sampler, obscured, distances, lanes, rng, level_sums, dist_sums) };
+            return unsafe { avx2(self, poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums) };
         }
-        self.poses_body(poses, sampler, obscured, distances, lanes, rng, level_sums, dist_sums)
+        self.poses_body(poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums)
     }
 
     /// [`Self::poses`], inlined into the AVX2 and the baseline builds.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn poses_body<R: Rng>(
+    fn poses_body(
         &self,
         poses: &[Rigid],
         sampler: &FleSampler<'_>,
         obscured: &[usize],
         distances: &[f64],
         lanes: &mut Lanes,
-        rng: &mut R,
+        draws: &Draws,
         level_sums: &mut [f64],
         dist_sums: &mut [f64],
     ) -> Result<(), SimError> {
         let n = self.bodies.len();
-        let draws = obscured.len() + usize::from(!distances.is_empty());
+        assert_eq!(draws.n, n, "draws for another IRED count");
         let zero = F4::splat(0.0);
-        for batch in poses.chunks(LANES) {
+        let spp = draws.starts_per_pose;
+        for (b, batch) in poses.chunks(LANES).enumerate() {
             for (k, truth) in batch.iter().enumerate() {
+                let pose = b * LANES + k;
                 lanes.truth[k] = *truth;
-                fill_standard_normal_inline(rng, &mut lanes.z[k * 3 * n..(k + 1) * 3 * n]);
+                lanes.z[k * 3 * n..(k + 1) * 3 * n].copy_from_slice(&draws.z[pose * 3 * n..(pose + 1) * 3 * n]);
                 lanes.starts[k].clear();
-                for _ in 0..draws {
-                    lanes.starts[k].push(rng.random_range(0..n));
-                }
+                lanes.starts[k].extend_from_slice(&draws.starts[pose * spp..(pose + 1) * spp]);
             }
             // Spare lanes repeat the last pose; their results are dropped.
             let used = batch.len();
@@ -568,8 +604,8 @@ mod tests {
                     let (mut a, mut b) = ((vec![0.0; 3], vec![0.0; 3]), (vec![0.0; 3], vec![0.0; 3]));
                     let mut rng = crate::sim::parallel::chunk_rng(4, 2);
                     let mut lanes = Lanes::new(12, 3);
-                    ring.poses(&poses, &sampler, &levels, &distances, &mut lanes, &mut rng, &mut a.0, &mut a.1)
-                        .unwrap();
+                    let draws = Draws::new(&mut rng, 12, poses.len(), levels.len() + 1);
+                    ring.poses(&poses, &sampler, &levels, &distances, &mut lanes, &draws, &mut a.0, &mut a.1).unwrap();
                     let after_a: u64 = rng.random();
                     let mut rng = crate::sim::parallel::chunk_rng(4, 2);
                     let mut buffers = Buffers::new(12);
