@@ -242,6 +242,24 @@ impl Prepared {
     }
 }
 
+/// Asks the CPU to bring the cache lines of `record` closer (a hint, no
+/// effect on any result; nothing off x86-64).
+#[inline(always)]
+fn prefetch<T>(record: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let p = (record as *const T).cast::<i8>();
+        // Every line the record touches (it need not start on a line).
+        for offset in (0..size_of::<T>()).step_by(64).chain([size_of::<T>().saturating_sub(1)]) {
+            // SAFETY: a prefetch never faults; `p + offset` is inside `record`.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(offset)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = record;
+}
+
 /// Inputs shared by every repeat.
 struct Setup<'a> {
     /// Tool points relative to their centroid `p̄`.
@@ -255,7 +273,9 @@ struct Setup<'a> {
 struct Scratch {
     /// Poses per repeat.
     n_poses: usize,
-    perm: Vec<usize>,
+    /// The sweep's frame indices (u32: 4 bytes per frame keep a sweep's
+    /// permutation in the L1 cache).
+    perm: Vec<u32>,
     swaps: Vec<usize>,
     /// The frame drawn for each pose of the repeat.
     frames: Vec<usize>,
@@ -274,7 +294,7 @@ impl Scratch {
     fn new(n_frames: usize, n_poses: usize, n_markers: usize) -> Self {
         Self {
             n_poses,
-            perm: (0..n_frames).collect(),
+            perm: (0..n_frames).map(|i| u32::try_from(i).expect("a sweep of fewer than 2³² frames")).collect(),
             swaps: Vec::with_capacity(n_poses),
             frames: Vec::with_capacity(n_poses),
             rotations: Vec::with_capacity(n_poses.div_ceil(LANES)),
@@ -324,7 +344,11 @@ impl Setup<'_> {
         for k in 0..n_poses {
             let j = rng.random_range(k..self.poses.len());
             s.perm.swap(k, j);
-            s.frames.push(s.perm[k]);
+            let frame = s.perm[k] as usize;
+            s.frames.push(frame);
+            // The frame's record is read only when its batch is registered,
+            // after every draw of the repeat: fetch it meanwhile.
+            prefetch(&model.frames[frame]);
             fill_standard_normal_inline(rng, &mut s.z);
             let (batch, lane) = (k / LANES, k % LANES);
             let last = k + 1 == n_poses;
@@ -525,7 +549,7 @@ mod tests {
         for k in 0..s.n_poses {
             let j = rng.random_range(k..setup.poses.len());
             s.perm.swap(k, j);
-            let frame = s.perm[k];
+            let frame = s.perm[k] as usize;
             let (mut pz, mut z_sum) = (Mat3::zeros(), Vec3::zeros());
             fill_standard_normal(rng, &mut z);
             for (p, z) in setup.centred.iter().zip(z.chunks_exact(3)) {
