@@ -116,56 +116,115 @@ pub fn stat(values: impl IntoIterator<Item = f64>) -> Option<Stat> {
 ///   `|x_j − x_(j−1)| / (t_j − t_(j−1))`; undefined (no sample) for the first
 ///   frame, after a gap in that marker, or when the time step is not positive.
 pub fn session_stats(tool: &Tool, frames: &MarkerFrames) -> Result<SessionStats, SessionStatsError> {
-    if tool.markers.len() != frames.n_markers {
-        return Err(SessionStatsError::MarkerCountMismatch { tool: tool.markers.len(), frames: frames.n_markers });
-    }
-    let positions = tool.positions();
-    let normals: Vec<Option<Vec3>> = tool.markers.iter().map(|m| m.normal).collect();
-    let with_normals = normals.iter().any(Option::is_some);
-    let [mut x, mut y, mut z, mut theta, mut phi, mut speeds] = [Accumulator::default(); 6];
+    let mut stats = SessionStatsBuilder::new(tool, frames.n_markers)?;
     for j in 0..frames.len() {
         let (measured, seen) = frames.frame(j);
-        check_finite(frames, j)?;
+        stats.push(frames.times[j], measured, seen)?;
+    }
+    Ok(stats.finish())
+}
+
+/// [`session_stats`] frame by frame, for frames that are never all in memory
+/// as [`MarkerFrames`] (an upload being parsed, a stored blob): push the
+/// frames in order, then [`finish`](Self::finish). Same statistics, bit for bit.
+#[derive(Debug, Clone)]
+pub struct SessionStatsBuilder {
+    positions: Vec<Vec3>,
+    /// The distinct tool normals, and for each marker the index of its own.
+    normals: Vec<Vec3>,
+    normal_of: Vec<Option<usize>>,
+    /// θ, φ of each distinct normal in the current frame, computed once.
+    angles: Vec<Option<(f64, f64)>>,
+    acc: [Accumulator; 6],
+    frame: usize,
+    previous: Option<(f64, Vec<Vec3>, Vec<bool>)>,
+}
+
+impl SessionStatsBuilder {
+    /// A builder for frames of `n_markers` columns recorded with `tool`
+    /// (one column per tool marker, else an error).
+    pub fn new(tool: &Tool, n_markers: usize) -> Result<Self, SessionStatsError> {
+        if tool.markers.len() != n_markers {
+            return Err(SessionStatsError::MarkerCountMismatch { tool: tool.markers.len(), frames: n_markers });
+        }
+        let mut normals: Vec<Vec3> = Vec::new();
+        let normal_of = tool
+            .markers
+            .iter()
+            .map(|m| {
+                m.normal.map(|n| {
+                    normals.iter().position(|d| *d == n).unwrap_or_else(|| {
+                        normals.push(n);
+                        normals.len() - 1
+                    })
+                })
+            })
+            .collect();
+        Ok(Self {
+            positions: tool.positions(),
+            angles: vec![None; normals.len()],
+            normals,
+            normal_of,
+            acc: [Accumulator::default(); 6],
+            frame: 0,
+            previous: None,
+        })
+    }
+
+    /// Adds the next frame: time `t`, positions (zero where not seen) and
+    /// seen mask, one entry per tool marker. A non-finite time or seen
+    /// position is an error naming the frame.
+    pub fn push(&mut self, t: f64, measured: &[Vec3], seen: &[bool]) -> Result<(), SessionStatsError> {
+        let j = self.frame;
+        let finite = t.is_finite()
+            && measured.iter().zip(seen).filter(|(_, s)| **s).all(|(p, _)| p.iter().all(|v| v.is_finite()));
+        if !finite {
+            return Err(SessionStatsError::NonFinite(j));
+        }
+        let [x, y, z, theta, phi, speeds] = &mut self.acc;
         for p in measured.iter().zip(seen).filter(|(_, s)| **s).map(|(p, _)| p) {
             x.push(p.x);
             y.push(p.y);
             z.push(p.z);
         }
-        if with_normals && frames.seen_count(j) >= 3 {
-            let pairs = positions.iter().zip(measured).zip(seen).filter(|(_, s)| **s).map(|(pair, _)| pair);
+        if !self.normals.is_empty() && seen.iter().filter(|s| **s).count() >= 3 {
+            let pairs = self.positions.iter().zip(measured).zip(seen).filter(|(_, s)| **s).map(|(pair, _)| pair);
             if let Ok(pose) = register_pairs(pairs) {
-                for n in normals.iter().zip(seen).filter(|(_, s)| **s).filter_map(|(n, _)| n.as_ref()) {
-                    let n = pose.rotate(n);
-                    theta.push(theta_deg(&n));
-                    phi.push(phi_deg(&n));
+                // Markers sharing a normal share θ and φ: each distinct normal is rotated once.
+                self.angles.fill(None);
+                for d in self.normal_of.iter().zip(seen).filter(|(_, s)| **s).filter_map(|(d, _)| *d) {
+                    let (t, p) = *self.angles[d].get_or_insert_with(|| {
+                        let n = pose.rotate(&self.normals[d]);
+                        (theta_deg(&n), phi_deg(&n))
+                    });
+                    theta.push(t);
+                    phi.push(p);
                 }
             }
         }
-        if j > 0 {
-            let (previous, seen_before) = frames.frame(j - 1);
-            let dt = frames.times[j] - frames.times[j - 1];
-            for i in (0..frames.n_markers).filter(|&i| seen[i] && seen_before[i]) {
-                if let Some(s) = speed(&previous[i], &measured[i], dt) {
-                    speeds.push(s);
+        match &mut self.previous {
+            Some((t_before, previous, seen_before)) => {
+                let dt = t - *t_before;
+                for i in (0..measured.len()).filter(|&i| seen[i] && seen_before[i]) {
+                    if let Some(s) = speed(&previous[i], &measured[i], dt) {
+                        speeds.push(s);
+                    }
                 }
+                *t_before = t;
+                previous.copy_from_slice(measured);
+                seen_before.copy_from_slice(seen);
             }
+            None => self.previous = Some((t, measured.to_vec(), seen.to_vec())),
         }
+        self.frame += 1;
+        Ok(())
     }
-    Ok(SessionStats {
-        x: x.finish(),
-        y: y.finish(),
-        z: z.finish(),
-        theta: theta.finish(),
-        phi: phi.finish(),
-        speed: speeds.finish(),
-    })
-}
 
-fn check_finite(frames: &MarkerFrames, j: usize) -> Result<(), SessionStatsError> {
-    let (measured, seen) = frames.frame(j);
-    let finite = frames.times[j].is_finite()
-        && measured.iter().zip(seen).filter(|(_, s)| **s).all(|(p, _)| p.iter().all(|v| v.is_finite()));
-    if finite { Ok(()) } else { Err(SessionStatsError::NonFinite(j)) }
+    /// The statistics of the frames pushed.
+    pub fn finish(&self) -> SessionStats {
+        let [x, y, z, theta, phi, speed] = self.acc.map(|a| a.finish());
+        SessionStats { x, y, z, theta, phi, speed }
+    }
 }
 
 #[cfg(test)]
