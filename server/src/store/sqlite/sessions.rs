@@ -1,6 +1,9 @@
-//! Queries of the `sessions` table. The frames are stored whole in the `data`
-//! column in the [`frame_blob`](crate::store::frame_blob) layout; every other
-//! column is metadata read without the blob. Records: [`crate::store::sessions`].
+//! Queries of the `sessions` table and its `session_chunks`: the frames, in
+//! the [`frame_blob`](crate::store::frame_blob) layout, are stored in chunks
+//! of at most [`CHUNK_BYTES`] (migration 0006: SQLite copies a bound value and
+//! builds a record of it, per value, so a chunk costs a constant, where a
+//! whole blob cost two more copies of the frames); every column of
+//! `sessions` is metadata read without them. Records: [`crate::store::sessions`].
 
 use super::{BEGIN_WRITE, Db, StoreError, now_rfc3339};
 use crate::store::sessions::{NewSession, SessionRow};
@@ -13,6 +16,9 @@ macro_rules! columns {
          marker_ids, ignored_labels, stats, created_at"
     };
 }
+
+/// The largest chunk of a session's frames.
+pub const CHUNK_BYTES: usize = 4 << 20;
 
 fn to_json(v: &impl serde::Serialize) -> Result<String, StoreError> {
     serde_json::to_string(v).map_err(|e| StoreError::Corrupt(format!("cannot serialise: {e}")))
@@ -37,8 +43,8 @@ pub(super) async fn insert(db: &Db, new: NewSession) -> Result<i64, StoreError> 
     }
     let (id,): (i64,) = sqlx::query_as(
         "INSERT INTO sessions (tracker, tool, kind, format, frame_count, marker_count, frame_rate_hz, seen_fraction, \
-         sha256, marker_ids, ignored_labels, stats, data, created_at) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) RETURNING id",
+         sha256, marker_ids, ignored_labels, stats, created_at) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13) RETURNING id",
     )
     .bind(&new.tracker)
     .bind(&new.tool)
@@ -52,10 +58,17 @@ pub(super) async fn insert(db: &Db, new: NewSession) -> Result<i64, StoreError> 
     .bind(marker_ids)
     .bind(ignored)
     .bind(stats)
-    .bind(new.data)
     .bind(now_rfc3339())
     .fetch_one(&mut *tx)
     .await?;
+    for (seq, chunk) in new.data.chunks(CHUNK_BYTES).enumerate() {
+        sqlx::query("INSERT INTO session_chunks (session_id, seq, bytes) VALUES ($1, $2, $3)")
+            .bind(id)
+            .bind(seq as i64)
+            .bind(chunk)
+            .execute(&mut *tx)
+            .await?;
+    }
     tx.commit().await?;
     Ok(id)
 }
@@ -90,17 +103,30 @@ pub(super) async fn delete(db: &Db, id: i64) -> Result<bool, StoreError> {
 /// The metadata and the encoded frames of session `id`, if any (decode the
 /// blob with [`frame_blob::decode`], off the async workers for big sessions).
 pub(super) async fn get_with_blob(db: &Db, id: i64) -> Result<Option<(SessionRow, Vec<u8>)>, StoreError> {
-    #[derive(sqlx::FromRow)]
-    struct WithBlob {
-        #[sqlx(flatten)]
-        row: RawSessionRow,
-        data: Vec<u8>,
-    }
-    let row: Option<WithBlob> = sqlx::query_as(concat!("SELECT ", columns!(), ", data FROM sessions WHERE id = $1"))
+    use futures::TryStreamExt;
+    // One read transaction: the row and its chunks from the same snapshot.
+    let mut tx = db.begin().await?;
+    let row: Option<RawSessionRow> = sqlx::query_as(concat!("SELECT ", columns!(), " FROM sessions WHERE id = $1"))
         .bind(id)
-        .fetch_optional(db)
+        .fetch_optional(&mut *tx)
         .await?;
-    row.map(|r| Ok((SessionRow::try_from(r.row)?, r.data))).transpose()
+    let Some(row) = row else { return Ok(None) };
+    let (size,): (i64,) =
+        sqlx::query_as("SELECT coalesce(sum(length(bytes)), 0) FROM session_chunks WHERE session_id = $1")
+            .bind(id)
+            .fetch_one(&mut *tx)
+            .await?;
+    let mut blob = Vec::with_capacity(usize::try_from(size).unwrap_or(0));
+    let mut chunks =
+        sqlx::query_scalar::<_, Vec<u8>>("SELECT bytes FROM session_chunks WHERE session_id = $1 ORDER BY seq")
+            .bind(id)
+            .fetch(&mut *tx);
+    while let Some(chunk) = chunks.try_next().await? {
+        blob.extend_from_slice(&chunk);
+    }
+    drop(chunks);
+    tx.commit().await?;
+    Ok(Some((SessionRow::try_from(row)?, blob)))
 }
 
 #[cfg(test)]
@@ -112,12 +138,78 @@ mod tests {
         let (dir, db) = open_sqlite().await;
         let id = db.insert_session(fixture_session()).await.unwrap();
         let pool = super::super::SqliteStore::open(&dir.path().join("t.db"), false).await.unwrap();
-        sqlx::query("UPDATE sessions SET data = $1 WHERE id = $2")
+        sqlx::query("UPDATE session_chunks SET bytes = $1 WHERE session_id = $2")
             .bind(vec![1u8, 2, 3])
             .bind(id)
             .execute(&pool.pool)
             .await
             .unwrap();
         assert!(matches!(db.load_session(id).await, Err(crate::store::StoreError::Corrupt(_))));
+    }
+
+    /// Frames larger than a chunk are stored in several and read back whole.
+    #[tokio::test]
+    async fn frames_span_chunks() {
+        let (dir, db) = open_sqlite().await;
+        let mut new = fixture_session();
+        new.data = (0..super::CHUNK_BYTES * 2 + 12_345).map(|k| (k % 251) as u8).collect();
+        let id = db.insert_session(new.clone()).await.unwrap();
+        let store = super::super::SqliteStore::open(&dir.path().join("t.db"), false).await.unwrap();
+        let (chunks,): (i64,) = sqlx::query_as("SELECT count(*) FROM session_chunks WHERE session_id = $1")
+            .bind(id)
+            .fetch_one(&store.pool)
+            .await
+            .unwrap();
+        assert_eq!(chunks, 3);
+        let (_, blob) = db.session_with_blob(id).await.unwrap().unwrap();
+        assert!(blob == new.data, "the chunks concatenate to the stored frames");
+        assert!(db.delete_session(id).await.unwrap());
+        let (left,): (i64,) =
+            sqlx::query_as("SELECT count(*) FROM session_chunks").fetch_one(&store.pool).await.unwrap();
+        assert_eq!(left, 0, "deleting a session deletes its chunks");
+    }
+
+    /// A database of the layout before chunks (frames in `sessions.data`)
+    /// keeps its sessions through migration 0006.
+    #[tokio::test]
+    async fn sessions_stored_whole_survive_the_chunk_migration() {
+        let dir = tempfile::tempdir().unwrap();
+        let old = dir.path().join("migrations");
+        std::fs::create_dir(&old).unwrap();
+        let all = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../migrations/sqlite");
+        for version in [
+            "0001_init",
+            "0002_jobs",
+            "0003_sessions_ignored_labels",
+            "0004_drop_jobs_lease_index",
+            "0005_jobs_submitted_by",
+        ] {
+            std::fs::copy(all.join(format!("{version}.sql")), old.join(format!("{version}.sql"))).unwrap();
+        }
+        let path = dir.path().join("t.db");
+        let url = format!("sqlite://{}?mode=rwc", path.display());
+        let pool = sqlx::SqlitePool::connect(&url).await.unwrap();
+        sqlx::migrate::Migrator::new(old.as_path()).await.unwrap().run(&pool).await.unwrap();
+        let new = fixture_session();
+        for sql in [
+            "INSERT INTO trackers (name, created_at) VALUES ('trk', '2026-01-01T00:00:00.000Z')",
+            "INSERT INTO tools (name, json, created_at) VALUES ('tri', '{}', '2026-01-01T00:00:00.000Z')",
+        ] {
+            sqlx::query(sql).execute(&pool).await.unwrap();
+        }
+        sqlx::query(
+            "INSERT INTO sessions (id, tracker, tool, kind, format, frame_count, marker_count, sha256, marker_ids, \
+             data, created_at) VALUES (7, 'trk', 'tri', 'markers', 'synthetic', 1, 3, 'x', '[\"A\",\"B\",\"C\"]', $1, \
+             '2026-01-01T00:00:00.000Z')",
+        )
+        .bind(&new.data)
+        .execute(&pool)
+        .await
+        .unwrap();
+        pool.close().await;
+        let db: crate::store::Db = std::sync::Arc::new(super::super::SqliteStore::open(&path, false).await.unwrap());
+        let (_, blob) = db.session_with_blob(7).await.unwrap().unwrap();
+        assert!(blob == new.data);
+        db.load_session(7).await.unwrap();
     }
 }
