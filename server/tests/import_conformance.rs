@@ -60,7 +60,9 @@ fn labels(rel: &str) -> Vec<String> {
 
 fn markers(s: ParsedSession) -> (MarkerFrames, Option<f64>, Vec<String>) {
     match s {
-        ParsedSession::Markers { frames, frame_rate_hz, ignored_labels, .. } => (frames, frame_rate_hz, ignored_labels),
+        ParsedSession::Markers { frames, frame_rate_hz, ignored_labels, .. } => {
+            (frames.to_frames(), frame_rate_hz, ignored_labels)
+        }
         ParsedSession::Poses { .. } => panic!("expected markers"),
     }
 }

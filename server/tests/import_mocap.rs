@@ -137,10 +137,10 @@ fn vicon(tool: &Tool, rec: &[Vec<Option<Vec3>>]) -> String {
     out
 }
 
-fn markers(s: &ParsedSession) -> (&trackerr_core::frames::MarkerFrames, Option<f64>, &[String]) {
+fn markers(s: &ParsedSession) -> (trackerr_core::frames::MarkerFrames, Option<f64>, &[String]) {
     match s {
         ParsedSession::Markers { frames, frame_rate_hz, ignored_labels, .. } => {
-            (frames, *frame_rate_hz, ignored_labels)
+            (frames.to_frames(), *frame_rate_hz, ignored_labels)
         }
         ParsedSession::Poses { .. } => panic!("not markers"),
     }

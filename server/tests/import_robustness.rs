@@ -3,7 +3,8 @@
 //! conformance recordings (C3D, n3d, PLUS) and of small valid CSV/JSON
 //! inputs (the CSV layouts, NDI CSV, OptiTrack, Vicon), fed to every
 //! format. `parse` must return `Ok` or a clean `Err`, never panic (proptest
-//! reports a panic as a failure), and every `Ok` must be self-consistent.
+//! reports a panic as a failure), every `Ok` must be self-consistent, and
+//! the same body streamed in small chunks (`parse_reader`) gives the same result.
 
 use proptest::prelude::*;
 use std::collections::BTreeMap;
@@ -11,7 +12,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 use trackerr_core::Vec3;
 use trackerr_core::tool::{Marker, Tool};
-use trackerr_server::import::{Format, ImportError, Limits, Options, ParsedSession, parse_with};
+use trackerr_server::import::{Format, ImportError, Limits, Options, ParsedSession, parse_reader, parse_with};
 
 fn data(rel: &str) -> Vec<u8> {
     std::fs::read(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../testdata").join(rel)).unwrap()
@@ -123,8 +124,17 @@ fn parse_as(format: Format, bytes: &[u8], tool: Option<&Tool>) -> Result<ParsedS
 fn parse_all(bytes: &[u8]) {
     for f in Format::ALL {
         for t in [Some(tool()), Some(tool41()), None] {
-            if let Ok(s) = parse_as(f, bytes, t) {
-                check(&s);
+            let whole = parse_as(f, bytes, t);
+            if let Ok(s) = &whole {
+                check(s);
+            }
+            // A streamed body (chunks of any size, lines straddling them) parses the same.
+            for chunk in [1, 7, 64] {
+                let options =
+                    Options { transform: (f == Format::Plus).then(|| "ToolToTracker".into()), ..Options::default() };
+                let streamed =
+                    parse_reader(f, std::io::BufReader::with_capacity(chunk, bytes), t, &options, &Limits::default());
+                assert_eq!(format!("{streamed:?}"), format!("{whole:?}"), "{f} in chunks of {chunk}");
             }
         }
     }
@@ -134,6 +144,7 @@ fn parse_all(bytes: &[u8]) {
 fn check(s: &ParsedSession) {
     match s {
         ParsedSession::Markers { frames, marker_ids, .. } => {
+            let frames = &frames.to_frames();
             assert!(!frames.is_empty());
             assert_eq!(marker_ids.len(), frames.n_markers);
             assert_eq!(frames.positions.len(), frames.len() * frames.n_markers);

@@ -257,6 +257,7 @@ fn poses_of(parsed: ParsedSession, tool: Option<&Tool>) -> Result<Session, Strin
             Ok(Session { frames: frames.poses.len(), poses: frames.poses, pose_frames: None, visible: None })
         }
         ParsedSession::Markers { frames, .. } => {
+            let frames = frames.to_frames();
             let tool = tool.ok_or("a marker session needs the tool: pass --tool TOOL.json (or TOOL.rom)")?;
             let (poses, used) = register_frames(&tool.positions(), &frames);
             if poses.is_empty() {

@@ -11,9 +11,10 @@
 //! [`Config::max_upload_samples`](crate::config::Config::max_upload_samples))
 //! and stored in one transaction: a refused upload leaves nothing behind.
 //!
-//! Memory (docs/reliability.md, "Memory"): the body buffer grows as bytes
-//! arrive, from at most [`INITIAL_BODY_RESERVE`] (a declared
-//! `Content-Length` is never trusted for sizing), and the frames of
+//! Memory (docs/reliability.md, "Memory"): the body is never held whole; it
+//! is handed to the parser chunk by chunk as it arrives, at most
+//! [`CHUNKS_AHEAD`](crate::import::stream::CHUNKS_AHEAD) chunks ahead (a
+//! declared `Content-Length` is never trusted for sizing), and the frames of
 //! `GET /sessions/{id}/frames` are streamed in chunks of about
 //! [`FRAMES_CHUNK_BYTES`] encoded straight from the stored blob, so neither
 //! grows with a client's claims or the JSON size.
@@ -21,10 +22,11 @@
 use super::error::{ApiError, problem, problem_response};
 use super::extract::{ApiPath, ApiQuery};
 use super::{API_BASE, AppState};
+use crate::import::stream::{Chunk, ChunkReader};
 use crate::import::{self, Format, ImportError, ParsedSession};
 use crate::store::StoreError;
 use crate::store::frame_blob;
-use crate::store::sessions::{NewSession, SessionData, SessionRow};
+use crate::store::sessions::{NewSession, SessionRow};
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{DefaultBodyLimit, State};
@@ -33,15 +35,13 @@ use axum::response::{IntoResponse, Response};
 use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use trackerr_api::problem::{FieldError, Problem};
+use trackerr_api::session::SessionKind;
 use trackerr_api::session::{FramesDocument, Session};
 use trackerr_core::tool::Tool;
 use utoipa::IntoParams;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-/// The most bytes reserved for an upload body before any arrive; the buffer
-/// grows from there as the body is received.
-pub const INITIAL_BODY_RESERVE: usize = 64 << 10;
 /// About how many bytes of JSON one chunk of a streamed frames answer holds.
 pub const FRAMES_CHUNK_BYTES: usize = 64 << 10;
 /// Chunks of a frames answer encoded ahead of the client.
@@ -214,73 +214,59 @@ fn resolve_format(format: Option<&str>, headers: &HeaderMap) -> Result<Format, U
     }))
 }
 
-/// Reads the whole body, at most `limit` bytes (413 beyond).
-async fn read_body(body: Body, headers: &HeaderMap, limit: usize) -> Result<Vec<u8>, UploadError> {
+/// Forwards the body to the parser chunk by chunk as it arrives, at most
+/// `limit` bytes (413 beyond, and the parser sees a body cut off). When the
+/// parser has stopped early (its error is the answer), the rest is read and
+/// dropped, so that the client receives the answer after sending.
+async fn forward_body(
+    body: Body,
+    headers: &HeaderMap,
+    limit: usize,
+    tx: tokio::sync::mpsc::Sender<Chunk>,
+) -> Result<(), UploadError> {
     let too_large = || UploadError::field(StatusCode::PAYLOAD_TOO_LARGE, "body", format!("larger than {limit} bytes"));
     let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse().ok());
     if declared.is_some_and(|n: usize| n > limit) {
         return Err(too_large());
     }
-    // Never sized from the declared length: a client may declare 512 MiB and send nothing.
-    let mut buf = Vec::with_capacity(declared.unwrap_or(0).min(INITIAL_BODY_RESERVE));
     let mut stream = body.into_data_stream();
+    let (mut received, mut parsing) = (0usize, true);
     while let Some(chunk) = stream.next().await {
         let chunk = chunk.map_err(|e| UploadError::field(StatusCode::BAD_REQUEST, "body", e.to_string()))?;
-        if buf.len() + chunk.len() > limit {
+        received += chunk.len();
+        if received > limit {
             return Err(too_large());
         }
-        buf.extend_from_slice(&chunk);
+        parsing = parsing && tx.send(Chunk::Data(chunk)).await.is_ok();
     }
-    Ok(buf)
+    let _ = tx.send(Chunk::End).await;
+    Ok(())
 }
 
-/// Parses, hashes, summarises and encodes an upload (CPU work, for a blocking thread).
+/// Parses, hashes, summarises and encodes an upload as its body arrives (CPU
+/// work, for a blocking thread). Memory: the parsed samples once (the marker
+/// grid becomes the blob in place), never the body beside them for the CSV
+/// layouts (docs/performance.md, "Session upload").
 #[allow(clippy::too_many_arguments)]
 fn prepare_upload(
     tracker: String,
     tool_name: String,
     format: Format,
     options: &import::Options,
-    bytes: Vec<u8>,
+    mut body: ChunkReader,
     tool: &Tool,
     limits: &import::Limits,
 ) -> Result<NewSession, UploadError> {
-    let parsed = import::parse_with(format, &bytes, Some(tool), options, limits)?;
-    let sha256 = crate::services::sessions::sha256_hex(&bytes);
-    drop(bytes);
+    let parsed = import::parse_reader(format, &mut body, Some(tool), options, limits)?;
+    let (_, sha256) = body.finish().map_err(|e| UploadError::field(StatusCode::BAD_REQUEST, "body", e.to_string()))?;
     let frame_rate_hz = options.frame_rate_hz.or(parsed.frame_rate_hz());
     // Frames without a pose report no error (NaN): the statistic is over those that do.
     let tracker_rms =
         trackerr_core::session_stats::stat(parsed.tracker_rms_mm().iter().copied().filter(|v| v.is_finite()));
-    let (data, ignored_labels, blob) = match parsed {
-        ParsedSession::Markers { frames, marker_ids, ignored_labels, .. } => {
-            let blob = frame_blob::encode_markers(&frames);
-            (SessionData::Markers { marker_ids, frames }, ignored_labels, blob)
-        }
-        ParsedSession::Poses { frames, last_rows, .. } => {
-            let matrices: Vec<[f64; 16]> = frames
-                .poses
-                .iter()
-                .zip(&last_rows)
-                .map(|(pose, last)| {
-                    let mut m = frame_blob::matrix_of(pose);
-                    m[12..].copy_from_slice(last);
-                    m
-                })
-                .collect();
-            let blob = frame_blob::encode_poses(&frames.times, &matrices);
-            (SessionData::Poses(frames), Vec::new(), blob)
-        }
+    let unusable = |e: crate::services::sessions::StatsError| {
+        UploadError::field(StatusCode::UNPROCESSABLE_ENTITY, "frames", e.to_string())
     };
-    let mut stats = crate::services::sessions::compute_stats(tool, &data)
-        .map_err(|e| UploadError::field(StatusCode::UNPROCESSABLE_ENTITY, "frames", e.to_string()))?;
-    stats.tracker_rms = tracker_rms.map(Into::into);
-    let (kind, frame_count) = (data.kind(), data.len());
-    let (marker_count, seen_fraction, marker_ids) = match data {
-        SessionData::Markers { marker_ids, frames } => (frames.n_markers, Some(frames.seen_fraction()), marker_ids),
-        SessionData::Poses(_) => (0, None, Vec::new()),
-    };
-    Ok(NewSession {
+    let new = |kind, frame_count, marker_count, seen_fraction, marker_ids, ignored_labels, stats, data| NewSession {
         tracker,
         tool: tool_name,
         kind,
@@ -293,7 +279,28 @@ fn prepare_upload(
         marker_ids,
         ignored_labels,
         stats,
-        data: blob,
+        data,
+    };
+    Ok(match parsed {
+        ParsedSession::Markers { frames, marker_ids, ignored_labels, .. } => {
+            let mut stats = crate::services::sessions::grid_stats(tool, &frames).map_err(unusable)?;
+            stats.tracker_rms = tracker_rms.map(Into::into);
+            let (frame_count, marker_count, seen) = (frames.len(), frames.n_markers(), frames.seen_fraction());
+            let blob = frame_blob::encode_grid(frames);
+            new(SessionKind::Markers, frame_count, marker_count, Some(seen), marker_ids, ignored_labels, stats, blob)
+        }
+        ParsedSession::Poses { frames, last_rows, .. } => {
+            let mut stats =
+                crate::services::sessions::pose_stats(tool, &frames.times, &frames.poses).map_err(unusable)?;
+            stats.tracker_rms = tracker_rms.map(Into::into);
+            let matrices = frames.poses.iter().zip(&last_rows).map(|(pose, last)| {
+                let mut m = frame_blob::matrix_of(pose);
+                m[12..].copy_from_slice(last);
+                m
+            });
+            let blob = frame_blob::encode_poses(&frames.times, matrices);
+            new(SessionKind::Poses, frames.times.len(), 0, None, Vec::new(), Vec::new(), stats, blob)
+        }
     })
 }
 
@@ -386,13 +393,14 @@ async fn upload_session(
         relative_to: params.relative_to.clone(),
         frame_rate_hz,
     };
-    let bytes = read_body(body, &headers, state.config.upload_limit).await?;
     let limits = state.config.import_limits();
-    let new = tokio::task::spawn_blocking(move || {
-        prepare_upload(tracker, tool_name, format, &options, bytes, &tool, &limits)
-    })
-    .await
-    .map_err(ApiError::internal)??;
+    let (tx, reader) = import::stream::channel();
+    let parse = tokio::task::spawn_blocking(move || {
+        prepare_upload(tracker, tool_name, format, &options, reader, &tool, &limits)
+    });
+    // On a refused body the parser sees the body cut off and ends; its result is not needed.
+    forward_body(body, &headers, state.config.upload_limit, tx).await?;
+    let new = parse.await.map_err(ApiError::internal)??;
     let id = state.db.insert_session(new).await?;
     let row = state.db.session(id).await?.ok_or_else(|| ApiError::not_found("session", &id.to_string()))?;
     let location = format!("{API_BASE}/sessions/{id}");

@@ -6,9 +6,9 @@
 //! naming the row). Cells, quoted or not, are trimmed of ASCII white space.
 //! A leading UTF-8 byte-order mark is skipped.
 
-use super::{ImportError, Limits};
+use super::ImportError;
 use std::borrow::Cow;
-use trackerr_core::frames::MarkerFrames;
+use std::io::BufRead;
 
 /// Non-blank lines of a body with their 1-based line numbers; `\r\n` and `\n`
 /// endings, a leading UTF-8 byte-order mark is skipped.
@@ -31,7 +31,7 @@ impl<'a> Iterator for Lines<'a> {
 
     fn next(&mut self) -> Option<Self::Item> {
         while !self.rest.is_empty() {
-            let end = self.rest.iter().position(|b| *b == b'\n').unwrap_or(self.rest.len());
+            let end = memchr::memchr(b'\n', self.rest).unwrap_or(self.rest.len());
             let line = &self.rest[..end];
             self.rest = self.rest.get(end + 1..).unwrap_or(&[]);
             self.line_no += 1;
@@ -43,21 +43,88 @@ impl<'a> Iterator for Lines<'a> {
     }
 }
 
-/// An empty grid of `n` markers with room reserved for the frames a body of
-/// rows at least `width` cells wide can hold (a row has a comma per cell),
-/// never beyond what `limits` allow.
-pub(crate) fn marker_grid(bytes: &[u8], width: usize, n: usize, limits: &Limits) -> MarkerFrames {
-    let capacity = limits.reserve_frames(bytes.len() / width.max(1) + 1, n).min(line_estimate(bytes));
-    let mut frames = MarkerFrames::new(n);
-    frames.times.reserve(capacity);
-    frames.positions.reserve(capacity * n);
-    frames.seen.reserve(capacity * n);
-    frames
+/// [`Lines`] read from any [`BufRead`]: the same lines, numbers and
+/// skipping, for a body that is never whole in memory (a streamed upload).
+/// A line inside the reader's buffer is lent without copying; only a line
+/// that straddles two buffers is assembled in a side buffer. A read error is
+/// a 400 naming `body`.
+#[derive(Debug)]
+pub(crate) struct LineReader<R> {
+    reader: R,
+    line_no: usize,
+    /// Bytes of the reader's buffer lent out by the last line, consumed on the next call.
+    pending: usize,
+    /// A line straddling buffers; cleared on the next call once lent out.
+    joined: Vec<u8>,
+    joined_lent: bool,
+}
+
+impl<R: BufRead> LineReader<R> {
+    /// Lines of `reader`.
+    pub(crate) fn new(reader: R) -> Self {
+        Self { reader, line_no: 0, pending: 0, joined: Vec::new(), joined_lent: false }
+    }
+
+    /// The next non-blank line and its 1-based number, `None` at the end.
+    pub(crate) fn next_line(&mut self) -> Result<Option<(usize, &[u8])>, ImportError> {
+        let read_error = |e: std::io::Error| ImportError::malformed("body", format!("reading the body: {e}"));
+        loop {
+            self.reader.consume(std::mem::take(&mut self.pending));
+            if std::mem::take(&mut self.joined_lent) {
+                self.joined.clear();
+            }
+            let buf = self.reader.fill_buf().map_err(read_error)?;
+            let len = buf.len();
+            let newline = memchr::memchr(b'\n', buf);
+            match newline {
+                Some(i) if self.joined.is_empty() => {
+                    self.line_no += 1;
+                    self.pending = i + 1;
+                    if trim(without_bom(self.line_no, &buf[..i])).is_empty() {
+                        continue;
+                    }
+                    let line_no = self.line_no;
+                    let buf = self.reader.fill_buf().map_err(read_error)?;
+                    return Ok(Some((line_no, without_bom(line_no, &buf[..i]))));
+                }
+                None if len > 0 => {
+                    self.joined.extend_from_slice(buf);
+                    self.reader.consume(len);
+                    continue;
+                }
+                None if self.joined.is_empty() => return Ok(None),
+                Some(i) => {
+                    self.joined.extend_from_slice(&buf[..i]);
+                    self.reader.consume(i + 1);
+                }
+                None => {}
+            }
+            self.line_no += 1;
+            self.joined_lent = true;
+            if !trim(without_bom(self.line_no, &self.joined)).is_empty() {
+                return Ok(Some((self.line_no, without_bom(self.line_no, &self.joined))));
+            }
+        }
+    }
+
+    /// Reads the header as [`header`] does.
+    pub(crate) fn header(&mut self) -> Result<Vec<String>, ImportError> {
+        let (row, line) =
+            self.next_line()?.ok_or_else(|| ImportError::malformed("body", "empty body: expected a CSV header"))?;
+        let mut cells = Vec::new();
+        split(line, row, &mut cells)?;
+        Ok(cells.iter().map(|c| String::from_utf8_lossy(c).into_owned()).collect())
+    }
+}
+
+/// Line `line_no` without the UTF-8 byte-order mark that may open line 1.
+fn without_bom(line_no: usize, line: &[u8]) -> &[u8] {
+    if line_no == 1 { line.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(line) } else { line }
 }
 
 /// An upper bound of the number of lines, for reserving capacity.
 pub(crate) fn line_estimate(bytes: &[u8]) -> usize {
-    bytes.iter().filter(|b| **b == b'\n').count() + 1
+    memchr::memchr_iter(b'\n', bytes).count() + 1
 }
 
 /// `b` without leading and trailing ASCII white space.
@@ -71,6 +138,16 @@ pub(crate) fn trim(b: &[u8]) -> &[u8] {
 /// → 400 naming the row.
 pub(crate) fn split<'a>(line: &'a [u8], row: usize, out: &mut Vec<Cow<'a, [u8]>>) -> Result<(), ImportError> {
     out.clear();
+    if memchr::memchr(b'"', line).is_none() {
+        // No quote: every comma ends a cell.
+        let mut start = 0;
+        for comma in memchr::memchr_iter(b',', line) {
+            out.push(Cow::Borrowed(trim(&line[start..comma])));
+            start = comma + 1;
+        }
+        out.push(Cow::Borrowed(trim(&line[start..])));
+        return Ok(());
+    }
     let mut rest = line;
     loop {
         let start = rest.iter().position(|b| !b.is_ascii_whitespace()).unwrap_or(rest.len());
@@ -174,12 +251,56 @@ pub(crate) fn finite(cell: &[u8], row: usize, column: &str) -> Result<f64, Impor
 
 /// Parses a cell as an `f64` (NaN and inf allowed); 400 when it is no number.
 fn number(cell: &[u8], row: usize, column: &str) -> Result<f64, ImportError> {
-    std::str::from_utf8(cell).ok().and_then(|s| s.parse::<f64>().ok()).ok_or_else(|| {
-        ImportError::malformed(
-            format!("row {row}, column {column}"),
-            format!("{:?} is not a number", String::from_utf8_lossy(cell)),
-        )
-    })
+    plain_decimal(cell).or_else(|| std::str::from_utf8(cell).ok().and_then(|s| s.parse::<f64>().ok())).ok_or_else(
+        || {
+            ImportError::malformed(
+                format!("row {row}, column {column}"),
+                format!("{:?} is not a number", String::from_utf8_lossy(cell)),
+            )
+        },
+    )
+}
+
+/// The powers of ten that are exact in f64.
+const EXACT_POWERS_OF_TEN: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20,
+    1e21, 1e22,
+];
+
+/// The value of a plain decimal `[+-]ddd.ddd` of at most 15 digits, `None`
+/// for anything else (exponents, more digits, `inf`, text), which
+/// [`str::parse`] then reads. Exact like it: the digits form an integer
+/// `m < 10¹⁵ < 2⁵³` and `10^k` (k ≤ 22 decimals) is exact in f64, so the
+/// one division `m / 10^k` is the correctly rounded value (Clinger's fast
+/// path, which `str::parse` also takes for such numbers).
+pub(crate) fn plain_decimal(cell: &[u8]) -> Option<f64> {
+    let (negative, digits) = match cell.split_first()? {
+        (b'-', rest) => (true, rest),
+        (b'+', rest) => (false, rest),
+        _ => (false, cell),
+    };
+    let (whole, fraction) = match digits.iter().position(|&b| b == b'.') {
+        Some(k) => (&digits[..k], &digits[k + 1..]),
+        None => (digits, &[][..]),
+    };
+    let count = whole.len() + fraction.len();
+    if count == 0 || count > 15 {
+        return None;
+    }
+    // One multiply-add per digit, no other state: a second '.' or any other
+    // byte is not a digit and gives up.
+    let mut mantissa = 0u64;
+    for part in [whole, fraction] {
+        for &b in part {
+            let d = b.wrapping_sub(b'0');
+            if d > 9 {
+                return None;
+            }
+            mantissa = mantissa * 10 + u64::from(d);
+        }
+    }
+    let value = mantissa as f64 / EXACT_POWERS_OF_TEN[fraction.len()];
+    Some(if negative { -value } else { value })
 }
 
 /// Parses a frame-number cell as an integer; 400 when it is not one.
@@ -220,6 +341,22 @@ mod tests {
         assert_eq!(finite(b"NaN", 3, "y").unwrap_err().kind, ImportErrorKind::Unusable);
         assert_eq!(finite(b"inf", 3, "y").unwrap_err().kind, ImportErrorKind::Unusable);
         assert_eq!(finite(b"1e999", 3, "y").unwrap_err().kind, ImportErrorKind::Unusable);
+    }
+
+    proptest::proptest! {
+        /// The fast path reads exactly what `str::parse` reads, and declines
+        /// only what it cannot read exactly.
+        #[test]
+        fn plain_decimals_parse_as_str_parse(text in "[-+]?[0-9]{0,17}(\\.[0-9]{0,24})?", x in proptest::num::f64::ANY, k in 0usize..20) {
+            for s in [text, format!("{x:.k$}"), format!("{x}")] {
+                let std = s.parse::<f64>().ok();
+                match plain_decimal(s.as_bytes()) {
+                    Some(v) => proptest::prop_assert_eq!(Some(v.to_bits()), std.map(f64::to_bits), "{}", s),
+                    None => proptest::prop_assert!(s.trim_start_matches(['-', '+']).replace('.', "").len() > 15
+                        || s.split('.').nth(1).is_some_and(|d| d.len() > 22) || std.is_none_or(|v| !v.is_finite()) || s.contains(['e', 'E', 'i', 'N']), "{}", s),
+                }
+            }
+        }
     }
 
     #[test]

@@ -9,10 +9,11 @@
 //! tool marker → 422 naming row and column.
 
 use super::csv;
+use super::grid::MarkerGrid;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, ParsedSession, check_usable};
+use std::io::BufRead;
 use trackerr_core::Vec3;
-use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
 /// The six header names.
@@ -33,19 +34,23 @@ pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
 /// [`parse`] within `limits`: the frame grid grows frame by frame, each
 /// frame checked against [`Limits::check_samples`] first.
 pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
-    let (lines, names) = csv::header(bytes)?;
+    parse_reader(bytes, tool, limits)
+}
+
+/// [`parse_with`] reading the body from `reader`, line by line in one pass
+/// (a streamed upload is never whole in memory).
+pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
+    let mut lines = csv::LineReader::new(reader);
+    let names = lines.header()?;
     csv::expect_header(&names, &HEADER, true)?;
     let n = tool.markers.len();
-    let mut frames = MarkerFrames::new(n);
-    let rows = limits.reserve_frames(csv::line_estimate(bytes) / n.max(1) + 1, n);
-    frames.times.reserve(rows);
-    frames.positions.reserve(rows * n);
-    frames.seen.reserve(rows * n);
+    let mut frames = MarkerGrid::new(n);
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut current: Option<Current> = None;
     let mut order = FrameOrder::new();
-    let mut cells = Vec::with_capacity(HEADER.len());
-    for (row, line) in lines {
+    let mut last: Option<usize> = None;
+    while let Some((row, line)) = lines.next_line()? {
+        let mut cells = Vec::with_capacity(HEADER.len());
         csv::split(line, row, &mut cells)?;
         if cells.len() != HEADER.len() {
             return Err(csv::ragged(row, cells.len(), HEADER.len()));
@@ -73,7 +78,11 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
                 current = Some(Current { frame, t, row });
             }
         }
-        let index = std::str::from_utf8(id).ok().and_then(|id| tool.index_of(id)).ok_or_else(|| {
+        // Rows usually follow the tool's marker order: try the marker after the last one first.
+        let after = last.map_or(0, |k| (k + 1) % n.max(1));
+        let index = (after..n).chain(0..after).find(|&k| tool.markers[k].id.as_bytes() == id);
+        last = index;
+        let index = index.ok_or_else(|| {
             ImportError::unusable(
                 format!("row {row}, column marker"),
                 format!("marker id {:?} is not a marker of tool {:?}", String::from_utf8_lossy(id), tool.name),
@@ -141,6 +150,7 @@ mod tests {
             panic!()
         };
         assert_eq!(marker_ids, ["A", "B", "C"]);
+        let frames = frames.to_frames();
         assert_eq!(frames.times, [0.0, 0.066]);
         assert_eq!(frames.frame(0).1, [true, true, false]);
         assert_eq!(frames.frame(0).0[0], Vec3::new(0.1, 0.2, 0.3));

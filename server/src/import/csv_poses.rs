@@ -9,6 +9,7 @@
 use super::csv;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, POSE_SAMPLES, ParsedSession};
+use std::io::BufRead;
 use trackerr_core::frames::PoseFrames;
 use trackerr_core::geometry::{Mat3, Rigid, Vec3, is_rotation};
 
@@ -30,14 +31,20 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedSession, ImportError> {
 
 /// [`parse`] within `limits` (a pose counts as [`POSE_SAMPLES`]).
 pub fn parse_with(bytes: &[u8], limits: &Limits) -> Result<ParsedSession, ImportError> {
-    let (lines, names) = csv::header(bytes)?;
+    parse_reader(bytes, limits)
+}
+
+/// [`parse_with`] reading the body from `reader`, line by line in one pass
+/// (a streamed upload is never whole in memory).
+pub fn parse_reader(reader: impl BufRead, limits: &Limits) -> Result<ParsedSession, ImportError> {
+    let mut lines = csv::LineReader::new(reader);
+    let names = lines.header()?;
     csv::expect_header(&names, &HEADER, true)?;
-    let capacity = limits.reserve_frames(csv::line_estimate(bytes), POSE_SAMPLES);
-    let mut frames = PoseFrames { times: Vec::with_capacity(capacity), poses: Vec::with_capacity(capacity) };
-    let mut last_rows = Vec::with_capacity(capacity);
+    let mut frames = PoseFrames::default();
+    let mut last_rows = Vec::new();
     let mut order = FrameOrder::new();
-    let mut cells = Vec::with_capacity(HEADER.len());
-    for (row, line) in lines {
+    while let Some((row, line)) = lines.next_line()? {
+        let mut cells = Vec::with_capacity(HEADER.len());
         csv::split(line, row, &mut cells)?;
         if cells.len() != HEADER.len() {
             return Err(csv::ragged(row, cells.len(), HEADER.len()));

@@ -4,11 +4,13 @@
 //! the tool (422 naming the column otherwise); tool markers without columns
 //! are never seen. Frames follow the one frame-order rule of [`super`]
 //! (frame numbers and times strictly increase). Parsed in one pass over the
-//! byte slice, no per-cell allocation (unless a quoted cell holds `""`).
+//! body, no per-cell allocation (unless a quoted cell holds `""`).
 
 use super::csv;
+use super::grid::MarkerGrid;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, ParsedSession, check_usable};
+use std::io::BufRead;
 use trackerr_core::Vec3;
 use trackerr_core::tool::Tool;
 
@@ -28,16 +30,23 @@ pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
 /// [`parse`] within `limits`: each frame is checked against
 /// [`Limits::check_samples`] before the grid grows by it.
 pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
-    let (lines, names) = csv::header(bytes)?;
+    parse_reader(bytes, tool, limits)
+}
+
+/// [`parse_with`] reading the body from `reader`, line by line in one pass
+/// (a streamed upload is never whole in memory).
+pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
+    let mut lines = csv::LineReader::new(reader);
+    let names = lines.header()?;
     csv::expect_header(&names, &["frame", "time"], false)?;
     let triples = columns(&names[2..], tool)?;
     let width = names.len();
     let n = tool.markers.len();
-    let mut frames = csv::marker_grid(bytes, width, n, limits);
+    let mut frames = MarkerGrid::new(n);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
-    let mut cells = Vec::with_capacity(width);
-    for (row, line) in lines {
+    while let Some((row, line)) = lines.next_line()? {
+        let mut cells = Vec::with_capacity(width);
         csv::split(line, row, &mut cells)?;
         if cells.len() != width {
             return Err(csv::ragged(row, cells.len(), width));
@@ -135,6 +144,7 @@ mod tests {
         else {
             panic!()
         };
+        let frames = frames.to_frames();
         assert_eq!(marker_ids, ["A", "B", "C"]);
         assert_eq!(frame_rate_hz, None);
         assert_eq!(frames.times, [0.0, 0.5]);

@@ -12,11 +12,12 @@
 //! documents need the tool: `markers` ids are mapped onto its marker order.
 
 use super::csv_poses::pose_from_row_major;
+use super::grid::MarkerGrid;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, POSE_SAMPLES, ParsedSession, check_usable, require_tool};
 use serde::Deserialize;
 use trackerr_core::Vec3;
-use trackerr_core::frames::{MarkerFrames, PoseFrames};
+use trackerr_core::frames::PoseFrames;
 use trackerr_core::tool::Tool;
 
 /// The document, both kinds in one shape (one pass, no buffering).
@@ -206,10 +207,7 @@ fn markers(doc: Doc, tool: &Tool) -> Result<ParsedSession, ImportError> {
         columns.push(index);
     }
     let n = tool.markers.len();
-    let mut frames = MarkerFrames::new(n);
-    frames.times.reserve(doc.frames.len());
-    frames.positions.reserve(doc.frames.len() * n);
-    frames.seen.reserve(doc.frames.len() * n);
+    let mut frames = MarkerGrid::with_capacity(n, doc.frames.len());
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut order = FrameOrder::new();
     for (j, frame) in doc.frames.into_iter().enumerate() {
@@ -300,6 +298,7 @@ mod tests {
         else {
             panic!()
         };
+        let frames = frames.to_frames();
         assert_eq!(frame_rate_hz, Some(30.0));
         assert_eq!(marker_ids, ["A", "B", "C"]);
         assert_eq!(frames.times, [0.0, 0.1]);

@@ -33,9 +33,11 @@
 //! increasing by construction.
 
 use std::fmt;
+use std::io::BufRead;
 use std::str::FromStr;
 
-use trackerr_core::frames::{MarkerFrames, PoseFrames};
+use grid::MarkerGrid;
+use trackerr_core::frames::PoseFrames;
 use trackerr_core::tool::Tool;
 
 pub mod c3d;
@@ -43,6 +45,7 @@ mod csv;
 pub mod csv_long;
 pub mod csv_poses;
 pub mod csv_wide;
+pub mod grid;
 pub mod json;
 pub mod n3d;
 pub mod ndi_csv;
@@ -50,6 +53,7 @@ pub mod optitrack;
 pub mod order;
 pub mod plus;
 pub mod rom;
+pub mod stream;
 pub mod vicon;
 
 /// The samples a pose frame counts for in [`Limits::max_samples`]: its 16
@@ -208,8 +212,8 @@ pub enum ParsedSession {
         /// Frame rate stated by the file (json `frame_rate_hz`, C3D
         /// `POINT:RATE`, N3D header), if any.
         frame_rate_hz: Option<f64>,
-        /// The frames; `frames.n_markers` is the tool's marker count.
-        frames: MarkerFrames,
+        /// The frames; `frames.n_markers()` is the tool's marker count.
+        frames: MarkerGrid,
         /// The tool's marker ids, in column order.
         marker_ids: Vec<String>,
         /// Labels of the file that match no tool marker and were skipped
@@ -377,6 +381,32 @@ pub fn parse_with(
     }
 }
 
+/// [`parse_with`] reading the body from `reader` (a streamed upload,
+/// [`stream::ChunkReader`]). The CSV layouts (`csv-wide`, `csv-long`,
+/// `csv-poses`) are parsed line by line as the body arrives, so the body is
+/// never whole in memory; the other formats read it whole first (binary
+/// headers that point into the body, or documents parsed as a whole).
+pub fn parse_reader(
+    format: Format,
+    mut reader: impl BufRead,
+    tool: Option<&Tool>,
+    options: &Options,
+    limits: &Limits,
+) -> Result<ParsedSession, ImportError> {
+    match format {
+        Format::CsvPoses => csv_poses::parse_reader(reader, limits),
+        Format::CsvLong => csv_long::parse_reader(reader, require_tool(tool)?, limits),
+        Format::CsvWide => csv_wide::parse_reader(reader, require_tool(tool)?, limits),
+        _ => {
+            let mut bytes = Vec::new();
+            reader
+                .read_to_end(&mut bytes)
+                .map_err(|e| ImportError::malformed("body", format!("reading the body: {e}")))?;
+            parse_with(format, &bytes, tool, options, limits)
+        }
+    }
+}
+
 /// Checks `columns=` (0-based file marker numbers of the tool's markers, in
 /// tool order) against a tool of `tool_markers` markers and a file of
 /// `file_markers`: one per tool marker, each in the file, none twice; else
@@ -467,8 +497,8 @@ pub(crate) fn require_tool(tool: Option<&Tool>) -> Result<&Tool, ImportError> {
 }
 
 /// The 422 of a marker session in which no marker was ever seen.
-pub(crate) fn check_usable(frames: &MarkerFrames) -> Result<(), ImportError> {
-    if frames.seen.iter().any(|s| *s) {
+pub(crate) fn check_usable(frames: &MarkerGrid) -> Result<(), ImportError> {
+    if frames.seen_count() > 0 {
         Ok(())
     } else {
         Err(ImportError::unusable("frames", "no usable frame: no frame has a seen marker of the tool"))

@@ -12,9 +12,9 @@
 //! are the tool's selects them with [`parse_columns`] (each n3d marker at
 //! most once). Times are frame index / frequency.
 
+use super::grid::MarkerGrid;
 use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
-use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
 /// Size of the header.
@@ -123,10 +123,7 @@ pub fn parse_columns_with(
     super::check_columns(columns, tool, h.markers)?;
     let n = tool.markers.len();
     limits.check_samples(h.frames, n)?;
-    let mut frames = MarkerFrames::new(n);
-    frames.times.reserve(h.frames);
-    frames.positions.reserve(h.frames * n);
-    frames.seen.reserve(h.frames * n);
+    let mut frames = MarkerGrid::with_capacity(n, h.frames);
     let frame_bytes = h.markers * 12;
     let data = &bytes[HEADER_LEN..];
     for (j, frame) in data.chunks_exact(frame_bytes).enumerate() {
@@ -186,6 +183,7 @@ pub(crate) mod tests {
         let ParsedSession::Markers { frame_rate_hz, frames, ignored_labels, .. } = parse(&b, &t).unwrap() else {
             panic!()
         };
+        let frames = frames.to_frames();
         assert_eq!(frame_rate_hz, Some(100.0));
         assert_eq!(frames.times, [0.0, 0.01]);
         assert_eq!(frames.frame(0).1, [true, false, true]);
@@ -194,6 +192,7 @@ pub(crate) mod tests {
         let ParsedSession::Markers { frames, ignored_labels, .. } = parse_columns(&b, &t, &[2, 0, 1]).unwrap() else {
             panic!()
         };
+        let frames = frames.to_frames();
         assert_eq!(frames.frame(1).1, [true, false, false]);
         assert!(ignored_labels.is_empty());
         let e = parse_columns(&b, &t, &[2, 0, 0]).unwrap_err();

@@ -106,10 +106,13 @@
 use std::borrow::Cow;
 
 use super::csv;
+use super::grid::MarkerGrid;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, Options, POSE_SAMPLES, ParsedSession, check_usable, listing, require_tool};
 use trackerr_core::Vec3;
-use trackerr_core::frames::{MarkerFrames, PoseFrames};
+#[cfg(test)]
+use trackerr_core::frames::MarkerFrames;
+use trackerr_core::frames::PoseFrames;
 use trackerr_core::geometry::{Mat3, Rigid};
 use trackerr_core::tool::Tool;
 
@@ -534,11 +537,8 @@ impl Reader<'_> {
     /// file marker `columns[i]` of the `count` the tool has in the file.
     fn markers(&self, tool: &Tool, count: usize, columns: &[usize]) -> Result<ParsedSession, ImportError> {
         let n = tool.markers.len();
-        let mut frames = MarkerFrames::new(n);
+        let mut frames = MarkerGrid::new(n);
         let capacity = self.limits.reserve_frames(csv::line_estimate(self.bytes), n);
-        frames.times.reserve(capacity);
-        frames.positions.reserve(capacity * n);
-        frames.seen.reserve(capacity * n);
         let mut rms = Vec::with_capacity(capacity);
         let mut file: Vec<Option<Vec3>> = vec![None; count];
         let first_row = self.file_tool.markers.map_or(0, |(_, row)| row);
@@ -765,7 +765,7 @@ mod tests {
     fn markers_of(s: ParsedSession) -> (MarkerFrames, Vec<String>, Vec<String>, Vec<f64>, Option<f64>) {
         match s {
             ParsedSession::Markers { frames, marker_ids, ignored_labels, tracker_rms_mm, frame_rate_hz } => {
-                (frames, marker_ids, ignored_labels, tracker_rms_mm, frame_rate_hz)
+                (frames.to_frames(), marker_ids, ignored_labels, tracker_rms_mm, frame_rate_hz)
             }
             other => panic!("expected markers, got {other:?}"),
         }
@@ -1029,6 +1029,7 @@ mod tests {
     fn consistent(s: &ParsedSession) {
         match s {
             ParsedSession::Markers { frames, marker_ids, tracker_rms_mm, frame_rate_hz, .. } => {
+                let frames = &frames.to_frames();
                 let n = frames.n_markers;
                 assert_eq!((marker_ids.len(), tracker_rms_mm.len()), (n, frames.len()));
                 assert_eq!((frames.positions.len(), frames.seen.len()), (n * frames.len(), n * frames.len()));

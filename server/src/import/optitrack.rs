@@ -73,6 +73,7 @@
 use std::borrow::Cow;
 
 use super::csv;
+use super::grid::MarkerGrid;
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, ParsedSession, check_usable, match_labels};
 use trackerr_core::Vec3;
@@ -97,7 +98,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     let picked: Vec<Option<[usize; 3]>> = columns.iter().map(|c| c.map(|k| triples[k].columns)).collect();
     let width = header.width;
     let n = tool.markers.len();
-    let mut frames = csv::marker_grid(bytes, width, n, limits);
+    let mut frames = MarkerGrid::new(n);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut cells = Vec::with_capacity(width);
@@ -591,6 +592,7 @@ pub(crate) mod tests {
     /// A successful parse is self-consistent.
     pub(crate) fn check(s: &ParsedSession, tool: &Tool) {
         let ParsedSession::Markers { frames, marker_ids, frame_rate_hz, .. } = s else { panic!("not markers") };
+        let frames = frames.to_frames();
         assert!(!frames.is_empty());
         assert_eq!(frames.n_markers, tool.markers.len());
         assert_eq!(marker_ids.len(), frames.n_markers);
@@ -606,6 +608,7 @@ pub(crate) mod tests {
     /// The parse of `body` equals `rec` (labels = tool ids) within `tol` mm.
     pub(crate) fn assert_matches(s: &ParsedSession, rec: &Recording, tool: &Tool, tol: f64) {
         let ParsedSession::Markers { frames, .. } = s else { panic!() };
+        let frames = frames.to_frames();
         assert_eq!(frames.len(), rec.frames.len());
         for (j, f) in rec.frames.iter().enumerate() {
             assert!((frames.times[j] - rec.time(j)).abs() < 1e-6, "frame {j}: {} vs {}", frames.times[j], rec.time(j));
@@ -659,6 +662,7 @@ pub(crate) mod tests {
                     ,Type,Marker,Marker,Marker\n,Name,A,A,A\n,,Position,Position,Position\nFrame,Time (Seconds),X,Y,Z\n";
         let s = parse(format!("{head}0,0,0.5,-0.25,2\n").as_bytes(), &t).unwrap();
         let ParsedSession::Markers { frames, frame_rate_hz, .. } = s else { panic!() };
+        let frames = frames.to_frames();
         assert_eq!(frames.positions[0], Vec3::new(500.0, -250.0, 2000.0));
         assert_eq!(frame_rate_hz, Some(240.0));
         let cm = head.replace("Meters", "Centimeters");
@@ -666,6 +670,7 @@ pub(crate) mod tests {
         else {
             panic!()
         };
+        let frames = frames.to_frames();
         assert_eq!(frames.positions[0], Vec3::new(5.0, -2.5, 20.0));
     }
 
@@ -679,6 +684,7 @@ pub(crate) mod tests {
         let s = parse(body.as_bytes(), &t).unwrap();
         check(&s, &t);
         let ParsedSession::Markers { frames, frame_rate_hz, .. } = s else { panic!() };
+        let frames = frames.to_frames();
         assert_eq!(frame_rate_hz, None);
         assert_eq!(frames.times, [0.5, 0.6]);
         let z = Vec3::zeros();

@@ -57,6 +57,7 @@
 use std::borrow::Cow;
 
 use super::csv;
+use super::grid::MarkerGrid;
 use super::optitrack::{length_scale, match_names, positive_rate, read_xyz};
 use super::order::{At, FrameOrder};
 use super::{ImportError, Limits, ParsedSession, check_usable};
@@ -127,7 +128,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
         });
     }
     let n = tool.markers.len();
-    let mut frames = csv::marker_grid(bytes, width, n, limits);
+    let mut frames = MarkerGrid::new(n);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
     let mut first_frame = None;
@@ -388,6 +389,7 @@ mod tests {
                 check(&s, &t);
                 assert_matches(&s, &rec, &t, 1e-9);
                 let ParsedSession::Markers { frame_rate_hz, ignored_labels, frames, .. } = &s else { panic!() };
+                let frames = &frames.to_frames();
                 assert_eq!(*frame_rate_hz, Some(100.0));
                 assert_eq!(ignored_labels, &[if prefix { "Pointer:X" } else { "X" }]);
                 assert_eq!(frames.times[1], 0.01, "(frame - first frame) / rate");
@@ -403,6 +405,7 @@ mod tests {
         let s = parse(body.as_bytes(), &t).unwrap();
         check(&s, &t);
         let ParsedSession::Markers { frames, frame_rate_hz, .. } = s else { panic!() };
+        let frames = frames.to_frames();
         assert_eq!(frame_rate_hz, Some(50.0));
         assert_eq!(frames.times, [0.0, 0.06], "the blank line ends the section");
         assert_eq!(frames.frame(0).0[..2], [Vec3::new(1000.0, 2000.0, 3000.0), Vec3::new(4.0, 50.0, 6.0)]);
@@ -415,6 +418,7 @@ mod tests {
                     1,0,1,2,3,9,9,9,4,5,6\n";
         let t = tool(&["A", "B", "C"]);
         let ParsedSession::Markers { frames, .. } = parse(body.as_bytes(), &t).unwrap() else { panic!() };
+        let frames = frames.to_frames();
         assert_eq!(frames.frame(0).0[..2], [Vec3::new(1.0, 2.0, 3.0), Vec3::new(4.0, 5.0, 6.0)]);
     }
 

@@ -4,13 +4,14 @@
 //! with [`Store::insert_session`](crate::store::Store::insert_session); jobs
 //! that synthesise frames prepare theirs with [`prepare_frames`].
 
+use crate::import::grid::MarkerGrid;
 use crate::store::StoreError;
 use crate::store::frame_blob;
 use crate::store::sessions::{NewSession, SessionData};
 use sha2::{Digest, Sha256};
 use trackerr_api::session::SessionStats;
-use trackerr_core::frames::{MarkerFrames, PoseFrames};
-use trackerr_core::session_stats::{SessionStatsError, session_stats};
+use trackerr_core::geometry::Rigid;
+use trackerr_core::session_stats::{SessionStats as CoreStats, SessionStatsBuilder, SessionStatsError, session_stats};
 use trackerr_core::tool::Tool;
 
 /// Why the statistics of a session cannot be computed or kept.
@@ -29,11 +30,38 @@ pub enum StatsError {
 /// markers placed by each pose (all seen), so that x, y, z, θ, φ and speed
 /// mean the same for both kinds. Every statistic is a finite number.
 pub fn compute_stats(tool: &Tool, data: &SessionData) -> Result<SessionStats, StatsError> {
-    let stats: SessionStats = match data {
-        SessionData::Markers { frames, .. } => session_stats(tool, frames)?,
-        SessionData::Poses(poses) => session_stats(tool, &markers_of_poses(tool, poses))?,
+    match data {
+        SessionData::Markers { frames, .. } => finite(session_stats(tool, frames)?),
+        SessionData::Poses(poses) => pose_stats(tool, &poses.times, &poses.poses),
     }
-    .into();
+}
+
+/// [`compute_stats`] of an import's marker grid, frame by frame (no copy of
+/// the frames).
+pub fn grid_stats(tool: &Tool, grid: &MarkerGrid) -> Result<SessionStats, StatsError> {
+    let mut stats = SessionStatsBuilder::new(tool, grid.n_markers())?;
+    grid.try_for_each_frame(|_, t, p, s| stats.push(t, p, s))?;
+    finite(stats.finish())
+}
+
+/// [`compute_stats`] of pose frames: the tool's markers placed by each pose,
+/// all seen, one frame at a time.
+pub fn pose_stats(tool: &Tool, times: &[f64], poses: &[Rigid]) -> Result<SessionStats, StatsError> {
+    let local = tool.positions();
+    let mut stats = SessionStatsBuilder::new(tool, local.len())?;
+    let (mut placed, seen) = (local.clone(), vec![true; local.len()]);
+    for (t, pose) in times.iter().zip(poses) {
+        for (out, p) in placed.iter_mut().zip(&local) {
+            *out = pose.apply(p);
+        }
+        stats.push(*t, &placed, &seen)?;
+    }
+    finite(stats.finish())
+}
+
+/// The statistics, or the error naming the first that is not finite.
+fn finite(stats: CoreStats) -> Result<SessionStats, StatsError> {
+    let stats: SessionStats = stats.into();
     let all = [
         ("x", &stats.x),
         ("y", &stats.y),
@@ -52,19 +80,6 @@ pub fn compute_stats(tool: &Tool, data: &SessionData) -> Result<SessionStats, St
     Ok(stats)
 }
 
-/// The tool's markers placed by each pose, all seen.
-fn markers_of_poses(tool: &Tool, poses: &PoseFrames) -> MarkerFrames {
-    let local = tool.positions();
-    let mut frames = MarkerFrames::new(local.len());
-    frames.times.reserve(poses.times.len());
-    frames.positions.reserve(poses.times.len() * local.len());
-    frames.seen.reserve(poses.times.len() * local.len());
-    for (t, pose) in poses.times.iter().zip(&poses.poses) {
-        frames.push(*t, local.iter().map(|p| Some(pose.apply(p))));
-    }
-    frames
-}
-
 /// Hex SHA-256 of `bytes`.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
@@ -74,10 +89,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub fn encode(data: &SessionData) -> Vec<u8> {
     match data {
         SessionData::Markers { frames, .. } => frame_blob::encode_markers(frames),
-        SessionData::Poses(p) => {
-            let matrices: Vec<[f64; 16]> = p.poses.iter().map(frame_blob::matrix_of).collect();
-            frame_blob::encode_poses(&p.times, &matrices)
-        }
+        SessionData::Poses(p) => frame_blob::encode_poses(&p.times, p.poses.iter().map(frame_blob::matrix_of)),
     }
 }
 

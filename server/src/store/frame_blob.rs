@@ -1,4 +1,5 @@
-//! The compact binary codec of the `sessions.data` column.
+//! The compact binary codec of a session's frames (SQLite: the chunks of
+//! `session_chunks` concatenated; PostgreSQL: the `sessions.data` column).
 //!
 //! Layout (all integers and floats little endian):
 //!
@@ -27,6 +28,7 @@
 //! or a huge allocation.
 
 use super::StoreError;
+use crate::import::grid::MarkerGrid;
 use trackerr_core::frames::{MarkerFrames, PoseFrames};
 use trackerr_core::geometry::{Mat3, Rigid, Vec3};
 
@@ -107,37 +109,48 @@ fn header(kind: u8, frames: usize, markers: usize, seen: usize, capacity: usize)
 pub fn encode_markers(frames: &MarkerFrames) -> Vec<u8> {
     let samples = frames.len() * frames.n_markers;
     assert!(frames.positions.len() == samples && frames.seen.len() == samples, "inconsistent marker frames");
-    let seen = frames.seen.iter().filter(|s| **s).count();
-    let mask_len = samples.div_ceil(8);
-    let capacity = HEADER_LEN + 8 * frames.len() + mask_len + 24 * seen;
-    let mut out = header(KIND_MARKERS, frames.len(), frames.n_markers, seen, capacity);
-    for t in &frames.times {
-        out.extend_from_slice(&t.to_le_bytes());
+    encode_grid(MarkerGrid::from(frames))
+}
+
+/// Encodes the marker frames of an import. The grid already holds the seen
+/// positions in the blob's layout, so they become the blob in place: the
+/// header, times and mask are written in front of them after shifting them
+/// (a `memmove` within one allocation that grows by `32 + 8·F + ⌈F·M/8⌉`
+/// bytes), never a second copy of the samples.
+pub fn encode_grid(grid: MarkerGrid) -> Vec<u8> {
+    let (markers, times, mask, seen, mut out) = grid.into_parts();
+    let prefix = HEADER_LEN + 8 * times.len() + mask.len();
+    let positions = out.len();
+    out.reserve_exact(prefix);
+    out.resize(prefix + positions, 0);
+    out.copy_within(0..positions, prefix);
+    let mut head = header(KIND_MARKERS, times.len(), markers, seen, prefix);
+    for t in &times {
+        head.extend_from_slice(&t.to_le_bytes());
     }
-    for chunk in frames.seen.chunks(8) {
-        out.push(chunk.iter().enumerate().fold(0u8, |b, (k, s)| b | (u8::from(*s) << k)));
-    }
-    for (p, _) in frames.positions.iter().zip(&frames.seen).filter(|(_, s)| **s) {
-        out.extend_from_slice(&p.x.to_le_bytes());
-        out.extend_from_slice(&p.y.to_le_bytes());
-        out.extend_from_slice(&p.z.to_le_bytes());
-    }
-    debug_assert_eq!(out.len(), capacity);
+    head.extend_from_slice(&mask);
+    out[..prefix].copy_from_slice(&head);
     out
 }
 
-/// Encodes pose frames: `times[j]` and the row-major matrix `matrices[j]`.
-/// Panics when the lengths differ.
-pub fn encode_poses(times: &[f64], matrices: &[[f64; 16]]) -> Vec<u8> {
-    assert_eq!(times.len(), matrices.len(), "one matrix per time");
-    let capacity = HEADER_LEN + 8 * times.len() + 128 * matrices.len();
+/// Encodes pose frames: `times[j]` and the row-major matrix `matrices[j]`
+/// (any iterator of them, so that callers need not collect the matrices).
+/// Panics when the counts differ.
+pub fn encode_poses<M: std::borrow::Borrow<[f64; 16]>>(
+    times: &[f64],
+    matrices: impl IntoIterator<Item = M>,
+) -> Vec<u8> {
+    let capacity = HEADER_LEN + 8 * times.len() + 128 * times.len();
     let mut out = header(KIND_POSES, times.len(), 0, 0, capacity);
     for t in times {
         out.extend_from_slice(&t.to_le_bytes());
     }
-    for v in matrices.iter().flatten() {
-        out.extend_from_slice(&v.to_le_bytes());
+    for m in matrices {
+        for v in m.borrow() {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
     }
+    assert_eq!(out.len(), capacity, "one matrix per time");
     out
 }
 
@@ -331,7 +344,7 @@ mod tests {
             [1.0, 0.0, 0.0, 0.1, 0.0, 1.0, 0.0, 1e-300, 0.0, 0.0, 1.0, 123456.789012345678, 0.0, -0.0, 1e-10, 1.0],
             [0.0; 16],
         ];
-        let blob = encode_poses(&times, &m);
+        let blob = encode_poses(&times, m);
         let BlobFrames::Poses { times: t, matrices } = decode(&blob).unwrap() else { panic!("kind") };
         assert_eq!(t, times);
         let bits = |m: &[[f64; 16]]| m.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
@@ -363,7 +376,7 @@ mod tests {
         let mut huge = good.clone();
         huge[8..16].copy_from_slice(&u64::MAX.to_le_bytes());
         assert!(decode(&huge).is_err());
-        let mut huge = encode_poses(&[0.0], &[[0.0; 16]]);
+        let mut huge = encode_poses(&[0.0], [[0.0; 16]]);
         huge[8..16].copy_from_slice(&(u64::MAX / 8).to_le_bytes());
         assert!(decode(&huge).is_err());
     }

@@ -34,9 +34,9 @@ pub mod reader;
 
 pub use reader::C3dPoints;
 
+use super::grid::MarkerGrid;
 use super::{ImportError, Limits, ParsedSession, check_usable};
 use trackerr_core::Vec3;
-use trackerr_core::frames::MarkerFrames;
 use trackerr_core::tool::Tool;
 
 /// Parses a C3D file against `tool` within the default [`Limits`].
@@ -52,10 +52,7 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     // columns[i]: the C3D point of tool marker i.
     let (columns, ignored_labels) = super::match_labels(&c3d.labels, tool, "POINT:LABELS")?;
     limits.check_samples(c3d.frames, n)?;
-    let mut frames = MarkerFrames::new(n);
-    frames.times.reserve(c3d.frames);
-    frames.positions.reserve(c3d.frames * n);
-    frames.seen.reserve(c3d.frames * n);
+    let mut frames = MarkerGrid::with_capacity(n, c3d.frames);
     for j in 0..c3d.frames {
         let t = j as f64 / c3d.frame_rate_hz;
         frames.push(t, columns.iter().map(|c| c.and_then(|k| c3d.point(j, k)).map(|p| Vec3::new(p[0], p[1], p[2]))));
@@ -136,6 +133,7 @@ pub(crate) mod tests {
         else {
             panic!()
         };
+        let frames = frames.to_frames();
         assert_eq!(frame_rate_hz, Some(50.0));
         assert_eq!(marker_ids, ["A", "B", "C"]);
         assert_eq!(ignored_labels, ["X"]);

@@ -1,0 +1,198 @@
+//! [`MarkerGrid`]: the marker frames of an import, kept as compactly as the
+//! stored blob keeps them (server/src/store/frame_blob.rs): frame times, a
+//! bit-packed seen mask and only the seen positions, as little-endian f64
+//! bytes. A 22-marker frame with a quarter of its markers hidden takes
+//! ≈ 410 bytes here against ≈ 560 in [`MarkerFrames`], and the grid becomes
+//! the blob without a second copy ([`frame_blob::encode_grid`]), so an
+//! upload holds one copy of its samples (docs/performance.md, "Session
+//! upload").
+//!
+//! [`frame_blob::encode_grid`]: crate::store::frame_blob::encode_grid
+
+use trackerr_core::Vec3;
+use trackerr_core::frames::MarkerFrames;
+
+/// Marker frames, frame-major, seen samples only (see the module docs).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MarkerGrid {
+    n_markers: usize,
+    times: Vec<f64>,
+    /// Bit `k % 8` of byte `k / 8` is sample `k = frame · n_markers + marker`.
+    mask: Vec<u8>,
+    /// Seen samples so far.
+    seen: usize,
+    /// The seen positions, `x y z` f64 little endian, in sample order.
+    positions: Vec<u8>,
+}
+
+impl MarkerGrid {
+    /// An empty grid of `n_markers` markers.
+    pub fn new(n_markers: usize) -> Self {
+        Self { n_markers, ..Self::default() }
+    }
+
+    /// An empty grid with room for `frames` frames, every marker seen.
+    /// Room reserved and never written costs address space, not memory.
+    pub fn with_capacity(n_markers: usize, frames: usize) -> Self {
+        let mut grid = Self::new(n_markers);
+        grid.times.reserve(frames);
+        grid.mask.reserve((frames * n_markers).div_ceil(8));
+        grid.positions.reserve(24 * frames * n_markers);
+        grid
+    }
+
+    /// Appends one frame; `positions[i]` is `None` for a marker not seen.
+    /// Panics unless the frame has exactly `n_markers` entries.
+    pub fn push(&mut self, t: f64, positions: impl IntoIterator<Item = Option<Vec3>>) {
+        let mut k = self.times.len() * self.n_markers;
+        let end = k + self.n_markers;
+        self.mask.resize(end.div_ceil(8), 0);
+        for p in positions {
+            assert!(k < end, "frame width must equal n_markers");
+            if let Some(p) = p {
+                self.mask[k / 8] |= 1 << (k % 8);
+                self.seen += 1;
+                for v in [p.x, p.y, p.z] {
+                    self.positions.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            k += 1;
+        }
+        assert_eq!(k, end, "frame width must equal n_markers");
+        self.times.push(t);
+    }
+
+    /// Number of markers per frame.
+    pub fn n_markers(&self) -> usize {
+        self.n_markers
+    }
+
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    /// Whether there is no frame.
+    pub fn is_empty(&self) -> bool {
+        self.times.is_empty()
+    }
+
+    /// Time stamp of each frame, s.
+    pub fn times(&self) -> &[f64] {
+        &self.times
+    }
+
+    /// Number of seen samples.
+    pub fn seen_count(&self) -> usize {
+        self.seen
+    }
+
+    /// Fraction of all samples that were seen ([`MarkerFrames::seen_fraction`]).
+    pub fn seen_fraction(&self) -> f64 {
+        let samples = self.len() * self.n_markers;
+        if samples == 0 { 0.0 } else { self.seen as f64 / samples as f64 }
+    }
+
+    /// Calls `f(j, t_j, positions, seen)` for every frame in order, the
+    /// positions of markers not seen being zero (as in [`MarkerFrames`]); stops
+    /// at the first error.
+    pub fn try_for_each_frame<E>(
+        &self,
+        mut f: impl FnMut(usize, f64, &[Vec3], &[bool]) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let n = self.n_markers;
+        let mut positions = vec![Vec3::zeros(); n];
+        let mut seen = vec![false; n];
+        let mut next = self.positions.chunks_exact(24);
+        for (j, t) in self.times.iter().enumerate() {
+            for i in 0..n {
+                let k = j * n + i;
+                seen[i] = self.mask[k / 8] >> (k % 8) & 1 == 1;
+                positions[i] = match seen[i].then(|| next.next()).flatten() {
+                    Some(p) => Vec3::new(f64_at(p, 0), f64_at(p, 8), f64_at(p, 16)),
+                    None => Vec3::zeros(),
+                };
+            }
+            f(j, *t, &positions, &seen)?;
+        }
+        Ok(())
+    }
+
+    /// The frames as [`MarkerFrames`] (a copy, for the computations on them).
+    pub fn to_frames(&self) -> MarkerFrames {
+        let mut frames = MarkerFrames::new(self.n_markers);
+        frames.times.reserve(self.len());
+        frames.positions.reserve(self.len() * self.n_markers);
+        frames.seen.reserve(self.len() * self.n_markers);
+        let _ = self.try_for_each_frame::<()>(|_, t, p, s| {
+            frames.push(t, p.iter().zip(s).map(|(p, s)| s.then_some(*p)));
+            Ok(())
+        });
+        frames
+    }
+
+    /// The parts, for the blob: marker count, times, mask, seen count and the
+    /// seen positions' bytes.
+    pub(crate) fn into_parts(self) -> (usize, Vec<f64>, Vec<u8>, usize, Vec<u8>) {
+        (self.n_markers, self.times, self.mask, self.seen, self.positions)
+    }
+}
+
+impl From<&MarkerFrames> for MarkerGrid {
+    fn from(frames: &MarkerFrames) -> Self {
+        let mut grid = Self::new(frames.n_markers);
+        for j in 0..frames.len() {
+            let (p, s) = frames.frame(j);
+            grid.push(frames.times[j], p.iter().zip(s).map(|(p, s)| s.then_some(*p)));
+        }
+        grid
+    }
+}
+
+fn f64_at(bytes: &[u8], at: usize) -> f64 {
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&bytes[at..at + 8]);
+    f64::from_le_bytes(b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn frames_of(rows: &[(f64, Vec<Option<[f64; 3]>>)], n: usize) -> MarkerFrames {
+        let mut f = MarkerFrames::new(n);
+        for (t, row) in rows {
+            f.push(*t, row.iter().map(|p| p.map(|p| Vec3::new(p[0], p[1], p[2]))));
+        }
+        f
+    }
+
+    proptest! {
+        /// The grid holds exactly the frames pushed: a round trip through
+        /// `MarkerFrames` keeps every bit, and the counts agree.
+        #[test]
+        fn round_trip_is_exact(n in 1usize..9, rows in prop::collection::vec(
+            (any::<f64>(), prop::collection::vec(prop::option::of(prop::array::uniform3(any::<f64>())), 8)), 0..20)) {
+            let rows: Vec<_> = rows.into_iter().map(|(t, r)| (t, r[..n].to_vec())).collect();
+            let frames = frames_of(&rows, n);
+            let grid = MarkerGrid::from(&frames);
+            let back = grid.to_frames();
+            let bits = |f: &MarkerFrames| (
+                f.times.iter().map(|t| t.to_bits()).collect::<Vec<_>>(),
+                f.positions.iter().flat_map(|p| [p.x, p.y, p.z]).map(f64::to_bits).collect::<Vec<_>>(),
+                f.seen.clone(),
+            );
+            prop_assert_eq!(bits(&back), bits(&frames));
+            prop_assert_eq!(grid.len(), frames.len());
+            prop_assert_eq!(grid.seen_count(), frames.seen.iter().filter(|s| **s).count());
+            prop_assert_eq!(grid.seen_fraction().to_bits(), frames.seen_fraction().to_bits());
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "frame width")]
+    fn a_frame_of_the_wrong_width_panics() {
+        MarkerGrid::new(2).push(0.0, [None]);
+    }
+}

@@ -1,0 +1,128 @@
+//! A streamed upload body as a [`BufRead`] for the importers, on the blocking
+//! thread that parses it: the HTTP handler forwards each chunk as it arrives
+//! ([`Chunk::Data`], then [`Chunk::End`]) through a bounded channel, and
+//! [`ChunkReader`] lends the chunks to the parser one by one, hashing them
+//! (SHA-256 of the whole body) as they pass. The body is never whole in
+//! memory for the formats that parse line by line ([`parse_reader`]), and at
+//! most [`CHUNKS_AHEAD`] chunks wait in the channel.
+//!
+//! [`parse_reader`]: super::parse_reader
+
+use bytes::Bytes;
+use sha2::{Digest, Sha256};
+use std::io::{self, BufRead, Read};
+use tokio::sync::mpsc;
+
+/// Chunks the handler may forward ahead of the parser.
+pub const CHUNKS_AHEAD: usize = 16;
+
+/// One message of a streamed body.
+#[derive(Debug)]
+pub enum Chunk {
+    /// The next bytes.
+    Data(Bytes),
+    /// The body is complete. A channel closed without it is a body cut off
+    /// (the client went away, or the upload was refused as too large).
+    End,
+}
+
+/// The receiving end: a [`BufRead`] over the chunks (blocking; never call it
+/// on an async worker).
+#[derive(Debug)]
+pub struct ChunkReader {
+    rx: mpsc::Receiver<Chunk>,
+    current: Bytes,
+    pos: usize,
+    ended: bool,
+    hasher: Sha256,
+    bytes: u64,
+}
+
+/// A channel for one body: the handler's sender and the parser's reader.
+pub fn channel() -> (mpsc::Sender<Chunk>, ChunkReader) {
+    let (tx, rx) = mpsc::channel(CHUNKS_AHEAD);
+    (tx, ChunkReader { rx, current: Bytes::new(), pos: 0, ended: false, hasher: Sha256::new(), bytes: 0 })
+}
+
+impl ChunkReader {
+    /// Reads what the parser left (it may stop before the end) and returns
+    /// the body's length and hex SHA-256.
+    pub fn finish(mut self) -> io::Result<(u64, String)> {
+        loop {
+            let n = self.fill_buf()?.len();
+            if n == 0 {
+                break;
+            }
+            self.consume(n);
+        }
+        Ok((self.bytes, hex::encode(self.hasher.finalize())))
+    }
+}
+
+impl BufRead for ChunkReader {
+    fn fill_buf(&mut self) -> io::Result<&[u8]> {
+        while self.pos == self.current.len() && !self.ended {
+            match self.rx.blocking_recv() {
+                Some(Chunk::Data(bytes)) => {
+                    self.hasher.update(&bytes);
+                    self.bytes += bytes.len() as u64;
+                    (self.current, self.pos) = (bytes, 0);
+                }
+                Some(Chunk::End) => self.ended = true,
+                None => return Err(io::Error::new(io::ErrorKind::UnexpectedEof, "the body was cut off")),
+            }
+        }
+        Ok(&self.current[self.pos..])
+    }
+
+    fn consume(&mut self, amount: usize) {
+        self.pos = (self.pos + amount).min(self.current.len());
+    }
+}
+
+impl Read for ChunkReader {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let available = self.fill_buf()?;
+        let n = available.len().min(out.len());
+        out[..n].copy_from_slice(&available[..n]);
+        self.consume(n);
+        Ok(n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn send_all(tx: mpsc::Sender<Chunk>, parts: Vec<&'static [u8]>, end: bool) {
+        std::thread::spawn(move || {
+            for p in parts {
+                tx.blocking_send(Chunk::Data(Bytes::from_static(p))).unwrap();
+            }
+            if end {
+                tx.blocking_send(Chunk::End).unwrap();
+            }
+        });
+    }
+
+    #[test]
+    fn reads_every_chunk_and_hashes_the_whole_body() {
+        let (tx, mut reader) = channel();
+        send_all(tx, vec![b"ab", b"", b"cde"], true);
+        let mut first = [0u8; 1];
+        reader.read_exact(&mut first).unwrap();
+        assert_eq!(&first, b"a");
+        // The parser stops early: finish reads and hashes the rest.
+        let (len, sha) = reader.finish().unwrap();
+        assert_eq!((len, sha.as_str()), (5, crate::services::sessions::sha256_hex(b"abcde").as_str()));
+    }
+
+    #[test]
+    fn a_body_without_its_end_is_an_error() {
+        let (tx, mut reader) = channel();
+        send_all(tx, vec![b"abc"], false);
+        let mut all = Vec::new();
+        let e = reader.read_to_end(&mut all).unwrap_err();
+        assert_eq!((e.kind(), all.as_slice()), (io::ErrorKind::UnexpectedEof, &b"abc"[..]));
+    }
+}
