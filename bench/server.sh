@@ -1,10 +1,16 @@
 # Sourced by the bench scripts: builds the release server and starts it on
 # 127.0.0.1:0 with a fresh database in $TMP, stopped (and $TMP removed) on
 # exit. Sets BIN, TMP, PID and ADDR (http://127.0.0.1:PORT).
-# PROFILE=debug uses the debug build instead of the release one.
+# PROFILE=debug uses the debug build instead of the release one;
+# TRACKERR_BIN=path runs that binary instead (e.g. an older commit's build,
+# to compare in one session).
 PROFILE="${PROFILE:-release}"
-if [[ "$PROFILE" = debug ]]; then cargo build -q -p trackerr-server; else cargo build --release -q -p trackerr-server; fi
-BIN="${CARGO_TARGET_DIR:-target}/$PROFILE/trackerr"
+if [[ -n "${TRACKERR_BIN:-}" ]]; then
+    BIN="$TRACKERR_BIN"
+else
+    if [[ "$PROFILE" = debug ]]; then cargo build -q -p trackerr-server; else cargo build --release -q -p trackerr-server; fi
+    BIN="${CARGO_TARGET_DIR:-target}/$PROFILE/trackerr"
+fi
 
 TMP="$(mktemp -d)"
 PID=""

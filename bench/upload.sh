@@ -11,7 +11,7 @@ FRAMES="${1:-100000}"
 source bench/server.sh
 
 echo "generating $FRAMES frames ..." >&2
-python3 bench/gen_wide.py "$FRAMES" > "$TMP/upload.csv"
+python3 bench/gen_session.py "$FRAMES" > "$TMP/upload.csv"
 SIZE=$(stat -c %s "$TMP/upload.csv")
 
 start_server
