@@ -383,9 +383,10 @@ pub fn parse_with(
 
 /// [`parse_with`] reading the body from `reader` (a streamed upload,
 /// [`stream::ChunkReader`]). The CSV layouts (`csv-wide`, `csv-long`,
-/// `csv-poses`) are parsed line by line as the body arrives, so the body is
-/// never whole in memory; the other formats read it whole first (binary
-/// headers that point into the body, or documents parsed as a whole).
+/// `csv-poses`) are parsed line by line and `n3d` frame by frame as the body
+/// arrives, so the body is never whole in memory; the other formats read it
+/// whole first (binary headers that point into the body, or documents parsed
+/// as a whole).
 pub fn parse_reader(
     format: Format,
     mut reader: impl BufRead,
@@ -397,6 +398,7 @@ pub fn parse_reader(
         Format::CsvPoses => csv_poses::parse_reader(reader, limits),
         Format::CsvLong => csv_long::parse_reader(reader, require_tool(tool)?, limits),
         Format::CsvWide => csv_wide::parse_reader(reader, require_tool(tool)?, limits),
+        Format::N3d => n3d::parse_reader(reader, require_tool(tool)?, options.columns.as_deref(), limits),
         _ => {
             let mut bytes = Vec::new();
             reader

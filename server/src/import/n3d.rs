@@ -11,9 +11,14 @@
 //! select markers with `columns=`); a caller that knows which n3d markers
 //! are the tool's selects them with [`parse_columns`] (each n3d marker at
 //! most once). Times are frame index / frequency.
+//!
+//! An upload is parsed as it arrives with [`parse_reader`], one frame at a
+//! time (docs/performance.md, "Session upload"); it answers exactly as the
+//! whole-file functions.
 
 use super::grid::MarkerGrid;
 use super::{ImportError, Limits, ParsedSession, check_usable};
+use std::io::BufRead;
 use trackerr_core::Vec3;
 use trackerr_core::tool::Tool;
 
@@ -35,19 +40,29 @@ pub struct Header {
 
 /// Reads and checks the header and the file size.
 pub fn header(bytes: &[u8]) -> Result<Header, ImportError> {
-    if bytes.len() < HEADER_LEN {
+    let (h, need) = fields(bytes)?;
+    match size_error(bytes.len(), &h, need) {
+        Some(e) => Err(e),
+        None => Ok(h),
+    }
+}
+
+/// The header's fields, checked, and the file size they need; `head` is the
+/// file's start (400 when it is shorter than the header).
+fn fields(head: &[u8]) -> Result<(Header, usize), ImportError> {
+    if head.len() < HEADER_LEN {
         return Err(ImportError::malformed(
             "header",
-            format!("truncated: {} bytes, the header alone is 256", bytes.len()),
+            format!("truncated: {} bytes, the header alone is 256", head.len()),
         ));
     }
-    if bytes[0] != 32 {
-        return Err(ImportError::malformed("header", format!("file id {} is not 32: not an N3D file", bytes[0])));
+    if head[0] != 32 {
+        return Err(ImportError::malformed("header", format!("file id {} is not 32: not an N3D file", head[0])));
     }
-    let markers = i16::from_le_bytes([bytes[1], bytes[2]]);
-    let dims = i16::from_le_bytes([bytes[3], bytes[4]]);
-    let frames = u32::from_le_bytes([bytes[5], bytes[6], bytes[7], bytes[8]]);
-    let frequency = f32::from_le_bytes([bytes[9], bytes[10], bytes[11], bytes[12]]) as f64;
+    let markers = i16::from_le_bytes([head[1], head[2]]);
+    let dims = i16::from_le_bytes([head[3], head[4]]);
+    let frames = u32::from_le_bytes([head[5], head[6], head[7], head[8]]);
+    let frequency = f32::from_le_bytes([head[9], head[10], head[11], head[12]]) as f64;
     if dims != 3 {
         return Err(ImportError::malformed("header", format!("{dims} coordinates per marker, expected 3")));
     }
@@ -61,16 +76,23 @@ pub fn header(bytes: &[u8]) -> Result<Header, ImportError> {
         .checked_mul(markers as usize * 12)
         .and_then(|d| d.checked_add(HEADER_LEN))
         .ok_or_else(|| ImportError::malformed("header", "frame count too large"))?;
-    if bytes.len() < need {
-        return Err(ImportError::malformed(
+    Ok((Header { markers: markers as usize, frames: frames as usize, frequency_hz: frequency }, need))
+}
+
+/// Why a file of `len` bytes does not hold exactly the `need` bytes of the
+/// header `h` (400), if it does not.
+fn size_error(len: usize, h: &Header, need: usize) -> Option<ImportError> {
+    let (frames, markers) = (h.frames, h.markers);
+    match len.cmp(&need) {
+        std::cmp::Ordering::Less => Some(ImportError::malformed(
             "data",
-            format!("truncated: {} bytes, {frames} frames of {markers} markers need {need}", bytes.len()),
-        ));
+            format!("truncated: {len} bytes, {frames} frames of {markers} markers need {need}"),
+        )),
+        std::cmp::Ordering::Greater => {
+            Some(ImportError::malformed("data", format!("{} bytes after the last frame", len - need)))
+        }
+        std::cmp::Ordering::Equal => None,
     }
-    if bytes.len() > need {
-        return Err(ImportError::malformed("data", format!("{} bytes after the last frame", bytes.len() - need)));
-    }
-    Ok(Header { markers: markers as usize, frames: frames as usize, frequency_hz: frequency })
 }
 
 /// Parses an N3D file within the default [`Limits`]: n3d marker k ↔ the
@@ -82,25 +104,7 @@ pub fn parse(bytes: &[u8], tool: &Tool) -> Result<ParsedSession, ImportError> {
 
 /// [`parse`] within `limits`.
 pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
-    let h = header(bytes)?;
-    if h.markers != tool.markers.len() {
-        let n = tool.markers.len();
-        let example: Vec<String> = (1..=n.min(h.markers).max(1)).map(|k| k.to_string()).collect();
-        return Err(ImportError::unusable(
-            "header",
-            format!(
-                "the file has {} markers and tool {:?} has {n}: N3D has no labels, so marker k is the tool's k-th \
-                 marker and the counts must match; to take the tool's markers from other file markers, give their \
-                 1-based file numbers in tool order with columns= (e.g. columns={}{})",
-                h.markers,
-                tool.name,
-                example.join(","),
-                if n > h.markers { ", one per tool marker" } else { "" },
-            ),
-        ));
-    }
-    let columns: Vec<usize> = (0..h.markers).collect();
-    parse_columns_with(bytes, tool, &columns, limits)
+    parse_whole(bytes, tool, None, limits)
 }
 
 /// Parses an N3D file taking tool marker `i` from n3d marker `columns[i]`
@@ -119,24 +123,108 @@ pub fn parse_columns_with(
     columns: &[usize],
     limits: &Limits,
 ) -> Result<ParsedSession, ImportError> {
+    parse_whole(bytes, tool, Some(columns), limits)
+}
+
+/// [`parse_with`] (`columns` `None`) or [`parse_columns_with`] of a whole file.
+fn parse_whole(
+    bytes: &[u8],
+    tool: &Tool,
+    columns: Option<&[usize]>,
+    limits: &Limits,
+) -> Result<ParsedSession, ImportError> {
     let h = header(bytes)?;
-    super::check_columns(columns, tool, h.markers)?;
-    let n = tool.markers.len();
-    limits.check_samples(h.frames, n)?;
-    let mut frames = MarkerGrid::with_capacity(n, h.frames);
-    let frame_bytes = h.markers * 12;
-    let data = &bytes[HEADER_LEN..];
-    for (j, frame) in data.chunks_exact(frame_bytes).enumerate() {
-        let marker = |k: usize| {
-            let v = |o: usize| {
-                let b = &frame[12 * k + o..12 * k + o + 4];
-                f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64
-            };
-            let p = Vec3::new(v(0), v(4), v(8));
-            p.iter().all(|c| c.is_finite() && c.abs() <= MISSING_THRESHOLD).then_some(p)
-        };
-        frames.push(j as f64 / h.frequency_hz, columns.iter().map(|&k| marker(k)));
+    let columns = plan(&h, tool, columns, limits)?;
+    let mut frames = MarkerGrid::with_capacity(tool.markers.len(), h.frames);
+    for (j, frame) in bytes[HEADER_LEN..].chunks_exact(h.markers * 12).enumerate() {
+        push_frame(&mut frames, &h, j, frame, &columns);
     }
+    finish(&h, frames, tool, &columns)
+}
+
+/// The same as [`parse_whole`], reading the file from `reader` as it arrives
+/// (a streamed upload): the header, then one frame at a time into the grid,
+/// never the whole file. Errors are those of [`parse_whole`], in its order: a
+/// file refused from its header alone is read to its end first, so that a
+/// wrong size is reported before what the header implies.
+pub fn parse_reader(
+    mut reader: impl BufRead,
+    tool: &Tool,
+    columns: Option<&[usize]>,
+    limits: &Limits,
+) -> Result<ParsedSession, ImportError> {
+    let mut head = [0u8; HEADER_LEN];
+    let got = read_full(&mut reader, &mut head)?;
+    let (h, need) = fields(&head[..got])?;
+    let columns = match plan(&h, tool, columns, limits) {
+        Ok(columns) => columns,
+        Err(e) => {
+            let len = HEADER_LEN.saturating_add(drain(&mut reader)?);
+            return Err(size_error(len, &h, need).unwrap_or(e));
+        }
+    };
+    // Grown as frames arrive: the header's frame count is not trusted for
+    // sizing before the data is there.
+    let mut frames = MarkerGrid::new(tool.markers.len());
+    let mut frame = vec![0u8; h.markers * 12];
+    for j in 0..h.frames {
+        let got = read_full(&mut reader, &mut frame)?;
+        if got < frame.len() {
+            let len = HEADER_LEN + j * frame.len() + got;
+            return Err(size_error(len, &h, need).unwrap_or_else(|| ImportError::malformed("data", "truncated")));
+        }
+        push_frame(&mut frames, &h, j, &frame, &columns);
+    }
+    if let Some(e) = size_error(need.saturating_add(drain(&mut reader)?), &h, need) {
+        return Err(e);
+    }
+    finish(&h, frames, tool, &columns)
+}
+
+/// The file markers to take for the tool's (`columns`, or marker k for tool
+/// marker k when the counts match), checked against the header and `limits`.
+fn plan(h: &Header, tool: &Tool, columns: Option<&[usize]>, limits: &Limits) -> Result<Vec<usize>, ImportError> {
+    let n = tool.markers.len();
+    let columns: Vec<usize> = match columns {
+        Some(columns) => columns.to_vec(),
+        None if h.markers == n => (0..n).collect(),
+        None => {
+            let example: Vec<String> = (1..=n.min(h.markers).max(1)).map(|k| k.to_string()).collect();
+            return Err(ImportError::unusable(
+                "header",
+                format!(
+                    "the file has {} markers and tool {:?} has {n}: N3D has no labels, so marker k is the tool's \
+                     k-th marker and the counts must match; to take the tool's markers from other file markers, \
+                     give their 1-based file numbers in tool order with columns= (e.g. columns={}{})",
+                    h.markers,
+                    tool.name,
+                    example.join(","),
+                    if n > h.markers { ", one per tool marker" } else { "" },
+                ),
+            ));
+        }
+    };
+    super::check_columns(&columns, tool, h.markers)?;
+    limits.check_samples(h.frames, n)?;
+    Ok(columns)
+}
+
+/// Appends frame `j` (its `12 × markers` bytes) to `frames`.
+#[inline]
+fn push_frame(frames: &mut MarkerGrid, h: &Header, j: usize, frame: &[u8], columns: &[usize]) {
+    let marker = |k: usize| {
+        let v = |o: usize| {
+            let b = &frame[12 * k + o..12 * k + o + 4];
+            f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64
+        };
+        let p = Vec3::new(v(0), v(4), v(8));
+        p.iter().all(|c| c.is_finite() && c.abs() <= MISSING_THRESHOLD).then_some(p)
+    };
+    frames.push(j as f64 / h.frequency_hz, columns.iter().map(|&k| marker(k)));
+}
+
+/// The parsed session, once every frame is in.
+fn finish(h: &Header, frames: MarkerGrid, tool: &Tool, columns: &[usize]) -> Result<ParsedSession, ImportError> {
     check_usable(&frames)?;
     let ignored_labels = (0..h.markers).filter(|k| !columns.contains(k)).map(|k| format!("#{}", k + 1)).collect();
     Ok(ParsedSession::Markers {
@@ -146,6 +234,37 @@ pub fn parse_columns_with(
         marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
         ignored_labels,
     })
+}
+
+/// Reads until `buf` is full or the body ends; how many bytes were read.
+fn read_full(reader: &mut impl BufRead, buf: &mut [u8]) -> Result<usize, ImportError> {
+    let mut got = 0;
+    while got < buf.len() {
+        match reader.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(body_error(e)),
+        }
+    }
+    Ok(got)
+}
+
+/// Reads the rest of the body; how many bytes it held.
+fn drain(reader: &mut impl BufRead) -> Result<usize, ImportError> {
+    let mut n = 0usize;
+    loop {
+        let len = reader.fill_buf().map_err(body_error)?.len();
+        if len == 0 {
+            return Ok(n);
+        }
+        reader.consume(len);
+        n = n.saturating_add(len);
+    }
+}
+
+fn body_error(e: std::io::Error) -> ImportError {
+    ImportError::malformed("body", format!("reading the body: {e}"))
 }
 
 #[cfg(test)]
@@ -225,5 +344,48 @@ pub(crate) mod tests {
         let mut huge = b.clone();
         huge[5..9].copy_from_slice(&u32::MAX.to_le_bytes());
         assert_eq!(parse(&huge, &t).unwrap_err().kind, ImportErrorKind::Malformed);
+    }
+
+    /// The streamed parse answers as the whole one, errors and their order
+    /// included: a truncated or padded file whose header the tool refuses
+    /// reports its size, and a header claiming more samples than allowed is
+    /// refused (413) without reserving them.
+    #[test]
+    fn streamed_as_whole() {
+        let t = tool(&["A", "B", "C"]);
+        let b = n3d(
+            100.0,
+            &[vec![Some([1.0, 2.0, 3.0]), None, Some([0.5, 0.5, 0.5])], vec![None, None, Some([4.0, 5.0, 6.0])]],
+        );
+        let mut padded = b.clone();
+        padded.extend_from_slice(&[0; 5]);
+        let mut claims = b.clone();
+        claims[5..9].copy_from_slice(&20_000_000u32.to_le_bytes());
+        let four = tool(&["A", "B", "C", "D"]);
+        // (file, tool, columns=)
+        type Case<'a> = (&'a [u8], &'a Tool, Option<&'a [usize]>);
+        let cases: [Case; 9] = [
+            (&b, &t, None),
+            (&b, &t, Some(&[2, 0, 1])),
+            (&b, &t, Some(&[2, 2, 1])),
+            (&b[..b.len() - 1], &t, None),
+            (&b[..100], &t, None),
+            (&padded, &t, None),
+            (&padded, &four, None),
+            (&claims, &t, None),
+            (&claims[..HEADER_LEN], &t, None),
+        ];
+        let limits = Limits { max_samples: 1_000_000 };
+        for (bytes, tool, columns) in cases {
+            let whole = parse_whole(bytes, tool, columns, &limits);
+            for chunk in [1, 7, 4096] {
+                let streamed = parse_reader(std::io::BufReader::with_capacity(chunk, bytes), tool, columns, &limits);
+                assert_eq!(format!("{streamed:?}"), format!("{whole:?}"), "{} bytes, {chunk}-byte reads", bytes.len());
+            }
+        }
+        let e = parse_whole(&claims, &t, None, &limits).unwrap_err();
+        assert_eq!(e.field, "data", "truncated before too large: {e:?}");
+        let e = parse_reader(&claims[..], &t, None, &Limits { max_samples: usize::MAX }).unwrap_err();
+        assert!(e.message.starts_with("truncated"), "{e:?}");
     }
 }
