@@ -9,9 +9,7 @@ use trackerr_core::Vec3;
 use trackerr_core::model::ErrorModel;
 use trackerr_core::sim::calibration::simulate_calibration;
 use trackerr_core::sim::laparoscope::simulate_laparoscope;
-use trackerr_core::synth::{
-    DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, LAPAROSCOPE_POSES, POINTER_SWEEP_FRAMES, laparoscope_poses, pivot_sweep,
-};
+use trackerr_core::synth::{DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, POINTER_SWEEP_FRAMES, pivot_sweep};
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -30,13 +28,7 @@ fn bench(c: &mut Criterion) {
     g.bench_function("r5_1000x100_one_model", |b| b.iter(r5));
     g.bench_function("r5_1000x100_one_model_1_thread", |b| b.iter(|| one.install(r5)));
 
-    let collars = [common::body("collar-flat"), common::body("collar-bumpy")];
-    let poses = laparoscope_poses(LAPAROSCOPE_POSES, 3);
-    let models = vec![
-        ("two-component".to_string(), ErrorModel::paper_table3()),
-        ("model-2".to_string(), ErrorModel::independent(Vec3::new(0.029, 0.024, 0.172))),
-    ];
-    let levels = [0, 1, 2, 3, 4, 5, 6];
+    let (collars, poses, models, levels) = common::r6_workload();
     let r6 = || simulate_laparoscope(&collars, &models, black_box(&poses), &levels, None, 7, None).unwrap();
     g.bench_function("r6_6000x2x2x7", |b| b.iter(r6));
     g.bench_function("r6_6000x2x2x7_1_thread", |b| b.iter(|| one.install(r6)));

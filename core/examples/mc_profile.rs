@@ -12,9 +12,7 @@ use trackerr_core::Vec3;
 use trackerr_core::model::ErrorModel;
 use trackerr_core::sim::calibration::simulate_calibration;
 use trackerr_core::sim::laparoscope::simulate_laparoscope;
-use trackerr_core::synth::{
-    DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, LAPAROSCOPE_POSES, POINTER_SWEEP_FRAMES, laparoscope_poses, pivot_sweep,
-};
+use trackerr_core::synth::{DEFAULT_DIVOT, DEFAULT_FRAME_RATE_HZ, POINTER_SWEEP_FRAMES, pivot_sweep};
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -50,13 +48,7 @@ fn main() {
             best = best.min(t0.elapsed().as_secs_f64());
         }
     } else {
-        let collars = [common::body("collar-flat"), common::body("collar-bumpy")];
-        let poses = laparoscope_poses(LAPAROSCOPE_POSES, 3);
-        let models = vec![
-            ("two-component".to_string(), ErrorModel::paper_table3()),
-            ("model-2".to_string(), ErrorModel::independent(Vec3::new(0.029, 0.024, 0.172))),
-        ];
-        let levels = [0, 1, 2, 3, 4, 5, 6];
+        let (collars, poses, models, levels) = common::r6_workload();
         let run = || simulate_laparoscope(&collars, &models, &poses, &levels, None, 7, None).unwrap();
         let r = one.install(run);
         digest = r.rows.iter().map(|row| format!("{:.17e}", row.rms_projected_error_mm)).collect::<Vec<_>>().join(" ");

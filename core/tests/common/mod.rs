@@ -9,6 +9,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use trackerr_core::Vec3;
 use trackerr_core::geometry::{Mat3, Rigid};
+use trackerr_core::model::ErrorModel;
+use trackerr_core::synth::{LAPAROSCOPE_POSES, laparoscope_poses};
 use trackerr_core::tool::{Marker, Tool};
 
 fn vec3(v: &serde_json::Value) -> Vec3 {
@@ -87,4 +89,20 @@ pub fn perturbed(body: &[Vec3], max_mm: f64, seed: u64) -> Vec<Vec3> {
             p + d * rng.random_range(0.0..=max_mm)
         })
         .collect()
+}
+
+/// Collars, poses, named models and obscuration levels of [`r6_workload`].
+pub type R6Workload = ([Tool; 2], Vec<Rigid>, Vec<(String, ErrorModel)>, [usize; 7]);
+
+/// The R6 workload timed by `benches/sim.rs` and `examples/mc_profile.rs`
+/// (docs/performance.md, "Batched kernels"): both collars, the laparoscope
+/// poses (seed 3), the two-component model and model 2, obscuration levels 0–6.
+pub fn r6_workload() -> R6Workload {
+    let collars = [body("collar-flat"), body("collar-bumpy")];
+    let poses = laparoscope_poses(LAPAROSCOPE_POSES, 3);
+    let models = vec![
+        ("two-component".to_string(), ErrorModel::paper_table3()),
+        ("model-2".to_string(), ErrorModel::independent(Vec3::new(0.029, 0.024, 0.172))),
+    ];
+    (collars, poses, models, [0, 1, 2, 3, 4, 5, 6])
 }
