@@ -179,6 +179,84 @@ pub(crate) fn split<'a>(line: &'a [u8], row: usize, out: &mut Vec<Cow<'a, [u8]>>
     }
 }
 
+/// [`split`], and in the same pass over the bytes each cell's
+/// [`plain_decimal`] value when the cell is one as it stands (no white space
+/// to trim): `plain[k]` is `Some` only with exactly `plain_decimal(&out[k])`,
+/// so [`finite_plain`] can take it instead of parsing the cell again. A row
+/// with a quote goes to [`split`] and has no plain values.
+pub(crate) fn split_numbers<'a>(
+    line: &'a [u8],
+    row: usize,
+    out: &mut Vec<Cow<'a, [u8]>>,
+    plain: &mut Vec<Option<f64>>,
+) -> Result<(), ImportError> {
+    out.clear();
+    plain.clear();
+    let (mut start, mut scan) = (0, PlainScan::default());
+    for (i, &b) in line.iter().enumerate() {
+        match b {
+            b',' => {
+                out.push(Cow::Borrowed(trim(&line[start..i])));
+                plain.push(scan.value());
+                (start, scan) = (i + 1, PlainScan::default());
+            }
+            b'"' => {
+                split(line, row, out)?;
+                plain.clear();
+                plain.resize(out.len(), None);
+                return Ok(());
+            }
+            _ => scan.push(b),
+        }
+    }
+    out.push(Cow::Borrowed(trim(&line[start..])));
+    plain.push(scan.value());
+    Ok(())
+}
+
+/// [`plain_decimal`] one byte at a time, for [`split_numbers`].
+#[derive(Default)]
+struct PlainScan {
+    mantissa: u64,
+    digits: usize,
+    decimals: usize,
+    /// Bytes seen (a sign is plain only as the first).
+    bytes: usize,
+    dot: bool,
+    negative: bool,
+    /// A byte that `plain_decimal` refuses was seen.
+    refused: bool,
+}
+
+impl PlainScan {
+    #[inline(always)]
+    fn push(&mut self, b: u8) {
+        let d = b.wrapping_sub(b'0');
+        if d <= 9 {
+            self.mantissa = self.mantissa.wrapping_mul(10).wrapping_add(u64::from(d));
+            self.digits += 1;
+            self.decimals += usize::from(self.dot);
+        } else if b == b'.' && !self.dot {
+            self.dot = true;
+        } else if (b == b'-' || b == b'+') && self.bytes == 0 {
+            self.negative = b == b'-';
+        } else {
+            self.refused = true;
+        }
+        self.bytes += 1;
+    }
+
+    /// The value, as [`plain_decimal`] gives it for the bytes pushed.
+    #[inline(always)]
+    fn value(&self) -> Option<f64> {
+        if self.refused || self.digits == 0 || self.digits > 15 {
+            return None;
+        }
+        let value = self.mantissa as f64 / EXACT_POWERS_OF_TEN[self.decimals];
+        Some(if self.negative { -value } else { value })
+    }
+}
+
 /// The content of a quoted cell whose opening quote precedes `s`, and what
 /// follows its closing quote.
 fn quoted(s: &[u8], row: usize) -> Result<(Cow<'_, [u8]>, &[u8]), ImportError> {
@@ -246,6 +324,16 @@ pub(crate) fn finite(cell: &[u8], row: usize, column: &str) -> Result<f64, Impor
         Ok(v)
     } else {
         Err(ImportError::unusable(format!("row {row}, column {column}"), format!("{v} is not a finite number")))
+    }
+}
+
+/// [`finite`] of `cell`, or `plain` when [`split_numbers`] found the cell
+/// to be a plain decimal (the same value, without parsing it again).
+#[inline]
+pub(crate) fn finite_plain(plain: Option<f64>, cell: &[u8], row: usize, column: &str) -> Result<f64, ImportError> {
+    match plain {
+        Some(v) => Ok(v),
+        None => finite(cell, row, column),
     }
 }
 
@@ -354,6 +442,31 @@ mod tests {
                     Some(v) => proptest::prop_assert_eq!(Some(v.to_bits()), std.map(f64::to_bits), "{}", s),
                     None => proptest::prop_assert!(s.trim_start_matches(['-', '+']).replace('.', "").len() > 15
                         || s.split('.').nth(1).is_some_and(|d| d.len() > 22) || std.is_none_or(|v| !v.is_finite()) || s.contains(['e', 'E', 'i', 'N']), "{}", s),
+                }
+            }
+        }
+    }
+
+    proptest::proptest! {
+        /// `split_numbers` splits as `split` does (errors included), and each
+        /// plain value it gives is `plain_decimal` of the cell; a cell without
+        /// white space that is a plain decimal always gets its value.
+        #[test]
+        fn split_numbers_is_split_and_plain_decimal(line in "([-+0-9.,\" \rxe]{0,6}(-?[0-9]{1,6}\\.[0-9]{0,9})?,?){0,8}") {
+            let (mut cells, mut expected, mut plain) = (Vec::new(), Vec::new(), Vec::new());
+            let got = split_numbers(line.as_bytes(), 3, &mut cells, &mut plain).map_err(|e| e.field);
+            proptest::prop_assert_eq!(&got, &split(line.as_bytes(), 3, &mut expected).map_err(|e| e.field));
+            if got.is_err() {
+                return Ok(());
+            }
+            proptest::prop_assert_eq!(&cells, &expected);
+            proptest::prop_assert_eq!(plain.len(), cells.len());
+            let raw: Vec<&str> = line.split(',').collect();
+            for (k, (cell, value)) in cells.iter().zip(&plain).enumerate() {
+                let exact = plain_decimal(cell).map(f64::to_bits);
+                match value {
+                    Some(v) => proptest::prop_assert_eq!(Some(v.to_bits()), exact, "cell {}", k),
+                    None => proptest::prop_assert!(exact.is_none() || line.contains('"') || raw[k].contains([' ', '\r']), "cell {} of {:?}", k, line),
                 }
             }
         }

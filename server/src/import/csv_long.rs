@@ -49,14 +49,15 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
     let mut current: Option<Current> = None;
     let mut order = FrameOrder::new();
     let mut last: Option<usize> = None;
+    let mut plain = Vec::new();
     while let Some((row, line)) = lines.next_line()? {
         let mut cells = Vec::with_capacity(HEADER.len());
-        csv::split(line, row, &mut cells)?;
+        csv::split_numbers(line, row, &mut cells, &mut plain)?;
         if cells.len() != HEADER.len() {
             return Err(csv::ragged(row, cells.len(), HEADER.len()));
         }
         let frame = csv::frame_number(&cells[0], row)?;
-        let t = csv::finite(&cells[1], row, "time")?;
+        let t = csv::finite_plain(plain[1], &cells[1], row, "time")?;
         let id: &[u8] = &cells[2];
         let c: [&[u8]; 3] = [&cells[3], &cells[4], &cells[5]];
         match &current {
@@ -91,9 +92,9 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
         let position = match c.iter().filter(|c| c.is_empty()).count() {
             3 => None,
             0 => Some(Vec3::new(
-                csv::finite(c[0], row, "x")?,
-                csv::finite(c[1], row, "y")?,
-                csv::finite(c[2], row, "z")?,
+                csv::finite_plain(plain[3], c[0], row, "x")?,
+                csv::finite_plain(plain[4], c[1], row, "y")?,
+                csv::finite_plain(plain[5], c[2], row, "z")?,
             )),
             _ => {
                 let k = c.iter().position(|c| c.is_empty()).unwrap_or(0);

@@ -43,17 +43,18 @@ pub fn parse_reader(reader: impl BufRead, limits: &Limits) -> Result<ParsedSessi
     let mut frames = PoseFrames::default();
     let mut last_rows = Vec::new();
     let mut order = FrameOrder::new();
+    let mut plain = Vec::new();
     while let Some((row, line)) = lines.next_line()? {
         let mut cells = Vec::with_capacity(HEADER.len());
-        csv::split(line, row, &mut cells)?;
+        csv::split_numbers(line, row, &mut cells, &mut plain)?;
         if cells.len() != HEADER.len() {
             return Err(csv::ragged(row, cells.len(), HEADER.len()));
         }
         let frame = csv::frame_number(&cells[0], row)?;
-        let t = csv::finite(&cells[1], row, "time")?;
+        let t = csv::finite_plain(plain[1], &cells[1], row, "time")?;
         let mut m = [0.0; 16];
         for (k, (v, cell)) in m.iter_mut().zip(&cells[2..]).enumerate() {
-            *v = csv::finite(cell, row, HEADER[k + 2])?;
+            *v = csv::finite_plain(plain[k + 2], cell, row, HEADER[k + 2])?;
         }
         let pose = pose_from_row_major(&m).map_err(|why| ImportError::unusable(format!("row {row}"), why))?;
         order.next(Some(frame), t, At::Row(row))?;

@@ -45,14 +45,15 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
     let mut frames = MarkerGrid::new(n);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
+    let mut plain = Vec::new();
     while let Some((row, line)) = lines.next_line()? {
         let mut cells = Vec::with_capacity(width);
-        csv::split(line, row, &mut cells)?;
+        csv::split_numbers(line, row, &mut cells, &mut plain)?;
         if cells.len() != width {
             return Err(csv::ragged(row, cells.len(), width));
         }
         let frame = csv::frame_number(&cells[0], row)?;
-        let t = csv::finite(&cells[1], row, "time")?;
+        let t = csv::finite_plain(plain[1], &cells[1], row, "time")?;
         buf.fill(None);
         for (k, triple) in triples.iter().enumerate() {
             let at = 2 + 3 * k;
@@ -63,7 +64,7 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
                 0 => {
                     let mut v = [0.0; 3];
                     for k in 0..3 {
-                        v[k] = csv::finite(c[k], row, &triple.names[k])?;
+                        v[k] = csv::finite_plain(plain[at + k], c[k], row, &triple.names[k])?;
                     }
                     buf[triple.index] = Some(Vec3::new(v[0], v[1], v[2]));
                 }

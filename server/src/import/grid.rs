@@ -47,14 +47,19 @@ impl MarkerGrid {
         let mut k = self.times.len() * self.n_markers;
         let end = k + self.n_markers;
         self.mask.resize(end.div_ceil(8), 0);
+        // Room for the whole frame first, so that each sample is one copy of
+        // 24 bytes into it.
+        self.positions.reserve(24 * self.n_markers);
         for p in positions {
             assert!(k < end, "frame width must equal n_markers");
             if let Some(p) = p {
                 self.mask[k / 8] |= 1 << (k % 8);
                 self.seen += 1;
-                for v in [p.x, p.y, p.z] {
-                    self.positions.extend_from_slice(&v.to_le_bytes());
+                let mut sample = [0u8; 24];
+                for (bytes, v) in sample.chunks_exact_mut(8).zip([p.x, p.y, p.z]) {
+                    bytes.copy_from_slice(&v.to_le_bytes());
                 }
+                self.positions.extend_from_slice(&sample);
             }
             k += 1;
         }
