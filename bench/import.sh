@@ -2,9 +2,10 @@
 # Import throughput and peak memory, format by format (docs/performance.md,
 # "Session upload"): generates the same FRAMES-frame session of the 22-marker
 # composite body as csv-wide, csv-long, n3d and c3d (bench/gen_session.py) and
-# runs the release `import_bench` on each under /usr/bin/time -v: parse (with
-# SHA-256, 64 KiB reads, as an upload streams it), statistics, blob; then
-# the peak resident memory against the file size.
+# runs the release `import_bench` on each under /usr/bin/time -v: parse (the
+# file sent in 64 KiB chunks through the upload's channel and reader, which
+# hashes), statistics (once, then four times more), blob; then the peak
+# resident memory against the file size.
 # Usage: bench/import.sh [FRAMES] [FORMAT ...]   (default 335000, all four)
 set -euo pipefail
 cd "$(dirname "$0")/.."

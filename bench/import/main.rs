@@ -1,7 +1,8 @@
 //! Import throughput of one file, phase by phase, as an upload runs them
-//! (docs/performance.md, "Session upload"): the body streamed from the file
-//! in 64 KiB reads through `import::parse_reader` (SHA-256 included), the
-//! Table 1/2 statistics, the blob. Run it under `/usr/bin/time -v` for the
+//! (docs/performance.md, "Session upload"): the file sent in 64 KiB chunks
+//! from a reader thread through the upload's own channel and `ChunkReader`
+//! (which computes the SHA-256) to `import::parse_reader`, the Table 1/2
+//! statistics, the blob. Run it under `/usr/bin/time -v` for the
 //! peak memory; `bench/import.sh` does both for generated files.
 //!
 //! ```text
@@ -9,37 +10,43 @@
 //! ```
 //! TOOL is a canonical body (`composite` by default).
 
-use sha2::{Digest, Sha256};
-use std::io::{BufRead, BufReader, Read};
+use bytes::Bytes;
+use std::io::Read;
 use std::time::Instant;
+use trackerr_server::import::stream::{self, Chunk};
 use trackerr_server::import::{self, Limits, Options, ParsedSession};
 use trackerr_server::services::sessions::{grid_stats, pose_stats};
 use trackerr_server::store::frame_blob;
 
-/// A reader that hashes what passes, as the upload's chunk reader does.
-struct Hashing<R> {
-    inner: R,
-    hasher: Sha256,
-}
-
-impl<R: BufRead> Read for Hashing<R> {
-    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(out)?;
-        self.hasher.update(&out[..n]);
-        Ok(n)
-    }
-}
-
-impl<R: BufRead> BufRead for Hashing<R> {
-    fn fill_buf(&mut self) -> std::io::Result<&[u8]> {
-        self.inner.fill_buf()
-    }
-    fn consume(&mut self, n: usize) {
-        if let Ok(buf) = self.inner.fill_buf() {
-            self.hasher.update(&buf[..n.min(buf.len())]);
+/// Sends `file` in 64 KiB chunks, then the end, as the upload handler
+/// forwards a body: from another thread, through the upload's own channel.
+fn send_file(file: String, tx: tokio::sync::mpsc::Sender<Chunk>) {
+    let mut f = std::fs::File::open(file).expect("file");
+    loop {
+        let mut chunk = vec![0u8; 64 << 10];
+        let n = f.read(&mut chunk).expect("read");
+        if n == 0 {
+            break;
         }
-        self.inner.consume(n);
+        chunk.truncate(n);
+        if tx.blocking_send(Chunk::Data(Bytes::from(chunk))).is_err() {
+            return;
+        }
     }
+    let _ = tx.blocking_send(Chunk::End);
+}
+
+/// The statistics computed four more times, each timed: this host's timings
+/// vary from run to run, and the fastest is the cost of the code.
+fn again(mut stats: impl FnMut()) -> String {
+    let times: Vec<String> = (0..4)
+        .map(|_| {
+            let start = Instant::now();
+            stats();
+            format!("{:.3}", start.elapsed().as_secs_f64())
+        })
+        .collect();
+    format!("{} s", times.join(", "))
 }
 
 fn main() {
@@ -55,32 +62,38 @@ fn main() {
     let limits = Limits { max_samples: usize::MAX };
 
     let start = Instant::now();
-    let mut body = Hashing {
-        inner: BufReader::with_capacity(64 << 10, std::fs::File::open(file).unwrap()),
-        hasher: Sha256::new(),
-    };
+    let (tx, mut body) = stream::channel();
+    let sender = std::thread::spawn({
+        let file = file.clone();
+        move || send_file(file, tx)
+    });
     let parsed = import::parse_reader(format, &mut body, Some(&tool), &Options::default(), &limits).expect("parse");
-    let sha = hex::encode(body.hasher.finalize());
+    let sha = body.finish().expect("body");
+    sender.join().expect("sender");
     let parse_s = start.elapsed().as_secs_f64();
 
+    // The statistics, timed once as an upload runs them and then again;
+    // the blob, timed apart from the repeats.
     let start = Instant::now();
-    let (frames, blob) = match parsed {
+    let (frames, stats_s, repeats, blob_start, blob) = match parsed {
         ParsedSession::Markers { frames, .. } => {
             grid_stats(&tool, &frames).expect("stats");
             let stats_s = start.elapsed().as_secs_f64();
-            println!("stats: {stats_s:.3} s");
-            (frames.len(), frame_blob::encode_grid(frames))
+            let repeats = again(|| drop(grid_stats(&tool, &frames)));
+            let blob_start = Instant::now();
+            (frames.len(), stats_s, repeats, blob_start, frame_blob::encode_grid(frames))
         }
         ParsedSession::Poses { frames, .. } => {
             pose_stats(&tool, &frames.times, &frames.poses).expect("stats");
-            println!("stats: {:.3} s", start.elapsed().as_secs_f64());
-            (
-                frames.times.len(),
-                frame_blob::encode_poses(&frames.times, frames.poses.iter().map(frame_blob::matrix_of)),
-            )
+            let stats_s = start.elapsed().as_secs_f64();
+            let repeats = again(|| drop(pose_stats(&tool, &frames.times, &frames.poses)));
+            let blob_start = Instant::now();
+            let blob = frame_blob::encode_poses(&frames.times, frames.poses.iter().map(frame_blob::matrix_of));
+            (frames.times.len(), stats_s, repeats, blob_start, blob)
         }
     };
-    let total_s = parse_s + start.elapsed().as_secs_f64();
+    let total_s = parse_s + stats_s + blob_start.elapsed().as_secs_f64();
+    println!("stats: {stats_s:.3} s, then {repeats}");
     println!("file: {file} ({:.1} MB, {format}), {frames} frames, sha256 {}…", size / 1e6, &sha[..12]);
     println!("parse + hash: {parse_s:.3} s = {:.0} MB/s", size / 1e6 / parse_s);
     println!("blob: {:.1} MB ({:.2} × the body)", blob.len() as f64 / 1e6, blob.len() as f64 / size);

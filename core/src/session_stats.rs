@@ -307,4 +307,76 @@ mod tests {
         bad.positions[1].x = f64::NAN;
         assert_eq!(session_stats(&t, &bad), Err(SessionStatsError::NonFinite(0)));
     }
+    /// The builder's statistics against the textbook ones, every value
+    /// collected first: mean and sd by two passes, angles by the C library's
+    /// atan2 on the same registration. Random poses, masks and normals.
+    #[test]
+    fn builder_matches_two_passes() {
+        use crate::angles::{phi_deg, theta_deg};
+        use crate::geometry::rot_z;
+        use proptest::prelude::*;
+        proptest!(ProptestConfig::with_cases(64), |(
+            seed in proptest::collection::vec((-40.0f64..40.0, -40.0f64..40.0, -5.0f64..5.0), 6..9),
+            moves in proptest::collection::vec((-60.0f64..60.0, -60.0f64..60.0, -200.0f64..200.0, 0u32..512), 1..40),
+        )| {
+            let markers = seed.iter().enumerate().map(|(i, (x, y, a))| Marker {
+                id: format!("M{i}"),
+                position: Vec3::new(*x, *y, 0.0),
+                normal: Some(Vec3::new(a.sin(), 0.1 * a, a.cos()).normalize()),
+            }).collect();
+            let t = Tool::new("t", markers, None, BTreeMap::new()).unwrap();
+            let mut frames = MarkerFrames::new(t.markers.len());
+            for (j, (ax, ay, dz, mask)) in moves.iter().enumerate() {
+                let pose = Rigid { rotation: rot_x(*ax * 0.5) * rot_y(*ay * 0.5) * rot_z(*ax), translation: Vec3::new(*ay, *ax, -2200.0 + dz) };
+                let row = t.markers.iter().enumerate().map(|(i, m)| (mask >> i & 1 == 0).then(|| pose.apply(&m.position)));
+                frames.push(j as f64 / 60.0, row);
+            }
+            let s = session_stats(&t, &frames).unwrap();
+            let mut all: [Vec<f64>; 6] = Default::default();
+            for j in 0..frames.len() {
+                let (p, seen) = frames.frame(j);
+                for (q, _) in p.iter().zip(seen).filter(|(_, s)| **s) {
+                    all[0].push(q.x);
+                    all[1].push(q.y);
+                    all[2].push(q.z);
+                }
+                let pairs: Vec<_> = t.positions().into_iter().zip(p.iter().copied()).zip(seen).filter(|(_, s)| **s).map(|(pq, _)| pq).collect();
+                if pairs.len() >= 3 && let Ok(pose) = register_pairs(pairs.iter().map(|(a, b)| (a, b))) {
+                    for (m, _) in t.markers.iter().zip(seen).filter(|(_, s)| **s) {
+                        let n = pose.rotate(&m.normal.unwrap());
+                        all[3].push(theta_deg(&n));
+                        all[4].push(phi_deg(&n));
+                    }
+                }
+                if j > 0 {
+                    let (before, seen_before) = frames.frame(j - 1);
+                    for i in (0..p.len()).filter(|&i| seen[i] && seen_before[i]) {
+                        all[5].push((p[i] - before[i]).norm() / (frames.times[j] - frames.times[j - 1]));
+                    }
+                }
+            }
+            let got = [s.x, s.y, s.z, s.theta, s.phi, s.speed];
+            for (values, got) in all.iter().zip(got) {
+                let Some(got) = got else {
+                    prop_assert!(values.is_empty());
+                    continue;
+                };
+                let n = values.len() as f64;
+                let mean = values.iter().sum::<f64>() / n;
+                let scale = values.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1.0);
+                prop_assert_eq!(got.count, values.len());
+                // Sums of n values err by n ulp of the largest.
+                let tol = 8.0 * n * f64::EPSILON * scale;
+                prop_assert!((got.mean - mean).abs() <= tol, "mean {} vs {}", got.mean, mean);
+                prop_assert!((got.min - values.iter().copied().fold(f64::INFINITY, f64::min)).abs() <= tol);
+                prop_assert!((got.max - values.iter().copied().fold(f64::NEG_INFINITY, f64::max)).abs() <= tol);
+                if values.len() > 1 {
+                    let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+                    // sd² errs by about n·ε·scale², so sd by that over 2·sd (at most sqrt of it).
+                    let sd_tol = (tol * scale).sqrt().min(tol * scale / sd.max(1e-300));
+                    prop_assert!((got.sd.unwrap() - sd).abs() <= sd_tol.max(tol), "sd {:?} vs {}", got.sd, sd);
+                }
+            }
+        });
+    }
 }

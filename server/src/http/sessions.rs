@@ -258,7 +258,7 @@ fn prepare_upload(
     limits: &import::Limits,
 ) -> Result<NewSession, UploadError> {
     let parsed = import::parse_reader(format, &mut body, Some(tool), options, limits)?;
-    let (_, sha256) = body.finish().map_err(|e| UploadError::field(StatusCode::BAD_REQUEST, "body", e.to_string()))?;
+    let sha256 = body.finish().map_err(|e| UploadError::field(StatusCode::BAD_REQUEST, "body", e.to_string()))?;
     let frame_rate_hz = options.frame_rate_hz.or(parsed.frame_rate_hz());
     // Frames without a pose report no error (NaN): the statistic is over those that do.
     let tracker_rms =

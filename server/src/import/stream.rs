@@ -35,19 +35,18 @@ pub struct ChunkReader {
     pos: usize,
     ended: bool,
     hasher: Sha256,
-    bytes: u64,
 }
 
 /// A channel for one body: the handler's sender and the parser's reader.
 pub fn channel() -> (mpsc::Sender<Chunk>, ChunkReader) {
     let (tx, rx) = mpsc::channel(CHUNKS_AHEAD);
-    (tx, ChunkReader { rx, current: Bytes::new(), pos: 0, ended: false, hasher: Sha256::new(), bytes: 0 })
+    (tx, ChunkReader { rx, current: Bytes::new(), pos: 0, ended: false, hasher: Sha256::new() })
 }
 
 impl ChunkReader {
     /// Reads what the parser left (it may stop before the end) and returns
-    /// the body's length and hex SHA-256.
-    pub fn finish(mut self) -> io::Result<(u64, String)> {
+    /// the body's hex SHA-256.
+    pub fn finish(mut self) -> io::Result<String> {
         loop {
             let n = self.fill_buf()?.len();
             if n == 0 {
@@ -55,7 +54,7 @@ impl ChunkReader {
             }
             self.consume(n);
         }
-        Ok((self.bytes, hex::encode(self.hasher.finalize())))
+        Ok(hex::encode(self.hasher.finalize()))
     }
 }
 
@@ -65,7 +64,6 @@ impl BufRead for ChunkReader {
             match self.rx.blocking_recv() {
                 Some(Chunk::Data(bytes)) => {
                     self.hasher.update(&bytes);
-                    self.bytes += bytes.len() as u64;
                     (self.current, self.pos) = (bytes, 0);
                 }
                 Some(Chunk::End) => self.ended = true,
@@ -113,8 +111,7 @@ mod tests {
         reader.read_exact(&mut first).unwrap();
         assert_eq!(&first, b"a");
         // The parser stops early: finish reads and hashes the rest.
-        let (len, sha) = reader.finish().unwrap();
-        assert_eq!((len, sha.as_str()), (5, crate::services::sessions::sha256_hex(b"abcde").as_str()));
+        assert_eq!(reader.finish().unwrap(), crate::services::sessions::sha256_hex(b"abcde"));
     }
 
     #[test]
