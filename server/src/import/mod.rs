@@ -383,10 +383,10 @@ pub fn parse_with(
 
 /// [`parse_with`] reading the body from `reader` (a streamed upload,
 /// [`stream::ChunkReader`]). The CSV layouts (`csv-wide`, `csv-long`,
-/// `csv-poses`) are parsed line by line and `n3d` frame by frame as the body
-/// arrives, so the body is never whole in memory; the other formats read it
-/// whole first (binary headers that point into the body, or documents parsed
-/// as a whole).
+/// `csv-poses`) are parsed line by line, and `n3d` and `c3d` frame by frame,
+/// as the body arrives, so the body is never whole in memory; the other
+/// formats read it whole first (documents parsed as a whole, or located by
+/// their content).
 pub fn parse_reader(
     format: Format,
     mut reader: impl BufRead,
@@ -399,11 +399,10 @@ pub fn parse_reader(
         Format::CsvLong => csv_long::parse_reader(reader, require_tool(tool)?, limits),
         Format::CsvWide => csv_wide::parse_reader(reader, require_tool(tool)?, limits),
         Format::N3d => n3d::parse_reader(reader, require_tool(tool)?, options.columns.as_deref(), limits),
+        Format::C3d => c3d::parse_reader(reader, require_tool(tool)?, limits),
         _ => {
             let mut bytes = Vec::new();
-            reader
-                .read_to_end(&mut bytes)
-                .map_err(|e| ImportError::malformed("body", format!("reading the body: {e}")))?;
+            reader.read_to_end(&mut bytes).map_err(stream::body_error)?;
             parse_with(format, &bytes, tool, options, limits)
         }
     }

@@ -17,6 +17,7 @@
 //! whole-file functions.
 
 use super::grid::MarkerGrid;
+use super::stream::{drain, read_full};
 use super::{ImportError, Limits, ParsedSession, check_usable};
 use std::io::BufRead;
 use trackerr_core::Vec3;
@@ -234,37 +235,6 @@ fn finish(h: &Header, frames: MarkerGrid, tool: &Tool, columns: &[usize]) -> Res
         marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
         ignored_labels,
     })
-}
-
-/// Reads until `buf` is full or the body ends; how many bytes were read.
-fn read_full(reader: &mut impl BufRead, buf: &mut [u8]) -> Result<usize, ImportError> {
-    let mut got = 0;
-    while got < buf.len() {
-        match reader.read(&mut buf[got..]) {
-            Ok(0) => break,
-            Ok(n) => got += n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(body_error(e)),
-        }
-    }
-    Ok(got)
-}
-
-/// Reads the rest of the body; how many bytes it held.
-fn drain(reader: &mut impl BufRead) -> Result<usize, ImportError> {
-    let mut n = 0usize;
-    loop {
-        let len = reader.fill_buf().map_err(body_error)?.len();
-        if len == 0 {
-            return Ok(n);
-        }
-        reader.consume(len);
-        n = n.saturating_add(len);
-    }
-}
-
-fn body_error(e: std::io::Error) -> ImportError {
-    ImportError::malformed("body", format!("reading the body: {e}"))
 }
 
 #[cfg(test)]

@@ -4,10 +4,12 @@
 //! [`ChunkReader`] lends the chunks to the parser one by one, hashing them
 //! (SHA-256 of the whole body) as they pass. The body is never whole in
 //! memory for the formats that parse line by line ([`parse_reader`]), and at
-//! most [`CHUNKS_AHEAD`] chunks wait in the channel.
+//! most [`CHUNKS_AHEAD`] chunks wait in the channel. [`read_full`] and
+//! [`drain`] serve the binary formats that read such a body record by record.
 //!
 //! [`parse_reader`]: super::parse_reader
 
+use super::ImportError;
 use bytes::Bytes;
 use sha2::{Digest, Sha256};
 use std::io::{self, BufRead, Read};
@@ -86,6 +88,38 @@ impl Read for ChunkReader {
         self.consume(n);
         Ok(n)
     }
+}
+
+/// Reads until `buf` is full or the body ends; how many bytes were read.
+pub(crate) fn read_full(reader: &mut impl BufRead, buf: &mut [u8]) -> Result<usize, ImportError> {
+    let mut got = 0;
+    while got < buf.len() {
+        match reader.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(body_error(e)),
+        }
+    }
+    Ok(got)
+}
+
+/// Reads the rest of the body; how many bytes it held.
+pub(crate) fn drain(reader: &mut impl BufRead) -> Result<usize, ImportError> {
+    let mut n = 0usize;
+    loop {
+        let len = reader.fill_buf().map_err(body_error)?.len();
+        if len == 0 {
+            return Ok(n);
+        }
+        reader.consume(len);
+        n = n.saturating_add(len);
+    }
+}
+
+/// The 400 of a body that could not be read.
+pub(crate) fn body_error(e: std::io::Error) -> ImportError {
+    ImportError::malformed("body", format!("reading the body: {e}"))
 }
 
 #[cfg(test)]

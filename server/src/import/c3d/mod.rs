@@ -35,7 +35,10 @@ pub mod reader;
 pub use reader::C3dPoints;
 
 use super::grid::MarkerGrid;
+use super::stream::{self, drain, read_full};
 use super::{ImportError, Limits, ParsedSession, check_usable};
+use reader::BLOCK;
+use std::io::BufRead;
 use trackerr_core::Vec3;
 use trackerr_core::tool::Tool;
 
@@ -65,6 +68,78 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
         marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
         ignored_labels,
     })
+}
+
+/// The same as [`parse_with`], reading the file from `reader` as it arrives
+/// (a streamed upload): the header and parameter blocks (at most 65,535
+/// blocks, by the 16-bit data block number), then one frame's record at a
+/// time into the grid, never the whole file. Errors are those of
+/// [`parse_with`], in its order: a file whose data section cannot be located
+/// is read whole and parsed as such, and one refused after its parameters
+/// (labels, limits) is read to its end first, so that a truncated data
+/// section is reported first.
+pub fn parse_reader(mut reader: impl BufRead, tool: &Tool, limits: &Limits) -> Result<ParsedSession, ImportError> {
+    let mut head = Vec::new();
+    // The header block, then the parameter section's first bytes, then up to the data.
+    extend_to(&mut reader, &mut head, BLOCK)?;
+    let param_end = head.first().and_then(|b| (*b as usize).checked_sub(1)).map_or(0, |b| b * BLOCK + 4);
+    extend_to(&mut reader, &mut head, param_end)?;
+    let located = match C3dPoints::data_start(&head) {
+        Some(data_start) => extend_to(&mut reader, &mut head, data_start)? == data_start,
+        None => false,
+    };
+    if !located {
+        // Damaged or cut short before its data: the whole-file parse says how.
+        reader.read_to_end(&mut head).map_err(stream::body_error)?;
+        return parse_with(&head, tool, limits);
+    }
+    let c3d = C3dPoints::header(&head)?;
+    let n = tool.markers.len();
+    let planned = super::match_labels(&c3d.labels, tool, "POINT:LABELS")
+        .and_then(|matched| limits.check_samples(c3d.frames, n).map(|()| matched));
+    let (columns, ignored_labels) = match planned {
+        Ok(matched) => matched,
+        Err(e) => {
+            c3d.data_needed(drain(&mut reader)?)?;
+            return Err(e);
+        }
+    };
+    // Grown as frames arrive: the header's frame count sizes nothing before the data is there.
+    let mut frames = MarkerGrid::new(n);
+    let mut record = vec![0u8; c3d.frame_bytes];
+    for j in 0..c3d.frames {
+        let got = read_full(&mut reader, &mut record)?;
+        if got < record.len() {
+            let truncated = c3d.data_needed(j * record.len() + got).err();
+            return Err(truncated.unwrap_or_else(|| ImportError::malformed("data", "truncated")));
+        }
+        let t = j as f64 / c3d.frame_rate_hz;
+        frames.push(
+            t,
+            columns.iter().map(|c| c.and_then(|k| c3d.point_in(&record, k)).map(|p| Vec3::new(p[0], p[1], p[2]))),
+        );
+    }
+    drain(&mut reader)?;
+    check_usable(&frames)?;
+    Ok(ParsedSession::Markers {
+        tracker_rms_mm: Vec::new(),
+        frame_rate_hz: Some(c3d.frame_rate_hz),
+        frames,
+        marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
+        ignored_labels,
+    })
+}
+
+/// Reads from `reader` until `buf` holds `len` bytes or the body ends; its
+/// length then.
+fn extend_to(reader: &mut impl BufRead, buf: &mut Vec<u8>, len: usize) -> Result<usize, ImportError> {
+    if buf.len() < len {
+        let have = buf.len();
+        buf.resize(len, 0);
+        let got = read_full(reader, &mut buf[have..])?;
+        buf.truncate(have + got);
+    }
+    Ok(buf.len())
 }
 
 #[cfg(test)]
@@ -194,5 +269,51 @@ pub(crate) mod tests {
         for b in [zero_param_block, huge_grid, first_after_last] {
             assert!(parse(&b, &t).is_err());
         }
+    }
+
+    /// A streamed file parses as the whole file does, errors and their
+    /// order included: cut in the header, in the parameters, in the data;
+    /// trailing bytes; labels that match no marker with the data cut short
+    /// (the truncation is reported first, as for a whole file); too many samples.
+    #[test]
+    fn streamed_as_whole() {
+        let t = tool(&["A", "B", "C"]);
+        let b = c3d(
+            &["A", "B", "C"],
+            "mm",
+            &[vec![Some([1.0, 2.0, 3.0]), None, Some([0.5, 0.5, 0.5])], vec![None, None, Some([4.0, 5.0, 6.0])]],
+        );
+        let mut padded = b.clone();
+        padded.extend_from_slice(&[0; 5]);
+        let other = tool(&["X", "Y", "Z"]);
+        let mut no_data = b.clone();
+        no_data[16] = 9;
+        let cases: [(&[u8], &Tool); 9] = [
+            (&b, &t),
+            (&b[..300], &t),
+            (&b[..600], &t),
+            (&b[..b.len() - 1], &t),
+            (&b[..1024 + 20], &t),
+            (&padded, &t),
+            (&b[..b.len() - 1], &other),
+            (&b, &other),
+            (&no_data, &t),
+        ];
+        for limits in [Limits::default(), Limits { max_samples: 3 }] {
+            for (bytes, tool) in cases {
+                let whole = parse_with(bytes, tool, &limits);
+                for chunk in [1, 7, 4096] {
+                    let streamed = parse_reader(std::io::BufReader::with_capacity(chunk, bytes), tool, &limits);
+                    assert_eq!(
+                        format!("{streamed:?}"),
+                        format!("{whole:?}"),
+                        "{} bytes, {chunk}-byte reads",
+                        bytes.len()
+                    );
+                }
+            }
+        }
+        let e = parse_with(&b[..b.len() - 1], &other, &Limits::default()).unwrap_err();
+        assert_eq!(e.field, "data", "truncated before unmatched labels: {e:?}");
     }
 }

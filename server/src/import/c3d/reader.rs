@@ -34,9 +34,10 @@ pub struct C3dPoints<'a> {
     pub frames: usize,
     /// Number of points per frame.
     pub points: usize,
+    /// Bytes of one frame's record in the data section.
+    pub frame_bytes: usize,
     float: bool,
     scale: f64,
-    frame_bytes: usize,
     data: &'a [u8],
 }
 
@@ -45,6 +46,32 @@ impl<'a> C3dPoints<'a> {
     /// every frame. Structural damage or truncation → 400; unknown units, a
     /// bad rate or no points → 422.
     pub fn new(bytes: &'a [u8]) -> Result<Self, ImportError> {
+        let mut points = Self::header(bytes)?;
+        let need = points.data_needed(points.data.len())?;
+        points.data = &points.data[..need];
+        Ok(points)
+    }
+
+    /// Where the data section starts, from the header block and the
+    /// parameter section's first 4 bytes: `None` unless `bytes` holds those
+    /// and the data block follows the parameter block (otherwise [`Self::new`]
+    /// reports the damage). A streamed file is read this far, then up to the
+    /// data section, before [`Self::header`].
+    pub fn data_start(bytes: &[u8]) -> Option<usize> {
+        let section_start = (*bytes.first()? as usize).checked_sub(1)? * BLOCK;
+        if bytes.len() < BLOCK || bytes[1] != 0x50 || bytes.len() < section_start + 4 {
+            return None;
+        }
+        let processor = Processor::from_byte(bytes[section_start + 3])?;
+        let data_block = processor.u16([bytes[16], bytes[17]]) as usize;
+        data_block.checked_sub(1).map(|b| b * BLOCK).filter(|s| *s > section_start)
+    }
+
+    /// Every check of [`Self::new`] but the size of the data section:
+    /// `bytes` need only reach the data section (its first
+    /// [`Self::data_start`] bytes); the points then hold what `bytes` has of
+    /// the data, which [`Self::data_needed`] checks.
+    pub fn header(bytes: &'a [u8]) -> Result<Self, ImportError> {
         let bad = |field: &str, why: String| ImportError::malformed(field, why);
         if bytes.len() < BLOCK {
             return Err(bad("header", format!("truncated: {} bytes, a C3D header is 512", bytes.len())));
@@ -113,16 +140,6 @@ impl<'a> C3dPoints<'a> {
         }
         let word_bytes = if float { 4 } else { 2 };
         let frame_bytes = (points * 4 + analog) * word_bytes;
-        let data = &bytes[data_start..];
-        let need = frames.checked_mul(frame_bytes).filter(|n| *n <= data.len()).ok_or_else(|| {
-            bad(
-                "data",
-                format!(
-                    "truncated: {frames} frames of {frame_bytes} bytes need more than the {} data bytes",
-                    data.len()
-                ),
-            )
-        })?;
         let mut labels = Vec::with_capacity(points);
         for key in ["POINT:LABELS", "POINT:LABELS2", "POINT:LABELS3", "POINT:LABELS4"] {
             if let Some(l) = params.strings(key) {
@@ -138,10 +155,22 @@ impl<'a> C3dPoints<'a> {
             frame_rate_hz,
             frames,
             points,
+            frame_bytes,
             float,
             scale,
-            frame_bytes,
-            data: &data[..need],
+            data: &bytes[data_start..],
+        })
+    }
+
+    /// The bytes of the data section that the frames take, or the 400 of a
+    /// data section of `available` bytes that is too short for them.
+    pub fn data_needed(&self, available: usize) -> Result<usize, ImportError> {
+        let (frames, frame_bytes) = (self.frames, self.frame_bytes);
+        frames.checked_mul(frame_bytes).filter(|n| *n <= available).ok_or_else(|| {
+            ImportError::malformed(
+                "data",
+                format!("truncated: {frames} frames of {frame_bytes} bytes need more than the {available} data bytes"),
+            )
         })
     }
 
@@ -150,10 +179,17 @@ impl<'a> C3dPoints<'a> {
     /// range (`j < frames`, `i < points`).
     #[inline]
     pub fn point(&self, j: usize, i: usize) -> Option<[f64; 3]> {
+        self.point_in(&self.data[j * self.frame_bytes..][..self.frame_bytes], i)
+    }
+
+    /// [`Self::point`] `i` of one frame's record (`frame_bytes` bytes, as a
+    /// streamed file delivers it).
+    #[inline]
+    pub fn point_in(&self, frame: &[u8], i: usize) -> Option<[f64; 3]> {
         let p = self.processor;
         if self.float {
-            let at = j * self.frame_bytes + i * 16;
-            let b = &self.data[at..at + 16];
+            let at = i * 16;
+            let b = &frame[at..at + 16];
             let v = |o: usize| p.f32([b[o], b[o + 1], b[o + 2], b[o + 3]]);
             if v(12) < 0.0 {
                 return None;
@@ -161,8 +197,8 @@ impl<'a> C3dPoints<'a> {
             let xyz = [v(0), v(4), v(8)].map(|c| c as f64 * self.mm_per_unit);
             xyz.iter().all(|c| c.is_finite()).then_some(xyz)
         } else {
-            let at = j * self.frame_bytes + i * 8;
-            let b = &self.data[at..at + 8];
+            let at = i * 8;
+            let b = &frame[at..at + 8];
             let v = |o: usize| p.i16([b[o], b[o + 1]]);
             if v(6) < 0 {
                 return None;
