@@ -57,17 +57,9 @@ pub fn parse_with(bytes: &[u8], tool: &Tool, limits: &Limits) -> Result<ParsedSe
     limits.check_samples(c3d.frames, n)?;
     let mut frames = MarkerGrid::with_capacity(n, c3d.frames);
     for j in 0..c3d.frames {
-        let t = j as f64 / c3d.frame_rate_hz;
-        frames.push(t, columns.iter().map(|c| c.and_then(|k| c3d.point(j, k)).map(|p| Vec3::new(p[0], p[1], p[2]))));
+        push_frame(&mut frames, &c3d, j, |k| c3d.point(j, k), &columns);
     }
-    check_usable(&frames)?;
-    Ok(ParsedSession::Markers {
-        tracker_rms_mm: Vec::new(),
-        frame_rate_hz: Some(c3d.frame_rate_hz),
-        frames,
-        marker_ids: tool.markers.iter().map(|m| m.id.clone()).collect(),
-        ignored_labels,
-    })
+    finish(&c3d, frames, tool, ignored_labels)
 }
 
 /// The same as [`parse_with`], reading the file from `reader` as it arrives
@@ -113,13 +105,31 @@ pub fn parse_reader(mut reader: impl BufRead, tool: &Tool, limits: &Limits) -> R
             let truncated = c3d.data_needed(j * record.len() + got).err();
             return Err(truncated.unwrap_or_else(|| ImportError::malformed("data", "truncated")));
         }
-        let t = j as f64 / c3d.frame_rate_hz;
-        frames.push(
-            t,
-            columns.iter().map(|c| c.and_then(|k| c3d.point_in(&record, k)).map(|p| Vec3::new(p[0], p[1], p[2]))),
-        );
+        push_frame(&mut frames, &c3d, j, |k| c3d.point_in(&record, k), &columns);
     }
     drain(&mut reader)?;
+    finish(&c3d, frames, tool, ignored_labels)
+}
+
+/// Appends frame `j`: for each tool marker its C3D point (`columns`), read by `point`.
+fn push_frame(
+    frames: &mut MarkerGrid,
+    c3d: &C3dPoints<'_>,
+    j: usize,
+    point: impl Fn(usize) -> Option<[f64; 3]>,
+    columns: &[Option<usize>],
+) {
+    let t = j as f64 / c3d.frame_rate_hz;
+    frames.push(t, columns.iter().map(|c| c.and_then(&point).map(|p| Vec3::new(p[0], p[1], p[2]))));
+}
+
+/// The parsed session, once every frame is in.
+fn finish(
+    c3d: &C3dPoints<'_>,
+    frames: MarkerGrid,
+    tool: &Tool,
+    ignored_labels: Vec<String>,
+) -> Result<ParsedSession, ImportError> {
     check_usable(&frames)?;
     Ok(ParsedSession::Markers {
         tracker_rms_mm: Vec::new(),
