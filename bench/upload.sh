@@ -17,8 +17,8 @@ esac
 source bench/server.sh
 
 echo "generating $FRAMES frames ..." >&2
-python3 bench/gen_session.py "$FRAMES" --format "$FORMAT" > "$TMP/upload.csv"
-SIZE=$(stat -c %s "$TMP/upload.csv")
+python3 bench/gen_session.py "$FRAMES" --format "$FORMAT" > "$TMP/upload.body"
+SIZE=$(stat -c %s "$TMP/upload.body")
 
 start_server
 BASE_RSS=$(awk '/VmRSS/ {print $2}' "/proc/$PID/status")
@@ -28,7 +28,7 @@ curl -sf -o /dev/null -X POST "$ADDR/api/v1/trackers" -H 'content-type: applicat
 START=$(date +%s.%N)
 STATUS=$(curl -s -o "$TMP/answer.json" -w '%{http_code}' -X POST \
     "$ADDR/api/v1/trackers/bench/sessions?tool=composite&format=$FORMAT&frame_rate_hz=60" \
-    -H "content-type: $CONTENT_TYPE" --data-binary "@$TMP/upload.csv")
+    -H "content-type: $CONTENT_TYPE" --data-binary "@$TMP/upload.body")
 END=$(date +%s.%N)
 [[ "$STATUS" == 201 ]] || { echo "upload answered $STATUS: $(head -c 500 "$TMP/answer.json")" >&2; exit 1; }
 HWM=$(awk '/VmHWM/ {print $2}' "/proc/$PID/status")

@@ -214,7 +214,9 @@ pub(crate) fn split_numbers<'a>(
     Ok(())
 }
 
-/// [`plain_decimal`] one byte at a time, for [`split_numbers`].
+/// [`plain_decimal`] one byte at a time, so that [`split_numbers`] reads a
+/// cell's value as it looks for the cell's end: one multiply-add per digit;
+/// a sign anywhere but first, a second `.` or any other byte gives up.
 #[derive(Default)]
 struct PlainScan {
     mantissa: u64,
@@ -362,33 +364,9 @@ const EXACT_POWERS_OF_TEN: [f64; 23] = [
 /// one division `m / 10^k` is the correctly rounded value (Clinger's fast
 /// path, which `str::parse` also takes for such numbers).
 pub(crate) fn plain_decimal(cell: &[u8]) -> Option<f64> {
-    let (negative, digits) = match cell.split_first()? {
-        (b'-', rest) => (true, rest),
-        (b'+', rest) => (false, rest),
-        _ => (false, cell),
-    };
-    let (whole, fraction) = match digits.iter().position(|&b| b == b'.') {
-        Some(k) => (&digits[..k], &digits[k + 1..]),
-        None => (digits, &[][..]),
-    };
-    let count = whole.len() + fraction.len();
-    if count == 0 || count > 15 {
-        return None;
-    }
-    // One multiply-add per digit, no other state: a second '.' or any other
-    // byte is not a digit and gives up.
-    let mut mantissa = 0u64;
-    for part in [whole, fraction] {
-        for &b in part {
-            let d = b.wrapping_sub(b'0');
-            if d > 9 {
-                return None;
-            }
-            mantissa = mantissa * 10 + u64::from(d);
-        }
-    }
-    let value = mantissa as f64 / EXACT_POWERS_OF_TEN[fraction.len()];
-    Some(if negative { -value } else { value })
+    let mut scan = PlainScan::default();
+    cell.iter().for_each(|&b| scan.push(b));
+    scan.value()
 }
 
 /// Parses a frame-number cell as an integer; 400 when it is not one.
