@@ -7,6 +7,12 @@ use crate::frames::MarkerFrames;
 use crate::geometry::Vec3;
 use crate::registration::register_pairs;
 use crate::tool::Tool;
+use std::ops::Range;
+
+/// Frames per block of [`session_stats`]: each block is summed on its own and
+/// the blocks are merged in order, so the statistics have the same bits
+/// whichever threads computed the blocks.
+pub const STATS_BLOCK_FRAMES: usize = 4096;
 
 /// Min, max, mean and sample standard deviation of one quantity (paper
 /// Tables 1–2).
@@ -86,6 +92,26 @@ impl Accumulator {
         self.m2 += delta * (v - self.mean);
     }
 
+    /// Appends the samples of `later` (Chan, Golub and LeVeque's pairwise
+    /// update of the mean and of the sum of squared deviations).
+    fn merge(&mut self, later: &Accumulator) {
+        if later.count == 0 {
+            return;
+        }
+        if self.count == 0 {
+            *self = *later;
+            return;
+        }
+        let (a, b) = (self.count as f64, later.count as f64);
+        let n = a + b;
+        let delta = later.mean - self.mean;
+        self.min = self.min.min(later.min);
+        self.max = self.max.max(later.max);
+        self.mean += delta * (b / n);
+        self.m2 += later.m2 + delta * delta * (a * b / n);
+        self.count += later.count;
+    }
+
     fn finish(&self) -> Option<Stat> {
         (self.count > 0).then(|| Stat {
             count: self.count,
@@ -115,20 +141,105 @@ pub fn stat(values: impl IntoIterator<Item = f64>) -> Option<Stat> {
 /// * speed: a marker seen in frames `j − 1` and `j` gives
 ///   `|x_j − x_(j−1)| / (t_j − t_(j−1))`; undefined (no sample) for the first
 ///   frame, after a gap in that marker, or when the time step is not positive.
-pub fn session_stats(tool: &Tool, frames: &MarkerFrames) -> Result<SessionStats, SessionStatsError> {
-    let mut stats = SessionStatsBuilder::new(tool, frames.n_markers)?;
-    for j in 0..frames.len() {
-        let (measured, seen) = frames.frame(j);
-        stats.push(frames.times[j], measured, seen)?;
-    }
-    Ok(stats.finish())
+///
+/// The sums run over blocks of [`STATS_BLOCK_FRAMES`] frames, on as many
+/// threads as the machine has cores (Welford's update within a block, the
+/// pairwise update between blocks, in block order): the same bits for any
+/// number of threads. A non-finite time
+/// or seen position is an error naming the first such frame.
+pub fn session_stats(tool: &Tool, frames: &(impl FrameSource + ?Sized)) -> Result<SessionStats, SessionStatsError> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    stats_in_blocks(tool, frames, STATS_BLOCK_FRAMES, threads)
 }
 
-/// [`session_stats`] frame by frame, for frames that are never all in memory
-/// as [`MarkerFrames`] (an upload being parsed, a stored blob): push the
-/// frames in order, then [`finish`](Self::finish). Same statistics, bit for bit.
+/// What [`FrameSource::visit`] calls for each frame: `f(t, positions, seen)`.
+pub type VisitFrame<'a> = dyn FnMut(f64, &[Vec3], &[bool]) -> Result<(), SessionStatsError> + 'a;
+
+/// Marker frames that [`session_stats`] can read a range at a time: the
+/// frames of an upload, a stored blob or [`MarkerFrames`].
+pub trait FrameSource: Sync {
+    /// Number of frames.
+    fn frame_count(&self) -> usize;
+    /// Number of marker columns.
+    fn marker_count(&self) -> usize;
+    /// Calls `f(t, positions, seen)` for the frames of `range` in order
+    /// (positions zero where not seen); stops at the first error.
+    fn visit(&self, range: Range<usize>, f: &mut VisitFrame<'_>) -> Result<(), SessionStatsError>;
+}
+
+impl FrameSource for MarkerFrames {
+    fn frame_count(&self) -> usize {
+        self.len()
+    }
+
+    fn marker_count(&self) -> usize {
+        self.n_markers
+    }
+
+    fn visit(&self, range: Range<usize>, f: &mut VisitFrame<'_>) -> Result<(), SessionStatsError> {
+        for j in range {
+            let (measured, seen) = self.frame(j);
+            f(self.times[j], measured, seen)?;
+        }
+        Ok(())
+    }
+}
+
+/// [`session_stats`] with blocks of `block` frames, summed on `threads`
+/// threads (contiguous runs of blocks, the first on the calling thread: the
+/// rayon pool may be busy with jobs for minutes) and merged in block order;
+/// the first error in frame order wins.
+fn stats_in_blocks(
+    tool: &Tool,
+    frames: &(impl FrameSource + ?Sized),
+    block: usize,
+    threads: usize,
+) -> Result<SessionStats, SessionStatsError> {
+    let empty = SessionStatsBuilder::new(tool, frames.marker_count())?;
+    let n = frames.frame_count();
+    let sum_block = |b: usize| {
+        let start = b * block;
+        let mut stats = empty.clone();
+        stats.frame = start;
+        // The frame before the block only gives the first frame's speeds.
+        let mut before = start > 0;
+        frames.visit(start.saturating_sub(1)..(start + block).min(n), &mut |t, p, s| {
+            if std::mem::take(&mut before) {
+                stats.previous = Some((t, p.to_vec(), s.to_vec()));
+                Ok(())
+            } else {
+                stats.push(t, p, s)
+            }
+        })?;
+        Ok(stats.acc)
+    };
+    let mut blocks: Vec<Result<[Accumulator; 6], SessionStatsError>> =
+        (0..n.div_ceil(block)).map(|_| Ok(Default::default())).collect();
+    let per_thread = blocks.len().div_ceil(threads.max(1)).max(1);
+    std::thread::scope(|scope| {
+        let mut runs = blocks.chunks_mut(per_thread).enumerate();
+        let first = runs.next();
+        for (r, run) in runs {
+            scope.spawn(move || run.iter_mut().enumerate().for_each(|(i, out)| *out = sum_block(r * per_thread + i)));
+        }
+        if let Some((_, run)) = first {
+            run.iter_mut().enumerate().for_each(|(i, out)| *out = sum_block(i));
+        }
+    });
+    let mut acc = [Accumulator::default(); 6];
+    for b in blocks {
+        for (total, part) in acc.iter_mut().zip(&b?) {
+            total.merge(part);
+        }
+    }
+    let [x, y, z, theta, phi, speed] = acc.map(|a| a.finish());
+    Ok(SessionStats { x, y, z, theta, phi, speed })
+}
+
+/// The sums of one block of [`session_stats`]: its frames pushed in order,
+/// after the frame before them (for the first frame's speeds).
 #[derive(Debug, Clone)]
-pub struct SessionStatsBuilder {
+struct SessionStatsBuilder {
     positions: Vec<Vec3>,
     /// The distinct tool normals, and for each marker the index of its own.
     normals: Vec<Vec3>,
@@ -143,7 +254,7 @@ pub struct SessionStatsBuilder {
 impl SessionStatsBuilder {
     /// A builder for frames of `n_markers` columns recorded with `tool`
     /// (one column per tool marker, else an error).
-    pub fn new(tool: &Tool, n_markers: usize) -> Result<Self, SessionStatsError> {
+    fn new(tool: &Tool, n_markers: usize) -> Result<Self, SessionStatsError> {
         if tool.markers.len() != n_markers {
             return Err(SessionStatsError::MarkerCountMismatch { tool: tool.markers.len(), frames: n_markers });
         }
@@ -174,7 +285,7 @@ impl SessionStatsBuilder {
     /// Adds the next frame: time `t`, positions (zero where not seen) and
     /// seen mask, one entry per tool marker. A non-finite time or seen
     /// position is an error naming the frame.
-    pub fn push(&mut self, t: f64, measured: &[Vec3], seen: &[bool]) -> Result<(), SessionStatsError> {
+    fn push(&mut self, t: f64, measured: &[Vec3], seen: &[bool]) -> Result<(), SessionStatsError> {
         let j = self.frame;
         let finite = t.is_finite()
             && measured.iter().zip(seen).filter(|(_, s)| **s).all(|(p, _)| p.iter().all(|v| v.is_finite()));
@@ -218,12 +329,6 @@ impl SessionStatsBuilder {
         }
         self.frame += 1;
         Ok(())
-    }
-
-    /// The statistics of the frames pushed.
-    pub fn finish(&self) -> SessionStats {
-        let [x, y, z, theta, phi, speed] = self.acc.map(|a| a.finish());
-        SessionStats { x, y, z, theta, phi, speed }
     }
 }
 
@@ -307,17 +412,59 @@ mod tests {
         bad.positions[1].x = f64::NAN;
         assert_eq!(session_stats(&t, &bad), Err(SessionStatsError::NonFinite(0)));
     }
-    /// The builder's statistics against the textbook ones, every value
-    /// collected first: mean and sd by two passes, angles by the C library's
-    /// atan2 on the same registration. Random poses, masks and normals.
+    /// Frames of the 4-marker tool moving along x, every marker seen.
+    fn moving(t: &Tool, frames: usize) -> MarkerFrames {
+        let mut f = MarkerFrames::new(t.markers.len());
+        for j in 0..frames {
+            let pose = Rigid { rotation: rot_y(j as f64 * 0.7), translation: Vec3::new(j as f64 * 0.37, 0.0, -2200.0) };
+            f.push(j as f64 / 60.0, t.markers.iter().map(|m| Some(pose.apply(&m.position))));
+        }
+        f
+    }
+
     #[test]
-    fn builder_matches_two_passes() {
+    fn blocks_give_the_same_bits_on_any_number_of_threads() {
+        let t = tool(true);
+        let frames = moving(&t, 3 * STATS_BLOCK_FRAMES + 17);
+        let on = |threads: usize| format!("{:?}", stats_in_blocks(&t, &frames, STATS_BLOCK_FRAMES, threads).unwrap());
+        let one = on(1);
+        assert_eq!(on(2), one);
+        assert_eq!(on(4), one);
+        assert_eq!(on(64), one);
+        assert_eq!(format!("{:?}", session_stats(&t, &frames).unwrap()), one);
+    }
+
+    #[test]
+    fn the_first_non_finite_frame_is_named_whichever_block_it_is_in() {
+        let t = tool(true);
+        let mut frames = moving(&t, 12);
+        frames.positions[9 * 4 + 1].y = f64::NAN;
+        frames.times[4] = f64::INFINITY;
+        for block in [1, 3, 4, 5, 100] {
+            for threads in [1, 3] {
+                let got = stats_in_blocks(&t, &frames, block, threads);
+                assert_eq!(got, Err(SessionStatsError::NonFinite(4)), "block {block}, {threads} threads");
+            }
+        }
+        // A non-finite frame that only precedes a block still fails in its own block.
+        frames.times[4] = 0.4 / 6.0;
+        assert_eq!(stats_in_blocks(&t, &frames, 10, 2), Err(SessionStatsError::NonFinite(9)));
+    }
+
+    /// The blocked statistics against the textbook ones, every value
+    /// collected first: mean and sd by two passes, angles by the C library's
+    /// atan2 on the same registration. Random poses, masks, normals and
+    /// block sizes (speeds across block boundaries included).
+    #[test]
+    fn blocks_match_two_passes() {
         use crate::angles::{phi_deg, theta_deg};
         use crate::geometry::rot_z;
         use proptest::prelude::*;
         proptest!(ProptestConfig::with_cases(64), |(
             seed in proptest::collection::vec((-40.0f64..40.0, -40.0f64..40.0, -5.0f64..5.0), 6..9),
             moves in proptest::collection::vec((-60.0f64..60.0, -60.0f64..60.0, -200.0f64..200.0, 0u32..512), 1..40),
+            block in 1usize..9,
+            threads in 1usize..4,
         )| {
             let markers = seed.iter().enumerate().map(|(i, (x, y, a))| Marker {
                 id: format!("M{i}"),
@@ -331,7 +478,7 @@ mod tests {
                 let row = t.markers.iter().enumerate().map(|(i, m)| (mask >> i & 1 == 0).then(|| pose.apply(&m.position)));
                 frames.push(j as f64 / 60.0, row);
             }
-            let s = session_stats(&t, &frames).unwrap();
+            let s = stats_in_blocks(&t, &frames, block, threads).unwrap();
             let mut all: [Vec<f64>; 6] = Default::default();
             for j in 0..frames.len() {
                 let (p, seen) = frames.frame(j);

@@ -9,8 +9,10 @@
 //!
 //! [`frame_blob::encode_grid`]: crate::store::frame_blob::encode_grid
 
+use std::ops::Range;
 use trackerr_core::Vec3;
 use trackerr_core::frames::MarkerFrames;
+use trackerr_core::session_stats::{FrameSource, SessionStatsError, VisitFrame};
 
 /// Marker frames, frame-major, seen samples only (see the module docs).
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -98,18 +100,26 @@ impl MarkerGrid {
         if samples == 0 { 0.0 } else { self.seen as f64 / samples as f64 }
     }
 
-    /// Calls `f(j, t_j, positions, seen)` for every frame in order, the
-    /// positions of markers not seen being zero (as in [`MarkerFrames`]); stops
-    /// at the first error.
+    /// Calls `f(t_j, positions, seen)` for the frames `j` of `range` in
+    /// order, the positions of markers not seen being zero (as in
+    /// [`MarkerFrames`]); stops at the first error.
     pub fn try_for_each_frame<E>(
         &self,
-        mut f: impl FnMut(usize, f64, &[Vec3], &[bool]) -> Result<(), E>,
+        range: Range<usize>,
+        mut f: impl FnMut(f64, &[Vec3], &[bool]) -> Result<(), E>,
     ) -> Result<(), E> {
         let n = self.n_markers;
         let mut positions = vec![Vec3::zeros(); n];
         let mut seen = vec![false; n];
-        let mut next = self.positions.chunks_exact(24);
-        for (j, t) in self.times.iter().enumerate() {
+        // The seen samples before the range, whole bytes of the mask then the bits of a partial one.
+        let first = range.start * n;
+        let whole = &self.mask[..first / 8];
+        let mut before: usize = whole.chunks(8).map(|c| u64_of(c).count_ones() as usize).sum();
+        if !first.is_multiple_of(8) {
+            before += (self.mask[first / 8] & ((1u8 << (first % 8)) - 1)).count_ones() as usize;
+        }
+        let mut next = self.positions[24 * before..].chunks_exact(24);
+        for j in range {
             for i in 0..n {
                 let k = j * n + i;
                 seen[i] = self.mask[k / 8] >> (k % 8) & 1 == 1;
@@ -118,7 +128,7 @@ impl MarkerGrid {
                     None => Vec3::zeros(),
                 };
             }
-            f(j, *t, &positions, &seen)?;
+            f(self.times[j], &positions, &seen)?;
         }
         Ok(())
     }
@@ -129,7 +139,7 @@ impl MarkerGrid {
         frames.times.reserve(self.len());
         frames.positions.reserve(self.len() * self.n_markers);
         frames.seen.reserve(self.len() * self.n_markers);
-        let _ = self.try_for_each_frame::<()>(|_, t, p, s| {
+        let _ = self.try_for_each_frame::<()>(0..self.len(), |t, p, s| {
             frames.push(t, p.iter().zip(s).map(|(p, s)| s.then_some(*p)));
             Ok(())
         });
@@ -154,6 +164,27 @@ impl From<&MarkerFrames> for MarkerGrid {
     }
 }
 
+impl FrameSource for MarkerGrid {
+    fn frame_count(&self) -> usize {
+        self.len()
+    }
+
+    fn marker_count(&self) -> usize {
+        self.n_markers
+    }
+
+    fn visit(&self, range: Range<usize>, f: &mut VisitFrame<'_>) -> Result<(), SessionStatsError> {
+        self.try_for_each_frame(range, f)
+    }
+}
+
+/// Up to 8 bytes as a little-endian u64 (missing bytes zero).
+fn u64_of(bytes: &[u8]) -> u64 {
+    let mut b = [0u8; 8];
+    b[..bytes.len()].copy_from_slice(bytes);
+    u64::from_le_bytes(b)
+}
+
 fn f64_at(bytes: &[u8], at: usize) -> f64 {
     let mut b = [0u8; 8];
     b.copy_from_slice(&bytes[at..at + 8]);
@@ -175,7 +206,8 @@ mod tests {
 
     proptest! {
         /// The grid holds exactly the frames pushed: a round trip through
-        /// `MarkerFrames` keeps every bit, and the counts agree.
+        /// `MarkerFrames` keeps every bit, the counts agree, and a range read
+        /// from any frame gives those frames.
         #[test]
         fn round_trip_is_exact(n in 1usize..9, rows in prop::collection::vec(
             (any::<f64>(), prop::collection::vec(prop::option::of(prop::array::uniform3(any::<f64>())), 8)), 0..20)) {
@@ -192,6 +224,22 @@ mod tests {
             prop_assert_eq!(grid.len(), frames.len());
             prop_assert_eq!(grid.seen_count(), frames.seen.iter().filter(|s| **s).count());
             prop_assert_eq!(grid.seen_fraction().to_bits(), frames.seen_fraction().to_bits());
+            // Any range reads from its first frame on, wherever its samples start in the mask.
+            for start in 0..=frames.len() {
+                let mut j = start;
+                grid.try_for_each_frame::<TestCaseError>(start..frames.len(), |t, p, s| {
+                    let (want_p, want_s) = frames.frame(j);
+                    prop_assert_eq!(t.to_bits(), frames.times[j].to_bits());
+                    prop_assert_eq!(s, want_s);
+                    for ((got, want), seen) in p.iter().zip(want_p).zip(s) {
+                        let bits = |v: &Vec3| [v.x, v.y, v.z].map(f64::to_bits);
+                        prop_assert_eq!(bits(got), if *seen { bits(want) } else { [0; 3] });
+                    }
+                    j += 1;
+                    Ok(())
+                })?;
+                prop_assert_eq!(j, frames.len());
+            }
         }
     }
 

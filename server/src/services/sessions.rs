@@ -9,9 +9,13 @@ use crate::store::StoreError;
 use crate::store::frame_blob;
 use crate::store::sessions::{NewSession, SessionData};
 use sha2::{Digest, Sha256};
+use std::ops::Range;
 use trackerr_api::session::SessionStats;
+use trackerr_core::Vec3;
 use trackerr_core::geometry::Rigid;
-use trackerr_core::session_stats::{SessionStats as CoreStats, SessionStatsBuilder, SessionStatsError, session_stats};
+use trackerr_core::session_stats::{
+    FrameSource, SessionStats as CoreStats, SessionStatsError, VisitFrame, session_stats,
+};
 use trackerr_core::tool::Tool;
 
 /// Why the statistics of a session cannot be computed or kept.
@@ -36,27 +40,44 @@ pub fn compute_stats(tool: &Tool, data: &SessionData) -> Result<SessionStats, St
     }
 }
 
-/// [`compute_stats`] of an import's marker grid, frame by frame (no copy of
-/// the frames).
+/// [`compute_stats`] of an import's marker grid, read where it lies (no copy
+/// of the frames).
 pub fn grid_stats(tool: &Tool, grid: &MarkerGrid) -> Result<SessionStats, StatsError> {
-    let mut stats = SessionStatsBuilder::new(tool, grid.n_markers())?;
-    grid.try_for_each_frame(|_, t, p, s| stats.push(t, p, s))?;
-    finite(stats.finish())
+    finite(session_stats(tool, grid)?)
 }
 
 /// [`compute_stats`] of pose frames: the tool's markers placed by each pose,
-/// all seen, one frame at a time.
+/// all seen.
 pub fn pose_stats(tool: &Tool, times: &[f64], poses: &[Rigid]) -> Result<SessionStats, StatsError> {
-    let local = tool.positions();
-    let mut stats = SessionStatsBuilder::new(tool, local.len())?;
-    let (mut placed, seen) = (local.clone(), vec![true; local.len()]);
-    for (t, pose) in times.iter().zip(poses) {
-        for (out, p) in placed.iter_mut().zip(&local) {
-            *out = pose.apply(p);
-        }
-        stats.push(*t, &placed, &seen)?;
+    finite(session_stats(tool, &PlacedMarkers { local: tool.positions(), times, poses })?)
+}
+
+/// Pose frames as marker frames: the tool's markers placed by each pose.
+struct PlacedMarkers<'a> {
+    local: Vec<Vec3>,
+    times: &'a [f64],
+    poses: &'a [Rigid],
+}
+
+impl FrameSource for PlacedMarkers<'_> {
+    fn frame_count(&self) -> usize {
+        self.times.len().min(self.poses.len())
     }
-    finite(stats.finish())
+
+    fn marker_count(&self) -> usize {
+        self.local.len()
+    }
+
+    fn visit(&self, range: Range<usize>, f: &mut VisitFrame<'_>) -> Result<(), SessionStatsError> {
+        let (mut placed, seen) = (self.local.clone(), vec![true; self.local.len()]);
+        for j in range {
+            for (out, p) in placed.iter_mut().zip(&self.local) {
+                *out = self.poses[j].apply(p);
+            }
+            f(self.times[j], &placed, &seen)?;
+        }
+        Ok(())
+    }
 }
 
 /// The statistics, or the error naming the first that is not finite.
