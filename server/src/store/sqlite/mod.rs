@@ -1,5 +1,7 @@
 //! The SQLite backend: one file, WAL journal, `synchronous=NORMAL`, foreign
-//! keys on, [`BUSY_TIMEOUT`]. Queries use runtime `query_as` with explicit
+//! keys on, [`BUSY_TIMEOUT`], the journal copied into the file by a
+//! background task every [`CHECKPOINT_EVERY`] rather than by the writer that
+//! filled it. Queries use runtime `query_as` with explicit
 //! column lists and `$n` placeholders; writing transactions start with
 //! [`BEGIN_WRITE`]. One module of queries per table; [`SqliteStore`]
 //! implements [`Store`], [`JobQueue`] and [`Backend`] with them.
@@ -44,6 +46,14 @@ pub static MIGRATOR: Migrator = sqlx::migrate!("../migrations/sqlite");
 
 /// How long a connection waits for a lock before failing with `SQLITE_BUSY`.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How often a background task copies the write-ahead log into the database
+/// file (`PRAGMA wal_checkpoint(PASSIVE)`). SQLite's own automatic checkpoint
+/// is off: it runs in the connection whose commit passed 1000 pages, so a
+/// 136 MB upload waited about a second for its frames to be copied twice
+/// (docs/performance.md, "Session upload"). With `synchronous=NORMAL` a
+/// commit was never synced before its checkpoint either.
+pub const CHECKPOINT_EVERY: Duration = Duration::from_secs(1);
 
 /// The statement that opens every writing transaction: takes the write lock
 /// at once, so that concurrent writers queue on `busy_timeout` instead of
@@ -106,6 +116,8 @@ pub struct SqliteStore {
     pool: SqlitePool,
     queued: Notify,
     activations: AtomicU64,
+    /// The task of [`CHECKPOINT_EVERY`], stopped with the store.
+    checkpoints: tokio::task::AbortHandle,
     /// The shared lock that keeps a restore from replacing the file while it is open ([`backup::hold`]).
     _held: std::fs::File,
 }
@@ -141,7 +153,8 @@ impl SqliteStore {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
-            .busy_timeout(BUSY_TIMEOUT);
+            .busy_timeout(BUSY_TIMEOUT)
+            .pragma("wal_autocheckpoint", "0");
         let pool = SqlitePoolOptions::new().max_connections(8).connect_with(options).await?;
         let held = match backup::hold(path) {
             Ok(held) => held,
@@ -161,11 +174,36 @@ impl SqliteStore {
         MIGRATOR.run(&pool).await?;
         tools::insert_builtins(&pool).await?;
         file::record(&file::path_of(&pool))?;
-        Ok(Self { pool, queued: Notify::new(), activations: AtomicU64::new(0), _held: held })
+        let checkpoints = tokio::spawn(checkpoints(pool.clone())).abort_handle();
+        Ok(Self { pool, queued: Notify::new(), activations: AtomicU64::new(0), checkpoints, _held: held })
     }
 
     fn activated(&self) {
         self.activations.fetch_add(1, Ordering::AcqRel);
+    }
+}
+
+impl Drop for SqliteStore {
+    fn drop(&mut self) {
+        self.checkpoints.abort();
+    }
+}
+
+/// Every [`CHECKPOINT_EVERY`], copies what the write-ahead log holds into the
+/// database file without waiting for readers or writers (a checkpoint that
+/// cannot finish is taken up at the next tick; closing the last connection
+/// checkpoints too).
+async fn checkpoints(pool: SqlitePool) {
+    let mut every = tokio::time::interval(CHECKPOINT_EVERY);
+    every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        every.tick().await;
+        if pool.is_closed() {
+            return;
+        }
+        if let Err(e) = sqlx::query("PRAGMA wal_checkpoint(PASSIVE)").execute(&pool).await {
+            tracing::warn!(error = %e, "write-ahead log checkpoint failed; retried in {CHECKPOINT_EVERY:?}");
+        }
     }
 }
 

@@ -169,6 +169,27 @@ mod tests {
         assert_eq!(left, 0, "deleting a session deletes its chunks");
     }
 
+    /// A commit leaves its pages in the write-ahead log (no checkpoint in the
+    /// writer), and the background task copies them into the file soon after.
+    #[tokio::test]
+    async fn frames_reach_the_file_by_the_background_checkpoint() {
+        let (dir, db) = open_sqlite().await;
+        let mut new = fixture_session();
+        new.data = (0..8 << 20).map(|k| (k % 251) as u8).collect();
+        db.insert_session(new).await.unwrap();
+        let file = dir.path().join("t.db");
+        let size = || std::fs::metadata(&file).unwrap().len();
+        let deadline = std::time::Instant::now() + super::super::CHECKPOINT_EVERY * 20;
+        while size() < 8 << 20 {
+            assert!(std::time::Instant::now() < deadline, "the file still holds {} bytes", size());
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+        let store = super::super::SqliteStore::open(&file, false).await.unwrap();
+        let (autocheckpoint,): (i64,) =
+            sqlx::query_as("PRAGMA wal_autocheckpoint").fetch_one(&store.pool).await.unwrap();
+        assert_eq!(autocheckpoint, 0, "writers do not checkpoint");
+    }
+
     /// A database of the layout before chunks (frames in `sessions.data`)
     /// keeps its sessions through migration 0006.
     #[tokio::test]
