@@ -49,13 +49,7 @@ impl ChunkReader {
     /// Reads what the parser left (it may stop before the end) and returns
     /// the body's hex SHA-256.
     pub fn finish(mut self) -> io::Result<String> {
-        loop {
-            let n = self.fill_buf()?.len();
-            if n == 0 {
-                break;
-            }
-            self.consume(n);
-        }
+        skip_rest(&mut self)?;
         Ok(hex::encode(self.hasher.finalize()))
     }
 }
@@ -106,9 +100,14 @@ pub(crate) fn read_full(reader: &mut impl BufRead, buf: &mut [u8]) -> Result<usi
 
 /// Reads the rest of the body; how many bytes it held.
 pub(crate) fn drain(reader: &mut impl BufRead) -> Result<usize, ImportError> {
+    skip_rest(reader).map_err(body_error)
+}
+
+/// Reads `reader` to its end without keeping the bytes; how many there were.
+fn skip_rest(reader: &mut impl BufRead) -> io::Result<usize> {
     let mut n = 0usize;
     loop {
-        let len = reader.fill_buf().map_err(body_error)?.len();
+        let len = reader.fill_buf()?.len();
         if len == 0 {
             return Ok(n);
         }
