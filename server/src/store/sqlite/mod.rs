@@ -201,8 +201,11 @@ async fn checkpoints(pool: SqlitePool) {
         if pool.is_closed() {
             return;
         }
-        if let Err(e) = sqlx::query("PRAGMA wal_checkpoint(PASSIVE)").execute(&pool).await {
-            tracing::warn!(error = %e, "write-ahead log checkpoint failed; retried in {CHECKPOINT_EVERY:?}");
+        match sqlx::query("PRAGMA wal_checkpoint(PASSIVE)").execute(&pool).await {
+            // Closed while it waited for a connection: the last connection's close checkpoints.
+            Err(_) if pool.is_closed() => return,
+            Err(e) => tracing::warn!(error = %e, "write-ahead log checkpoint failed; retried in {CHECKPOINT_EVERY:?}"),
+            Ok(_) => {}
         }
     }
 }
