@@ -198,11 +198,8 @@ async fn checkpoints(pool: SqlitePool) {
     every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         every.tick().await;
-        if pool.is_closed() {
-            return;
-        }
         match sqlx::query("PRAGMA wal_checkpoint(PASSIVE)").execute(&pool).await {
-            // Closed while it waited for a connection: the last connection's close checkpoints.
+            // The store closed: the last connection's close checkpoints.
             Err(_) if pool.is_closed() => return,
             Err(e) => tracing::warn!(error = %e, "write-ahead log checkpoint failed; retried in {CHECKPOINT_EVERY:?}"),
             Ok(_) => {}
