@@ -46,26 +46,39 @@ impl MarkerGrid {
     /// Appends one frame; `positions[i]` is `None` for a marker not seen.
     /// Panics unless the frame has exactly `n_markers` entries.
     pub fn push(&mut self, t: f64, positions: impl IntoIterator<Item = Option<Vec3>>) {
-        let mut k = self.times.len() * self.n_markers;
-        let end = k + self.n_markers;
-        self.mask.resize(end.div_ceil(8), 0);
-        // Room for the whole frame first, so that each sample is one copy of
-        // 24 bytes into it.
-        self.positions.reserve(24 * self.n_markers);
+        let n = self.n_markers;
+        let first = self.times.len() * n;
+        self.mask.resize((first + n).div_ceil(8), 0);
+        // The frame's seen bits gather in `bits`, the 64 bits from byte
+        // `byte` of the mask on, and go into the mask 64 at a time.
+        let (mut byte, mut bit, mut bits) = (first / 8, first % 8, 0u64);
+        // Every sample is written at `end`, and `end` moves past the seen
+        // ones only: no branch on whether a marker was seen, which a
+        // recording's random occlusions would mispredict.
+        let start = self.positions.len();
+        self.positions.resize(start + 24 * n, 0);
+        let mut end = start;
+        let mut i = 0;
         for p in positions {
-            assert!(k < end, "frame width must equal n_markers");
-            if let Some(p) = p {
-                self.mask[k / 8] |= 1 << (k % 8);
-                self.seen += 1;
-                let mut sample = [0u8; 24];
-                for (bytes, v) in sample.chunks_exact_mut(8).zip([p.x, p.y, p.z]) {
-                    bytes.copy_from_slice(&v.to_le_bytes());
-                }
-                self.positions.extend_from_slice(&sample);
+            assert!(i < n, "frame width must equal n_markers");
+            let seen = p.is_some();
+            bits |= (seen as u64) << bit;
+            bit += 1;
+            if bit == 64 {
+                or_into(&mut self.mask[byte..byte + 8], bits);
+                (byte, bit, bits) = (byte + 8, 0, 0);
             }
-            k += 1;
+            let p = p.unwrap_or_default();
+            for (bytes, v) in self.positions[end..end + 24].chunks_exact_mut(8).zip([p.x, p.y, p.z]) {
+                bytes.copy_from_slice(&v.to_le_bytes());
+            }
+            end += 24 * seen as usize;
+            i += 1;
         }
-        assert_eq!(k, end, "frame width must equal n_markers");
+        assert_eq!(i, n, "frame width must equal n_markers");
+        or_into(&mut self.mask[byte..byte + bit.div_ceil(8)], bits);
+        self.positions.truncate(end);
+        self.seen += (end - start) / 24;
         self.times.push(t);
     }
 
@@ -178,6 +191,13 @@ impl FrameSource for MarkerGrid {
     }
 }
 
+/// ORs the low `bytes.len()` bytes of `bits`, little endian, into `bytes`.
+fn or_into(bytes: &mut [u8], bits: u64) {
+    for (b, v) in bytes.iter_mut().zip(bits.to_le_bytes()) {
+        *b |= v;
+    }
+}
+
 /// Up to 8 bytes as a little-endian u64 (missing bytes zero).
 fn u64_of(bytes: &[u8]) -> u64 {
     let mut b = [0u8; 8];
@@ -240,6 +260,22 @@ mod tests {
                 })?;
                 prop_assert_eq!(j, frames.len());
             }
+        }
+    }
+
+    proptest! {
+        /// Frames wider than 64 markers, whose seen bits fill the 64-bit
+        /// words that `push` gathers them in, keep every bit too.
+        #[test]
+        fn wide_frames_keep_every_bit(n in 57usize..140, seen in prop::collection::vec(any::<bool>(), 0..560)) {
+            let rows: Vec<_> = seen
+                .chunks_exact(n)
+                .enumerate()
+                .map(|(j, row)| (j as f64, row.iter().enumerate().map(|(i, s)| s.then_some([i as f64, j as f64, 1.0])).collect()))
+                .collect();
+            let frames = frames_of(&rows, n);
+            let grid = MarkerGrid::from(&frames);
+            prop_assert_eq!(grid.to_frames(), frames);
         }
     }
 

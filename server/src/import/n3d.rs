@@ -214,12 +214,14 @@ fn plan(h: &Header, tool: &Tool, columns: Option<&[usize]>, limits: &Limits) -> 
 #[inline]
 fn push_frame(frames: &mut MarkerGrid, h: &Header, j: usize, frame: &[u8], columns: &[usize]) {
     let marker = |k: usize| {
-        let v = |o: usize| {
-            let b = &frame[12 * k + o..12 * k + o + 4];
-            f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64
-        };
+        let b = &frame[12 * k..12 * k + 12];
+        let v = |o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as f64;
         let p = Vec3::new(v(0), v(4), v(8));
-        p.iter().all(|c| c.is_finite() && c.abs() <= MISSING_THRESHOLD).then_some(p)
+        // `|c| <= threshold` is false for NaN and ±∞ as well; `&`, not `&&`,
+        // so that no branch depends on which markers a frame hid.
+        let seen =
+            (p.x.abs() <= MISSING_THRESHOLD) & (p.y.abs() <= MISSING_THRESHOLD) & (p.z.abs() <= MISSING_THRESHOLD);
+        seen.then_some(p)
     };
     frames.push(j as f64 / h.frequency_hz, columns.iter().map(|&k| marker(k)));
 }
@@ -260,6 +262,21 @@ pub(crate) mod tests {
             }
         }
         b
+    }
+
+    #[test]
+    fn a_marker_beyond_the_threshold_or_not_finite_is_missing() {
+        let b = n3d(
+            100.0,
+            &[vec![
+                Some([f32::NAN, 0.0, 0.0]),
+                Some([0.0, f32::INFINITY, 0.0]),
+                Some([0.0, 0.0, -1.5e6]),
+                Some([-1e6, 1e6, 0.0]),
+            ]],
+        );
+        let ParsedSession::Markers { frames, .. } = parse(&b, &tool(&["A", "B", "C", "D"])).unwrap() else { panic!() };
+        assert_eq!(frames.to_frames().frame(0).1, [false, false, false, true]);
     }
 
     #[test]

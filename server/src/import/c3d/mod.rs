@@ -229,6 +229,16 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_point_with_a_non_finite_coordinate_is_missing() {
+        let frame = vec![Some([f32::NAN, 1.0, 1.0]), Some([1.0, f32::INFINITY, 1.0]), Some([1.0, 1.0, -f32::INFINITY])];
+        let b = c3d(&["A", "B", "C"], "mm", &[frame, vec![Some([1.0; 3]), None, Some([2.0; 3])]]);
+        let ParsedSession::Markers { frames, .. } = parse(&b, &tool(&["A", "B", "C"])).unwrap() else { panic!() };
+        let frames = frames.to_frames();
+        assert_eq!(frames.frame(0).1, [false, false, false]);
+        assert_eq!(frames.frame(1).1, [true, false, true]);
+    }
+
+    #[test]
     fn errors() {
         let t = tool(&["A", "B", "C"]);
         let ok = c3d(&["A"], "mm", &[vec![Some([1.0; 3])]]);

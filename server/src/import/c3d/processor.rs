@@ -57,6 +57,17 @@ impl Processor {
         }
     }
 
+    /// A float point's four words (x, y, z, residual), decoded by one
+    /// choice of processor rather than one per word.
+    #[inline]
+    pub fn point_f32(self, words: [[u8; 4]; 4]) -> [f32; 4] {
+        let [x, y, z, r] = words;
+        match self {
+            Self::Intel => [f32::from_le_bytes(x), f32::from_le_bytes(y), f32::from_le_bytes(z), f32::from_le_bytes(r)],
+            _ => [self.f32(x), self.f32(y), self.f32(z), self.f32(r)],
+        }
+    }
+
     /// A 16-bit word at `at` of `bytes`, if in range.
     #[inline]
     pub fn u16_at(self, bytes: &[u8], at: usize) -> Option<u16> {
@@ -83,6 +94,10 @@ mod tests {
         let d = (v * 4.0).to_le_bytes();
         assert_eq!(Processor::Dec.f32([d[2], d[3], d[0], d[1]]), v);
         assert_eq!(Processor::Dec.f32([0, 0, 0, 0]), 0.0);
+        let words = [[1, 2, 3, 4], [0x40, 0x49, 0x0f, 0xdb], [0xdb, 0x0f, 0x49, 0x40], [0, 0, 0x80, 0xbf]];
+        for p in [Processor::Intel, Processor::Mips, Processor::Dec] {
+            assert_eq!(p.point_f32(words).map(f32::to_bits), words.map(|w| p.f32(w).to_bits()), "{p:?}");
+        }
         assert_eq!(Processor::Mips.i16((-2i16).to_be_bytes()), -2);
         assert_eq!(Processor::Dec.i16((-2i16).to_le_bytes()), -2);
         assert_eq!(Processor::from_byte(0x57), None);

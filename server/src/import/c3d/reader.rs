@@ -188,14 +188,13 @@ impl<'a> C3dPoints<'a> {
     pub fn point_in(&self, frame: &[u8], i: usize) -> Option<[f64; 3]> {
         let p = self.processor;
         if self.float {
-            let at = i * 16;
-            let b = &frame[at..at + 16];
-            let v = |o: usize| p.f32([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-            if v(12) < 0.0 {
-                return None;
-            }
-            let xyz = [v(0), v(4), v(8)].map(|c| c as f64 * self.mm_per_unit);
-            xyz.iter().all(|c| c.is_finite()).then_some(xyz)
+            let b = &frame[i * 16..i * 16 + 16];
+            let word = |o: usize| [b[o], b[o + 1], b[o + 2], b[o + 3]];
+            let [x, y, z, residual] = p.point_f32([word(0), word(4), word(8), word(12)]);
+            let xyz = [x as f64 * self.mm_per_unit, y as f64 * self.mm_per_unit, z as f64 * self.mm_per_unit];
+            let hidden = residual < 0.0;
+            // `&`, not `&&`: no branch depends on which points a frame hid.
+            (!hidden & xyz[0].is_finite() & xyz[1].is_finite() & xyz[2].is_finite()).then_some(xyz)
         } else {
             let at = i * 8;
             let b = &frame[at..at + 8];
