@@ -3,9 +3,9 @@
 # "Session upload"): generates the same FRAMES-frame session of the 22-marker
 # composite body as csv-wide, csv-long, n3d and c3d (bench/gen_session.py) and
 # runs the release `import_bench` on each under /usr/bin/time -v: parse (the
-# file sent in 64 KiB chunks through the upload's channel and reader, which
-# hashes), statistics (once, then four times more), blob; then the peak
-# resident memory against the file size.
+# file sent in 64 KiB chunks from a reader thread through the upload's
+# sender, which hashes, channel and reader), statistics (once, then four
+# times more), blob; then the peak resident memory against the file size.
 # Usage: bench/import.sh [FRAMES] [FORMAT ...]   (default 335000, all four)
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,8 +1,11 @@
 //! Import throughput of one file, phase by phase, as an upload runs them
 //! (docs/performance.md, "Session upload"): the file sent in 64 KiB chunks
-//! from a reader thread through the upload's own channel and `ChunkReader`
-//! (which computes the SHA-256) to `import::parse_reader`, the Table 1/2
-//! statistics, the blob. Run it under `/usr/bin/time -v` for the
+//! from a reader thread through the upload's own `BodySender` (which
+//! computes the SHA-256, as the upload's receiving task does), channel and
+//! `ChunkReader` to `import::parse_reader`, the Table 1/2 statistics, the
+//! blob. Besides the wall times it prints the CPU time of the parsing
+//! thread and of the reader thread (read + SHA-256), from
+//! `/proc/thread-self/schedstat`. Run it under `/usr/bin/time -v` for the
 //! peak memory; `bench/import.sh` does both for generated files.
 //!
 //! ```text
@@ -13,14 +16,15 @@
 use bytes::Bytes;
 use std::io::Read;
 use std::time::Instant;
-use trackerr_server::import::stream::{self, Chunk};
+use trackerr_server::import::stream::{self, BodySender};
 use trackerr_server::import::{self, Limits, Options, ParsedSession};
 use trackerr_server::services::sessions::{grid_stats, pose_stats};
 use trackerr_server::store::frame_blob;
 
 /// Sends `file` in 64 KiB chunks, then the end, as the upload handler
-/// forwards a body: from another thread, through the upload's own channel.
-fn send_file(file: String, tx: tokio::sync::mpsc::Sender<Chunk>) {
+/// forwards a body: from another thread, through the upload's own sender
+/// (which hashes) and channel.
+fn send_file(file: String, mut tx: BodySender) -> f64 {
     let mut f = std::fs::File::open(file).expect("file");
     loop {
         let mut chunk = vec![0u8; 64 << 10];
@@ -29,11 +33,19 @@ fn send_file(file: String, tx: tokio::sync::mpsc::Sender<Chunk>) {
             break;
         }
         chunk.truncate(n);
-        if tx.blocking_send(Chunk::Data(Bytes::from(chunk))).is_err() {
-            return;
+        if !tx.blocking_send(Bytes::from(chunk)) {
+            return thread_cpu_s();
         }
     }
-    let _ = tx.blocking_send(Chunk::End);
+    tx.blocking_end();
+    thread_cpu_s()
+}
+
+/// CPU time of the calling thread so far, s (Linux's schedstat: its first
+/// field is the time on a CPU in ns).
+fn thread_cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").expect("schedstat");
+    stat.split_whitespace().next().and_then(|ns| ns.parse::<f64>().ok()).expect("schedstat's first field") / 1e9
 }
 
 /// The statistics computed four more times, each timed: this host's timings
@@ -61,7 +73,7 @@ fn main() {
     let size = std::fs::metadata(file).expect("file").len() as f64;
     let limits = Limits { max_samples: usize::MAX };
 
-    let start = Instant::now();
+    let (start, cpu_start) = (Instant::now(), thread_cpu_s());
     let (tx, mut body) = stream::channel();
     let sender = std::thread::spawn({
         let file = file.clone();
@@ -69,8 +81,8 @@ fn main() {
     });
     let parsed = import::parse_reader(format, &mut body, Some(&tool), &Options::default(), &limits).expect("parse");
     let sha = body.finish().expect("body");
-    sender.join().expect("sender");
-    let parse_s = start.elapsed().as_secs_f64();
+    let sender_cpu_s = sender.join().expect("sender");
+    let (parse_s, parse_cpu_s) = (start.elapsed().as_secs_f64(), thread_cpu_s() - cpu_start);
 
     // The statistics, timed once as an upload runs them and then again;
     // the blob, timed apart from the repeats.
@@ -95,7 +107,10 @@ fn main() {
     let total_s = parse_s + stats_s + blob_start.elapsed().as_secs_f64();
     println!("stats: {stats_s:.3} s, then {repeats}");
     println!("file: {file} ({:.1} MB, {format}), {frames} frames, sha256 {}…", size / 1e6, &sha[..12]);
-    println!("parse + hash: {parse_s:.3} s = {:.0} MB/s", size / 1e6 / parse_s);
+    println!(
+        "parse: {parse_s:.3} s = {:.0} MB/s; CPU: parsing thread {parse_cpu_s:.3} s, reader thread (read + SHA-256) {sender_cpu_s:.3} s",
+        size / 1e6 / parse_s
+    );
     println!("blob: {:.1} MB ({:.2} × the body)", blob.len() as f64 / 1e6, blob.len() as f64 / size);
     println!("parse + stats + blob: {total_s:.3} s = {:.0} MB/s", size / 1e6 / total_s);
 }

@@ -6,8 +6,9 @@
 //! before the body is read), format and its Content-Type (415), frame rate
 //! and n3d `columns` (422), body size
 //! (413, [`Config::upload_limit`](crate::config::Config::upload_limit) on
-//! this route only), then parsed, hashed and summarised on a blocking thread
-//! (400/422 naming the field; 413 naming `frames` beyond
+//! this route only), then hashed as it arrives (SHA-256, on the receiving
+//! task), parsed and summarised on a blocking thread (400/422 naming the
+//! field; 413 naming `frames` beyond
 //! [`Config::max_upload_samples`](crate::config::Config::max_upload_samples))
 //! and stored in one transaction: a refused upload leaves nothing behind.
 //!
@@ -22,7 +23,7 @@
 use super::error::{ApiError, problem, problem_response};
 use super::extract::{ApiPath, ApiQuery};
 use super::{API_BASE, AppState};
-use crate::import::stream::{Chunk, ChunkReader};
+use crate::import::stream::{BodySender, ChunkReader};
 use crate::import::{self, Format, ImportError, ParsedSession};
 use crate::store::StoreError;
 use crate::store::frame_blob;
@@ -214,16 +215,12 @@ fn resolve_format(format: Option<&str>, headers: &HeaderMap) -> Result<Format, U
     }))
 }
 
-/// Forwards the body to the parser chunk by chunk as it arrives, at most
+/// Forwards the body to the parser chunk by chunk as it arrives (the sender
+/// hashes each chunk on the way), at most
 /// `limit` bytes (413 beyond, and the parser sees a body cut off). When the
 /// parser has stopped early (its error is the answer), the rest is read and
 /// dropped, so that the client receives the answer after sending.
-async fn forward_body(
-    body: Body,
-    headers: &HeaderMap,
-    limit: usize,
-    tx: tokio::sync::mpsc::Sender<Chunk>,
-) -> Result<(), UploadError> {
+async fn forward_body(body: Body, headers: &HeaderMap, limit: usize, mut tx: BodySender) -> Result<(), UploadError> {
     let too_large = || UploadError::field(StatusCode::PAYLOAD_TOO_LARGE, "body", format!("larger than {limit} bytes"));
     let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse().ok());
     if declared.is_some_and(|n: usize| n > limit) {
@@ -237,13 +234,13 @@ async fn forward_body(
         if received > limit {
             return Err(too_large());
         }
-        parsing = parsing && tx.send(Chunk::Data(chunk)).await.is_ok();
+        parsing = parsing && tx.send(chunk).await;
     }
-    let _ = tx.send(Chunk::End).await;
+    tx.end().await;
     Ok(())
 }
 
-/// Parses, hashes, summarises and encodes an upload as its body arrives (CPU
+/// Parses, summarises and encodes an upload as its body arrives (CPU
 /// work, for a blocking thread). Memory: the parsed samples once (the marker
 /// grid becomes the blob in place), never the body beside them for the CSV
 /// layouts (docs/performance.md, "Session upload").

@@ -1,11 +1,14 @@
 //! A streamed upload body as a [`BufRead`] for the importers, on the blocking
 //! thread that parses it: the HTTP handler forwards each chunk as it arrives
-//! ([`Chunk::Data`], then [`Chunk::End`]) through a bounded channel, and
-//! [`ChunkReader`] lends the chunks to the parser one by one, hashing them
-//! (SHA-256 of the whole body) as they pass. The body is never whole in
-//! memory for the formats that parse line by line ([`parse_reader`]), and at
-//! most [`CHUNKS_AHEAD`] chunks wait in the channel. [`read_full`] and
-//! [`drain`] serve the binary formats that read such a body record by record.
+//! through a [`BodySender`] and a bounded channel, and [`ChunkReader`] lends
+//! the chunks to the parser one by one. The sender hashes each chunk (SHA-256
+//! of the whole body) before forwarding it, so the hash runs on the task that
+//! receives the body, beside the parse rather than on its thread
+//! (docs/performance.md, "Session upload"); the digest arrives with the end.
+//! The body is never whole in memory for the formats that parse line by line
+//! ([`parse_reader`]), and at most [`CHUNKS_AHEAD`] chunks wait in the
+//! channel. [`read_full`] and [`drain`] serve the binary formats that read
+//! such a body record by record.
 //!
 //! [`parse_reader`]: super::parse_reader
 
@@ -20,12 +23,20 @@ pub const CHUNKS_AHEAD: usize = 16;
 
 /// One message of a streamed body.
 #[derive(Debug)]
-pub enum Chunk {
+enum Chunk {
     /// The next bytes.
     Data(Bytes),
-    /// The body is complete. A channel closed without it is a body cut off
-    /// (the client went away, or the upload was refused as too large).
-    End,
+    /// The body is complete; its hex SHA-256. A channel closed without it is
+    /// a body cut off (the client went away, or the upload was refused as
+    /// too large).
+    End(String),
+}
+
+/// The sending end: hashes each chunk, then forwards it.
+#[derive(Debug)]
+pub struct BodySender {
+    tx: mpsc::Sender<Chunk>,
+    hasher: Sha256,
 }
 
 /// The receiving end: a [`BufRead`] over the chunks (blocking; never call it
@@ -35,14 +46,39 @@ pub struct ChunkReader {
     rx: mpsc::Receiver<Chunk>,
     current: Bytes,
     pos: usize,
-    ended: bool,
-    hasher: Sha256,
+    /// The body's hex SHA-256, once its end has arrived.
+    sha256: Option<String>,
 }
 
 /// A channel for one body: the handler's sender and the parser's reader.
-pub fn channel() -> (mpsc::Sender<Chunk>, ChunkReader) {
+pub fn channel() -> (BodySender, ChunkReader) {
     let (tx, rx) = mpsc::channel(CHUNKS_AHEAD);
-    (tx, ChunkReader { rx, current: Bytes::new(), pos: 0, ended: false, hasher: Sha256::new() })
+    (BodySender { tx, hasher: Sha256::new() }, ChunkReader { rx, current: Bytes::new(), pos: 0, sha256: None })
+}
+
+impl BodySender {
+    /// Hashes `bytes` and forwards them; `false` once the parser has stopped
+    /// reading (the bytes are then dropped).
+    pub async fn send(&mut self, bytes: Bytes) -> bool {
+        self.hasher.update(&bytes);
+        self.tx.send(Chunk::Data(bytes)).await.is_ok()
+    }
+
+    /// Ends the body, handing the parser its digest.
+    pub async fn end(self) {
+        let _ = self.tx.send(Chunk::End(hex::encode(self.hasher.finalize()))).await;
+    }
+
+    /// [`Self::send`] from a thread that is not an async worker.
+    pub fn blocking_send(&mut self, bytes: Bytes) -> bool {
+        self.hasher.update(&bytes);
+        self.tx.blocking_send(Chunk::Data(bytes)).is_ok()
+    }
+
+    /// [`Self::end`] from a thread that is not an async worker.
+    pub fn blocking_end(self) {
+        let _ = self.tx.blocking_send(Chunk::End(hex::encode(self.hasher.finalize())));
+    }
 }
 
 impl ChunkReader {
@@ -50,19 +86,16 @@ impl ChunkReader {
     /// the body's hex SHA-256.
     pub fn finish(mut self) -> io::Result<String> {
         skip_rest(&mut self)?;
-        Ok(hex::encode(self.hasher.finalize()))
+        Ok(self.sha256.expect("a body read to its end has its digest"))
     }
 }
 
 impl BufRead for ChunkReader {
     fn fill_buf(&mut self) -> io::Result<&[u8]> {
-        while self.pos == self.current.len() && !self.ended {
+        while self.pos == self.current.len() && self.sha256.is_none() {
             match self.rx.blocking_recv() {
-                Some(Chunk::Data(bytes)) => {
-                    self.hasher.update(&bytes);
-                    (self.current, self.pos) = (bytes, 0);
-                }
-                Some(Chunk::End) => self.ended = true,
+                Some(Chunk::Data(bytes)) => (self.current, self.pos) = (bytes, 0),
+                Some(Chunk::End(sha256)) => self.sha256 = Some(sha256),
                 None => return Err(io::Error::new(io::ErrorKind::UnexpectedEof, "the body was cut off")),
             }
         }
@@ -125,13 +158,13 @@ pub(crate) fn body_error(e: std::io::Error) -> ImportError {
 mod tests {
     use super::*;
 
-    fn send_all(tx: mpsc::Sender<Chunk>, parts: Vec<&'static [u8]>, end: bool) {
+    fn send_all(mut tx: BodySender, parts: Vec<&'static [u8]>, end: bool) {
         std::thread::spawn(move || {
             for p in parts {
-                tx.blocking_send(Chunk::Data(Bytes::from_static(p))).unwrap();
+                assert!(tx.blocking_send(Bytes::from_static(p)));
             }
             if end {
-                tx.blocking_send(Chunk::End).unwrap();
+                tx.blocking_end();
             }
         });
     }
