@@ -274,8 +274,8 @@ fn every_point_matches_c3dio() {
                 let m = pts[(j, i)];
                 let missing = m.residual < 0.0 || m.point.iter().any(|v| !v.is_finite());
                 match ours.point(j, i) {
-                    None => assert!(missing, "{f}: frame {j} point {i}: c3dio sees {m:?}"),
-                    Some(p) => {
+                    (_, false) => assert!(missing, "{f}: frame {j} point {i}: c3dio sees {m:?}"),
+                    (p, true) => {
                         assert!(!missing, "{f}: frame {j} point {i}: c3dio says missing");
                         for (ours_k, theirs_k) in p.iter().zip(m.point) {
                             let c = theirs_k as f64 * ours.mm_per_unit;

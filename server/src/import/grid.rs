@@ -46,6 +46,14 @@ impl MarkerGrid {
     /// Appends one frame; `positions[i]` is `None` for a marker not seen.
     /// Panics unless the frame has exactly `n_markers` entries.
     pub fn push(&mut self, t: f64, positions: impl IntoIterator<Item = Option<Vec3>>) {
+        self.push_samples(t, positions.into_iter().map(|p| (p.unwrap_or_default(), p.is_some())));
+    }
+
+    /// [`Self::push`] of `(position, seen)` pairs, the position of a marker
+    /// not seen being ignored: a binary reader passes what it decoded
+    /// without an `Option`, whose zero for the unseen would be a branch per
+    /// sample on the occlusion pattern.
+    pub fn push_samples(&mut self, t: f64, samples: impl IntoIterator<Item = (Vec3, bool)>) {
         let n = self.n_markers;
         let first = self.times.len() * n;
         self.mask.resize((first + n).div_ceil(8), 0);
@@ -59,16 +67,14 @@ impl MarkerGrid {
         self.positions.resize(start + 24 * n, 0);
         let mut end = start;
         let mut i = 0;
-        for p in positions {
+        for (p, seen) in samples {
             assert!(i < n, "frame width must equal n_markers");
-            let seen = p.is_some();
             bits |= (seen as u64) << bit;
             bit += 1;
             if bit == 64 {
                 or_into(&mut self.mask[byte..byte + 8], bits);
                 (byte, bit, bits) = (byte + 8, 0, 0);
             }
-            let p = p.unwrap_or_default();
             for (bytes, v) in self.positions[end..end + 24].chunks_exact_mut(8).zip([p.x, p.y, p.z]) {
                 bytes.copy_from_slice(&v.to_le_bytes());
             }

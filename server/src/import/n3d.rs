@@ -221,9 +221,9 @@ fn push_frame(frames: &mut MarkerGrid, h: &Header, j: usize, frame: &[u8], colum
         // so that no branch depends on which markers a frame hid.
         let seen =
             (p.x.abs() <= MISSING_THRESHOLD) & (p.y.abs() <= MISSING_THRESHOLD) & (p.z.abs() <= MISSING_THRESHOLD);
-        seen.then_some(p)
+        (p, seen)
     };
-    frames.push(j as f64 / h.frequency_hz, columns.iter().map(|&k| marker(k)));
+    frames.push_samples(j as f64 / h.frequency_hz, columns.iter().map(|&k| marker(k)));
 }
 
 /// The parsed session, once every frame is in.

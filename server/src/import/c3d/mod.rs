@@ -116,11 +116,18 @@ fn push_frame(
     frames: &mut MarkerGrid,
     c3d: &C3dPoints<'_>,
     j: usize,
-    point: impl Fn(usize) -> Option<[f64; 3]>,
+    point: impl Fn(usize) -> ([f64; 3], bool),
     columns: &[Option<usize>],
 ) {
     let t = j as f64 / c3d.frame_rate_hz;
-    frames.push(t, columns.iter().map(|c| c.and_then(&point).map(|p| Vec3::new(p[0], p[1], p[2]))));
+    let sample = |c: &Option<usize>| {
+        let ([x, y, z], seen) = match *c {
+            Some(k) => point(k),
+            None => ([0.0; 3], false),
+        };
+        (Vec3::new(x, y, z), seen)
+    };
+    frames.push_samples(t, columns.iter().map(sample));
 }
 
 /// The parsed session, once every frame is in.

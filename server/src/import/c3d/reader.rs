@@ -174,35 +174,35 @@ impl<'a> C3dPoints<'a> {
         })
     }
 
-    /// Point `i` of frame `j` in millimetres, `None` when missing (negative
-    /// residual word or a non-finite coordinate). Panics on indices out of
-    /// range (`j < frames`, `i < points`).
+    /// Point `i` of frame `j` in millimetres and whether it was seen (not:
+    /// a negative residual word or a non-finite coordinate, and then the
+    /// coordinates mean nothing). Panics on indices out of range
+    /// (`j < frames`, `i < points`).
     #[inline]
-    pub fn point(&self, j: usize, i: usize) -> Option<[f64; 3]> {
+    pub fn point(&self, j: usize, i: usize) -> ([f64; 3], bool) {
         self.point_in(&self.data[j * self.frame_bytes..][..self.frame_bytes], i)
     }
 
     /// [`Self::point`] `i` of one frame's record (`frame_bytes` bytes, as a
     /// streamed file delivers it).
     #[inline]
-    pub fn point_in(&self, frame: &[u8], i: usize) -> Option<[f64; 3]> {
+    pub fn point_in(&self, frame: &[u8], i: usize) -> ([f64; 3], bool) {
         let p = self.processor;
+        // `&`, not `&&`, and no early return: no branch depends on which
+        // points a frame hid.
         if self.float {
             let b = &frame[i * 16..i * 16 + 16];
             let word = |o: usize| [b[o], b[o + 1], b[o + 2], b[o + 3]];
             let [x, y, z, residual] = p.point_f32([word(0), word(4), word(8), word(12)]);
             let xyz = [x as f64 * self.mm_per_unit, y as f64 * self.mm_per_unit, z as f64 * self.mm_per_unit];
             let hidden = residual < 0.0;
-            // `&`, not `&&`: no branch depends on which points a frame hid.
-            (!hidden & xyz[0].is_finite() & xyz[1].is_finite() & xyz[2].is_finite()).then_some(xyz)
+            (xyz, !hidden & xyz[0].is_finite() & xyz[1].is_finite() & xyz[2].is_finite())
         } else {
             let at = i * 8;
             let b = &frame[at..at + 8];
             let v = |o: usize| p.i16([b[o], b[o + 1]]);
-            if v(6) < 0 {
-                return None;
-            }
-            Some([v(0), v(2), v(4)].map(|c| c as f64 * self.scale * self.mm_per_unit))
+            let unit = self.scale * self.mm_per_unit;
+            ([v(0) as f64 * unit, v(2) as f64 * unit, v(4) as f64 * unit], v(6) >= 0)
         }
     }
 }
