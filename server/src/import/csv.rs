@@ -371,6 +371,17 @@ pub(crate) fn plain_decimal(cell: &[u8]) -> Option<f64> {
 
 /// Parses a frame-number cell as an integer; 400 when it is not one.
 pub(crate) fn frame_number(cell: &[u8], row: usize) -> Result<i64, ImportError> {
+    // An optional sign and at most 18 digits cannot overflow: read them here
+    // (one multiply-add per digit), anything else as `str::parse` does.
+    let (negative, digits) = match cell.first() {
+        Some(b'-') => (true, &cell[1..]),
+        Some(b'+') => (false, &cell[1..]),
+        _ => (false, cell),
+    };
+    if (1..=18).contains(&digits.len()) && digits.iter().all(u8::is_ascii_digit) {
+        let v = digits.iter().fold(0i64, |v, d| v * 10 + i64::from(d - b'0'));
+        return Ok(if negative { -v } else { v });
+    }
     std::str::from_utf8(cell).ok().and_then(|s| s.parse::<i64>().ok()).ok_or_else(|| {
         ImportError::malformed(
             format!("row {row}, column frame"),
@@ -379,10 +390,29 @@ pub(crate) fn frame_number(cell: &[u8], row: usize) -> Result<i64, ImportError> 
     })
 }
 
+/// An empty cell vector for the next row with the allocation of the last
+/// one (`collect` of an emptied vector's iterator keeps its buffer), so that
+/// a row's cells, which borrow its line, cost no allocation.
+pub(crate) fn recycle<'b>(mut cells: Vec<Cow<'_, [u8]>>) -> Vec<Cow<'b, [u8]>> {
+    cells.clear();
+    cells.into_iter().map(|_| unreachable!("the vector was emptied")).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::import::ImportErrorKind;
+
+    proptest::proptest! {
+        /// `frame_number` reads what `str::parse::<i64>` reads, and refuses what it refuses.
+        #[test]
+        fn frame_number_is_str_parse(cell in "[-+]?[0-9]{0,20}|[-+0-9 .ex]{0,6}", n in proptest::prelude::any::<i64>()) {
+            for cell in [cell, n.to_string()] {
+                let want = cell.parse::<i64>().ok();
+                proptest::prop_assert_eq!(frame_number(cell.as_bytes(), 1).ok(), want, "{:?}", cell);
+            }
+        }
+    }
 
     #[test]
     fn lines_and_cells() {

@@ -49,9 +49,9 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
     let mut current: Option<Current> = None;
     let mut order = FrameOrder::new();
     let mut last: Option<usize> = None;
-    let mut plain = Vec::new();
+    let (mut plain, mut spare) = (Vec::new(), Vec::with_capacity(HEADER.len()));
     while let Some((row, line)) = lines.next_line()? {
-        let mut cells = Vec::with_capacity(HEADER.len());
+        let mut cells = csv::recycle(spare);
         csv::split_numbers(line, row, &mut cells, &mut plain)?;
         if cells.len() != HEADER.len() {
             return Err(csv::ragged(row, cells.len(), HEADER.len()));
@@ -111,6 +111,7 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
             ));
         }
         buf[index] = position;
+        spare = csv::recycle(cells);
     }
     if let Some(cur) = current {
         limits.check_samples(frames.len() + 1, n)?;

@@ -43,9 +43,9 @@ pub fn parse_reader(reader: impl BufRead, limits: &Limits) -> Result<ParsedSessi
     let mut frames = PoseFrames::default();
     let mut last_rows = Vec::new();
     let mut order = FrameOrder::new();
-    let mut plain = Vec::new();
+    let (mut plain, mut spare) = (Vec::new(), Vec::with_capacity(HEADER.len()));
     while let Some((row, line)) = lines.next_line()? {
-        let mut cells = Vec::with_capacity(HEADER.len());
+        let mut cells = csv::recycle(spare);
         csv::split_numbers(line, row, &mut cells, &mut plain)?;
         if cells.len() != HEADER.len() {
             return Err(csv::ragged(row, cells.len(), HEADER.len()));
@@ -62,6 +62,7 @@ pub fn parse_reader(reader: impl BufRead, limits: &Limits) -> Result<ParsedSessi
         frames.times.push(t);
         frames.poses.push(pose);
         last_rows.push([m[12], m[13], m[14], m[15]]);
+        spare = csv::recycle(cells);
     }
     if frames.poses.is_empty() {
         return Err(ImportError::unusable("frames", "no usable frame: the file has no pose row"));

@@ -45,9 +45,9 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
     let mut frames = MarkerGrid::new(n);
     let mut order = FrameOrder::new();
     let mut buf: Vec<Option<Vec3>> = vec![None; n];
-    let mut plain = Vec::new();
+    let (mut plain, mut spare) = (Vec::new(), Vec::with_capacity(width));
     while let Some((row, line)) = lines.next_line()? {
-        let mut cells = Vec::with_capacity(width);
+        let mut cells = csv::recycle(spare);
         csv::split_numbers(line, row, &mut cells, &mut plain)?;
         if cells.len() != width {
             return Err(csv::ragged(row, cells.len(), width));
@@ -80,6 +80,7 @@ pub fn parse_reader(reader: impl BufRead, tool: &Tool, limits: &Limits) -> Resul
         order.next(Some(frame), t, At::Row(row))?;
         limits.check_samples(frames.len() + 1, n)?;
         frames.push(t, buf.iter().copied());
+        spare = csv::recycle(cells);
     }
     check_usable(&frames)?;
     Ok(ParsedSession::Markers {
