@@ -60,24 +60,37 @@ impl BodySender {
     /// Hashes `bytes` and forwards them; `false` once the parser has stopped
     /// reading (the bytes are then dropped).
     pub async fn send(&mut self, bytes: Bytes) -> bool {
-        self.hasher.update(&bytes);
-        self.tx.send(Chunk::Data(bytes)).await.is_ok()
+        let chunk = self.hashed(bytes);
+        self.tx.send(chunk).await.is_ok()
     }
 
     /// Ends the body, handing the parser its digest.
     pub async fn end(self) {
-        let _ = self.tx.send(Chunk::End(hex::encode(self.hasher.finalize()))).await;
+        let (tx, end) = self.digest();
+        let _ = tx.send(end).await;
     }
 
     /// [`Self::send`] from a thread that is not an async worker.
     pub fn blocking_send(&mut self, bytes: Bytes) -> bool {
-        self.hasher.update(&bytes);
-        self.tx.blocking_send(Chunk::Data(bytes)).is_ok()
+        let chunk = self.hashed(bytes);
+        self.tx.blocking_send(chunk).is_ok()
     }
 
     /// [`Self::end`] from a thread that is not an async worker.
     pub fn blocking_end(self) {
-        let _ = self.tx.blocking_send(Chunk::End(hex::encode(self.hasher.finalize())));
+        let (tx, end) = self.digest();
+        let _ = tx.blocking_send(end);
+    }
+
+    /// The message of `bytes`, once hashed: every forwarded byte passes here.
+    fn hashed(&mut self, bytes: Bytes) -> Chunk {
+        self.hasher.update(&bytes);
+        Chunk::Data(bytes)
+    }
+
+    /// The channel and the end message, with the digest of what was hashed.
+    fn digest(self) -> (mpsc::Sender<Chunk>, Chunk) {
+        (self.tx, Chunk::End(hex::encode(self.hasher.finalize())))
     }
 }
 
