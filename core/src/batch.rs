@@ -23,6 +23,9 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::geometry::{Mat3, Rigid, Vec3};
+#[cfg(target_arch = "x86_64")]
+use crate::lanes::Avx4;
+use crate::lanes::Lane4;
 use crate::registration::{
     CrossCovariance, QUATERNION_MAX_ITERATIONS, QUATERNION_MIN_GAP, QUATERNION_STEP_TOLERANCE, RegistrationError,
     rotation_from, rotation_near,
@@ -316,7 +319,7 @@ impl CrossCovariance4 {
     /// the rotation by [`rotation_from_x4`], `T = x̄ − R p̄`; bit for bit the
     /// scalar solve of each lane, or the error of the first lane that fails.
     #[inline(always)]
-    pub fn solve(&self) -> Result<[Rigid; LANES], RegistrationError> {
+    pub fn solve(&self) -> Result<Rigid4, RegistrationError> {
         if self.n < 3 {
             return Err(RegistrationError::TooFewMarkers(self.n));
         }
@@ -330,9 +333,11 @@ impl CrossCovariance4 {
                 h[i][j] = h[i][j] - npm * xm[j];
             }
         }
-        let finite = (0..LANES).all(|k| h.iter().flatten().all(|v| v.0[k].is_finite()) && self.sum_sq.0[k].is_finite());
-        if !finite {
-            return solve_x4(&std::array::from_fn(|k| self.lane(k)));
+        // A NaN or an infinity anywhere makes the sum NaN or infinite (so does
+        // an overflow of finite values, which then takes the careful path too).
+        let sum = h.iter().flatten().fold(self.sum_sq, |a, &v| a + v);
+        if !sum.0.iter().all(|v| v.is_finite()) {
+            return solve_x4(&std::array::from_fn(|k| self.lane(k))).map(|r| Rigid4::from_lanes(&r));
         }
         let start = 0.5 * (self.sum_sq - nf * (norm2_3(&pm) + norm2_3(&xm)));
         let r = rotation_from_x4(&h, start)?;
@@ -340,10 +345,52 @@ impl CrossCovariance4 {
         let c: [F4; 3] = std::array::from_fn(|i| pm[i] + self.origin_p[i]);
         let t: [F4; 3] =
             std::array::from_fn(|i| (xm[i] + self.origin_x[i]) - (r[i][0] * c[0] + r[i][1] * c[1] + r[i][2] * c[2]));
-        Ok(std::array::from_fn(|k| Rigid {
-            rotation: Mat3::from_fn(|i, j| r[i][j].0[k]),
-            translation: Vec3::new(t[0].0[k], t[1].0[k], t[2].0[k]),
-        }))
+        Ok(Rigid4 { rotation: r, translation: t })
+    }
+}
+
+/// Four rigid transforms (structure of arrays; lane `k` the `k`-th frame's):
+/// what [`CrossCovariance4::solve`] returns, kept in lanes so that the
+/// simulations map their targets four frames at a time (docs/method.md §5).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rigid4 {
+    /// `R`, row-major.
+    pub rotation: M3x4,
+    /// `T`.
+    pub translation: [F4; 3],
+}
+
+impl Rigid4 {
+    /// The four transforms in lanes.
+    #[inline(always)]
+    pub fn from_lanes(r: &[Rigid; LANES]) -> Self {
+        Self {
+            rotation: std::array::from_fn(|i| std::array::from_fn(|j| F4::from_fn(|k| r[k].rotation[(i, j)]))),
+            translation: std::array::from_fn(|i| F4::from_fn(|k| r[k].translation[i])),
+        }
+    }
+
+    /// Lane `k` as a [`Rigid`].
+    pub fn lane(&self, k: usize) -> Rigid {
+        Rigid {
+            rotation: Mat3::from_fn(|i, j| self.rotation[i][j].0[k]),
+            translation: Vec3::new(self.translation[0].0[k], self.translation[1].0[k], self.translation[2].0[k]),
+        }
+    }
+
+    /// `R p` of every lane, in nalgebra's order (`(R_r0 p_0 + R_r1 p_1) + R_r2 p_2`):
+    /// lane by lane the bits of [`Rigid::rotate`].
+    #[inline(always)]
+    pub fn rotate(&self, p: &[F4; 3]) -> [F4; 3] {
+        let r = &self.rotation;
+        std::array::from_fn(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2])
+    }
+
+    /// `R p + T` of every lane: lane by lane the bits of [`Rigid::apply`].
+    #[inline(always)]
+    pub fn apply(&self, p: &[F4; 3]) -> [F4; 3] {
+        let rp = self.rotate(p);
+        std::array::from_fn(|i| rp[i] + self.translation[i])
     }
 }
 
@@ -361,8 +408,39 @@ fn set_lane(r: &mut M3x4, k: usize, m: &Mat3) {
 /// Horn's quaternion rotation of the scalar `quaternion_rotation` for four
 /// matrices from `start`, lane by lane the same operations; lanes where
 /// the scalar function returns `None` get `ok[k] = false` (and garbage).
+/// In 256-bit registers ([`Avx4`]) when the CPU has AVX2, else in [`F4`]:
+/// the same bits.
 #[inline(always)]
 fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        #[target_feature(enable = "avx2")]
+        #[inline]
+        fn avx2(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
+            quaternion_lanes::<Avx4>(h, start, ok)
+        }
+        // SAFETY: the CPU has AVX2 (checked at run time).
+        return unsafe { avx2(h, start, ok) };
+    }
+    quaternion_lanes::<F4>(h, start, ok)
+}
+
+/// [`quaternion_x4`] in the lane arithmetic `V` (docs/method.md §3.1).
+#[inline(always)]
+fn quaternion_lanes<V: Lane4>(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4
+where
+    f64: Mul<V, Output = V>,
+{
+    // No closures here: each would be a function of its own, outside the
+    // AVX2 build, and its intrinsics would not be inlined.
+    let mut hv = [[V::splat(0.0); 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            hv[i][j] = V::load(h[i][j]);
+        }
+    }
+    let h = hv;
+    let start = V::load(start);
     let (sxx, sxy, sxz) = (h[0][0], h[0][1], h[0][2]);
     let (syx, syy, syz) = (h[1][0], h[1][1], h[1][2]);
     let (szx, szy, szz) = (h[2][0], h[2][1], h[2][2]);
@@ -373,57 +451,45 @@ fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
         [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
     ];
     // nalgebra's norm_squared: column by column, each column's dot a + b + c.
-    let col = |c: usize| h[0][c] * h[0][c] + h[1][c] * h[1][c] + h[2][c] * h[2][c];
-    let norm2 = col(0) + col(1) + col(2);
+    let norm2 = column_norm2(&h, 0) + column_norm2(&h, 1) + column_norm2(&h, 2);
     // nalgebra's 3 × 3 determinant.
     let minor_12_23 = syy * szz - szy * syz;
     let minor_11_23 = syx * szz - szx * syz;
     let minor_11_22 = syx * szy - szx * syy;
     let det = sxx * minor_12_23 - sxy * minor_11_23 + sxz * minor_11_22;
     let (c2, c1, c0) = (-2.0 * norm2, -8.0 * det, det4(&n));
-    let slope = |l: F4| (4.0 * l * l + 2.0 * c2) * l + c1;
     let upper = (3.0 * norm2).sqrt();
     let low = (norm2 / 3.0).sqrt();
-    let slope_start = slope(start);
-    let mut usable = [false; LANES];
-    for (k, u) in usable.iter_mut().enumerate() {
-        *u = start.0[k] > low.0[k] && start.0[k] < upper.0[k] && slope_start.0[k] > 0.0;
-    }
-    let mut lambda = F4::select(usable, start, upper);
-    for k in 0..LANES {
-        let l = lambda.0[k];
-        ok[k] &= l > 0.0 && l.is_finite() && c0.0[k].is_finite();
-    }
+    let zero = V::splat(0.0);
+    let usable = V::and(V::and(start.gt(low), start.lt(upper)), slope(start, c2, c1).gt(zero));
+    let mut lambda = V::select(usable, start, upper);
+    let mut good = V::and(V::mask(*ok), V::and(lambda.gt(zero), V::and(lambda.is_finite(), c0.is_finite())));
     // Newton, branch-free across lanes: a lane stops when its step is below
     // the tolerance (after taking it, as the scalar loop does) and fails on a
     // slope that is not positive (`!(dp > 0)`: NaN or ≤ 0).
-    let mut active = *ok;
+    let mut active = good;
     for _ in 0..QUATERNION_MAX_ITERATIONS {
-        if !active.iter().any(|&a| a) {
+        if !V::any(active) {
             break;
         }
         let l2 = lambda * lambda;
         let p = (l2 + c2) * l2 + c1 * lambda + c0;
-        let dp = slope(lambda);
+        let dp = slope(lambda, c2, c1);
         let step = p / dp;
         let next = lambda - step;
-        let mut take = [false; LANES];
-        for k in 0..LANES {
-            let good = dp.0[k] > 0.0;
-            ok[k] &= !active[k] || good;
-            take[k] = active[k] && good;
-            // Not `>`: a NaN step keeps the lane iterating, as in the scalar loop.
-            let converged = step.0[k].abs() <= QUATERNION_STEP_TOLERANCE * next.0[k];
-            active[k] = take[k] && !converged;
-        }
-        lambda = F4::select(take, next, lambda);
+        let positive = dp.gt(zero);
+        // ok &= !active || positive, i.e. ok && !(active && !positive).
+        good = V::and_not(good, V::and_not(active, positive));
+        let take = V::and(active, positive);
+        // Not `>`: a NaN step keeps the lane iterating, as in the scalar loop.
+        let converged = step.abs().le(QUATERNION_STEP_TOLERANCE * next);
+        active = V::and_not(take, converged);
+        lambda = V::select(take, next, lambda);
     }
     // Lanes still iterating after the cap did not converge.
-    for k in 0..LANES {
-        ok[k] &= !active[k];
-    }
-    for (i, row) in n.iter_mut().enumerate() {
-        row[i] = row[i] - lambda;
+    good = V::and_not(good, active);
+    for i in 0..4 {
+        n[i][i] = n[i][i] - lambda;
     }
     let adj = cofactors4(&n);
     // Iterator::max_by of |adj_jj| by total_cmp (the last of equal maxima):
@@ -431,60 +497,65 @@ fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
     // the scalar code gives up on it, so any NaN fails the lane.
     let mut best = adj[0][0].abs();
     let mut q = adj[0];
-    let mut nan = [false; LANES];
+    let mut nan = best.is_nan();
     for c in 1..4 {
         let d = adj[c][c].abs();
-        let mut ge = [false; LANES];
-        for k in 0..LANES {
-            ge[k] = d.0[k] >= best.0[k];
-            nan[k] |= d.0[k].is_nan();
-        }
-        best = F4::select(ge, d, best);
-        for (qi, &a) in q.iter_mut().zip(&adj[c]) {
-            *qi = F4::select(ge, a, *qi);
+        let ge = d.ge(best);
+        nan = V::or(nan, d.is_nan());
+        best = V::select(ge, d, best);
+        for i in 0..4 {
+            q[i] = V::select(ge, adj[c][i], q[i]);
         }
     }
-    let lambda3 = 4.0 * QUATERNION_MIN_GAP * lambda * lambda * lambda;
-    for k in 0..LANES {
-        ok[k] &= !(nan[k] || best.0[k].is_nan() || best.0[k] < lambda3.0[k]);
-    }
+    // (4 · gap) · λ · λ · λ, the scalar code's order.
+    const FOUR_GAP: f64 = 4.0 * QUATERNION_MIN_GAP;
+    let lambda3 = FOUR_GAP * lambda * lambda * lambda;
+    good = V::and_not(good, V::or(nan, best.lt(lambda3)));
+    *ok = V::bools(good);
     // `q.iter().map(|v| v * v).sum()`: f64's Sum folds from −0.0, which adds
     // exactly as 0.0 to a sum of squares.
     let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    let [w, x, y, z] = q.map(|v| v / norm);
-    [
+    let (w, x, y, z) = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm);
+    let r = [
         [w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
         [2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)],
         [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z],
-    ]
+    ];
+    let mut out = [[F4::splat(0.0); 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = r[i][j].store();
+        }
+    }
+    out
+}
+
+/// Column `c`'s squared norm, nalgebra's order (`(a² + b²) + c²`).
+#[inline(always)]
+fn column_norm2<V: Lane4>(h: &[[V; 3]; 3], c: usize) -> V {
+    h[0][c] * h[0][c] + h[1][c] * h[1][c] + h[2][c] * h[2][c]
+}
+
+/// The characteristic polynomial's slope at `l`, `(4l² + 2c₂) l + c₁`.
+#[inline(always)]
+fn slope<V: Lane4>(l: V, c2: V, c1: V) -> V
+where
+    f64: Mul<V, Output = V>,
+{
+    (4.0 * l * l + 2.0 * c2) * l + c1
 }
 
 /// The cofactor matrix of four 4 × 4 matrices, the same operations as the
 /// scalar `cofactors4` of [`crate::registration`].
 #[inline(always)]
-fn cofactors4(a: &[[F4; 4]; 4]) -> [[F4; 4]; 4] {
+fn cofactors4<V: Lane4>(a: &[[V; 4]; 4]) -> [[V; 4]; 4] {
     let (a0, a1, a2, a3) = (&a[0], &a[1], &a[2], &a[3]);
-    let s = |k: usize, l: usize| a2[k] * a3[l] - a2[l] * a3[k];
-    let t = |k: usize, l: usize| a0[k] * a1[l] - a0[l] * a1[k];
-    let (s01, s02, s03, s12, s13, s23) = (s(0, 1), s(0, 2), s(0, 3), s(1, 2), s(1, 3), s(2, 3));
-    let (t01, t02, t03, t12, t13, t23) = (t(0, 1), t(0, 2), t(0, 3), t(1, 2), t(1, 3), t(2, 3));
-    let lower = |r: &[F4; 4]| {
-        [
-            r[1] * s23 - r[2] * s13 + r[3] * s12,
-            r[0] * s23 - r[2] * s03 + r[3] * s02,
-            r[0] * s13 - r[1] * s03 + r[3] * s01,
-            r[0] * s12 - r[1] * s02 + r[2] * s01,
-        ]
-    };
-    let upper = |r: &[F4; 4]| {
-        [
-            r[1] * t23 - r[2] * t13 + r[3] * t12,
-            r[0] * t23 - r[2] * t03 + r[3] * t02,
-            r[0] * t13 - r[1] * t03 + r[3] * t01,
-            r[0] * t12 - r[1] * t02 + r[2] * t01,
-        ]
-    };
-    let (m0, m1, m2, m3) = (lower(a1), lower(a0), upper(a3), upper(a2));
+    // s: minors of rows 2, 3; t: minors of rows 0, 1 (columns k < l).
+    let s = [minor2(a2, a3, 0, 1), minor2(a2, a3, 0, 2), minor2(a2, a3, 0, 3)];
+    let s = [s[0], s[1], s[2], minor2(a2, a3, 1, 2), minor2(a2, a3, 1, 3), minor2(a2, a3, 2, 3)];
+    let t = [minor2(a0, a1, 0, 1), minor2(a0, a1, 0, 2), minor2(a0, a1, 0, 3)];
+    let t = [t[0], t[1], t[2], minor2(a0, a1, 1, 2), minor2(a0, a1, 1, 3), minor2(a0, a1, 2, 3)];
+    let (m0, m1, m2, m3) = (expand(a1, &s), expand(a0, &s), expand(a3, &t), expand(a2, &t));
     [
         [m0[0], -m0[1], m0[2], -m0[3]],
         [-m1[0], m1[1], -m1[2], m1[3]],
@@ -495,11 +566,32 @@ fn cofactors4(a: &[[F4; 4]; 4]) -> [[F4; 4]; 4] {
 
 /// Determinant of four 4 × 4 matrices, the scalar `det4`'s operations.
 #[inline(always)]
-fn det4(a: &[[F4; 4]; 4]) -> F4 {
-    let lo = |c0: usize, c1: usize| a[0][c0] * a[1][c1] - a[0][c1] * a[1][c0];
-    let hi = |c0: usize, c1: usize| a[2][c0] * a[3][c1] - a[2][c1] * a[3][c0];
-    lo(0, 1) * hi(2, 3) - lo(0, 2) * hi(1, 3) + lo(0, 3) * hi(1, 2) + lo(1, 2) * hi(0, 3) - lo(1, 3) * hi(0, 2)
-        + lo(2, 3) * hi(0, 1)
+fn det4<V: Lane4>(a: &[[V; 4]; 4]) -> V {
+    let (a0, a1, a2, a3) = (&a[0], &a[1], &a[2], &a[3]);
+    minor2(a0, a1, 0, 1) * minor2(a2, a3, 2, 3) - minor2(a0, a1, 0, 2) * minor2(a2, a3, 1, 3)
+        + minor2(a0, a1, 0, 3) * minor2(a2, a3, 1, 2)
+        + minor2(a0, a1, 1, 2) * minor2(a2, a3, 0, 3)
+        - minor2(a0, a1, 1, 3) * minor2(a2, a3, 0, 2)
+        + minor2(a0, a1, 2, 3) * minor2(a2, a3, 0, 1)
+}
+
+/// The 2 × 2 minor of rows `r0`, `r1` and columns `k`, `l`: `r0_k r1_l − r0_l r1_k`.
+#[inline(always)]
+fn minor2<V: Lane4>(r0: &[V; 4], r1: &[V; 4], k: usize, l: usize) -> V {
+    r0[k] * r1[l] - r0[l] * r1[k]
+}
+
+/// The cofactor row of `r` from the six minors `m` (columns 01, 02, 03, 12, 13, 23)
+/// of the other two rows, before the signs.
+#[inline(always)]
+fn expand<V: Lane4>(r: &[V; 4], m: &[V; 6]) -> [V; 4] {
+    let [m01, m02, m03, m12, m13, m23] = *m;
+    [
+        r[1] * m23 - r[2] * m13 + r[3] * m12,
+        r[0] * m23 - r[2] * m03 + r[3] * m02,
+        r[0] * m13 - r[1] * m03 + r[3] * m01,
+        r[0] * m12 - r[1] * m02 + r[2] * m01,
+    ]
 }
 
 #[cfg(test)]
@@ -631,7 +723,7 @@ mod tests {
             }
         }
         let expected = scalar.iter().map(|a| a.solve().map(|r| rigid_bits(&r))).collect();
-        let got = batched.solve().map(|r| r.iter().map(rigid_bits).collect::<Vec<_>>());
+        let got = batched.solve().map(|r| (0..LANES).map(|k| rigid_bits(&r.lane(k))).collect::<Vec<_>>());
         (got, expected)
     }
 
@@ -664,6 +756,38 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(2000))]
+        /// Tolerance zero: the quaternion step in [`F4`] (the build for CPUs
+        /// without AVX2) and in [`Avx4`] agree on which lanes succeed and, on
+        /// those, bit for bit, from starting values on either side of the
+        /// eigenvalue. The other tests compare the AVX2 build, which this
+        /// machine runs, with the scalar code.
+        #[cfg(target_arch = "x86_64")]
+        #[test]
+        fn portable_and_avx2_quaternion_steps_agree(
+            cases in prop::array::uniform4(arb_h()),
+            scale in prop::array::uniform4(0.5..1.5f64),
+        ) {
+            if has_avx2() {
+                let hs: [Mat3; LANES] = std::array::from_fn(|k| cases[k].0);
+                let h = pack(&hs);
+                let start = F4::from_fn(|k| (cases[k].1 * hs[k]).trace() * scale[k]);
+                let finite: [bool; LANES] = std::array::from_fn(|k| hs[k].iter().all(|v| v.is_finite()));
+                #[target_feature(enable = "avx2")]
+                fn wide(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
+                    quaternion_lanes::<Avx4>(h, start, ok)
+                }
+                let (mut ok_portable, mut ok_wide) = (finite, finite);
+                let portable = quaternion_lanes::<F4>(&h, start, &mut ok_portable);
+                // SAFETY: the CPU has AVX2.
+                let wide = unsafe { wide(&h, start, &mut ok_wide) };
+                prop_assert_eq!(ok_portable, ok_wide);
+                for k in (0..LANES).filter(|&k| ok_portable[k]) {
+                    let bits = |m: &M3x4| m.iter().flatten().map(|v| v.0[k].to_bits()).collect::<Vec<_>>();
+                    prop_assert_eq!(bits(&portable), bits(&wide), "lane {}", k);
+                }
+            }
+        }
+
         /// Tolerance zero: the batched solve is the scalar solve bit for bit,
         /// lane by lane, or fails with the first failing lane's error.
         #[test]

@@ -13,6 +13,7 @@ pub mod first_order;
 pub mod frames;
 pub mod geometry;
 pub mod joint;
+mod lanes;
 pub mod loo;
 pub mod model;
 pub mod pivot;

@@ -33,7 +33,7 @@
 use super::normal::fill_standard_normal;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, validate_models};
-use crate::batch::{CrossCovariance4, F4, LANES, has_avx2};
+use crate::batch::{CrossCovariance4, F4, LANES, Rigid4, has_avx2};
 use crate::batch_angles::{eval_x4, theta_phi_deg_x4};
 use crate::geometry::{Rigid, Vec3, centroid};
 use crate::model::ErrorModel;
@@ -437,20 +437,27 @@ impl Ring {
                 all.add(p, x);
             }
             lanes.all = all;
-            let axes: [Vec3; LANES] = [0, 1, 2, 3].map(|k| lanes.truth[k].rotate(&Vec3::z()));
+            let truth = Rigid4 { rotation: rot, translation: tr };
+            let axis = truth.rotate(&[zero, zero, F4::splat(1.0)]);
+            let target = [0, 1, 2].map(|c| F4::splat(self.target[c]));
+            let truth_target = truth.apply(&target);
             for (l, (sum, &hide)) in level_sums.iter_mut().zip(obscured).enumerate() {
                 let est = self.register_obscured_x4(lanes, l, hide)?;
+                let e = Self::projected_sq_x4(&est.apply(&target), &truth_target, &axis);
                 for k in 0..used {
-                    *sum += Self::projected_sq(&lanes.truth[k], &est[k], &axes[k], &self.target);
+                    *sum += e.0[k];
                 }
             }
             if !distances.is_empty() {
                 let draw = obscured.len();
                 let est = self.register_obscured_x4(lanes, draw, DISTANCE_SWEEP_OBSCURED)?;
-                for k in 0..used {
-                    let seen = self.seen_centroid(lanes.starts[k][draw], DISTANCE_SWEEP_OBSCURED);
-                    for (sum, d) in dist_sums.iter_mut().zip(distances) {
-                        *sum += Self::projected_sq(&lanes.truth[k], &est[k], &axes[k], &(seen + Vec3::z() * *d));
+                let seen: [Vec3; LANES] =
+                    std::array::from_fn(|k| self.seen_centroid(lanes.starts[k][draw], DISTANCE_SWEEP_OBSCURED));
+                for (sum, d) in dist_sums.iter_mut().zip(distances) {
+                    let point: [F4; 3] = std::array::from_fn(|c| F4::from_fn(|k| (seen[k] + Vec3::z() * *d)[c]));
+                    let e = Self::projected_sq_x4(&est.apply(&point), &truth.apply(&point), &axis);
+                    for k in 0..used {
+                        *sum += e.0[k];
                     }
                 }
             }
@@ -462,7 +469,7 @@ impl Ring {
     /// first hidden IRED of draw `draw` of each: the `k` IREDs are removed
     /// from a copy of the batch's sums, one per lane at a time.
     #[inline(always)]
-    fn register_obscured_x4(&self, lanes: &Lanes, draw: usize, k: usize) -> Result<[Rigid; LANES], SimError> {
+    fn register_obscured_x4(&self, lanes: &Lanes, draw: usize, k: usize) -> Result<Rigid4, SimError> {
         let mut acc = lanes.all;
         for t in 0..k {
             let idx: [usize; LANES] = std::array::from_fn(|lane| self.azimuth_twice[lanes.starts[lane][draw] + t]);
@@ -514,10 +521,21 @@ impl Ring {
 
     /// Squared projected error of the tool-frame point `t`: the component of
     /// `est(t) − truth(t)` perpendicular to the true axis `axis`.
-    #[inline]
+    #[cfg(test)]
     fn projected_sq(truth: &Rigid, est: &Rigid, axis: &Vec3, t: &Vec3) -> f64 {
         let e = est.apply(t) - truth.apply(t);
         (e - axis * axis.dot(&e)).norm_squared()
+    }
+
+    /// [`Self::projected_sq`] of four poses, from the mapped points `est(t)`
+    /// and `truth(t)`: lane by lane its bits (nalgebra's orders of `dot` and
+    /// `norm_squared`, `(a₀b₀ + a₁b₁) + a₂b₂`).
+    #[inline(always)]
+    fn projected_sq_x4(est: &[F4; 3], truth: &[F4; 3], axis: &[F4; 3]) -> F4 {
+        let e: [F4; 3] = std::array::from_fn(|c| est[c] - truth[c]);
+        let along = axis[0] * e[0] + axis[1] * e[1] + axis[2] * e[2];
+        let p: [F4; 3] = std::array::from_fn(|c| e[c] - axis[c] * along);
+        p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
     }
 
     /// One pose: perturb, then every obscuration level and the distance sweep
