@@ -14,7 +14,7 @@ scikit-surgery would write them.
   session: for every frame and seen marker (≥ 4 seen), orthogonal_procrustes
   of the other seen markers, e = x_m − (R p_i + T), and θ, φ of R n_i.
 
-Usage: peers.py DATA_DIR [--repeats N] [--loo-frames N]; the data come from
+Usage: peers.py DATA_DIR [--repeats N] [--loo-frames N] [--r5-only]; the data come from
 `cargo run --release -p trackerr-core --example export_bench_data -- DATA_DIR`.
 Prints one JSON object with the timings (seconds) and summary figures.
 """
@@ -118,21 +118,21 @@ def main():
     ap.add_argument("--repeats", type=int, default=1000)
     ap.add_argument("--loo-frames", type=int, default=0, help="0 = all frames")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--r5-only", action="store_true", help="skip leave-one-out")
     a = ap.parse_args()
     r5_s, r5_cpu, pts_mean, ecal_mean = r5(a.data, a.repeats, a.seed)
-    loo_s, loo_cpu, n_samples, n_frames = loo(a.data, a.loo_frames)
-    print(json.dumps({
+    out = {
         "r5_repeats": a.repeats,
         "r5_s": r5_s,
         "r5_cpu_s": r5_cpu,
         "r5_pts_rms_mean_mm": pts_mean,
         "r5_e_cal_mean_mm": ecal_mean,
-        "loo_frames": n_frames,
-        "loo_samples": n_samples,
-        "loo_s": loo_s,
-        "loo_cpu_s": loo_cpu,
         "numpy": np.__version__,
-    }, indent=2))
+    }
+    if not a.r5_only:
+        loo_s, loo_cpu, n_samples, n_frames = loo(a.data, a.loo_frames)
+        out.update({"loo_frames": n_frames, "loo_samples": n_samples, "loo_s": loo_s, "loo_cpu_s": loo_cpu})
+    print(json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":

@@ -26,7 +26,9 @@ use utoipa::{IntoParams, PartialSchema, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-/// How often an event stream looks at the job.
+/// How often an event stream reads its job when nothing woke it: changes
+/// made in this process wake it at once ([`crate::store::JobQueue::changes`]),
+/// those of other instances (PostgreSQL) are seen by this poll.
 const EVENT_POLL: Duration = Duration::from_millis(200);
 /// Default and largest page of `GET /jobs`.
 const LIST_DEFAULT: i64 = 100;
@@ -223,6 +225,8 @@ async fn job_events(
     caller: Option<Extension<Caller>>,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Response, ApiError> {
+    // Subscribed before the first read, so that no change after it is missed.
+    let mut changes = state.db.changes();
     let first = load(&state, id).await?;
     let caller = caller.map(|Extension(c)| c);
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Event, Infallible>>(16);
@@ -248,6 +252,7 @@ async fn job_events(
             }
             tokio::select! {
                 () = tokio::time::sleep(EVENT_POLL) => {}
+                () = changed(&mut changes, id) => {}
                 () = tx.closed() => return,
                 _ = shutdown.wait_for(|s| *s) => return,
             }
@@ -287,7 +292,25 @@ async fn job_events(
 async fn cancel_job(State(state): State<AppState>, ApiPath(id): ApiPath<i64>) -> Result<Json<Job>, ApiError> {
     match state.db.cancel(id).await? {
         CancelOutcome::NotFound => Err(ApiError::not_found("job", &id.to_string())),
-        CancelOutcome::Job(row) => Ok(Json(row.to_api()?)),
+        CancelOutcome::Job(row) => {
+            state.db.notify_changed(id);
+            Ok(Json(row.to_api()?))
+        }
+    }
+}
+
+/// Returns once this process changed job `id` (or lagged behind the
+/// changes, which may include it); never when no change can come any more,
+/// so that the stream's poll takes over.
+async fn changed(changes: &mut tokio::sync::broadcast::Receiver<i64>, id: i64) {
+    use tokio::sync::broadcast::error::RecvError;
+    loop {
+        match changes.recv().await {
+            Ok(changed) if changed == id => return,
+            Ok(_) => {}
+            Err(RecvError::Lagged(_)) => return,
+            Err(RecvError::Closed) => std::future::pending().await,
+        }
     }
 }
 
@@ -417,5 +440,29 @@ impl ToSchema for JobEventDoc {
 
     fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
         schemas.push((JobProgress::name().into_owned(), JobProgress::schema()));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::changed;
+    use futures::FutureExt;
+
+    /// An event stream wakes for a change of its own job or after lagging,
+    /// not for another job's, and waits for its poll once no change can come.
+    #[tokio::test]
+    async fn a_stream_wakes_for_its_own_job_only() {
+        let (tx, mut rx) = tokio::sync::broadcast::channel(2);
+        tx.send(8).unwrap();
+        assert!(changed(&mut rx, 7).now_or_never().is_none(), "another job's change");
+        tx.send(8).unwrap();
+        tx.send(7).unwrap();
+        assert!(changed(&mut rx, 7).now_or_never().is_some(), "its own change, after another's");
+        for _ in 0..3 {
+            tx.send(9).unwrap();
+        }
+        assert!(changed(&mut rx, 7).now_or_never().is_some(), "lagged: may have missed its own");
+        drop(tx);
+        assert!(changed(&mut rx, 7).now_or_never().is_none(), "closed: the poll takes over");
     }
 }

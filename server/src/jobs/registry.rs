@@ -237,8 +237,12 @@ mod tests {
         };
         let (_stop, shutdown) = tokio::sync::watch::channel(false);
         let owner = "test-worker";
+        let mut changes = db.changes();
         assert!(super::super::runner::try_execute(&db, owner, Duration::from_secs(60), &shutdown).await.unwrap());
         assert!(!super::super::runner::try_execute(&db, owner, Duration::from_secs(60), &shutdown).await.unwrap());
+        // The claim and the result were told to the job's followers (its event streams).
+        let told: Vec<i64> = std::iter::from_fn(|| changes.try_recv().ok()).collect();
+        assert!(told.len() >= 2 && told.iter().all(|&j| j == id), "{told:?}");
 
         let row = db.job(id).await.unwrap().unwrap();
         assert_eq!(row.status().unwrap(), JobStatus::Succeeded, "{:?}", row.error);

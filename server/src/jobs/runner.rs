@@ -117,6 +117,7 @@ async fn run_one(
     let progress = Progress::new();
     let lost = Arc::new(AtomicBool::new(false));
     tracing::info!(job = job.id, kind = %job.kind, attempt = job.attempts, "job started");
+    db.notify_changed(job.id);
     let heartbeat = tokio::spawn(heartbeat(db.clone(), job.id, owner.to_string(), progress.clone(), lost.clone()));
     let ctx = JobContext { db: db.clone(), job_id: job.id, progress: progress.clone() };
     let params: serde_json::Value = serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null);
@@ -182,7 +183,10 @@ async fn run_one(
         Outcome::Lost => Ok((false, "lease lost")),
     };
     match written {
-        Ok((true, what)) => tracing::info!(job = id, kind = %job.kind, elapsed = ?started.elapsed(), "job {what}"),
+        Ok((true, what)) => {
+            db.notify_changed(id);
+            tracing::info!(job = id, kind = %job.kind, elapsed = ?started.elapsed(), "job {what}")
+        }
         Ok((false, what)) => {
             tracing::warn!(job = id, "job {what}: the lease was no longer held; the outcome was dropped")
         }
@@ -199,7 +203,10 @@ async fn fail_for_storage(db: &Db, id: i64, owner: &str, kind: &str) {
     let error =
         trackerr_api::job::JobError { title: store::STORAGE_FULL_TITLE.into(), detail: store::STORAGE_FULL.into() };
     match db.fail(id, owner, &error).await {
-        Ok(_) => tracing::error!(job = id, kind, "job failed: its result does not fit on the database's file system"),
+        Ok(_) => {
+            db.notify_changed(id);
+            tracing::error!(job = id, kind, "job failed: its result does not fit on the database's file system")
+        }
         Err(e) => tracing::error!(job = id, error = %e, "cannot store the job's outcome; the reaper will re-queue it"),
     }
 }
@@ -219,6 +226,9 @@ async fn heartbeat(db: Db, id: i64, owner: String, progress: Progress, lost: Arc
         let stage = progress.current_stage();
         match db.heartbeat(id, &owner, progress.fraction(), stage.as_deref()).await {
             Ok(Beat::Held { cancel_requested }) => {
+                if version != last_version {
+                    db.notify_changed(id);
+                }
                 last_version = version;
                 last_write = Instant::now();
                 if cancel_requested {

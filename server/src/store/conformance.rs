@@ -403,6 +403,17 @@ pub async fn job_outputs_and_wake_up(db: &Db) {
     submit(db, "k").await;
     let waited = tokio::time::timeout(Duration::from_secs(10), waiter).await.expect("woken").unwrap();
     assert!(waited < Duration::from_secs(30), "woken by the submission, not the timeout");
+
+    // Job changes reach every follower subscribed before them, in order.
+    db.notify_changed(id);
+    let (mut a, mut b) = (db.changes(), db.changes());
+    db.notify_changed(id);
+    db.notify_changed(id + 1);
+    for rx in [&mut a, &mut b] {
+        assert_eq!(rx.try_recv().ok(), Some(id));
+        assert_eq!(rx.try_recv().ok(), Some(id + 1));
+        assert!(rx.try_recv().is_err(), "only the changes after subscribing");
+    }
 }
 
 pub async fn health(db: &Db) {

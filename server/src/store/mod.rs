@@ -186,7 +186,17 @@ pub trait JobQueue: Send + Sync {
     /// Waits until [`JobQueue::notify_queued`] is called or `timeout` passes
     /// (the idle worker's wake-up).
     async fn wait_queued(&self, timeout: Duration);
+    /// Tells this process's followers of job `id` (its event streams) that
+    /// the job changed: claimed, progressed, finished or cancelled here.
+    /// Changes made by other instances reach them by polling only.
+    fn notify_changed(&self, id: i64);
+    /// The ids given to [`JobQueue::notify_changed`] from now on.
+    fn changes(&self) -> tokio::sync::broadcast::Receiver<i64>;
 }
+
+/// How many job changes a slow follower may fall behind before it is told
+/// it lagged (it then re-reads its job, as on a change).
+pub const CHANGES_CAPACITY: usize = 64;
 
 /// A storage backend: both traits, plus what the server asks of the database as a whole.
 #[async_trait]

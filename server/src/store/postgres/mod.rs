@@ -103,6 +103,7 @@ struct Shared {
     /// listener can skip its own).
     instance: String,
     queued: Notify,
+    changed: tokio::sync::broadcast::Sender<i64>,
     activations: AtomicU64,
 }
 
@@ -158,6 +159,7 @@ impl PgStore {
         let shared = Arc::new(Shared {
             instance: format!("{:016x}", rand::random::<u64>()),
             queued: Notify::new(),
+            changed: tokio::sync::broadcast::channel(crate::store::CHANGES_CAPACITY).0,
             activations: AtomicU64::new(0),
         });
         let listener = match listen(&pool).await {
@@ -432,6 +434,13 @@ impl JobQueue for PgStore {
     }
     async fn wait_queued(&self, timeout: Duration) {
         let _ = tokio::time::timeout(timeout, self.shared.queued.notified()).await;
+    }
+    fn notify_changed(&self, id: i64) {
+        // No follower: nothing to tell.
+        let _ = self.shared.changed.send(id);
+    }
+    fn changes(&self) -> tokio::sync::broadcast::Receiver<i64> {
+        self.shared.changed.subscribe()
     }
 }
 

@@ -115,6 +115,7 @@ fn is_unique_violation(e: &sqlx::Error) -> bool {
 pub struct SqliteStore {
     pool: SqlitePool,
     queued: Notify,
+    changed: tokio::sync::broadcast::Sender<i64>,
     activations: AtomicU64,
     /// The task of [`CHECKPOINT_EVERY`], stopped with the store.
     checkpoints: tokio::task::AbortHandle,
@@ -175,7 +176,14 @@ impl SqliteStore {
         tools::insert_builtins(&pool).await?;
         file::record(&file::path_of(&pool))?;
         let checkpoints = tokio::spawn(checkpoints(pool.clone())).abort_handle();
-        Ok(Self { pool, queued: Notify::new(), activations: AtomicU64::new(0), checkpoints, _held: held })
+        Ok(Self {
+            pool,
+            queued: Notify::new(),
+            changed: tokio::sync::broadcast::channel(super::CHANGES_CAPACITY).0,
+            activations: AtomicU64::new(0),
+            checkpoints,
+            _held: held,
+        })
     }
 
     fn activated(&self) {
@@ -398,6 +406,13 @@ impl JobQueue for SqliteStore {
     }
     async fn wait_queued(&self, timeout: Duration) {
         let _ = tokio::time::timeout(timeout, self.queued.notified()).await;
+    }
+    fn notify_changed(&self, id: i64) {
+        // No follower: nothing to tell.
+        let _ = self.changed.send(id);
+    }
+    fn changes(&self) -> tokio::sync::broadcast::Receiver<i64> {
+        self.changed.subscribe()
     }
 }
 
