@@ -30,12 +30,16 @@ use crate::angles::theta_phi_deg;
 use crate::batch::{F4, LANES, M3x4, has_avx2, rotation_near_x4};
 use crate::correlation::pearson_checked;
 use crate::geometry::{Mat3, Rigid, Vec3, centroid};
+#[cfg(target_arch = "x86_64")]
+use crate::lanes::Avx4;
+use crate::lanes::Lane4;
 use crate::model::ErrorModel;
 use crate::pivot::{MIN_POSES, tip_from_normal_equations};
 use crate::tool::Tool;
 use rand::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
+use std::ops::Mul;
 
 /// Repeats per random stream (fixed: part of the reproducibility contract).
 pub const REPEATS_PER_CHUNK: usize = 8;
@@ -242,24 +246,6 @@ impl Prepared {
     }
 }
 
-/// Asks the CPU to bring the cache lines of `record` closer (a hint, no
-/// effect on any result; nothing off x86-64).
-#[inline(always)]
-fn prefetch<T>(record: &T) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        let p = (record as *const T).cast::<i8>();
-        // Every line the record touches (it need not start on a line).
-        for offset in (0..size_of::<T>()).step_by(64).chain([size_of::<T>().saturating_sub(1)]) {
-            // SAFETY: a prefetch never faults; `p + offset` is inside `record`.
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(offset)) };
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = record;
-}
-
 /// Inputs shared by every repeat.
 struct Setup<'a> {
     /// Tool points relative to their centroid `p̄`.
@@ -323,17 +309,26 @@ impl Setup<'_> {
                 s: &mut Scratch,
                 rng: &mut R,
             ) -> Result<[f64; 2], SimError> {
-                setup.repeat_body(model, s, rng)
+                setup.repeat_body::<Avx4, R>(model, s, rng)
             }
             // SAFETY: the CPU has AVX2 (checked at run time).
             return unsafe { avx2(self, model, s, rng) };
         }
-        self.repeat_body(model, s, rng)
+        self.repeat_body::<F4, R>(model, s, rng)
     }
 
-    /// [`Self::repeat`], inlined into the AVX2 and the baseline builds.
+    /// [`Self::repeat`], inlined into the AVX2 build (lane arithmetic `V` =
+    /// [`Avx4`]) and the baseline one ([`F4`]).
     #[inline(always)]
-    fn repeat_body<R: Rng>(&self, model: &Prepared, s: &mut Scratch, rng: &mut R) -> Result<[f64; 2], SimError> {
+    fn repeat_body<V: Lane4, R: Rng>(
+        &self,
+        model: &Prepared,
+        s: &mut Scratch,
+        rng: &mut R,
+    ) -> Result<[f64; 2], SimError>
+    where
+        f64: Mul<V, Output = V>,
+    {
         let per_pose = 3 * self.centred.len();
         s.frames.clear();
         // Partial Fisher–Yates: positions 0..n_poses of `perm` become a
@@ -346,9 +341,6 @@ impl Setup<'_> {
             s.perm.swap(k, j);
             let frame = s.perm[k] as usize;
             s.frames.push(frame);
-            // The frame's record is read only when its batch is registered,
-            // after every draw of the repeat: fetch it meanwhile.
-            prefetch(&model.frames[frame]);
             fill_standard_normal_inline(rng, &mut s.z);
             let (batch, lane) = (k / LANES, k % LANES);
             let last = k + 1 == n_poses;
@@ -364,20 +356,23 @@ impl Setup<'_> {
         for (k, &j) in s.swaps.iter().enumerate().rev() {
             s.perm.swap(k, j);
         }
-        self.register_and_calibrate(model, s)
+        self.register_and_calibrate::<V>(model, s)
     }
 
     /// Registers the drawn frames of a repeat in batches of [`LANES`]
     /// ([`Self::register_batch`]), in frame order, then calibrates.
     #[inline(always)]
-    fn register_and_calibrate(&self, model: &Prepared, s: &mut Scratch) -> Result<[f64; 2], SimError> {
+    fn register_and_calibrate<V: Lane4>(&self, model: &Prepared, s: &mut Scratch) -> Result<[f64; 2], SimError>
+    where
+        f64: Mul<V, Output = V>,
+    {
         let per_pose = 3 * self.centred.len();
         s.rotations.clear();
         s.translations.clear();
         for (frames, z) in s.frames.chunks(LANES).zip(s.z_lanes.chunks(per_pose)) {
-            self.register_batch(model, frames, z, &mut s.rotations, &mut s.translations)?;
+            self.register_batch::<V>(model, frames, z, &mut s.rotations, &mut s.translations)?;
         }
-        self.calibrate(&s.rotations, &s.translations, s.frames.len())
+        self.calibrate::<V>(&s.rotations, &s.translations, s.frames.len())
     }
 
     /// The fast pivot calibration of [`crate::pivot::pivot_tip`]
@@ -389,69 +384,84 @@ impl Setup<'_> {
     /// eq. 9, each pose's `R_i p + T_i − q` with `q = R̄ p + T̄`). Spare lanes
     /// of the last batch carry weight 0. Returns `[PTS RMS, E_cal]` (eqs. 8, 9).
     #[inline(always)]
-    fn calibrate(&self, rotations: &[[[F4; 3]; 3]], translations: &[[F4; 3]], n: usize) -> Result<[f64; 2], SimError> {
-        let weight = |b: usize| F4::from_fn(|k| if b * LANES + k < n { 1.0 } else { 0.0 });
-        let zero = F4::splat(0.0);
+    fn calibrate<V: Lane4>(
+        &self,
+        rotations: &[[[F4; 3]; 3]],
+        translations: &[[F4; 3]],
+        n: usize,
+    ) -> Result<[f64; 2], SimError>
+    where
+        f64: Mul<V, Output = V>,
+    {
+        // No closure does lane arithmetic (it would be a function outside the AVX2 build).
+        let weight = |b: usize| V::load(F4::from_fn(|k| if b * LANES + k < n { 1.0 } else { 0.0 }));
+        let zero = V::splat(0.0);
         let (mut sr, mut st) = ([[zero; 3]; 3], [zero; 3]);
         for (b, (r, t)) in rotations.iter().zip(translations).enumerate() {
             let w = weight(b);
             for i in 0..3 {
                 for j in 0..3 {
-                    sr[i][j] = sr[i][j] + w * r[i][j];
+                    sr[i][j] = sr[i][j] + w * V::load(r[i][j]);
                 }
-                st[i] = st[i] + w * t[i];
+                st[i] = st[i] + w * V::load(t[i]);
             }
         }
         let nf = n as f64;
-        let total = |v: F4| ((v.0[0] + v.0[1]) + (v.0[2] + v.0[3])) / nf;
-        let r_mean = sr.map(|row| row.map(total));
-        let t_mean = st.map(total);
-        // (R_i − R̄) and (T̄ − T_i) of a batch, zero in spare lanes.
+        let sum = |v: F4| (v.0[0] + v.0[1]) + (v.0[2] + v.0[3]);
+        let (mut r_mean, mut t_mean) = ([[0.0; 3]; 3], [0.0; 3]);
+        for i in 0..3 {
+            for j in 0..3 {
+                r_mean[i][j] = sum(sr[i][j].store()) / nf;
+            }
+            t_mean[i] = sum(st[i].store()) / nf;
+        }
+        // (R_i − R̄) and (T̄ − T_i) of batch `b`, zero in spare lanes.
         #[inline(always)]
-        fn centred(
-            w: F4,
+        fn centred<V: Lane4>(
+            w: V,
             r: &[[F4; 3]; 3],
             t: &[F4; 3],
             r_mean: &[[f64; 3]; 3],
             t_mean: &[f64; 3],
-        ) -> ([[F4; 3]; 3], [F4; 3]) {
-            let zero = F4::splat(0.0);
+        ) -> ([[V; 3]; 3], [V; 3]) {
+            let zero = V::splat(0.0);
             let (mut d, mut c) = ([[zero; 3]; 3], [zero; 3]);
             for i in 0..3 {
                 for j in 0..3 {
-                    d[i][j] = w * (r[i][j] - r_mean[i][j]);
+                    d[i][j] = w * (V::load(r[i][j]) - V::splat(r_mean[i][j]));
                 }
-                c[i] = w * (t_mean[i] - t[i]);
+                c[i] = w * (V::splat(t_mean[i]) - V::load(t[i]));
             }
             (d, c)
         }
-        let centred = |b: usize| centred(weight(b), &rotations[b], &translations[b], &r_mean, &t_mean);
         let (mut gram, mut rhs) = ([zero; 6], [zero; 3]);
         const PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
         for b in 0..rotations.len() {
-            let (d, c) = centred(b);
+            let (d, c) = centred(weight(b), &rotations[b], &translations[b], &r_mean, &t_mean);
             for (g, &(a, e)) in gram.iter_mut().zip(&PAIRS) {
                 *g = *g + (d[0][a] * d[0][e] + d[1][a] * d[1][e] + d[2][a] * d[2][e]);
             }
-            for (a, r) in rhs.iter_mut().enumerate() {
-                *r = *r + (d[0][a] * c[0] + d[1][a] * c[1] + d[2][a] * c[2]);
+            for a in 0..3 {
+                rhs[a] = rhs[a] + (d[0][a] * c[0] + d[1][a] * c[1] + d[2][a] * c[2]);
             }
         }
-        let sum = |v: F4| (v.0[0] + v.0[1]) + (v.0[2] + v.0[3]);
-        let g = gram.map(sum);
+        let mut g = [0.0; 6];
+        for (gi, v) in g.iter_mut().zip(gram) {
+            *gi = sum(v.store());
+        }
         let gram = Mat3::new(g[0], g[1], g[2], g[1], g[3], g[4], g[2], g[4], g[5]);
-        let rhs = Vec3::from(rhs.map(sum));
-        let r_mean = Mat3::from_fn(|i, j| r_mean[i][j]);
-        let (tip, _) = tip_from_normal_equations(&gram, &rhs, &r_mean, n)?;
+        let rhs = Vec3::new(sum(rhs[0].store()), sum(rhs[1].store()), sum(rhs[2].store()));
+        let r_bar = Mat3::from_fn(|i, j| r_mean[i][j]);
+        let (tip, _) = tip_from_normal_equations(&gram, &rhs, &r_bar, n)?;
         let mut sq = zero;
         for b in 0..rotations.len() {
-            let (d, c) = centred(b);
+            let (d, c) = centred(weight(b), &rotations[b], &translations[b], &r_mean, &t_mean);
             for i in 0..3 {
                 let e = d[i][0] * tip.x + d[i][1] * tip.y + d[i][2] * tip.z - c[i];
                 sq = sq + e * e;
             }
         }
-        Ok([(sum(sq) / nf).sqrt(), (tip - self.tip).norm()])
+        Ok([(sum(sq.store()) / nf).sqrt(), (tip - self.tip).norm()])
     }
 
     /// Registers up to [`LANES`] simulated frames at once (docs/method.md
@@ -460,23 +470,27 @@ impl Setup<'_> {
     /// repeats its last frame in the spare lanes and drops their results.
     /// Every operation is the scalar one, in the scalar order: `Σ p̃_i z_iᵀ`
     /// and `z̄` marker by marker from zero, `H = H_j + (Σ p̃_i z_iᵀ) Lᵀ`,
-    /// `x̄ = b̄_j + L z̄`, the rotation by [`rotation_near_x4`].
+    /// `x̄ = b̄_j + L z̄`, the rotation by [`rotation_near_x4`]. No closure
+    /// does lane arithmetic (it would be a function outside the AVX2 build).
     #[inline(always)]
-    fn register_batch(
+    fn register_batch<V: Lane4>(
         &self,
         model: &Prepared,
         frames: &[usize],
         z: &[F4],
         rotations_out: &mut Vec<[[F4; 3]; 3]>,
         translations_out: &mut Vec<[F4; 3]>,
-    ) -> Result<(), SimError> {
+    ) -> Result<(), SimError>
+    where
+        f64: Mul<V, Output = V>,
+    {
         let lane = |k: usize| k.min(frames.len() - 1);
         let frame = |k: usize| &model.frames[frames[lane(k)]];
         let base: [&FrameBase; LANES] = [frame(0), frame(1), frame(2), frame(3)];
-        let zero = F4::splat(0.0);
+        let zero = V::splat(0.0);
         let (mut pz, mut z_sum) = ([[zero; 3]; 3], [zero; 3]);
         for (i, p) in self.centred.iter().enumerate() {
-            let zi = [z[3 * i], z[3 * i + 1], z[3 * i + 2]];
+            let zi = [V::load(z[3 * i]), V::load(z[3 * i + 1]), V::load(z[3 * i + 2])];
             for r in 0..3 {
                 for c in 0..3 {
                     pz[r][c] = pz[r][c] + p[r] * zi[c];
@@ -488,28 +502,29 @@ impl Setup<'_> {
         }
         let l = &model.factor;
         let m = self.centred.len() as f64;
-        let mut h: M3x4 = [[zero; 3]; 3];
-        let mut guess: M3x4 = [[zero; 3]; 3];
+        let mut h: M3x4 = [[F4::splat(0.0); 3]; 3];
+        let mut guess: M3x4 = [[F4::splat(0.0); 3]; 3];
         for r in 0..3 {
             for c in 0..3 {
                 let noise = pz[r][0] * l[(c, 0)] + pz[r][1] * l[(c, 1)] + pz[r][2] * l[(c, 2)];
-                h[r][c] = F4::from_fn(|k| base[k].h[3 * r + c]) + noise;
+                h[r][c] = (V::load(F4::from_fn(|k| base[k].h[3 * r + c])) + noise).store();
                 guess[r][c] = F4::from_fn(|k| base[k].rotation[3 * r + c]);
             }
         }
         let z_mean = [z_sum[0] / m, z_sum[1] / m, z_sum[2] / m];
         let mut mean = [zero; 3];
         for (r, v) in mean.iter_mut().enumerate() {
-            *v = F4::from_fn(|k| base[k].mean[r])
+            *v = V::load(F4::from_fn(|k| base[k].mean[r]))
                 + (l[(r, 0)] * z_mean[0] + l[(r, 1)] * z_mean[1] + l[(r, 2)] * z_mean[2]);
         }
         // Spare lanes repeat the last frame: their rotation is its rotation.
         let r = rotation_near_x4(&h, &guess)?;
         // T = x̄ − R p̄ (nalgebra's product order).
         let o = &self.origin;
-        let mut t = [zero; 3];
+        let mut t = [F4::splat(0.0); 3];
         for (i, v) in t.iter_mut().enumerate() {
-            *v = mean[i] - (r[i][0] * o.x + r[i][1] * o.y + r[i][2] * o.z);
+            let ri = [V::load(r[i][0]), V::load(r[i][1]), V::load(r[i][2])];
+            *v = (mean[i] - (ri[0] * o.x + ri[1] * o.y + ri[2] * o.z)).store();
         }
         rotations_out.push(r);
         translations_out.push(t);
@@ -591,11 +606,17 @@ mod tests {
             let prepared = Prepared::new(&tool, &centred, &sweep, model);
             for n_poses in [3, 5, 6, 7, 100] {
                 let (mut a, mut b) = (Scratch::new(sweep.len(), n_poses, 6), Scratch::new(sweep.len(), n_poses, 6));
-                let (mut ra, mut rb) =
-                    (super::super::parallel::chunk_rng(5, 1), super::super::parallel::chunk_rng(5, 1));
+                let mut c = Scratch::new(sweep.len(), n_poses, 6);
+                let rng = || super::super::parallel::chunk_rng(5, 1);
+                let (mut ra, mut rb, mut rc) = (rng(), rng(), rng());
                 for _ in 0..20 {
                     let batched = setup.repeat(&prepared, &mut a, &mut ra).unwrap();
                     let (poses, scalar) = scalar_repeat(&setup, &prepared, &mut b, &mut rb);
+                    // The build for CPUs without AVX2 (lane arithmetic in F4): the same bits.
+                    let portable = setup.repeat_body::<F4, _>(&prepared, &mut c, &mut rc).unwrap();
+                    assert_eq!(portable.map(f64::to_bits), batched.map(f64::to_bits));
+                    assert_eq!(c.rotations, a.rotations);
+                    assert_eq!(c.translations, a.translations);
                     // The registrations: bit for bit.
                     for (i, pose) in poses.iter().enumerate() {
                         let (bt, k) = (i / LANES, i % LANES);
