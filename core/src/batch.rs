@@ -3,13 +3,17 @@
 //! kernels").
 //!
 //! [`F4`] holds one quantity of four frames; its operations are element-wise
-//! loops over `[f64; 4]` that LLVM turns into 256-bit vector instructions when
-//! the code is inlined into a function compiled for AVX2 (as
-//! [`rotation_near_x4_avx2`], chosen at run time by [`has_avx2`]) and into pairs of SSE2
-//! instructions otherwise. They use only `+ − × ÷ √` and comparisons, never a
-//! fused multiply-add, so every lane is computed with exactly the roundings
-//! of the scalar code it mirrors: the result does not depend on the
-//! instruction set chosen at run time, nor on which lane a frame lands in.
+//! loops over `[f64; 4]` that LLVM turns into vector instructions when the
+//! code is inlined into a function compiled for AVX2 (as
+//! [`rotation_near_x4_avx2`], chosen at run time by [`has_avx2`]) and into
+//! pairs of SSE2 instructions otherwise. The long chains (the quaternion
+//! step here, the repeats of `sim::calibration`) are written against
+//! `crate::lanes::Lane4` instead, whose AVX2 build keeps every operation in
+//! one 256-bit register where LLVM would split `F4` chains in halves. Both
+//! use only `+ − × ÷ √` and comparisons, never a fused multiply-add, so
+//! every lane is computed with exactly the roundings of the scalar code it
+//! mirrors: the result does not depend on the instruction set chosen at run
+//! time, nor on which lane a frame lands in.
 //!
 //! [`rotation_near_x4`] is [`crate::registration::rotation_near`]
 //! (docs/method.md §3.1: Horn's quaternion with Theobald's characteristic
@@ -254,9 +258,15 @@ pub struct CrossCovariance4 {
     sum_sq: F4,
 }
 
-/// `a·a` summed as nalgebra's `norm_squared` (`(a₀² + a₁²) + a₂²`).
+/// `sum + v` (`ADD`) or `sum − v`, in the lane arithmetic `V`.
 #[inline(always)]
-fn norm2_3(a: &[F4; 3]) -> F4 {
+fn step<V: Lane4, const ADD: bool>(sum: &mut F4, v: V) {
+    *sum = if ADD { V::load(*sum) + v } else { V::load(*sum) - v }.store();
+}
+
+/// `a·a` summed as nalgebra's `norm_squared` (`(a₀² + a₁²) + a₂²`), in the lane arithmetic `V`.
+#[inline(always)]
+fn norm2_lanes<V: Lane4>(a: &[V; 3]) -> V {
     a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
 }
 
@@ -271,33 +281,47 @@ impl CrossCovariance4 {
     /// [`CrossCovariance::add`] on every lane: `p ↦ x`.
     #[inline(always)]
     pub fn add(&mut self, p: &[F4; 3], x: &[F4; 3]) {
-        let a: [F4; 3] = std::array::from_fn(|i| p[i] - self.origin_p[i]);
-        let b: [F4; 3] = std::array::from_fn(|i| x[i] - self.origin_x[i]);
+        self.add_in::<F4>(p, x)
+    }
+
+    /// [`Self::add`] in the lane arithmetic `V` (the same bits).
+    #[inline(always)]
+    pub(crate) fn add_in<V: Lane4>(&mut self, p: &[F4; 3], x: &[F4; 3]) {
         self.n += 1;
-        for i in 0..3 {
-            self.sum_p[i] = self.sum_p[i] + a[i];
-            self.sum_x[i] = self.sum_x[i] + b[i];
-            for j in 0..3 {
-                self.sum_px[i][j] = self.sum_px[i][j] + a[i] * b[j];
-            }
-        }
-        self.sum_sq = self.sum_sq + (norm2_3(&a) + norm2_3(&b));
+        self.update::<V, true>(p, x);
     }
 
     /// [`CrossCovariance::remove`] on every lane: `p ↦ x`, previously added.
     #[inline(always)]
     pub fn remove(&mut self, p: &[F4; 3], x: &[F4; 3]) {
-        let a: [F4; 3] = std::array::from_fn(|i| p[i] - self.origin_p[i]);
-        let b: [F4; 3] = std::array::from_fn(|i| x[i] - self.origin_x[i]);
+        self.remove_in::<F4>(p, x)
+    }
+
+    /// [`Self::remove`] in the lane arithmetic `V` (the same bits).
+    #[inline(always)]
+    pub(crate) fn remove_in<V: Lane4>(&mut self, p: &[F4; 3], x: &[F4; 3]) {
         self.n -= 1;
+        self.update::<V, false>(p, x);
+    }
+
+    /// The sums plus (`ADD`) or minus the correspondence `p ↦ x`, in the
+    /// scalar order. No closures: see [`quaternion_lanes`].
+    #[inline(always)]
+    fn update<V: Lane4, const ADD: bool>(&mut self, p: &[F4; 3], x: &[F4; 3]) {
+        let mut a = [V::splat(0.0); 3];
+        let mut b = [V::splat(0.0); 3];
         for i in 0..3 {
-            self.sum_p[i] = self.sum_p[i] - a[i];
-            self.sum_x[i] = self.sum_x[i] - b[i];
+            a[i] = V::load(p[i]) - V::load(self.origin_p[i]);
+            b[i] = V::load(x[i]) - V::load(self.origin_x[i]);
+        }
+        for i in 0..3 {
+            step::<V, ADD>(&mut self.sum_p[i], a[i]);
+            step::<V, ADD>(&mut self.sum_x[i], b[i]);
             for j in 0..3 {
-                self.sum_px[i][j] = self.sum_px[i][j] - a[i] * b[j];
+                step::<V, ADD>(&mut self.sum_px[i][j], a[i] * b[j]);
             }
         }
-        self.sum_sq = self.sum_sq - (norm2_3(&a) + norm2_3(&b));
+        step::<V, ADD>(&mut self.sum_sq, norm2_lanes(&a) + norm2_lanes(&b));
     }
 
     /// Lane `k` as a scalar [`CrossCovariance`].
@@ -320,31 +344,50 @@ impl CrossCovariance4 {
     /// scalar solve of each lane, or the error of the first lane that fails.
     #[inline(always)]
     pub fn solve(&self) -> Result<Rigid4, RegistrationError> {
+        self.solve_in::<F4>()
+    }
+
+    /// [`Self::solve`] in the lane arithmetic `V` (the same bits). No
+    /// closures: see [`quaternion_lanes`].
+    #[inline(always)]
+    pub(crate) fn solve_in<V: Lane4>(&self) -> Result<Rigid4, RegistrationError> {
         if self.n < 3 {
             return Err(RegistrationError::TooFewMarkers(self.n));
         }
         let nf = self.n as f64;
-        let pm: [F4; 3] = self.sum_p.map(|v| v / nf);
-        let xm: [F4; 3] = self.sum_x.map(|v| v / nf);
-        let mut h = self.sum_px;
+        let zero = V::splat(0.0);
+        let (mut pm, mut xm) = ([zero; 3], [zero; 3]);
         for i in 0..3 {
-            let npm = nf * pm[i];
-            for j in 0..3 {
-                h[i][j] = h[i][j] - npm * xm[j];
-            }
+            pm[i] = V::load(self.sum_p[i]) / nf;
+            xm[i] = V::load(self.sum_x[i]) / nf;
         }
+        let mut h = [[F4::splat(0.0); 3]; 3];
         // A NaN or an infinity anywhere makes the sum NaN or infinite (so does
         // an overflow of finite values, which then takes the careful path too).
-        let sum = h.iter().flatten().fold(self.sum_sq, |a, &v| a + v);
-        if !sum.0.iter().all(|v| v.is_finite()) {
+        let mut sum = V::load(self.sum_sq);
+        for i in 0..3 {
+            let npm = pm[i] * nf;
+            for j in 0..3 {
+                let v = V::load(self.sum_px[i][j]) - npm * xm[j];
+                sum = sum + v;
+                h[i][j] = v.store();
+            }
+        }
+        if !V::bools(sum.is_finite()).iter().all(|&f| f) {
             return solve_x4(&std::array::from_fn(|k| self.lane(k))).map(|r| Rigid4::from_lanes(&r));
         }
-        let start = 0.5 * (self.sum_sq - nf * (norm2_3(&pm) + norm2_3(&xm)));
-        let r = rotation_from_x4(&h, start)?;
+        let start = (V::load(self.sum_sq) - (norm2_lanes(&pm) + norm2_lanes(&xm)) * nf) * 0.5;
+        let r = rotation_from_x4(&h, start.store())?;
         // T = (x̄ + o_x) − R (p̄ + o_p), nalgebra's product order.
-        let c: [F4; 3] = std::array::from_fn(|i| pm[i] + self.origin_p[i]);
-        let t: [F4; 3] =
-            std::array::from_fn(|i| (xm[i] + self.origin_x[i]) - (r[i][0] * c[0] + r[i][1] * c[1] + r[i][2] * c[2]));
+        let mut c = [zero; 3];
+        for i in 0..3 {
+            c[i] = pm[i] + V::load(self.origin_p[i]);
+        }
+        let mut t = [F4::splat(0.0); 3];
+        for i in 0..3 {
+            let ri = [V::load(r[i][0]), V::load(r[i][1]), V::load(r[i][2])];
+            t[i] = ((xm[i] + V::load(self.origin_x[i])) - (ri[0] * c[0] + ri[1] * c[1] + ri[2] * c[2])).store();
+        }
         Ok(Rigid4 { rotation: r, translation: t })
     }
 }
@@ -692,7 +735,12 @@ mod tests {
     /// translation and noise; `nan` puts a NaN into lane 2), added to the
     /// batched and to four scalar sums, then `hide` removed per lane
     /// (lane-specific points): the solves, bit for bit.
-    fn batched_sums_case(cases: &[(Mat3, [f64; 3]); LANES], pts: &[[f64; 6]], hide: usize, nan: bool) -> (Bits, Bits) {
+    fn batched_sums_case<V: Lane4>(
+        cases: &[(Mat3, [f64; 3]); LANES],
+        pts: &[[f64; 6]],
+        hide: usize,
+        nan: bool,
+    ) -> (Bits, Bits) {
         let lane_x = |k: usize, q: &[f64; 6]| {
             let p = Vec3::new(q[0], q[1], q[2]) * 40.0;
             let mut x = cases[k].0 * p + Vec3::from(cases[k].1) + Vec3::new(q[3], q[4], q[5]) * 0.1 * (k as f64 + 1.0);
@@ -709,7 +757,7 @@ mod tests {
         for q in pts {
             let (p, x): (Vec<Vec3>, Vec<Vec3>) = (0..LANES).map(|k| lane_x(k, q)).unzip();
             let (p, x) = (std::array::from_fn(|k| p[k]), std::array::from_fn(|k| x[k]));
-            batched.add(&split(&p), &split(&x));
+            batched.add_in::<V>(&split(&p), &split(&x));
             for k in 0..LANES {
                 scalar[k].add(&p[k], &x[k]);
             }
@@ -717,13 +765,13 @@ mod tests {
         for t in 0..hide.min(pts.len()) {
             let (p, x): (Vec<Vec3>, Vec<Vec3>) = (0..LANES).map(|k| lane_x(k, &pts[(t + k) % pts.len()])).unzip();
             let (p, x) = (std::array::from_fn(|k| p[k]), std::array::from_fn(|k| x[k]));
-            batched.remove(&split(&p), &split(&x));
+            batched.remove_in::<V>(&split(&p), &split(&x));
             for k in 0..LANES {
                 scalar[k].remove(&p[k], &x[k]);
             }
         }
         let expected = scalar.iter().map(|a| a.solve().map(|r| rigid_bits(&r))).collect();
-        let got = batched.solve().map(|r| (0..LANES).map(|k| rigid_bits(&r.lane(k))).collect::<Vec<_>>());
+        let got = batched.solve_in::<V>().map(|r| (0..LANES).map(|k| rigid_bits(&r.lane(k))).collect::<Vec<_>>());
         (got, expected)
     }
 
@@ -739,13 +787,13 @@ mod tests {
             hide in 0usize..8,
             nan in prop::bool::weighted(0.1),
         ) {
-            let (got, expected) = batched_sums_case(&cases, &pts, hide, nan);
+            let (got, expected) = batched_sums_case::<F4>(&cases, &pts, hide, nan);
             prop_assert_eq!(&got, &expected);
             #[cfg(target_arch = "x86_64")]
             if has_avx2() {
                 #[target_feature(enable = "avx2")]
                 fn wide(cases: &[(Mat3, [f64; 3]); LANES], pts: &[[f64; 6]], hide: usize, nan: bool) -> (Bits, Bits) {
-                    batched_sums_case(cases, pts, hide, nan)
+                    batched_sums_case::<Avx4>(cases, pts, hide, nan)
                 }
                 // SAFETY: the CPU has AVX2.
                 let (got, _) = unsafe { wide(&cases, &pts, hide, nan) };

@@ -36,6 +36,9 @@ use super::{SimError, validate_models};
 use crate::batch::{CrossCovariance4, F4, LANES, Rigid4, has_avx2};
 use crate::batch_angles::{eval_x4, theta_phi_deg_x4};
 use crate::geometry::{Rigid, Vec3, centroid};
+#[cfg(target_arch = "x86_64")]
+use crate::lanes::Avx4;
+use crate::lanes::Lane4;
 use crate::model::ErrorModel;
 #[cfg(test)]
 use crate::registration::CrossCovariance;
@@ -353,18 +356,19 @@ impl Ring {
                 level_sums: &mut [f64],
                 dist_sums: &mut [f64],
             ) -> Result<(), SimError> {
-                ring.poses_body(poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums)
+                ring.poses_body::<Avx4>(poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums)
             }
             // SAFETY: the CPU has AVX2 (checked at run time).
             return unsafe { avx2(self, poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums) };
         }
-        self.poses_body(poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums)
+        self.poses_body::<F4>(poses, sampler, obscured, distances, lanes, draws, level_sums, dist_sums)
     }
 
-    /// [`Self::poses`], inlined into the AVX2 and the baseline builds.
+    /// [`Self::poses`], inlined into the AVX2 build (the sums in the lane
+    /// arithmetic `V` = [`Avx4`]) and the baseline one ([`F4`]).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn poses_body(
+    fn poses_body<V: Lane4>(
         &self,
         poses: &[Rigid],
         sampler: &FleSampler<'_>,
@@ -434,7 +438,7 @@ impl Ring {
             let c = &self.centroid;
             let mut all = CrossCovariance4::new([F4::splat(c.x), F4::splat(c.y), F4::splat(c.z)], apply(c));
             for (p, x) in self.bodies_x4.iter().zip(&lanes.measured) {
-                all.add(p, x);
+                all.add_in::<V>(p, x);
             }
             lanes.all = all;
             let truth = Rigid4 { rotation: rot, translation: tr };
@@ -442,7 +446,7 @@ impl Ring {
             let target = [0, 1, 2].map(|c| F4::splat(self.target[c]));
             let truth_target = truth.apply(&target);
             for (l, (sum, &hide)) in level_sums.iter_mut().zip(obscured).enumerate() {
-                let est = self.register_obscured_x4(lanes, l, hide)?;
+                let est = self.register_obscured_x4::<V>(lanes, l, hide)?;
                 let e = Self::projected_sq_x4(&est.apply(&target), &truth_target, &axis);
                 for k in 0..used {
                     *sum += e.0[k];
@@ -450,7 +454,7 @@ impl Ring {
             }
             if !distances.is_empty() {
                 let draw = obscured.len();
-                let est = self.register_obscured_x4(lanes, draw, DISTANCE_SWEEP_OBSCURED)?;
+                let est = self.register_obscured_x4::<V>(lanes, draw, DISTANCE_SWEEP_OBSCURED)?;
                 let seen: [Vec3; LANES] =
                     std::array::from_fn(|k| self.seen_centroid(lanes.starts[k][draw], DISTANCE_SWEEP_OBSCURED));
                 for (sum, d) in dist_sums.iter_mut().zip(distances) {
@@ -469,15 +473,15 @@ impl Ring {
     /// first hidden IRED of draw `draw` of each: the `k` IREDs are removed
     /// from a copy of the batch's sums, one per lane at a time.
     #[inline(always)]
-    fn register_obscured_x4(&self, lanes: &Lanes, draw: usize, k: usize) -> Result<Rigid4, SimError> {
+    fn register_obscured_x4<V: Lane4>(&self, lanes: &Lanes, draw: usize, k: usize) -> Result<Rigid4, SimError> {
         let mut acc = lanes.all;
         for t in 0..k {
             let idx: [usize; LANES] = std::array::from_fn(|lane| self.azimuth_twice[lanes.starts[lane][draw] + t]);
             let p: [F4; 3] = std::array::from_fn(|c| F4::from_fn(|lane| self.bodies[idx[lane]][c]));
             let x: [F4; 3] = std::array::from_fn(|c| F4::from_fn(|lane| lanes.measured[idx[lane]][c].0[lane]));
-            acc.remove(&p, &x);
+            acc.remove_in::<V>(&p, &x);
         }
-        Ok(acc.solve()?)
+        Ok(acc.solve_in::<V>()?)
     }
 
     /// The collar-frame centroid of the IREDs seen when the run of `k` starting
@@ -625,6 +629,12 @@ mod tests {
                     let draws = Draws::new(&mut rng, 12, poses.len(), levels.len() + 1);
                     ring.poses(&poses, &sampler, &levels, &distances, &mut lanes, &draws, &mut a.0, &mut a.1).unwrap();
                     let after_a: u64 = rng.random();
+                    // The build for CPUs without AVX2 (lane arithmetic in F4): the same bits.
+                    let mut c = (vec![0.0; 3], vec![0.0; 3]);
+                    ring.poses_body::<F4>(
+                        &poses, &sampler, &levels, &distances, &mut lanes, &draws, &mut c.0, &mut c.1,
+                    )
+                    .unwrap();
                     let mut rng = crate::sim::parallel::chunk_rng(4, 2);
                     let mut buffers = Buffers::new(12);
                     for pose in &poses {
@@ -633,6 +643,7 @@ mod tests {
                     }
                     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                     assert_eq!((bits(&a.0), bits(&a.1)), (bits(&b.0), bits(&b.1)), "tilt {tilt}, {n_poses} poses");
+                    assert_eq!((bits(&c.0), bits(&c.1)), (bits(&b.0), bits(&b.1)), "F4, tilt {tilt}, {n_poses} poses");
                     assert_eq!(after_a, rng.random::<u64>(), "the same random numbers are drawn");
                 }
             }
