@@ -27,7 +27,9 @@ use super::normal::fill_standard_normal_inline;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, Summary, validate_models};
 use crate::angles::theta_phi_deg;
-use crate::batch::{F4, LANES, M3x4, has_avx2, rotation_near_x4};
+#[cfg(target_arch = "x86_64")]
+use crate::batch::has_avx2;
+use crate::batch::{F4, LANES, M3x4, rotation_near_x4};
 use crate::correlation::pearson_checked;
 use crate::geometry::{Mat3, Rigid, Vec3, centroid};
 #[cfg(target_arch = "x86_64")]

@@ -33,7 +33,9 @@
 use super::normal::fill_standard_normal;
 use super::parallel::{Progress, run_chunks};
 use super::{SimError, validate_models};
-use crate::batch::{CrossCovariance4, F4, LANES, Rigid4, has_avx2};
+#[cfg(target_arch = "x86_64")]
+use crate::batch::has_avx2;
+use crate::batch::{CrossCovariance4, F4, LANES, Rigid4};
 use crate::batch_angles::{eval_x4, theta_phi_deg_x4};
 use crate::geometry::{Rigid, Vec3, centroid};
 #[cfg(target_arch = "x86_64")]
