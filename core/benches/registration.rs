@@ -10,7 +10,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use trackerr_core::Vec3;
-use trackerr_core::batch::{F4, M3x4, has_avx2, rotation_near_x4, solve_x4};
+use trackerr_core::batch::{F4, M3x4, has_avx2, rotation_near_x4, rotation_near_x4_avx2, solve_x4};
 use trackerr_core::geometry::{Rigid, rot_x, rot_y, rot_z};
 use trackerr_core::registration::{CrossCovariance, register, rotation_near};
 
@@ -79,17 +79,12 @@ fn bench(c: &mut Criterion) {
     g.bench_function("4_rotation_near_one_by_one", |b| {
         b.iter(|| black_box(&hs).map(|h| rotation_near(&h, &truth.rotation).unwrap()))
     });
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn rotation_avx2(h: &M3x4, g: &M3x4) -> M3x4 {
-        rotation_near_x4(h, g).unwrap()
-    }
     g.bench_function("rotation_near_x4_sse2", |b| b.iter(|| rotation_near_x4(black_box(&h4), black_box(&g4)).unwrap()));
     g.bench_function("rotation_near_x4", |b| {
         // SAFETY: only with AVX2.
         b.iter(|| {
             if has_avx2() {
-                unsafe { rotation_avx2(black_box(&h4), black_box(&g4)) }
+                unsafe { rotation_near_x4_avx2(black_box(&h4), black_box(&g4)).unwrap() }
             } else {
                 rotation_near_x4(black_box(&h4), black_box(&g4)).unwrap()
             }

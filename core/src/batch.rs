@@ -148,16 +148,23 @@ pub fn has_avx2() -> bool {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 pub fn rotation_near_x4_avx2(h: &M3x4, guess: &M3x4) -> Result<M3x4, RegistrationError> {
-    rotation_near_x4(h, guess)
+    rotation_near_in::<Avx4>(h, guess)
 }
 
 /// [`rotation_near`] of four cross-covariances `h` (row-major, lane `k` the
 /// `k`-th frame) from the guesses `guess` (docs/method.md §3.1): the rotation
 /// maximising `tr(R H)`, bit for bit what the scalar function returns for
 /// each lane; the error is that of the first lane (in lane order) for which
-/// the scalar function fails.
+/// the scalar function fails. The build in [`F4`]; [`rotation_near_x4_avx2`]
+/// is the AVX2 one.
 #[inline(always)]
 pub fn rotation_near_x4(h: &M3x4, guess: &M3x4) -> Result<M3x4, RegistrationError> {
+    rotation_near_in::<F4>(h, guess)
+}
+
+/// [`rotation_near_x4`] in the lane arithmetic `V` (the same bits).
+#[inline(always)]
+pub(crate) fn rotation_near_in<V: Lane4>(h: &M3x4, guess: &M3x4) -> Result<M3x4, RegistrationError> {
     let mut ok = [true; LANES];
     for (k, okk) in ok.iter_mut().enumerate() {
         *okk = h.iter().flatten().all(|v| v.0[k].is_finite());
@@ -166,7 +173,7 @@ pub fn rotation_near_x4(h: &M3x4, guess: &M3x4) -> Result<M3x4, RegistrationErro
     // is ((g_i0 h_0i + g_i1 h_1i) + g_i2 h_2i), the trace ((0 + d0) + d1) + d2.
     let diag = |i: usize| guess[i][0] * h[0][i] + guess[i][1] * h[1][i] + guess[i][2] * h[2][i];
     let start = diag(0) + diag(1) + diag(2);
-    let mut r = quaternion_x4(h, start, &mut ok);
+    let mut r = quaternion_lanes::<V>(h, start, &mut ok);
     for k in 0..LANES {
         if !ok[k] {
             let lane_mat = |m: &M3x4| Mat3::from_fn(|i, j| m[i][j].0[k]);
@@ -181,11 +188,17 @@ pub fn rotation_near_x4(h: &M3x4, guess: &M3x4) -> Result<M3x4, RegistrationErro
 /// eigenvalue iteration (docs/method.md §3.1; `E₀` of the solve): Horn's
 /// quaternion, else the SVD, bit for bit the scalar `rotation_from` of each
 /// lane; the error of the first lane that fails. `h` must be finite (the
-/// solve checks it first).
+/// solve checks it first). The build in [`F4`].
 #[inline(always)]
 pub fn rotation_from_x4(h: &M3x4, start: F4) -> Result<M3x4, RegistrationError> {
+    rotation_from_in::<F4>(h, start)
+}
+
+/// [`rotation_from_x4`] in the lane arithmetic `V` (the same bits).
+#[inline(always)]
+pub(crate) fn rotation_from_in<V: Lane4>(h: &M3x4, start: F4) -> Result<M3x4, RegistrationError> {
     let mut ok = [true; LANES];
-    let mut r = quaternion_x4(h, start, &mut ok);
+    let mut r = quaternion_lanes::<V>(h, start, &mut ok);
     for k in 0..LANES {
         if !ok[k] {
             let lane_mat = |m: &M3x4| Mat3::from_fn(|i, j| m[i][j].0[k]);
@@ -226,7 +239,7 @@ pub fn solve_x4(accs: &[CrossCovariance; LANES]) -> Result<[Rigid; LANES], Regis
         }
     }
     let mut ok = [true; LANES];
-    let mut r = quaternion_x4(&h, start, &mut ok);
+    let mut r = quaternion_lanes::<F4>(&h, start, &mut ok);
     let mut out = [Rigid::identity(); LANES];
     for k in 0..LANES {
         if let Some(e) = failed[k].take() {
@@ -377,7 +390,7 @@ impl CrossCovariance4 {
             return solve_x4(&std::array::from_fn(|k| self.lane(k))).map(|r| Rigid4::from_lanes(&r));
         }
         let start = (V::load(self.sum_sq) - (norm2_lanes(&pm) + norm2_lanes(&xm)) * nf) * 0.5;
-        let r = rotation_from_x4(&h, start.store())?;
+        let r = rotation_from_in::<V>(&h, start.store())?;
         // T = (x̄ + o_x) − R (p̄ + o_p), nalgebra's product order.
         let mut c = [zero; 3];
         for i in 0..3 {
@@ -449,31 +462,12 @@ fn set_lane(r: &mut M3x4, k: usize, m: &Mat3) {
 }
 
 /// Horn's quaternion rotation of the scalar `quaternion_rotation` for four
-/// matrices from `start`, lane by lane the same operations; lanes where
-/// the scalar function returns `None` get `ok[k] = false` (and garbage).
-/// In 256-bit registers ([`Avx4`]) when the CPU has AVX2, else in [`F4`]:
-/// the same bits.
+/// matrices from `start`, lane by lane the same operations, in the lane
+/// arithmetic `V` (docs/method.md §3.1); lanes where the scalar function
+/// returns `None` get `ok[k] = false` (and garbage). Constants multiply on
+/// the right (`x * 2.0`, the same bits as `2.0 * x`).
 #[inline(always)]
-fn quaternion_x4(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
-    #[cfg(target_arch = "x86_64")]
-    if has_avx2() {
-        #[target_feature(enable = "avx2")]
-        #[inline]
-        fn avx2(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
-            quaternion_lanes::<Avx4>(h, start, ok)
-        }
-        // SAFETY: the CPU has AVX2 (checked at run time).
-        return unsafe { avx2(h, start, ok) };
-    }
-    quaternion_lanes::<F4>(h, start, ok)
-}
-
-/// [`quaternion_x4`] in the lane arithmetic `V` (docs/method.md §3.1).
-#[inline(always)]
-fn quaternion_lanes<V: Lane4>(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4
-where
-    f64: Mul<V, Output = V>,
-{
+fn quaternion_lanes<V: Lane4>(h: &M3x4, start: F4, ok: &mut [bool; LANES]) -> M3x4 {
     // No closures here: each would be a function of its own, outside the
     // AVX2 build, and its intrinsics would not be inlined.
     let mut hv = [[V::splat(0.0); 3]; 3];
@@ -500,8 +494,8 @@ where
     let minor_11_23 = syx * szz - szx * syz;
     let minor_11_22 = syx * szy - szx * syy;
     let det = sxx * minor_12_23 - sxy * minor_11_23 + sxz * minor_11_22;
-    let (c2, c1, c0) = (-2.0 * norm2, -8.0 * det, det4(&n));
-    let upper = (3.0 * norm2).sqrt();
+    let (c2, c1, c0) = (norm2 * -2.0, det * -8.0, det4(&n));
+    let upper = (norm2 * 3.0).sqrt();
     let low = (norm2 / 3.0).sqrt();
     let zero = V::splat(0.0);
     let usable = V::and(V::and(start.gt(low), start.lt(upper)), slope(start, c2, c1).gt(zero));
@@ -525,7 +519,7 @@ where
         good = V::and_not(good, V::and_not(active, positive));
         let take = V::and(active, positive);
         // Not `>`: a NaN step keeps the lane iterating, as in the scalar loop.
-        let converged = step.abs().le(QUATERNION_STEP_TOLERANCE * next);
+        let converged = step.abs().le(next * QUATERNION_STEP_TOLERANCE);
         active = V::and_not(take, converged);
         lambda = V::select(take, next, lambda);
     }
@@ -551,8 +545,7 @@ where
         }
     }
     // (4 · gap) · λ · λ · λ, the scalar code's order.
-    const FOUR_GAP: f64 = 4.0 * QUATERNION_MIN_GAP;
-    let lambda3 = FOUR_GAP * lambda * lambda * lambda;
+    let lambda3 = lambda * (4.0 * QUATERNION_MIN_GAP) * lambda * lambda;
     good = V::and_not(good, V::or(nan, best.lt(lambda3)));
     *ok = V::bools(good);
     // `q.iter().map(|v| v * v).sum()`: f64's Sum folds from −0.0, which adds
@@ -560,9 +553,9 @@ where
     let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     let (w, x, y, z) = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm);
     let r = [
-        [w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z],
+        [w * w + x * x - y * y - z * z, (x * y - w * z) * 2.0, (x * z + w * y) * 2.0],
+        [(x * y + w * z) * 2.0, w * w - x * x + y * y - z * z, (y * z - w * x) * 2.0],
+        [(x * z - w * y) * 2.0, (y * z + w * x) * 2.0, w * w - x * x - y * y + z * z],
     ];
     let mut out = [[F4::splat(0.0); 3]; 3];
     for i in 0..3 {
@@ -581,11 +574,8 @@ fn column_norm2<V: Lane4>(h: &[[V; 3]; 3], c: usize) -> V {
 
 /// The characteristic polynomial's slope at `l`, `(4l² + 2c₂) l + c₁`.
 #[inline(always)]
-fn slope<V: Lane4>(l: V, c2: V, c1: V) -> V
-where
-    f64: Mul<V, Output = V>,
-{
-    (4.0 * l * l + 2.0 * c2) * l + c1
+fn slope<V: Lane4>(l: V, c2: V, c1: V) -> V {
+    (l * 4.0 * l + c2 * 2.0) * l + c1
 }
 
 /// The cofactor matrix of four 4 × 4 matrices, the same operations as the
@@ -594,10 +584,7 @@ where
 fn cofactors4<V: Lane4>(a: &[[V; 4]; 4]) -> [[V; 4]; 4] {
     let (a0, a1, a2, a3) = (&a[0], &a[1], &a[2], &a[3]);
     // s: minors of rows 2, 3; t: minors of rows 0, 1 (columns k < l).
-    let s = [minor2(a2, a3, 0, 1), minor2(a2, a3, 0, 2), minor2(a2, a3, 0, 3)];
-    let s = [s[0], s[1], s[2], minor2(a2, a3, 1, 2), minor2(a2, a3, 1, 3), minor2(a2, a3, 2, 3)];
-    let t = [minor2(a0, a1, 0, 1), minor2(a0, a1, 0, 2), minor2(a0, a1, 0, 3)];
-    let t = [t[0], t[1], t[2], minor2(a0, a1, 1, 2), minor2(a0, a1, 1, 3), minor2(a0, a1, 2, 3)];
+    let (s, t) = (minors6(a2, a3), minors6(a0, a1));
     let (m0, m1, m2, m3) = (expand(a1, &s), expand(a0, &s), expand(a3, &t), expand(a2, &t));
     [
         [m0[0], -m0[1], m0[2], -m0[3]],
@@ -622,6 +609,19 @@ fn det4<V: Lane4>(a: &[[V; 4]; 4]) -> V {
 #[inline(always)]
 fn minor2<V: Lane4>(r0: &[V; 4], r1: &[V; 4], k: usize, l: usize) -> V {
     r0[k] * r1[l] - r0[l] * r1[k]
+}
+
+/// The six 2 × 2 minors of rows `r0`, `r1` (columns 01, 02, 03, 12, 13, 23).
+#[inline(always)]
+fn minors6<V: Lane4>(r0: &[V; 4], r1: &[V; 4]) -> [V; 6] {
+    [
+        minor2(r0, r1, 0, 1),
+        minor2(r0, r1, 0, 2),
+        minor2(r0, r1, 0, 3),
+        minor2(r0, r1, 1, 2),
+        minor2(r0, r1, 1, 3),
+        minor2(r0, r1, 2, 3),
+    ]
 }
 
 /// The cofactor row of `r` from the six minors `m` (columns 01, 02, 03, 12, 13, 23)
@@ -807,8 +807,8 @@ mod tests {
         /// Tolerance zero: the quaternion step in [`F4`] (the build for CPUs
         /// without AVX2) and in [`Avx4`] agree on which lanes succeed and, on
         /// those, bit for bit, from starting values on either side of the
-        /// eigenvalue. The other tests compare the AVX2 build, which this
-        /// machine runs, with the scalar code.
+        /// eigenvalue. The other tests compare each build with the scalar
+        /// code, which decides the lanes that fall back either way.
         #[cfg(target_arch = "x86_64")]
         #[test]
         fn portable_and_avx2_quaternion_steps_agree(

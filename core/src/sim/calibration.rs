@@ -29,7 +29,7 @@ use super::{SimError, Summary, validate_models};
 use crate::angles::theta_phi_deg;
 #[cfg(target_arch = "x86_64")]
 use crate::batch::has_avx2;
-use crate::batch::{F4, LANES, M3x4, rotation_near_x4};
+use crate::batch::{F4, LANES, M3x4, rotation_near_in};
 use crate::correlation::pearson_checked;
 use crate::geometry::{Mat3, Rigid, Vec3, centroid};
 #[cfg(target_arch = "x86_64")]
@@ -41,7 +41,6 @@ use crate::tool::Tool;
 use rand::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
-use std::ops::Mul;
 
 /// Repeats per random stream (fixed: part of the reproducibility contract).
 pub const REPEATS_PER_CHUNK: usize = 8;
@@ -327,10 +326,7 @@ impl Setup<'_> {
         model: &Prepared,
         s: &mut Scratch,
         rng: &mut R,
-    ) -> Result<[f64; 2], SimError>
-    where
-        f64: Mul<V, Output = V>,
-    {
+    ) -> Result<[f64; 2], SimError> {
         let per_pose = 3 * self.centred.len();
         s.frames.clear();
         // Partial Fisher–Yates: positions 0..n_poses of `perm` become a
@@ -364,10 +360,7 @@ impl Setup<'_> {
     /// Registers the drawn frames of a repeat in batches of [`LANES`]
     /// ([`Self::register_batch`]), in frame order, then calibrates.
     #[inline(always)]
-    fn register_and_calibrate<V: Lane4>(&self, model: &Prepared, s: &mut Scratch) -> Result<[f64; 2], SimError>
-    where
-        f64: Mul<V, Output = V>,
-    {
+    fn register_and_calibrate<V: Lane4>(&self, model: &Prepared, s: &mut Scratch) -> Result<[f64; 2], SimError> {
         let per_pose = 3 * self.centred.len();
         s.rotations.clear();
         s.translations.clear();
@@ -391,16 +384,13 @@ impl Setup<'_> {
         rotations: &[[[F4; 3]; 3]],
         translations: &[[F4; 3]],
         n: usize,
-    ) -> Result<[f64; 2], SimError>
-    where
-        f64: Mul<V, Output = V>,
-    {
+    ) -> Result<[f64; 2], SimError> {
         // No closure does lane arithmetic (it would be a function outside the AVX2 build).
-        let weight = |b: usize| V::load(F4::from_fn(|k| if b * LANES + k < n { 1.0 } else { 0.0 }));
+        let weight = |b: usize| F4::from_fn(|k| if b * LANES + k < n { 1.0 } else { 0.0 });
         let zero = V::splat(0.0);
         let (mut sr, mut st) = ([[zero; 3]; 3], [zero; 3]);
         for (b, (r, t)) in rotations.iter().zip(translations).enumerate() {
-            let w = weight(b);
+            let w = V::load(weight(b));
             for i in 0..3 {
                 for j in 0..3 {
                     sr[i][j] = sr[i][j] + w * V::load(r[i][j]);
@@ -439,7 +429,7 @@ impl Setup<'_> {
         let (mut gram, mut rhs) = ([zero; 6], [zero; 3]);
         const PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
         for b in 0..rotations.len() {
-            let (d, c) = centred(weight(b), &rotations[b], &translations[b], &r_mean, &t_mean);
+            let (d, c) = centred(V::load(weight(b)), &rotations[b], &translations[b], &r_mean, &t_mean);
             for (g, &(a, e)) in gram.iter_mut().zip(&PAIRS) {
                 *g = *g + (d[0][a] * d[0][e] + d[1][a] * d[1][e] + d[2][a] * d[2][e]);
             }
@@ -457,7 +447,7 @@ impl Setup<'_> {
         let (tip, _) = tip_from_normal_equations(&gram, &rhs, &r_bar, n)?;
         let mut sq = zero;
         for b in 0..rotations.len() {
-            let (d, c) = centred(weight(b), &rotations[b], &translations[b], &r_mean, &t_mean);
+            let (d, c) = centred(V::load(weight(b)), &rotations[b], &translations[b], &r_mean, &t_mean);
             for i in 0..3 {
                 let e = d[i][0] * tip.x + d[i][1] * tip.y + d[i][2] * tip.z - c[i];
                 sq = sq + e * e;
@@ -472,7 +462,7 @@ impl Setup<'_> {
     /// repeats its last frame in the spare lanes and drops their results.
     /// Every operation is the scalar one, in the scalar order: `Σ p̃_i z_iᵀ`
     /// and `z̄` marker by marker from zero, `H = H_j + (Σ p̃_i z_iᵀ) Lᵀ`,
-    /// `x̄ = b̄_j + L z̄`, the rotation by [`rotation_near_x4`]. No closure
+    /// `x̄ = b̄_j + L z̄`, the rotation by [`crate::batch::rotation_near_x4`]. No closure
     /// does lane arithmetic (it would be a function outside the AVX2 build).
     #[inline(always)]
     fn register_batch<V: Lane4>(
@@ -482,10 +472,7 @@ impl Setup<'_> {
         z: &[F4],
         rotations_out: &mut Vec<[[F4; 3]; 3]>,
         translations_out: &mut Vec<[F4; 3]>,
-    ) -> Result<(), SimError>
-    where
-        f64: Mul<V, Output = V>,
-    {
+    ) -> Result<(), SimError> {
         let lane = |k: usize| k.min(frames.len() - 1);
         let frame = |k: usize| &model.frames[frames[lane(k)]];
         let base: [&FrameBase; LANES] = [frame(0), frame(1), frame(2), frame(3)];
@@ -495,7 +482,7 @@ impl Setup<'_> {
             let zi = [V::load(z[3 * i]), V::load(z[3 * i + 1]), V::load(z[3 * i + 2])];
             for r in 0..3 {
                 for c in 0..3 {
-                    pz[r][c] = pz[r][c] + p[r] * zi[c];
+                    pz[r][c] = pz[r][c] + zi[c] * p[r];
                 }
             }
             for c in 0..3 {
@@ -517,10 +504,10 @@ impl Setup<'_> {
         let mut mean = [zero; 3];
         for (r, v) in mean.iter_mut().enumerate() {
             *v = V::load(F4::from_fn(|k| base[k].mean[r]))
-                + (l[(r, 0)] * z_mean[0] + l[(r, 1)] * z_mean[1] + l[(r, 2)] * z_mean[2]);
+                + (z_mean[0] * l[(r, 0)] + z_mean[1] * l[(r, 1)] + z_mean[2] * l[(r, 2)]);
         }
         // Spare lanes repeat the last frame: their rotation is its rotation.
-        let r = rotation_near_x4(&h, &guess)?;
+        let r = rotation_near_in::<V>(&h, &guess)?;
         // T = x̄ − R p̄ (nalgebra's product order).
         let o = &self.origin;
         let mut t = [F4::splat(0.0); 3];
